@@ -1,0 +1,35 @@
+"""`python -m agents --scenario FILE --id I --run-id R --run-dir DIR --connect ENDPOINT`"""
+
+import argparse
+import logging
+import sys
+from pathlib import Path
+
+from agents.node import run
+from bus.session import add_connect_arg, client_config
+from launcher.scenario import ScenarioError, load
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(prog="python -m agents", description="Run one agent of a formation.")
+    p.add_argument("--scenario", required=True, type=Path)
+    p.add_argument("--id", required=True, type=int, help="agent id in the scenario")
+    p.add_argument("--run-id", required=True)
+    p.add_argument("--run-dir", required=True, type=Path)
+    p.add_argument("--startup-timeout", type=float, default=60.0, help="seconds to wait for neighbours")
+    add_connect_arg(p)
+    a = p.parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format=f"%(asctime)s agent-{a.id} %(levelname)s %(message)s")
+    try:
+        sc = load(a.scenario)
+    except ScenarioError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    if a.id not in sc.ids:
+        print(f"error: {a.scenario}: no agent with id {a.id}", file=sys.stderr)
+        return 2
+    return run(client_config(a.connect), sc, a.id, a.run_id, a.run_dir, a.startup_timeout)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,68 @@
+"""Key expressions: the only place that builds a zenoh key string.
+
+    formation/<run>/world/sense/<i>    world -> agent i: what i senses (lockstep step k)
+    formation/<run>/agent/<i>/cmd      agent i -> world: velocity command
+    formation/<run>/agent/<i>/status   agent i -> agents that sense it: offset (queryable too)
+    formation/<run>/world/progress     world -> launcher
+    formation/<run>/alive/agent/<i>    liveliness token of agent i (declared when ready)
+    formation/<run>/alive/world        liveliness token of the world
+"""
+
+from __future__ import annotations
+
+ROOT = "formation"
+
+
+def _check(run: str) -> str:
+    if not run or any(c in run for c in "/*$?#"):
+        raise ValueError(f"run id: not a valid key chunk: {run!r}")
+    return run
+
+
+def sensing(run: str, agent: int) -> str:
+    return f"{ROOT}/{_check(run)}/world/sense/{int(agent)}"
+
+
+def command(run: str, agent: int) -> str:
+    return f"{ROOT}/{_check(run)}/agent/{int(agent)}/cmd"
+
+
+def all_commands(run: str) -> str:
+    """The world's one wildcard: every agent's commands."""
+    return f"{ROOT}/{_check(run)}/agent/*/cmd"
+
+
+def status(run: str, agent: int) -> str:
+    return f"{ROOT}/{_check(run)}/agent/{int(agent)}/status"
+
+
+def progress(run: str) -> str:
+    return f"{ROOT}/{_check(run)}/world/progress"
+
+
+def alive_agent(run: str, agent: int) -> str:
+    return f"{ROOT}/{_check(run)}/alive/agent/{int(agent)}"
+
+
+def alive_agents(run: str) -> str:
+    return f"{ROOT}/{_check(run)}/alive/agent/*"
+
+
+def alive_world(run: str) -> str:
+    return f"{ROOT}/{_check(run)}/alive/world"
+
+
+def agent_of(key: str) -> int:
+    """The agent id in an `.../agent/<i>/...` or `.../alive/agent/<i>` or `.../sense/<i>` key."""
+    parts = str(key).split("/")
+    for marker in ("agent", "sense"):
+        if marker in parts:
+            k = parts.index(marker)
+            if k + 1 < len(parts) and parts[k + 1].isdigit():
+                return int(parts[k + 1])
+    raise ValueError(f"no agent id in key {key!r}")
+
+
+def sender_name(agent: int | None) -> str:
+    """The `sender` field of messages from agent i ("agent-i") or the world (None)."""
+    return "world" if agent is None else f"agent-{int(agent)}"

@@ -1,0 +1,54 @@
+"""Zenoh configurations and the shared transport flags (as in zenoh-python's examples).
+
+Every process but the router is a client of a router: since zenoh 1.9 a router no longer
+relays between peers, and later access control needs every flow to pass a router.
+Multicast scouting is always off: endpoints are explicit.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+import zenoh
+
+
+def _base(mode: str) -> zenoh.Config:
+    conf = zenoh.Config()
+    conf.insert_json5("mode", json.dumps(mode))
+    conf.insert_json5("scouting/multicast/enabled", "false")
+    return conf
+
+
+def client_config(connect: list[str]) -> zenoh.Config:
+    if not connect:
+        raise ValueError("connect: a client needs at least one router endpoint")
+    conf = _base("client")
+    conf.insert_json5("connect/endpoints", json.dumps(list(connect)))
+    return conf
+
+
+def router_config(listen: list[str], connect: list[str] = ()) -> zenoh.Config:
+    """A router on `listen`; `connect` links it to routers on other hosts."""
+    if not listen:
+        raise ValueError("listen: a router needs at least one endpoint")
+    conf = _base("router")
+    conf.insert_json5("listen/endpoints", json.dumps(list(listen)))
+    if connect:
+        conf.insert_json5("connect/endpoints", json.dumps(list(connect)))
+    conf.insert_json5("adminspace/enabled", "true")
+    return conf
+
+
+def add_connect_arg(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--connect", action="append", required=True, metavar="ENDPOINT",
+        help="zenoh router endpoint, e.g. tcp/127.0.0.1:7447 (repeatable)",
+    )
+
+
+def publisher(session: zenoh.Session, key: str) -> zenoh.Publisher:
+    """A publisher for lockstep traffic: reliable, never dropped under congestion, unbatched."""
+    return session.declare_publisher(
+        key, congestion_control=zenoh.CongestionControl.BLOCK, express=True,
+    )

@@ -1,0 +1,182 @@
+"""The wire format: frozen message dataclasses, encoded with msgpack.
+
+Every message carries the schema version, its type, the sender, a sequence number and the
+simulated time. Arrays travel as (rows, cols, float64 little-endian bytes), so values
+cross the bus bit-exact. `decode` validates everything and raises `WireError` with a
+`kind`, so a receiver can drop, count and log a bad message instead of crashing.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import ClassVar
+
+import msgpack
+import numpy as np
+
+SCHEMA_VERSION = 1
+MAX_PAYLOAD = 1 << 16  # bytes; a sensing message of 50 agents in 3D is about 4 KiB
+
+
+class WireError(ValueError):
+    """A message that does not fit the schema. `kind` names the failure for counting."""
+
+    def __init__(self, kind: str, detail: str) -> None:
+        super().__init__(f"{kind}: {detail}")
+        self.kind = kind
+
+
+# Field kinds: "int", "float", "str", "ids" (tuple of ints), "vec" (m,), "rows" (k, m).
+@dataclass(frozen=True)
+class Message:
+    TYPE: ClassVar[str] = ""
+    SPEC: ClassVar[dict[str, str]] = {}
+    sender: str
+    seq: int
+    t: float
+
+
+@dataclass(frozen=True)
+class Sensing(Message):
+    """World -> agent i, on agent i's own key: what it senses at step k (relative positions)."""
+
+    TYPE: ClassVar[str] = "sensing"
+    SPEC: ClassVar[dict[str, str]] = {
+        "step": "int", "neighbours": "ids", "rel_neighbours": "rows",
+        "proximity": "ids", "rel_proximity": "rows", "rel_obstacles": "rows",
+    }
+    step: int
+    neighbours: tuple[int, ...]
+    rel_neighbours: np.ndarray
+    proximity: tuple[int, ...]
+    rel_proximity: np.ndarray
+    rel_obstacles: np.ndarray
+
+
+@dataclass(frozen=True)
+class Command(Message):
+    """Agent i -> world: the velocity command for step k."""
+
+    TYPE: ClassVar[str] = "command"
+    SPEC: ClassVar[dict[str, str]] = {"step": "int", "v": "vec"}
+    step: int
+    v: np.ndarray
+
+
+@dataclass(frozen=True)
+class Status(Message):
+    """Agent i -> the agents that sense it: its offset δ_i (answered on query, and put on change)."""
+
+    TYPE: ClassVar[str] = "status"
+    SPEC: ClassVar[dict[str, str]] = {"offset": "vec"}
+    offset: np.ndarray
+
+
+@dataclass(frozen=True)
+class Progress(Message):
+    """World -> launcher, about twice a second."""
+
+    TYPE: ClassVar[str] = "progress"
+    SPEC: ClassVar[dict[str, str]] = {"step": "int", "steps": "int", "steps_per_second": "float"}
+    step: int
+    steps: int
+    steps_per_second: float
+
+
+@dataclass(frozen=True)
+class Stop(Message):
+    """World -> agent: the run is over (or aborted, with the reason)."""
+
+    TYPE: ClassVar[str] = "stop"
+    SPEC: ClassVar[dict[str, str]] = {"reason": "str"}
+    reason: str
+
+
+TYPES: dict[str, type[Message]] = {cls.TYPE: cls for cls in (Sensing, Command, Status, Progress, Stop)}
+
+
+def _pack_value(kind: str, value):
+    if kind in ("rows", "vec"):
+        a = np.ascontiguousarray(value, dtype="<f8")
+        rows, cols = (a.shape if a.ndim == 2 else (1, a.shape[0]))
+        return [rows, cols, a.tobytes()]
+    if kind == "ids":
+        return [int(x) for x in value]
+    return value
+
+
+def encode(msg: Message) -> bytes:
+    body = {"schema": SCHEMA_VERSION, "type": msg.TYPE, "sender": msg.sender, "seq": msg.seq, "t": msg.t}
+    for name, kind in msg.SPEC.items():
+        body[name] = _pack_value(kind, getattr(msg, name))
+    return msgpack.packb(body, use_bin_type=True)
+
+
+def _unpack_value(kind: str, raw, name: str, dim: int):
+    if kind == "int":
+        if isinstance(raw, bool) or not isinstance(raw, int):
+            raise WireError("type", f"{name}: expected an integer")
+        return raw
+    if kind == "float":
+        if isinstance(raw, bool) or not isinstance(raw, (int, float)):
+            raise WireError("type", f"{name}: expected a number")
+        if not math.isfinite(raw):
+            raise WireError("non-finite", f"{name}: {raw}")
+        return float(raw)
+    if kind == "str":
+        if not isinstance(raw, str):
+            raise WireError("type", f"{name}: expected a string")
+        return raw
+    if kind == "ids":
+        if not isinstance(raw, list) or not all(isinstance(x, int) and not isinstance(x, bool) for x in raw):
+            raise WireError("type", f"{name}: expected a list of integers")
+        return tuple(raw)
+    # arrays
+    if not (isinstance(raw, list) and len(raw) == 3 and isinstance(raw[2], bytes)
+            and all(isinstance(x, int) and not isinstance(x, bool) and x >= 0 for x in raw[:2])):
+        raise WireError("type", f"{name}: expected [rows, cols, bytes]")
+    rows, cols, data = raw
+    if cols != dim or (kind == "vec" and rows != 1) or len(data) != rows * cols * 8:
+        raise WireError("shape", f"{name}: shape ({rows}, {cols}) with {len(data)} bytes, dim = {dim}")
+    a = np.frombuffer(data, dtype="<f8").reshape(rows, cols).astype(float)
+    if not np.isfinite(a).all():
+        raise WireError("non-finite", f"{name}: NaN or infinite value")
+    return a[0] if kind == "vec" else a
+
+
+def decode(payload: bytes, expect: type[Message] | tuple[type[Message], ...], dim: int, sender: str | None = None) -> Message:
+    """Decode and validate one message of type `expect` (or one of several) with arrays of
+    dimension `dim`. `sender`, if given, is the only sender allowed on the key the message
+    came from.
+    """
+    allowed = {cls.TYPE: cls for cls in (expect if isinstance(expect, tuple) else (expect,))}
+    if len(payload) > MAX_PAYLOAD:
+        raise WireError("oversized", f"{len(payload)} bytes > {MAX_PAYLOAD}")
+    try:
+        body = msgpack.unpackb(payload, raw=False, strict_map_key=True)
+    except Exception as exc:  # msgpack raises several unrelated types on garbage
+        raise WireError("not-msgpack", str(exc) or type(exc).__name__) from None
+    if not isinstance(body, dict):
+        raise WireError("not-msgpack", "top level is not a map")
+    if body.get("schema") != SCHEMA_VERSION:
+        raise WireError("schema", f"version {body.get('schema')!r}, expected {SCHEMA_VERSION}")
+    expect = allowed.get(body.get("type"))
+    if expect is None:
+        raise WireError("type", f"message type {body.get('type')!r}, expected {' or '.join(allowed)}")
+    want = {"schema", "type", "sender", "seq", "t", *expect.SPEC}
+    if set(body) != want:
+        raise WireError("type", f"fields {sorted(map(str, body))}, expected {sorted(want)}")
+    if not isinstance(body["sender"], str):
+        raise WireError("type", "sender: expected a string")
+    if sender is not None and body["sender"] != sender:
+        raise WireError("sender", f"{body['sender']!r} on a key that belongs to {sender!r}")
+    values = {
+        "sender": body["sender"],
+        "seq": _unpack_value("int", body["seq"], "seq", dim),
+        "t": _unpack_value("float", body["t"], "t", dim),
+    }
+    for name, kind in expect.SPEC.items():
+        values[name] = _unpack_value(kind, body[name], name, dim)
+    return expect(**values)
+

@@ -1,0 +1,1 @@
+"""The `formation` command: scenario files, the launcher, recordings and exports."""

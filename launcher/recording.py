@@ -1,0 +1,156 @@
+"""Rerun recordings: one stream per process, batched logging, the blueprint, merging and
+reading a run back.
+
+Every process logs to its own `.rrd` under one application id and the run's recording
+id. Per-step data is buffered and sent with `send_columns` (a call per row with `rr.log`
+would cost more than the step itself). Simulated time is kept as integer nanoseconds
+(`step * dt_ns`) on the `sim_time` timeline, beside the `step` sequence timeline.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import rerun as rr
+import rerun.blueprint as rrb
+
+APP_ID = "formation-swarm"
+FLUSH_EVERY = 500  # steps buffered between send_columns calls (and file flushes)
+
+
+def open_stream(path: Path, run_id: str, blueprint: rrb.Blueprint | None = None) -> rr.RecordingStream:
+    rec = rr.RecordingStream(APP_ID, recording_id=run_id)
+    if blueprint is not None:
+        rec.save(str(path), default_blueprint=blueprint)
+    else:
+        rec.save(str(path))
+    return rec
+
+
+def close_stream(rec: rr.RecordingStream) -> None:
+    """Flush and finalise the file (writes the footer `rerun rrd verify` checks)."""
+    rec.flush(timeout_sec=30.0)
+    rec.disconnect()
+
+
+def set_time(rec: rr.RecordingStream, step: int, dt_ns: int) -> None:
+    rec.set_time("step", sequence=int(step))
+    rec.set_time("sim_time", duration=np.timedelta64(int(step) * dt_ns, "ns"))
+
+
+def dt_nanoseconds(dt: float) -> int:
+    return int(round(dt * 1e9))
+
+
+def text(rec: rr.RecordingStream, entity: str, step: int, dt_ns: int, message: str, level: str = "INFO") -> None:
+    set_time(rec, step, dt_ns)
+    rec.log(entity, rr.TextLog(message, level=level))
+
+
+class StepColumns:
+    """Per-step rows of float64 scalars for a fixed set of entities, sent in batches.
+
+    `entities` maps an entity path to its row width (e.g. m for a position).
+    """
+
+    def __init__(self, rec: rr.RecordingStream, dt_ns: int, entities: dict[str, int], capacity: int = FLUSH_EVERY):
+        self.rec, self.dt_ns, self.capacity = rec, dt_ns, capacity
+        self.entities = dict(entities)
+        self.steps = np.empty(capacity, dtype=np.int64)
+        self.values = {e: np.empty((capacity, w)) for e, w in self.entities.items()}
+        self.count = 0
+
+    def append(self, step: int, row: dict[str, np.ndarray]) -> None:
+        k = self.count
+        self.steps[k] = step
+        for e, buf in self.values.items():
+            buf[k] = row[e]
+        self.count += 1
+        if self.count == self.capacity:
+            self.flush()
+
+    def flush(self) -> None:
+        k = self.count
+        if k == 0:
+            return
+        steps = self.steps[:k]
+        indexes = [
+            rr.TimeColumn("step", sequence=steps.copy()),
+            rr.TimeColumn("sim_time", duration=(steps * self.dt_ns).astype("timedelta64[ns]")),
+        ]
+        for e, buf in self.values.items():
+            self.rec.send_columns(e, indexes=indexes, columns=rr.Scalars.columns(scalars=buf[:k].copy()))
+        self.count = 0
+
+
+def send_points(rec: rr.RecordingStream, entity: str, steps: np.ndarray, dt_ns: int, positions: np.ndarray) -> None:
+    """Positions (rows, n, m) as Points2D/3D, one row of n points per step."""
+    rows, n, m = positions.shape
+    Points = rr.Points2D if m == 2 else rr.Points3D
+    rec.send_columns(
+        entity,
+        indexes=[
+            rr.TimeColumn("step", sequence=steps),
+            rr.TimeColumn("sim_time", duration=(steps * dt_ns).astype("timedelta64[ns]")),
+        ],
+        columns=Points.columns(positions=positions.reshape(-1, m)).partition(np.full(rows, n)),
+    )
+
+
+def blueprint(dim: int) -> rrb.Blueprint:
+    """The layout a run opens with: the world on the left, the two metrics on the right."""
+    world = (rrb.Spatial2DView if dim == 2 else rrb.Spatial3DView)(name="World", origin="/world", contents="/world/**")
+    return rrb.Blueprint(
+        rrb.Horizontal(
+            world,
+            rrb.Vertical(
+                rrb.TimeSeriesView(name="Minimum inter-agent distance [m]", origin="/metrics/min_distance"),
+                rrb.TimeSeriesView(name="Formation error [m]", origin="/metrics/formation_error"),
+                rrb.TextLogView(name="Events", origin="/log"),
+                row_shares=[2, 2, 1],
+            ),
+            column_shares=[3, 2],
+        ),
+        rrb.TimePanel(timeline="sim_time"),
+        collapse_panels=True,
+    )
+
+
+# --- files on disk ---------------------------------------------------------------------
+
+
+def rerun_binary() -> str:
+    """The real `rerun` binary inside the rerun-sdk wheel.
+
+    The `rerun` script in the venv's bin is a Python wrapper that leaves the binary running
+    when it is sent SIGTERM, so the launcher calls the binary itself.
+    """
+    if os.environ.get("RERUN_CLI_PATH"):
+        return os.environ["RERUN_CLI_PATH"]
+    spec = importlib.util.find_spec("rerun_cli")
+    if spec is not None and spec.origin:
+        candidate = Path(spec.origin).parent / "rerun"
+        if candidate.is_file():
+            return str(candidate)
+    found = shutil.which("rerun", path=str(Path(sys.executable).parent)) or shutil.which("rerun")
+    if found:
+        return found
+    raise FileNotFoundError("the rerun CLI is missing: reinstall rerun-sdk")
+
+
+def merge(parts: list[Path], out: Path, timeout: float = 300.0) -> subprocess.CompletedProcess:
+    """`rerun rrd merge` the per-process files of one recording into `out`."""
+    return subprocess.run(
+        [rerun_binary(), "rrd", "merge", *map(str, parts), "-o", str(out)],
+        capture_output=True, text=True, timeout=timeout,
+    )
+
+
+def verify(path: Path, timeout: float = 120.0) -> subprocess.CompletedProcess:
+    return subprocess.run([rerun_binary(), "rrd", "verify", str(path)], capture_output=True, text=True, timeout=timeout)

@@ -1,0 +1,279 @@
+"""`formation run`: host the router, start the world and one process per agent, show
+progress, stop everything cleanly, merge the recordings and write `summary.json`.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+import uuid
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import TextIO
+
+import zenoh
+
+from bus import keys, wire
+from bus.session import router_config
+from launcher import recording
+
+GRACE = 10.0  # s a process gets to exit after SIGTERM before SIGKILL
+AGENT_EXIT = 15.0  # s the agents get to exit after the world is done
+
+
+def free_tcp_endpoint(host: str = "127.0.0.1") -> str:
+    with socket.socket() as sock:
+        sock.bind((host, 0))
+        return f"tcp/{host}:{sock.getsockname()[1]}"
+
+
+@dataclass
+class Child:
+    role: str  # "world" or "agent-<i>"
+    proc: subprocess.Popen
+    log_path: Path
+    returncode: int | None = None
+    stopped_by: str | None = None  # "SIGTERM"/"SIGKILL" when the launcher had to stop it
+
+    def poll(self) -> int | None:
+        if self.returncode is None:
+            self.returncode = self.proc.poll()
+        return self.returncode
+
+    def last_error(self) -> str:
+        try:
+            lines = [ln for ln in self.log_path.read_text(errors="replace").splitlines() if ln.strip()]
+        except OSError:
+            return ""
+        errors = [ln for ln in lines if "ERROR" in ln or ln.startswith("error:") or "Error" in ln]
+        return (errors or lines or [""])[-1]
+
+
+@dataclass
+class Progress:
+    stream: TextIO
+    name: str
+    tty: bool = field(init=False)
+    last_line: float = 0.0
+    latest: wire.Progress | None = None
+
+    def __post_init__(self) -> None:
+        self.tty = self.stream.isatty()
+
+    def on_sample(self, sample: zenoh.Sample, dim: int) -> None:
+        try:
+            self.latest = wire.decode(sample.payload.to_bytes(), wire.Progress, dim, "world")
+        except wire.WireError:
+            pass
+
+    def show(self, final: bool = False) -> None:
+        p = self.latest
+        if p is None:
+            return
+        now = time.monotonic()
+        if not self.tty and not final and now - self.last_line < 5.0:
+            return
+        self.last_line = now
+        line = (f"[{self.name}] t = {p.t:.2f} s  step {p.step + 1}/{p.steps}  "
+                f"{p.steps_per_second:,.0f} steps/s")
+        if self.tty:
+            self.stream.write("\r" + line + ("\n" if final else ""))
+        else:
+            self.stream.write(line + "\n")
+        self.stream.flush()
+
+
+def _clear_run_dir(run_dir: Path) -> None:
+    run_dir.mkdir(parents=True, exist_ok=True)
+    for pattern in ("*.rrd", "*.log", "summary.json", "world.json", "run.json"):
+        for f in run_dir.glob(pattern):
+            f.unlink()
+
+
+def launch(scenario, scenario_path: Path, run_dir: Path, listen: list[str] | None = None,
+           connect: list[str] = (), stream: TextIO = sys.stderr,
+           startup_timeout: float = 60.0, command_timeout: float = 10.0) -> int:
+    """Run the scenario as a distributed swarm; returns the exit code for the CLI."""
+    sc = scenario
+    run_dir = Path(run_dir)
+    _clear_run_dir(run_dir)
+    listen = list(listen) if listen else [free_tcp_endpoint()]
+    endpoint = listen[0]
+    run_id = uuid.uuid4().hex
+    t_launch = time.time()
+    interrupted: list[int] = []
+
+    def on_signal(signum, _frame):
+        interrupted.append(signum)
+
+    old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    children: list[Child] = []
+    progress = Progress(stream, sc.run.name)
+    failure: str | None = None
+    try:
+        with zenoh.open(router_config(listen, list(connect))) as router:
+            sub = router.declare_subscriber(keys.progress(run_id), lambda s: progress.on_sample(s, sc.run.dim))
+            common = ["--scenario", str(scenario_path), "--run-id", run_id, "--run-dir", str(run_dir),
+                      "--connect", endpoint, "--startup-timeout", str(startup_timeout)]
+            roles = [("world", ["-m", "world", *common, "--command-timeout", str(command_timeout)])]
+            roles += [(keys.sender_name(i), ["-m", "agents", *common, "--id", str(i)]) for i in sc.ids]
+            for role, args in roles:
+                log_path = run_dir / f"{role}.log"
+                with open(log_path, "wb") as log_file:
+                    # A new session: a Ctrl-C on the terminal reaches the launcher only,
+                    # which then stops the children in order.
+                    proc = subprocess.Popen([sys.executable, *args], stdout=log_file, stderr=subprocess.STDOUT,
+                                            stdin=subprocess.DEVNULL, start_new_session=True)
+                children.append(Child(role, proc, log_path))
+            _write_run_json(run_dir, sc, run_id, listen, children, t_launch)
+            world = children[0]
+            world_done_at = None
+            while True:
+                if interrupted:
+                    break
+                progress.show()
+                codes = [c.poll() for c in children]
+                bad = [c for c in children if c.returncode not in (None, 0)]
+                if bad:
+                    c = bad[0]
+                    failure = f"{c.role} exited with code {c.returncode}: {c.last_error()}"
+                    break
+                if world.returncode == 0 and world_done_at is None:
+                    world_done_at = time.monotonic()
+                if all(code is not None for code in codes):
+                    break
+                if world_done_at is not None and time.monotonic() - world_done_at > AGENT_EXIT:
+                    late = [c.role for c in children if c.returncode is None]
+                    failure = f"{', '.join(late)} did not exit within {AGENT_EXIT:g} s after the world finished"
+                    break
+                time.sleep(0.05)
+            if progress.latest is not None:
+                progress.show(final=True)
+            _stop_all(children)
+            sub.undeclare()
+    finally:
+        _stop_all(children)
+        for s, handler in old.items():
+            signal.signal(s, handler)
+
+    merged = _merge(run_dir, stream)
+    summary = _summary(sc, run_dir, run_id, children, t_launch, interrupted, failure, merged)
+    (run_dir / "summary.json").write_text(json.dumps(summary, indent=2))
+    _print_summary(summary, run_dir, stream)
+    if interrupted:
+        return 130
+    if failure or summary["status"] != "completed":
+        return 1
+    return 0
+
+
+def _write_run_json(run_dir: Path, sc, run_id: str, listen: list[str], children: list[Child], t_launch: float) -> None:
+    info = {
+        "run_id": run_id,
+        "scenario": sc.run.name,
+        "router": listen,
+        "launched": t_launch,
+        "launcher_pid": os.getpid(),
+        "processes": {c.role: c.proc.pid for c in children},
+    }
+    (run_dir / "run.json").write_text(json.dumps(info, indent=2))
+
+
+def _stop_all(children: list[Child]) -> None:
+    """SIGTERM whatever still runs, wait up to GRACE, then SIGKILL. Never by name: by pid."""
+    running = [c for c in children if c.poll() is None]
+    for c in running:
+        try:
+            c.proc.send_signal(signal.SIGTERM)
+            c.stopped_by = "SIGTERM"
+        except ProcessLookupError:
+            pass
+    deadline = time.monotonic() + GRACE
+    for c in running:
+        try:
+            c.proc.wait(timeout=max(0.0, deadline - time.monotonic()))
+        except subprocess.TimeoutExpired:
+            c.proc.kill()
+            c.stopped_by = "SIGKILL"
+            c.proc.wait()
+        c.returncode = c.proc.returncode
+
+
+def _merge(run_dir: Path, stream: TextIO) -> dict:
+    parts = sorted(p for p in run_dir.glob("*.rrd") if p.name != "recording.rrd")
+    out = run_dir / "recording.rrd"
+    if not parts:
+        return {"ok": False, "error": "no recordings were written"}
+    try:
+        result = recording.merge(parts, out)
+    except (OSError, subprocess.SubprocessError) as exc:
+        return {"ok": False, "error": str(exc), "parts": [p.name for p in parts]}
+    if result.returncode != 0:
+        stream.write(f"warning: rerun rrd merge failed: {result.stderr.strip()[-500:]}\n")
+        return {"ok": False, "error": result.stderr.strip()[-2000:], "parts": [p.name for p in parts]}
+    return {"ok": True, "parts": [p.name for p in parts]}
+
+
+def _summary(sc, run_dir: Path, run_id: str, children: list[Child], t_launch: float,
+             interrupted: list[int], failure: str | None, merged: dict) -> dict:
+    try:
+        world = json.loads((run_dir / "world.json").read_text())
+    except (OSError, ValueError):
+        world = {}
+    status = world.get("status", "failed")
+    if interrupted:
+        status = "interrupted"
+    elif failure:
+        status = "failed"
+    first = world.get("wall_first_step")
+    summary = {
+        "scenario": sc.run.name,
+        "run_id": run_id,
+        "status": status,
+        "failure": failure or world.get("reason"),
+        "steps": world.get("steps_done", 0),
+        "sim_time": world.get("sim_time", 0.0),
+        "wall_time": time.time() - t_launch,
+        "startup_seconds": (first - t_launch) if first else None,
+        "steps_per_second": world.get("steps_per_second"),
+        "min_distance": world.get("min_distance"),
+        "final_formation_error": world.get("final_formation_error"),
+        "convergence_time": world.get("convergence_time"),
+        "formation_error_band": world.get("formation_error_band"),
+        "remark2_bound": world.get("remark2_bound"),
+        "max_step_displacement": world.get("max_step_displacement"),
+        "bad_messages": world.get("bad_messages", {}),
+        "recording": "recording.rrd" if merged.get("ok") else None,
+        "merge": merged,
+        "processes": {
+            c.role: {"pid": c.proc.pid, "exit_code": c.returncode, "stopped_by": c.stopped_by} for c in children
+        },
+    }
+    return summary
+
+
+def _print_summary(s: dict, run_dir: Path, stream: TextIO) -> None:
+    w = stream.write
+    w(f"{s['scenario']}: {s['status']}" + (f" ({s['failure']})" if s["failure"] else "") + "\n")
+    w(f"  steps {s['steps']}, simulated {s['sim_time']:.3f} s, wall {s['wall_time']:.1f} s")
+    if s["steps_per_second"]:
+        w(f", {s['steps_per_second']:,.0f} steps/s")
+    w("\n")
+    if s["min_distance"]:
+        md = s["min_distance"]
+        w(f"  minimum inter-agent distance {md['value']:.4f} m at t = {md['t']:.3f} s (agents {md['pair'][0]}, {md['pair'][1]})\n")
+    if s["final_formation_error"] is not None:
+        conv = s["convergence_time"]
+        w(f"  final formation error {s['final_formation_error']:.4f} m, converged "
+          + (f"at t = {conv:.3f} s" if conv is not None else "never") + "\n")
+    if s["recording"]:
+        w(f"  recording: {run_dir / s['recording']}   (view: rerun {run_dir / s['recording']})\n")
+    else:
+        w(f"  recording: merge failed, per-process files are in {run_dir}\n")
+    w(f"  summary:   {run_dir / 'summary.json'}\n")
+    stream.flush()

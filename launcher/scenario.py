@@ -1,0 +1,418 @@
+"""Scenario files: TOML in, frozen dataclasses out, validated once.
+
+Every check raises `ScenarioError` naming the file, the field and the reason, before any
+process starts. Positions are rows of `(n, m)` arrays ordered by agent id (`Scenario.ids`).
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from collections import deque
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from agents.trajectory import leader_speed_bound
+
+
+class ScenarioError(ValueError):
+    """A scenario that cannot run; the message is `file: field: reason`."""
+
+
+def _fail(where: str, reason: str) -> None:
+    raise ScenarioError(f"{where}: {reason}")
+
+
+# --- typed readers for raw TOML values -------------------------------------------------
+
+
+def _check_keys(table: Any, where: str, required: set[str], optional: set[str]) -> dict:
+    if not isinstance(table, dict):
+        _fail(where, f"expected a table, got {type(table).__name__}")
+    for key in table:
+        if key not in required | optional:
+            allowed = ", ".join(sorted(required | optional))
+            _fail(f"{where}.{key}", f"unknown key (allowed: {allowed})")
+    for key in sorted(required):
+        if key not in table:
+            _fail(f"{where}.{key}", "missing")
+    return table
+
+
+def _number(value: Any, where: str) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        _fail(where, f"expected a number, got {value!r}")
+    if not math.isfinite(value):
+        _fail(where, f"must be finite, got {value!r}")
+    return float(value)
+
+
+def _positive(value: Any, where: str) -> float:
+    x = _number(value, where)
+    if x <= 0:
+        _fail(where, f"must be positive, got {value!r}")
+    return x
+
+
+def _integer(value: Any, where: str) -> int:
+    if isinstance(value, bool) or not isinstance(value, int):
+        _fail(where, f"expected an integer, got {value!r}")
+    return value
+
+
+def _string(value: Any, where: str, choices: tuple[str, ...]) -> str:
+    if value not in choices:
+        _fail(where, f"expected one of {', '.join(map(repr, choices))}, got {value!r}")
+    return value
+
+
+def _vector(value: Any, where: str, dim: int) -> tuple[float, ...]:
+    if not isinstance(value, list):
+        _fail(where, f"expected a list of {dim} numbers, got {value!r}")
+    if len(value) != dim:
+        _fail(where, f"expected {dim} numbers (dim = {dim}), got {len(value)}")
+    return tuple(_number(x, f"{where}[{k}]") for k, x in enumerate(value))
+
+
+def _edges(value: Any, where: str) -> tuple[tuple[int, int], ...]:
+    if not isinstance(value, list):
+        _fail(where, f"expected a list of [i, j] pairs, got {value!r}")
+    out = []
+    for k, edge in enumerate(value):
+        if not isinstance(edge, list) or len(edge) != 2:
+            _fail(f"{where}[{k}]", f"expected a pair [i, j], got {edge!r}")
+        i, j = (_integer(x, f"{where}[{k}]") for x in edge)
+        out.append((i, j))
+    return tuple(out)
+
+
+# --- the dataclasses -------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class RunSettings:
+    name: str
+    dim: int
+    dt: float
+    duration: float
+    seed: int
+
+    def __post_init__(self) -> None:
+        if not self.name or not all(c.isalnum() or c in "-_." for c in self.name):
+            _fail("scenario.name", f"use letters, digits, '-', '_' or '.', got {self.name!r}")
+        if self.dim not in (2, 3):
+            _fail("scenario.dim", f"must be 2 or 3, got {self.dim}")
+        if not self.dt > 0:
+            _fail("scenario.dt", f"must be positive, got {self.dt}")
+        if not self.duration > 0:
+            _fail("scenario.duration", f"must be positive, got {self.duration}")
+        if self.duration < self.dt:
+            _fail("scenario.duration", f"shorter than one step (dt = {self.dt})")
+
+    @property
+    def steps(self) -> int:
+        """Number of Euler steps K; positions exist at t_k = k dt for k = 0..K."""
+        return int(round(self.duration / self.dt))
+
+
+@dataclass(frozen=True)
+class Control:
+    law: str
+    alpha: float
+    beta: float
+    d: float
+
+    def __post_init__(self) -> None:
+        _string(self.law, "control.law", ("eq6", "eq7"))
+        for name in ("alpha", "beta", "d"):
+            if not getattr(self, name) > 0:
+                _fail(f"control.{name}", f"must be positive, got {getattr(self, name)}")
+
+    @property
+    def repulsion(self) -> bool:
+        return self.law == "eq7"
+
+
+@dataclass(frozen=True)
+class Leader:
+    id: int
+    trajectory: str
+    velocity: tuple[float, ...] = ()
+    amplitude: tuple[float, ...] = ()
+    omega: float = 0.0
+    waypoints: tuple[tuple[float, ...], ...] = ()
+    speed: float = 0.0
+
+    def __post_init__(self) -> None:
+        _string(self.trajectory, "leader.trajectory", ("sine", "waypoints"))
+        if self.trajectory == "waypoints":
+            if len(self.waypoints) < 1:
+                _fail("leader.waypoints", "needs at least one waypoint")
+            if not self.speed > 0:
+                _fail("leader.speed", f"must be positive, got {self.speed}")
+
+
+@dataclass(frozen=True)
+class AgentSpec:
+    id: int
+    start: tuple[float, ...]
+    offset: tuple[float, ...]
+
+    def __post_init__(self) -> None:
+        if self.id < 1:
+            _fail(f"agent[id={self.id}].id", "ids are positive integers")
+
+
+@dataclass(frozen=True)
+class Graph:
+    sensing: tuple[tuple[int, int], ...]
+    communication: tuple[tuple[int, int], ...]
+
+
+@dataclass(frozen=True)
+class Scenario:
+    run: RunSettings
+    control: Control
+    leader: Leader
+    agents: tuple[AgentSpec, ...]
+    graph: Graph
+    source: str = field(default="<memory>", compare=False)
+
+    def __post_init__(self) -> None:
+        dim = self.run.dim
+        ids = [a.id for a in self.agents]
+        if len(self.agents) < 2:
+            _fail("agent", f"needs the leader and at least one follower, got {len(ids)} agent(s)")
+        seen: set[int] = set()
+        for a in self.agents:
+            if a.id in seen:
+                _fail(f"agent[id={a.id}].id", "duplicate id")
+            seen.add(a.id)
+            for name in ("start", "offset"):
+                if len(getattr(a, name)) != dim:
+                    _fail(f"agent[id={a.id}].{name}", f"expected {dim} numbers (dim = {dim})")
+        if self.leader.id not in seen:
+            _fail("leader.id", f"no [[agent]] has id {self.leader.id}")
+        lead = self.leader
+        if lead.trajectory == "sine":
+            for name in ("velocity", "amplitude"):
+                if len(getattr(lead, name)) != dim:
+                    _fail(f"leader.{name}", f"expected {dim} numbers (dim = {dim})")
+        else:
+            for k, w in enumerate(lead.waypoints):
+                if len(w) != dim:
+                    _fail(f"leader.waypoints[{k}]", f"expected {dim} numbers (dim = {dim})")
+        for layer in ("sensing", "communication"):
+            for k, (i, j) in enumerate(getattr(self.graph, layer)):
+                where = f"graph.{layer}[{k}]"
+                for x in (i, j):
+                    if x not in seen:
+                        _fail(where, f"edge [{i}, {j}] names unknown agent {x}")
+                if i == j:
+                    _fail(where, f"edge [{i}, {j}] is a self-loop")
+        self._check_assumption_1()
+        self._check_communication_connected()
+        bound = leader_speed_bound(self.leader, self.agent(self.leader.id).start)
+        if not bound < self.control.beta:
+            _fail(
+                "control.beta",
+                f"Theorem 1 needs |f(t)| < beta in every coordinate: the leader's "
+                f"trajectory reaches {bound:.6g} >= beta = {self.control.beta:g}",
+            )
+
+    def _check_assumption_1(self) -> None:
+        # Assumption 1: every follower has a directed sensing path to the leader.
+        senses_me: dict[int, list[int]] = {i: [] for i in self.ids}
+        for i, j in self.graph.sensing:
+            senses_me[j].append(i)
+        reached = {self.leader.id}
+        todo = deque([self.leader.id])
+        while todo:
+            for i in senses_me[todo.popleft()]:
+                if i not in reached:
+                    reached.add(i)
+                    todo.append(i)
+        cut = sorted(set(self.ids) - reached)
+        if cut:
+            _fail(
+                "graph.sensing",
+                f"Assumption 1 violated: agent(s) {cut} have no directed sensing path "
+                f"to the leader {self.leader.id}",
+            )
+
+    def _check_communication_connected(self) -> None:
+        if self.communication_diameter < 0:
+            _fail("graph.communication", "the communication graph is not connected")
+
+    # --- derived values ---------------------------------------------------------------
+
+    @property
+    def ids(self) -> tuple[int, ...]:
+        return tuple(sorted(a.id for a in self.agents))
+
+    @property
+    def n(self) -> int:
+        return len(self.agents)
+
+    def index(self, agent_id: int) -> int:
+        return self.ids.index(agent_id)
+
+    def agent(self, agent_id: int) -> AgentSpec:
+        return next(a for a in self.agents if a.id == agent_id)
+
+    @property
+    def followers(self) -> tuple[int, ...]:
+        return tuple(i for i in self.ids if i != self.leader.id)
+
+    @property
+    def start(self) -> np.ndarray:
+        """s(0), shape (n, m), rows ordered by id."""
+        return np.array([self.agent(i).start for i in self.ids], dtype=float)
+
+    @property
+    def delta(self) -> np.ndarray:
+        """Offsets δ, shape (n, m), rows ordered by id."""
+        return np.array([self.agent(i).offset for i in self.ids], dtype=float)
+
+    @property
+    def A(self) -> np.ndarray:
+        """Sensing adjacency, shape (n, n): A[i, j] = 1 when i senses j (rows by id)."""
+        A = np.zeros((self.n, self.n))
+        for i, j in self.graph.sensing:
+            A[self.index(i), self.index(j)] = 1.0
+        return A
+
+    def out_neighbours(self, agent_id: int) -> tuple[int, ...]:
+        """N_i: the agents that agent `agent_id` senses, sorted by id."""
+        return tuple(sorted({j for i, j in self.graph.sensing if i == agent_id}))
+
+    def in_neighbours(self, agent_id: int) -> tuple[int, ...]:
+        """The agents that sense `agent_id`, sorted by id."""
+        return tuple(sorted({i for i, j in self.graph.sensing if j == agent_id}))
+
+    def comm_neighbours(self, agent_id: int) -> tuple[int, ...]:
+        out = set()
+        for i, j in self.graph.communication:
+            if i == agent_id:
+                out.add(j)
+            elif j == agent_id:
+                out.add(i)
+        return tuple(sorted(out))
+
+    @property
+    def communication_diameter(self) -> int:
+        """L_G, the diameter of the undirected communication graph; -1 if disconnected."""
+        worst = 0
+        for src in self.ids:
+            dist = {src: 0}
+            todo = deque([src])
+            while todo:
+                a = todo.popleft()
+                for b in self.comm_neighbours(a):
+                    if b not in dist:
+                        dist[b] = dist[a] + 1
+                        todo.append(b)
+            if len(dist) < self.n:
+                return -1
+            worst = max(worst, max(dist.values()))
+        return worst
+
+
+# --- loading ---------------------------------------------------------------------------
+
+
+def _parse(raw: dict) -> Scenario:
+    _check_keys(raw, "<top>", {"scenario", "control", "leader", "agent", "graph"}, set())
+    s = _check_keys(raw["scenario"], "scenario", {"name", "dim", "dt", "duration"}, {"seed"})
+    if not isinstance(s["name"], str):
+        _fail("scenario.name", f"expected a string, got {s['name']!r}")
+    run = RunSettings(
+        name=s["name"],
+        dim=_integer(s["dim"], "scenario.dim"),
+        dt=_positive(s["dt"], "scenario.dt"),
+        duration=_positive(s["duration"], "scenario.duration"),
+        seed=_integer(s.get("seed", 0), "scenario.seed"),
+    )
+    dim = run.dim
+
+    c = _check_keys(raw["control"], "control", {"law", "alpha", "beta"}, {"d"})
+    control = Control(
+        law=_string(c["law"], "control.law", ("eq6", "eq7")),
+        alpha=_positive(c["alpha"], "control.alpha"),
+        beta=_positive(c["beta"], "control.beta"),
+        d=_positive(c.get("d", 0.5), "control.d"),
+    )
+
+    lt = raw["leader"]
+    if not isinstance(lt, dict) or "trajectory" not in lt:
+        _check_keys(lt, "leader", {"id", "trajectory"}, set())
+    kind = _string(lt["trajectory"], "leader.trajectory", ("sine", "waypoints"))
+    if kind == "sine":
+        _check_keys(lt, "leader", {"id", "trajectory", "velocity", "amplitude", "omega"}, set())
+        leader = Leader(
+            id=_integer(lt["id"], "leader.id"),
+            trajectory=kind,
+            velocity=_vector(lt["velocity"], "leader.velocity", dim),
+            amplitude=_vector(lt["amplitude"], "leader.amplitude", dim),
+            omega=_number(lt["omega"], "leader.omega"),
+        )
+    else:
+        _check_keys(lt, "leader", {"id", "trajectory", "waypoints", "speed"}, set())
+        wps = lt["waypoints"]
+        if not isinstance(wps, list):
+            _fail("leader.waypoints", f"expected a list of points, got {wps!r}")
+        leader = Leader(
+            id=_integer(lt["id"], "leader.id"),
+            trajectory=kind,
+            waypoints=tuple(_vector(w, f"leader.waypoints[{k}]", dim) for k, w in enumerate(wps)),
+            speed=_positive(lt["speed"], "leader.speed"),
+        )
+
+    if not isinstance(raw["agent"], list):
+        _fail("agent", "write each agent as an [[agent]] table")
+    agents = []
+    for k, a in enumerate(raw["agent"]):
+        where = f"agent[{k}]"
+        _check_keys(a, where, {"id", "start", "offset"}, set())
+        aid = _integer(a["id"], f"{where}.id")
+        where = f"agent[id={aid}]"
+        agents.append(
+            AgentSpec(
+                id=aid,
+                start=_vector(a["start"], f"{where}.start", dim),
+                offset=_vector(a["offset"], f"{where}.offset", dim),
+            )
+        )
+
+    g = _check_keys(raw["graph"], "graph", {"sensing", "communication"}, set())
+    graph = Graph(
+        sensing=_edges(g["sensing"], "graph.sensing"),
+        communication=_edges(g["communication"], "graph.communication"),
+    )
+    return Scenario(run=run, control=control, leader=leader, agents=tuple(agents), graph=graph)
+
+
+def loads(text: str, source: str = "<string>") -> Scenario:
+    """Parse and validate scenario text; errors read `source: field: reason`."""
+    try:
+        raw = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError(f"{source}: TOML syntax error: {exc}") from None
+    try:
+        sc = _parse(raw)
+    except ScenarioError as exc:
+        raise ScenarioError(f"{source}: {exc}") from None
+    object.__setattr__(sc, "source", source)
+    return sc
+
+
+def load(path: str | Path) -> Scenario:
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise ScenarioError(f"{path}: cannot read: {exc.strerror}") from None
+    return loads(text, str(path))

@@ -1,0 +1,55 @@
+"""Run metrics: minimum inter-agent distance, formation error, convergence time. Pure."""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def pairwise_distances(s: np.ndarray) -> np.ndarray:
+    """||s_i - s_j|| for all pairs, (n, n), with +inf on the diagonal."""
+    diff = s[:, None, :] - s[None, :, :]
+    dist = np.sqrt((diff * diff).sum(axis=2))
+    np.fill_diagonal(dist, np.inf)
+    return dist
+
+
+def min_distance(s: np.ndarray) -> tuple[float, int, int]:
+    """The smallest inter-agent distance and the pair (row indices, a < b) it belongs to."""
+    dist = pairwise_distances(s)
+    a, b = np.unravel_index(int(np.argmin(dist)), dist.shape)
+    return float(dist[a, b]), int(min(a, b)), int(max(a, b))
+
+
+def formation_error(s: np.ndarray, delta: np.ndarray, edges: np.ndarray) -> float:
+    """Σ over sensing edges (i, j) of ||(s_i - s_j) - (δ_i - δ_j)||, the paper's Fig. 3-4
+    "sum of the 2-norm of the relative position error between neighbours". edges: (E, 2)."""
+    i, j = edges[:, 0], edges[:, 1]
+    e = (s[i] - s[j]) - (delta[i] - delta[j])
+    return float(np.sqrt((e * e).sum(axis=1)).sum())
+
+
+def chattering_band(n_edges: int, dim: int, beta: float, f_max: float, dt: float) -> float:
+    """The band the formation error settles to under β sign(·) with a fixed step.
+
+    In steady state each follower coordinate overshoots by at most (β + f_max) dt per
+    step, so one edge's error is at most 2 sqrt(m) (β + f_max) dt; we allow twice that
+    for followers that sense other followers (NOTES.md, numerical remarks).
+    """
+    return 4.0 * np.sqrt(dim) * (beta + f_max) * dt * n_edges
+
+
+def convergence_time(t: np.ndarray, error: np.ndarray, band: float) -> float | None:
+    """First time the error enters the band and stays there; None if it never settles."""
+    outside = np.flatnonzero(error > band)
+    if len(outside) == 0:
+        return float(t[0])
+    last = outside[-1]
+    if last + 1 >= len(t):
+        return None
+    return float(t[last + 1])
+
+
+def remark2_bound(start: np.ndarray, delta: np.ndarray, leader: int, beta: float, f_max: float) -> float:
+    """Remark 2: t ≤ max_i |x_i(0) - x_1(0) - δ_i| / (β - f_max), maximised over coordinates."""
+    e0 = start - start[leader] - (delta - delta[leader])
+    return float(np.max(np.abs(e0)) / (beta - f_max))
