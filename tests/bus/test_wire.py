@@ -1,0 +1,68 @@
+import msgpack
+import numpy as np
+import pytest
+
+from bus import keys, wire
+
+
+def sensing(**kw):
+    base = dict(sender="world", seq=7, t=0.1 + 0.2, step=300, neighbours=(1, 3),
+                rel_neighbours=np.array([[1 / 3, -0.0], [5e-324, 1.7976931348623157e308]]),
+                proximity=(4,), rel_proximity=np.array([[0.1, 0.2]]), rel_obstacles=np.zeros((0, 2)))
+    base.update(kw)
+    return wire.Sensing(**base)
+
+
+def test_roundtrip_is_bit_exact():
+    msg = sensing()
+    back = wire.decode(wire.encode(msg), wire.Sensing, 2, "world")
+    assert back.t == msg.t and back.step == 300 and back.neighbours == (1, 3) and back.proximity == (4,)
+    assert back.rel_neighbours.tobytes() == msg.rel_neighbours.tobytes()
+    assert back.rel_obstacles.shape == (0, 2)
+    cmd = wire.Command("agent-2", 1, 0.5, 3, np.array([np.nextafter(1.0, 2.0), -3.0, 0.25]))
+    assert wire.decode(wire.encode(cmd), wire.Command, 3).v.tobytes() == cmd.v.tobytes()
+
+
+def test_decode_dispatches_on_type():
+    stop = wire.encode(wire.Stop("world", 1, 2.0, "done"))
+    assert isinstance(wire.decode(stop, (wire.Sensing, wire.Stop), 2, "world"), wire.Stop)
+    with pytest.raises(wire.WireError) as e:
+        wire.decode(stop, wire.Sensing, 2)
+    assert e.value.kind == "type"
+
+
+def _raw(**override):
+    body = msgpack.unpackb(wire.encode(wire.Command("agent-2", 1, 0.5, 3, np.array([1.0, 2.0]))))
+    body.update(override)
+    return msgpack.packb(body, use_bin_type=True)
+
+
+@pytest.mark.parametrize(
+    "payload, kind",
+    [
+        (b"\xc1\x00garbage", "not-msgpack"),
+        (msgpack.packb([1, 2, 3]), "not-msgpack"),
+        (_raw(schema=2), "schema"),
+        (_raw(sender="agent-3"), "sender"),
+        (_raw(v=[1, 3, np.zeros(3).tobytes()]), "shape"),
+        (_raw(v=[1, 2, b"\x00" * 8]), "shape"),
+        (_raw(v=[1, 2, np.array([np.nan, 0.0]).tobytes()]), "non-finite"),
+        (_raw(t=float("inf")), "non-finite"),
+        (_raw(step="3"), "type"),
+        (_raw(extra=1), "type"),
+        (b"\x00" * (wire.MAX_PAYLOAD + 1), "oversized"),
+    ],
+)
+def test_garbage_is_rejected_with_its_kind(payload, kind):
+    with pytest.raises(wire.WireError) as e:
+        wire.decode(payload, wire.Command, 2, "agent-2")
+    assert e.value.kind == kind
+
+
+def test_keys_name_one_agent_each_and_parse_back():
+    assert keys.sensing("r1", 3) == "formation/r1/world/sense/3"
+    assert keys.agent_of(keys.sensing("r1", 3)) == 3
+    assert keys.agent_of(keys.command("r1", 12)) == 12
+    assert keys.agent_of(keys.alive_agent("r1", 5)) == 5
+    with pytest.raises(ValueError, match="run id"):
+        keys.sensing("a/b", 1)

@@ -1,0 +1,125 @@
+"""Shared helpers for tests that start real processes.
+
+Every process a test starts is stopped by its pid, even when the test fails: the
+launcher's own pid, and the pids of the processes it started (from `run.json`), checked
+against the run id so that a reused pid is never hit.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+SCENARIOS = ROOT / "scenarios"
+
+
+def pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    # A zombie still answers kill(0); it is gone for our purposes.
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().split(")")[-1].split()[0] != "Z"
+    except OSError:
+        return False
+
+
+def run_pids(run_dir: Path) -> dict[str, int]:
+    try:
+        return json.loads((run_dir / "run.json").read_text())["processes"]
+    except (OSError, ValueError, KeyError):
+        return {}
+
+
+def kill_run(run_dir: Path) -> None:
+    """SIGKILL every process of a run that is still alive and still ours."""
+    try:
+        run_id = json.loads((run_dir / "run.json").read_text())["run_id"]
+    except (OSError, ValueError, KeyError):
+        return
+    for pid in run_pids(run_dir).values():
+        try:
+            cmdline = Path(f"/proc/{pid}/cmdline").read_bytes()
+        except OSError:
+            continue
+        if run_id.encode() in cmdline:
+            try:
+                os.kill(pid, signal.SIGKILL)
+            except ProcessLookupError:
+                pass
+
+
+class Launcher:
+    """`python -m launcher ARGS` as a child of the test, stopped by pid at the end."""
+
+    def __init__(self, args: list[str], run_dir: Path):
+        self.run_dir = run_dir
+        self.proc = subprocess.Popen([sys.executable, "-m", "launcher", *args], cwd=ROOT,
+                                     stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+    def wait(self, timeout: float) -> subprocess.CompletedProcess:
+        out, err = self.proc.communicate(timeout=timeout)
+        return subprocess.CompletedProcess(self.proc.args, self.proc.returncode, out, err)
+
+    def wait_for(self, predicate, timeout: float, what: str) -> None:
+        deadline = time.monotonic() + timeout
+        while not predicate():
+            if self.proc.poll() is not None:
+                raise AssertionError(f"launcher exited ({self.proc.returncode}) before {what}")
+            if time.monotonic() > deadline:
+                raise AssertionError(f"timed out after {timeout} s waiting for {what}")
+            time.sleep(0.05)
+
+    def cleanup(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.kill()
+            self.proc.wait()
+        kill_run(self.run_dir)
+        for stream in (self.proc.stdout, self.proc.stderr):
+            if stream:
+                stream.close()
+
+
+@pytest.fixture
+def launcher():
+    started: list[Launcher] = []
+
+    def start(args: list[str], run_dir: Path) -> Launcher:
+        lz = Launcher(args, run_dir)
+        started.append(lz)
+        return lz
+
+    yield start
+    for lz in started:
+        lz.cleanup()
+
+
+def run_scenario(scenario: Path, run_dir: Path, *extra: str, timeout: float = 240.0) -> subprocess.CompletedProcess:
+    lz = Launcher(["run", str(scenario), "--out", str(run_dir), *extra], run_dir)
+    try:
+        return lz.wait(timeout)
+    finally:
+        lz.cleanup()
+
+
+def variant(src: Path, dst: Path, **replace: str) -> Path:
+    """A copy of a scenario file with `key = value` lines replaced (first match each)."""
+    lines = src.read_text().splitlines()
+    for key, value in replace.items():
+        for k, line in enumerate(lines):
+            if line.split("=")[0].strip() == key:
+                lines[k] = f"{key} = {value}"
+                break
+        else:
+            raise KeyError(key)
+    dst.write_text("\n".join(lines) + "\n")
+    return dst
