@@ -34,6 +34,20 @@ def _cmd_export(a: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_report(a: argparse.Namespace) -> int:
+    import json
+
+    from launcher.report import report
+
+    info = json.loads((a.run_dir / "run.json").read_text()) if (a.run_dir / "run.json").exists() else {}
+    scenario = a.scenario or info.get("scenario_path")
+    if scenario is None:
+        raise FileNotFoundError(f"{a.run_dir}/run.json: no scenario recorded; pass --scenario")
+    for path in report(a.run_dir, load(scenario)):
+        print(path)
+    return 0
+
+
 def parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="formation", description=__doc__)
     sub = p.add_subparsers(dest="command", required=True)
@@ -59,6 +73,11 @@ def parser() -> argparse.ArgumentParser:
     e.add_argument("run_dir", type=Path)
     e.add_argument("--csv", type=Path, required=True, help="output file: t,agent,x,y[,z] per step")
     e.set_defaults(func=_cmd_export)
+
+    rp = sub.add_parser("report", help="figures and a metrics table from a run's recording")
+    rp.add_argument("run_dir", type=Path)
+    rp.add_argument("--scenario", type=Path, help="scenario file (default: the one the run used)")
+    rp.set_defaults(func=_cmd_report)
     return p
 
 

@@ -45,13 +45,19 @@ class Child:
             self.returncode = self.proc.poll()
         return self.returncode
 
-    def last_error(self) -> str:
+    def describe_exit(self) -> str:
+        """How the process ended, with the last error line of its log if it wrote one."""
+        code = self.returncode
+        if code is not None and code < 0:
+            how = f"{self.role} was killed by {signal.Signals(-code).name}"
+        else:
+            how = f"{self.role} exited with code {code}"
         try:
-            lines = [ln for ln in self.log_path.read_text(errors="replace").splitlines() if ln.strip()]
+            lines = self.log_path.read_text(errors="replace").splitlines()
         except OSError:
-            return ""
-        errors = [ln for ln in lines if "ERROR" in ln or ln.startswith("error:") or "Error" in ln]
-        return (errors or lines or [""])[-1]
+            lines = []
+        errors = [ln.strip() for ln in lines if " ERROR " in ln or ln.startswith("error:") or "Error:" in ln]
+        return f"{how}: {errors[-1]}" if errors else how
 
 
 @dataclass
@@ -141,7 +147,7 @@ def launch(scenario, scenario_path: Path, run_dir: Path, listen: list[str] | Non
                 bad = [c for c in children if c.returncode not in (None, 0)]
                 if bad:
                     c = bad[0]
-                    failure = f"{c.role} exited with code {c.returncode}: {c.last_error()}"
+                    failure = c.describe_exit()
                     break
                 if world.returncode == 0 and world_done_at is None:
                     world_done_at = time.monotonic()
@@ -176,6 +182,7 @@ def _write_run_json(run_dir: Path, sc, run_id: str, listen: list[str], children:
     info = {
         "run_id": run_id,
         "scenario": sc.run.name,
+        "scenario_path": str(Path(sc.source).resolve()),
         "router": listen,
         "launched": t_launch,
         "launcher_pid": os.getpid(),

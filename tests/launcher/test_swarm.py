@@ -145,3 +145,17 @@ def test_3d_swarm_equals_reference(tmp_path):
     assert tr.s.shape == ref.s.shape == (4001, 5, 3)
     assert np.abs(tr.s - ref.s).max() <= 1e-9
     assert _min_distance_series(tr).min() > 0.3
+
+
+def test_report_draws_figures_and_metrics_from_the_recording(fig3):
+    run_dir, _ = fig3
+    from launcher.cli import main
+
+    assert main(["report", str(run_dir)]) == 0
+    png = run_dir / "report" / "overview.png"
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 20_000
+    table = dict(line.split("  ", 1) for line in (run_dir / "report" / "metrics.txt").read_text().splitlines())
+    table = {k.strip(): v.strip() for k, v in table.items()}
+    assert table["status"] == "completed"
+    value, at = table["min inter-agent distance [m]"].split(" at t = ")
+    assert float(value) < 0.05 and 0.05 <= float(at.rstrip(" s")) <= 0.15

@@ -1,0 +1,49 @@
+"""An agent subscribes to its own sensing key and its neighbours' keys only: checked in the
+running router's admin space, which lists every subscription with the session that made it."""
+
+import json
+
+import zenoh
+
+from bus import keys
+from bus.session import client_config
+from launcher.run import free_tcp_endpoint
+from launcher.scenario import load
+from tests.conftest import SCENARIOS, variant
+
+
+def _admin(session, selector):
+    out = {}
+    for reply in session.get(selector, timeout=5.0):
+        if reply.ok is not None:
+            out[str(reply.ok.key_expr)] = json.loads(reply.ok.payload.to_string())
+    return out
+
+
+def test_agents_subscribe_only_to_their_own_and_their_neighbours_keys(tmp_path, launcher):
+    scenario = variant(SCENARIOS / "paper-fig4.toml", tmp_path / "long.toml", duration="30.0")
+    sc = load(scenario)
+    endpoint = free_tcp_endpoint()
+    run_dir = tmp_path / "run"
+    lz = launcher(["run", str(scenario), "--out", str(run_dir), "--listen", endpoint], run_dir)
+    lz.wait_for(lambda: (run_dir / "run.json").exists(), 60, "run.json")
+    run_id = json.loads((run_dir / "run.json").read_text())["run_id"]
+    with zenoh.open(client_config([endpoint])) as session:
+        zid_of = {}
+
+        def all_tokens_seen():
+            tokens = _admin(session, f"@/*/router/token/{keys.alive_agents(run_id)}")
+            zid_of.clear()
+            for key, info in tokens.items():
+                zid_of[keys.agent_of(key.split("/router/token/")[1])] = set(info["clients"])
+            return len(zid_of) == sc.n
+
+        lz.wait_for(all_tokens_seen, 60, "every agent's liveliness token")
+        subs = _admin(session, f"@/*/router/subscriber/{keys.ROOT}/{run_id}/**")
+    assert subs, "the admin space listed no subscriptions"
+    for agent in sc.ids:
+        mine = {key.split("/router/subscriber/")[1] for key, info in subs.items() if zid_of[agent] & set(info["clients"])}
+        allowed = {keys.sensing(run_id, agent)} | {keys.status(run_id, j) for j in sc.out_neighbours(agent)}
+        assert keys.sensing(run_id, agent) in mine
+        assert mine <= allowed, f"agent {agent} subscribes beyond its neighbours: {sorted(mine - allowed)}"
+        assert not any("*" in key for key in mine)
