@@ -28,17 +28,19 @@ log = logging.getLogger("agent")
 class BadMessages:
     """Counts dropped messages by kind; logs the first of each kind only."""
 
-    def __init__(self, who: str, rec=None):
-        self.who, self.rec, self.counts = who, rec, {}
+    def __init__(self, who: str):
+        self.who, self.counts = who, {}
 
     def drop(self, key: str, err: wire.WireError) -> None:
         n = self.counts.get(err.kind, 0) + 1
         self.counts[err.kind] = n
         if n == 1:
-            log.warning("%s: dropped a bad message on %s (%s); further ones of this kind are only counted", self.who, key, err)
+            log.warning("%s: dropped a bad message on %s (%s); further ones of this kind are only counted",
+                        self.who, key, err)
 
 
-def fetch_offsets(session: zenoh.Session, run: str, neighbours: tuple[int, ...], dim: int, timeout: float) -> dict[int, np.ndarray]:
+def fetch_offsets(session: zenoh.Session, run: str, neighbours: tuple[int, ...], dim: int,
+                  timeout: float) -> dict[int, np.ndarray]:
     """Ask each sensed neighbour for its offset δ_j, retrying until `timeout` seconds."""
     found: dict[int, np.ndarray] = {}
     deadline = time.monotonic() + timeout
@@ -63,118 +65,131 @@ def fetch_offsets(session: zenoh.Session, run: str, neighbours: tuple[int, ...],
     return found
 
 
-def run(conf: zenoh.Config, scenario, agent_id: int, run_id: str, run_dir: Path, startup_timeout: float = 60.0) -> int:
-    sc = scenario
-    m = sc.run.dim
-    me = sc.agent(agent_id)
-    name = keys.sender_name(agent_id)
-    offset = np.array(me.offset, float)
-    neighbours = sc.out_neighbours(agent_id)
-    dt_ns = recording.dt_nanoseconds(sc.run.dt)
-    stop = threading.Event()
-    failure: list[str] = []
+class Agent:
+    def __init__(self, scenario, agent_id: int, run_id: str, run_dir: Path, startup_timeout: float):
+        sc = self.sc = scenario
+        self.id, self.run_id, self.run_dir = agent_id, run_id, run_dir
+        self.startup_timeout = startup_timeout
+        self.name = keys.sender_name(agent_id)
+        self.dim = sc.run.dim
+        self.offset = np.array(sc.agent(agent_id).offset, float)
+        self.neighbours = sc.out_neighbours(agent_id)
+        self.offsets: dict[int, np.ndarray] = {}
+        self.model = None
+        self.stop = threading.Event()
+        self.failure: list[str] = []
+        self.bad = BadMessages(self.name)
+        self.seq = 0
+        self.last_step = -1
 
-    def on_signal(signum, _frame):
-        log.info("%s: signal %d, stopping", name, signum)
-        stop.set()
+    # --- callbacks (zenoh threads) ---------------------------------------------------
 
-    signal.signal(signal.SIGTERM, on_signal)
-    signal.signal(signal.SIGINT, on_signal)
+    def on_signal(self, signum, _frame) -> None:
+        log.info("%s: signal %d, stopping", self.name, signum)
+        self.stop.set()
 
-    rec = recording.open_stream(run_dir / f"agent_{agent_id}.rrd", run_id)
-    prefix = f"agents/{agent_id}"
-    series = {f"{prefix}/law/{term}": m for term in ("F_s", "f_a", "f_o", "v")}
-    series.update({f"{prefix}/sensed/{j}": m for j in neighbours})
-    series[f"{prefix}/sensed/proximity_count"] = 1
-    columns = recording.StepColumns(rec, dt_ns, series)
-    bad = BadMessages(name)
-    state = {"seq": 0, "last_step": -1, "model": None, "pub": None}
-    offsets: dict[int, np.ndarray] = {}
-
-    def on_sensing(sample: zenoh.Sample) -> None:
+    def on_sensing(self, sample: zenoh.Sample) -> None:
         try:
-            msg = wire.decode(sample.payload.to_bytes(), (wire.Sensing, wire.Stop), m, "world")
+            msg = wire.decode(sample.payload.to_bytes(), (wire.Sensing, wire.Stop), self.dim, "world")
         except wire.WireError as err:
-            bad.drop(str(sample.key_expr), err)
+            self.bad.drop(str(sample.key_expr), err)
             return
         if isinstance(msg, wire.Stop):
-            log.info("%s: world says stop (%s)", name, msg.reason)
-            stop.set()
+            log.info("%s: world says stop (%s)", self.name, msg.reason)
+            self.stop.set()
             return
-        if stop.is_set() or state["model"] is None:
+        if self.stop.is_set() or self.model is None:
             return
         try:
-            handle(msg)
+            self.act(msg)
         except Exception as exc:  # a bug here must end the process, not hang the world
-            log.exception("%s: failed on step %s", name, getattr(msg, "step", "?"))
-            failure.append(f"{type(exc).__name__}: {exc}")
-            stop.set()
+            log.exception("%s: failed on step %d", self.name, msg.step)
+            self.failure.append(f"{type(exc).__name__}: {exc}")
+            self.stop.set()
 
-    def handle(msg: wire.Sensing) -> None:
-        model = state["model"]
-        if msg.neighbours != model.neighbours:
-            bad.drop(keys.sensing(run_id, agent_id), wire.WireError("shape", f"neighbours {msg.neighbours}, expected {model.neighbours}"))
-            return
-        if msg.step <= state["last_step"]:
-            bad.drop(keys.sensing(run_id, agent_id), wire.WireError("stale", f"step {msg.step} after {state['last_step']}"))
-            return
-        terms = command(model, msg.t, msg.rel_neighbours, msg.rel_proximity, msg.rel_obstacles)
-        state["seq"] += 1
-        state["pub"].put(wire.encode(wire.Command(name, state["seq"], msg.t, msg.step, terms.v)))
-        state["last_step"] = msg.step
-        row = {f"{prefix}/law/F_s": terms.F_s, f"{prefix}/law/f_a": terms.f_a,
-               f"{prefix}/law/f_o": terms.f_o, f"{prefix}/law/v": terms.v,
-               f"{prefix}/sensed/proximity_count": (len(msg.proximity),)}
-        for j, rel in zip(neighbours, msg.rel_neighbours):
-            row[f"{prefix}/sensed/{j}"] = rel
-        columns.append(msg.step, row)
-
-    def on_status(sample: zenoh.Sample) -> None:
+    def on_status(self, sample: zenoh.Sample) -> None:
         j = keys.agent_of(str(sample.key_expr))
         try:
-            msg = wire.decode(sample.payload.to_bytes(), wire.Status, m, keys.sender_name(j))
+            msg = wire.decode(sample.payload.to_bytes(), wire.Status, self.dim, keys.sender_name(j))
         except wire.WireError as err:
-            bad.drop(str(sample.key_expr), err)
+            self.bad.drop(str(sample.key_expr), err)
             return
-        if state["model"] is not None and not np.array_equal(offsets[j], msg.offset):
-            offsets[j] = msg.offset
-            state["model"] = build_model(sc, agent_id, offsets)
-            log.info("%s: neighbour %d changed its offset to %s", name, j, msg.offset.tolist())
+        if self.model is not None and not np.array_equal(self.offsets[j], msg.offset):
+            self.offsets[j] = msg.offset
+            self.model = build_model(self.sc, self.id, self.offsets)
+            log.info("%s: neighbour %d changed its offset to %s", self.name, j, msg.offset.tolist())
 
-    def on_query(query: zenoh.Query) -> None:
-        query.reply(keys.status(run_id, agent_id), wire.encode(wire.Status(name, 0, 0.0, offset)))
+    def on_query(self, query: zenoh.Query) -> None:
+        query.reply(keys.status(self.run_id, self.id), wire.encode(wire.Status(self.name, 0, 0.0, self.offset)))
 
-    with zenoh.open(conf) as session:
-        try:
-            state["pub"] = publisher(session, keys.command(run_id, agent_id))
-            status_pub = publisher(session, keys.status(run_id, agent_id))
-            # Keep every declaration referenced for the life of the session.
-            declared = [session.declare_queryable(keys.status(run_id, agent_id), on_query),
-                        session.declare_subscriber(keys.sensing(run_id, agent_id), on_sensing)]
-            declared += [session.declare_subscriber(keys.status(run_id, j), on_status) for j in neighbours]
+    # --- one step --------------------------------------------------------------------
+
+    def act(self, msg: wire.Sensing) -> None:
+        key = keys.sensing(self.run_id, self.id)
+        if msg.neighbours != self.model.neighbours:
+            self.bad.drop(key, wire.WireError("shape", f"neighbours {msg.neighbours}, expected {self.model.neighbours}"))
+            return
+        if msg.step <= self.last_step:
+            self.bad.drop(key, wire.WireError("stale", f"step {msg.step} after {self.last_step}"))
+            return
+        terms = command(self.model, msg.t, msg.rel_neighbours, msg.rel_proximity, msg.rel_obstacles)
+        self.seq += 1
+        self.cmd_pub.put(wire.encode(wire.Command(self.name, self.seq, msg.t, msg.step, terms.v)))
+        self.last_step = msg.step
+        p = self.prefix
+        row = {f"{p}/law/F_s": terms.F_s, f"{p}/law/f_a": terms.f_a, f"{p}/law/f_o": terms.f_o,
+               f"{p}/law/v": terms.v, f"{p}/sensed/proximity_count": (len(msg.proximity),)}
+        for j, rel in zip(self.neighbours, msg.rel_neighbours):
+            row[f"{p}/sensed/{j}"] = rel
+        self.columns.append(msg.step, row)
+
+    # --- the process -----------------------------------------------------------------
+
+    def run(self, conf: zenoh.Config) -> int:
+        signal.signal(signal.SIGTERM, self.on_signal)
+        signal.signal(signal.SIGINT, self.on_signal)
+        m, rid = self.dim, self.run_id
+        dt_ns = recording.dt_nanoseconds(self.sc.run.dt)
+        rec = recording.open_stream(self.run_dir / f"agent_{self.id}.rrd", rid)
+        self.prefix = p = f"agents/{self.id}"
+        series = {f"{p}/law/{term}": m for term in ("F_s", "f_a", "f_o", "v")}
+        series |= {f"{p}/sensed/{j}": m for j in self.neighbours}
+        series[f"{p}/sensed/proximity_count"] = 1
+        self.columns = recording.StepColumns(rec, dt_ns, series)
+        with zenoh.open(conf) as session:
             try:
-                offsets.update(fetch_offsets(session, run_id, neighbours, m, startup_timeout))
-            except TimeoutError as exc:
-                log.error("%s: %s", name, exc)
-                return 1
-            state["model"] = build_model(sc, agent_id, offsets)
-            status_pub.put(wire.encode(wire.Status(name, 0, 0.0, offset)))
-            recording.text(rec, f"log/agent_{agent_id}", 0, dt_ns,
-                           f"{name} ready: senses {list(neighbours)}, u_i = {state['model'].u_i.tolist()}")
-            token = session.liveliness().declare_token(keys.alive_agent(run_id, agent_id))
-            log.info("%s: ready", name)
-            while not stop.wait(0.2):
-                pass
-            token.undeclare()
-            del declared
-        finally:
-            columns.flush()
-            if bad.counts:
-                recording.text(rec, f"log/agent_{agent_id}", max(state["last_step"], 0), dt_ns,
-                               f"{name} dropped messages: {bad.counts}", level="WARN")
-            recording.close_stream(rec)
-    if failure:
-        log.error("%s: %s", name, failure[0])
-        return 1
-    return 0
+                self.cmd_pub = publisher(session, keys.command(rid, self.id))
+                status_pub = publisher(session, keys.status(rid, self.id))
+                # Keep every declaration referenced for the life of the session.
+                declared = [session.declare_queryable(keys.status(rid, self.id), self.on_query),
+                            session.declare_subscriber(keys.sensing(rid, self.id), self.on_sensing)]
+                declared += [session.declare_subscriber(keys.status(rid, j), self.on_status) for j in self.neighbours]
+                try:
+                    self.offsets.update(fetch_offsets(session, rid, self.neighbours, m, self.startup_timeout))
+                except TimeoutError as exc:
+                    log.error("%s: %s", self.name, exc)
+                    return 1
+                self.model = build_model(self.sc, self.id, self.offsets)
+                status_pub.put(wire.encode(wire.Status(self.name, 0, 0.0, self.offset)))
+                recording.text(rec, f"log/agent_{self.id}", 0, dt_ns,
+                               f"{self.name} ready: senses {list(self.neighbours)}, u_i = {self.model.u_i.tolist()}")
+                token = session.liveliness().declare_token(keys.alive_agent(rid, self.id))
+                log.info("%s: ready", self.name)
+                while not self.stop.wait(0.2):
+                    pass
+                token.undeclare()
+                del declared
+            finally:
+                self.columns.flush()
+                if self.bad.counts:
+                    recording.text(rec, f"log/agent_{self.id}", max(self.last_step, 0), dt_ns,
+                                   f"{self.name} dropped messages: {self.bad.counts}", level="WARN")
+                recording.close_stream(rec)
+        if self.failure:
+            log.error("%s: %s", self.name, self.failure[0])
+            return 1
+        return 0
 
+
+def run(conf: zenoh.Config, scenario, agent_id: int, run_id: str, run_dir: Path, startup_timeout: float = 60.0) -> int:
+    return Agent(scenario, agent_id, run_id, run_dir, startup_timeout).run(conf)

@@ -113,7 +113,7 @@ def blueprint(dim: int) -> rrb.Blueprint:
                 rrb.TimeSeriesView(name="Minimum inter-agent distance [m]", origin="/metrics/min_distance"),
                 rrb.TimeSeriesView(name="Formation error [m]", origin="/metrics/formation_error"),
                 rrb.TextLogView(name="Events", origin="/log"),
-                row_shares=[2, 2, 1],
+                row_shares=[2, 2, 1.5],
             ),
             column_shares=[3, 2],
         ),

@@ -1,0 +1,120 @@
+"""What the world records each step: ground truth, the sensing graph, paths and metrics,
+buffered and sent to its rerun stream in batches; and the run's numbers for world.json."""
+
+from __future__ import annotations
+
+import numpy as np
+import rerun as rr
+
+from agents.trajectory import leader_speed_bound
+from launcher import recording
+from world import metrics
+
+PATH_EVERY = 10  # keep every 10th position for the drawn paths
+
+
+class WorldRecorder:
+    def __init__(self, rec: rr.RecordingStream, scenario):
+        sc = self.sc = scenario
+        self.rec = rec
+        self.ids, n, m = sc.ids, sc.n, sc.run.dim
+        self.dt, self.dt_ns = sc.run.dt, recording.dt_nanoseconds(sc.run.dt)
+        self.delta = sc.delta
+        self.edges = np.array([[sc.index(i), sc.index(j)] for i, j in sc.graph.sensing], dtype=int)
+        self.f_max = leader_speed_bound(sc.leader, sc.agent(sc.leader.id).start)
+        self.truth = recording.StepColumns(
+            rec, self.dt_ns,
+            {f"world/truth/agent_{i}": m for i in self.ids} | {"metrics/min_distance": 1, "metrics/formation_error": 1},
+        )
+        self.buf_steps = np.empty(recording.FLUSH_EVERY, dtype=np.int64)
+        self.buf_pos = np.empty((recording.FLUSH_EVERY, n, m))
+        self.buffered = 0
+        self.path: list[np.ndarray] = []
+        self.last = sc.start
+        self.last_step = 0
+        self.errors = np.empty(sc.run.steps + 1)
+        self.min_d = (np.inf, 0.0, (0, 0))
+        self.max_disp = 0.0
+        self._log_static()
+
+    def record(self, step: int, s: np.ndarray, v: np.ndarray | None = None) -> None:
+        """Positions s(step), and the velocities v(step-1) that led there."""
+        value, a, b = metrics.min_distance(s)
+        err = metrics.formation_error(s, self.delta, self.edges)
+        self.errors[step] = err
+        if value < self.min_d[0]:
+            self.min_d = (value, step * self.dt, (self.ids[a], self.ids[b]))
+        if v is not None:
+            self.max_disp = max(self.max_disp, float(np.sqrt((v * v).sum(axis=1)).max()) * self.dt)
+        row = {f"world/truth/agent_{i}": s[r] for r, i in enumerate(self.ids)}
+        row["metrics/min_distance"] = (value,)
+        row["metrics/formation_error"] = (err,)
+        self.truth.append(step, row)
+        self.buf_steps[self.buffered] = step
+        self.buf_pos[self.buffered] = s
+        self.buffered += 1
+        self.last, self.last_step = s, step
+        if step % PATH_EVERY == 0:
+            self.path.append(s.copy())
+        if self.buffered == recording.FLUSH_EVERY:
+            self.flush()
+
+    def flush(self) -> None:
+        """Send what is buffered and flush the file: a killed world keeps up to here."""
+        rec, k = self.rec, self.buffered
+        if k:
+            steps = self.buf_steps[:k].copy()
+            recording.send_points(rec, "world/agents", steps, self.dt_ns, self.buf_pos[:k].astype(np.float32))
+            self._send_graph(steps, self.buf_pos[:k])
+            self.buffered = 0
+        self.truth.flush()
+        recording.set_time(rec, self.last_step, self.dt_ns)
+        strips = np.stack(self.path + [self.last], axis=1)  # (n, points, m)
+        Strips = rr.LineStrips2D if strips.shape[2] == 2 else rr.LineStrips3D
+        rec.log("world/paths", Strips(strips, labels=[f"{i}" for i in self.ids], colors=self._colours()))
+        rec.flush(timeout_sec=10.0)
+
+    def event(self, step: int, message: str, level: str = "INFO") -> None:
+        recording.text(self.rec, "log/world", step, self.dt_ns, message, level)
+
+    def numbers(self, steps_done: int) -> dict:
+        """The run's metrics for world.json / summary.json."""
+        sc, dt = self.sc, self.dt
+        band = metrics.chattering_band(len(sc.graph.sensing), sc.run.dim, sc.control.beta, self.f_max, dt)
+        errors = self.errors[: steps_done + 1]
+        return {
+            "min_distance": {"value": self.min_d[0], "t": self.min_d[1], "pair": list(self.min_d[2])},
+            "final_formation_error": float(errors[-1]),
+            "convergence_time": metrics.convergence_time(np.arange(steps_done + 1) * dt, errors, band),
+            "formation_error_band": band,
+            "remark2_bound": metrics.remark2_bound(sc.start, sc.delta, sc.index(sc.leader.id), sc.control.beta, self.f_max),
+            "max_step_displacement": self.max_disp,
+        }
+
+    def _colours(self) -> list[list[int]]:
+        return [[230, 60, 60] if i == self.sc.leader.id else [60, 120, 230] for i in self.ids]
+
+    def _log_static(self) -> None:
+        rec, m = self.rec, self.sc.run.dim
+        Points = rr.Points2D if m == 2 else rr.Points3D
+        rec.log("world/agents", Points.from_fields(labels=[f"{i}" for i in self.ids], colors=self._colours(), radii=0.08),
+                static=True)
+        rec.log("world/graph", (rr.Arrows2D if m == 2 else rr.Arrows3D).from_fields(colors=[[150, 150, 150]]), static=True)
+        for name in ("min_distance", "formation_error"):
+            rec.log(f"metrics/{name}", rr.SeriesLines(names=[name]), static=True)
+        for i in self.ids:
+            rec.log(f"world/truth/agent_{i}", rr.SeriesLines(names=["x", "y", "z"][:m]), static=True)
+
+    def _send_graph(self, steps: np.ndarray, positions: np.ndarray) -> None:
+        """The sensing graph as arrows i -> j (i senses j), one set per step."""
+        rows, _, m = positions.shape
+        e = self.edges
+        origins = positions[:, e[:, 0], :].reshape(-1, m).astype(np.float32)
+        vectors = (positions[:, e[:, 1], :] - positions[:, e[:, 0], :]).reshape(-1, m).astype(np.float32)
+        Arrows = rr.Arrows2D if m == 2 else rr.Arrows3D
+        self.rec.send_columns(
+            "world/graph",
+            indexes=[rr.TimeColumn("step", sequence=steps),
+                     rr.TimeColumn("sim_time", duration=(steps * self.dt_ns).astype("timedelta64[ns]"))],
+            columns=Arrows.columns(origins=origins, vectors=vectors).partition(np.full(rows, len(e))),
+        )
