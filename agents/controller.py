@@ -8,6 +8,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from agents import laws, trajectory
+from agents.agreement import rotate
 
 
 @dataclass(frozen=True)
@@ -27,14 +28,19 @@ class AgentModel:
     leg_end: np.ndarray  # leader with waypoints: end time of each leg
     leg_velocity: np.ndarray  # leader with waypoints: (legs, m)
     leader: object = None  # launcher.scenario.Leader, the leader's only
+    known_offsets: np.ndarray = None  # (k+1, m): its own offset and its neighbours', unscaled
+    sigma: float = 1.0  # the agreed scaling (eq. 9)
+    theta: float = 0.0  # the agreed rotation (eq. 10)
 
     @property
     def dim(self) -> int:
         return self.u_i.shape[0]
 
 
-def build_model(scenario, agent_id: int, neighbour_offsets: dict[int, np.ndarray]) -> AgentModel:
-    """Agent `agent_id`'s model from the scenario and the offsets δ_j its neighbours told it."""
+def build_model(scenario, agent_id: int, neighbour_offsets: dict[int, np.ndarray],
+                sigma: float = 1.0, theta: float = 0.0) -> AgentModel:
+    """Agent `agent_id`'s model from the scenario, the offsets δ_j its neighbours told it,
+    and the agreed scaling σ and rotation θ (Algorithm 1)."""
     neighbours = scenario.out_neighbours(agent_id)
     missing = [j for j in neighbours if j not in neighbour_offsets]
     if missing:
@@ -50,6 +56,7 @@ def build_model(scenario, agent_id: int, neighbour_offsets: dict[int, np.ndarray
             np.array(me.start), np.array(scenario.leader.waypoints), scenario.leader.speed
         )
     c = scenario.control
+    delta_i = np.array(me.offset, float)
     return AgentModel(
         id=agent_id,
         is_leader=is_leader,
@@ -59,10 +66,13 @@ def build_model(scenario, agent_id: int, neighbour_offsets: dict[int, np.ndarray
         d=c.d,
         neighbours=neighbours,
         A_i=A_i,
-        u_i=laws.u(A_i, np.array(me.offset, float), delta_N),
+        u_i=laws.u(A_i, rotate(delta_i, theta), rotate(delta_N, theta), sigma),
         leg_end=leg_end,
         leg_velocity=leg_velocity,
         leader=scenario.leader if is_leader else None,
+        known_offsets=np.vstack([delta_i[None, :], delta_N]),
+        sigma=sigma,
+        theta=theta,
     )
 
 

@@ -15,14 +15,19 @@ import time
 from pathlib import Path
 
 import numpy as np
+import rerun as rr
 import zenoh
 
+from agents.agreement import passage_proposal, passed_any, should_start
+from agents.consensus import MaxConsensus
 from agents.controller import build_model, command
 from bus import keys, wire
 from bus.session import publisher
 from launcher import recording
 
 log = logging.getLogger("agent")
+
+RETRY_SECONDS = 0.25  # simulated time between attempts to regrow the formation after a passage
 
 
 class BadMessages:
@@ -81,6 +86,17 @@ class Agent:
         self.bad = BadMessages(self.name)
         self.seq = 0
         self.last_step = -1
+        # Algorithm 1 (Sec. 3.2): all state below is guarded by self.lock.
+        self.lock = threading.RLock()
+        self.comm = sc.comm_neighbours(agent_id)
+        self.consensus = MaxConsensus(agent_id, self.comm, sc.communication_diameter, self._send_round)
+        self.agreed = (1.0, 0.0)  # (σ, θ)
+        self.last_instance = -(10**9)
+        self.proposals: dict[int, tuple[float, float]] = {}  # step -> this agent's (σ_i, θ_i)
+        self.passage_memory: dict = {}
+        self.deferred: list[wire.Sensing] = []  # sensing that waits for an agreement to end
+        self.withheld: bytes | None = None  # a command held back so the world waits for the agreement
+        self.a1_row = 0
 
     # --- callbacks (zenoh threads) ---------------------------------------------------
 
@@ -100,12 +116,26 @@ class Agent:
             return
         if self.stop.is_set() or self.model is None:
             return
+        self._guarded(lambda: self.deferred.append(msg) if self.consensus.busy else self.act(msg))
+
+    def on_round(self, sample: zenoh.Sample) -> None:
+        j = keys.agent_of(str(sample.key_expr))
         try:
-            self.act(msg)
-        except Exception as exc:  # a bug here must end the process, not hang the world
-            log.exception("%s: failed on step %d", self.name, msg.step)
-            self.failure.append(f"{type(exc).__name__}: {exc}")
-            self.stop.set()
+            msg = wire.decode(sample.payload.to_bytes(), wire.Round, self.dim, keys.sender_name(j))
+        except wire.WireError as err:
+            self.bad.drop(str(sample.key_expr), err)
+            return
+        if self.model is not None:
+            self._guarded(lambda: self._on_round(j, msg))
+
+    def _guarded(self, work) -> None:
+        with self.lock:
+            try:
+                work()
+            except Exception as exc:  # a bug here must end the process, not hang the world
+                log.exception("%s: failed", self.name)
+                self.failure.append(f"{type(exc).__name__}: {exc}")
+                self.stop.set()
 
     def on_status(self, sample: zenoh.Sample) -> None:
         j = keys.agent_of(str(sample.key_expr))
@@ -114,10 +144,11 @@ class Agent:
         except wire.WireError as err:
             self.bad.drop(str(sample.key_expr), err)
             return
-        if self.model is not None and not np.array_equal(self.offsets[j], msg.offset):
-            self.offsets[j] = msg.offset
-            self.model = build_model(self.sc, self.id, self.offsets)
-            log.info("%s: neighbour %d changed its offset to %s", self.name, j, msg.offset.tolist())
+        with self.lock:
+            if self.model is not None and not np.array_equal(self.offsets[j], msg.offset):
+                self.offsets[j] = msg.offset
+                self.model = build_model(self.sc, self.id, self.offsets, *self.agreed)
+                log.info("%s: neighbour %d changed its offset to %s", self.name, j, msg.offset.tolist())
 
     def on_query(self, query: zenoh.Query) -> None:
         query.reply(keys.status(self.run_id, self.id), wire.encode(wire.Status(self.name, 0, 0.0, self.offset)))
@@ -134,7 +165,7 @@ class Agent:
             return
         terms = command(self.model, msg.t, msg.rel_neighbours, msg.rel_proximity, msg.rel_obstacles)
         self.seq += 1
-        self.cmd_pub.put(wire.encode(wire.Command(self.name, self.seq, msg.t, msg.step, terms.v)))
+        cmd = wire.encode(wire.Command(self.name, self.seq, msg.t, msg.step, terms.v, *self.agreed))
         self.last_step = msg.step
         p = self.prefix
         row = {f"{p}/law/F_s": terms.F_s, f"{p}/law/f_a": terms.f_a, f"{p}/law/f_o": terms.f_o,
@@ -142,6 +173,57 @@ class Agent:
         for j, rel in zip(self.neighbours, msg.rel_neighbours):
             row[f"{p}/sensed/{j}"] = rel
         self.columns.append(msg.step, row)
+        # Algorithm 1: an agent that needs another (σ, θ) starts an agreement and holds its
+        # command back, so the world does not advance until every agent has taken part.
+        proposal, self.passage_memory = passage_proposal(msg.passages, self.model.known_offsets, self.sc.control.d,
+                                                         self.passage_memory)
+        self.proposals = {msg.step: proposal}
+        trigger = should_start(proposal, self.agreed, msg.step - self.last_instance, self.retry_steps,
+                               passed_any(self.passage_memory))
+        if trigger:
+            self.withheld = cmd
+        else:
+            self.cmd_pub.put(cmd)
+        if trigger or msg.step in self.consensus.heard_of():
+            self._join(msg.step)
+
+    def _join(self, instance: int) -> None:
+        self.last_instance = instance
+        done = self.consensus.start(instance, self.proposals[instance])
+        if done is not None:
+            self._agreed(instance, done)
+
+    def _on_round(self, sender: int, msg: wire.Round) -> None:
+        done = self.consensus.receive(msg.instance, msg.round, sender, (msg.sigma, msg.theta))
+        if done is not None:
+            self._agreed(msg.instance, done)
+        elif not self.consensus.busy and msg.instance == self.last_step and msg.instance in self.consensus.heard_of():
+            self._join(msg.instance)  # we answered that step already: join with what we proposed then
+
+    def _send_round(self, instance: int, round_: int, value: tuple[float, float]) -> None:
+        self.seq += 1
+        self.round_pub.put(wire.encode(wire.Round(self.name, self.seq, instance * self.sc.run.dt, instance, round_, *value)))
+
+    def _agreed(self, instance: int, value: tuple[float, float]) -> None:
+        """Apply the agreed (σ, θ) from the next step on, log the rounds, release what waited."""
+        finished = self.consensus.finished[instance]
+        for round_, sent, received, kept in finished.log:
+            recording.set_time(self.rec, instance, self.dt_ns)
+            self.rec.set_time("a1_row", sequence=self.a1_row)
+            self.a1_row += 1
+            self.rec.log(f"{self.prefix}/algorithm1", rr.Scalars([instance, round_, *sent, *kept]))
+            self.rec.log(f"{self.prefix}/algorithm1/rounds", rr.TextLog(
+                f"instance {instance} round {round_}: sent {sent}, received {dict(sorted(received.items()))}, kept {kept}"))
+        self.rec.reset_time()
+        if value != self.agreed:
+            log.info("%s: agreed (sigma, theta) = %s at step %d", self.name, value, instance)
+            self.agreed = value
+            self.model = build_model(self.sc, self.id, self.offsets, *value)
+        if self.withheld is not None:
+            self.cmd_pub.put(self.withheld)
+            self.withheld = None
+        while self.deferred and not self.consensus.busy:
+            self.act(self.deferred.pop(0))
 
     # --- the process -----------------------------------------------------------------
 
@@ -149,8 +231,9 @@ class Agent:
         signal.signal(signal.SIGTERM, self.on_signal)
         signal.signal(signal.SIGINT, self.on_signal)
         m, rid = self.dim, self.run_id
-        dt_ns = recording.dt_nanoseconds(self.sc.run.dt)
-        rec = recording.open_stream(self.run_dir / f"agent_{self.id}.rrd", rid)
+        self.dt_ns = dt_ns = recording.dt_nanoseconds(self.sc.run.dt)
+        self.retry_steps = max(1, int(round(RETRY_SECONDS / self.sc.run.dt)))
+        self.rec = rec = recording.open_stream(self.run_dir / f"agent_{self.id}.rrd", rid)
         self.prefix = p = f"agents/{self.id}"
         series = {f"{p}/law/{term}": m for term in ("F_s", "f_a", "f_o", "v")}
         series |= {f"{p}/sensed/{j}": m for j in self.neighbours}
@@ -160,10 +243,12 @@ class Agent:
             try:
                 self.cmd_pub = publisher(session, keys.command(rid, self.id))
                 status_pub = publisher(session, keys.status(rid, self.id))
+                self.round_pub = publisher(session, keys.round_(rid, self.id))
                 # Keep every declaration referenced for the life of the session.
                 declared = [session.declare_queryable(keys.status(rid, self.id), self.on_query),
                             session.declare_subscriber(keys.sensing(rid, self.id), self.on_sensing)]
                 declared += [session.declare_subscriber(keys.status(rid, j), self.on_status) for j in self.neighbours]
+                declared += [session.declare_subscriber(keys.round_(rid, j), self.on_round) for j in self.comm]
                 try:
                     self.offsets.update(fetch_offsets(session, rid, self.neighbours, m, self.startup_timeout))
                 except TimeoutError as exc:

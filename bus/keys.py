@@ -3,6 +3,7 @@
     formation/<run>/world/sense/<i>    world -> agent i: what i senses (lockstep step k)
     formation/<run>/agent/<i>/cmd      agent i -> world: velocity command
     formation/<run>/agent/<i>/status   agent i -> agents that sense it: offset (queryable too)
+    formation/<run>/agent/<i>/round    agent i -> its communication neighbours: Algorithm 1
     formation/<run>/world/progress     world -> launcher
     formation/<run>/alive/agent/<i>    liveliness token of agent i (declared when ready)
     formation/<run>/alive/world        liveliness token of the world
@@ -34,6 +35,10 @@ def all_commands(run: str) -> str:
 
 def status(run: str, agent: int) -> str:
     return f"{ROOT}/{_check(run)}/agent/{int(agent)}/status"
+
+
+def round_(run: str, agent: int) -> str:
+    return f"{ROOT}/{_check(run)}/agent/{int(agent)}/round"
 
 
 def progress(run: str) -> str:

@@ -27,7 +27,8 @@ class WireError(ValueError):
         self.kind = kind
 
 
-# Field kinds: "int", "float", "str", "ids" (tuple of ints), "vec" (m,), "rows" (k, m).
+# Field kinds: "int", "float", "str", "ids" (tuple of ints), "vec" (m,), "rows" (k, m),
+# "floats" (k,), "table" (k, any number of columns).
 @dataclass(frozen=True)
 class Message:
     TYPE: ClassVar[str] = ""
@@ -45,13 +46,18 @@ class Sensing(Message):
     SPEC: ClassVar[dict[str, str]] = {
         "step": "int", "neighbours": "ids", "rel_neighbours": "rows",
         "proximity": "ids", "rel_proximity": "rows", "rel_obstacles": "rows",
+        "rel_circles": "rows", "circle_radii": "floats", "circle_velocities": "rows", "passages": "table",
     }
     step: int
     neighbours: tuple[int, ...]
     rel_neighbours: np.ndarray
     proximity: tuple[int, ...]
     rel_proximity: np.ndarray
-    rel_obstacles: np.ndarray
+    rel_obstacles: np.ndarray  # closest points of convex obstacles
+    rel_circles: np.ndarray  # enclosing circles of nonconvex obstacles: centres,
+    circle_radii: np.ndarray  # radii
+    circle_velocities: np.ndarray  # and velocities
+    passages: np.ndarray  # (p, 8): id, rel centre (2), axis (2), length, width, rotation
 
 
 @dataclass(frozen=True)
@@ -59,9 +65,24 @@ class Command(Message):
     """Agent i -> world: the velocity command for step k."""
 
     TYPE: ClassVar[str] = "command"
-    SPEC: ClassVar[dict[str, str]] = {"step": "int", "v": "vec"}
+    SPEC: ClassVar[dict[str, str]] = {"step": "int", "v": "vec", "sigma": "float", "theta": "float"}
     step: int
     v: np.ndarray
+    sigma: float = 1.0  # the scaling (eq. 9) and rotation (eq. 10) the agent applied
+    theta: float = 0.0
+
+
+@dataclass(frozen=True)
+class Round(Message):
+    """Agent i -> its communication neighbours: its value in round k of an Algorithm 1
+    agreement instance (max-consensus on σ and θ)."""
+
+    TYPE: ClassVar[str] = "round"
+    SPEC: ClassVar[dict[str, str]] = {"instance": "int", "round": "int", "sigma": "float", "theta": "float"}
+    instance: int
+    round: int
+    sigma: float
+    theta: float
 
 
 @dataclass(frozen=True)
@@ -93,13 +114,13 @@ class Stop(Message):
     reason: str
 
 
-TYPES: dict[str, type[Message]] = {cls.TYPE: cls for cls in (Sensing, Command, Status, Progress, Stop)}
+TYPES: dict[str, type[Message]] = {cls.TYPE: cls for cls in (Sensing, Command, Round, Status, Progress, Stop)}
 
 
 def _pack_value(kind: str, value):
-    if kind in ("rows", "vec"):
+    if kind in ("rows", "vec", "floats", "table"):
         a = np.ascontiguousarray(value, dtype="<f8")
-        rows, cols = (a.shape if a.ndim == 2 else (1, a.shape[0]))
+        rows, cols = (a.shape if a.ndim == 2 else (1, a.shape[0]) if kind == "vec" else (a.shape[0], 1))
         return [rows, cols, a.tobytes()]
     if kind == "ids":
         return [int(x) for x in value]
@@ -137,12 +158,15 @@ def _unpack_value(kind: str, raw, name: str, dim: int):
             and all(isinstance(x, int) and not isinstance(x, bool) and x >= 0 for x in raw[:2])):
         raise WireError("type", f"{name}: expected [rows, cols, bytes]")
     rows, cols, data = raw
-    if cols != dim or (kind == "vec" and rows != 1) or len(data) != rows * cols * 8:
+    want_cols = {"rows": dim, "vec": dim, "floats": 1}.get(kind, cols)
+    if cols != want_cols or (kind == "vec" and rows != 1) or len(data) != rows * cols * 8:
         raise WireError("shape", f"{name}: shape ({rows}, {cols}) with {len(data)} bytes, dim = {dim}")
     a = np.frombuffer(data, dtype="<f8").reshape(rows, cols).astype(float)
     if not np.isfinite(a).all():
         raise WireError("non-finite", f"{name}: NaN or infinite value")
-    return a[0] if kind == "vec" else a
+    if kind == "vec":
+        return a[0]
+    return a[:, 0] if kind == "floats" else a
 
 
 def decode(payload: bytes, expect: type[Message] | tuple[type[Message], ...], dim: int, sender: str | None = None) -> Message:

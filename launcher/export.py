@@ -18,8 +18,9 @@ import rerun as rr
 from world.reference import Trajectories
 
 
-def read_scalars(rrd: Path, entity_prefix: str) -> dict[str, tuple[np.ndarray, np.ndarray]]:
-    """entity path -> (steps (N,) int64, values (N, k) float64), on the `step` timeline.
+def read_scalars(rrd: Path, entity_prefix: str, index: str = "step") -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """entity path -> (index values (N,) int64, values (N, k) float64), on a sequence
+    timeline (`step`, or `a1_row` for Algorithm 1's rounds).
 
     Values come back bit-exact: rerun stores Scalars as float64.
     """
@@ -27,7 +28,7 @@ def read_scalars(rrd: Path, entity_prefix: str) -> dict[str, tuple[np.ndarray, n
     # The server runs in this process; keep it open until the table is materialised.
     with rr.server.Server(host="127.0.0.1", datasets={"run": [str(rrd)]}) as server:
         dataset = server.client().get_dataset("run")
-        table = dataset.filter_contents([prefix, f"{prefix}/**"]).reader(index="step").to_arrow_table()
+        table = dataset.filter_contents([prefix, f"{prefix}/**"]).reader(index=index).to_arrow_table()
     out = {}
     for f in table.schema:
         meta = f.metadata or {}
@@ -35,11 +36,13 @@ def read_scalars(rrd: Path, entity_prefix: str) -> dict[str, tuple[np.ndarray, n
             continue
         entity = meta[b"rerun:entity_path"].decode()
         col = table.column(f.name).combine_chunks()
-        steps = table.column("step").combine_chunks()
+        steps = table.column(index).combine_chunks()
         keep = pc.is_valid(col)
         col, steps = col.filter(keep), steps.filter(keep)
         width = pc.list_value_length(col).to_numpy(zero_copy_only=False)
-        k = int(width[0]) if len(width) else 0
+        if len(width) == 0:
+            continue
+        k = int(width[0])
         values = col.flatten().to_numpy(zero_copy_only=False).astype(np.float64, copy=False).reshape(-1, k)
         steps = steps.cast(pa.int64()).to_numpy()
         order = np.argsort(steps, kind="stable")

@@ -254,6 +254,7 @@ def _summary(sc, run_dir: Path, run_id: str, children: list[Child], t_launch: fl
         "formation_error_band": world.get("formation_error_band"),
         "remark2_bound": world.get("remark2_bound"),
         "max_step_displacement": world.get("max_step_displacement"),
+        "min_obstacle_distance": world.get("min_obstacle_distance"),
         "bad_messages": world.get("bad_messages", {}),
         "recording": "recording.rrd" if merged.get("ok") else None,
         "merge": merged,

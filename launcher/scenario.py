@@ -16,6 +16,7 @@ from typing import Any
 import numpy as np
 
 from agents.trajectory import leader_speed_bound
+from world import geometry
 
 
 class ScenarioError(ValueError):
@@ -167,6 +168,56 @@ class AgentSpec:
 
 
 @dataclass(frozen=True)
+class Obstacle:
+    """A circle (2D), sphere (3D) or counter-clockwise polygon (2D). A nonconvex obstacle
+    is handled through its enclosing circle (Sec. 3.3-3.4); `velocity` makes it move."""
+
+    shape: str
+    convex: bool
+    velocity: tuple[float, ...]
+    center: tuple[float, ...] = ()
+    radius: float = 0.0
+    vertices: tuple[tuple[float, ...], ...] = ()
+
+    @property
+    def moving(self) -> bool:
+        """µ_j of Sec. 3.4."""
+        return any(v != 0.0 for v in self.velocity)
+
+    @property
+    def enclosing(self) -> tuple[np.ndarray, float]:
+        """The circle (c_oj, r_oj) the agents see of a nonconvex obstacle, at t = 0."""
+        if self.shape == "polygon":
+            return geometry.enclosing_circle(np.array(self.vertices))
+        return np.array(self.center), self.radius
+
+    def at(self, t: float) -> tuple[np.ndarray, np.ndarray]:
+        """(center, vertices) at time t: the obstacle moves with constant velocity."""
+        shift = np.array(self.velocity) * t
+        center = (np.array(self.center) if self.center else np.zeros(len(self.velocity))) + shift
+        vertices = np.array(self.vertices).reshape(-1, len(self.velocity)) + shift
+        return center, vertices
+
+
+@dataclass(frozen=True)
+class Passage:
+    """A straight corridor between two walls (Sec. 3.2): `center` on its axis, mid-way;
+    `axis` the direction of travel; `width` the free width; `rotation` the θ the formation
+    should take inside (radians, eq. 10)."""
+
+    center: tuple[float, ...]
+    axis: tuple[float, ...]
+    length: float
+    width: float
+    thickness: float = 0.2
+    rotation: float = 0.0
+
+    @property
+    def walls(self) -> list[np.ndarray]:
+        return geometry.passage_walls(np.array(self.center), np.array(self.axis), self.length, self.width, self.thickness)
+
+
+@dataclass(frozen=True)
 class Graph:
     sensing: tuple[tuple[int, int], ...]
     communication: tuple[tuple[int, int], ...]
@@ -179,6 +230,9 @@ class Scenario:
     leader: Leader
     agents: tuple[AgentSpec, ...]
     graph: Graph
+    obstacles: tuple[Obstacle, ...] = ()
+    passages: tuple[Passage, ...] = ()
+    sensing_range: float = 1.5
     source: str = field(default="<memory>", compare=False)
 
     def __post_init__(self) -> None:
@@ -215,6 +269,7 @@ class Scenario:
                     _fail(where, f"edge [{i}, {j}] is a self-loop")
         self._check_assumption_1()
         self._check_communication_connected()
+        self._check_obstacles()
         bound = leader_speed_bound(self.leader, self.agent(self.leader.id).start)
         if not bound < self.control.beta:
             _fail(
@@ -242,6 +297,27 @@ class Scenario:
                 f"Assumption 1 violated: agent(s) {cut} have no directed sensing path "
                 f"to the leader {self.leader.id}",
             )
+
+    def _check_obstacles(self) -> None:
+        dim = self.run.dim
+        if self.passages and dim != 2:
+            _fail("passage", "passages are 2D only")
+        for k, ob in enumerate(self.all_obstacles):
+            where = f"obstacle[{k}]" if k < len(self.obstacles) else f"passage[{(k - len(self.obstacles)) // 2}]"
+            center, vertices = ob.at(0.0)
+            for a in self.agents:
+                gap = geometry.signed_distance(np.array(a.start), ob.shape, center, ob.radius, vertices)
+                if gap <= 0:
+                    _fail(where, f"overlaps the start of agent {a.id} ({a.start})")
+
+    @property
+    def all_obstacles(self) -> tuple[Obstacle, ...]:
+        """The scenario's obstacles, then two convex walls per passage."""
+        walls = tuple(
+            Obstacle(shape="polygon", convex=True, velocity=(0.0, 0.0), vertices=tuple(map(tuple, w.tolist())))
+            for p in self.passages for w in p.walls
+        )
+        return self.obstacles + walls
 
     def _check_communication_connected(self) -> None:
         if self.communication_diameter < 0:
@@ -324,8 +400,48 @@ class Scenario:
 # --- loading ---------------------------------------------------------------------------
 
 
+def _parse_obstacle(t: Any, where: str, dim: int) -> Obstacle:
+    if not isinstance(t, dict) or "shape" not in t:
+        _check_keys(t, where, {"shape"}, set())
+    shape = _string(t["shape"], f"{where}.shape", ("circle", "sphere", "polygon"))
+    need = {"circle": 2, "sphere": 3, "polygon": 2}[shape]
+    if dim != need:
+        _fail(f"{where}.shape", f"a {shape} needs dim = {need}, the scenario has dim = {dim}")
+    geometry_keys = {"vertices"} if shape == "polygon" else {"center", "radius"}
+    _check_keys(t, where, {"shape"} | geometry_keys, {"convex", "velocity"})
+    convex = t.get("convex", True)
+    if not isinstance(convex, bool):
+        _fail(f"{where}.convex", f"expected true or false, got {convex!r}")
+    velocity = _vector(t.get("velocity", [0.0] * dim), f"{where}.velocity", dim)
+    if shape == "polygon":
+        vs = t["vertices"]
+        if not isinstance(vs, list) or len(vs) < 3:
+            _fail(f"{where}.vertices", "a polygon needs at least 3 vertices")
+        vertices = tuple(_vector(v, f"{where}.vertices[{k}]", 2) for k, v in enumerate(vs))
+        arr = np.array(vertices)
+        if geometry.signed_area(arr) <= 0:
+            _fail(f"{where}.vertices", "must be counter-clockwise (positive area)")
+        if convex and not geometry.is_convex(arr):
+            _fail(f"{where}.convex", "the polygon is not convex: set convex = false")
+        return Obstacle(shape=shape, convex=convex, velocity=velocity, vertices=vertices)
+    return Obstacle(shape=shape, convex=convex, velocity=velocity,
+                    center=_vector(t["center"], f"{where}.center", dim),
+                    radius=_positive(t["radius"], f"{where}.radius"))
+
+
+def _parse_passage(t: Any, where: str, dim: int) -> Passage:
+    _check_keys(t, where, {"center", "axis", "length", "width"}, {"thickness", "rotation"})
+    axis = _vector(t["axis"], f"{where}.axis", dim)
+    if not any(axis):
+        _fail(f"{where}.axis", "must not be zero")
+    return Passage(center=_vector(t["center"], f"{where}.center", dim), axis=axis,
+                   length=_positive(t["length"], f"{where}.length"), width=_positive(t["width"], f"{where}.width"),
+                   thickness=_positive(t.get("thickness", 0.2), f"{where}.thickness"),
+                   rotation=_number(t.get("rotation", 0.0), f"{where}.rotation"))
+
+
 def _parse(raw: dict) -> Scenario:
-    _check_keys(raw, "<top>", {"scenario", "control", "leader", "agent", "graph"}, set())
+    _check_keys(raw, "<top>", {"scenario", "control", "leader", "agent", "graph"}, {"obstacle", "passage", "sensing"})
     s = _check_keys(raw["scenario"], "scenario", {"name", "dim", "dt", "duration"}, {"seed"})
     if not isinstance(s["name"], str):
         _fail("scenario.name", f"expected a string, got {s['name']!r}")
@@ -392,7 +508,17 @@ def _parse(raw: dict) -> Scenario:
         sensing=_edges(g["sensing"], "graph.sensing"),
         communication=_edges(g["communication"], "graph.communication"),
     )
-    return Scenario(run=run, control=control, leader=leader, agents=tuple(agents), graph=graph)
+    tables = {}
+    for name in ("obstacle", "passage"):
+        tables[name] = raw.get(name, [])
+        if not isinstance(tables[name], list):
+            _fail(name, f"write each {name} as an [[{name}]] table")
+    obstacles = tuple(_parse_obstacle(t, f"obstacle[{k}]", dim) for k, t in enumerate(tables["obstacle"]))
+    passages = tuple(_parse_passage(t, f"passage[{k}]", dim) for k, t in enumerate(tables["passage"]))
+    sensing = _check_keys(raw.get("sensing", {}), "sensing", set(), {"range"})
+    return Scenario(run=run, control=control, leader=leader, agents=tuple(agents), graph=graph,
+                    obstacles=obstacles, passages=passages,
+                    sensing_range=_positive(sensing.get("range", 1.5), "sensing.range"))
 
 
 def loads(text: str, source: str = "<string>") -> Scenario:

@@ -22,9 +22,15 @@ def min_distance(s: np.ndarray) -> tuple[float, int, int]:
 
 def formation_error(s: np.ndarray, delta: np.ndarray, edges: np.ndarray) -> float:
     """Σ over sensing edges (i, j) of ||(s_i - s_j) - (δ_i - δ_j)||, the paper's Fig. 3-4
-    "sum of the 2-norm of the relative position error between neighbours". edges: (E, 2)."""
+    "sum of the 2-norm of the relative position error between neighbours". edges: (E, 2).
+
+    delta may be (n, m), or (E, 2, m) with the offsets of each edge's ends as agent i
+    sees them (scaled and rotated by the σ, θ agent i applies: eq. 9-10)."""
     i, j = edges[:, 0], edges[:, 1]
-    e = (s[i] - s[j]) - (delta[i] - delta[j])
+    if delta.ndim == 3:
+        e = (s[i] - s[j]) - (delta[:, 0] - delta[:, 1])
+    else:
+        e = (s[i] - s[j]) - (delta[i] - delta[j])
     return float(np.sqrt((e * e).sum(axis=1)).sum())
 
 

@@ -21,7 +21,7 @@ import zenoh
 from bus import keys, wire
 from bus.session import publisher
 from launcher import recording
-from world.kinematics import euler_step, sense
+from world.kinematics import euler_step, obstacles_at, passage_rows, sense
 from world.recorder import WorldRecorder
 from world.reference import neighbour_rows
 
@@ -37,6 +37,7 @@ class Lockstep:
         self.ids = ids
         self.row = {i: r for r, i in enumerate(ids)}
         self.v = np.zeros((len(ids), dim))
+        self.agreed = np.tile([1.0, 0.0], (len(ids), 1))  # (σ, θ) each agent applied
         self.got = np.zeros(len(ids), dtype=bool)
         self.step = -1
         self.lock = threading.Lock()
@@ -56,6 +57,7 @@ class Lockstep:
                 self.stale += 1
                 return
             self.v[r] = msg.v
+            self.agreed[r] = (msg.sigma, msg.theta)
             self.got[r] = True
             if self.got.all():
                 self.complete.set()
@@ -70,6 +72,7 @@ class World:
         self.sc, self.run_id, self.run_dir = scenario, run_id, run_dir
         self.startup_timeout, self.command_timeout = startup_timeout, command_timeout
         self.rows = neighbour_rows(scenario)
+        self.passages = passage_rows(scenario.passages)
         self.lockstep = Lockstep(scenario.ids, scenario.run.dim)
         self.stop = threading.Event()
         self.abort: list[str] = []  # the first entry is why the run ended early
@@ -184,7 +187,7 @@ class World:
                 return
             v = self.lockstep.v.copy()
             s = euler_step(s, v, dt)
-            self.recorder.record(k + 1, s, v)
+            self.recorder.record(k + 1, s, v, self.lockstep.agreed)
             self.steps_done = k + 1
             self.t_last = time.time()
             if time.monotonic() - t_progress > PROGRESS_PERIOD:
@@ -194,12 +197,14 @@ class World:
     def publish_sensing(self, k: int, s: np.ndarray) -> None:
         sc = self.sc
         t = k * sc.run.dt
+        obstacles = obstacles_at(sc.all_obstacles, t)
         for r, i in enumerate(sc.ids):
-            seen = sense(s, r, self.rows[r], sc.control.d)
+            seen = sense(s, r, self.rows[r], sc.control.d, obstacles, sc.sensing_range, self.passages)
             self.seq += 1
             self.pubs[i].put(wire.encode(wire.Sensing(
                 "world", self.seq, t, k, sc.out_neighbours(i), seen.rel_neighbours,
-                tuple(sc.ids[j] for j in seen.proximity), seen.rel_proximity, seen.rel_obstacles)))
+                tuple(sc.ids[j] for j in seen.proximity), seen.rel_proximity, seen.rel_obstacles,
+                seen.rel_circles, seen.circle_radii, seen.circle_velocities, seen.passages)))
 
     def publish_progress(self) -> None:
         k, K = self.steps_done, self.sc.run.steps

@@ -6,9 +6,11 @@ from __future__ import annotations
 import numpy as np
 import rerun as rr
 
+from agents.agreement import rotate
 from agents.trajectory import leader_speed_bound
 from launcher import recording
 from world import metrics
+from world.kinematics import obstacle_distances, obstacles_at
 
 PATH_EVERY = 10  # keep every 10th position for the drawn paths
 
@@ -22,10 +24,15 @@ class WorldRecorder:
         self.delta = sc.delta
         self.edges = np.array([[sc.index(i), sc.index(j)] for i, j in sc.graph.sensing], dtype=int)
         self.f_max = leader_speed_bound(sc.leader, sc.agent(sc.leader.id).start)
-        self.truth = recording.StepColumns(
-            rec, self.dt_ns,
-            {f"world/truth/agent_{i}": m for i in self.ids} | {"metrics/min_distance": 1, "metrics/formation_error": 1},
-        )
+        self.obstacles = sc.all_obstacles
+        series = {f"world/truth/agent_{i}": m for i in self.ids} | {"metrics/min_distance": 1, "metrics/formation_error": 1}
+        if self.obstacles:
+            series["metrics/obstacle_distance"] = 1
+        if sc.passages:
+            series |= {f"metrics/sigma/agent_{i}": 1 for i in self.ids} | {f"metrics/theta/agent_{i}": 1 for i in self.ids}
+        self.truth = recording.StepColumns(rec, self.dt_ns, series)
+        self.min_obstacle = (np.inf, 0.0, 0, 0)
+        self._edge_cache: dict = {}
         self.buf_steps = np.empty(recording.FLUSH_EVERY, dtype=np.int64)
         self.buf_pos = np.empty((recording.FLUSH_EVERY, n, m))
         self.buffered = 0
@@ -37,10 +44,26 @@ class WorldRecorder:
         self.max_disp = 0.0
         self._log_static()
 
-    def record(self, step: int, s: np.ndarray, v: np.ndarray | None = None) -> None:
-        """Positions s(step), and the velocities v(step-1) that led there."""
+    def edge_offsets(self, agreed: np.ndarray) -> np.ndarray:
+        """(E, 2, m): each sensing edge's two offsets as its first agent sees them, scaled and
+        rotated by that agent's (σ, θ) (eq. 9-10). Cached: (σ, θ) change rarely."""
+        key = agreed.tobytes()
+        if key not in self._edge_cache:
+            self._edge_cache = {key: self._edge_offsets(agreed)}
+        return self._edge_cache[key]
+
+    def _edge_offsets(self, agreed: np.ndarray) -> np.ndarray:
+        out = np.empty((len(self.edges), 2, self.delta.shape[1]))
+        for e, (a, b) in enumerate(self.edges):
+            sigma, theta = agreed[a]
+            out[e] = rotate(self.delta[[a, b]], theta) / sigma
+        return out
+
+    def record(self, step: int, s: np.ndarray, v: np.ndarray | None = None, agreed: np.ndarray | None = None) -> None:
+        """Positions s(step), the velocities v(step-1) that led there and the (σ, θ) of each agent."""
         value, a, b = metrics.min_distance(s)
-        err = metrics.formation_error(s, self.delta, self.edges)
+        scaled = agreed is not None and bool((agreed[:, 0] != 1.0).any() or agreed[:, 1].any())
+        err = metrics.formation_error(s, self.edge_offsets(agreed) if scaled else self.delta, self.edges)
         self.errors[step] = err
         if value < self.min_d[0]:
             self.min_d = (value, step * self.dt, (self.ids[a], self.ids[b]))
@@ -49,6 +72,17 @@ class WorldRecorder:
         row = {f"world/truth/agent_{i}": s[r] for r, i in enumerate(self.ids)}
         row["metrics/min_distance"] = (value,)
         row["metrics/formation_error"] = (err,)
+        if self.obstacles:
+            gaps = obstacle_distances(s, obstacles_at(self.obstacles, step * self.dt))
+            r, o = np.unravel_index(int(np.argmin(gaps)), gaps.shape)
+            row["metrics/obstacle_distance"] = (gaps[r, o],)
+            if gaps[r, o] < self.min_obstacle[0]:
+                self.min_obstacle = (float(gaps[r, o]), step * self.dt, self.ids[r], int(o))
+        if self.sc.passages:
+            pairs = agreed if agreed is not None else np.tile([1.0, 0.0], (len(self.ids), 1))
+            for r, i in enumerate(self.ids):
+                row[f"metrics/sigma/agent_{i}"] = (pairs[r, 0],)
+                row[f"metrics/theta/agent_{i}"] = (pairs[r, 1],)
         self.truth.append(step, row)
         self.buf_steps[self.buffered] = step
         self.buf_pos[self.buffered] = s
@@ -72,6 +106,8 @@ class WorldRecorder:
         strips = np.stack(self.path + [self.last], axis=1)  # (n, points, m)
         Strips = rr.LineStrips2D if strips.shape[2] == 2 else rr.LineStrips3D
         rec.log("world/paths", Strips(strips, labels=[f"{i}" for i in self.ids], colors=self._colours()))
+        if any(ob.moving for ob in self.obstacles):
+            self._log_obstacles(self.last_step, static=False)
         rec.flush(timeout_sec=10.0)
 
     def event(self, step: int, message: str, level: str = "INFO") -> None:
@@ -89,6 +125,9 @@ class WorldRecorder:
             "formation_error_band": band,
             "remark2_bound": metrics.remark2_bound(sc.start, sc.delta, sc.index(sc.leader.id), sc.control.beta, self.f_max),
             "max_step_displacement": self.max_disp,
+            "min_obstacle_distance": (
+                {"value": self.min_obstacle[0], "t": self.min_obstacle[1], "agent": self.min_obstacle[2],
+                 "obstacle": self.min_obstacle[3]} if self.obstacles else None),
         }
 
     def _colours(self) -> list[list[int]]:
@@ -104,6 +143,25 @@ class WorldRecorder:
             rec.log(f"metrics/{name}", rr.SeriesLines(names=[name]), static=True)
         for i in self.ids:
             rec.log(f"world/truth/agent_{i}", rr.SeriesLines(names=["x", "y", "z"][:m]), static=True)
+        self._log_obstacles(0, static=True)
+
+    def _log_obstacles(self, step: int, static: bool) -> None:
+        """Stationary obstacles once (static), moving ones at each flush."""
+        rec, m = self.rec, self.sc.run.dim
+        if not static:
+            recording.set_time(rec, step, self.dt_ns)
+        for k, (ob, now) in enumerate(zip(self.obstacles, obstacles_at(self.obstacles, step * self.dt))):
+            if ob.moving == static:
+                continue
+            colour = [120, 120, 120] if ob.convex else [200, 140, 40]
+            if ob.shape == "polygon":
+                ring = np.vstack([now.vertices, now.vertices[:1]])
+                rec.log(f"world/obstacles/{k}", rr.LineStrips2D([ring], colors=[colour]), static=static)
+            elif m == 2:
+                rec.log(f"world/obstacles/{k}", rr.Points2D([now.center], radii=[ob.radius], colors=[colour]), static=static)
+            else:
+                rec.log(f"world/obstacles/{k}", rr.Ellipsoids3D(centers=[now.center], half_sizes=[[ob.radius] * 3],
+                                                              colors=[colour]), static=static)
 
     def _send_graph(self, steps: np.ndarray, positions: np.ndarray) -> None:
         """The sensing graph as arrows i -> j (i senses j), one set per step."""

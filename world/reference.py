@@ -1,6 +1,11 @@
 """The in-process reference: every agent and the world in one loop, calling the same pure
 functions the processes call, with the same stepping. The distributed lockstep run must
-reproduce its trajectories (tests/world/test_equivalence.py)."""
+reproduce its trajectories (tests/launcher/test_swarm.py).
+
+Algorithm 1 runs here synchronously: when any agent asks for an agreement at step k,
+all agents' proposals go through L_G rounds of max (`agents.agreement.algorithm1`) and
+each agent applies its result from step k+1, as the agent processes do.
+"""
 
 from __future__ import annotations
 
@@ -8,8 +13,11 @@ from typing import NamedTuple
 
 import numpy as np
 
+from agents.agreement import algorithm1, passage_proposal, passed_any, should_start
 from agents.controller import build_model, command
-from world.kinematics import euler_step, sense
+from world.kinematics import euler_step, obstacles_at, passage_rows, sense
+
+RETRY_SECONDS = 0.25  # as agents.node.RETRY_SECONDS
 
 
 class Trajectories(NamedTuple):
@@ -30,15 +38,32 @@ def run_reference(scenario, steps: int | None = None) -> Trajectories:
     offsets = {a.id: np.array(a.offset, float) for a in sc.agents}
     models = [build_model(sc, i, offsets) for i in sc.ids]
     rows = neighbour_rows(sc)
+    passages = passage_rows(sc.passages)
+    comm = {i: sc.comm_neighbours(i) for i in sc.ids}
+    retry = max(1, int(round(RETRY_SECONDS / sc.run.dt)))
+    agreed = {i: (1.0, 0.0) for i in sc.ids}
+    last_instance = -(10**9)
+    memory = {i: {} for i in sc.ids}
     s = sc.start
     out = np.empty((K + 1,) + s.shape)
     out[0] = s
     v = np.empty_like(s)
     for k in range(K):
         t = k * sc.run.dt
+        obstacles = obstacles_at(sc.all_obstacles, t)
+        proposals = {}
         for r, model in enumerate(models):
-            seen = sense(s, r, rows[r], sc.control.d)
+            seen = sense(s, r, rows[r], sc.control.d, obstacles, sc.sensing_range, passages)
             v[r] = command(model, t, seen.rel_neighbours, seen.rel_proximity, seen.rel_obstacles).v
+            proposals[model.id], memory[model.id] = passage_proposal(seen.passages, model.known_offsets,
+                                                                     sc.control.d, memory[model.id])
+        if any(should_start(proposals[i], agreed[i], k - last_instance, retry, passed_any(memory[i])) for i in sc.ids):
+            last_instance = k
+            result = algorithm1(proposals, comm, sc.communication_diameter)[-1]
+            for r, i in enumerate(sc.ids):
+                if result[i] != agreed[i]:
+                    agreed[i] = result[i]
+                    models[r] = build_model(sc, i, offsets, *result[i])
         s = euler_step(s, v, sc.run.dt)
         out[k + 1] = s
     return Trajectories(np.arange(K + 1) * sc.run.dt, out, sc.ids)

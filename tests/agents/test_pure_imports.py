@@ -7,7 +7,8 @@ import pytest
 
 from tests.conftest import ROOT
 
-PURE = ["agents/laws.py", "agents/trajectory.py", "agents/controller.py",
+PURE = ["agents/laws.py", "agents/trajectory.py", "agents/controller.py", "agents/agreement.py",
+        "agents/consensus.py", "agents/avoidance.py", "world/geometry.py",
         "world/kinematics.py", "world/metrics.py", "world/reference.py"]
 FORBIDDEN = {"zenoh", "rerun", "msgpack", "time", "logging", "bus", "launcher"}
 

@@ -1,4 +1,5 @@
-"""An agent subscribes to its own sensing key and its neighbours' keys only: checked in the
+"""An agent subscribes to its own sensing key and its neighbours' keys only (status of the
+agents it senses, Algorithm 1 rounds of its communication neighbours): checked in the
 running router's admin space, which lists every subscription with the session that made it."""
 
 import json
@@ -43,7 +44,8 @@ def test_agents_subscribe_only_to_their_own_and_their_neighbours_keys(tmp_path, 
     assert subs, "the admin space listed no subscriptions"
     for agent in sc.ids:
         mine = {key.split("/router/subscriber/")[1] for key, info in subs.items() if zid_of[agent] & set(info["clients"])}
-        allowed = {keys.sensing(run_id, agent)} | {keys.status(run_id, j) for j in sc.out_neighbours(agent)}
+        allowed = ({keys.sensing(run_id, agent)} | {keys.status(run_id, j) for j in sc.out_neighbours(agent)}
+                   | {keys.round_(run_id, j) for j in sc.comm_neighbours(agent)})
         assert keys.sensing(run_id, agent) in mine
         assert mine <= allowed, f"agent {agent} subscribes beyond its neighbours: {sorted(mine - allowed)}"
         assert not any("*" in key for key in mine)

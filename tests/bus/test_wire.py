@@ -8,7 +8,9 @@ from bus import keys, wire
 def sensing(**kw):
     base = dict(sender="world", seq=7, t=0.1 + 0.2, step=300, neighbours=(1, 3),
                 rel_neighbours=np.array([[1 / 3, -0.0], [5e-324, 1.7976931348623157e308]]),
-                proximity=(4,), rel_proximity=np.array([[0.1, 0.2]]), rel_obstacles=np.zeros((0, 2)))
+                proximity=(4,), rel_proximity=np.array([[0.1, 0.2]]), rel_obstacles=np.zeros((0, 2)),
+                rel_circles=np.array([[1.0, 2.0]]), circle_radii=np.array([0.25]), circle_velocities=np.array([[0.0, -1.0]]),
+                passages=np.arange(8.0).reshape(1, 8))
     base.update(kw)
     return wire.Sensing(**base)
 
@@ -19,6 +21,9 @@ def test_roundtrip_is_bit_exact():
     assert back.t == msg.t and back.step == 300 and back.neighbours == (1, 3) and back.proximity == (4,)
     assert back.rel_neighbours.tobytes() == msg.rel_neighbours.tobytes()
     assert back.rel_obstacles.shape == (0, 2)
+    assert back.circle_radii.tolist() == [0.25] and back.passages.tolist() == [list(range(8))]
+    empty = wire.decode(wire.encode(sensing(circle_radii=np.zeros(0), passages=np.zeros((0, 8)))), wire.Sensing, 2)
+    assert empty.circle_radii.shape == (0,) and empty.passages.shape == (0, 8)
     cmd = wire.Command("agent-2", 1, 0.5, 3, np.array([np.nextafter(1.0, 2.0), -3.0, 0.25]))
     assert wire.decode(wire.encode(cmd), wire.Command, 3).v.tobytes() == cmd.v.tobytes()
 

@@ -1,0 +1,108 @@
+"""Obstacle geometry: closest points (the o_ik of eq. 7-8), signed distances, enclosing
+circles (Sec. 3.3), passages as pairs of walls (Sec. 3.2). Pure functions of numpy arrays.
+
+A circle (2D) or sphere (3D) is (center (m,), radius). A polygon is its vertices (k, 2),
+counter-clockwise. Distances are signed: negative inside the obstacle.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def closest_point_circle(p: np.ndarray, center: np.ndarray, radius: float) -> np.ndarray:
+    """The point of a circle's (sphere's) boundary closest to p. At p = center, any boundary
+    point is closest: we take the one along +x."""
+    diff = p - center
+    r = float(np.sqrt(diff @ diff))
+    if r == 0.0:
+        e = np.zeros_like(p)
+        e[0] = 1.0
+        return center + radius * e
+    return center + radius * diff / r
+
+
+def closest_point_segment(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    ab = b - a
+    length2 = float(ab @ ab)
+    if length2 == 0.0:
+        return a.copy()
+    t = min(1.0, max(0.0, float((p - a) @ ab) / length2))
+    return a + t * ab
+
+
+def closest_point_polygon(p: np.ndarray, vertices: np.ndarray) -> np.ndarray:
+    """The point of a polygon's boundary closest to p (inside or outside); the first edge
+    wins a tie."""
+    a, b = vertices, np.roll(vertices, -1, axis=0)
+    ab = b - a
+    length2 = (ab * ab).sum(axis=1)
+    t = np.clip(((p - a) * ab).sum(axis=1) / np.where(length2 > 0, length2, 1.0), 0.0, 1.0)
+    q = a + t[:, None] * ab
+    d2 = ((q - p) ** 2).sum(axis=1)
+    return q[int(np.argmin(d2))]
+
+
+def inside_polygon(p: np.ndarray, vertices: np.ndarray) -> bool:
+    """Even-odd rule; points on the boundary count as inside."""
+    q = closest_point_polygon(p, vertices)
+    if ((q - p) ** 2).sum() <= 1e-24:
+        return True
+    x, y = p
+    a, b = vertices, np.roll(vertices, -1, axis=0)
+    crosses = (a[:, 1] > y) != (b[:, 1] > y)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        x_cross = a[:, 0] + (y - a[:, 1]) * (b[:, 0] - a[:, 0]) / (b[:, 1] - a[:, 1])
+    return bool((crosses & (x < x_cross)).sum() % 2)
+
+
+def signed_area(vertices: np.ndarray) -> float:
+    """Positive for counter-clockwise vertices."""
+    x, y = vertices[:, 0], vertices[:, 1]
+    return 0.5 * float(np.sum(x * np.roll(y, -1) - np.roll(x, -1) * y))
+
+
+def is_convex(vertices: np.ndarray) -> bool:
+    """True for a counter-clockwise polygon whose every turn is a left turn (or straight)."""
+    k = len(vertices)
+    for e in range(k):
+        a, b, c = vertices[e], vertices[(e + 1) % k], vertices[(e + 2) % k]
+        cross = (b[0] - a[0]) * (c[1] - b[1]) - (b[1] - a[1]) * (c[0] - b[0])
+        if cross < -1e-12:
+            return False
+    return True
+
+
+def enclosing_circle(vertices: np.ndarray) -> tuple[np.ndarray, float]:
+    """A circle around a polygon (Sec. 3.3's imaginary circle): centred on the vertices'
+    mean, through the farthest vertex. Not the smallest such circle, but it encloses."""
+    center = vertices.mean(axis=0)
+    return center, float(np.sqrt(((vertices - center) ** 2).sum(axis=1)).max())
+
+
+def signed_distance(p: np.ndarray, shape: str, center: np.ndarray, radius: float, vertices: np.ndarray) -> float:
+    """Distance from p to an obstacle's boundary, negative inside."""
+    if shape == "polygon":
+        q = closest_point_polygon(p, vertices)
+        d = float(np.sqrt((q - p) @ (q - p)))
+        return -d if inside_polygon(p, vertices) else d
+    diff = p - center
+    return float(np.sqrt(diff @ diff)) - radius
+
+
+def passage_walls(center: np.ndarray, axis: np.ndarray, length: float, width: float,
+                  thickness: float) -> list[np.ndarray]:
+    """The two walls of a straight corridor as counter-clockwise rectangles: along `axis`
+    (unit), `length` long, `width` apart (free width), each `thickness` thick."""
+    a = axis / np.linalg.norm(axis)
+    n = np.array([-a[1], a[0]])
+    half = 0.5 * length * a
+    walls = []
+    for side in (+1.0, -1.0):
+        inner = center + side * 0.5 * width * n
+        outer = center + side * (0.5 * width + thickness) * n
+        quad = np.array([inner - half, inner + half, outer + half, outer - half])
+        if signed_area(quad) < 0:
+            quad = quad[::-1]
+        walls.append(quad)
+    return walls
