@@ -4,10 +4,11 @@ and the in-process reference call, so that the two compute bit-identical command
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
-from agents import laws, trajectory
+from agents import avoidance, laws, trajectory
 from agents.agreement import rotate
 
 
@@ -31,6 +32,10 @@ class AgentModel:
     known_offsets: np.ndarray = None  # (k+1, m): its own offset and its neighbours', unscaled
     sigma: float = 1.0  # the agreed scaling (eq. 9)
     theta: float = 0.0  # the agreed rotation (eq. 10)
+    eps: float = 0.05  # ε, ε_1 and the look-ahead d of eq. (11)
+    eps1: float = 0.02
+    lookahead: float = 1.0
+    muted: frozenset = frozenset()  # neighbours j with A_ij = 0 while they evade (Algorithm 2)
 
     @property
     def dim(self) -> int:
@@ -38,14 +43,15 @@ class AgentModel:
 
 
 def build_model(scenario, agent_id: int, neighbour_offsets: dict[int, np.ndarray],
-                sigma: float = 1.0, theta: float = 0.0) -> AgentModel:
+                sigma: float = 1.0, theta: float = 0.0, muted: frozenset = frozenset()) -> AgentModel:
     """Agent `agent_id`'s model from the scenario, the offsets δ_j its neighbours told it,
-    and the agreed scaling σ and rotation θ (Algorithm 1)."""
+    the agreed scaling σ and rotation θ (Algorithm 1), and the neighbours it stops
+    following while they evade (Algorithm 2: A_ij = 0, with u_i and F_s,i to match)."""
     neighbours = scenario.out_neighbours(agent_id)
     missing = [j for j in neighbours if j not in neighbour_offsets]
     if missing:
         raise ValueError(f"neighbour_offsets: no offset for neighbour(s) {missing}")
-    A_i = np.ones(len(neighbours))
+    A_i = np.array([0.0 if j in muted else 1.0 for j in neighbours])
     m = scenario.run.dim
     delta_N = np.array([neighbour_offsets[j] for j in neighbours], float).reshape(len(neighbours), m)
     me = scenario.agent(agent_id)
@@ -73,7 +79,23 @@ def build_model(scenario, agent_id: int, neighbour_offsets: dict[int, np.ndarray
         known_offsets=np.vstack([delta_i[None, :], delta_N]),
         sigma=sigma,
         theta=theta,
+        eps=c.eps,
+        eps1=c.eps1,
+        lookahead=c.lookahead,
+        muted=frozenset(muted),
     )
+
+
+class Terms(NamedTuple):
+    """The terms of an agent's command at one step, each (m,), and Ω_i of eq. (11)."""
+
+    F_s: np.ndarray
+    f_a: np.ndarray
+    f_o: np.ndarray
+    u_o: np.ndarray
+    v: np.ndarray
+    omega: bool
+    hold: np.ndarray | None = None  # (2, m): u^o_i and the course at τ_i, while Ω_i = 1
 
 
 def command(
@@ -82,21 +104,115 @@ def command(
     rel_neighbours: np.ndarray,
     rel_proximity: np.ndarray,
     rel_obstacles: np.ndarray,
-) -> laws.FollowerTerms:
+    rel_circles: np.ndarray = None,
+    circle_radii: np.ndarray = None,
+    circle_velocities: np.ndarray = None,
+    v_est: np.ndarray = None,
+    hold: np.ndarray = None,
+) -> Terms:
     """The velocity command at time t and the terms that made it.
 
-    The leader commands v_1 = f(t) (eq. 3) and applies no repulsion (Assumption 2); a
-    follower applies eq. (6) or eq. (7).
+    The leader commands v_1 = f(t) (eq. 3) and applies no repulsion (Assumption 2). A
+    follower applies eq. (6) or eq. (7); when it is on a collision course with a nonconvex
+    obstacle (Ω_i = 1) it applies eq. (12) instead, with u^o_i from Sec. 3.3 for stationary
+    obstacles and from Sec. 3.4 for moving ones (µ_j = 1).
+
+    u^o_i and the course are fixed when Ω_i rises, at τ_i, and held while Ω_i = 1 (`hold`:
+    the previous step's `Terms.hold`). The formation target then moves by u^o_i, which
+    puts the course r_oj + ε_1 from the centre, inside the ε band of eq. (11); Ω_i stays 1
+    while the line of the held course passes within that band of a centre that is not yet
+    r_oj + ε behind: so neither the sideways move of the evasion nor coming abeam of the
+    centre ends it before the circle is passed. A larger u^o_i replaces
+    the held one: Ω_i can rise while the course only grazes the band, where u^o_i ≈ 0.
+
+    Ω_i is evaluated on `v_est`, the agent's smoothed velocity (`velocity_estimate`), not
+    on its last command: under β sign(·) each command points along a diagonal that flips
+    every step, while the agent's course is their average.
     """
+    zero = np.zeros(model.dim)
     if model.is_leader:
         if model.leader.trajectory == "sine":
             L = model.leader
             v = trajectory.sine_velocity(t, L.velocity, L.amplitude, L.omega)
         else:
             v = trajectory.waypoint_velocity(t, model.leg_end, model.leg_velocity)
-        zero = np.zeros(model.dim)
-        return laws.FollowerTerms(zero, zero, zero, v)
-    return laws.follower_velocity(
+        return Terms(zero, zero, zero, zero, v, False)
+    nominal = laws.follower_velocity(
         model.law, model.alpha, model.beta, model.d,
         model.A_i, rel_neighbours, model.u_i, rel_proximity, rel_obstacles,
     )
+    if rel_circles is None or len(rel_circles) == 0:
+        return Terms(nominal.F_s, nominal.f_a, nominal.f_o, zero, nominal.v, False)
+    v_i = nominal.v if v_est is None else v_est
+    moving = np.abs(circle_velocities).sum(axis=1) > 0
+    u_o, omega = zero.copy(), False
+    still = np.flatnonzero(~moving)
+    course = avoidance.collision_course(v_i, rel_circles[still], circle_radii[still], model.eps, model.lookahead)
+    if course.omega_flag:
+        j = still[course.j]
+        u_o = u_o + avoidance.u_o(v_i, rel_circles[j], circle_radii[j], model.eps1)
+        omega = True
+    elif hold is not None and len(still):
+        # Held until the circle is behind by its radius: the line of the held course still
+        # passes within r + ε of a centre that is not yet r + ε behind the agent.
+        h = hold[1] / np.linalg.norm(hold[1])
+        w = rel_circles[still]
+        rho = w @ h
+        lateral = np.sqrt(np.maximum(0.0, (w * w).sum(axis=1) - rho * rho))
+        band = circle_radii[still] + model.eps
+        omega = bool(((lateral <= band) & (rho > -band)).any())
+    # Sec. 3.4: a threat is predicted on the agent's course. Once evading, Ω_i holds until
+    # the obstacle has crossed the held course line entirely (r + ε beyond it): ending
+    # case 1 when "no collision is possible", or case 2 when the distance grows, lets the
+    # formation pull the agent back into the obstacle's path while it is still there.
+    v_ref = v_i if hold is None else hold[1]
+    for j in np.flatnonzero(moving):
+        c, v_o, r = rel_circles[j], circle_velocities[j], circle_radii[j]
+        if hold is not None:
+            h = hold[1] / np.linalg.norm(hold[1])
+            across = v_o - (v_o @ h) * h
+            if np.linalg.norm(across) > 0 and (c @ across) / np.linalg.norm(across) < r + model.eps:
+                omega = True
+            continue
+        if avoidance.threat_passed(c, v_o, v_i):
+            continue
+        pred = avoidance.crossing_prediction(c, v_o, v_ref, r, model.eps)
+        if pred.case:
+            u_o = u_o + avoidance.u_o_moving(v_ref, pred.case, pred.miss, r, model.eps) / _sin_crossing(v_ref, v_o)
+            omega = True
+    new_hold = None
+    if omega:
+        if hold is not None and (hold[0] @ hold[0]) >= (u_o @ u_o):
+            new_hold = hold
+        else:
+            new_hold = np.vstack([u_o, v_i])
+        u_o = new_hold[0]
+    if not omega:
+        return Terms(nominal.F_s, nominal.f_a, nominal.f_o, zero, nominal.v, False)
+    v = avoidance.evasive_velocity(nominal.F_s, model.A_i.sum(), u_o, model.alpha, model.beta)
+    return Terms(nominal.F_s, nominal.f_a, nominal.f_o, u_o, v, True, new_hold)
+
+
+def _sin_crossing(v_i: np.ndarray, v_o: np.ndarray) -> float:
+    """sin φ, φ the angle between the agent's course and its motion relative to the obstacle.
+
+    A shift of the agent by u along its course moves the relative path by |u| sin φ
+    sideways, so the paper's magnitude r + ε - miss (Sec. 3.4) leaves the miss at
+    (r + ε) sin φ: at a perpendicular crossing at equal speeds, 0.71 (r + ε), inside the
+    obstacle. We divide u^o by sin φ (at least 0.2) so that the predicted miss is r + ε.
+    """
+    rel = v_i - v_o
+    n_v, n_rel = np.linalg.norm(v_i), np.linalg.norm(rel)
+    if n_v == 0 or n_rel == 0:
+        return 1.0
+    cos = float(v_i @ rel) / (n_v * n_rel)
+    return max(0.2, float(np.sqrt(max(0.0, 1.0 - cos * cos))))
+
+
+VELOCITY_TAU = 0.1  # s, the time constant of the velocity estimate
+
+
+def velocity_estimate(v_est: np.ndarray, v: np.ndarray, dt: float, tau: float = VELOCITY_TAU) -> np.ndarray:
+    """The agent's course: its commands smoothed by a first-order filter of time constant
+    tau (what eq. 11's ray and Sec. 3.4's prediction use)."""
+    return v_est + (dt / tau) * (v - v_est)

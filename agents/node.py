@@ -20,7 +20,7 @@ import zenoh
 
 from agents.agreement import passage_proposal, passed_any, should_start
 from agents.consensus import MaxConsensus
-from agents.controller import build_model, command
+from agents.controller import build_model, command, velocity_estimate
 from bus import keys, wire
 from bus.session import publisher
 from launcher import recording
@@ -95,8 +95,18 @@ class Agent:
         self.proposals: dict[int, tuple[float, float]] = {}  # step -> this agent's (σ_i, θ_i)
         self.passage_memory: dict = {}
         self.deferred: list[wire.Sensing] = []  # sensing that waits for an agreement to end
-        self.withheld: bytes | None = None  # a command held back so the world waits for the agreement
+        self.withheld: bytes | None = None  # a command held back so the world waits ...
+        self.holds: set[str] = set()  # ... for an agreement ("agreement") or for acks ("evasion")
         self.a1_row = 0
+        # Algorithm 2: Ω_i, the neighbours this agent stops following, notices not yet due.
+        self.senses_me = sc.in_neighbours(agent_id)
+        self.evading = False
+        self.v_est = np.zeros(self.dim)  # the agent's smoothed velocity, for eq. (11)
+        self.held_u_o = None  # u^o_i, fixed when Ω_i rose
+        self.muted: frozenset = frozenset()
+        self.notices: list[wire.Evasion] = []
+        self.acks_pending: set[int] = set()
+        self.ack_step = -1
 
     # --- callbacks (zenoh threads) ---------------------------------------------------
 
@@ -147,7 +157,7 @@ class Agent:
         with self.lock:
             if self.model is not None and not np.array_equal(self.offsets[j], msg.offset):
                 self.offsets[j] = msg.offset
-                self.model = build_model(self.sc, self.id, self.offsets, *self.agreed)
+                self.model = build_model(self.sc, self.id, self.offsets, *self.agreed, self.muted)
                 log.info("%s: neighbour %d changed its offset to %s", self.name, j, msg.offset.tolist())
 
     def on_query(self, query: zenoh.Query) -> None:
@@ -163,12 +173,16 @@ class Agent:
         if msg.step <= self.last_step:
             self.bad.drop(key, wire.WireError("stale", f"step {msg.step} after {self.last_step}"))
             return
-        terms = command(self.model, msg.t, msg.rel_neighbours, msg.rel_proximity, msg.rel_obstacles)
+        terms = command(self.model, msg.t, msg.rel_neighbours, msg.rel_proximity, msg.rel_obstacles,
+                        msg.rel_circles, msg.circle_radii, msg.circle_velocities, self.v_est, self.held_u_o)
+        self.v_est = velocity_estimate(self.v_est, terms.v, self.sc.run.dt)
+        self.held_u_o = terms.hold
         self.seq += 1
         cmd = wire.encode(wire.Command(self.name, self.seq, msg.t, msg.step, terms.v, *self.agreed))
         self.last_step = msg.step
         p = self.prefix
         row = {f"{p}/law/F_s": terms.F_s, f"{p}/law/f_a": terms.f_a, f"{p}/law/f_o": terms.f_o,
+               f"{p}/law/u_o": terms.u_o, f"{p}/law/omega": (float(terms.omega),),
                f"{p}/law/v": terms.v, f"{p}/sensed/proximity_count": (len(msg.proximity),)}
         for j, rel in zip(self.neighbours, msg.rel_neighbours):
             row[f"{p}/sensed/{j}"] = rel
@@ -181,11 +195,76 @@ class Agent:
         trigger = should_start(proposal, self.agreed, msg.step - self.last_instance, self.retry_steps,
                                passed_any(self.passage_memory))
         if trigger:
+            self.holds.add("agreement")
+        # Algorithm 2: when Ω_i changes, the agents that sense i stop (or resume) following
+        # it from the next step; i holds its command until each has said it has.
+        if terms.omega != self.evading:
+            self.evading = terms.omega
+            if self.senses_me:
+                self.acks_pending, self.ack_step = set(self.senses_me), msg.step
+                self.holds.add("evasion")
+            self.seq += 1
+            self.evasion_pub.put(wire.encode(wire.Evasion(self.name, self.seq, msg.t, msg.step, int(terms.omega))))
+            recording.text(self.rec, f"log/agent_{self.id}", msg.step, self.dt_ns,
+                           f"{self.name} {'starts' if terms.omega else 'stops'} evading (Omega_i = {int(terms.omega)})")
+        if self.holds:
             self.withheld = cmd
         else:
             self.cmd_pub.put(cmd)
+        self._apply_notices()
         if trigger or msg.step in self.consensus.heard_of():
             self._join(msg.step)
+
+    def _release(self, reason: str) -> None:
+        self.holds.discard(reason)
+        if not self.holds and self.withheld is not None:
+            self.cmd_pub.put(self.withheld)
+            self.withheld = None
+
+    def _apply_notices(self) -> None:
+        """Apply the evasion notices of steps this agent has answered; ack each."""
+        due = [n for n in self.notices if n.step <= self.last_step]
+        if not due:
+            return
+        self.notices = [n for n in self.notices if n.step > self.last_step]
+        muted = set(self.muted)
+        for n in due:
+            j = int(n.sender.split("-")[1])
+            (muted.add if n.evading else muted.discard)(j)
+            self.seq += 1
+            self.ack_pub.put(wire.encode(wire.Ack(self.name, self.seq, n.t, n.step, j)))
+        if frozenset(muted) != self.muted:
+            self.muted = frozenset(muted)
+            self.model = build_model(self.sc, self.id, self.offsets, *self.agreed, self.muted)
+            log.info("%s: not following %s (step %d)", self.name, sorted(self.muted), self.last_step)
+
+    def on_evasion(self, sample: zenoh.Sample) -> None:
+        j = keys.agent_of(str(sample.key_expr))
+        try:
+            msg = wire.decode(sample.payload.to_bytes(), wire.Evasion, self.dim, keys.sender_name(j))
+        except wire.WireError as err:
+            self.bad.drop(str(sample.key_expr), err)
+            return
+
+        def note():
+            self.notices.append(msg)
+            self._apply_notices()
+        self._guarded(note)
+
+    def on_ack(self, sample: zenoh.Sample) -> None:
+        j = keys.agent_of(str(sample.key_expr))
+        try:
+            msg = wire.decode(sample.payload.to_bytes(), wire.Ack, self.dim, keys.sender_name(j))
+        except wire.WireError as err:
+            self.bad.drop(str(sample.key_expr), err)
+            return
+
+        def count():
+            if msg.of == self.id and msg.step == self.ack_step:
+                self.acks_pending.discard(j)
+                if not self.acks_pending:
+                    self._release("evasion")
+        self._guarded(count)
 
     def _join(self, instance: int) -> None:
         self.last_instance = instance
@@ -218,10 +297,8 @@ class Agent:
         if value != self.agreed:
             log.info("%s: agreed (sigma, theta) = %s at step %d", self.name, value, instance)
             self.agreed = value
-            self.model = build_model(self.sc, self.id, self.offsets, *value)
-        if self.withheld is not None:
-            self.cmd_pub.put(self.withheld)
-            self.withheld = None
+            self.model = build_model(self.sc, self.id, self.offsets, *value, self.muted)
+        self._release("agreement")
         while self.deferred and not self.consensus.busy:
             self.act(self.deferred.pop(0))
 
@@ -235,7 +312,8 @@ class Agent:
         self.retry_steps = max(1, int(round(RETRY_SECONDS / self.sc.run.dt)))
         self.rec = rec = recording.open_stream(self.run_dir / f"agent_{self.id}.rrd", rid)
         self.prefix = p = f"agents/{self.id}"
-        series = {f"{p}/law/{term}": m for term in ("F_s", "f_a", "f_o", "v")}
+        series = {f"{p}/law/{term}": m for term in ("F_s", "f_a", "f_o", "u_o", "v")}
+        series[f"{p}/law/omega"] = 1
         series |= {f"{p}/sensed/{j}": m for j in self.neighbours}
         series[f"{p}/sensed/proximity_count"] = 1
         self.columns = recording.StepColumns(rec, dt_ns, series)
@@ -244,11 +322,15 @@ class Agent:
                 self.cmd_pub = publisher(session, keys.command(rid, self.id))
                 status_pub = publisher(session, keys.status(rid, self.id))
                 self.round_pub = publisher(session, keys.round_(rid, self.id))
+                self.evasion_pub = publisher(session, keys.evasion(rid, self.id))
+                self.ack_pub = publisher(session, keys.ack(rid, self.id))
                 # Keep every declaration referenced for the life of the session.
                 declared = [session.declare_queryable(keys.status(rid, self.id), self.on_query),
                             session.declare_subscriber(keys.sensing(rid, self.id), self.on_sensing)]
                 declared += [session.declare_subscriber(keys.status(rid, j), self.on_status) for j in self.neighbours]
                 declared += [session.declare_subscriber(keys.round_(rid, j), self.on_round) for j in self.comm]
+                declared += [session.declare_subscriber(keys.evasion(rid, j), self.on_evasion) for j in self.neighbours]
+                declared += [session.declare_subscriber(keys.ack(rid, j), self.on_ack) for j in self.senses_me]
                 try:
                     self.offsets.update(fetch_offsets(session, rid, self.neighbours, m, self.startup_timeout))
                 except TimeoutError as exc:

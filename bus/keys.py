@@ -4,6 +4,8 @@
     formation/<run>/agent/<i>/cmd      agent i -> world: velocity command
     formation/<run>/agent/<i>/status   agent i -> agents that sense it: offset (queryable too)
     formation/<run>/agent/<i>/round    agent i -> its communication neighbours: Algorithm 1
+    formation/<run>/agent/<i>/evasion  agent i -> agents that sense it: Algorithm 2 notices
+    formation/<run>/agent/<i>/ack      agent i -> the agents it senses: notice applied
     formation/<run>/world/progress     world -> launcher
     formation/<run>/alive/agent/<i>    liveliness token of agent i (declared when ready)
     formation/<run>/alive/world        liveliness token of the world
@@ -39,6 +41,14 @@ def status(run: str, agent: int) -> str:
 
 def round_(run: str, agent: int) -> str:
     return f"{ROOT}/{_check(run)}/agent/{int(agent)}/round"
+
+
+def evasion(run: str, agent: int) -> str:
+    return f"{ROOT}/{_check(run)}/agent/{int(agent)}/evasion"
+
+
+def ack(run: str, agent: int) -> str:
+    return f"{ROOT}/{_check(run)}/agent/{int(agent)}/ack"
 
 
 def progress(run: str) -> str:

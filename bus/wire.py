@@ -86,6 +86,27 @@ class Round(Message):
 
 
 @dataclass(frozen=True)
+class Evasion(Message):
+    """Agent i -> the agents that sense it (Algorithm 2): from step+1 on, stop following me
+    (evading = 1) or follow me again (0)."""
+
+    TYPE: ClassVar[str] = "evasion"
+    SPEC: ClassVar[dict[str, str]] = {"step": "int", "evading": "int"}
+    step: int
+    evading: int
+
+
+@dataclass(frozen=True)
+class Ack(Message):
+    """Agent j -> agent `of`: it has applied `of`'s evasion notice of that step."""
+
+    TYPE: ClassVar[str] = "ack"
+    SPEC: ClassVar[dict[str, str]] = {"step": "int", "of": "int"}
+    step: int
+    of: int
+
+
+@dataclass(frozen=True)
 class Status(Message):
     """Agent i -> the agents that sense it: its offset δ_i (answered on query, and put on change)."""
 
@@ -114,7 +135,9 @@ class Stop(Message):
     reason: str
 
 
-TYPES: dict[str, type[Message]] = {cls.TYPE: cls for cls in (Sensing, Command, Round, Status, Progress, Stop)}
+TYPES: dict[str, type[Message]] = {
+    cls.TYPE: cls for cls in (Sensing, Command, Round, Evasion, Ack, Status, Progress, Stop)
+}
 
 
 def _pack_value(kind: str, value):

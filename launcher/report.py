@@ -13,14 +13,9 @@ matplotlib.use("Agg")  # files only, no screen needed
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from launcher.export import read_trajectories  # noqa: E402
+from launcher.export import read_scalars, read_trajectories  # noqa: E402
 from world import metrics  # noqa: E402
-
-
-def _series(tr, delta, edges):
-    dist = np.array([metrics.min_distance(s)[0] for s in tr.s])
-    err = np.array([metrics.formation_error(s, delta, edges) for s in tr.s])
-    return dist, err
+from world.kinematics import obstacle_distances, obstacles_at  # noqa: E402
 
 
 def report(run_dir: Path, scenario) -> list[Path]:
@@ -31,12 +26,22 @@ def report(run_dir: Path, scenario) -> list[Path]:
     sc = scenario
     tr = read_trajectories(run_dir)
     edges = np.array([[sc.index(i), sc.index(j)] for i, j in sc.graph.sensing])
-    dist, err = _series(tr, sc.delta, edges)
+    # The world's own metrics: its formation error uses the offsets as each agent scales them.
+    series = read_scalars(run_dir / "recording.rrd", "metrics")
+    dist = series["/metrics/min_distance"][1][:, 0]
+    err = series["/metrics/formation_error"][1][:, 0]
     summary = json.loads((run_dir / "summary.json").read_text())
 
-    fig = plt.figure(figsize=(14, 4.2))
+    # The whole run, and its first moments where the shape forms (if they are short).
+    conv = summary.get("convergence_time")
+    t_zoom = max(1.0, 3 * conv) if conv else tr.t[-1] / 5
+    spans = [(tr.t[-1], f"law {sc.control.law}")]
+    if t_zoom < 0.5 * tr.t[-1]:
+        spans.append((t_zoom, f"first {t_zoom:.2g} s"))
+    n_rows = -(-(1 + len(spans) + bool(sc.all_obstacles) + bool(sc.passages)) // 3)
+    fig = plt.figure(figsize=(14, 4.2 * n_rows))
     m = tr.s.shape[2]
-    ax = fig.add_subplot(1, 3, 1, projection="3d" if m == 3 else None)
+    ax = fig.add_subplot(n_rows, 3, 1, projection="3d" if m == 3 else None)
     for r, i in enumerate(tr.ids):
         leader = i == sc.leader.id
         xyz = [tr.s[:, r, c] for c in range(m)]
@@ -44,6 +49,19 @@ def report(run_dir: Path, scenario) -> list[Path]:
                 label="leader" if leader else ("followers" if r == (1 if tr.ids[0] == sc.leader.id else 0) else None))
         ax.plot(*[c[:1] for c in xyz], "o", color="0.4", ms=4)
         ax.plot(*[c[-1:] for c in xyz], "s", color="k", ms=4)
+    if m == 2:
+        for k, now in enumerate(obstacles_at(sc.all_obstacles, 0.0)):
+            ob = sc.all_obstacles[k]
+            colour = "0.45" if ob.convex else "tab:orange"
+            if ob.shape == "polygon":
+                ax.fill(now.vertices[:, 0], now.vertices[:, 1], color=colour, alpha=0.6)
+            else:
+                ax.add_patch(plt.Circle(now.center, ob.radius, color=colour, alpha=0.6))
+            if not ob.convex:
+                ax.add_patch(plt.Circle(now.enclosing_center, now.enclosing_radius, fill=False, ls="--", color=colour))
+            if ob.moving:
+                end = obstacles_at([ob], tr.t[-1])[0].center
+                ax.annotate("", end, now.center, arrowprops=dict(arrowstyle="->", color=colour))
     final = tr.s[-1]
     for a, b in edges:
         ax.plot(*[[final[a, c], final[b, c]] for c in range(m)], color="0.6", lw=0.6, ls=":")
@@ -54,11 +72,8 @@ def report(run_dir: Path, scenario) -> list[Path]:
     ax.set_title(f"{sc.run.name}: trajectories (o start, \u25a0 end)")
     ax.legend(loc="best", fontsize=8)
 
-    # The whole run, and its first moments, where the shape forms.
-    conv = summary.get("convergence_time")
-    t_zoom = min(tr.t[-1], max(1.0, 3 * conv) if conv else tr.t[-1] / 5)
-    for col, (t_max, title) in enumerate([(tr.t[-1], f"law {sc.control.law}"), (t_zoom, f"first {t_zoom:.2g} s")], 2):
-        ax2 = fig.add_subplot(1, 3, col)
+    for col, (t_max, title) in enumerate(spans, 2):
+        ax2 = fig.add_subplot(n_rows, 3, col)
         keep = tr.t <= t_max
         ax2.plot(tr.t[keep], dist[keep], color="tab:blue", label="minimum inter-agent distance")
         ax2.plot(tr.t[keep], err[keep], "k--", label="formation error")
@@ -67,6 +82,30 @@ def report(run_dir: Path, scenario) -> list[Path]:
         ax2.set_ylim(bottom=0)
         ax2.set_title(title)
         ax2.legend(loc="upper right", fontsize=8)
+    panel = 2 + len(spans)
+    if sc.all_obstacles:
+        every = max(1, len(tr.t) // 2000)
+        t_o = tr.t[::every]
+        gaps = np.array([obstacle_distances(s, obstacles_at(sc.all_obstacles, t)).min(axis=1)
+                         for s, t in zip(tr.s[::every], t_o)])
+        ax3 = fig.add_subplot(n_rows, 3, panel)
+        panel += 1
+        for r, i in enumerate(tr.ids):
+            ax3.plot(t_o, gaps[:, r], lw=0.9, label=f"agent {i}")
+        ax3.axhline(0.0, color="k", lw=0.6)
+        ax3.set_xlabel("t [s]")
+        ax3.set_ylabel("distance to nearest obstacle [m]")
+        ax3.set_title("agent-obstacle distances")
+        ax3.legend(fontsize=7)
+    if sc.passages:
+        sigma = read_scalars(run_dir / "recording.rrd", "metrics/sigma")
+        ax4 = fig.add_subplot(n_rows, 3, panel)
+        for e, (steps, values) in sorted(sigma.items()):
+            ax4.plot(steps * sc.run.dt, values[:, 0], lw=0.9, label=e.rsplit("_", 1)[1])
+        ax4.set_xlabel("t [s]")
+        ax4.set_ylabel("\u03c3")
+        ax4.set_title("scaling factor \u03c3 per agent (Algorithm 1)")
+        ax4.legend(fontsize=7)
     fig.tight_layout()
     png = out / "overview.png"
     fig.savefig(png, dpi=110)
@@ -86,6 +125,9 @@ def report(run_dir: Path, scenario) -> list[Path]:
         ("Remark 2 bound [s]", f"{summary['remark2_bound']:.3f}"),
         ("largest step displacement [m]", f"{summary['max_step_displacement']:.5f}"),
     ]
+    if summary.get("min_obstacle_distance"):
+        mo = summary["min_obstacle_distance"]
+        rows.append(("min agent-obstacle distance [m]", f"{mo['value']:.4f} at t = {mo['t']:.3f} s (agent {mo['agent']})"))
     width = max(len(a) for a, _ in rows)
     txt = out / "metrics.txt"
     txt.write_text("".join(f"{a:<{width}}  {b}\n" for a, b in rows))

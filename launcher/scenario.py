@@ -125,12 +125,17 @@ class Control:
     alpha: float
     beta: float
     d: float
+    eps: float = 0.05  # ε of eq. (11) and Assumption 2, m
+    eps1: float = 0.02  # ε_1 < ε of u^o (Sec. 3.3), m
+    lookahead: float = 1.0  # the d of eq. (11): how far ahead a nonconvex obstacle counts, m
 
     def __post_init__(self) -> None:
         _string(self.law, "control.law", ("eq6", "eq7"))
-        for name in ("alpha", "beta", "d"):
+        for name in ("alpha", "beta", "d", "eps", "eps1", "lookahead"):
             if not getattr(self, name) > 0:
                 _fail(f"control.{name}", f"must be positive, got {getattr(self, name)}")
+        if not self.eps1 < self.eps:
+            _fail("control.eps1", f"Sec. 3.3 needs eps1 < eps, got {self.eps1} >= {self.eps}")
 
     @property
     def repulsion(self) -> bool:
@@ -309,6 +314,29 @@ class Scenario:
                 gap = geometry.signed_distance(np.array(a.start), ob.shape, center, ob.radius, vertices)
                 if gap <= 0:
                     _fail(where, f"overlaps the start of agent {a.id} ({a.start})")
+        self._check_assumption_2()
+
+    def _check_assumption_2(self) -> None:
+        """Assumption 2: the leader's straight legs keep more than ε from every stationary
+        obstacle (its enclosing circle if nonconvex). Checked for waypoint trajectories."""
+        if self.leader.trajectory != "waypoints" or self.run.dim != 2:
+            return
+        points = np.vstack([np.array(self.agent(self.leader.id).start), np.array(self.leader.waypoints)])
+        for k, ob in enumerate(self.obstacles):
+            if ob.moving:
+                continue
+            for leg, (a, b) in enumerate(zip(points[:-1], points[1:])):
+                if ob.convex and ob.shape == "polygon":
+                    gap = geometry.segment_polygon_distance(a, b, np.array(ob.vertices))
+                elif ob.convex:
+                    center = np.array(ob.center)
+                    gap = float(np.linalg.norm(geometry.closest_point_segment(center, a, b) - center)) - ob.radius
+                else:
+                    c, r = ob.enclosing
+                    gap = float(np.linalg.norm(geometry.closest_point_segment(c, a, b) - c)) - r
+                if gap <= self.control.eps:
+                    _fail(f"obstacle[{k}]", f"Assumption 2 violated: the leader's leg {leg} passes "
+                                            f"{gap:.3g} m from it, not more than eps = {self.control.eps:g}")
 
     @property
     def all_obstacles(self) -> tuple[Obstacle, ...]:
@@ -454,12 +482,15 @@ def _parse(raw: dict) -> Scenario:
     )
     dim = run.dim
 
-    c = _check_keys(raw["control"], "control", {"law", "alpha", "beta"}, {"d"})
+    c = _check_keys(raw["control"], "control", {"law", "alpha", "beta"}, {"d", "eps", "eps1", "lookahead"})
     control = Control(
         law=_string(c["law"], "control.law", ("eq6", "eq7")),
         alpha=_positive(c["alpha"], "control.alpha"),
         beta=_positive(c["beta"], "control.beta"),
         d=_positive(c.get("d", 0.5), "control.d"),
+        eps=_positive(c.get("eps", 0.05), "control.eps"),
+        eps1=_positive(c.get("eps1", 0.02), "control.eps1"),
+        lookahead=_positive(c.get("lookahead", 1.0), "control.lookahead"),
     )
 
     lt = raw["leader"]

@@ -46,14 +46,34 @@ def closest_point_polygon(p: np.ndarray, vertices: np.ndarray) -> np.ndarray:
 def inside_polygon(p: np.ndarray, vertices: np.ndarray) -> bool:
     """Even-odd rule; points on the boundary count as inside."""
     q = closest_point_polygon(p, vertices)
-    if ((q - p) ** 2).sum() <= 1e-24:
-        return True
+    return ((q - p) ** 2).sum() <= 1e-24 or _crossings_odd(p, vertices)
+
+
+def _crossings_odd(p: np.ndarray, vertices: np.ndarray) -> bool:
     x, y = p
     a, b = vertices, np.roll(vertices, -1, axis=0)
     crosses = (a[:, 1] > y) != (b[:, 1] > y)
     with np.errstate(divide="ignore", invalid="ignore"):
         x_cross = a[:, 0] + (y - a[:, 1]) * (b[:, 0] - a[:, 0]) / (b[:, 1] - a[:, 1])
     return bool((crosses & (x < x_cross)).sum() % 2)
+
+
+def _segments_cross(a, b, c, d) -> bool:
+    def orient(p, q, r):
+        return np.sign((q[0] - p[0]) * (r[1] - p[1]) - (q[1] - p[1]) * (r[0] - p[0]))
+    return orient(a, b, c) * orient(a, b, d) < 0 and orient(c, d, a) * orient(c, d, b) < 0
+
+
+def segment_polygon_distance(a: np.ndarray, b: np.ndarray, vertices: np.ndarray) -> float:
+    """Distance between the segment ab and a polygon; 0 if they touch or overlap."""
+    if inside_polygon(a, vertices) or inside_polygon(b, vertices):
+        return 0.0
+    edges = list(zip(vertices, np.roll(vertices, -1, axis=0)))
+    if any(_segments_cross(a, b, c, d) for c, d in edges):
+        return 0.0
+    gaps = [np.linalg.norm(v - closest_point_segment(v, a, b)) for v in vertices]
+    gaps += [np.linalg.norm(p - closest_point_polygon(p, vertices)) for p in (a, b)]
+    return float(min(gaps))
 
 
 def signed_area(vertices: np.ndarray) -> float:
@@ -85,7 +105,7 @@ def signed_distance(p: np.ndarray, shape: str, center: np.ndarray, radius: float
     if shape == "polygon":
         q = closest_point_polygon(p, vertices)
         d = float(np.sqrt((q - p) @ (q - p)))
-        return -d if inside_polygon(p, vertices) else d
+        return -d if d > 1e-12 and _crossings_odd(p, vertices) else d
     diff = p - center
     return float(np.sqrt(diff @ diff)) - radius
 

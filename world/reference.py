@@ -14,7 +14,7 @@ from typing import NamedTuple
 import numpy as np
 
 from agents.agreement import algorithm1, passage_proposal, passed_any, should_start
-from agents.controller import build_model, command
+from agents.controller import build_model, command, velocity_estimate
 from world.kinematics import euler_step, obstacles_at, passage_rows, sense
 
 RETRY_SECONDS = 0.25  # as agents.node.RETRY_SECONDS
@@ -44,6 +44,10 @@ def run_reference(scenario, steps: int | None = None) -> Trajectories:
     agreed = {i: (1.0, 0.0) for i in sc.ids}
     last_instance = -(10**9)
     memory = {i: {} for i in sc.ids}
+    evading = {i: False for i in sc.ids}
+    muted = {i: frozenset() for i in sc.ids}  # Algorithm 2: who agent i stops following
+    v_est = np.zeros_like(sc.start)
+    held = [None] * sc.n
     s = sc.start
     out = np.empty((K + 1,) + s.shape)
     out[0] = s
@@ -52,18 +56,28 @@ def run_reference(scenario, steps: int | None = None) -> Trajectories:
         t = k * sc.run.dt
         obstacles = obstacles_at(sc.all_obstacles, t)
         proposals = {}
+        changed: set[int] = set()
         for r, model in enumerate(models):
             seen = sense(s, r, rows[r], sc.control.d, obstacles, sc.sensing_range, passages)
-            v[r] = command(model, t, seen.rel_neighbours, seen.rel_proximity, seen.rel_obstacles).v
+            terms = command(model, t, seen.rel_neighbours, seen.rel_proximity, seen.rel_obstacles,
+                            seen.rel_circles, seen.circle_radii, seen.circle_velocities, v_est[r], held[r])
+            v[r] = terms.v
+            held[r] = terms.hold
+            v_est[r] = velocity_estimate(v_est[r], terms.v, sc.run.dt)
+            if terms.omega != evading[model.id]:
+                evading[model.id] = terms.omega
+                for j in sc.in_neighbours(model.id):  # they stop (or resume) following it from k+1
+                    muted[j] = muted[j] | {model.id} if terms.omega else muted[j] - {model.id}
+                    changed.add(j)
             proposals[model.id], memory[model.id] = passage_proposal(seen.passages, model.known_offsets,
                                                                      sc.control.d, memory[model.id])
         if any(should_start(proposals[i], agreed[i], k - last_instance, retry, passed_any(memory[i])) for i in sc.ids):
             last_instance = k
             result = algorithm1(proposals, comm, sc.communication_diameter)[-1]
-            for r, i in enumerate(sc.ids):
-                if result[i] != agreed[i]:
-                    agreed[i] = result[i]
-                    models[r] = build_model(sc, i, offsets, *result[i])
+            changed |= {i for i in sc.ids if result[i] != agreed[i]}
+            agreed.update(result)
+        for i in changed:
+            models[sc.index(i)] = build_model(sc, i, offsets, *agreed[i], muted[i])
         s = euler_step(s, v, sc.run.dt)
         out[k + 1] = s
     return Trajectories(np.arange(K + 1) * sc.run.dt, out, sc.ids)

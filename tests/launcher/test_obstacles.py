@@ -99,3 +99,57 @@ def test_proposition1_all_agree_after_exactly_L_G_rounds_not_before(runs):
     assert len({kept[i][L_G - 1] for i in kept}) == 1  # agreement after L_G rounds ...
     assert kept[1][L_G - 2] != kept[6][L_G - 2]  # ... and not before: agent 1 is L_G hops from 6
     assert kept[1][L_G - 1] == 4.0
+
+
+@pytest.fixture(scope="module")
+def nonconvex(tmp_path_factory):
+    out = {}
+    tmp = tmp_path_factory.mktemp("nonconvex")
+    for name in ("paper-fig8", "paper-fig9"):
+        path = variant(SCENARIOS / f"{name}.toml", tmp / f"{name}.toml", dt="0.002")
+        run_dir = tmp_path_factory.mktemp(name)
+        result = run_scenario(path, run_dir)
+        assert result.returncode == 0, result.stderr
+        out[name] = (run_dir, load(path))
+    return out
+
+
+def _circle_gaps(sc, tr, every=2):
+    """Distance of every agent to every nonconvex obstacle's enclosing circle, (steps, n, o)."""
+    gaps = []
+    for s, t in zip(tr.s[::every], tr.t[::every]):
+        obs = [o for o in obstacles_at(sc.all_obstacles, t) if not o.convex]
+        gaps.append([[np.linalg.norm(p - o.enclosing_center) - o.enclosing_radius for o in obs] for p in s])
+    return np.array(gaps)
+
+
+@pytest.mark.parametrize("name", ["paper-fig8", "paper-fig9"])
+def test_nonconvex_runs_equal_reference(nonconvex, name):
+    run_dir, sc = nonconvex[name]
+    assert np.abs(read_trajectories(run_dir).s - run_reference(sc).s).max() <= 1e-9
+
+
+@pytest.mark.parametrize("name", ["paper-fig8", "paper-fig9"])
+def test_algorithm2_keeps_agents_out_of_every_obstacle_and_regains_the_shape(nonconvex, name):
+    run_dir, sc = nonconvex[name]
+    tr = read_trajectories(run_dir)
+    gaps = _circle_gaps(sc, tr)
+    assert gaps.min() > 0, "an agent entered a nonconvex obstacle's circle"
+    assert _obstacle_gaps(sc, tr).min() > 0
+    assert min(metrics.min_distance(s)[0] for s in tr.s) > 0.5
+    edges = np.array([[sc.index(i), sc.index(j)] for i, j in sc.graph.sensing])
+    err = np.array([metrics.formation_error(s, sc.delta, edges) for s in tr.s])
+    band = json.loads((run_dir / "summary.json").read_text())["formation_error_band"]
+    assert err.max() > 0.3, "the evasions change the shape locally"
+    assert (err[-500:] < band).all(), "and the shape is regained after the last obstacle"
+
+
+def test_fig8_evading_agent_is_unfollowed_and_refollowed(nonconvex):
+    run_dir, sc = nonconvex["paper-fig8"]
+    law = read_scalars(run_dir / "recording.rrd", "agents/3/law")
+    omega = law["/agents/3/law/omega"][1][:, 0]
+    assert omega.any() and omega[-1] == 0
+    rises = np.flatnonzero(np.diff(omega) > 0)
+    assert len(rises) >= 1
+    log = (run_dir / "agent-2.log").read_text()  # agent 2 senses agent 3
+    assert "not following [3]" in log and "not following []" in log

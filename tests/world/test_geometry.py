@@ -79,3 +79,10 @@ def test_sense_reports_a_passage_once_its_corridor_is_in_range():
     near = sense(np.array([[2.5, 0.0]]), 0, np.array([], int), 0.5, (), 1.5, rows)
     assert far.passages.shape == (0, 8)
     np.testing.assert_allclose(near.passages, [[0, 2.5, 0.0, 1.0, 0.0, 2.0, 1.0, 0.0]])
+
+
+def test_segment_polygon_distance():
+    a, b = np.array([-1.0, 3.0]), np.array([3.0, 3.0])
+    assert geometry.segment_polygon_distance(a, b, SQUARE) == pytest.approx(1.0)
+    assert geometry.segment_polygon_distance(np.array([-1.0, 1.0]), np.array([3.0, 1.0]), SQUARE) == 0.0
+    assert geometry.segment_polygon_distance(np.array([3.0, -1.0]), np.array([5.0, 1.0]), SQUARE) == pytest.approx(np.sqrt(2))
