@@ -307,6 +307,10 @@ class Scenario:
         dim = self.run.dim
         if self.passages and dim != 2:
             _fail("passage", "passages are 2D only")
+        for k, ps in enumerate(self.passages):
+            if not ps.width > 2 * self.control.d:
+                _fail(f"passage[{k}].width", f"must exceed 2 d = {2 * self.control.d:g}, or no scaling fits "
+                                             f"the formation between the walls' repulsion (eq. 8), got {ps.width:g}")
         for k, ob in enumerate(self.all_obstacles):
             where = f"obstacle[{k}]" if k < len(self.obstacles) else f"passage[{(k - len(self.obstacles)) // 2}]"
             center, vertices = ob.at(0.0)
@@ -335,8 +339,9 @@ class Scenario:
                     c, r = ob.enclosing
                     gap = float(np.linalg.norm(geometry.closest_point_segment(c, a, b) - c)) - r
                 if gap <= self.control.eps:
-                    _fail(f"obstacle[{k}]", f"Assumption 2 violated: the leader's leg {leg} passes "
-                                            f"{gap:.3g} m from it, not more than eps = {self.control.eps:g}")
+                    how = "crosses it" if gap <= 0 else f"passes {gap:.3g} m from it"
+                    _fail(f"obstacle[{k}]", f"Assumption 2 violated: the leader's leg {leg} {how}, "
+                                            f"not more than eps = {self.control.eps:g} away")
 
     @property
     def all_obstacles(self) -> tuple[Obstacle, ...]:

@@ -84,3 +84,36 @@ def test_cli_refuses_a_bad_file_with_one_line_and_exit_2(tmp_path):
     assert out.returncode == 2
     assert out.stderr.strip().splitlines() == [f"error: {bad}: scenario.dt: must be positive, got 0"]
     assert not (tmp_path / "run").exists()  # refused before any process started
+
+
+FIG8 = (SCENARIOS / "paper-fig8.toml").read_text()
+
+
+@pytest.mark.parametrize(
+    "old, new, message",
+    [
+        ("waypoints = [[13.0, 0.0]]", "waypoints = [[3.0, 0.0], [3.0, 1.0], [13.0, 1.0]]",
+         r"obstacle\[0\]: Assumption 2 violated: the leader's leg 1 crosses it, not more than eps = 0\.1 away"),
+        ("waypoints = [[13.0, 0.0]]", "waypoints = [[13.0, 2.7]]",
+         r"obstacle\[0\]: Assumption 2 violated: the leader's leg 0 passes 0\.0\d+ m from it"),
+        ("eps1 = 0.05", "eps1 = 0.2", r"control\.eps1: Sec\. 3\.3 needs eps1 < eps"),
+        ('shape = "polygon"', 'shape = "sphere"', r"obstacle\[0\]\.shape: a sphere needs dim = 3"),
+        ("convex = false", "convex = true", r"obstacle\[0\]\.convex: the polygon is not convex"),
+    ],
+)
+def test_bad_obstacles_are_refused(old, new, message):
+    assert old in FIG8, old
+    with pytest.raises(ScenarioError, match=r"^x\.toml: " + message):
+        loads(FIG8.replace(old, new, 1), "x.toml")
+
+
+def test_obstacle_on_an_agents_start_is_refused():
+    text = GOOD + '\n[[obstacle]]\nshape = "circle"\ncenter = [1.3, 1.2]\nradius = 0.2\n'
+    with pytest.raises(ScenarioError, match=r"obstacle\[0\]: overlaps the start of agent 3"):
+        loads(text, "x.toml")
+
+
+def test_passage_narrower_than_the_repulsion_band_is_refused():
+    text = GOOD + '\n[[passage]]\ncenter = [50.0, 0.0]\naxis = [1.0, 0.0]\nlength = 2.0\nwidth = 0.8\n'
+    with pytest.raises(ScenarioError, match=r"passage\[0\]\.width: must exceed 2 d"):
+        loads(text, "x.toml")

@@ -86,3 +86,11 @@ def test_segment_polygon_distance():
     assert geometry.segment_polygon_distance(a, b, SQUARE) == pytest.approx(1.0)
     assert geometry.segment_polygon_distance(np.array([-1.0, 1.0]), np.array([3.0, 1.0]), SQUARE) == 0.0
     assert geometry.segment_polygon_distance(np.array([3.0, -1.0]), np.array([5.0, 1.0]), SQUARE) == pytest.approx(np.sqrt(2))
+
+
+def test_sense_gives_the_closest_point_of_a_sphere_in_3d():
+    from launcher.scenario import Obstacle
+
+    obs = obstacles_at([Obstacle(shape="sphere", convex=True, velocity=(0.0, 0.0, 0.0), center=(0.0, 0.0, 2.0), radius=0.5)], 0.0)
+    seen = sense(np.zeros((1, 3)), 0, np.array([], int), 0.5, obs, sensing_range=2.0)
+    np.testing.assert_allclose(seen.rel_obstacles, [[0.0, 0.0, 1.5]])
