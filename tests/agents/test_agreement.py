@@ -81,3 +81,20 @@ def test_consensus_rejects_zero_rounds_and_ignores_strangers():
     assert node.receive(5, 1, 9, (9.0, 9.0)) is None and node.heard_of() == []
     assert node.receive(5, 1, 2, (3.0, 0.0)) is None and node.heard_of() == [5]
     assert node.start(5, (1.0, 0.0)) == (3.0, 0.0)
+
+
+def test_agreed_rotation_turns_the_formation_about_the_leader_eq10(tmp_path):
+    from launcher.scenario import load
+    from tests.conftest import SCENARIOS, variant
+    from world.reference import run_reference
+
+    path = variant(SCENARIOS / "paper-fig6.toml", tmp_path / "rot.toml", duration="4.0", width="3.0")
+    text = path.read_text().replace("width = 3.0", "width = 3.0\nrotation = 0.5")
+    path.write_text(text)
+    sc = load(path)
+    tr = run_reference(sc)
+    # sigma = D / (3 - 2 d) = 2 sqrt 2 / 2.6; theta = 0.5: the followers sit at R(0.5) δ / σ
+    sigma = 2 * np.sqrt(2) / (3.0 - 2 * 0.2)
+    want = agreement.rotate(sc.delta, 0.5) / sigma
+    got = tr.s[-1] - tr.s[-1, sc.index(1)]
+    np.testing.assert_allclose(got, want, atol=0.02)
