@@ -27,6 +27,8 @@ class AgentModel:
     leg_end: np.ndarray  # leader with waypoints: end time of each leg
     leg_velocity: np.ndarray  # leader with waypoints: (legs, m)
     leader: object = None  # launcher.scenario.Leader, the leader's only
+    delta_i: np.ndarray = None  # (m,) its own offset, for u_i with links down
+    delta_N: np.ndarray = None  # (k, m) its neighbours' offsets, rows as `neighbours`
 
     @property
     def dim(self) -> int:
@@ -63,6 +65,8 @@ def build_model(scenario, agent_id: int, neighbour_offsets: dict[int, np.ndarray
         leg_end=leg_end,
         leg_velocity=leg_velocity,
         leader=scenario.leader if is_leader else None,
+        delta_i=np.array(me.offset, float),
+        delta_N=delta_N,
     )
 
 
@@ -89,4 +93,28 @@ def command(
     return laws.follower_velocity(
         model.law, model.alpha, model.beta, model.d,
         model.A_i, rel_neighbours, model.u_i, rel_proximity, rel_obstacles,
+    )
+
+
+def command_sensed(
+    model: AgentModel,
+    t: float,
+    sensed: tuple[int, ...],
+    rel_sensed: np.ndarray,
+    rel_proximity: np.ndarray,
+    rel_obstacles: np.ndarray,
+) -> laws.FollowerTerms:
+    """The command when only `sensed` (a subset of N_i, in the same order) is measured this
+    step: A_ij = 0 for the others, in eq. (4) and in u_i of eq. (5). The repulsion still
+    acts on every agent and obstacle in range. With every neighbour sensed this is
+    `command`, bit for bit."""
+    if tuple(sensed) == model.neighbours or model.is_leader:
+        return command(model, t, rel_sensed, rel_proximity, rel_obstacles)
+    mask = np.array([j in sensed for j in model.neighbours], dtype=bool)
+    A_i = np.where(mask, model.A_i, 0.0)
+    rel = np.zeros((len(model.neighbours), model.dim))
+    rel[mask] = rel_sensed
+    u_i = laws.u(A_i, model.delta_i, model.delta_N)
+    return laws.follower_velocity(
+        model.law, model.alpha, model.beta, model.d, A_i, rel, u_i, rel_proximity, rel_obstacles,
     )

@@ -8,7 +8,7 @@ import pytest
 from tests.conftest import ROOT
 
 PURE = ["agents/laws.py", "agents/trajectory.py", "agents/controller.py",
-        "world/kinematics.py", "world/metrics.py", "world/reference.py"]
+        "world/kinematics.py", "world/metrics.py", "world/reference.py", "world/faults.py"]
 FORBIDDEN = {"zenoh", "rerun", "msgpack", "time", "logging", "bus", "launcher"}
 
 
