@@ -17,6 +17,8 @@ def main(argv=None) -> int:
     p.add_argument("--run-id", required=True)
     p.add_argument("--run-dir", required=True, type=Path)
     p.add_argument("--startup-timeout", type=float, default=60.0, help="seconds to wait for neighbours")
+    p.add_argument("--restart", type=int, default=0, metavar="N",
+                   help="the Nth restart of this agent in the run (its files get the suffix .rN)")
     add_connect_arg(p)
     a = p.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format=f"%(asctime)s agent-{a.id} %(levelname)s %(message)s")
@@ -28,7 +30,7 @@ def main(argv=None) -> int:
     if a.id not in sc.ids:
         print(f"error: {a.scenario}: no agent with id {a.id}", file=sys.stderr)
         return 2
-    return run(client_config(a.connect), sc, a.id, a.run_id, a.run_dir, a.startup_timeout)
+    return run(client_config(a.connect), sc, a.id, a.run_id, a.run_dir, a.startup_timeout, a.restart)
 
 
 if __name__ == "__main__":

@@ -8,6 +8,7 @@ its law to its own recording.
 
 from __future__ import annotations
 
+import json
 import logging
 import signal
 import threading
@@ -17,12 +18,16 @@ from pathlib import Path
 import numpy as np
 import zenoh
 
-from agents.controller import build_model, command
+from agents.controller import build_model, command_sensed
 from bus import keys, wire
+from bus.faults import LinkFilter
 from bus.session import publisher
 from launcher import recording
+from launcher.scenario import ScenarioError, parse_fault
 
 log = logging.getLogger("agent")
+
+RESTART_FETCH = 3.0  # s a restarted agent waits for its neighbours' offsets
 
 
 class BadMessages:
@@ -40,11 +45,12 @@ class BadMessages:
 
 
 def fetch_offsets(session: zenoh.Session, run: str, neighbours: tuple[int, ...], dim: int,
-                  timeout: float) -> dict[int, np.ndarray]:
-    """Ask each sensed neighbour for its offset δ_j, retrying until `timeout` seconds."""
+                  timeout: float, stop: threading.Event | None = None, partial: bool = False) -> dict[int, np.ndarray]:
+    """Ask each sensed neighbour for its offset δ_j, retrying until `timeout` seconds (or
+    `stop`). With `partial`, return what was found by then instead of raising."""
     found: dict[int, np.ndarray] = {}
     deadline = time.monotonic() + timeout
-    while len(found) < len(neighbours):
+    while len(found) < len(neighbours) and not (stop is not None and stop.is_set()):
         for j in neighbours:
             if j in found:
                 continue
@@ -59,6 +65,8 @@ def fetch_offsets(session: zenoh.Session, run: str, neighbours: tuple[int, ...],
                 found[j] = msg.offset
         if len(found) < len(neighbours):
             if time.monotonic() > deadline:
+                if partial:
+                    break
                 missing = sorted(set(neighbours) - set(found))
                 raise TimeoutError(f"no status from neighbour(s) {missing} within {timeout:g} s")
             time.sleep(0.05)
@@ -66,7 +74,8 @@ def fetch_offsets(session: zenoh.Session, run: str, neighbours: tuple[int, ...],
 
 
 class Agent:
-    def __init__(self, scenario, agent_id: int, run_id: str, run_dir: Path, startup_timeout: float):
+    def __init__(self, scenario, agent_id: int, run_id: str, run_dir: Path, startup_timeout: float,
+                 restart: int = 0):
         sc = self.sc = scenario
         self.id, self.run_id, self.run_dir = agent_id, run_id, run_dir
         self.startup_timeout = startup_timeout
@@ -81,6 +90,13 @@ class Agent:
         self.bad = BadMessages(self.name)
         self.seq = 0
         self.last_step = -1
+        # Comm faults act here, on receipt, for every message from another agent.
+        self.links = LinkFilter(agent_id, sc.faults, sc.run.dt, sc.run.seed)
+        # A restarted process writes its own files: agent_<i>.r<n>.rrd / .json.
+        self.stem = f"agent_{agent_id}" + (f".r{restart}" if restart else "")
+        self.t_flush = time.monotonic()
+        self.restart = restart
+        self.unknown: set[int] = set()  # neighbours whose offset a restart could not fetch
 
     # --- callbacks (zenoh threads) ---------------------------------------------------
 
@@ -114,10 +130,29 @@ class Agent:
         except wire.WireError as err:
             self.bad.drop(str(sample.key_expr), err)
             return
-        if self.model is not None and not np.array_equal(self.offsets[j], msg.offset):
+        for j, msg in self.links.offer(j, self.last_step, (j, msg)):
+            self.apply_status(j, msg)
+
+    def apply_status(self, j: int, msg: wire.Status) -> None:
+        if self.model is not None and (j in self.unknown or not np.array_equal(self.offsets[j], msg.offset)):
+            self.unknown.discard(j)
             self.offsets[j] = msg.offset
             self.model = build_model(self.sc, self.id, self.offsets)
             log.info("%s: neighbour %d changed its offset to %s", self.name, j, msg.offset.tolist())
+
+    def on_fault(self, sample: zenoh.Sample) -> None:
+        """A live fault the world added: comm faults from then on act in `self.links`."""
+        try:
+            msg = wire.decode(sample.payload.to_bytes(), wire.FaultNotice, self.dim, "world")
+            fault = parse_fault(json.loads(msg.fault), "fault") if msg.phase == "added" else None
+        except wire.WireError as err:
+            self.bad.drop(str(sample.key_expr), err)
+            return
+        except (ValueError, ScenarioError) as err:
+            self.bad.drop(str(sample.key_expr), wire.WireError("type", f"fault: {err}"))
+            return
+        if fault is not None:
+            self.links.add(fault)
 
     def on_query(self, query: zenoh.Query) -> None:
         query.reply(keys.status(self.run_id, self.id), wire.encode(wire.Status(self.name, 0, 0.0, self.offset)))
@@ -126,22 +161,40 @@ class Agent:
 
     def act(self, msg: wire.Sensing) -> None:
         key = keys.sensing(self.run_id, self.id)
-        if msg.neighbours != self.model.neighbours:
+        # With a sensing link down the world sends a subset of N_i (A_ij = 0 for the rest).
+        if (msg.neighbours != self.model.neighbours
+                and (len(set(msg.neighbours)) != len(msg.neighbours)
+                     or tuple(j for j in self.model.neighbours if j in msg.neighbours) != msg.neighbours)):
             self.bad.drop(key, wire.WireError("shape", f"neighbours {msg.neighbours}, expected {self.model.neighbours}"))
+            return
+        if len(msg.rel_neighbours) != len(msg.neighbours) or len(msg.rel_proximity) != len(msg.proximity):
+            self.bad.drop(key, wire.WireError("shape", "rows do not match the ids"))
             return
         if msg.step <= self.last_step:
             self.bad.drop(key, wire.WireError("stale", f"step {msg.step} after {self.last_step}"))
             return
-        terms = command(self.model, msg.t, msg.rel_neighbours, msg.rel_proximity, msg.rel_obstacles)
+        for j, status in self.links.release(msg.step):
+            self.apply_status(j, status)
+        ids, rel = msg.neighbours, msg.rel_neighbours
+        if self.unknown:  # a neighbour whose offset is unknown counts as not sensed (A_ij = 0)
+            keep = [r for r, j in enumerate(ids) if j not in self.unknown]
+            ids, rel = tuple(ids[r] for r in keep), rel[keep]
+        terms = command_sensed(self.model, msg.t, ids, rel, msg.rel_proximity, msg.rel_obstacles)
         self.seq += 1
         self.cmd_pub.put(wire.encode(wire.Command(self.name, self.seq, msg.t, msg.step, terms.v)))
         self.last_step = msg.step
         p = self.prefix
         row = {f"{p}/law/F_s": terms.F_s, f"{p}/law/f_a": terms.f_a, f"{p}/law/f_o": terms.f_o,
                f"{p}/law/v": terms.v, f"{p}/sensed/proximity_count": (len(msg.proximity),)}
-        for j, rel in zip(self.neighbours, msg.rel_neighbours):
-            row[f"{p}/sensed/{j}"] = rel
+        sensed = dict(zip(msg.neighbours, msg.rel_neighbours))
+        for j in self.neighbours:  # a neighbour not sensed this step is recorded as NaN
+            row[f"{p}/sensed/{j}"] = sensed.get(j, np.full(self.dim, np.nan))
         self.columns.append(msg.step, row)
+        if time.monotonic() - self.t_flush > recording.FLUSH_PERIOD:
+            # A SIGKILLed agent keeps everything up to here (docs/faults.md).
+            self.t_flush = time.monotonic()
+            self.columns.flush()
+            self.rec.flush(timeout_sec=5.0)
 
     # --- the process -----------------------------------------------------------------
 
@@ -150,7 +203,7 @@ class Agent:
         signal.signal(signal.SIGINT, self.on_signal)
         m, rid = self.dim, self.run_id
         dt_ns = recording.dt_nanoseconds(self.sc.run.dt)
-        rec = recording.open_stream(self.run_dir / f"agent_{self.id}.rrd", rid)
+        rec = self.rec = recording.open_stream(self.run_dir / f"{self.stem}.rrd", rid)
         self.prefix = p = f"agents/{self.id}"
         series = {f"{p}/law/{term}": m for term in ("F_s", "f_a", "f_o", "v")}
         series |= {f"{p}/sensed/{j}": m for j in self.neighbours}
@@ -164,11 +217,24 @@ class Agent:
                 declared = [session.declare_queryable(keys.status(rid, self.id), self.on_query),
                             session.declare_subscriber(keys.sensing(rid, self.id), self.on_sensing)]
                 declared += [session.declare_subscriber(keys.status(rid, j), self.on_status) for j in self.neighbours]
+                declared.append(session.declare_subscriber(keys.faults(rid), self.on_fault))
+                # A restarted agent rejoins a running swarm: a neighbour that does not
+                # answer soon (it may be dead) counts as not sensed until its status comes.
+                timeout = min(self.startup_timeout, RESTART_FETCH) if self.restart else self.startup_timeout
                 try:
-                    self.offsets.update(fetch_offsets(session, rid, self.neighbours, m, self.startup_timeout))
+                    self.offsets.update(fetch_offsets(session, rid, self.neighbours, m, timeout, self.stop,
+                                                      partial=bool(self.restart)))
                 except TimeoutError as exc:
                     log.error("%s: %s", self.name, exc)
                     return 1
+                if self.stop.is_set():
+                    return 0
+                self.unknown = set(self.neighbours) - set(self.offsets)
+                for j in self.unknown:
+                    self.offsets[j] = self.offset  # a placeholder; A_ij = 0 while unknown
+                if self.unknown:
+                    log.warning("%s: no offset from neighbour(s) %s; not sensing them until they answer",
+                                self.name, sorted(self.unknown))
                 self.model = build_model(self.sc, self.id, self.offsets)
                 status_pub.put(wire.encode(wire.Status(self.name, 0, 0.0, self.offset)))
                 recording.text(rec, f"log/agent_{self.id}", 0, dt_ns,
@@ -185,11 +251,14 @@ class Agent:
                     recording.text(rec, f"log/agent_{self.id}", max(self.last_step, 0), dt_ns,
                                    f"{self.name} dropped messages: {self.bad.counts}", level="WARN")
                 recording.close_stream(rec)
+                (self.run_dir / f"{self.stem}.json").write_text(json.dumps(
+                    {"bad_messages": self.bad.counts, "links": self.links.counts, "last_step": self.last_step}))
         if self.failure:
             log.error("%s: %s", self.name, self.failure[0])
             return 1
         return 0
 
 
-def run(conf: zenoh.Config, scenario, agent_id: int, run_id: str, run_dir: Path, startup_timeout: float = 60.0) -> int:
-    return Agent(scenario, agent_id, run_id, run_dir, startup_timeout).run(conf)
+def run(conf: zenoh.Config, scenario, agent_id: int, run_id: str, run_dir: Path, startup_timeout: float = 60.0,
+        restart: int = 0) -> int:
+    return Agent(scenario, agent_id, run_id, run_dir, startup_timeout, restart).run(conf)

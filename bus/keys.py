@@ -6,6 +6,8 @@
     formation/<run>/world/progress     world -> launcher
     formation/<run>/alive/agent/<i>    liveliness token of agent i (declared when ready)
     formation/<run>/alive/world        liveliness token of the world
+    formation/<run>/control/fault      `formation fault` -> world: inject a fault now
+    formation/<run>/world/faults       world -> agents, launcher: a fault added, started, ended
 """
 
 from __future__ import annotations
@@ -50,6 +52,14 @@ def alive_agents(run: str) -> str:
 
 def alive_world(run: str) -> str:
     return f"{ROOT}/{_check(run)}/alive/world"
+
+
+def control_fault(run: str) -> str:
+    return f"{ROOT}/{_check(run)}/control/fault"
+
+
+def faults(run: str) -> str:
+    return f"{ROOT}/{_check(run)}/world/faults"
 
 
 def agent_of(key: str) -> int:

@@ -93,7 +93,31 @@ class Stop(Message):
     reason: str
 
 
-TYPES: dict[str, type[Message]] = {cls.TYPE: cls for cls in (Sensing, Command, Status, Progress, Stop)}
+@dataclass(frozen=True)
+class FaultRequest(Message):
+    """`formation fault` -> world: inject a fault; its `at` counts from the world's next step."""
+
+    TYPE: ClassVar[str] = "fault-request"
+    SPEC: ClassVar[dict[str, str]] = {"fault": "str"}
+    fault: str  # the fault's table (launcher.scenario.parse_fault) as JSON
+
+
+@dataclass(frozen=True)
+class FaultNotice(Message):
+    """World -> agents and launcher: fault `index` was added (a live one, with its absolute
+    `at`), or started, or ended, at `step`."""
+
+    TYPE: ClassVar[str] = "fault"
+    SPEC: ClassVar[dict[str, str]] = {"index": "int", "phase": "str", "step": "int", "fault": "str"}
+    index: int
+    phase: str  # "added", "start" or "end"
+    step: int
+    fault: str  # the fault's table as JSON
+
+
+TYPES: dict[str, type[Message]] = {
+    cls.TYPE: cls for cls in (Sensing, Command, Status, Progress, Stop, FaultRequest, FaultNotice)
+}
 
 
 def _pack_value(kind: str, value):

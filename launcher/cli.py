@@ -15,7 +15,14 @@ def _cmd_run(a: argparse.Namespace) -> int:
     sc = load(a.scenario)
     out = a.out if a.out is not None else Path("runs") / sc.run.name
     return launch(sc, a.scenario, out, listen=a.listen, connect=a.connect or [],
-                  startup_timeout=a.startup_timeout, command_timeout=a.command_timeout)
+                  startup_timeout=a.startup_timeout, command_timeout=a.command_timeout,
+                  step_deadline=a.step_deadline)
+
+
+def _cmd_fault(a: argparse.Namespace) -> int:
+    from launcher.fault import inject, table_from_args
+
+    return inject(a.run_dir, table_from_args(a), a.timeout)
 
 
 def _cmd_check(a: argparse.Namespace) -> int:
@@ -62,8 +69,17 @@ def parser() -> argparse.ArgumentParser:
     r.add_argument("--startup-timeout", type=float, default=60.0, metavar="S",
                    help="seconds for every process to come up (default 60)")
     r.add_argument("--command-timeout", type=float, default=10.0, metavar="S",
-                   help="seconds the world waits for a step's commands before it fails the run (default 10)")
+                   help="seconds with no agent answering at all before the world fails the run (default 10)")
+    r.add_argument("--step-deadline", type=float, default=2.0, metavar="S",
+                   help="seconds the world waits for an agent's command of a step; a late agent "
+                        "stops in place until it answers again (default 2)")
     r.set_defaults(func=_cmd_run)
+
+    f = sub.add_parser("fault", help="inject a fault into a running swarm (no restart)")
+    from launcher.fault import add_arguments
+
+    add_arguments(f)
+    f.set_defaults(func=_cmd_fault)
 
     c = sub.add_parser("check", help="validate scenario files without running them")
     c.add_argument("scenarios", type=Path, nargs="+")

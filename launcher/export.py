@@ -79,3 +79,20 @@ def export_csv(run_dir: Path, out: Path) -> int:
                 # repr() of a float64 round-trips exactly
                 w.writerow([repr(float(t)), i, *(repr(float(x)) for x in tr.s[k, r])])
     return len(tr.t) * len(tr.ids)
+
+
+def read_text_log(rrd: Path, entity: str) -> list[str]:
+    """The TextLog lines of one entity (e.g. `log/world`), in step order."""
+    path = "/" + entity.strip("/")
+    with rr.server.Server(host="127.0.0.1", datasets={"run": [str(rrd)]}) as server:
+        dataset = server.client().get_dataset("run")
+        table = dataset.filter_contents([path]).reader(index="log_time").to_arrow_table()
+    lines: list[str] = []
+    for f in table.schema:
+        meta = f.metadata or {}
+        if meta.get(b"rerun:component") != b"TextLog:text" or meta.get(b"rerun:entity_path", b"").decode() != path:
+            continue
+        for cell in table.column(f.name).to_pylist():
+            if cell:
+                lines.extend(cell if isinstance(cell, list) else [cell])
+    return lines

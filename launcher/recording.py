@@ -22,6 +22,7 @@ import rerun.blueprint as rrb
 
 APP_ID = "formation-swarm"
 FLUSH_EVERY = 500  # steps buffered between send_columns calls (and file flushes)
+FLUSH_PERIOD = 1.0  # s of wall time: every process also flushes its file at least this often
 
 
 def open_stream(path: Path, run_id: str, blueprint: rrb.Blueprint | None = None) -> rr.RecordingStream:

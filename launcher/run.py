@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import os
+import queue
 import signal
 import socket
 import subprocess
@@ -21,6 +22,7 @@ import zenoh
 from bus import keys, wire
 from bus.session import router_config
 from launcher import recording
+from launcher.fault import FaultActions
 
 GRACE = 10.0  # s a process gets to exit after SIGTERM before SIGKILL
 AGENT_EXIT = 15.0  # s the agents get to exit after the world is done
@@ -39,6 +41,7 @@ class Child:
     log_path: Path
     returncode: int | None = None
     stopped_by: str | None = None  # "SIGTERM"/"SIGKILL" when the launcher had to stop it
+    killed_by_fault: bool = False  # a `kill` fault: its end is no failure
 
     def poll(self) -> int | None:
         if self.returncode is None:
@@ -96,14 +99,14 @@ class Progress:
 
 def _clear_run_dir(run_dir: Path) -> None:
     run_dir.mkdir(parents=True, exist_ok=True)
-    for pattern in ("*.rrd", "*.log", "summary.json", "world.json", "run.json"):
+    for pattern in ("*.rrd", "*.log", "summary.json", "world.json", "run.json", "agent_*.json"):
         for f in run_dir.glob(pattern):
             f.unlink()
 
 
 def launch(scenario, scenario_path: Path, run_dir: Path, listen: list[str] | None = None,
            connect: list[str] = (), stream: TextIO = sys.stderr,
-           startup_timeout: float = 60.0, command_timeout: float = 10.0) -> int:
+           startup_timeout: float = 60.0, command_timeout: float = 10.0, step_deadline: float = 2.0) -> int:
     """Run the scenario as a distributed swarm; returns the exit code for the CLI."""
     sc = scenario
     run_dir = Path(run_dir)
@@ -119,36 +122,54 @@ def launch(scenario, scenario_path: Path, run_dir: Path, listen: list[str] | Non
 
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     children: list[Child] = []
+    lost: set[str] = set()  # agents that died with no fault to kill them
     progress = Progress(stream, sc.run.name)
     failure: str | None = None
     try:
         with zenoh.open(router_config(listen, list(connect))) as router:
             sub = router.declare_subscriber(keys.progress(run_id), lambda s: progress.on_sample(s, sc.run.dim))
+            notices: queue.Queue = queue.Queue()
+            fault_sub = router.declare_subscriber(keys.faults(run_id), lambda s: notices.put(s.payload.to_bytes()))
             common = ["--scenario", str(scenario_path), "--run-id", run_id, "--run-dir", str(run_dir),
                       "--connect", endpoint, "--startup-timeout", str(startup_timeout)]
-            roles = [("world", ["-m", "world", *common, "--command-timeout", str(command_timeout)])]
-            roles += [(keys.sender_name(i), ["-m", "agents", *common, "--id", str(i)]) for i in sc.ids]
-            for role, args in roles:
+
+            def spawn(role: str, args: list[str]) -> Child:
                 log_path = run_dir / f"{role}.log"
                 with open(log_path, "wb") as log_file:
                     # A new session: a Ctrl-C on the terminal reaches the launcher only,
                     # which then stops the children in order.
                     proc = subprocess.Popen([sys.executable, *args], stdout=log_file, stderr=subprocess.STDOUT,
                                             stdin=subprocess.DEVNULL, start_new_session=True)
-                children.append(Child(role, proc, log_path))
+                child = Child(role, proc, log_path)
+                children.append(child)
+                return child
+
+            spawn("world", ["-m", "world", *common, "--command-timeout", str(command_timeout),
+                            "--step-deadline", str(step_deadline)])
+            for i in sc.ids:
+                spawn(keys.sender_name(i), ["-m", "agents", *common, "--id", str(i)])
             _write_run_json(run_dir, sc, run_id, listen, children, t_launch)
+            actions = FaultActions(sc, children, lambda i, n: spawn(
+                f"{keys.sender_name(i)}.r{n}", ["-m", "agents", *common, "--id", str(i), "--restart", str(n)]), stream)
             world = children[0]
             world_done_at = None
             while True:
                 if interrupted:
                     break
                 progress.show()
+                while not notices.empty():
+                    if actions.on_notice(notices.get(), stopping=world.poll() is not None):
+                        _write_run_json(run_dir, sc, run_id, listen, children, t_launch)
                 codes = [c.poll() for c in children]
-                bad = [c for c in children if c.returncode not in (None, 0)]
-                if bad:
-                    c = bad[0]
-                    failure = c.describe_exit()
+                if world.returncode not in (None, 0):
+                    failure = world.describe_exit()
                     break
+                for c in children[1:]:
+                    # An agent that dies is no run failure: the world stops it in place and
+                    # goes on (docs/faults.md). The summary lists the ones no fault killed.
+                    if c.returncode not in (None, 0) and not c.killed_by_fault and c.role not in lost:
+                        lost.add(c.role)
+                        stream.write(f"warning: {c.describe_exit()}; the swarm goes on without it\n")
                 if world.returncode == 0 and world_done_at is None:
                     world_done_at = time.monotonic()
                 if all(code is not None for code in codes):
@@ -162,6 +183,7 @@ def launch(scenario, scenario_path: Path, run_dir: Path, listen: list[str] | Non
                 progress.show(final=True)
             _stop_all(children)
             sub.undeclare()
+            fault_sub.undeclare()
     finally:
         _stop_all(children)
         for s, handler in old.items():
@@ -169,6 +191,7 @@ def launch(scenario, scenario_path: Path, run_dir: Path, listen: list[str] | Non
 
     merged = _merge(run_dir, stream)
     summary = _summary(sc, run_dir, run_id, children, t_launch, interrupted, failure, merged)
+    summary["faults"] = _fault_summary(run_dir, children, lost)
     (run_dir / "summary.json").write_text(json.dumps(summary, indent=2))
     _print_summary(summary, run_dir, stream)
     if interrupted:
@@ -262,6 +285,32 @@ def _summary(sc, run_dir: Path, run_id: str, children: list[Child], t_launch: fl
         },
     }
     return summary
+
+
+def _fault_summary(run_dir: Path, children: list[Child], lost: set[str]) -> dict:
+    """The world's fault counters, the agents' lost/delayed messages, and the agents that
+    died with no fault to kill them."""
+    try:
+        out = dict(json.loads((run_dir / "world.json").read_text()).get("faults", {}))
+    except (OSError, ValueError):
+        out = {}
+    links = {"lost": 0, "delayed": 0}
+    agent_bad: dict[str, int] = {}
+    for f in sorted(run_dir.glob("agent_*.json")):
+        try:
+            data = json.loads(f.read_text())
+        except (OSError, ValueError):
+            continue
+        for k, v in data.get("links", {}).items():
+            links[k] = links.get(k, 0) + v
+        for k, v in data.get("bad_messages", {}).items():
+            agent_bad[k] = agent_bad.get(k, 0) + v
+    out["messages"] = links
+    out["agent_bad_messages"] = agent_bad
+    out["killed_by_fault"] = sorted(c.role for c in children if c.killed_by_fault)
+    out["restarted"] = sorted(c.role for c in children if ".r" in c.role)
+    out["unexpected_exits"] = {c.role: c.returncode for c in children if c.role in lost}
+    return out
 
 
 def _print_summary(s: dict, run_dir: Path, stream: TextIO) -> None:

@@ -16,7 +16,10 @@ def main(argv=None) -> int:
     p.add_argument("--run-id", required=True)
     p.add_argument("--run-dir", required=True, type=Path)
     p.add_argument("--startup-timeout", type=float, default=60.0, help="seconds to wait for every agent")
-    p.add_argument("--command-timeout", type=float, default=10.0, help="seconds to wait for a step's commands")
+    p.add_argument("--command-timeout", type=float, default=10.0,
+                   help="seconds with no agent answering before the run fails")
+    p.add_argument("--step-deadline", type=float, default=2.0,
+                   help="seconds to wait for an agent's command of a step before it counts as stopped")
     add_connect_arg(p)
     a = p.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s world %(levelname)s %(message)s")
@@ -25,7 +28,7 @@ def main(argv=None) -> int:
     except ScenarioError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    return run(client_config(a.connect), sc, a.run_id, a.run_dir, a.startup_timeout, a.command_timeout)
+    return run(client_config(a.connect), sc, a.run_id, a.run_dir, a.startup_timeout, a.command_timeout, a.step_deadline)
 
 
 if __name__ == "__main__":

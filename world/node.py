@@ -10,9 +10,11 @@ from __future__ import annotations
 
 import json
 import logging
+import queue
 import signal
 import threading
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -21,6 +23,9 @@ import zenoh
 from bus import keys, wire
 from bus.session import publisher
 from launcher import recording
+from launcher.scenario import ScenarioError, check_fault, parse_fault
+from world.faults import FaultSchedule, sensed
+from world.health import AgentHealth
 from world.kinematics import euler_step, sense
 from world.recorder import WorldRecorder
 from world.reference import neighbour_rows
@@ -38,27 +43,53 @@ class Lockstep:
         self.row = {i: r for r, i in enumerate(ids)}
         self.v = np.zeros((len(ids), dim))
         self.got = np.zeros(len(ids), dtype=bool)
+        self.expect = np.ones(len(ids), dtype=bool)  # the agents the step waits for
+        self.accept = np.ones(len(ids), dtype=bool)  # the agents whose command counts
         self.step = -1
         self.lock = threading.Lock()
         self.complete = threading.Event()
         self.stale = 0
 
-    def begin(self, step: int) -> None:
+    def begin(self, step: int, expect: list[int] | None = None, accept: list[int] | None = None) -> None:
+        """Step `step` waits for the commands of `expect` (default all) and takes those of
+        `accept` (default `expect`); every other agent's velocity is zero."""
         with self.lock:
             self.step = step
             self.got[:] = False
+            self.v[:] = 0.0
+            self.expect[:] = expect is None
+            self.accept[:] = expect is None and accept is None
+            for i in expect or ():
+                self.expect[self.row[i]] = True
+            for i in (accept if accept is not None else expect) or ():
+                self.accept[self.row[i]] = True
             self.complete.clear()
+            if self.got[self.expect].all():
+                self.complete.set()
 
     def offer(self, agent: int, msg: wire.Command) -> None:
         with self.lock:
             r = self.row[agent]
-            if msg.step != self.step or self.got[r]:
+            if msg.step != self.step or self.got[r] or not self.accept[r]:
                 self.stale += 1
                 return
             self.v[r] = msg.v
             self.got[r] = True
-            if self.got.all():
+            if self.got[self.expect].all():
                 self.complete.set()
+
+    def drop(self, agent: int) -> None:
+        """Stop waiting for `agent` this step (it died): its velocity is zero."""
+        with self.lock:
+            r = self.row[agent]
+            self.expect[r] = self.accept[r] = self.got[r] = False
+            self.v[r] = 0.0
+            if self.got[self.expect].all():
+                self.complete.set()
+
+    def received(self) -> dict[int, bool]:
+        with self.lock:
+            return {i: bool(g) for i, g in zip(self.ids, self.got)}
 
     def missing(self) -> list[int]:
         with self.lock:
@@ -66,9 +97,16 @@ class Lockstep:
 
 
 class World:
-    def __init__(self, scenario, run_id: str, run_dir: Path, startup_timeout: float, command_timeout: float):
+    def __init__(self, scenario, run_id: str, run_dir: Path, startup_timeout: float, command_timeout: float,
+                 step_deadline: float = 2.0):
         self.sc, self.run_id, self.run_dir = scenario, run_id, run_dir
         self.startup_timeout, self.command_timeout = startup_timeout, command_timeout
+        self.step_deadline = step_deadline
+        self.schedule = FaultSchedule(scenario.faults, scenario.run.dt, scenario.ids)
+        self.health = AgentHealth(scenario.ids)
+        self.requests: queue.Queue = queue.Queue()
+        self.fault_counts = {"scheduled": len(scenario.faults), "live": 0, "refused": 0, "started": {}, "ended": {}}
+        self.step_now = 0
         self.rows = neighbour_rows(scenario)
         self.lockstep = Lockstep(scenario.ids, scenario.run.dim)
         self.stop = threading.Event()
@@ -111,14 +149,32 @@ class World:
 
     def on_alive(self, sample: zenoh.Sample) -> None:
         agent = keys.agent_of(str(sample.key_expr))
+        if agent not in self.lockstep.row:
+            return
         if sample.kind == zenoh.SampleKind.PUT:
             self.alive.add(agent)
+            if self.started.is_set():
+                self.health.token_back(agent, self.step_now)
         else:
             self.alive.discard(agent)
             if self.started.is_set() and not self.stop.is_set():
+                # Not a failure: the agent stops where it is, the others go on (docs/faults.md).
                 self.died.append(agent)
-                self.lockstep.complete.set()
+                self.health.token_gone(agent, self.step_now)
+                self.lockstep.drop(agent)
         self.alive_changed.set()
+
+    def on_fault_request(self, sample: zenoh.Sample) -> None:
+        try:
+            msg = wire.decode(sample.payload.to_bytes(), wire.FaultRequest, self.sc.run.dim)
+            table = json.loads(msg.fault)
+        except (wire.WireError, ValueError) as err:
+            kind = getattr(err, "kind", "type")
+            self.bad[kind] = self.bad.get(kind, 0) + 1
+            if self.bad[kind] == 1:
+                log.warning("dropped a bad fault request (%s); further ones are only counted", err)
+            return
+        self.requests.put(table)
 
     # --- the process -----------------------------------------------------------------
 
@@ -134,7 +190,9 @@ class World:
             declared = [
                 session.declare_subscriber(keys.all_commands(self.run_id), self.on_command),
                 session.liveliness().declare_subscriber(keys.alive_agents(self.run_id), self.on_alive, history=True),
+                session.declare_subscriber(keys.control_fault(self.run_id), self.on_fault_request),
             ]
+            self.fault_pub = publisher(session, keys.faults(self.run_id))
             token = session.liveliness().declare_token(keys.alive_world(self.run_id))
             try:
                 if self.wait_for_agents():
@@ -170,16 +228,28 @@ class World:
         s = sc.start
         self.recorder.record(0, s)
         self.t_first = time.time()
-        t_progress = time.monotonic()
+        t_progress = t_flush = time.monotonic()
+        all_down_since = None
         for k in range(K):
             if self.stop.is_set():
                 return
-            self.lockstep.begin(k)
+            self.step_now = k
+            self.apply_faults(k)
+            up = self.health.up()
+            self.lockstep.begin(k, up, up + self.health.late())
             self.publish_sensing(k, s)
-            if not self.lockstep.complete.wait(self.command_timeout):
-                self.fail(f"no command from agent(s) {self.lockstep.missing()} for step {k} within {self.command_timeout:g} s")
-            if self.died and not self.abort:
-                self.fail(f"agent(s) {sorted(set(self.died))} died at step {k}")
+            if not self.lockstep.complete.wait(self.step_deadline) and not self.stop.is_set():
+                self.health.missed_deadline(self.lockstep.missing(), k, self.step_deadline)
+            self.health.step_done(k, self.lockstep.received())
+            for level, text in self.health.take_events():
+                (log.warning if level == "WARN" else log.info)("%s", text)
+                self.recorder.event(k, text, level=level)
+            if up:
+                all_down_since = None
+            elif all_down_since is None:
+                all_down_since = time.monotonic()
+            elif time.monotonic() - all_down_since > self.command_timeout:
+                self.fail(f"no agent has answered for {self.command_timeout:g} s (step {k})")
             if self.stop.is_set():
                 return
             v = self.lockstep.v.copy()
@@ -190,15 +260,56 @@ class World:
             if time.monotonic() - t_progress > PROGRESS_PERIOD:
                 t_progress = time.monotonic()
                 self.publish_progress()
+            if time.monotonic() - t_flush > recording.FLUSH_PERIOD:
+                t_flush = time.monotonic()
+                self.recorder.flush()
+
+    def apply_faults(self, k: int) -> None:
+        """Take live fault requests, then start and end the faults due at step k."""
+        sc = self.sc
+        while not self.requests.empty():
+            table = self.requests.get()
+            try:
+                f = parse_fault(table, "live fault")
+                check_fault(f, "live fault", set(sc.ids))
+            except ScenarioError as exc:
+                self.fault_counts["refused"] += 1
+                log.warning("refused a live fault: %s", exc)
+                self.recorder.event(k, f"refused a live fault: {exc}", level="WARN")
+                continue
+            f = replace(f, at=k * sc.run.dt + f.at)
+            n = self.schedule.add(f)
+            self.fault_counts["live"] += 1
+            self.recorder.event(k, f"live fault #{n} added: {json.dumps(f.as_table())}")
+            self.publish_fault(n, "added", k, f)
+        for n, f, phase in self.schedule.transitions(k):
+            counts = self.fault_counts["started" if phase == "start" else "ended"]
+            counts[f.kind] = counts.get(f.kind, 0) + 1
+            text = f"fault #{n} {f.kind} {'starts' if phase == 'start' else 'ends'}: {json.dumps(f.as_table())}"
+            log.info("%s", text)
+            self.recorder.event(k, text, level="WARN" if phase == "start" else "INFO")
+            self.publish_fault(n, phase, k, f)
+            if f.kind == "kill" and phase == "start":
+                self.health.killed(f.agent, k)
+
+    def publish_fault(self, n: int, phase: str, k: int, f) -> None:
+        self.seq += 1
+        self.fault_pub.put(wire.encode(wire.FaultNotice("world", self.seq, k * self.sc.run.dt, n, phase, k,
+                                                         json.dumps(f.as_table()))))
 
     def publish_sensing(self, k: int, s: np.ndarray) -> None:
         sc = self.sc
         t = k * sc.run.dt
+        cut = self.schedule.sensing_cut(k)
         for r, i in enumerate(sc.ids):
-            seen = sense(s, r, self.rows[r], sc.control.d)
+            neighbours, rows = sc.out_neighbours(i), self.rows[r]
+            if cut:  # A_ij = 0 for a cut link: i does not sense j (its proximity sensor still works)
+                neighbours = sensed(i, neighbours, cut)
+                rows = np.array([sc.index(j) for j in neighbours], dtype=int)
+            seen = sense(s, r, rows, sc.control.d)
             self.seq += 1
             self.pubs[i].put(wire.encode(wire.Sensing(
-                "world", self.seq, t, k, sc.out_neighbours(i), seen.rel_neighbours,
+                "world", self.seq, t, k, neighbours, seen.rel_neighbours,
                 tuple(sc.ids[j] for j in seen.proximity), seen.rel_proximity, seen.rel_obstacles)))
 
     def publish_progress(self) -> None:
@@ -210,6 +321,7 @@ class World:
     def finish(self) -> None:
         """Tell the agents to stop, flush the recording, write world.json."""
         sc, done = self.sc, self.steps_done
+        self.stop.set()  # from here, a token that goes is an agent that was told to stop
         reason = self.abort[0] if self.abort else "completed"
         for i in sc.ids:
             self.pubs[i].put(wire.encode(wire.Stop("world", 0, done * sc.run.dt, reason)))
@@ -220,6 +332,8 @@ class World:
             self.recorder.event(done, reason, level="ERROR")
         elif self.started.is_set():
             self.recorder.event(done, f"completed: {done} steps, t = {done * sc.run.dt:g} s")
+        if self.started.is_set() and (self.schedule.faults or any(self.health.counts.values())):
+            self.recorder.event(done, f"faults: {json.dumps(self.fault_counts | self.health.counts)}")
         status = "completed" if not self.abort else ("interrupted" if self.interrupted else "failed")
         elapsed = (self.t_last - self.t_first) if self.t_first and self.t_last else 0.0
         stats = {
@@ -235,6 +349,8 @@ class World:
             "steps_per_second": done / elapsed if elapsed > 0 else None,
             "bad_messages": self.bad,
             "stale_commands": self.lockstep.stale,
+            "step_deadline": self.step_deadline,
+            "faults": self.fault_counts | self.health.counts,
         }
         if self.started.is_set():
             stats.update(self.recorder.numbers(done))
@@ -242,5 +358,5 @@ class World:
 
 
 def run(conf: zenoh.Config, scenario, run_id: str, run_dir: Path,
-        startup_timeout: float = 60.0, command_timeout: float = 10.0) -> int:
-    return World(scenario, run_id, run_dir, startup_timeout, command_timeout).run(conf)
+        startup_timeout: float = 60.0, command_timeout: float = 10.0, step_deadline: float = 2.0) -> int:
+    return World(scenario, run_id, run_dir, startup_timeout, command_timeout, step_deadline).run(conf)

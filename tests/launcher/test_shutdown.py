@@ -5,10 +5,11 @@ import json
 import os
 import signal
 
+import numpy as np
 import pytest
 
 from launcher import recording
-from launcher.export import read_trajectories
+from launcher.export import read_text_log, read_trajectories
 from tests.conftest import SCENARIOS, pid_alive, run_pids, variant
 
 
@@ -39,16 +40,29 @@ def test_signal_to_launcher_stops_everything_and_keeps_the_recording(tmp_path, l
     assert len(tr.t) == s["steps"] + 1  # every step the world made is in the recording
 
 
-def test_a_killed_agent_fails_the_run_with_a_clear_message(tmp_path, launcher):
-    lz, run_dir = _start_long_run(tmp_path, launcher)
+def test_a_sigkilled_agent_stops_in_place_and_the_run_completes(tmp_path, launcher):
+    scenario = variant(SCENARIOS / "paper-fig4.toml", tmp_path / "long.toml", duration="8.0")
+    run_dir = tmp_path / "run"
+    lz = launcher(["run", str(scenario), "--out", str(run_dir)], run_dir)
+    lz.wait_for(lambda: (run_dir / "world.rrd").exists() and (run_dir / "world.rrd").stat().st_size > 200_000,
+                90, "the first recorded steps")
     pids = run_pids(run_dir)
     os.kill(pids["agent-3"], signal.SIGKILL)
-    out = lz.wait(60)
-    assert out.returncode == 1
-    assert "agent-3" in out.stderr or "agent(s) [3]" in out.stderr
+    out = lz.wait(120)
+    assert out.returncode == 0, out.stderr
+    assert "warning: agent-3 was killed by SIGKILL; the swarm goes on without it" in out.stderr
     assert not [role for role, pid in pids.items() if pid_alive(pid)]
     s = json.loads((run_dir / "summary.json").read_text())
-    assert s["status"] == "failed"
+    assert s["status"] == "completed" and s["steps"] == 8000
     assert s["processes"]["agent-3"]["exit_code"] == -signal.SIGKILL
+    assert s["faults"]["deaths"] == 1 and s["faults"]["unexpected_exits"] == {"agent-3": -signal.SIGKILL}
     assert s["recording"] == "recording.rrd"
-    assert len(read_trajectories(run_dir).t) == s["steps"] + 1
+    assert recording.verify(run_dir / "recording.rrd").returncode == 0
+    tr = read_trajectories(run_dir)
+    assert len(tr.t) == s["steps"] + 1
+    # From its death on, agent 3 stands where it was: its position stops changing.
+    moves = np.abs(np.diff(tr.s[:, 2], axis=0)).sum(axis=1)
+    last_move = int(np.flatnonzero(moves > 0)[-1])
+    assert 0 < last_move < 7000 and (moves[last_move + 1:] == 0).all()
+    events = read_text_log(run_dir / "recording.rrd", "log/world")
+    assert any("agent 3 died at step" in e for e in events)

@@ -1,0 +1,146 @@
+"""Faults from the launcher's side: carrying out `kill` faults (SIGKILL by pid, a fresh
+process on restart), and `formation fault RUN_DIR KIND ...`, which injects a fault into a
+running swarm by publishing it on the run's control key. The world validates it, gives it
+an absolute start (`--in` seconds after its next step) and announces it; the agents apply
+comm faults, the world sensing faults, and the launcher kills.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import sys
+import time
+from pathlib import Path
+from typing import Callable, TextIO
+
+import zenoh
+
+from bus import keys, wire
+from bus.session import client_config
+from launcher.scenario import FAULT_KINDS, LAYERS, check_fault, load, parse_fault
+
+
+class FaultActions:
+    """What the launcher does on the world's fault notices (`world/faults`)."""
+
+    def __init__(self, scenario, children: list, spawn_agent: Callable[[int, int], object], stream: TextIO):
+        self.sc, self.children, self.spawn_agent, self.stream = scenario, children, spawn_agent, stream
+        self.restarts: dict[int, int] = {}
+
+    def current(self, agent: int):
+        """The newest process of `agent` (a restart is a new process)."""
+        name = keys.sender_name(agent)
+        mine = [c for c in self.children if c.role == name or c.role.startswith(name + ".r")]
+        return mine[-1] if mine else None
+
+    def on_notice(self, payload: bytes, stopping: bool = False) -> bool:
+        """Act on one notice; True if a process was started (run.json must be rewritten)."""
+        try:
+            msg = wire.decode(payload, wire.FaultNotice, self.sc.run.dim, "world")
+            f = parse_fault(json.loads(msg.fault), "fault")
+        except (wire.WireError, ValueError):
+            return False
+        if f.kind != "kill" or msg.phase not in ("start", "end"):
+            return False
+        c = self.current(f.agent)
+        if msg.phase == "start":
+            if c is not None and c.poll() is None:
+                c.killed_by_fault = True
+                try:
+                    os.kill(c.proc.pid, signal.SIGKILL)
+                except ProcessLookupError:
+                    pass
+                self.stream.write(f"fault #{msg.index}: killed {c.role} (pid {c.proc.pid}) at t = {msg.t:.3f} s\n")
+            return False
+        if f.restart and not stopping:
+            n = self.restarts.get(f.agent, 0) + 1
+            self.restarts[f.agent] = n
+            if c is not None and c.poll() is None:  # never two processes for one agent
+                c.killed_by_fault = True
+                c.proc.kill()
+                c.proc.wait()
+            new = self.spawn_agent(f.agent, n)
+            self.stream.write(f"fault #{msg.index}: restarted agent {f.agent} as {new.role} (pid {new.proc.pid}) "
+                              f"at t = {msg.t:.3f} s\n")
+            return True
+        return False
+
+
+# --- formation fault ---------------------------------------------------------------------
+
+
+def add_arguments(p) -> None:
+    p.add_argument("run_dir", type=Path, help="the folder of a running `formation run`")
+    p.add_argument("kind", choices=FAULT_KINDS)
+    p.add_argument("--in", dest="after", type=float, default=0.0, metavar="S",
+                   help="start this many simulated seconds after the world's next step (default 0)")
+    p.add_argument("--duration", type=float, metavar="S", help="simulated seconds (a kill without --restart: forever)")
+    p.add_argument("--link", type=int, nargs=2, metavar=("I", "J"), help="drop-link: agent I loses what comes from J")
+    p.add_argument("--layer", choices=LAYERS, help="drop-link, partition: comm, sensing or both (default both)")
+    p.add_argument("--directed", action="store_true", help="drop-link: one way only (I loses J)")
+    p.add_argument("--links", type=int, nargs=2, action="append", metavar=("I", "J"),
+                   help="loss, delay: a link (repeatable; default every link)")
+    p.add_argument("--probability", type=float, help="loss: probability that a message is lost")
+    p.add_argument("--seconds", type=float, help="delay: how much later messages arrive")
+    p.add_argument("--agent", type=int, help="kill: the agent")
+    p.add_argument("--restart", action="store_true", help="kill: start a fresh process after --duration")
+    p.add_argument("--agents", type=int, nargs="+", help="partition: the agents cut off from the rest")
+    p.add_argument("--timeout", type=float, default=10.0, metavar="S", help="seconds to wait for the world to accept it")
+
+
+def table_from_args(a) -> dict:
+    t: dict = {"kind": a.kind, "at": a.after}
+    for name in ("duration", "layer", "probability", "seconds", "agent"):
+        if getattr(a, name) is not None:
+            t[name] = getattr(a, name)
+    if a.link:
+        t["link"] = list(a.link)
+    if a.links:
+        t["links"] = [list(x) for x in a.links]
+    if a.agents:
+        t["agents"] = list(a.agents)
+    if a.directed:
+        t["directed"] = True
+    if a.restart:
+        t["restart"] = True
+    return t
+
+
+def inject(run_dir: Path, table: dict, timeout: float = 10.0, stream: TextIO = sys.stdout) -> int:
+    """Validate `table` against the run's scenario, publish it, wait for the world's notice."""
+    info_path = Path(run_dir) / "run.json"
+    try:
+        info = json.loads(info_path.read_text())
+    except (OSError, ValueError) as exc:
+        raise FileNotFoundError(f"{info_path}: not a running swarm's folder ({exc})") from None
+    sc = load(info["scenario_path"])
+    check_fault(parse_fault(table, "fault"), "fault", set(sc.ids))  # ScenarioError: exit 2
+    run_id = info["run_id"]
+    got: list[wire.FaultNotice] = []
+
+    def on_notice(sample: zenoh.Sample) -> None:
+        try:
+            msg = wire.decode(sample.payload.to_bytes(), wire.FaultNotice, sc.run.dim, "world")
+        except wire.WireError:
+            return
+        if msg.phase == "added":
+            got.append(msg)
+
+    with zenoh.open(client_config(info["router"])) as session:
+        sub = session.declare_subscriber(keys.faults(run_id), on_notice)
+        time.sleep(0.2)  # let the subscription reach the router before the request
+        req = wire.FaultRequest("formation-fault", 1, 0.0, json.dumps(table))
+        session.put(keys.control_fault(run_id), wire.encode(req))
+        deadline = time.monotonic() + timeout
+        while not got and time.monotonic() < deadline:
+            time.sleep(0.05)
+        sub.undeclare()
+    if not got:
+        print(f"error: {run_dir}: the world did not accept the fault within {timeout:g} s "
+              f"(is the run still going?)", file=sys.stderr)
+        return 1
+    msg = got[0]
+    stream.write(f"fault #{msg.index} added at step {msg.step}: {msg.fault}\n")
+    return 0

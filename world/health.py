@@ -1,0 +1,91 @@
+"""Which agents the world waits for, and why the others are stopped in place.
+
+An agent is *up* (the world waits for its command each step, up to the step deadline) or
+*down* for a reason: "dead" (its liveliness token is gone), "killed" (a scheduled or
+live `kill` fault started), or "late" (it missed a step deadline; a SIGSTOPped process
+keeps its token for the lease, about 10 s). A down agent commands zero velocity: it stops
+where it is. A late agent is up again as soon as a command of the current step arrives
+from it; a dead or killed one when it declares a fresh token (a restart).
+
+Everything that changes is returned as an event line for the world's recording, and
+counted in `counts` (summary.json `faults`). Thread-safe: tokens arrive on zenoh threads.
+"""
+
+from __future__ import annotations
+
+import threading
+
+
+class AgentHealth:
+    def __init__(self, ids: tuple[int, ...]):
+        self.ids = ids
+        self.down: dict[int, str | None] = {i: None for i in ids}
+        self.lock = threading.Lock()
+        self.counts = {"deaths": 0, "rejoins": 0, "deadline_misses": 0, "missed_commands": 0,
+                       "resumed": 0, "kills": 0}
+        self.pending: list[tuple[str, str]] = []  # (level, text) for the recording
+
+    def _note(self, level: str, text: str) -> None:
+        self.pending.append((level, text))
+
+    def take_events(self) -> list[tuple[str, str]]:
+        with self.lock:
+            out, self.pending = self.pending, []
+            return out
+
+    def up(self) -> list[int]:
+        with self.lock:
+            return [i for i in self.ids if self.down[i] is None]
+
+    def late(self) -> list[int]:
+        with self.lock:
+            return [i for i in self.ids if self.down[i] == "late"]
+
+    def accepts(self, agent: int) -> bool:
+        """Whether a command from `agent` counts this step (up, or late and catching up)."""
+        with self.lock:
+            return self.down[agent] in (None, "late")
+
+    # --- transitions ------------------------------------------------------------------
+
+    def token_gone(self, agent: int, step: int) -> None:
+        with self.lock:
+            self.counts["deaths"] += 1
+            was = self.down[agent]
+            self.down[agent] = "dead" if was != "killed" else "killed"
+            self._note("WARN", f"agent {agent} died at step {step} (its liveliness token is gone); it stops where it is")
+
+    def token_back(self, agent: int, step: int) -> None:
+        with self.lock:
+            if self.down[agent] in ("dead", "killed"):
+                self.down[agent] = None
+                self.counts["rejoins"] += 1
+                self._note("INFO", f"agent {agent} rejoined at step {step} (a fresh liveliness token)")
+
+    def killed(self, agent: int, step: int) -> None:
+        with self.lock:
+            self.counts["kills"] += 1
+            self.down[agent] = "killed"
+            self._note("WARN", f"agent {agent} killed at step {step} by a fault; it stops where it is")
+
+    def missed_deadline(self, agents: list[int], step: int, deadline: float) -> None:
+        with self.lock:
+            for i in agents:
+                if self.down[i] is None:
+                    self.down[i] = "late"
+                    self.counts["deadline_misses"] += 1
+                    self._note("WARN", f"agent {i}: no command for step {step} within the step deadline "
+                                       f"({deadline:g} s); it stops where it is until it answers again")
+
+    def step_done(self, step: int, got: dict[int, bool]) -> None:
+        """After a step: count the commands that did not arrive; late agents that answered are up."""
+        with self.lock:
+            for i in self.ids:
+                if self.down[i] != "late":
+                    continue
+                if not got[i]:
+                    self.counts["missed_commands"] += 1
+                else:
+                    self.down[i] = None
+                    self.counts["resumed"] += 1
+                    self._note("INFO", f"agent {i} answered again at step {step}")
