@@ -43,7 +43,8 @@ def test_agents_subscribe_only_to_their_own_and_their_neighbours_keys(tmp_path, 
     assert subs, "the admin space listed no subscriptions"
     for agent in sc.ids:
         mine = {key.split("/router/subscriber/")[1] for key, info in subs.items() if zid_of[agent] & set(info["clients"])}
-        allowed = {keys.sensing(run_id, agent)} | {keys.status(run_id, j) for j in sc.out_neighbours(agent)}
+        # Its own sensing, its neighbours' status, and the world's fault notices (live faults).
+        allowed = {keys.sensing(run_id, agent), keys.faults(run_id)} | {keys.status(run_id, j) for j in sc.out_neighbours(agent)}
         assert keys.sensing(run_id, agent) in mine
         assert mine <= allowed, f"agent {agent} subscribes beyond its neighbours: {sorted(mine - allowed)}"
         assert not any("*" in key for key in mine)
