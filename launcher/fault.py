@@ -19,7 +19,7 @@ import zenoh
 
 from bus import keys, wire
 from bus.session import client_config
-from launcher.scenario import FAULT_KINDS, LAYERS, check_fault, load, parse_fault
+from launcher.scenario import FAULT_KINDS, LAYERS, ScenarioError, check_fault, load, parse_fault
 
 
 class FaultActions:
@@ -116,7 +116,10 @@ def inject(run_dir: Path, table: dict, timeout: float = 10.0, stream: TextIO = s
     except (OSError, ValueError) as exc:
         raise FileNotFoundError(f"{info_path}: not a running swarm's folder ({exc})") from None
     sc = load(info["scenario_path"])
-    check_fault(parse_fault(table, "fault"), "fault", set(sc.ids))  # ScenarioError: exit 2
+    try:
+        check_fault(parse_fault(table, "fault"), "fault", set(sc.ids))
+    except ScenarioError as exc:  # the CLI prints it in one line, exit code 2
+        raise ScenarioError(f"{run_dir}: {exc}") from None
     run_id = info["run_id"]
     got: list[wire.FaultNotice] = []
 

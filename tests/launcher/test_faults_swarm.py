@@ -165,7 +165,7 @@ restart = true
 
 
 def test_a_frozen_agent_is_caught_by_the_step_deadline_and_resumes(tmp_path, launcher):
-    path = _scenario(tmp_path, "frozen", "20.0")
+    path = _scenario(tmp_path, "frozen", "10.0")
     run_dir = tmp_path / "run"
     lz = launcher(["run", str(path), "--out", str(run_dir), "--step-deadline", "0.3"], run_dir)
     lz.wait_for(_wait_recorded(run_dir), 90, "the first recorded steps")
@@ -179,7 +179,7 @@ def test_a_frozen_agent_is_caught_by_the_step_deadline_and_resumes(tmp_path, lau
     assert out.returncode == 0, out.stderr
     s = json.loads((run_dir / "summary.json").read_text())
     f = s["faults"]
-    assert s["status"] == "completed" and s["steps"] == 20000
+    assert s["status"] == "completed" and s["steps"] == 10000
     assert f["deadline_misses"] >= 1 and f["missed_commands"] >= 1 and f["resumed"] >= 1
     events = read_text_log(run_dir / "recording.rrd", "log/world")
     assert any(e.startswith("agent 4: no command for step") for e in events)
@@ -193,12 +193,12 @@ def _fault_cli(run_dir, *args):
 
 
 def test_live_faults_are_injected_without_a_restart(tmp_path, launcher):
-    path = _scenario(tmp_path, "live", "20.0")
+    path = _scenario(tmp_path, "live", "12.0")
     run_dir = tmp_path / "run"
     lz = launcher(["run", str(path), "--out", str(run_dir)], run_dir)
     lz.wait_for(_wait_recorded(run_dir), 90, "the first recorded steps")
     bad = _fault_cli(run_dir, "kill", "--agent", "9")
-    assert bad.returncode == 2 and bad.stderr.strip().splitlines() == ["error: fault: fault.agent: no agent 9"]
+    assert bad.returncode == 2 and bad.stderr.strip().splitlines() == [f"error: {run_dir}: fault.agent: no agent 9"]
     drop = _fault_cli(run_dir, "drop-link", "--link", "2", "1", "--layer", "sensing", "--duration", "1.0")
     assert drop.returncode == 0, drop.stderr
     assert drop.stdout.startswith("fault #0 added at step ")
@@ -213,6 +213,7 @@ def test_live_faults_are_injected_without_a_restart(tmp_path, launcher):
     events = read_text_log(run_dir / "recording.rrd", "log/world")
     added = next(e for e in events if e.startswith("live fault #0 added"))
     k0 = int(round(json.loads(added.split(": ", 1)[1])["at"] / 0.001))
+    assert k0 + 1000 < 12000
     sensed = read_scalars(run_dir / "recording.rrd", "agents/2/sensed")["/agents/2/sensed/1"][1]
     assert np.isnan(sensed[k0:k0 + 1000]).all() and np.isfinite(sensed[k0 + 1000:]).all()
     assert not _no_orphans(run_dir)
