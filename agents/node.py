@@ -250,6 +250,9 @@ class Agent:
                 if self.bad.counts:
                     recording.text(rec, f"log/agent_{self.id}", max(self.last_step, 0), dt_ns,
                                    f"{self.name} dropped messages: {self.bad.counts}", level="WARN")
+                if any(self.links.counts.values()):
+                    recording.text(rec, f"log/agent_{self.id}", max(self.last_step, 0), dt_ns,
+                                   f"{self.name} link faults: {self.links.counts}", level="WARN")
                 recording.close_stream(rec)
                 (self.run_dir / f"{self.stem}.json").write_text(json.dumps(
                     {"bad_messages": self.bad.counts, "links": self.links.counts, "last_step": self.last_step}))

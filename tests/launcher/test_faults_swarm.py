@@ -134,38 +134,51 @@ def test_a_killed_agents_recording_keeps_a_prefix_and_the_merge_verifies(schedul
 
 
 def test_a_killed_agent_restarts_and_rejoins(tmp_path):
+    # Agent 5 senses the leader only; agent 4 senses 5 and so gets the status message a
+    # restarted 5 puts when ready. A comm drop (4 loses 5) loses that message.
     path = _scenario(tmp_path, "restart", "12.0", """
 [[fault]]
 at = 1.0
 duration = 0.5
 kind = "kill"
-agent = 2
+agent = 5
 restart = true
+
+[[fault]]
+at = 0.5
+duration = 11.0
+kind = "drop-link"
+link = [4, 5]
+layer = "comm"
+directed = true
 """)
     run_dir = tmp_path / "run"
     out = run_scenario(path, run_dir)
     assert out.returncode == 0, out.stderr
-    assert "restarted agent 2 as agent-2.r1" in out.stderr
+    assert "restarted agent 5 as agent-5.r1" in out.stderr
     s = json.loads((run_dir / "summary.json").read_text())
     f = s["faults"]
-    assert s["status"] == "completed" and f["rejoins"] == 1 and f["restarted"] == ["agent-2.r1"]
-    assert s["processes"]["agent-2.r1"]["exit_code"] == 0
+    assert s["status"] == "completed" and f["rejoins"] == 1 and f["restarted"] == ["agent-5.r1"]
+    assert s["processes"]["agent-5.r1"]["exit_code"] == 0
     events = read_text_log(run_dir / "recording.rrd", "log/world")
-    rejoin = next(e for e in events if e.startswith("agent 2 rejoined at step "))
+    rejoin = next(e for e in events if e.startswith("agent 5 rejoined at step "))
     k = int(rejoin.split("step ")[1].split()[0])
     tr = read_trajectories(run_dir)
     assert 1500 <= k < 12000
-    assert (tr.s[1000:k + 1, 1] == tr.s[1000, 1]).all()  # stopped while dead
-    assert not (tr.s[-1, 1] == tr.s[k, 1]).all()  # moving again after the rejoin
+    assert (tr.s[1000:k + 1, 4] == tr.s[1000, 4]).all()  # stopped while dead
+    assert not (tr.s[-1, 4] == tr.s[k, 4]).all()  # moving again after the rejoin
     # The restarted process records from where it rejoined, in its own file.
-    steps, _ = read_scalars(run_dir / "recording.rrd", "agents/2/law")["/agents/2/law/v"]
+    steps, _ = read_scalars(run_dir / "recording.rrd", "agents/5/law")["/agents/5/law/v"]
     assert steps[-1] == 11999 and k in steps
+    # Its status message to agent 4 was lost on the dropped link, and counted.
+    assert f["messages"]["lost"] == 1
+    assert json.loads((run_dir / "agent_4.json").read_text())["links"]["lost"] == 1
     assert recording.verify(run_dir / "recording.rrd").returncode == 0
     assert not _no_orphans(run_dir)
 
 
 def test_a_frozen_agent_is_caught_by_the_step_deadline_and_resumes(tmp_path, launcher):
-    path = _scenario(tmp_path, "frozen", "10.0")
+    path = _scenario(tmp_path, "frozen", "6.0")
     run_dir = tmp_path / "run"
     lz = launcher(["run", str(path), "--out", str(run_dir), "--step-deadline", "0.3"], run_dir)
     lz.wait_for(_wait_recorded(run_dir), 90, "the first recorded steps")
@@ -179,7 +192,7 @@ def test_a_frozen_agent_is_caught_by_the_step_deadline_and_resumes(tmp_path, lau
     assert out.returncode == 0, out.stderr
     s = json.loads((run_dir / "summary.json").read_text())
     f = s["faults"]
-    assert s["status"] == "completed" and s["steps"] == 10000
+    assert s["status"] == "completed" and s["steps"] == 6000
     assert f["deadline_misses"] >= 1 and f["missed_commands"] >= 1 and f["resumed"] >= 1
     events = read_text_log(run_dir / "recording.rrd", "log/world")
     assert any(e.startswith("agent 4: no command for step") for e in events)

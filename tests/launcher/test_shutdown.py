@@ -41,7 +41,7 @@ def test_signal_to_launcher_stops_everything_and_keeps_the_recording(tmp_path, l
 
 
 def test_a_sigkilled_agent_stops_in_place_and_the_run_completes(tmp_path, launcher):
-    scenario = variant(SCENARIOS / "paper-fig4.toml", tmp_path / "long.toml", duration="8.0")
+    scenario = variant(SCENARIOS / "paper-fig4.toml", tmp_path / "long.toml", duration="6.0")
     run_dir = tmp_path / "run"
     lz = launcher(["run", str(scenario), "--out", str(run_dir)], run_dir)
     lz.wait_for(lambda: (run_dir / "world.rrd").exists() and (run_dir / "world.rrd").stat().st_size > 200_000,
@@ -53,7 +53,7 @@ def test_a_sigkilled_agent_stops_in_place_and_the_run_completes(tmp_path, launch
     assert "warning: agent-3 was killed by SIGKILL; the swarm goes on without it" in out.stderr
     assert not [role for role, pid in pids.items() if pid_alive(pid)]
     s = json.loads((run_dir / "summary.json").read_text())
-    assert s["status"] == "completed" and s["steps"] == 8000
+    assert s["status"] == "completed" and s["steps"] == 6000
     assert s["processes"]["agent-3"]["exit_code"] == -signal.SIGKILL
     assert s["faults"]["deaths"] == 1 and s["faults"]["unexpected_exits"] == {"agent-3": -signal.SIGKILL}
     assert s["recording"] == "recording.rrd"
@@ -63,6 +63,6 @@ def test_a_sigkilled_agent_stops_in_place_and_the_run_completes(tmp_path, launch
     # From its death on, agent 3 stands where it was: its position stops changing.
     moves = np.abs(np.diff(tr.s[:, 2], axis=0)).sum(axis=1)
     last_move = int(np.flatnonzero(moves > 0)[-1])
-    assert 0 < last_move < 7000 and (moves[last_move + 1:] == 0).all()
+    assert 0 < last_move < 5500 and (moves[last_move + 1:] == 0).all()
     events = read_text_log(run_dir / "recording.rrd", "log/world")
     assert any("agent 3 died at step" in e for e in events)

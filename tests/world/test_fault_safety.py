@@ -54,7 +54,7 @@ def test_a_sensing_drop_changes_the_run_and_a_comm_fault_does_not():
 
 
 @st.composite
-def formations(draw):
+def formation_texts(draw):
     n = draw(st.integers(3, 5))
     ids = list(range(1, n + 1))
     # Starts on a jittered grid 0.8 m apart; offsets on a ring of radius >= 1 m.
@@ -104,7 +104,11 @@ omega = 1.0
 sensing = {[list(e) for e in sorted(sensing)]}
 communication = {[list(e) for e in comm]}
 {fault_text}"""
-    return loads(text, "random.toml")
+    return text
+
+
+def formations():
+    return formation_texts().map(lambda text: loads(text, "random.toml"))
 
 
 def _toml(v):
@@ -121,3 +125,30 @@ def test_random_formations_under_random_faults_do_not_collide(sc):
     tr = run_reference(sc)
     assert np.isfinite(tr.s).all()
     assert _closest(tr) > COLLISION
+
+
+@settings(max_examples=2, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(formation_texts())
+def test_random_swarms_under_random_faults_finish_and_equal_the_reference(text):
+    """The same property on real processes: the run ends (no hang), nobody collides, no
+    process is left, and the trajectories are the reference's (every kill here is without
+    restart, so the run is deterministic)."""
+    import json
+    import shutil
+    import tempfile
+    from pathlib import Path
+
+    from launcher.export import read_trajectories
+    from tests.conftest import pid_alive, run_pids, run_scenario
+
+    tmp = Path(tempfile.mkdtemp(prefix="swarm-property-"))
+    path = tmp / "random.toml"
+    path.write_text(text.replace("duration = 1.5", "duration = 0.6", 1))
+    out = run_scenario(path, tmp / "run", timeout=180)
+    assert out.returncode == 0, out.stderr
+    assert json.loads((tmp / "run" / "summary.json").read_text())["status"] == "completed"
+    assert not [r for r, pid in run_pids(tmp / "run").items() if pid_alive(pid)]
+    tr = read_trajectories(tmp / "run")
+    assert _closest(tr) > COLLISION
+    assert np.abs(tr.s - run_reference(loads(path.read_text(), str(path))).s).max() <= 1e-9
+    shutil.rmtree(tmp)  # kept when the example fails, for a look
