@@ -327,6 +327,11 @@ def _print_summary(s: dict, run_dir: Path, stream: TextIO) -> None:
         conv = s["convergence_time"]
         w(f"  final formation error {s['final_formation_error']:.4f} m, converged "
           + (f"at t = {conv:.3f} s" if conv is not None else "never") + "\n")
+    f = s.get("faults") or {}
+    if f.get("scheduled") or f.get("live") or f.get("deaths") or f.get("deadline_misses"):
+        w(f"  faults: {f.get('scheduled', 0)} scheduled, {f.get('live', 0)} live; agents died {f.get('deaths', 0)}, "
+          f"rejoined {f.get('rejoins', 0)}, late {f.get('deadline_misses', 0)}; messages lost "
+          f"{f['messages']['lost']}, delayed {f['messages']['delayed']}\n")
     if s["recording"]:
         w(f"  recording: {run_dir / s['recording']}   (view: rerun {run_dir / s['recording']})\n")
     else:

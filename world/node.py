@@ -332,6 +332,10 @@ class World:
             self.recorder.event(done, reason, level="ERROR")
         elif self.started.is_set():
             self.recorder.event(done, f"completed: {done} steps, t = {done * sc.run.dt:g} s")
+        if self.started.is_set():
+            for n, (f, (k0, k1)) in enumerate(zip(self.schedule.faults, self.schedule.windows)):
+                if k0 < done < k1:
+                    self.recorder.event(done, f"fault #{n} {f.kind} still active at the end: {json.dumps(f.as_table())}")
         if self.started.is_set() and (self.schedule.faults or any(self.health.counts.values())):
             self.recorder.event(done, f"faults: {json.dumps(self.fault_counts | self.health.counts)}")
         status = "completed" if not self.abort else ("interrupted" if self.interrupted else "failed")
