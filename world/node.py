@@ -237,6 +237,8 @@ class World:
             self.apply_faults(k)
             up = self.health.up()
             self.lockstep.begin(k, up, up + self.health.late())
+            for i in set(up) - set(self.health.up()):  # died since: do not wait for it
+                self.lockstep.drop(i)
             self.publish_sensing(k, s)
             if not self.lockstep.complete.wait(self.step_deadline) and not self.stop.is_set():
                 self.health.missed_deadline(self.lockstep.missing(), k, self.step_deadline)
