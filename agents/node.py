@@ -242,7 +242,10 @@ class Agent:
                 token = session.liveliness().declare_token(keys.alive_agent(rid, self.id))
                 log.info("%s: ready", self.name)
                 while not self.stop.wait(0.2):
-                    pass
+                    if self.unknown:  # keep asking the neighbours a restart could not reach
+                        for j, offset in fetch_offsets(session, rid, tuple(sorted(self.unknown)), m, 0.0,
+                                                       self.stop, partial=True).items():
+                            self.apply_status(j, wire.Status(keys.sender_name(j), 0, 0.0, offset))
                 token.undeclare()
                 del declared
             finally:

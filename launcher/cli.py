@@ -29,7 +29,7 @@ def _cmd_check(a: argparse.Namespace) -> int:
     for path in a.scenarios:
         sc = load(path)
         print(f"{path}: ok ({sc.run.name}: {sc.n} agents, {sc.run.steps} steps, law {sc.control.law}, "
-              f"L_G = {sc.communication_diameter})")
+              f"L_G = {sc.communication_diameter}" + (f", {len(sc.faults)} fault(s)" if sc.faults else "") + ")")
     return 0
 
 
