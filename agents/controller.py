@@ -29,7 +29,8 @@ class AgentModel:
     leg_end: np.ndarray  # leader with waypoints: end time of each leg
     leg_velocity: np.ndarray  # leader with waypoints: (legs, m)
     leader: object = None  # launcher.scenario.Leader, the leader's only
-    known_offsets: np.ndarray = None  # (k+1, m): its own offset and its neighbours', unscaled
+    delta_i: np.ndarray = None  # (m,) its own offset, unscaled
+    delta_N: np.ndarray = None  # (k, m) its neighbours' offsets, rows as `neighbours`
     sigma: float = 1.0  # the agreed scaling (eq. 9)
     theta: float = 0.0  # the agreed rotation (eq. 10)
     eps: float = 0.05  # ε, ε_1 and the look-ahead d of eq. (11)
@@ -40,6 +41,11 @@ class AgentModel:
     @property
     def dim(self) -> int:
         return self.u_i.shape[0]
+
+    @property
+    def known_offsets(self) -> np.ndarray:
+        """(k+1, m): its own offset and its neighbours', unscaled (Algorithm 1's estimate)."""
+        return np.vstack([self.delta_i[None, :], self.delta_N])
 
 
 def build_model(scenario, agent_id: int, neighbour_offsets: dict[int, np.ndarray],
@@ -76,7 +82,8 @@ def build_model(scenario, agent_id: int, neighbour_offsets: dict[int, np.ndarray
         leg_end=leg_end,
         leg_velocity=leg_velocity,
         leader=scenario.leader if is_leader else None,
-        known_offsets=np.vstack([delta_i[None, :], delta_N]),
+        delta_i=delta_i,
+        delta_N=delta_N,
         sigma=sigma,
         theta=theta,
         eps=c.eps,
@@ -109,11 +116,13 @@ def command(
     circle_velocities: np.ndarray = None,
     v_est: np.ndarray = None,
     hold: np.ndarray = None,
+    sensed: tuple[int, ...] = None,
 ) -> Terms:
     """The velocity command at time t and the terms that made it.
 
     The leader commands v_1 = f(t) (eq. 3) and applies no repulsion (Assumption 2). A
-    follower applies eq. (6) or eq. (7); when it is on a collision course with a nonconvex
+    follower applies eq. (6) or eq. (7), over the neighbours it senses this step
+    (`sensed`, default all of N_i); when it is on a collision course with a nonconvex
     obstacle (Ω_i = 1) it applies eq. (12) instead, with u^o_i from Sec. 3.3 for stationary
     obstacles and from Sec. 3.4 for moving ones (µ_j = 1).
 
@@ -137,9 +146,18 @@ def command(
         else:
             v = trajectory.waypoint_velocity(t, model.leg_end, model.leg_velocity)
         return Terms(zero, zero, zero, zero, v, False)
+    A_i, u_i, rel = model.A_i, model.u_i, rel_neighbours
+    if sensed is not None and tuple(sensed) != model.neighbours:
+        # Only `sensed` (a subset of N_i, in its order) measured this step, e.g. a sensing
+        # link down: A_ij = 0 for the others, in eq. (4) and in u_i of eq. (5). With every
+        # neighbour sensed this is the branch above, bit for bit.
+        mask = np.array([j in sensed for j in model.neighbours], dtype=bool)
+        A_i = np.where(mask, model.A_i, 0.0)
+        rel = np.zeros((len(model.neighbours), model.dim))
+        rel[mask] = rel_neighbours
+        u_i = laws.u(A_i, rotate(model.delta_i, model.theta), rotate(model.delta_N, model.theta), model.sigma)
     nominal = laws.follower_velocity(
-        model.law, model.alpha, model.beta, model.d,
-        model.A_i, rel_neighbours, model.u_i, rel_proximity, rel_obstacles,
+        model.law, model.alpha, model.beta, model.d, A_i, rel, u_i, rel_proximity, rel_obstacles,
     )
     if rel_circles is None or len(rel_circles) == 0:
         return Terms(nominal.F_s, nominal.f_a, nominal.f_o, zero, nominal.v, False)
@@ -189,7 +207,7 @@ def command(
         u_o = new_hold[0]
     if not omega:
         return Terms(nominal.F_s, nominal.f_a, nominal.f_o, zero, nominal.v, False)
-    v = avoidance.evasive_velocity(nominal.F_s, model.A_i.sum(), u_o, model.alpha, model.beta)
+    v = avoidance.evasive_velocity(nominal.F_s, A_i.sum(), u_o, model.alpha, model.beta)
     return Terms(nominal.F_s, nominal.f_a, nominal.f_o, u_o, v, True, new_hold)
 
 

@@ -8,6 +8,7 @@ its law to its own recording.
 
 from __future__ import annotations
 
+import json
 import logging
 import signal
 import threading
@@ -22,12 +23,15 @@ from agents.agreement import passage_proposal, passed_any, should_start
 from agents.consensus import MaxConsensus
 from agents.controller import build_model, command, velocity_estimate
 from bus import keys, wire
+from bus.faults import LinkFilter
 from bus.session import publisher
 from launcher import recording
+from launcher.scenario import ScenarioError, parse_fault
 
 log = logging.getLogger("agent")
 
 RETRY_SECONDS = 0.25  # simulated time between attempts to regrow the formation after a passage
+RESTART_FETCH = 3.0  # s a restarted agent waits for its neighbours' offsets
 
 
 class BadMessages:
@@ -45,11 +49,12 @@ class BadMessages:
 
 
 def fetch_offsets(session: zenoh.Session, run: str, neighbours: tuple[int, ...], dim: int,
-                  timeout: float) -> dict[int, np.ndarray]:
-    """Ask each sensed neighbour for its offset δ_j, retrying until `timeout` seconds."""
+                  timeout: float, stop: threading.Event | None = None, partial: bool = False) -> dict[int, np.ndarray]:
+    """Ask each sensed neighbour for its offset δ_j, retrying until `timeout` seconds (or
+    `stop`). With `partial`, return what was found by then instead of raising."""
     found: dict[int, np.ndarray] = {}
     deadline = time.monotonic() + timeout
-    while len(found) < len(neighbours):
+    while len(found) < len(neighbours) and not (stop is not None and stop.is_set()):
         for j in neighbours:
             if j in found:
                 continue
@@ -64,6 +69,8 @@ def fetch_offsets(session: zenoh.Session, run: str, neighbours: tuple[int, ...],
                 found[j] = msg.offset
         if len(found) < len(neighbours):
             if time.monotonic() > deadline:
+                if partial:
+                    break
                 missing = sorted(set(neighbours) - set(found))
                 raise TimeoutError(f"no status from neighbour(s) {missing} within {timeout:g} s")
             time.sleep(0.05)
@@ -71,7 +78,8 @@ def fetch_offsets(session: zenoh.Session, run: str, neighbours: tuple[int, ...],
 
 
 class Agent:
-    def __init__(self, scenario, agent_id: int, run_id: str, run_dir: Path, startup_timeout: float):
+    def __init__(self, scenario, agent_id: int, run_id: str, run_dir: Path, startup_timeout: float,
+                 restart: int = 0):
         sc = self.sc = scenario
         self.id, self.run_id, self.run_dir = agent_id, run_id, run_dir
         self.startup_timeout = startup_timeout
@@ -107,6 +115,13 @@ class Agent:
         self.notices: list[wire.Evasion] = []
         self.acks_pending: set[int] = set()
         self.ack_step = -1
+        # Comm faults act here, on receipt, for every message from another agent.
+        self.links = LinkFilter(agent_id, sc.faults, sc.run.dt, sc.run.seed)
+        # A restarted process writes its own files: agent_<i>.r<n>.rrd / .json.
+        self.stem = f"agent_{agent_id}" + (f".r{restart}" if restart else "")
+        self.t_flush = time.monotonic()
+        self.restart = restart
+        self.unknown: set[int] = set()  # neighbours whose offset a restart could not fetch
 
     # --- callbacks (zenoh threads) ---------------------------------------------------
 
@@ -155,10 +170,29 @@ class Agent:
             self.bad.drop(str(sample.key_expr), err)
             return
         with self.lock:
-            if self.model is not None and not np.array_equal(self.offsets[j], msg.offset):
-                self.offsets[j] = msg.offset
-                self.model = build_model(self.sc, self.id, self.offsets, *self.agreed, self.muted)
-                log.info("%s: neighbour %d changed its offset to %s", self.name, j, msg.offset.tolist())
+            for j, msg in self.links.offer(j, self.last_step, (j, msg)):
+                self.apply_status(j, msg)
+
+    def apply_status(self, j: int, msg: wire.Status) -> None:
+        if self.model is not None and (j in self.unknown or not np.array_equal(self.offsets[j], msg.offset)):
+            self.unknown.discard(j)
+            self.offsets[j] = msg.offset
+            self.model = build_model(self.sc, self.id, self.offsets, *self.agreed, self.muted)
+            log.info("%s: neighbour %d changed its offset to %s", self.name, j, msg.offset.tolist())
+
+    def on_fault(self, sample: zenoh.Sample) -> None:
+        """A live fault the world added: comm faults from then on act in `self.links`."""
+        try:
+            msg = wire.decode(sample.payload.to_bytes(), wire.FaultNotice, self.dim, "world")
+            fault = parse_fault(json.loads(msg.fault), "fault") if msg.phase == "added" else None
+        except wire.WireError as err:
+            self.bad.drop(str(sample.key_expr), err)
+            return
+        except (ValueError, ScenarioError) as err:
+            self.bad.drop(str(sample.key_expr), wire.WireError("type", f"fault: {err}"))
+            return
+        if fault is not None:
+            self.links.add(fault)
 
     def on_query(self, query: zenoh.Query) -> None:
         query.reply(keys.status(self.run_id, self.id), wire.encode(wire.Status(self.name, 0, 0.0, self.offset)))
@@ -167,14 +201,26 @@ class Agent:
 
     def act(self, msg: wire.Sensing) -> None:
         key = keys.sensing(self.run_id, self.id)
-        if msg.neighbours != self.model.neighbours:
+        # With a sensing link down the world sends a subset of N_i (A_ij = 0 for the rest).
+        if (msg.neighbours != self.model.neighbours
+                and (len(set(msg.neighbours)) != len(msg.neighbours)
+                     or tuple(j for j in self.model.neighbours if j in msg.neighbours) != msg.neighbours)):
             self.bad.drop(key, wire.WireError("shape", f"neighbours {msg.neighbours}, expected {self.model.neighbours}"))
+            return
+        if len(msg.rel_neighbours) != len(msg.neighbours) or len(msg.rel_proximity) != len(msg.proximity):
+            self.bad.drop(key, wire.WireError("shape", "rows do not match the ids"))
             return
         if msg.step <= self.last_step:
             self.bad.drop(key, wire.WireError("stale", f"step {msg.step} after {self.last_step}"))
             return
-        terms = command(self.model, msg.t, msg.rel_neighbours, msg.rel_proximity, msg.rel_obstacles,
-                        msg.rel_circles, msg.circle_radii, msg.circle_velocities, self.v_est, self.held_u_o)
+        for j, status in self.links.release(msg.step):
+            self.apply_status(j, status)
+        ids, rel = msg.neighbours, msg.rel_neighbours
+        if self.unknown:  # a neighbour whose offset is unknown counts as not sensed (A_ij = 0)
+            keep = [r for r, j in enumerate(ids) if j not in self.unknown]
+            ids, rel = tuple(ids[r] for r in keep), rel[keep]
+        terms = command(self.model, msg.t, rel, msg.rel_proximity, msg.rel_obstacles, msg.rel_circles,
+                        msg.circle_radii, msg.circle_velocities, self.v_est, self.held_u_o, ids)
         self.v_est = velocity_estimate(self.v_est, terms.v, self.sc.run.dt)
         self.held_u_o = terms.hold
         self.seq += 1
@@ -184,9 +230,15 @@ class Agent:
         row = {f"{p}/law/F_s": terms.F_s, f"{p}/law/f_a": terms.f_a, f"{p}/law/f_o": terms.f_o,
                f"{p}/law/u_o": terms.u_o, f"{p}/law/omega": (float(terms.omega),),
                f"{p}/law/v": terms.v, f"{p}/sensed/proximity_count": (len(msg.proximity),)}
-        for j, rel in zip(self.neighbours, msg.rel_neighbours):
-            row[f"{p}/sensed/{j}"] = rel
+        sensed = dict(zip(msg.neighbours, msg.rel_neighbours))
+        for j in self.neighbours:  # a neighbour not sensed this step is recorded as NaN
+            row[f"{p}/sensed/{j}"] = sensed.get(j, np.full(self.dim, np.nan))
         self.columns.append(msg.step, row)
+        if time.monotonic() - self.t_flush > recording.FLUSH_PERIOD:
+            # A SIGKILLed agent keeps everything up to here (docs/faults.md).
+            self.t_flush = time.monotonic()
+            self.columns.flush()
+            self.rec.flush(timeout_sec=5.0)
         # Algorithm 1: an agent that needs another (σ, θ) starts an agreement and holds its
         # command back, so the world does not advance until every agent has taken part.
         proposal, self.passage_memory = passage_proposal(msg.passages, self.model.known_offsets, self.sc.control.d,
@@ -310,7 +362,7 @@ class Agent:
         m, rid = self.dim, self.run_id
         self.dt_ns = dt_ns = recording.dt_nanoseconds(self.sc.run.dt)
         self.retry_steps = max(1, int(round(RETRY_SECONDS / self.sc.run.dt)))
-        self.rec = rec = recording.open_stream(self.run_dir / f"agent_{self.id}.rrd", rid)
+        rec = self.rec = recording.open_stream(self.run_dir / f"{self.stem}.rrd", rid)
         self.prefix = p = f"agents/{self.id}"
         series = {f"{p}/law/{term}": m for term in ("F_s", "f_a", "f_o", "u_o", "v")}
         series[f"{p}/law/omega"] = 1
@@ -331,11 +383,24 @@ class Agent:
                 declared += [session.declare_subscriber(keys.round_(rid, j), self.on_round) for j in self.comm]
                 declared += [session.declare_subscriber(keys.evasion(rid, j), self.on_evasion) for j in self.neighbours]
                 declared += [session.declare_subscriber(keys.ack(rid, j), self.on_ack) for j in self.senses_me]
+                declared.append(session.declare_subscriber(keys.faults(rid), self.on_fault))
+                # A restarted agent rejoins a running swarm: a neighbour that does not
+                # answer soon (it may be dead) counts as not sensed until its status comes.
+                timeout = min(self.startup_timeout, RESTART_FETCH) if self.restart else self.startup_timeout
                 try:
-                    self.offsets.update(fetch_offsets(session, rid, self.neighbours, m, self.startup_timeout))
+                    self.offsets.update(fetch_offsets(session, rid, self.neighbours, m, timeout, self.stop,
+                                                      partial=bool(self.restart)))
                 except TimeoutError as exc:
                     log.error("%s: %s", self.name, exc)
                     return 1
+                if self.stop.is_set():
+                    return 0
+                self.unknown = set(self.neighbours) - set(self.offsets)
+                for j in self.unknown:
+                    self.offsets[j] = self.offset  # a placeholder; A_ij = 0 while unknown
+                if self.unknown:
+                    log.warning("%s: no offset from neighbour(s) %s; not sensing them until they answer",
+                                self.name, sorted(self.unknown))
                 self.model = build_model(self.sc, self.id, self.offsets)
                 status_pub.put(wire.encode(wire.Status(self.name, 0, 0.0, self.offset)))
                 recording.text(rec, f"log/agent_{self.id}", 0, dt_ns,
@@ -343,7 +408,10 @@ class Agent:
                 token = session.liveliness().declare_token(keys.alive_agent(rid, self.id))
                 log.info("%s: ready", self.name)
                 while not self.stop.wait(0.2):
-                    pass
+                    if self.unknown:  # keep asking the neighbours a restart could not reach
+                        for j, offset in fetch_offsets(session, rid, tuple(sorted(self.unknown)), m, 0.0,
+                                                       self.stop, partial=True).items():
+                            self.apply_status(j, wire.Status(keys.sender_name(j), 0, 0.0, offset))
                 token.undeclare()
                 del declared
             finally:
@@ -351,12 +419,18 @@ class Agent:
                 if self.bad.counts:
                     recording.text(rec, f"log/agent_{self.id}", max(self.last_step, 0), dt_ns,
                                    f"{self.name} dropped messages: {self.bad.counts}", level="WARN")
+                if any(self.links.counts.values()):
+                    recording.text(rec, f"log/agent_{self.id}", max(self.last_step, 0), dt_ns,
+                                   f"{self.name} link faults: {self.links.counts}", level="WARN")
                 recording.close_stream(rec)
+                (self.run_dir / f"{self.stem}.json").write_text(json.dumps(
+                    {"bad_messages": self.bad.counts, "links": self.links.counts, "last_step": self.last_step}))
         if self.failure:
             log.error("%s: %s", self.name, self.failure[0])
             return 1
         return 0
 
 
-def run(conf: zenoh.Config, scenario, agent_id: int, run_id: str, run_dir: Path, startup_timeout: float = 60.0) -> int:
-    return Agent(scenario, agent_id, run_id, run_dir, startup_timeout).run(conf)
+def run(conf: zenoh.Config, scenario, agent_id: int, run_id: str, run_dir: Path, startup_timeout: float = 60.0,
+        restart: int = 0) -> int:
+    return Agent(scenario, agent_id, run_id, run_dir, startup_timeout, restart).run(conf)

@@ -15,6 +15,7 @@ import numpy as np
 
 from agents.agreement import algorithm1, passage_proposal, passed_any, should_start
 from agents.controller import build_model, command, velocity_estimate
+from world.faults import FaultSchedule, sensed
 from world.kinematics import euler_step, obstacles_at, passage_rows, sense
 
 RETRY_SECONDS = 0.25  # as agents.node.RETRY_SECONDS
@@ -31,10 +32,17 @@ def neighbour_rows(scenario) -> list[np.ndarray]:
     return [np.array([scenario.index(j) for j in scenario.out_neighbours(i)], dtype=int) for i in scenario.ids]
 
 
-def run_reference(scenario, steps: int | None = None) -> Trajectories:
-    """Run the scenario for `steps` steps (default: all) in this process."""
+def run_reference(scenario, steps: int | None = None, faults=None) -> Trajectories:
+    """Run the scenario for `steps` steps (default: all) in this process.
+
+    `faults` (default: the scenario's) apply as in the world: a sensing cut sets A_ij = 0,
+    and an agent inside a `kill` window stands still (v = 0). Comm faults change nothing
+    here (no agent-to-agent messages in a step). A killed agent that restarts is taken to
+    rejoin at once when its window ends; a real restart rejoins later.
+    """
     sc = scenario
     K = sc.run.steps if steps is None else steps
+    schedule = FaultSchedule(sc.faults if faults is None else faults, sc.run.dt, sc.ids)
     offsets = {a.id: np.array(a.offset, float) for a in sc.agents}
     models = [build_model(sc, i, offsets) for i in sc.ids]
     rows = neighbour_rows(sc)
@@ -55,22 +63,29 @@ def run_reference(scenario, steps: int | None = None) -> Trajectories:
     for k in range(K):
         t = k * sc.run.dt
         obstacles = obstacles_at(sc.all_obstacles, t)
+        cut, killed = schedule.sensing_cut(k), schedule.killed(k)
         proposals = {}
         changed: set[int] = set()
         for r, model in enumerate(models):
-            seen = sense(s, r, rows[r], sc.control.d, obstacles, sc.sensing_range, passages)
+            i = sc.ids[r]
+            if i in killed:
+                v[r] = 0.0
+                proposals[i] = agreed[i]  # a dead agent asks for nothing new
+                continue
+            keep = sensed(i, model.neighbours, cut)
+            nrows = rows[r] if len(keep) == len(model.neighbours) else np.array([sc.index(j) for j in keep], dtype=int)
+            seen = sense(s, r, nrows, sc.control.d, obstacles, sc.sensing_range, passages)
             terms = command(model, t, seen.rel_neighbours, seen.rel_proximity, seen.rel_obstacles,
-                            seen.rel_circles, seen.circle_radii, seen.circle_velocities, v_est[r], held[r])
+                            seen.rel_circles, seen.circle_radii, seen.circle_velocities, v_est[r], held[r], keep)
             v[r] = terms.v
             held[r] = terms.hold
             v_est[r] = velocity_estimate(v_est[r], terms.v, sc.run.dt)
-            if terms.omega != evading[model.id]:
-                evading[model.id] = terms.omega
-                for j in sc.in_neighbours(model.id):  # they stop (or resume) following it from k+1
-                    muted[j] = muted[j] | {model.id} if terms.omega else muted[j] - {model.id}
+            if terms.omega != evading[i]:
+                evading[i] = terms.omega
+                for j in sc.in_neighbours(i):  # they stop (or resume) following it from k+1
+                    muted[j] = muted[j] | {i} if terms.omega else muted[j] - {i}
                     changed.add(j)
-            proposals[model.id], memory[model.id] = passage_proposal(seen.passages, model.known_offsets,
-                                                                     sc.control.d, memory[model.id])
+            proposals[i], memory[i] = passage_proposal(seen.passages, model.known_offsets, sc.control.d, memory[i])
         if any(should_start(proposals[i], agreed[i], k - last_instance, retry, passed_any(memory[i])) for i in sc.ids):
             last_instance = k
             result = algorithm1(proposals, comm, sc.communication_diameter)[-1]

@@ -9,7 +9,7 @@ from tests.conftest import ROOT
 
 PURE = ["agents/laws.py", "agents/trajectory.py", "agents/controller.py", "agents/agreement.py",
         "agents/consensus.py", "agents/avoidance.py", "world/geometry.py",
-        "world/kinematics.py", "world/metrics.py", "world/reference.py"]
+        "world/kinematics.py", "world/metrics.py", "world/reference.py", "world/faults.py"]
 FORBIDDEN = {"zenoh", "rerun", "msgpack", "time", "logging", "bus", "launcher"}
 
 

@@ -44,7 +44,11 @@ def test_agents_subscribe_only_to_their_own_and_their_neighbours_keys(tmp_path, 
     assert subs, "the admin space listed no subscriptions"
     for agent in sc.ids:
         mine = {key.split("/router/subscriber/")[1] for key, info in subs.items() if zid_of[agent] & set(info["clients"])}
-        allowed = ({keys.sensing(run_id, agent)} | {keys.status(run_id, j) for j in sc.out_neighbours(agent)}
+        # Its own sensing, the world's fault notices (live faults), its sensed neighbours'
+        # status and evasion notices, its communication neighbours' rounds, and the acks of
+        # the agents that sense it.
+        allowed = ({keys.sensing(run_id, agent), keys.faults(run_id)}
+                   | {keys.status(run_id, j) for j in sc.out_neighbours(agent)}
                    | {keys.round_(run_id, j) for j in sc.comm_neighbours(agent)}
                    | {keys.evasion(run_id, j) for j in sc.out_neighbours(agent)}
                    | {keys.ack(run_id, j) for j in sc.in_neighbours(agent)})
