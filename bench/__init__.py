@@ -1,0 +1,1 @@
+"""The benchmark: `python -m bench` (see docs/benchmarks.md). Not part of the test suite."""
