@@ -48,7 +48,13 @@ def add_connect_arg(parser: argparse.ArgumentParser) -> None:
 
 
 def publisher(session: zenoh.Session, key: str) -> zenoh.Publisher:
-    """A publisher for lockstep traffic: reliable, never dropped under congestion, unbatched."""
+    """A publisher for lockstep traffic: reliable, never dropped under congestion.
+
+    Not `express`: an express put writes to the socket before it returns (about 26 µs of
+    the caller's time here), a plain put queues for zenoh's transmit task (about 1.5 µs) and
+    back-to-back puts (the world's sensing fan-out) share a batch. Zenoh 1.10 sends a batch
+    as soon as the task runs, so the round trip is the same (docs/benchmarks.md).
+    """
     return session.declare_publisher(
-        key, congestion_control=zenoh.CongestionControl.BLOCK, express=True,
+        key, congestion_control=zenoh.CongestionControl.BLOCK, express=False,
     )
