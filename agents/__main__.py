@@ -7,6 +7,7 @@ from pathlib import Path
 
 from agents.node import run
 from bus.session import add_connect_arg, client_config
+from launcher.modes import MODES, at_rate, check_mode
 from launcher.scenario import ScenarioError, load
 
 
@@ -17,18 +18,21 @@ def main(argv=None) -> int:
     p.add_argument("--run-id", required=True)
     p.add_argument("--run-dir", required=True, type=Path)
     p.add_argument("--startup-timeout", type=float, default=60.0, help="seconds to wait for neighbours")
+    p.add_argument("--mode", choices=MODES, default="lockstep", help="lockstep (default) or realtime")
+    p.add_argument("--rate", type=float, help="realtime: steps per second of wall time (default 1/dt)")
     add_connect_arg(p)
     a = p.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format=f"%(asctime)s agent-{a.id} %(levelname)s %(message)s")
     try:
-        sc = load(a.scenario)
-    except ScenarioError as exc:
+        check_mode(a.mode, a.rate)
+        sc = at_rate(load(a.scenario), a.rate)
+    except (ScenarioError, ValueError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     if a.id not in sc.ids:
         print(f"error: {a.scenario}: no agent with id {a.id}", file=sys.stderr)
         return 2
-    return run(client_config(a.connect), sc, a.id, a.run_id, a.run_dir, a.startup_timeout)
+    return run(client_config(a.connect), sc, a.id, a.run_id, a.run_dir, a.startup_timeout, a.mode)
 
 
 if __name__ == "__main__":

@@ -18,6 +18,7 @@ import numpy as np
 import zenoh
 
 from agents.controller import build_model, command
+from agents.latest import LatestSample
 from bus import keys, wire
 from bus.session import publisher
 from launcher import recording
@@ -66,8 +67,11 @@ def fetch_offsets(session: zenoh.Session, run: str, neighbours: tuple[int, ...],
 
 
 class Agent:
-    def __init__(self, scenario, agent_id: int, run_id: str, run_dir: Path, startup_timeout: float):
+    def __init__(self, scenario, agent_id: int, run_id: str, run_dir: Path, startup_timeout: float,
+                 mode: str = "lockstep"):
         sc = self.sc = scenario
+        # Real time: the callback only keeps the newest payload; the main thread acts on it.
+        self.latest = LatestSample() if mode == "realtime" else None
         self.id, self.run_id, self.run_dir = agent_id, run_id, run_dir
         self.startup_timeout = startup_timeout
         self.name = keys.sender_name(agent_id)
@@ -87,12 +91,20 @@ class Agent:
     def on_signal(self, signum, _frame) -> None:
         log.info("%s: signal %d, stopping", self.name, signum)
         self.stop.set()
+        if self.latest is not None:
+            self.latest.wake()
 
     def on_sensing(self, sample: zenoh.Sample) -> None:
+        if self.latest is not None:
+            self.latest.offer(sample.payload.to_bytes())
+            return
+        self.handle_sensing(sample.payload.to_bytes())
+
+    def handle_sensing(self, payload: bytes) -> None:
         try:
-            msg = wire.decode(sample.payload.to_bytes(), (wire.Sensing, wire.Stop), self.dim, "world")
+            msg = wire.decode(payload, (wire.Sensing, wire.Stop), self.dim, "world")
         except wire.WireError as err:
-            self.bad.drop(str(sample.key_expr), err)
+            self.bad.drop(keys.sensing(self.run_id, self.id), err)
             return
         if isinstance(msg, wire.Stop):
             log.info("%s: world says stop (%s)", self.name, msg.reason)
@@ -175,8 +187,14 @@ class Agent:
                                f"{self.name} ready: senses {list(self.neighbours)}, u_i = {self.model.u_i.tolist()}")
                 token = session.liveliness().declare_token(keys.alive_agent(rid, self.id))
                 log.info("%s: ready", self.name)
-                while not self.stop.wait(0.2):
-                    pass
+                if self.latest is None:
+                    while not self.stop.wait(0.2):
+                        pass
+                else:
+                    while not self.stop.is_set():
+                        payload = self.latest.take(0.2)
+                        if payload is not None:
+                            self.handle_sensing(payload)
                 token.undeclare()
                 del declared
             finally:
@@ -191,5 +209,6 @@ class Agent:
         return 0
 
 
-def run(conf: zenoh.Config, scenario, agent_id: int, run_id: str, run_dir: Path, startup_timeout: float = 60.0) -> int:
-    return Agent(scenario, agent_id, run_id, run_dir, startup_timeout).run(conf)
+def run(conf: zenoh.Config, scenario, agent_id: int, run_id: str, run_dir: Path, startup_timeout: float = 60.0,
+        mode: str = "lockstep") -> int:
+    return Agent(scenario, agent_id, run_id, run_dir, startup_timeout, mode).run(conf)

@@ -12,10 +12,17 @@ from launcher.scenario import ScenarioError, load
 def _cmd_run(a: argparse.Namespace) -> int:
     from launcher.run import launch
 
-    sc = load(a.scenario)
+    from launcher.modes import at_rate, check_mode
+
+    try:
+        check_mode(a.mode, a.rate)
+    except ValueError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    sc = at_rate(load(a.scenario), a.rate)
     out = a.out if a.out is not None else Path("runs") / sc.run.name
     return launch(sc, a.scenario, out, listen=a.listen, connect=a.connect or [],
-                  startup_timeout=a.startup_timeout, command_timeout=a.command_timeout)
+                  startup_timeout=a.startup_timeout, command_timeout=a.command_timeout, mode=a.mode, rate=a.rate)
 
 
 def _cmd_check(a: argparse.Namespace) -> int:
@@ -63,6 +70,10 @@ def parser() -> argparse.ArgumentParser:
                    help="seconds for every process to come up (default 60)")
     r.add_argument("--command-timeout", type=float, default=10.0, metavar="S",
                    help="seconds the world waits for a step's commands before it fails the run (default 10)")
+    r.add_argument("--mode", choices=["lockstep", "realtime"], default="lockstep",
+                   help="lockstep (default): the world waits for every command; realtime: it steps on the wall clock")
+    r.add_argument("--rate", type=float, metavar="HZ",
+                   help="realtime only: steps per second of wall time; dt becomes 1/HZ (default: 1/dt)")
     r.set_defaults(func=_cmd_run)
 
     c = sub.add_parser("check", help="validate scenario files without running them")

@@ -103,7 +103,8 @@ def _clear_run_dir(run_dir: Path) -> None:
 
 def launch(scenario, scenario_path: Path, run_dir: Path, listen: list[str] | None = None,
            connect: list[str] = (), stream: TextIO = sys.stderr,
-           startup_timeout: float = 60.0, command_timeout: float = 10.0) -> int:
+           startup_timeout: float = 60.0, command_timeout: float = 10.0,
+           mode: str = "lockstep", rate: float | None = None) -> int:
     """Run the scenario as a distributed swarm; returns the exit code for the CLI."""
     sc = scenario
     run_dir = Path(run_dir)
@@ -125,7 +126,8 @@ def launch(scenario, scenario_path: Path, run_dir: Path, listen: list[str] | Non
         with zenoh.open(router_config(listen, list(connect))) as router:
             sub = router.declare_subscriber(keys.progress(run_id), lambda s: progress.on_sample(s, sc.run.dim))
             common = ["--scenario", str(scenario_path), "--run-id", run_id, "--run-dir", str(run_dir),
-                      "--connect", endpoint, "--startup-timeout", str(startup_timeout)]
+                      "--connect", endpoint, "--startup-timeout", str(startup_timeout), "--mode", mode]
+            common += ["--rate", repr(rate)] if rate is not None else []
             roles = [("world", ["-m", "world", *common, "--command-timeout", str(command_timeout)])]
             roles += [(keys.sender_name(i), ["-m", "agents", *common, "--id", str(i)]) for i in sc.ids]
             for role, args in roles:
@@ -248,6 +250,7 @@ def _summary(sc, run_dir: Path, run_id: str, children: list[Child], t_launch: fl
         "wall_time": time.time() - t_launch,
         "startup_seconds": (first - t_launch) if first else None,
         "steps_per_second": world.get("steps_per_second"),
+        "mode": world.get("mode"),
         "min_distance": world.get("min_distance"),
         "final_formation_error": world.get("final_formation_error"),
         "convergence_time": world.get("convergence_time"),
@@ -261,6 +264,8 @@ def _summary(sc, run_dir: Path, run_id: str, children: list[Child], t_launch: fl
             c.role: {"pid": c.proc.pid, "exit_code": c.returncode, "stopped_by": c.stopped_by} for c in children
         },
     }
+    if "realtime" in world:
+        summary["realtime"] = world["realtime"]
     return summary
 
 
@@ -271,6 +276,12 @@ def _print_summary(s: dict, run_dir: Path, stream: TextIO) -> None:
     if s["steps_per_second"]:
         w(f", {s['steps_per_second']:,.0f} steps/s")
     w("\n")
+    rt = s.get("realtime")
+    if rt and rt["commands"]:
+        lat, jit = rt["command_latency_ms"], rt["step_jitter_ms"]
+        w(f"  real time at {rt['rate_hz']:g} Hz: deadline misses {rt['deadline_misses']} of {rt['commands']} commands "
+          f"({100 * rt['deadline_miss_rate']:.2f} %), command latency median {lat['median']:.2f} ms, "
+          f"p99 {lat['p99']:.2f} ms; step jitter p99 {jit['p99']:.2f} ms\n")
     if s["min_distance"]:
         md = s["min_distance"]
         w(f"  minimum inter-agent distance {md['value']:.4f} m at t = {md['t']:.3f} s (agents {md['pair'][0]}, {md['pair'][1]})\n")

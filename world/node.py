@@ -22,6 +22,7 @@ from bus import keys, wire
 from bus.session import publisher
 from launcher import recording
 from world.kinematics import euler_step, sense
+from world.realtime import realtime_loop
 from world.recorder import WorldRecorder
 from world.reference import neighbour_rows
 
@@ -66,8 +67,10 @@ class Lockstep:
 
 
 class World:
-    def __init__(self, scenario, run_id: str, run_dir: Path, startup_timeout: float, command_timeout: float):
+    def __init__(self, scenario, run_id: str, run_dir: Path, startup_timeout: float, command_timeout: float,
+                 mode: str = "lockstep"):
         self.sc, self.run_id, self.run_dir = scenario, run_id, run_dir
+        self.mode, self.realtime = mode, None
         self.startup_timeout, self.command_timeout = startup_timeout, command_timeout
         self.rows = neighbour_rows(scenario)
         self.lockstep = Lockstep(scenario.ids, scenario.run.dim)
@@ -138,7 +141,10 @@ class World:
             token = session.liveliness().declare_token(keys.alive_world(self.run_id))
             try:
                 if self.wait_for_agents():
-                    self.step_loop()
+                    if self.mode == "realtime":
+                        self.realtime = realtime_loop(self)
+                    else:
+                        self.step_loop()
             finally:
                 self.finish()
                 token.undeclare()
@@ -235,12 +241,15 @@ class World:
             "steps_per_second": done / elapsed if elapsed > 0 else None,
             "bad_messages": self.bad,
             "stale_commands": self.lockstep.stale,
+            "mode": self.mode,
         }
+        if self.realtime is not None:
+            stats["realtime"] = self.realtime
         if self.started.is_set():
             stats.update(self.recorder.numbers(done))
         (self.run_dir / "world.json").write_text(json.dumps(stats, indent=2))
 
 
 def run(conf: zenoh.Config, scenario, run_id: str, run_dir: Path,
-        startup_timeout: float = 60.0, command_timeout: float = 10.0) -> int:
-    return World(scenario, run_id, run_dir, startup_timeout, command_timeout).run(conf)
+        startup_timeout: float = 60.0, command_timeout: float = 10.0, mode: str = "lockstep") -> int:
+    return World(scenario, run_id, run_dir, startup_timeout, command_timeout, mode).run(conf)

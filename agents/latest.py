@@ -1,0 +1,38 @@
+"""A one-slot mailbox for real-time mode: the newest sample wins, like
+`zenoh.handlers.RingChannel(1)`, but with a bounded wait so the loop still sees a stop.
+
+The zenoh callback only stores the payload (no decoding on the zenoh thread), so a slow
+agent never works through a queue of stale sensing: it always acts on the latest.
+"""
+
+from __future__ import annotations
+
+import threading
+
+
+class LatestSample:
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self._ready = threading.Event()
+        self._item = None
+        self.overwritten = 0  # samples replaced before they were read
+
+    def offer(self, item) -> None:
+        with self._lock:
+            if self._item is not None:
+                self.overwritten += 1
+            self._item = item
+            self._ready.set()
+
+    def take(self, timeout: float):
+        """The newest item, or None after `timeout` seconds without one."""
+        if not self._ready.wait(timeout):
+            return None
+        with self._lock:
+            item, self._item = self._item, None
+            self._ready.clear()
+        return item
+
+    def wake(self) -> None:
+        """Make a waiting `take` return (with None if nothing is there)."""
+        self._ready.set()

@@ -1,0 +1,106 @@
+"""Real-time mode: the same scenario run in lockstep and on the wall clock.
+
+The run uses Fig. 3's set-up (law 6) at 50 Hz (dt = 0.02 s) for 2 s. Law (7)'s repulsion
+grows as 1/r^4, and explicit Euler with a 20 ms step is unstable there even in lockstep;
+Fig. 4 needs its 1 ms step, a rate Python processes do not hold in real time. The
+tolerance is argued in docs/architecture.md (real-time mode).
+"""
+
+import json
+
+import numpy as np
+import pytest
+
+from launcher.export import read_scalars, read_trajectories
+from launcher.modes import at_rate, check_mode
+from launcher.scenario import load
+from tests.conftest import SCENARIOS, run_scenario, variant
+from world.realtime import FRESH, LATE, MISSING, Latest
+from bus import wire
+
+RATE = 50.0  # Hz; a deadline of 20 ms against command latencies of 1-3 ms
+TOLERANCE = 0.5  # m, while at most MISS_LIMIT of the commands missed their deadline
+MISS_LIMIT = 0.2
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("realtime")
+    # Lockstep at dt = 0.02 from the file; real time at --rate 50 from the file's duration.
+    lock_file = variant(SCENARIOS / "paper-fig3.toml", folder / "lock.toml", dt="0.02", duration="2.0")
+    rt_file = variant(SCENARIOS / "paper-fig3.toml", folder / "rt.toml", duration="2.0")
+    lock_dir, rt_dir = folder / "lockstep", folder / "realtime"
+    out = run_scenario(lock_file, lock_dir)
+    assert out.returncode == 0, out.stderr
+    out = run_scenario(rt_file, rt_dir, "--mode", "realtime", "--rate", f"{RATE:g}")
+    assert out.returncode == 0, out.stderr
+    return lock_dir, rt_dir, out
+
+
+def test_realtime_summary_counts_every_command(runs):
+    _, rt_dir, out = runs
+    s = json.loads((rt_dir / "summary.json").read_text())
+    assert s["status"] == "completed" and s["mode"] == "realtime" and s["steps"] == 100
+    rt = s["realtime"]
+    assert rt["rate_hz"] == RATE and rt["commands"] == 5 * 100
+    assert rt["fresh"] + rt["late"] + rt["missing"] == rt["commands"]
+    assert rt["deadline_misses"] == rt["late"] + rt["missing"]
+    assert rt["deadline_miss_rate"] == pytest.approx(rt["deadline_misses"] / rt["commands"])
+    for name in ("command_latency_ms", "step_jitter_ms", "sensing_age_steps"):
+        d = rt[name]
+        assert d["median"] <= d["p99"] <= d["max"]
+    assert "real time at 50 Hz: deadline misses" in out.stderr
+
+
+def test_realtime_records_each_commands_status_and_sensing_age(runs):
+    _, rt_dir, _ = runs
+    s = json.loads((rt_dir / "summary.json").read_text())["realtime"]
+    cols = read_scalars(rt_dir / "recording.rrd", "world/realtime")
+    status = np.concatenate([cols[f"/world/realtime/agent_{i}/status"][1].ravel() for i in range(1, 6)])
+    age = np.concatenate([cols[f"/world/realtime/agent_{i}/sensing_age"][1].ravel() for i in range(1, 6)])
+    assert status.size == 500 and set(np.unique(status)) <= {FRESH, LATE, MISSING}
+    assert (status == FRESH).sum() == s["fresh"] and (status != FRESH).sum() == s["deadline_misses"]
+    assert (age[status == FRESH] == 0).all() and (age[status == LATE] >= 1).all()
+
+
+def test_realtime_trajectories_stay_within_tolerance_of_lockstep(runs):
+    lock_dir, rt_dir, _ = runs
+    lock, rt = read_trajectories(lock_dir), read_trajectories(rt_dir)
+    np.testing.assert_allclose(rt.t, lock.t, rtol=0, atol=1e-12)
+    deviation = np.sqrt(((rt.s - lock.s) ** 2).sum(axis=2)).max()
+    rts = json.loads((rt_dir / "summary.json").read_text())["realtime"]
+    if rts["deadline_misses"] == 0:
+        # Every command in time: the same commands on the same states, to the last bit.
+        assert deviation <= 1e-9
+    elif rts["deadline_miss_rate"] > MISS_LIMIT:
+        pytest.skip(f"machine too loaded to compare: {100 * rts['deadline_miss_rate']:.0f} % deadline misses")
+    else:
+        assert deviation <= TOLERANCE
+
+
+def test_rate_applies_to_realtime_only():
+    with pytest.raises(ValueError, match="only the realtime mode"):
+        check_mode("lockstep", 100.0)
+    with pytest.raises(ValueError, match="must be positive"):
+        check_mode("realtime", 0.0)
+    sc = at_rate(load(SCENARIOS / "paper-fig4.toml"), 50.0)
+    assert sc.run.dt == 0.02 and sc.run.steps == 500
+
+
+def test_cli_refuses_a_rate_in_lockstep(capsys):
+    from launcher.cli import main
+
+    assert main(["run", str(SCENARIOS / "paper-fig4.toml"), "--rate", "100"]) == 2
+    assert "rate: only the realtime mode has a rate" in capsys.readouterr().err
+
+
+def test_latest_holds_the_newest_command_and_counts_stale_ones():
+    latest = Latest((1, 2), 2, steps=10)
+    latest.sent[:4] = 0.0
+    cmd = lambda step, x: wire.Command("agent-1", step, 0.0, step, np.array([x, 0.0]))  # noqa: E731
+    latest.offer(1, cmd(2, 2.0))
+    latest.offer(1, cmd(1, 1.0))  # older than the one held: stale
+    latest.offer(1, cmd(7, 7.0))  # its sensing was never sent: stale
+    v, held = latest.held()
+    assert held.tolist() == [2, -1] and v[0].tolist() == [2.0, 0.0] and latest.stale == 2
+    assert latest.missing() == [2]

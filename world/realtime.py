@@ -1,0 +1,160 @@
+"""The world's real-time loop: it steps on the wall clock, whatever the agents do.
+
+Tick k happens at t0 + k T (T = dt, the wall period). At tick k the world integrates
+s(k) = s(k-1) + dt v, where v holds, for each agent, the latest command that has arrived
+(zero-order hold), records s(k), then sends every agent its sensing of s(k). A command
+counts as
+
+- fresh: it answers the sensing of step k-1, the one sent at the previous tick;
+- late: the latest command answers an older step (the agent missed the deadline and its
+  older command keeps applying);
+- missing: no command has arrived from that agent yet (v = 0).
+
+A late or missing command is a deadline miss. The world records, per step and agent, that
+status and the age of the sensing the applied command was computed from (in steps), and
+per command its latency (arrival minus the send time of the sensing it answers). Ticks
+are never skipped: a world that falls behind runs the next tick at once, and the lag
+shows as step jitter. Integration always uses the nominal dt.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+
+import numpy as np
+
+from bus import wire
+from launcher import recording
+from world.kinematics import euler_step
+
+FRESH, LATE, MISSING = 0, 1, 2
+
+
+class Latest:
+    """The latest command of each agent; filled from the zenoh callback thread.
+
+    Has the attributes of `world.node.Lockstep` that the world's callbacks use
+    (`row`, `offer`, `complete`, `missing`, `stale`).
+    """
+
+    def __init__(self, ids: tuple[int, ...], dim: int, steps: int):
+        self.ids = ids
+        self.row = {i: r for r, i in enumerate(ids)}
+        self.v = np.zeros((len(ids), dim))
+        self.step = np.full(len(ids), -1, dtype=np.int64)  # step each held command answers
+        self.arrived = np.full(len(ids), -np.inf)  # monotonic time of its arrival
+        self.sent = np.full(steps + 1, np.nan)  # monotonic send time of each step's sensing
+        self.latency = np.full((steps + 1, len(ids)), np.nan)  # s, per step answered
+        self.lock = threading.Lock()
+        self.complete = threading.Event()  # set only to wake the loop on failure
+        self.stale = 0
+
+    def offer(self, agent: int, msg: wire.Command) -> None:
+        now = time.monotonic()
+        with self.lock:
+            r = self.row[agent]
+            if not 0 <= msg.step < len(self.sent) or msg.step <= self.step[r] or np.isnan(self.sent[msg.step]):
+                self.stale += 1
+                return
+            self.v[r] = msg.v
+            self.step[r] = msg.step
+            self.arrived[r] = now
+            self.latency[msg.step, r] = now - self.sent[msg.step]
+
+    def held(self) -> tuple[np.ndarray, np.ndarray]:
+        with self.lock:
+            return self.v.copy(), self.step.copy()
+
+    def missing(self) -> list[int]:
+        with self.lock:
+            return [i for i, k in zip(self.ids, self.step) if k < 0]
+
+    def silent_since(self, t: float) -> list[int]:
+        with self.lock:
+            return [i for i, a in zip(self.ids, self.arrived) if a < t]
+
+
+def _stats(x: np.ndarray, scale: float = 1.0) -> dict:
+    x = x[np.isfinite(x)]
+    if x.size == 0:
+        return {"median": None, "p99": None, "max": None, "count": 0}
+    return {"median": float(np.median(x)) * scale, "p99": float(np.percentile(x, 99)) * scale,
+            "max": float(x.max()) * scale, "count": int(x.size)}
+
+
+def realtime_loop(world) -> dict:
+    """Step `world` (a `world.node.World` whose agents are ready) on the wall clock.
+
+    Returns the real-time numbers for world.json. Records, per step, each agent's command
+    status (0 fresh, 1 late, 2 missing) and sensing age (steps) under `world/realtime/`.
+    """
+    sc = world.sc
+    dt, K, n = sc.run.dt, sc.run.steps, sc.n
+    latest = Latest(sc.ids, sc.run.dim, K)
+    world.lockstep = latest  # the command callback offers to whatever is here
+    status = np.full((K, n), MISSING, dtype=np.int8)
+    age = np.full((K, n), -1, dtype=np.int64)
+    jitter = np.full(K + 1, np.nan)
+    cols = recording.StepColumns(
+        world.recorder.rec, recording.dt_nanoseconds(dt),
+        {f"world/realtime/agent_{i}/{what}": 1 for i in sc.ids for what in ("status", "sensing_age")})
+    world.recorder.event(0, f"all {n} agents ready; {K} steps of {dt:g} s in real time ({1 / dt:g} Hz)")
+    s = sc.start
+    world.recorder.record(0, s)
+    t0 = time.monotonic() + 0.01
+    world.t_first = time.time()
+    t_progress = time.monotonic()
+    k = 0
+    while True:
+        target = t0 + k * dt
+        wait = target - time.monotonic()
+        if wait > 0 and world.stop.wait(wait):
+            break
+        now = time.monotonic()
+        jitter[k] = now - target
+        if world.stop.is_set():
+            break
+        if k > 0:
+            v, held = latest.held()
+            st = np.where(held < 0, MISSING, np.where(held == k - 1, FRESH, LATE))
+            status[k - 1] = st
+            age[k - 1] = np.where(held < 0, -1, (k - 1) - held)
+            s = euler_step(s, v, dt)
+            world.recorder.record(k, s, v)
+            cols.append(k - 1, {f"world/realtime/agent_{i}/{what}": (x[r],) for r, i in enumerate(sc.ids)
+                                for what, x in (("status", st), ("sensing_age", age[k - 1]))})
+            world.steps_done = k
+            world.t_last = time.time()
+        if world.died and not world.abort:
+            world.fail(f"agent(s) {sorted(set(world.died))} died at step {k}")
+        silent = latest.silent_since(now - world.command_timeout) if now - t0 > world.command_timeout else []
+        if silent and not world.abort:
+            world.fail(f"no command from agent(s) {silent} within {world.command_timeout:g} s (step {k})")
+        if world.stop.is_set() or k == K:
+            break
+        latest.sent[k] = time.monotonic()
+        world.publish_sensing(k, s)
+        if time.monotonic() - t_progress > 0.5:
+            t_progress = time.monotonic()
+            world.publish_progress()
+        k += 1
+    cols.flush()
+    done = world.steps_done
+    st = status[:done]
+    fresh, late, missing = (int((st == c).sum()) for c in (FRESH, LATE, MISSING))
+    commands = done * n
+    return {
+        "rate_hz": 1.0 / dt,
+        "steps": done,
+        "commands": commands,
+        "fresh": fresh,
+        "late": late,
+        "missing": missing,
+        "deadline_misses": late + missing,
+        "deadline_miss_rate": (late + missing) / commands if commands else None,
+        "command_latency_ms": _stats(latest.latency[:done], 1e3),
+        "step_jitter_ms": _stats(jitter[: done + 1], 1e3),
+        "sensing_age_steps": _stats(age[:done][age[:done] >= 0].astype(float)),
+        "stale_commands": latest.stale,
+    }
