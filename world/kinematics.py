@@ -30,3 +30,20 @@ def sense(s: np.ndarray, i: int, neighbours: np.ndarray, d: float) -> Sensed:
     near = near[near != i]
     m = s.shape[1]
     return Sensed(rel[neighbours], tuple(int(j) for j in near), rel[near], np.zeros((0, m)))
+
+
+def sense_all(s: np.ndarray, neighbours: list[np.ndarray], d: float) -> list[Sensed]:
+    """`sense(s, i, neighbours[i], d)` for every row i at once: one (n, n, m) difference
+    instead of n. Each value is computed by the same operations as in `sense`, so the
+    results are identical to the last bit."""
+    rel = s[None, :, :] - s[:, None, :]  # rel[i, j] = s_j - s_i
+    dist = np.sqrt((rel * rel).sum(axis=2))
+    near = dist <= d
+    np.fill_diagonal(near, False)
+    m = s.shape[1]
+    no_obstacles = np.zeros((0, m))
+    out = []
+    for i, nb in enumerate(neighbours):
+        idx = np.flatnonzero(near[i])
+        out.append(Sensed(rel[i][nb], tuple(idx.tolist()), rel[i][idx], no_obstacles))
+    return out

@@ -53,3 +53,28 @@ def remark2_bound(start: np.ndarray, delta: np.ndarray, leader: int, beta: float
     """Remark 2: t ≤ max_i |x_i(0) - x_1(0) - δ_i| / (β - f_max), maximised over coordinates."""
     e0 = start - start[leader] - (delta - delta[leader])
     return float(np.max(np.abs(e0)) / (beta - f_max))
+
+
+def min_distances(S: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """`min_distance` for each state of S (k, n, m) at once: values (k,) and the pairs'
+    rows a < b, (k,) each; the same operations, so the same values to the last bit.
+
+    Only the pairs a < b are computed: (s_b - s_a)^2 equals (s_a - s_b)^2 exactly, and the
+    first minimum of the full matrix in row order is always an upper-triangle entry.
+    """
+    k, n, _ = S.shape
+    ia, ib = np.triu_indices(n, 1)
+    diff = S[:, ia] - S[:, ib]
+    dist = np.sqrt((diff * diff).sum(axis=2))
+    at = np.argmin(dist, axis=1)
+    return dist[np.arange(k), at], ia[at], ib[at]
+
+
+def formation_errors(S: np.ndarray, delta: np.ndarray, edges: np.ndarray) -> np.ndarray:
+    """`formation_error` for each state of S (k, n, m) at once, (k,). The sum over edges
+    is taken row by row: numpy sums a 2-D array's rows in another order than a 1-D array,
+    and the values must equal `formation_error`'s to the last bit."""
+    i, j = edges[:, 0], edges[:, 1]
+    e = (S[:, i] - S[:, j]) - (delta[i] - delta[j])
+    norms = np.sqrt((e * e).sum(axis=2))
+    return np.array([row.sum() for row in norms])

@@ -21,7 +21,7 @@ import zenoh
 from bus import keys, wire
 from bus.session import publisher
 from launcher import recording
-from world.kinematics import euler_step, sense
+from world.kinematics import euler_step, sense_all
 from world.realtime import realtime_loop
 from world.recorder import WorldRecorder
 from world.reference import neighbour_rows
@@ -200,8 +200,7 @@ class World:
     def publish_sensing(self, k: int, s: np.ndarray) -> None:
         sc = self.sc
         t = k * sc.run.dt
-        for r, i in enumerate(sc.ids):
-            seen = sense(s, r, self.rows[r], sc.control.d)
+        for r, (i, seen) in enumerate(zip(sc.ids, sense_all(s, self.rows, sc.control.d))):
             self.seq += 1
             self.pubs[i].put(wire.encode(wire.Sensing(
                 "world", self.seq, t, k, sc.out_neighbours(i), seen.rel_neighbours,

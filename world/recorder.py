@@ -22,12 +22,9 @@ class WorldRecorder:
         self.delta = sc.delta
         self.edges = np.array([[sc.index(i), sc.index(j)] for i, j in sc.graph.sensing], dtype=int)
         self.f_max = leader_speed_bound(sc.leader, sc.agent(sc.leader.id).start)
-        self.truth = recording.StepColumns(
-            rec, self.dt_ns,
-            {f"world/truth/agent_{i}": m for i in self.ids} | {"metrics/min_distance": 1, "metrics/formation_error": 1},
-        )
         self.buf_steps = np.empty(recording.FLUSH_EVERY, dtype=np.int64)
         self.buf_pos = np.empty((recording.FLUSH_EVERY, n, m))
+        self.buf_speed = np.zeros(recording.FLUSH_EVERY)  # max_i ||v_i|| that led to each row
         self.buffered = 0
         self.path: list[np.ndarray] = []
         self.last = sc.start
@@ -38,36 +35,47 @@ class WorldRecorder:
         self._log_static()
 
     def record(self, step: int, s: np.ndarray, v: np.ndarray | None = None) -> None:
-        """Positions s(step), and the velocities v(step-1) that led there."""
-        value, a, b = metrics.min_distance(s)
-        err = metrics.formation_error(s, self.delta, self.edges)
-        self.errors[step] = err
-        if value < self.min_d[0]:
-            self.min_d = (value, step * self.dt, (self.ids[a], self.ids[b]))
-        if v is not None:
-            self.max_disp = max(self.max_disp, float(np.sqrt((v * v).sum(axis=1)).max()) * self.dt)
-        row = {f"world/truth/agent_{i}": s[r] for r, i in enumerate(self.ids)}
-        row["metrics/min_distance"] = (value,)
-        row["metrics/formation_error"] = (err,)
-        self.truth.append(step, row)
-        self.buf_steps[self.buffered] = step
-        self.buf_pos[self.buffered] = s
-        self.buffered += 1
+        """Positions s(step), and the velocities v(step-1) that led there.
+
+        Only buffered here; the metrics and the rows are computed for the whole batch in
+        `flush` (vectorised, the same values as `metrics.min_distance` and
+        `metrics.formation_error` per step)."""
+        b = self.buffered
+        self.buf_steps[b] = step
+        self.buf_pos[b] = s
+        self.buf_speed[b] = float(np.sqrt((v * v).sum(axis=1)).max()) if v is not None else 0.0
+        self.buffered = b + 1
         self.last, self.last_step = s, step
         if step % PATH_EVERY == 0:
             self.path.append(s.copy())
         if self.buffered == recording.FLUSH_EVERY:
             self.flush()
 
+    def _send_batch(self, steps: np.ndarray, pos: np.ndarray) -> None:
+        value, a, b = metrics.min_distances(pos)
+        err = metrics.formation_errors(pos, self.delta, self.edges)
+        self.errors[steps] = err
+        at = int(np.argmin(value))  # the first of the batch's minima, as a per-step scan finds
+        if value[at] < self.min_d[0]:
+            self.min_d = (float(value[at]), int(steps[at]) * self.dt, (self.ids[a[at]], self.ids[b[at]]))
+        self.max_disp = max(self.max_disp, float(self.buf_speed[: len(steps)].max()) * self.dt)
+        indexes = [rr.TimeColumn("step", sequence=steps),
+                   rr.TimeColumn("sim_time", duration=(steps * self.dt_ns).astype("timedelta64[ns]"))]
+        for r, i in enumerate(self.ids):
+            self.rec.send_columns(f"world/truth/agent_{i}", indexes=indexes,
+                                  columns=rr.Scalars.columns(scalars=pos[:, r].copy()))
+        for name, x in (("min_distance", value), ("formation_error", err)):
+            self.rec.send_columns(f"metrics/{name}", indexes=indexes, columns=rr.Scalars.columns(scalars=x[:, None]))
+
     def flush(self) -> None:
         """Send what is buffered and flush the file: a killed world keeps up to here."""
         rec, k = self.rec, self.buffered
         if k:
             steps = self.buf_steps[:k].copy()
+            self._send_batch(steps, self.buf_pos[:k])
             recording.send_points(rec, "world/agents", steps, self.dt_ns, self.buf_pos[:k].astype(np.float32))
             self._send_graph(steps, self.buf_pos[:k])
             self.buffered = 0
-        self.truth.flush()
         recording.set_time(rec, self.last_step, self.dt_ns)
         strips = np.stack(self.path + [self.last], axis=1)  # (n, points, m)
         Strips = rr.LineStrips2D if strips.shape[2] == 2 else rr.LineStrips3D

@@ -1,7 +1,7 @@
 import numpy as np
 
 from world import metrics
-from world.kinematics import euler_step, sense
+from world.kinematics import euler_step, sense, sense_all
 
 
 def test_euler_step_is_s_plus_dt_v():
@@ -39,3 +39,29 @@ def test_convergence_time_is_the_last_entry_into_the_band():
     err = np.array([5.0, 0.01, 2.0, 0.01, 0.02, 0.0])
     assert metrics.convergence_time(t, err, band=0.05) == 0.30000000000000004
     assert metrics.convergence_time(t, np.array([5.0] * 6), band=0.05) is None
+
+
+def test_sense_all_equals_sense_for_every_agent_to_the_last_bit():
+    rng = np.random.default_rng(5)
+    for n, m in ((5, 2), (50, 2), (7, 3)):
+        for s in rng.normal(size=(20, n, m)) * 0.6:
+            nb = [np.sort(rng.choice(n, 2, replace=False)) for _ in range(n)]
+            for i, got in enumerate(sense_all(s, nb, 0.5)):
+                want = sense(s, i, nb[i], 0.5)
+                assert got.proximity == want.proximity
+                for a, b in zip(got[::2] + got[3:], want[::2] + want[3:]):
+                    np.testing.assert_array_equal(a, b)
+
+
+def test_batched_metrics_equal_the_per_step_ones_to_the_last_bit():
+    rng = np.random.default_rng(6)
+    for n, m in ((5, 2), (50, 2), (7, 3)):
+        S = rng.normal(size=(40, n, m)) * 0.6
+        S[3, 1] = S[3, 0]  # a collision: distance 0
+        delta = rng.normal(size=(n, m))
+        edges = np.array([[i, (i + 1) % n] for i in range(n)] + [[i, (i + 3) % n] for i in range(n)])
+        value, a, b = metrics.min_distances(S)
+        errors = metrics.formation_errors(S, delta, edges)
+        for k, s in enumerate(S):
+            assert (value[k], a[k], b[k]) == metrics.min_distance(s)
+            assert errors[k] == metrics.formation_error(s, delta, edges)
