@@ -137,12 +137,11 @@ class Agent:
     # --- one step --------------------------------------------------------------------
 
     def act(self, msg: wire.Sensing) -> None:
-        key = keys.sensing(self.run_id, self.id)
         if msg.neighbours != self.model.neighbours:
-            self.bad.drop(key, wire.WireError("shape", f"neighbours {msg.neighbours}, expected {self.model.neighbours}"))
+            self.bad.drop(keys.sensing(self.run_id, self.id), wire.WireError("shape", f"neighbours {msg.neighbours}, expected {self.model.neighbours}"))
             return
         if msg.step <= self.last_step:
-            self.bad.drop(key, wire.WireError("stale", f"step {msg.step} after {self.last_step}"))
+            self.bad.drop(keys.sensing(self.run_id, self.id), wire.WireError("stale", f"step {msg.step} after {self.last_step}"))
             return
         terms = command(self.model, msg.t, msg.rel_neighbours, msg.rel_proximity, msg.rel_obstacles)
         self.seq += 1

@@ -58,3 +58,4 @@ def publisher(session: zenoh.Session, key: str) -> zenoh.Publisher:
     return session.declare_publisher(
         key, congestion_control=zenoh.CongestionControl.BLOCK, express=False,
     )
+

@@ -113,36 +113,65 @@ def encode(msg: Message) -> bytes:
     return msgpack.packb(body, use_bin_type=True)
 
 
-def _unpack_value(kind: str, raw, name: str, dim: int):
-    if kind == "int":
-        if isinstance(raw, bool) or not isinstance(raw, int):
-            raise WireError("type", f"{name}: expected an integer")
-        return raw
-    if kind == "float":
-        if isinstance(raw, bool) or not isinstance(raw, (int, float)):
-            raise WireError("type", f"{name}: expected a number")
-        if not math.isfinite(raw):
-            raise WireError("non-finite", f"{name}: {raw}")
-        return float(raw)
-    if kind == "str":
-        if not isinstance(raw, str):
-            raise WireError("type", f"{name}: expected a string")
-        return raw
-    if kind == "ids":
-        if not isinstance(raw, list) or not all(isinstance(x, int) and not isinstance(x, bool) for x in raw):
+# One checker per field kind. `type(x) is int` is `isinstance(x, int) and not a bool`
+# for what msgpack returns; the checks are those of the schema, written for speed (the
+# decode is most of an agent's Python time per step).
+
+
+def _int(raw, name: str, dim: int):
+    if type(raw) is not int:
+        raise WireError("type", f"{name}: expected an integer")
+    return raw
+
+
+def _float(raw, name: str, dim: int):
+    if type(raw) is not float and type(raw) is not int:
+        raise WireError("type", f"{name}: expected a number")
+    if not math.isfinite(raw):
+        raise WireError("non-finite", f"{name}: {raw}")
+    return float(raw)
+
+
+def _str(raw, name: str, dim: int):
+    if type(raw) is not str:
+        raise WireError("type", f"{name}: expected a string")
+    return raw
+
+
+def _ids(raw, name: str, dim: int):
+    if type(raw) is not list:
+        raise WireError("type", f"{name}: expected a list of integers")
+    for x in raw:
+        if type(x) is not int:
             raise WireError("type", f"{name}: expected a list of integers")
-        return tuple(raw)
-    # arrays
-    if not (isinstance(raw, list) and len(raw) == 3 and isinstance(raw[2], bytes)
-            and all(isinstance(x, int) and not isinstance(x, bool) and x >= 0 for x in raw[:2])):
+    return tuple(raw)
+
+
+def _array(raw, name: str, dim: int, vec: bool):
+    if type(raw) is not list or len(raw) != 3:
         raise WireError("type", f"{name}: expected [rows, cols, bytes]")
     rows, cols, data = raw
-    if cols != dim or (kind == "vec" and rows != 1) or len(data) != rows * cols * 8:
+    if type(data) is not bytes or type(rows) is not int or type(cols) is not int or rows < 0 or cols < 0:
+        raise WireError("type", f"{name}: expected [rows, cols, bytes]")
+    if cols != dim or (vec and rows != 1) or len(data) != rows * cols * 8:
         raise WireError("shape", f"{name}: shape ({rows}, {cols}) with {len(data)} bytes, dim = {dim}")
     a = np.frombuffer(data, dtype="<f8").reshape(rows, cols).astype(float)
-    if not np.isfinite(a).all():
+    if rows and not np.isfinite(a).all():
         raise WireError("non-finite", f"{name}: NaN or infinite value")
-    return a[0] if kind == "vec" else a
+    return a[0] if vec else a
+
+
+def _rows(raw, name: str, dim: int):
+    return _array(raw, name, dim, False)
+
+
+def _vec(raw, name: str, dim: int):
+    return _array(raw, name, dim, True)
+
+
+_UNPACK = {"int": _int, "float": _float, "str": _str, "ids": _ids, "rows": _rows, "vec": _vec}
+_FIELDS = {cls: frozenset({"schema", "type", "sender", "seq", "t", *cls.SPEC}) for cls in TYPES.values()}
+_SPECS = {cls: tuple((name, _UNPACK[kind]) for name, kind in cls.SPEC.items()) for cls in TYPES.values()}
 
 
 def decode(payload: bytes, expect: type[Message] | tuple[type[Message], ...], dim: int, sender: str | None = None) -> Message:
@@ -150,7 +179,6 @@ def decode(payload: bytes, expect: type[Message] | tuple[type[Message], ...], di
     dimension `dim`. `sender`, if given, is the only sender allowed on the key the message
     came from.
     """
-    allowed = {cls.TYPE: cls for cls in (expect if isinstance(expect, tuple) else (expect,))}
     if len(payload) > MAX_PAYLOAD:
         raise WireError("oversized", f"{len(payload)} bytes > {MAX_PAYLOAD}")
     try:
@@ -161,22 +189,19 @@ def decode(payload: bytes, expect: type[Message] | tuple[type[Message], ...], di
         raise WireError("not-msgpack", "top level is not a map")
     if body.get("schema") != SCHEMA_VERSION:
         raise WireError("schema", f"version {body.get('schema')!r}, expected {SCHEMA_VERSION}")
-    expect = allowed.get(body.get("type"))
-    if expect is None:
-        raise WireError("type", f"message type {body.get('type')!r}, expected {' or '.join(allowed)}")
-    want = {"schema", "type", "sender", "seq", "t", *expect.SPEC}
-    if set(body) != want:
-        raise WireError("type", f"fields {sorted(map(str, body))}, expected {sorted(want)}")
-    if not isinstance(body["sender"], str):
+    kinds = expect if isinstance(expect, tuple) else (expect,)
+    cls = TYPES.get(body.get("type")) if isinstance(body.get("type"), str) else None
+    if cls not in kinds:
+        raise WireError("type", f"message type {body.get('type')!r}, expected {' or '.join(k.TYPE for k in kinds)}")
+    expect = cls
+    if body.keys() != _FIELDS[expect]:
+        raise WireError("type", f"fields {sorted(map(str, body))}, expected {sorted(_FIELDS[expect])}")
+    if type(body["sender"]) is not str:
         raise WireError("type", "sender: expected a string")
     if sender is not None and body["sender"] != sender:
         raise WireError("sender", f"{body['sender']!r} on a key that belongs to {sender!r}")
-    values = {
-        "sender": body["sender"],
-        "seq": _unpack_value("int", body["seq"], "seq", dim),
-        "t": _unpack_value("float", body["t"], "t", dim),
-    }
-    for name, kind in expect.SPEC.items():
-        values[name] = _unpack_value(kind, body[name], name, dim)
+    values = {"sender": body["sender"], "seq": _int(body["seq"], "seq", dim), "t": _float(body["t"], "t", dim)}
+    for name, unpack in _SPECS[expect]:
+        values[name] = unpack(body[name], name, dim)
     return expect(**values)
 
