@@ -41,7 +41,8 @@ def machine() -> dict:
     except OSError:
         pass
     return {"cores": os.cpu_count(), "cpu": model, "python": platform.python_version(),
-            "date": datetime.now(timezone.utc).strftime("%Y-%m-%d %H:%M UTC")}
+            "date": datetime.now(timezone.utc).strftime("%Y-%m-%d %H:%M UTC"),
+            "load_average_1min_at_start": os.getloadavg()[0]}
 
 
 def _stop(proc: subprocess.Popen) -> None:
@@ -174,6 +175,7 @@ def main(argv=None) -> int:
             res["realtime"][n] = s["realtime"]
             print(f"real-time n={n} at 100 Hz: deadline misses {100 * s['realtime']['deadline_miss_rate']:.2f} %",
                   flush=True)
+    res["machine"]["load_average_1min_at_end"] = os.getloadavg()[0]
     (out / "bench.json").write_text(json.dumps(res, indent=2))
     print()
     print(table(res))
@@ -184,7 +186,10 @@ def main(argv=None) -> int:
 def table(res: dict) -> str:
     fl = res.get("floor")
     rate = fl["rate_hz"] if fl else None
-    rows = ["| measure | value | vs floor |", "|---|---|---|"]
+    mc = res["machine"]
+    rows = [f"{mc['cores']} cores, {mc['cpu']}, Python {mc['python']}, {mc['date']}; load average "
+            f"{mc['load_average_1min_at_start']:.1f} at start, {mc.get('load_average_1min_at_end', float('nan')):.1f} at end",
+            "", "| measure | value | vs floor |", "|---|---|---|"]
     if fl:
         rows.append(f"| floor: zenoh round trip (median / p99) | {fl['median_us']:.0f} / {fl['p99_us']:.0f} µs "
                     f"({fl['bytes_out']} B out, {fl['bytes_back']} B back) | 1 |")
