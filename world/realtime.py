@@ -1,8 +1,10 @@
 """The world's real-time loop: it steps on the wall clock, whatever the agents do.
 
-Tick k happens at t0 + k T (T = dt, the wall period). At tick k the world integrates
-s(k) = s(k-1) + dt v, where v holds, for each agent, the latest command that has arrived
-(zero-order hold), records s(k), then sends every agent its sensing of s(k). A command
+Tick k is due at t0 + k dt. At tick k the world integrates s(k) = s(k-1) + dt v̄, records
+s(k), then sends every agent its sensing of s(k). A command applies from the moment it
+arrives: v̄ is each agent's velocity averaged over the wall-clock interval between ticks
+k-1 and k, the command held at tick k-1 up to the arrival of the next one, that one up
+to the next arrival or the tick (zero before the first command). For the step, a command
 counts as
 
 - fresh: it answers the sensing of step k-1, the one sent at the previous tick;
@@ -41,8 +43,9 @@ class Latest:
     def __init__(self, ids: tuple[int, ...], dim: int, steps: int):
         self.ids = ids
         self.row = {i: r for r, i in enumerate(ids)}
-        self.v = np.zeros((len(ids), dim))
-        self.step = np.full(len(ids), -1, dtype=np.int64)  # step each held command answers
+        self.v = np.zeros((len(ids), dim))  # the command applying at the last tick
+        self.pending: list[list[tuple[float, np.ndarray]]] = [[] for _ in ids]  # arrivals since
+        self.step = np.full(len(ids), -1, dtype=np.int64)  # step the newest command answers
         self.arrived = np.full(len(ids), -np.inf)  # monotonic time of its arrival
         self.sent = np.full(steps + 1, np.nan)  # monotonic send time of each step's sensing
         self.latency = np.full((steps + 1, len(ids)), np.nan)  # s, per step answered
@@ -57,14 +60,32 @@ class Latest:
             if not 0 <= msg.step < len(self.sent) or msg.step <= self.step[r] or np.isnan(self.sent[msg.step]):
                 self.stale += 1
                 return
-            self.v[r] = msg.v
+            self.pending[r].append((now, msg.v))
             self.step[r] = msg.step
             self.arrived[r] = now
             self.latency[msg.step, r] = now - self.sent[msg.step]
 
-    def held(self) -> tuple[np.ndarray, np.ndarray]:
+    def advance(self, t_from: float, t_to: float) -> tuple[np.ndarray, np.ndarray]:
+        """Each agent's velocity averaged over [t_from, t_to] (monotonic times of two
+        ticks), each command applying from its arrival; and the step each agent's newest
+        command answers. Arrivals are then folded into the command held from t_to on."""
+        span = t_to - t_from
         with self.lock:
-            return self.v.copy(), self.step.copy()
+            mean = np.empty_like(self.v)
+            for r, arrivals in enumerate(self.pending):
+                if not arrivals:
+                    mean[r] = self.v[r]
+                    continue
+                acc, last, v = np.zeros(self.v.shape[1]), t_from, self.v[r]
+                for a, v_new in arrivals:
+                    a = min(max(a, t_from), t_to)
+                    acc += (a - last) * v
+                    last, v = a, v_new
+                acc += (t_to - last) * v
+                mean[r] = acc / span if span > 0 else v
+                self.v[r] = v
+                arrivals.clear()
+            return mean, self.step.copy()
 
     def missing(self) -> list[int]:
         with self.lock:
@@ -103,6 +124,7 @@ def realtime_loop(world) -> dict:
     s = sc.start
     world.recorder.record(0, s)
     t0 = time.monotonic() + 0.01
+    t_tick = t0
     world.t_first = time.time()
     t_progress = time.monotonic()
     k = 0
@@ -116,7 +138,7 @@ def realtime_loop(world) -> dict:
         if world.stop.is_set():
             break
         if k > 0:
-            v, held = latest.held()
+            v, held = latest.advance(t_tick, now)
             st = np.where(held < 0, MISSING, np.where(held == k - 1, FRESH, LATE))
             status[k - 1] = st
             age[k - 1] = np.where(held < 0, -1, (k - 1) - held)
@@ -133,6 +155,7 @@ def realtime_loop(world) -> dict:
             world.fail(f"no command from agent(s) {silent} within {world.command_timeout:g} s (step {k})")
         if world.stop.is_set() or k == K:
             break
+        t_tick = now
         latest.sent[k] = time.monotonic()
         world.publish_sensing(k, s)
         if time.monotonic() - t_progress > 0.5:

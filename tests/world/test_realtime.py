@@ -19,7 +19,7 @@ from world.realtime import FRESH, LATE, MISSING, Latest
 from bus import wire
 
 RATE = 50.0  # Hz; a deadline of 20 ms against command latencies of 1-3 ms
-TOLERANCE = 0.5  # m, while at most MISS_LIMIT of the commands missed their deadline
+TOLERANCE = 0.5  # m, while at most MISS_LIMIT of the commands missed their deadline (measured 0.13-0.28)
 MISS_LIMIT = 0.2
 
 
@@ -67,12 +67,10 @@ def test_realtime_trajectories_stay_within_tolerance_of_lockstep(runs):
     lock_dir, rt_dir, _ = runs
     lock, rt = read_trajectories(lock_dir), read_trajectories(rt_dir)
     np.testing.assert_allclose(rt.t, lock.t, rtol=0, atol=1e-12)
+    assert np.array_equal(rt.s[0], lock.s[0])
     deviation = np.sqrt(((rt.s - lock.s) ** 2).sum(axis=2)).max()
     rts = json.loads((rt_dir / "summary.json").read_text())["realtime"]
-    if rts["deadline_misses"] == 0:
-        # Every command in time: the same commands on the same states, to the last bit.
-        assert deviation <= 1e-9
-    elif rts["deadline_miss_rate"] > MISS_LIMIT:
+    if rts["deadline_miss_rate"] > MISS_LIMIT:
         pytest.skip(f"machine too loaded to compare: {100 * rts['deadline_miss_rate']:.0f} % deadline misses")
     else:
         assert deviation <= TOLERANCE
@@ -101,6 +99,17 @@ def test_latest_holds_the_newest_command_and_counts_stale_ones():
     latest.offer(1, cmd(2, 2.0))
     latest.offer(1, cmd(1, 1.0))  # older than the one held: stale
     latest.offer(1, cmd(7, 7.0))  # its sensing was never sent: stale
-    v, held = latest.held()
-    assert held.tolist() == [2, -1] and v[0].tolist() == [2.0, 0.0] and latest.stale == 2
-    assert latest.missing() == [2]
+    assert latest.stale == 2 and latest.missing() == [2]
+    _, held = latest.advance(0.0, 1e9)
+    assert held.tolist() == [2, -1]
+
+
+def test_a_command_applies_from_its_arrival():
+    latest = Latest((1,), 1, steps=10)
+    latest.sent[:3] = 0.0
+    latest.v[0] = [1.0]  # held from the last tick
+    latest.pending[0] += [(10.25, np.array([3.0])), (10.75, np.array([5.0]))]
+    v, _ = latest.advance(10.0, 11.0)
+    assert v[0, 0] == 0.25 * 1.0 + 0.5 * 3.0 + 0.25 * 5.0
+    v, _ = latest.advance(11.0, 12.0)  # nothing new: the last command holds
+    assert v[0, 0] == 5.0
