@@ -22,6 +22,7 @@ import zenoh
 from agents.agreement import passage_proposal, passed_any, should_start
 from agents.consensus import MaxConsensus
 from agents.controller import build_model, command, velocity_estimate
+from agents.latest import LatestSample
 from bus import keys, wire
 from bus.faults import LinkFilter
 from bus.session import publisher
@@ -79,8 +80,10 @@ def fetch_offsets(session: zenoh.Session, run: str, neighbours: tuple[int, ...],
 
 class Agent:
     def __init__(self, scenario, agent_id: int, run_id: str, run_dir: Path, startup_timeout: float,
-                 restart: int = 0):
+                 restart: int = 0, mode: str = "lockstep"):
         sc = self.sc = scenario
+        # Real time: the callback only keeps the newest payload; the main thread acts on it.
+        self.latest = LatestSample() if mode == "realtime" else None
         self.id, self.run_id, self.run_dir = agent_id, run_id, run_dir
         self.startup_timeout = startup_timeout
         self.name = keys.sender_name(agent_id)
@@ -128,12 +131,20 @@ class Agent:
     def on_signal(self, signum, _frame) -> None:
         log.info("%s: signal %d, stopping", self.name, signum)
         self.stop.set()
+        if self.latest is not None:
+            self.latest.wake()
 
     def on_sensing(self, sample: zenoh.Sample) -> None:
+        if self.latest is not None:
+            self.latest.offer(sample.payload.to_bytes())
+            return
+        self.handle_sensing(sample.payload.to_bytes())
+
+    def handle_sensing(self, payload: bytes) -> None:
         try:
-            msg = wire.decode(sample.payload.to_bytes(), (wire.Sensing, wire.Stop), self.dim, "world")
+            msg = wire.decode(payload, (wire.Sensing, wire.Stop), self.dim, "world")
         except wire.WireError as err:
-            self.bad.drop(str(sample.key_expr), err)
+            self.bad.drop(keys.sensing(self.run_id, self.id), err)
             return
         if isinstance(msg, wire.Stop):
             log.info("%s: world says stop (%s)", self.name, msg.reason)
@@ -211,7 +222,7 @@ class Agent:
             self.bad.drop(key, wire.WireError("shape", "rows do not match the ids"))
             return
         if msg.step <= self.last_step:
-            self.bad.drop(key, wire.WireError("stale", f"step {msg.step} after {self.last_step}"))
+            self.bad.drop(keys.sensing(self.run_id, self.id), wire.WireError("stale", f"step {msg.step} after {self.last_step}"))
             return
         for j, status in self.links.release(msg.step):
             self.apply_status(j, status)
@@ -407,11 +418,19 @@ class Agent:
                                f"{self.name} ready: senses {list(self.neighbours)}, u_i = {self.model.u_i.tolist()}")
                 token = session.liveliness().declare_token(keys.alive_agent(rid, self.id))
                 log.info("%s: ready", self.name)
-                while not self.stop.wait(0.2):
+                while not self.stop.is_set():
+                    if self.latest is None:
+                        self.stop.wait(0.2)
+                    else:  # real time: act on the newest sensing only
+                        payload = self.latest.take(0.2)
+                        if payload is not None:
+                            self.handle_sensing(payload)
+                            continue
                     if self.unknown:  # keep asking the neighbours a restart could not reach
                         for j, offset in fetch_offsets(session, rid, tuple(sorted(self.unknown)), m, 0.0,
                                                        self.stop, partial=True).items():
-                            self.apply_status(j, wire.Status(keys.sender_name(j), 0, 0.0, offset))
+                            with self.lock:
+                                self.apply_status(j, wire.Status(keys.sender_name(j), 0, 0.0, offset))
                 token.undeclare()
                 del declared
             finally:
@@ -432,5 +451,5 @@ class Agent:
 
 
 def run(conf: zenoh.Config, scenario, agent_id: int, run_id: str, run_dir: Path, startup_timeout: float = 60.0,
-        restart: int = 0) -> int:
-    return Agent(scenario, agent_id, run_id, run_dir, startup_timeout, restart).run(conf)
+        restart: int = 0, mode: str = "lockstep") -> int:
+    return Agent(scenario, agent_id, run_id, run_dir, startup_timeout, restart, mode).run(conf)

@@ -6,6 +6,7 @@ import sys
 from pathlib import Path
 
 from bus.session import add_connect_arg, client_config
+from launcher.modes import MODES, at_rate, check_mode
 from launcher.scenario import ScenarioError, load
 from world.node import run
 
@@ -20,15 +21,19 @@ def main(argv=None) -> int:
                    help="seconds with no agent answering before the run fails")
     p.add_argument("--step-deadline", type=float, default=2.0,
                    help="seconds to wait for an agent's command of a step before it counts as stopped")
+    p.add_argument("--mode", choices=MODES, default="lockstep", help="lockstep (default) or realtime")
+    p.add_argument("--rate", type=float, help="realtime: steps per second of wall time (default 1/dt)")
     add_connect_arg(p)
     a = p.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s world %(levelname)s %(message)s")
     try:
-        sc = load(a.scenario)
-    except ScenarioError as exc:
+        check_mode(a.mode, a.rate)
+        sc = at_rate(load(a.scenario), a.rate)
+    except (ScenarioError, ValueError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    return run(client_config(a.connect), sc, a.run_id, a.run_dir, a.startup_timeout, a.command_timeout, a.step_deadline)
+    return run(client_config(a.connect), sc, a.run_id, a.run_dir, a.startup_timeout, a.command_timeout,
+               a.step_deadline, a.mode)
 
 
 if __name__ == "__main__":

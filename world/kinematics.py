@@ -62,21 +62,10 @@ def passage_rows(passages) -> np.ndarray:
     return np.array(rows, float).reshape(-1, 8)
 
 
-def sense(s: np.ndarray, i: int, neighbours: np.ndarray, d: float,
-          obstacles: list[ObstacleNow] = (), sensing_range: float = np.inf,
-          passages: np.ndarray = np.zeros((0, 8))) -> Sensed:
-    """Agent i's sensing: relative positions of its out-neighbours, of every other agent
-    within distance d (the proximity sensor that eq. (7)-(8) needs), and of the obstacles
-    within `sensing_range`: the closest point of a convex one, the enclosing circle and
-    velocity of a nonconvex one; and the passages (`passage_rows`) whose corridor is within
-    range. Indices are rows of s."""
-    rel = s - s[i]
-    dist = np.sqrt((rel * rel).sum(axis=1))
-    near = np.flatnonzero(dist <= d)
-    near = near[near != i]
-    m = s.shape[1]
+def _sense_world(p: np.ndarray, m: int, obstacles: list[ObstacleNow], sensing_range: float,
+                 passages: np.ndarray) -> tuple[np.ndarray, ...]:
+    """What an agent at p senses of the obstacles and passages within `sensing_range`."""
     points, circles, radii, velocities = [], [], [], []
-    p = s[i]
     for ob in obstacles:
         if ob.convex:
             if ob.shape == "polygon":
@@ -100,12 +89,45 @@ def sense(s: np.ndarray, i: int, neighbours: np.ndarray, d: float,
         gap_across = max(0.0, abs(across) - 0.5 * row[6])
         if np.hypot(gap_along, gap_across) <= sensing_range:
             seen.append([row[0], *rel_c, *row[3:]])
-    return Sensed(
-        rel[neighbours], tuple(int(j) for j in near), rel[near],
-        np.array(points, float).reshape(-1, m), np.array(circles, float).reshape(-1, m),
-        np.array(radii, float), np.array(velocities, float).reshape(-1, m),
-        np.array(seen, float).reshape(-1, 8),
-    )
+    return (np.array(points, float).reshape(-1, m), np.array(circles, float).reshape(-1, m),
+            np.array(radii, float), np.array(velocities, float).reshape(-1, m), np.array(seen, float).reshape(-1, 8))
+
+
+NO_PASSAGES = np.zeros((0, 8))
+
+
+def sense(s: np.ndarray, i: int, neighbours: np.ndarray, d: float,
+          obstacles: list[ObstacleNow] = (), sensing_range: float = np.inf,
+          passages: np.ndarray = NO_PASSAGES) -> Sensed:
+    """Agent i's sensing: relative positions of its out-neighbours, of every other agent
+    within distance d (the proximity sensor that eq. (7)-(8) needs), and of the obstacles
+    within `sensing_range`: the closest point of a convex one, the enclosing circle and
+    velocity of a nonconvex one; and the passages (`passage_rows`) whose corridor is within
+    range. Indices are rows of s."""
+    rel = s - s[i]
+    dist = np.sqrt((rel * rel).sum(axis=1))
+    near = np.flatnonzero(dist <= d)
+    near = near[near != i]
+    return Sensed(rel[neighbours], tuple(int(j) for j in near), rel[near],
+                  *_sense_world(s[i], s.shape[1], obstacles, sensing_range, passages))
+
+
+def sense_all(s: np.ndarray, neighbours: list[np.ndarray], d: float, obstacles: list[ObstacleNow] = (),
+              sensing_range: float = np.inf, passages: np.ndarray = NO_PASSAGES) -> list[Sensed]:
+    """`sense(s, i, neighbours[i], d, ...)` for every row i at once: one (n, n, m)
+    difference instead of n. Each value is computed by the same operations as in `sense`,
+    so the results are identical to the last bit."""
+    rel = s[None, :, :] - s[:, None, :]  # rel[i, j] = s_j - s_i
+    dist = np.sqrt((rel * rel).sum(axis=2))
+    near = dist <= d
+    np.fill_diagonal(near, False)
+    m = s.shape[1]
+    out = []
+    for i, nb in enumerate(neighbours):
+        idx = np.flatnonzero(near[i])
+        out.append(Sensed(rel[i][nb], tuple(idx.tolist()), rel[i][idx],
+                          *_sense_world(s[i], m, obstacles, sensing_range, passages)))
+    return out
 
 
 def obstacle_distances(s: np.ndarray, obstacles: list[ObstacleNow]) -> np.ndarray:

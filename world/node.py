@@ -26,7 +26,8 @@ from launcher import recording
 from launcher.scenario import ScenarioError, check_fault, parse_fault
 from world.faults import FaultSchedule, sensed
 from world.health import AgentHealth
-from world.kinematics import euler_step, obstacles_at, passage_rows, sense
+from world.kinematics import euler_step, obstacles_at, passage_rows, sense_all
+from world.realtime import realtime_loop
 from world.recorder import WorldRecorder
 from world.reference import neighbour_rows
 
@@ -100,8 +101,9 @@ class Lockstep:
 
 class World:
     def __init__(self, scenario, run_id: str, run_dir: Path, startup_timeout: float, command_timeout: float,
-                 step_deadline: float = 2.0):
+                 step_deadline: float = 2.0, mode: str = "lockstep"):
         self.sc, self.run_id, self.run_dir = scenario, run_id, run_dir
+        self.mode, self.realtime = mode, None
         self.startup_timeout, self.command_timeout = startup_timeout, command_timeout
         self.step_deadline = step_deadline
         self.schedule = FaultSchedule(scenario.faults, scenario.run.dt, scenario.ids)
@@ -199,7 +201,10 @@ class World:
             token = session.liveliness().declare_token(keys.alive_world(self.run_id))
             try:
                 if self.wait_for_agents():
-                    self.step_loop()
+                    if self.mode == "realtime":
+                        self.realtime = realtime_loop(self)
+                    else:
+                        self.step_loop()
             finally:
                 self.finish()
                 token.undeclare()
@@ -306,13 +311,15 @@ class World:
         sc = self.sc
         t = k * sc.run.dt
         cut = self.schedule.sensing_cut(k)
-        obstacles = obstacles_at(sc.all_obstacles, t)
-        for r, i in enumerate(sc.ids):
-            neighbours, rows = sc.out_neighbours(i), self.rows[r]
-            if cut:  # A_ij = 0 for a cut link: i does not sense j (its proximity sensor still works)
-                neighbours = sensed(i, neighbours, cut)
-                rows = np.array([sc.index(j) for j in neighbours], dtype=int)
-            seen = sense(s, r, rows, sc.control.d, obstacles, sc.sensing_range, self.passages)
+        ids = [sc.out_neighbours(i) for i in sc.ids]
+        rows = list(self.rows)
+        if cut:  # A_ij = 0 for a cut link: i does not sense j (its proximity sensor still works)
+            for r, i in enumerate(sc.ids):
+                ids[r] = sensed(i, ids[r], cut)
+                rows[r] = np.array([sc.index(j) for j in ids[r]], dtype=int)
+        seen_all = sense_all(s, rows, sc.control.d, obstacles_at(sc.all_obstacles, t), sc.sensing_range, self.passages)
+        for r, (i, seen) in enumerate(zip(sc.ids, seen_all)):
+            neighbours = ids[r]
             self.seq += 1
             self.pubs[i].put(wire.encode(wire.Sensing(
                 "world", self.seq, t, k, neighbours, seen.rel_neighbours,
@@ -362,12 +369,16 @@ class World:
             "stale_commands": self.lockstep.stale,
             "step_deadline": self.step_deadline,
             "faults": self.fault_counts | self.health.counts,
+            "mode": self.mode,
         }
+        if self.realtime is not None:
+            stats["realtime"] = self.realtime
         if self.started.is_set():
             stats.update(self.recorder.numbers(done))
         (self.run_dir / "world.json").write_text(json.dumps(stats, indent=2))
 
 
 def run(conf: zenoh.Config, scenario, run_id: str, run_dir: Path,
-        startup_timeout: float = 60.0, command_timeout: float = 10.0, step_deadline: float = 2.0) -> int:
-    return World(scenario, run_id, run_dir, startup_timeout, command_timeout, step_deadline).run(conf)
+        startup_timeout: float = 60.0, command_timeout: float = 10.0, step_deadline: float = 2.0,
+        mode: str = "lockstep") -> int:
+    return World(scenario, run_id, run_dir, startup_timeout, command_timeout, step_deadline, mode).run(conf)

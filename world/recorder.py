@@ -25,16 +25,12 @@ class WorldRecorder:
         self.edges = np.array([[sc.index(i), sc.index(j)] for i, j in sc.graph.sensing], dtype=int)
         self.f_max = leader_speed_bound(sc.leader, sc.agent(sc.leader.id).start)
         self.obstacles = sc.all_obstacles
-        series = {f"world/truth/agent_{i}": m for i in self.ids} | {"metrics/min_distance": 1, "metrics/formation_error": 1}
-        if self.obstacles:
-            series["metrics/obstacle_distance"] = 1
-        if sc.passages:
-            series |= {f"metrics/sigma/agent_{i}": 1 for i in self.ids} | {f"metrics/theta/agent_{i}": 1 for i in self.ids}
-        self.truth = recording.StepColumns(rec, self.dt_ns, series)
+        self.buf_agreed = np.tile([1.0, 0.0], (recording.FLUSH_EVERY, n, 1))  # (σ, θ) per agent
         self.min_obstacle = (np.inf, 0.0, 0, 0)
         self._edge_cache: dict = {}
         self.buf_steps = np.empty(recording.FLUSH_EVERY, dtype=np.int64)
         self.buf_pos = np.empty((recording.FLUSH_EVERY, n, m))
+        self.buf_speed = np.zeros(recording.FLUSH_EVERY)  # max_i ||v_i|| that led to each row
         self.buffered = 0
         self.path: list[np.ndarray] = []
         self.last = sc.start
@@ -60,48 +56,67 @@ class WorldRecorder:
         return out
 
     def record(self, step: int, s: np.ndarray, v: np.ndarray | None = None, agreed: np.ndarray | None = None) -> None:
-        """Positions s(step), the velocities v(step-1) that led there and the (σ, θ) of each agent."""
-        value, a, b = metrics.min_distance(s)
-        scaled = agreed is not None and bool((agreed[:, 0] != 1.0).any() or agreed[:, 1].any())
-        err = metrics.formation_error(s, self.edge_offsets(agreed) if scaled else self.delta, self.edges)
-        self.errors[step] = err
-        if value < self.min_d[0]:
-            self.min_d = (value, step * self.dt, (self.ids[a], self.ids[b]))
-        if v is not None:
-            self.max_disp = max(self.max_disp, float(np.sqrt((v * v).sum(axis=1)).max()) * self.dt)
-        row = {f"world/truth/agent_{i}": s[r] for r, i in enumerate(self.ids)}
-        row["metrics/min_distance"] = (value,)
-        row["metrics/formation_error"] = (err,)
-        if self.obstacles:
-            gaps = obstacle_distances(s, obstacles_at(self.obstacles, step * self.dt))
-            r, o = np.unravel_index(int(np.argmin(gaps)), gaps.shape)
-            row["metrics/obstacle_distance"] = (gaps[r, o],)
-            if gaps[r, o] < self.min_obstacle[0]:
-                self.min_obstacle = (float(gaps[r, o]), step * self.dt, self.ids[r], int(o))
-        if self.sc.passages:
-            pairs = agreed if agreed is not None else np.tile([1.0, 0.0], (len(self.ids), 1))
-            for r, i in enumerate(self.ids):
-                row[f"metrics/sigma/agent_{i}"] = (pairs[r, 0],)
-                row[f"metrics/theta/agent_{i}"] = (pairs[r, 1],)
-        self.truth.append(step, row)
-        self.buf_steps[self.buffered] = step
-        self.buf_pos[self.buffered] = s
-        self.buffered += 1
+        """Positions s(step), the velocities v(step-1) that led there and the (σ, θ) of each agent.
+
+        Only buffered here; the metrics and the rows are computed for the whole batch in
+        `flush` (vectorised, the same values as `metrics.min_distance` and
+        `metrics.formation_error` per step)."""
+        b = self.buffered
+        self.buf_steps[b] = step
+        self.buf_pos[b] = s
+        self.buf_speed[b] = float(np.sqrt((v * v).sum(axis=1)).max()) if v is not None else 0.0
+        self.buf_agreed[b] = (1.0, 0.0) if agreed is None else agreed
+        self.buffered = b + 1
         self.last, self.last_step = s, step
         if step % PATH_EVERY == 0:
             self.path.append(s.copy())
         if self.buffered == recording.FLUSH_EVERY:
             self.flush()
 
+    def _send_batch(self, steps: np.ndarray, pos: np.ndarray) -> None:
+        value, a, b = metrics.min_distances(pos)
+        agreed = self.buf_agreed[: len(steps)]
+        if (agreed[:, :, 0] == 1.0).all() and not agreed[:, :, 1].any():
+            err = metrics.formation_errors(pos, self.delta, self.edges)
+        else:  # some agent scales or rotates its offsets (Algorithm 1): per step, as it sees them
+            err = np.array([metrics.formation_error(p, self.edge_offsets(g), self.edges) for p, g in zip(pos, agreed)])
+        self.errors[steps] = err
+        at = int(np.argmin(value))  # the first of the batch's minima, as a per-step scan finds
+        if value[at] < self.min_d[0]:
+            self.min_d = (float(value[at]), int(steps[at]) * self.dt, (self.ids[a[at]], self.ids[b[at]]))
+        self.max_disp = max(self.max_disp, float(self.buf_speed[: len(steps)].max()) * self.dt)
+        indexes = [rr.TimeColumn("step", sequence=steps),
+                   rr.TimeColumn("sim_time", duration=(steps * self.dt_ns).astype("timedelta64[ns]"))]
+        for r, i in enumerate(self.ids):
+            self.rec.send_columns(f"world/truth/agent_{i}", indexes=indexes,
+                                  columns=rr.Scalars.columns(scalars=pos[:, r].copy()))
+        for name, x in (("min_distance", value), ("formation_error", err)):
+            self.rec.send_columns(f"metrics/{name}", indexes=indexes, columns=rr.Scalars.columns(scalars=x[:, None]))
+        if self.obstacles:
+            gaps = np.array([obstacle_distances(p, obstacles_at(self.obstacles, k * self.dt)) for p, k in zip(pos, steps)])
+            flat = gaps.reshape(len(steps), -1)
+            nearest = flat.min(axis=1)
+            at = int(np.argmin(nearest))
+            if nearest[at] < self.min_obstacle[0]:
+                r, o = np.unravel_index(int(np.argmin(gaps[at])), gaps[at].shape)
+                self.min_obstacle = (float(nearest[at]), int(steps[at]) * self.dt, self.ids[r], int(o))
+            self.rec.send_columns("metrics/obstacle_distance", indexes=indexes,
+                                  columns=rr.Scalars.columns(scalars=nearest[:, None]))
+        if self.sc.passages:
+            for r, i in enumerate(self.ids):
+                for c, name in enumerate(("sigma", "theta")):
+                    self.rec.send_columns(f"metrics/{name}/agent_{i}", indexes=indexes,
+                                          columns=rr.Scalars.columns(scalars=agreed[:, r, c].copy()[:, None]))
+
     def flush(self) -> None:
         """Send what is buffered and flush the file: a killed world keeps up to here."""
         rec, k = self.rec, self.buffered
         if k:
             steps = self.buf_steps[:k].copy()
+            self._send_batch(steps, self.buf_pos[:k])
             recording.send_points(rec, "world/agents", steps, self.dt_ns, self.buf_pos[:k].astype(np.float32))
             self._send_graph(steps, self.buf_pos[:k])
             self.buffered = 0
-        self.truth.flush()
         recording.set_time(rec, self.last_step, self.dt_ns)
         strips = np.stack(self.path + [self.last], axis=1)  # (n, points, m)
         Strips = rr.LineStrips2D if strips.shape[2] == 2 else rr.LineStrips3D
