@@ -155,14 +155,21 @@ class Agent:
         self._guarded(lambda: self.deferred.append(msg) if self.consensus.busy else self.act(msg))
 
     def on_round(self, sample: zenoh.Sample) -> None:
-        j = keys.agent_of(str(sample.key_expr))
-        try:
-            msg = wire.decode(sample.payload.to_bytes(), wire.Round, self.dim, keys.sender_name(j))
-        except wire.WireError as err:
-            self.bad.drop(str(sample.key_expr), err)
+        got = self._from_neighbour(sample, wire.Round)
+        if got is None:
             return
+        j, msg = got
         if self.model is not None:
             self._guarded(lambda: self._on_round(j, msg))
+
+    def _from_neighbour(self, sample: zenoh.Sample, cls: type[wire.Message]):
+        """(sender id, message) from a neighbour's key, or None for a bad message (counted)."""
+        j = keys.agent_of(str(sample.key_expr))
+        try:
+            return j, wire.decode(sample.payload.to_bytes(), cls, self.dim, keys.sender_name(j))
+        except wire.WireError as err:
+            self.bad.drop(str(sample.key_expr), err)
+            return None
 
     def _guarded(self, work) -> None:
         with self.lock:
@@ -174,12 +181,10 @@ class Agent:
                 self.stop.set()
 
     def on_status(self, sample: zenoh.Sample) -> None:
-        j = keys.agent_of(str(sample.key_expr))
-        try:
-            msg = wire.decode(sample.payload.to_bytes(), wire.Status, self.dim, keys.sender_name(j))
-        except wire.WireError as err:
-            self.bad.drop(str(sample.key_expr), err)
+        got = self._from_neighbour(sample, wire.Status)
+        if got is None:
             return
+        j, msg = got
         with self.lock:
             for j, msg in self.links.offer(j, self.last_step, (j, msg)):
                 self.apply_status(j, msg)
@@ -302,12 +307,10 @@ class Agent:
             log.info("%s: not following %s (step %d)", self.name, sorted(self.muted), self.last_step)
 
     def on_evasion(self, sample: zenoh.Sample) -> None:
-        j = keys.agent_of(str(sample.key_expr))
-        try:
-            msg = wire.decode(sample.payload.to_bytes(), wire.Evasion, self.dim, keys.sender_name(j))
-        except wire.WireError as err:
-            self.bad.drop(str(sample.key_expr), err)
+        got = self._from_neighbour(sample, wire.Evasion)
+        if got is None:
             return
+        j, msg = got
 
         def note():
             self.notices.append(msg)
@@ -315,12 +318,10 @@ class Agent:
         self._guarded(note)
 
     def on_ack(self, sample: zenoh.Sample) -> None:
-        j = keys.agent_of(str(sample.key_expr))
-        try:
-            msg = wire.decode(sample.payload.to_bytes(), wire.Ack, self.dim, keys.sender_name(j))
-        except wire.WireError as err:
-            self.bad.drop(str(sample.key_expr), err)
+        got = self._from_neighbour(sample, wire.Ack)
+        if got is None:
             return
+        j, msg = got
 
         def count():
             if msg.of == self.id and msg.step == self.ack_step:

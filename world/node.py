@@ -120,7 +120,6 @@ class World:
         self.alive: set[int] = set()
         self.alive_changed = threading.Event()
         self.started = threading.Event()
-        self.died: list[int] = []
         self.bad: dict[str, int] = {}
         self.steps_done = 0
         self.t_first = self.t_last = None
@@ -164,7 +163,6 @@ class World:
             self.alive.discard(agent)
             if self.started.is_set() and not self.stop.is_set():
                 # Not a failure: the agent stops where it is, the others go on (docs/faults.md).
-                self.died.append(agent)
                 self.health.token_gone(agent, self.step_now)
                 self.lockstep.drop(agent)
         self.alive_changed.set()
