@@ -86,6 +86,13 @@ def passed_any(memory: dict) -> bool:
     return any(entry[0] for entry in memory.values())
 
 
+def agreement_rounds(scenario) -> int:
+    """Rounds per Algorithm 1 instance: L_G (Proposition 1); with faults in the scenario,
+    n - 1, the diameter's upper bound, so that agreement holds whenever the graph that
+    survives the cut links is connected (docs/faults.md)."""
+    return scenario.n - 1 if scenario.faults else scenario.communication_diameter
+
+
 def max_round(own: tuple[float, float], received: list[tuple[float, float]]) -> tuple[float, float]:
     """One round of Algorithm 1 at one agent: the max over itself and its neighbours."""
     values = [own, *received]

@@ -20,7 +20,13 @@ class Instance:
         self.id = instance
         self.value = value
         self.round = 1  # the round whose neighbour values we wait for
-        self.log: list[tuple[int, Value, dict[int, Value], Value]] = []  # (round, sent, received, kept)
+        # (round, sent, received, kept, neighbours whose value never came)
+        self.log: list[tuple[int, Value, dict[int, Value], Value, tuple[int, ...]]] = []
+
+    @property
+    def missing(self) -> dict[int, tuple[int, ...]]:
+        """Round -> the neighbours whose value did not arrive in time (empty: complete)."""
+        return {r: miss for r, _, _, _, miss in self.log if miss}
 
 
 class MaxConsensus:
@@ -65,16 +71,23 @@ class MaxConsensus:
         self.inbox.setdefault((instance, round_), {})[sender] = value
         return self._advance()
 
-    def _advance(self) -> Value | None:
+    def expire(self) -> Value | None:
+        """Give up waiting in the current round: keep the max of what did arrive, note who
+        was missing, and go on (a neighbour may be dead or cut off). Returns the value if
+        that completes the instance."""
+        return self._advance(force=True)
+
+    def _advance(self, force: bool = False) -> Value | None:
         cur = self.current
         while cur is not None:
             got = self.inbox.get((cur.id, cur.round), {})
-            if len(got) < len(self.neighbours):
+            if len(got) < len(self.neighbours) and not force:
                 return None
+            force = False
             sent = cur.value
-            cur.value = max_round(cur.value, [got[j] for j in self.neighbours])
-            cur.log.append((cur.round, sent, dict(got), cur.value))
-            del self.inbox[(cur.id, cur.round)]
+            cur.value = max_round(cur.value, [got[j] for j in self.neighbours if j in got])
+            cur.log.append((cur.round, sent, dict(got), cur.value, tuple(j for j in self.neighbours if j not in got)))
+            self.inbox.pop((cur.id, cur.round), None)
             if cur.round == self.rounds:
                 self.finished[cur.id] = cur
                 self.current = None

@@ -19,7 +19,7 @@ import numpy as np
 import rerun as rr
 import zenoh
 
-from agents.agreement import passage_proposal, passed_any, should_start
+from agents.agreement import agreement_rounds, passage_proposal, passed_any, should_start
 from agents.consensus import MaxConsensus
 from agents.controller import build_model, command, velocity_estimate
 from agents.latest import LatestSample
@@ -32,6 +32,8 @@ from launcher.scenario import ScenarioError, parse_fault
 log = logging.getLogger("agent")
 
 RETRY_SECONDS = 0.25  # simulated time between attempts to regrow the formation after a passage
+ROUND_TIMEOUT = 0.2  # s of wall time an Algorithm 1 round waits for a neighbour's value
+
 RESTART_FETCH = 3.0  # s a restarted agent waits for its neighbours' offsets
 
 
@@ -100,7 +102,8 @@ class Agent:
         # Algorithm 1 (Sec. 3.2): all state below is guarded by self.lock.
         self.lock = threading.RLock()
         self.comm = sc.comm_neighbours(agent_id)
-        self.consensus = MaxConsensus(agent_id, self.comm, sc.communication_diameter, self._send_round)
+        self.consensus = MaxConsensus(agent_id, self.comm, agreement_rounds(sc), self._send_round)
+        self.round_began = 0.0  # wall time the current round started (for ROUND_TIMEOUT)
         self.agreed = (1.0, 0.0)  # (σ, θ)
         self.last_instance = -(10**9)
         self.proposals: dict[int, tuple[float, float]] = {}  # step -> this agent's (σ_i, θ_i)
@@ -109,6 +112,7 @@ class Agent:
         self.withheld: bytes | None = None  # a command held back so the world waits ...
         self.holds: set[str] = set()  # ... for an agreement ("agreement") or for acks ("evasion")
         self.a1_row = 0
+        self.disagreements = 0  # instances that ended without every neighbour's values
         # Algorithm 2: Ω_i, the neighbours this agent stops following, notices not yet due.
         self.senses_me = sc.in_neighbours(agent_id)
         self.evading = False
@@ -160,7 +164,9 @@ class Agent:
             return
         j, msg = got
         if self.model is not None:
-            self._guarded(lambda: self._on_round(j, msg))
+            # Comm faults act on Algorithm 1's rounds too: a lost round value is waited for
+            # ROUND_TIMEOUT, then the round goes on without it.
+            self._guarded(lambda: [self._on_round(*item) for item in self.links.offer(j, self.last_step, (j, msg))])
 
     def _from_neighbour(self, sample: zenoh.Sample, cls: type[wire.Message]):
         """(sender id, message) from a neighbour's key, or None for a bad message (counted)."""
@@ -229,8 +235,11 @@ class Agent:
         if msg.step <= self.last_step:
             self.bad.drop(keys.sensing(self.run_id, self.id), wire.WireError("stale", f"step {msg.step} after {self.last_step}"))
             return
-        for j, status in self.links.release(msg.step):
-            self.apply_status(j, status)
+        for j, late in self.links.release(msg.step):
+            if isinstance(late, wire.Round):
+                self._on_round(j, late)
+            else:
+                self.apply_status(j, late)
         ids, rel = msg.neighbours, msg.rel_neighbours
         if self.unknown:  # a neighbour whose offset is unknown counts as not sensed (A_ij = 0)
             keep = [r for r, j in enumerate(ids) if j not in self.unknown]
@@ -344,20 +353,40 @@ class Agent:
             self._join(msg.instance)  # we answered that step already: join with what we proposed then
 
     def _send_round(self, instance: int, round_: int, value: tuple[float, float]) -> None:
+        self.round_began = time.monotonic()
         self.seq += 1
         self.round_pub.put(wire.encode(wire.Round(self.name, self.seq, instance * self.sc.run.dt, instance, round_, *value)))
+
+    def _expire_round(self) -> None:
+        """Bounded wait (lockstep): a round that waited ROUND_TIMEOUT goes on without the
+        values that did not come."""
+        if self.consensus.busy and time.monotonic() - self.round_began > ROUND_TIMEOUT:
+            instance = self.consensus.current.id
+            done = self.consensus.expire()
+            if done is not None:
+                self._agreed(instance, done)
 
     def _agreed(self, instance: int, value: tuple[float, float]) -> None:
         """Apply the agreed (σ, θ) from the next step on, log the rounds, release what waited."""
         finished = self.consensus.finished[instance]
-        for round_, sent, received, kept in finished.log:
+        for round_, sent, received, kept, missing in finished.log:
             recording.set_time(self.rec, instance, self.dt_ns)
             self.rec.set_time("a1_row", sequence=self.a1_row)
             self.a1_row += 1
-            self.rec.log(f"{self.prefix}/algorithm1", rr.Scalars([instance, round_, *sent, *kept]))
+            self.rec.log(f"{self.prefix}/algorithm1", rr.Scalars([instance, round_, *sent, *kept, len(missing)]))
             self.rec.log(f"{self.prefix}/algorithm1/rounds", rr.TextLog(
-                f"instance {instance} round {round_}: sent {sent}, received {dict(sorted(received.items()))}, kept {kept}"))
+                f"instance {instance} round {round_}: sent {sent}, received {dict(sorted(received.items()))}, kept {kept}"
+                + (f", no value from {list(missing)}" if missing else "")))
         self.rec.reset_time()
+        if finished.missing:
+            # Without every neighbour's value the max may not have reached everyone: say so
+            # rather than use it silently. The larger (more contracted) value is kept.
+            warning = (f"{self.name}: Algorithm 1 instance {instance} may not be agreed: no value from "
+                       + "; ".join(f"{list(miss)} in round {r}" for r, miss in sorted(finished.missing.items()))
+                       + f"; using (sigma, theta) = {value}")
+            log.warning("%s", warning)
+            recording.text(self.rec, f"log/agent_{self.id}", instance, self.dt_ns, warning, level="WARN")
+            self.disagreements += 1
         if value != self.agreed:
             log.info("%s: agreed (sigma, theta) = %s at step %d", self.name, value, instance)
             self.agreed = value
@@ -421,12 +450,14 @@ class Agent:
                 log.info("%s: ready", self.name)
                 while not self.stop.is_set():
                     if self.latest is None:
-                        self.stop.wait(0.2)
+                        self.stop.wait(0.05 if self.consensus.busy else 0.2)
+                        self._guarded(self._expire_round)
                     else:  # real time: act on the newest sensing only
                         payload = self.latest.take(0.2)
                         if payload is not None:
                             self.handle_sensing(payload)
                             continue
+                        self._guarded(self._expire_round)
                     if self.unknown:  # keep asking the neighbours a restart could not reach
                         for j, offset in fetch_offsets(session, rid, tuple(sorted(self.unknown)), m, 0.0,
                                                        self.stop, partial=True).items():
@@ -444,7 +475,8 @@ class Agent:
                                    f"{self.name} link faults: {self.links.counts}", level="WARN")
                 recording.close_stream(rec)
                 (self.run_dir / f"{self.stem}.json").write_text(json.dumps(
-                    {"bad_messages": self.bad.counts, "links": self.links.counts, "last_step": self.last_step}))
+                    {"bad_messages": self.bad.counts, "links": self.links.counts, "last_step": self.last_step,
+                     "agreement_warnings": self.disagreements}))
         if self.failure:
             log.error("%s: %s", self.name, self.failure[0])
             return 1

@@ -302,6 +302,7 @@ def _fault_summary(run_dir: Path, children: list[Child], lost: set[str]) -> dict
         out = {}
     links = {"lost": 0, "delayed": 0}
     agent_bad: dict[str, int] = {}
+    unsure: dict[str, int] = {}
     for f in sorted(run_dir.glob("agent_*.json")):
         try:
             data = json.loads(f.read_text())
@@ -311,7 +312,10 @@ def _fault_summary(run_dir: Path, children: list[Child], lost: set[str]) -> dict
             links[k] = links.get(k, 0) + v
         for k, v in data.get("bad_messages", {}).items():
             agent_bad[k] = agent_bad.get(k, 0) + v
+        if data.get("agreement_warnings"):
+            unsure[f.stem] = data["agreement_warnings"]
     out["messages"] = links
+    out["agreement_warnings"] = unsure  # agent -> Algorithm 1 instances it could not be sure of
     out["agent_bad_messages"] = agent_bad
     out["killed_by_fault"] = sorted(c.role for c in children if c.killed_by_fault)
     out["restarted"] = sorted(c.role for c in children if ".r" in c.role)

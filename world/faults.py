@@ -39,12 +39,25 @@ def sensing_pairs(fault, ids: tuple[int, ...]) -> frozenset[tuple[int, int]]:
     return frozenset((a, b) for a in ids for b in ids if (a in inside) != (b in inside))
 
 
+def comm_pairs(fault, ids: tuple[int, ...]) -> frozenset[tuple[int, int]]:
+    """The (i, j) for which i loses every message from j while `fault` is active (the
+    drop-link and partition faults of the comm layer; loss and delay are random or timed)."""
+    if not fault.comm or fault.kind not in ("drop-link", "partition"):
+        return frozenset()
+    if fault.kind == "drop-link":
+        i, j = fault.link
+        return frozenset({(i, j)} if fault.directed else {(i, j), (j, i)})
+    inside = set(fault.agents)
+    return frozenset((a, b) for a in ids for b in ids if (a in inside) != (b in inside))
+
+
 class FaultSchedule:
     def __init__(self, faults, dt: float, ids: tuple[int, ...]):
         self.dt, self.ids = dt, tuple(ids)
         self.faults: list = []
         self.windows: list[tuple[int, int]] = []
         self.pairs: list[frozenset] = []
+        self.comm: list[frozenset] = []
         for f in faults:
             self.add(f)
 
@@ -53,6 +66,7 @@ class FaultSchedule:
         self.faults.append(fault)
         self.windows.append(window(fault, self.dt))
         self.pairs.append(sensing_pairs(fault, self.ids))
+        self.comm.append(comm_pairs(fault, self.ids))
         return len(self.faults) - 1
 
     def active(self, k: int) -> list:
@@ -68,6 +82,14 @@ class FaultSchedule:
         """Every (i, j) with i not sensing j at step k."""
         cut: set[tuple[int, int]] = set()
         for pairs, (k0, k1) in zip(self.pairs, self.windows):
+            if pairs and k0 <= k < k1:
+                cut |= pairs
+        return frozenset(cut)
+
+    def comm_cut(self, k: int) -> frozenset[tuple[int, int]]:
+        """Every (i, j) with i losing j's messages at step k (drop-link and partition)."""
+        cut: set[tuple[int, int]] = set()
+        for pairs, (k0, k1) in zip(self.comm, self.windows):
             if pairs and k0 <= k < k1:
                 cut |= pairs
         return frozenset(cut)

@@ -148,8 +148,6 @@ def realtime_loop(world) -> dict:
                                 for what, x in (("status", st), ("sensing_age", age[k - 1]))})
             world.steps_done = k
             world.t_last = time.time()
-        if world.died and not world.abort:
-            world.fail(f"agent(s) {sorted(set(world.died))} died at step {k}")
         silent = latest.silent_since(now - world.command_timeout) if now - t0 > world.command_timeout else []
         if silent and not world.abort:
             world.fail(f"no command from agent(s) {silent} within {world.command_timeout:g} s (step {k})")

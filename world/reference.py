@@ -13,12 +13,13 @@ from typing import NamedTuple
 
 import numpy as np
 
-from agents.agreement import algorithm1, passage_proposal, passed_any, should_start
+from agents.agreement import agreement_rounds, algorithm1, passage_proposal, passed_any, should_start
 from agents.controller import build_model, command, velocity_estimate
 from world.faults import FaultSchedule, sensed
 from world.kinematics import euler_step, obstacles_at, passage_rows, sense
 
 RETRY_SECONDS = 0.25  # as agents.node.RETRY_SECONDS
+
 
 
 class Trajectories(NamedTuple):
@@ -88,7 +89,10 @@ def run_reference(scenario, steps: int | None = None, faults=None) -> Trajectori
             proposals[i], memory[i] = passage_proposal(seen.passages, model.known_offsets, sc.control.d, memory[i])
         if any(should_start(proposals[i], agreed[i], k - last_instance, retry, passed_any(memory[i])) for i in sc.ids):
             last_instance = k
-            result = algorithm1(proposals, comm, sc.communication_diameter)[-1]
+            # A value that a comm fault cuts never arrives: the round goes on without it.
+            ccut = schedule.comm_cut(k)
+            heard = {i: tuple(j for j in comm[i] if (i, j) not in ccut and j not in killed) for i in sc.ids}
+            result = algorithm1(proposals, heard, agreement_rounds(sc))[-1]
             changed |= {i for i in sc.ids if result[i] != agreed[i]}
             agreed.update(result)
         for i in changed:

@@ -98,3 +98,15 @@ def test_agreed_rotation_turns_the_formation_about_the_leader_eq10(tmp_path):
     want = agreement.rotate(sc.delta, 0.5) / sigma
     got = tr.s[-1] - tr.s[-1, sc.index(1)]
     np.testing.assert_allclose(got, want, atol=0.02)
+
+
+def test_an_expired_round_goes_on_without_the_missing_value_and_says_who_was_missing():
+    sent = []
+    node = MaxConsensus(2, (1, 3), 2, lambda inst, r, v: sent.append((inst, r, v)))
+    node.start(7, (1.0, 0.0))
+    assert node.receive(7, 1, 1, (3.0, 0.0)) is None  # agent 3's value never comes
+    assert node.expire() is None  # round 1 ends with what came: max(1, 3)
+    assert sent[-1] == (7, 2, (3.0, 0.0))
+    node.receive(7, 2, 1, (3.0, 0.0))
+    assert node.expire() == (3.0, 0.0)
+    assert node.finished[7].missing == {1: (3,), 2: (3,)}
