@@ -72,8 +72,22 @@ def report(run_dir: Path, scenario) -> list[Path]:
     ax.set_title(f"{sc.run.name}: trajectories (o start, \u25a0 end)")
     ax.legend(loc="best", fontsize=8)
 
+    try:
+        intervals = json.loads((run_dir / "world.json").read_text()).get("fault_intervals", [])
+    except (OSError, ValueError):
+        intervals = []
+
+    def mark_faults(axis, t_max):
+        """Shade each fault's interval, as the world recorded it."""
+        for k, iv in enumerate(intervals):
+            end = iv["end"] if iv["end"] is not None else tr.t[-1]
+            if iv["start"] <= t_max:
+                axis.axvspan(iv["start"], min(end, t_max), color="tab:red", alpha=0.12, lw=0,
+                             label="fault" if k == 0 else None)
+
     for col, (t_max, title) in enumerate(spans, 2):
         ax2 = fig.add_subplot(n_rows, 3, col)
+        mark_faults(ax2, t_max)
         keep = tr.t <= t_max
         ax2.plot(tr.t[keep], dist[keep], color="tab:blue", label="minimum inter-agent distance")
         ax2.plot(tr.t[keep], err[keep], "k--", label="formation error")
@@ -90,6 +104,7 @@ def report(run_dir: Path, scenario) -> list[Path]:
                          for s, t in zip(tr.s[::every], t_o)])
         ax3 = fig.add_subplot(n_rows, 3, panel)
         panel += 1
+        mark_faults(ax3, tr.t[-1])
         for r, i in enumerate(tr.ids):
             ax3.plot(t_o, gaps[:, r], lw=0.9, label=f"agent {i}")
         ax3.axhline(0.0, color="k", lw=0.6)
@@ -100,6 +115,7 @@ def report(run_dir: Path, scenario) -> list[Path]:
     if sc.passages:
         sigma = read_scalars(run_dir / "recording.rrd", "metrics/sigma")
         ax4 = fig.add_subplot(n_rows, 3, panel)
+        mark_faults(ax4, tr.t[-1])
         for e, (steps, values) in sorted(sigma.items()):
             ax4.plot(steps * sc.run.dt, values[:, 0], lw=0.9, label=e.rsplit("_", 1)[1])
         ax4.set_xlabel("t [s]")

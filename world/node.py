@@ -110,6 +110,7 @@ class World:
         self.health = AgentHealth(scenario.ids)
         self.requests: queue.Queue = queue.Queue()
         self.fault_counts = {"scheduled": len(scenario.faults), "live": 0, "refused": 0, "started": {}, "ended": {}}
+        self.fault_intervals: list[dict] = []
         self.step_now = 0
         self.rows = neighbour_rows(scenario)
         self.passages = passage_rows(scenario.passages)
@@ -293,6 +294,12 @@ class World:
         for n, f, phase in self.schedule.transitions(k):
             counts = self.fault_counts["started" if phase == "start" else "ended"]
             counts[f.kind] = counts.get(f.kind, 0) + 1
+            if phase == "start":  # for formation report's shading: [start, end) in simulated s
+                self.fault_intervals.append({"fault": n, "kind": f.kind, "start": k * sc.run.dt, "end": None})
+            else:
+                for iv in self.fault_intervals:
+                    if iv["fault"] == n and iv["end"] is None:
+                        iv["end"] = k * sc.run.dt
             text = f"fault #{n} {f.kind} {'starts' if phase == 'start' else 'ends'}: {json.dumps(f.as_table())}"
             log.info("%s", text)
             self.recorder.event(k, text, level="WARN" if phase == "start" else "INFO")
@@ -367,6 +374,7 @@ class World:
             "stale_commands": self.lockstep.stale,
             "step_deadline": self.step_deadline,
             "faults": self.fault_counts | self.health.counts,
+            "fault_intervals": self.fault_intervals,
             "mode": self.mode,
         }
         if self.realtime is not None:

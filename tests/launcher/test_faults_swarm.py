@@ -300,3 +300,17 @@ def test_garbage_on_every_key_is_dropped_counted_and_changes_nothing(tmp_path, l
     tr = read_trajectories(run_dir)
     assert np.abs(tr.s - run_reference(sc).s).max() <= 1e-9
     assert not _no_orphans(run_dir)
+
+
+def test_report_shades_each_fault_interval_the_world_recorded(scheduled):
+    path, run_dir, _ = scheduled
+    sc = load(path)
+    intervals = json.loads((run_dir / "world.json").read_text())["fault_intervals"]
+    assert sorted((iv["kind"], iv["start"]) for iv in intervals) == sorted((f.kind, f.at) for f in sc.faults)
+    for iv in intervals:
+        f = next(f for f in sc.faults if (f.kind, f.at) == (iv["kind"], iv["start"]))
+        assert iv["end"] == (None if f.kind == "kill" and not f.restart else pytest.approx(f.at + f.duration))
+    from launcher.cli import main
+
+    assert main(["report", str(run_dir), "--scenario", str(path)]) == 0
+    assert (run_dir / "report" / "overview.png").stat().st_size > 20_000

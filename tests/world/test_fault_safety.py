@@ -152,3 +152,21 @@ def test_random_swarms_under_random_faults_finish_and_equal_the_reference(text):
     assert _closest(tr) > COLLISION
     assert np.abs(tr.s - run_reference(loads(path.read_text(), str(path))).s).max() <= 1e-9
     shutil.rmtree(tmp)  # kept when the example fails, for a look
+
+
+FIG5 = load(SCENARIOS / "paper-fig5.toml")
+FIG5_SHORT = replace(FIG5, run=replace(FIG5.run, duration=7.0, dt=0.002))
+
+
+@pytest.mark.parametrize("fault", [
+    Fault("drop-link", at=1.5, duration=1.5, link=(3, 1), layer="sensing"),  # while 3 passes obstacle 0
+    Fault("drop-link", at=4.0, duration=2.0, link=(4, 1), layer="sensing", directed=True),  # 4 at obstacle 1
+    Fault("partition", at=1.5, duration=1.5, agents=(2, 3), layer="sensing"),
+], ids=["drop-3-1", "drop-4-1-directed", "partition-2-3"])
+def test_fig5_has_no_collision_with_agents_or_obstacles_under_a_sensing_fault(fault):
+    from world.kinematics import obstacle_distances, obstacles_at
+
+    tr = run_reference(FIG5_SHORT, faults=[fault])
+    assert _closest(tr) > 0.3
+    gaps = min(obstacle_distances(s, obstacles_at(FIG5.all_obstacles, t)).min() for s, t in zip(tr.s[::5], tr.t[::5]))
+    assert gaps > 0.2  # f_o acts on the closest points the agent still senses
