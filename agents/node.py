@@ -113,6 +113,8 @@ class Agent:
         self.holds: set[str] = set()  # ... for an agreement ("agreement") or for acks ("evasion")
         self.a1_row = 0
         self.disagreements = 0  # instances that ended without every neighbour's values
+        self.round_clock: dict[int, list[float]] = {}  # instance -> wall time each round began
+        self.a1_timing: list[dict] = []  # per instance: seconds per round and in all (the benchmark's)
         # Algorithm 2: Ω_i, the neighbours this agent stops following, notices not yet due.
         self.senses_me = sc.in_neighbours(agent_id)
         self.evading = False
@@ -354,6 +356,7 @@ class Agent:
 
     def _send_round(self, instance: int, round_: int, value: tuple[float, float]) -> None:
         self.round_began = time.monotonic()
+        self.round_clock.setdefault(instance, []).append(self.round_began)
         self.seq += 1
         self.round_pub.put(wire.encode(wire.Round(self.name, self.seq, instance * self.sc.run.dt, instance, round_, *value)))
 
@@ -369,6 +372,11 @@ class Agent:
     def _agreed(self, instance: int, value: tuple[float, float]) -> None:
         """Apply the agreed (σ, θ) from the next step on, log the rounds, release what waited."""
         finished = self.consensus.finished[instance]
+        began = self.round_clock.pop(instance, [])
+        if began:
+            ticks = began + [time.monotonic()]
+            self.a1_timing.append({"instance": instance, "seconds": ticks[-1] - ticks[0],
+                                   "round_seconds": [b - a for a, b in zip(ticks, ticks[1:])]})
         for round_, sent, received, kept, missing in finished.log:
             recording.set_time(self.rec, instance, self.dt_ns)
             self.rec.set_time("a1_row", sequence=self.a1_row)
@@ -476,7 +484,7 @@ class Agent:
                 recording.close_stream(rec)
                 (self.run_dir / f"{self.stem}.json").write_text(json.dumps(
                     {"bad_messages": self.bad.counts, "links": self.links.counts, "last_step": self.last_step,
-                     "agreement_warnings": self.disagreements}))
+                     "agreement_warnings": self.disagreements, "algorithm1": self.a1_timing}))
         if self.failure:
             log.error("%s: %s", self.name, self.failure[0])
             return 1

@@ -19,9 +19,10 @@ import uuid
 from datetime import datetime, timezone
 from pathlib import Path
 
+import numpy as np
 import zenoh
 
-from bench.scenarios import write_circle
+from bench.scenarios import write_circle, write_column
 from bus.session import router_config
 from launcher.run import free_tcp_endpoint
 from launcher.scenario import load
@@ -129,6 +130,23 @@ def swarm(path: Path, run_dir: Path, *extra: str, timeout: float = 600.0) -> dic
     return summary
 
 
+def algorithm1(path: Path, run_dir: Path) -> dict:
+    """Wall time per round and per agreement of the run's Algorithm 1 instances, from the
+    agents' own clocks (agent_<i>.json): an agreement is the longest any agent took."""
+    swarm(path, run_dir)
+    rounds, per_instance = [], {}
+    for f in sorted(run_dir.glob("agent_*.json")):
+        for inst in json.loads(f.read_text()).get("algorithm1", []):
+            rounds += inst["round_seconds"]
+            per_instance[inst["instance"]] = max(per_instance.get(inst["instance"], 0.0), inst["seconds"])
+    if not per_instance:
+        raise RuntimeError(f"{path.name}: no Algorithm 1 instance ran")
+    agreements = sorted(per_instance.values())
+    return {"rounds": load(path).communication_diameter, "instances": len(agreements),
+            "round_median_s": float(np.median(rounds)), "round_p99_s": float(np.percentile(rounds, 99)),
+            "agreement_median_s": float(np.median(agreements))}
+
+
 def _kill_run(run_dir: Path) -> None:
     """SIGKILL whatever of the run is left, by pid, checked against the run id."""
     try:
@@ -149,7 +167,7 @@ def main(argv=None) -> int:
     p.add_argument("--sizes", type=int, nargs="+", default=list(SIZES))
     p.add_argument("--duration", type=float, default=2.0, help="simulated seconds of a lockstep run (dt 1 ms)")
     p.add_argument("--rt-duration", type=float, default=5.0, help="simulated seconds of a real-time run at 100 Hz")
-    p.add_argument("--skip", nargs="*", default=[], choices=["floor", "inproc", "lockstep", "realtime"])
+    p.add_argument("--skip", nargs="*", default=[], choices=["floor", "inproc", "lockstep", "realtime", "algorithm1"])
     a = p.parse_args(argv)
     out = a.out
     out.mkdir(parents=True, exist_ok=True)
@@ -175,6 +193,12 @@ def main(argv=None) -> int:
             res["realtime"][n] = s["realtime"]
             print(f"real-time n={n} at 100 Hz: deadline misses {100 * s['realtime']['deadline_miss_rate']:.2f} %",
                   flush=True)
+    if "algorithm1" not in a.skip:
+        res["algorithm1"] = {}
+        for comm in ("path", "ring"):
+            r = res["algorithm1"][comm] = algorithm1(write_column(out / "scenarios", 10, comm), out / f"a1-{comm}-10")
+            print(f"Algorithm 1, {comm} of 10 (L_G = {r['rounds']}): {1e3 * r['round_median_s']:.2f} ms per round, "
+                  f"{1e3 * r['agreement_median_s']:.1f} ms per agreement", flush=True)
     res["machine"]["load_average_1min_at_end"] = os.getloadavg()[0]
     (out / "bench.json").write_text(json.dumps(res, indent=2))
     print()
@@ -210,7 +234,11 @@ def table(res: dict) -> str:
         rows.append(f"| real-time 100 Hz, {n} agents | misses {100 * r['deadline_miss_rate']:.2f} %; latency median "
                     f"{r['command_latency_ms']['median']:.2f} ms, p99 {r['command_latency_ms']['p99']:.2f} ms; "
                     f"jitter p99 {r['step_jitter_ms']['p99']:.2f} ms | – |")
-    rows.append("| Algorithm 1 (path, ring of 10) | not implemented yet | – |")
+    for comm, r in res.get("algorithm1", {}).items():
+        per_round = r["round_median_s"] * 1e6
+        rows.append(f"| Algorithm 1, {comm} of 10 agents (L_G = {r['rounds']}) | {per_round:,.0f} µs per round "
+                    f"(p99 {r['round_p99_s'] * 1e6:,.0f}), {r['agreement_median_s'] * 1e3:.1f} ms per agreement | "
+                    + (f"{per_round / fl['median_us']:.2f} round trips per round |" if fl else "– |"))
     return "\n".join(rows)
 
 

@@ -24,8 +24,9 @@ from bus.session import client_config, publisher
 def sensing_payload(n: int = 5, dim: int = 2, neighbours: int = 2) -> bytes:
     rel = np.arange(neighbours * dim, dtype=float).reshape(neighbours, dim) * 0.1
     prox = np.arange(dim, dtype=float).reshape(1, dim)
+    none = np.zeros((0, dim))
     return wire.encode(wire.Sensing("world", 1, 0.001, 1, tuple(range(2, 2 + neighbours)), rel,
-                                    (2,), prox, np.zeros((0, dim))))
+                                    (2,), prox, none, none, np.zeros(0), none, np.zeros((0, 8))))
 
 
 def command_payload(dim: int = 2) -> bytes:
