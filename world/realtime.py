@@ -137,8 +137,14 @@ def realtime_loop(world) -> dict:
         jitter[k] = now - target
         if world.stop.is_set():
             break
+        world.step_now = k
+        world.apply_faults(k)  # live and scheduled faults, as in lockstep
+        for level, text in world.health.take_events():
+            world.recorder.event(k, text, level=level)
         if k > 0:
             v, held = latest.advance(t_tick, now)
+            down = [r for r, i in enumerate(sc.ids) if i not in world.health.up()]
+            v[down] = 0.0  # a dead or killed agent stops where it is (docs/faults.md)
             st = np.where(held < 0, MISSING, np.where(held == k - 1, FRESH, LATE))
             status[k - 1] = st
             age[k - 1] = np.where(held < 0, -1, (k - 1) - held)
@@ -149,8 +155,8 @@ def realtime_loop(world) -> dict:
             world.steps_done = k
             world.t_last = time.time()
         silent = latest.silent_since(now - world.command_timeout) if now - t0 > world.command_timeout else []
-        if silent and not world.abort:
-            world.fail(f"no command from agent(s) {silent} within {world.command_timeout:g} s (step {k})")
+        if len(silent) == sc.n and not world.abort:  # as in lockstep: only when no agent answers
+            world.fail(f"no command from any agent within {world.command_timeout:g} s (step {k})")
         if world.stop.is_set() or k == K:
             break
         t_tick = now

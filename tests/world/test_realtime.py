@@ -113,3 +113,16 @@ def test_a_command_applies_from_its_arrival():
     assert v[0, 0] == 0.25 * 1.0 + 0.5 * 3.0 + 0.25 * 5.0
     v, _ = latest.advance(11.0, 12.0)  # nothing new: the last command holds
     assert v[0, 0] == 5.0
+
+
+def test_a_killed_agent_stops_in_place_in_real_time_too(tmp_path):
+    path = variant(SCENARIOS / "paper-fig3.toml", tmp_path / "kill.toml", duration="3.0")
+    path.write_text(path.read_text() + '\n[[fault]]\nat = 1.0\nduration = 1.0\nkind = "kill"\nagent = 3\n')
+    out = run_scenario(path, tmp_path / "run", "--mode", "realtime", "--rate", f"{RATE:g}")
+    assert out.returncode == 0, out.stderr
+    summary = json.loads((tmp_path / "run" / "summary.json").read_text())
+    assert summary["status"] == "completed" and summary["faults"]["kills"] == 1
+    tr = read_trajectories(tmp_path / "run")
+    k = int(round(1.0 * RATE)) + 1  # killed at the tick of t = 1 s: from the next step it stands still
+    assert (tr.s[k:, 2] == tr.s[k, 2]).all()
+    assert not (tr.s[:k, 2] == tr.s[k, 2]).all(axis=1).all()
