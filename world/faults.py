@@ -28,27 +28,24 @@ def window(fault, dt: float) -> tuple[int, int]:
     return k0, max(k1, k0 + 1)
 
 
-def sensing_pairs(fault, ids: tuple[int, ...]) -> frozenset[tuple[int, int]]:
-    """The (i, j) for which i no longer senses j while `fault` is active."""
-    if not fault.sensing:
-        return frozenset()
+def _cut_pairs(fault, ids: tuple[int, ...]) -> frozenset[tuple[int, int]]:
+    """The (i, j) a drop-link or partition cuts: i loses j."""
     if fault.kind == "drop-link":
         i, j = fault.link
         return frozenset({(i, j)} if fault.directed else {(i, j), (j, i)})
     inside = set(fault.agents)
     return frozenset((a, b) for a in ids for b in ids if (a in inside) != (b in inside))
+
+
+def sensing_pairs(fault, ids: tuple[int, ...]) -> frozenset[tuple[int, int]]:
+    """The (i, j) for which i no longer senses j while `fault` is active."""
+    return _cut_pairs(fault, ids) if fault.sensing else frozenset()
 
 
 def comm_pairs(fault, ids: tuple[int, ...]) -> frozenset[tuple[int, int]]:
     """The (i, j) for which i loses every message from j while `fault` is active (the
     drop-link and partition faults of the comm layer; loss and delay are random or timed)."""
-    if not fault.comm or fault.kind not in ("drop-link", "partition"):
-        return frozenset()
-    if fault.kind == "drop-link":
-        i, j = fault.link
-        return frozenset({(i, j)} if fault.directed else {(i, j), (j, i)})
-    inside = set(fault.agents)
-    return frozenset((a, b) for a in ids for b in ids if (a in inside) != (b in inside))
+    return _cut_pairs(fault, ids) if fault.comm and fault.kind in ("drop-link", "partition") else frozenset()
 
 
 class FaultSchedule:
@@ -78,21 +75,20 @@ class FaultSchedule:
         starts = [Transition(n, f, "start") for n, (f, (k0, _)) in enumerate(zip(self.faults, self.windows)) if k0 == k]
         return ends + starts
 
-    def sensing_cut(self, k: int) -> frozenset[tuple[int, int]]:
-        """Every (i, j) with i not sensing j at step k."""
+    def _cut(self, layer: list[frozenset], k: int) -> frozenset[tuple[int, int]]:
         cut: set[tuple[int, int]] = set()
-        for pairs, (k0, k1) in zip(self.pairs, self.windows):
+        for pairs, (k0, k1) in zip(layer, self.windows):
             if pairs and k0 <= k < k1:
                 cut |= pairs
         return frozenset(cut)
 
+    def sensing_cut(self, k: int) -> frozenset[tuple[int, int]]:
+        """Every (i, j) with i not sensing j at step k."""
+        return self._cut(self.pairs, k)
+
     def comm_cut(self, k: int) -> frozenset[tuple[int, int]]:
         """Every (i, j) with i losing j's messages at step k (drop-link and partition)."""
-        cut: set[tuple[int, int]] = set()
-        for pairs, (k0, k1) in zip(self.comm, self.windows):
-            if pairs and k0 <= k < k1:
-                cut |= pairs
-        return frozenset(cut)
+        return self._cut(self.comm, k)
 
     def killed(self, k: int) -> set[int]:
         """Agents inside a `kill` window at step k."""
