@@ -10,6 +10,7 @@ import math
 import tomllib
 from collections import deque
 from dataclasses import dataclass, field
+from functools import cached_property
 from pathlib import Path
 from typing import Any
 
@@ -346,7 +347,7 @@ class Scenario:
                     _fail(f"obstacle[{k}]", f"Assumption 2 violated: the leader's leg {leg} {how}, "
                                             f"not more than eps = {self.control.eps:g} away")
 
-    @property
+    @cached_property  # the scenario is frozen; the world asks every step
     def all_obstacles(self) -> tuple[Obstacle, ...]:
         """The scenario's obstacles, then two convex walls per passage."""
         walls = tuple(
@@ -361,7 +362,7 @@ class Scenario:
 
     # --- derived values ---------------------------------------------------------------
 
-    @property
+    @cached_property
     def ids(self) -> tuple[int, ...]:
         return tuple(sorted(a.id for a in self.agents))
 

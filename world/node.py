@@ -113,6 +113,7 @@ class World:
         self.fault_intervals: list[dict] = []
         self.step_now = 0
         self.rows = neighbour_rows(scenario)
+        self.neighbours = [scenario.out_neighbours(i) for i in scenario.ids]  # N_i, ids; rows of self.rows
         self.passages = passage_rows(scenario.passages)
         self.lockstep = Lockstep(scenario.ids, scenario.run.dim)
         self.stop = threading.Event()
@@ -316,7 +317,7 @@ class World:
         sc = self.sc
         t = k * sc.run.dt
         cut = self.schedule.sensing_cut(k)
-        ids = [sc.out_neighbours(i) for i in sc.ids]
+        ids = list(self.neighbours)
         rows = list(self.rows)
         if cut:  # A_ij = 0 for a cut link: i does not sense j (its proximity sensor still works)
             for r, i in enumerate(sc.ids):
