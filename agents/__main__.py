@@ -7,8 +7,8 @@ from pathlib import Path
 
 from agents.node import run
 from bus.session import add_connect_arg, client_config
-from launcher.modes import MODES, at_rate, check_mode
-from launcher.scenario import ScenarioError, load
+from launcher.modes import add_mode_args, load_for_mode
+from launcher.scenario import ScenarioError
 
 
 def main(argv=None) -> int:
@@ -20,14 +20,12 @@ def main(argv=None) -> int:
     p.add_argument("--startup-timeout", type=float, default=60.0, help="seconds to wait for neighbours")
     p.add_argument("--restart", type=int, default=0, metavar="N",
                    help="the Nth restart of this agent in the run (its files get the suffix .rN)")
-    p.add_argument("--mode", choices=MODES, default="lockstep", help="lockstep (default) or realtime")
-    p.add_argument("--rate", type=float, help="realtime: steps per second of wall time (default 1/dt)")
+    add_mode_args(p)
     add_connect_arg(p)
     a = p.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format=f"%(asctime)s agent-{a.id} %(levelname)s %(message)s")
     try:
-        check_mode(a.mode, a.rate)
-        sc = at_rate(load(a.scenario), a.rate)
+        sc = load_for_mode(a.scenario, a.mode, a.rate)
     except (ScenarioError, ValueError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

@@ -70,6 +70,14 @@ def passage_proposal(passages: np.ndarray, offsets: np.ndarray, d: float,
     return (sigma, theta), memory
 
 
+RETRY_SECONDS = 0.25  # simulated time between attempts to regrow the formation after a passage
+
+
+def retry_steps(dt: float) -> int:
+    """`RETRY_SECONDS` in steps of dt (at least one): the `retry_steps` of `should_start`."""
+    return max(1, int(round(RETRY_SECONDS / dt)))
+
+
 def should_start(proposal: tuple[float, float], agreed: tuple[float, float],
                  steps_since_last: int, retry_steps: int, passed_one: bool) -> bool:
     """Start an agreement when the agent needs more than agreed (a passage ahead), or, having

@@ -19,7 +19,7 @@ import numpy as np
 import rerun as rr
 import zenoh
 
-from agents.agreement import agreement_rounds, passage_proposal, passed_any, should_start
+from agents.agreement import agreement_rounds, passage_proposal, passed_any, retry_steps, should_start
 from agents.consensus import MaxConsensus
 from agents.controller import build_model, command, velocity_estimate
 from agents.latest import LatestSample
@@ -31,7 +31,6 @@ from launcher.scenario import ScenarioError, parse_fault
 
 log = logging.getLogger("agent")
 
-RETRY_SECONDS = 0.25  # simulated time between attempts to regrow the formation after a passage
 ROUND_TIMEOUT = 0.2  # s of wall time an Algorithm 1 round waits for a neighbour's value
 
 RESTART_FETCH = 3.0  # s a restarted agent waits for its neighbours' offsets
@@ -410,7 +409,7 @@ class Agent:
         signal.signal(signal.SIGINT, self.on_signal)
         m, rid = self.dim, self.run_id
         self.dt_ns = dt_ns = recording.dt_nanoseconds(self.sc.run.dt)
-        self.retry_steps = max(1, int(round(RETRY_SECONDS / self.sc.run.dt)))
+        self.retry_steps = retry_steps(self.sc.run.dt)
         rec = self.rec = recording.open_stream(self.run_dir / f"{self.stem}.rrd", rid)
         self.prefix = p = f"agents/{self.id}"
         series = {f"{p}/law/{term}": m for term in ("F_s", "f_a", "f_o", "u_o", "v")}

@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import dataclasses
 
+from launcher.scenario import load
+
 MODES = ("lockstep", "realtime")
 
 
@@ -33,3 +35,16 @@ def at_rate(scenario, rate: float | None):
         return scenario
     run = dataclasses.replace(scenario.run, dt=1.0 / rate)
     return dataclasses.replace(scenario, run=run)
+
+
+def add_mode_args(parser) -> None:
+    """--mode and --rate for the world's and the agents' command lines."""
+    parser.add_argument("--mode", choices=MODES, default="lockstep", help="lockstep (default) or realtime")
+    parser.add_argument("--rate", type=float, help="realtime: steps per second of wall time (default 1/dt)")
+
+
+def load_for_mode(path, mode: str, rate: float | None):
+    """The scenario a process runs: loaded, checked, at the real-time rate if one is given.
+    Raises ScenarioError or ValueError."""
+    check_mode(mode, rate)
+    return at_rate(load(path), rate)

@@ -6,8 +6,8 @@ import sys
 from pathlib import Path
 
 from bus.session import add_connect_arg, client_config
-from launcher.modes import MODES, at_rate, check_mode
-from launcher.scenario import ScenarioError, load
+from launcher.modes import add_mode_args, load_for_mode
+from launcher.scenario import ScenarioError
 from world.node import run
 
 
@@ -21,14 +21,12 @@ def main(argv=None) -> int:
                    help="seconds with no agent answering before the run fails")
     p.add_argument("--step-deadline", type=float, default=2.0,
                    help="seconds to wait for an agent's command of a step before it counts as stopped")
-    p.add_argument("--mode", choices=MODES, default="lockstep", help="lockstep (default) or realtime")
-    p.add_argument("--rate", type=float, help="realtime: steps per second of wall time (default 1/dt)")
+    add_mode_args(p)
     add_connect_arg(p)
     a = p.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s world %(levelname)s %(message)s")
     try:
-        check_mode(a.mode, a.rate)
-        sc = at_rate(load(a.scenario), a.rate)
+        sc = load_for_mode(a.scenario, a.mode, a.rate)
     except (ScenarioError, ValueError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

@@ -13,12 +13,11 @@ from typing import NamedTuple
 
 import numpy as np
 
-from agents.agreement import agreement_rounds, algorithm1, passage_proposal, passed_any, should_start
+from agents.agreement import agreement_rounds, algorithm1, passage_proposal, passed_any, retry_steps, should_start
 from agents.controller import build_model, command, velocity_estimate
 from world.faults import FaultSchedule, sensed
 from world.kinematics import euler_step, obstacles_at, passage_rows, sense
 
-RETRY_SECONDS = 0.25  # as agents.node.RETRY_SECONDS
 
 
 
@@ -49,7 +48,7 @@ def run_reference(scenario, steps: int | None = None, faults=None) -> Trajectori
     rows = neighbour_rows(sc)
     passages = passage_rows(sc.passages)
     comm = {i: sc.comm_neighbours(i) for i in sc.ids}
-    retry = max(1, int(round(RETRY_SECONDS / sc.run.dt)))
+    retry = retry_steps(sc.run.dt)
     agreed = {i: (1.0, 0.0) for i in sc.ids}
     last_instance = -(10**9)
     memory = {i: {} for i in sc.ids}

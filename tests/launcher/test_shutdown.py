@@ -13,8 +13,8 @@ from launcher.export import read_text_log, read_trajectories
 from tests.conftest import SCENARIOS, pid_alive, run_pids, variant
 
 
-def _start_long_run(tmp_path, launcher):
-    scenario = variant(SCENARIOS / "paper-fig4.toml", tmp_path / "long.toml", duration="60.0")
+def _start_long_run(tmp_path, launcher, duration="60.0"):
+    scenario = variant(SCENARIOS / "paper-fig4.toml", tmp_path / "long.toml", duration=duration)
     run_dir = tmp_path / "run"
     lz = launcher(["run", str(scenario), "--out", str(run_dir)], run_dir)
     # The world writes its recording as it goes; wait for the first flushed steps.
@@ -41,11 +41,7 @@ def test_signal_to_launcher_stops_everything_and_keeps_the_recording(tmp_path, l
 
 
 def test_a_sigkilled_agent_stops_in_place_and_the_run_completes(tmp_path, launcher):
-    scenario = variant(SCENARIOS / "paper-fig4.toml", tmp_path / "long.toml", duration="6.0")
-    run_dir = tmp_path / "run"
-    lz = launcher(["run", str(scenario), "--out", str(run_dir)], run_dir)
-    lz.wait_for(lambda: (run_dir / "world.rrd").exists() and (run_dir / "world.rrd").stat().st_size > 200_000,
-                90, "the first recorded steps")
+    lz, run_dir = _start_long_run(tmp_path, launcher, duration="6.0")
     pids = run_pids(run_dir)
     os.kill(pids["agent-3"], signal.SIGKILL)
     out = lz.wait(120)
