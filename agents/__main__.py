@@ -1,4 +1,7 @@
-"""`python -m agents --scenario FILE --id I --run-id R --run-dir DIR --connect ENDPOINT`"""
+"""`python -m agents --scenario FILE --id I --run-id R --run-dir DIR --connect ENDPOINT`
+
+The scenario is the resolved one the launcher wrote into the run folder (`--rate` already
+applied)."""
 
 import argparse
 import logging
@@ -7,8 +10,8 @@ from pathlib import Path
 
 from agents.node import run
 from bus.session import add_connect_arg, client_config
-from launcher.modes import add_mode_args, load_for_mode
-from launcher.scenario import ScenarioError
+from scenario import ScenarioError, load
+from scenario.modes import add_option_args, options_from_args
 
 
 def main(argv=None) -> int:
@@ -17,22 +20,22 @@ def main(argv=None) -> int:
     p.add_argument("--id", required=True, type=int, help="agent id in the scenario")
     p.add_argument("--run-id", required=True)
     p.add_argument("--run-dir", required=True, type=Path)
-    p.add_argument("--startup-timeout", type=float, default=60.0, help="seconds to wait for neighbours")
     p.add_argument("--restart", type=int, default=0, metavar="N",
                    help="the Nth restart of this agent in the run (its files get the suffix .rN)")
-    add_mode_args(p)
+    add_option_args(p, ("mode", "startup_timeout"))
     add_connect_arg(p)
     a = p.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format=f"%(asctime)s agent-{a.id} %(levelname)s %(message)s")
     try:
-        sc = load_for_mode(a.scenario, a.mode, a.rate)
+        opts = options_from_args(a)
+        sc = load(a.scenario)
     except (ScenarioError, ValueError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     if a.id not in sc.ids:
         print(f"error: {a.scenario}: no agent with id {a.id}", file=sys.stderr)
         return 2
-    return run(client_config(a.connect), sc, a.id, a.run_id, a.run_dir, a.startup_timeout, a.restart, a.mode)
+    return run(client_config(a.connect), sc, a.id, a.run_id, a.run_dir, opts.startup_timeout, a.restart, opts.mode)
 
 
 if __name__ == "__main__":

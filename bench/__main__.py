@@ -23,10 +23,9 @@ import numpy as np
 import zenoh
 
 from bench.scenarios import write_circle, write_column
-from bus.session import router_config
-from launcher.run import free_tcp_endpoint
-from launcher.scenario import load
-from world.reference import run_reference
+from bus.session import free_tcp_endpoint, router_config
+from scenario import load
+from core.reference import run_reference
 
 ROOT = Path(__file__).resolve().parents[1]
 SIZES = (5, 10, 20, 50)

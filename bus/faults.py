@@ -3,7 +3,7 @@ handlers for messages from other agents, so a comm fault looks to the algorithm 
 real lost (or late) message. Usable for any message kind: `offer` takes the sender's id,
 the receiver's current step and an opaque item, and hands back what to deliver now.
 
-Faults (launcher.scenario.Fault) on the comm layer, for the receiving agent `me`:
+Faults (scenario.Fault) on the comm layer, for the receiving agent `me`:
 - `drop-link` (layer comm/both), link [i, j]: `me` = i loses what j sends; both ways
   unless `directed`.
 - `partition` (layer comm/both): a message across the cut is lost.
@@ -20,7 +20,7 @@ import threading
 
 import numpy as np
 
-from world.faults import window
+from core.faults import window
 
 
 def _on_links(links, a: int, b: int) -> bool:

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import socket
 
 import zenoh
 
@@ -38,6 +39,13 @@ def router_config(listen: list[str], connect: list[str] = ()) -> zenoh.Config:
         conf.insert_json5("connect/endpoints", json.dumps(list(connect)))
     conf.insert_json5("adminspace/enabled", "true")
     return conf
+
+
+def free_tcp_endpoint(host: str = "127.0.0.1") -> str:
+    """A TCP endpoint on a port that is free now (for a router this process will host)."""
+    with socket.socket() as sock:
+        sock.bind((host, 0))
+        return f"tcp/{host}:{sock.getsockname()[1]}"
 
 
 def add_connect_arg(parser: argparse.ArgumentParser) -> None:

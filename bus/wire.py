@@ -15,6 +15,9 @@ from typing import ClassVar
 import msgpack
 import numpy as np
 
+from scenario.faults import Fault, parse_fault
+from scenario.fields import ScenarioError
+
 SCHEMA_VERSION = 1
 MAX_PAYLOAD = 1 << 16  # bytes; a sensing message of 50 agents in 3D is about 4 KiB
 
@@ -28,7 +31,8 @@ class WireError(ValueError):
 
 
 # Field kinds: "int", "float", "str", "ids" (tuple of ints), "vec" (m,), "rows" (k, m),
-# "floats" (k,), "table" (k, any number of columns).
+# "floats" (k,), "table" (k, any number of columns), "fault" (a `scenario.Fault`, sent as
+# its table: a msgpack map, decoded by the scenario's own parser).
 @dataclass(frozen=True)
 class Message:
     TYPE: ClassVar[str] = ""
@@ -140,8 +144,8 @@ class FaultRequest(Message):
     """`formation fault` -> world: inject a fault; its `at` counts from the world's next step."""
 
     TYPE: ClassVar[str] = "fault-request"
-    SPEC: ClassVar[dict[str, str]] = {"fault": "str"}
-    fault: str  # the fault's table (launcher.scenario.parse_fault) as JSON
+    SPEC: ClassVar[dict[str, str]] = {"fault": "fault"}
+    fault: Fault
 
 
 @dataclass(frozen=True)
@@ -150,11 +154,11 @@ class FaultNotice(Message):
     `at`), or started, or ended, at `step`."""
 
     TYPE: ClassVar[str] = "fault"
-    SPEC: ClassVar[dict[str, str]] = {"index": "int", "phase": "str", "step": "int", "fault": "str"}
+    SPEC: ClassVar[dict[str, str]] = {"index": "int", "phase": "str", "step": "int", "fault": "fault"}
     index: int
     phase: str  # "added", "start" or "end"
     step: int
-    fault: str  # the fault's table as JSON
+    fault: Fault
 
 
 TYPES: dict[str, type[Message]] = {
@@ -169,6 +173,8 @@ def _pack_value(kind: str, value):
         return [rows, cols, a.tobytes()]
     if kind == "ids":
         return [int(x) for x in value]
+    if kind == "fault":
+        return value.as_table()
     return value
 
 
@@ -247,8 +253,15 @@ def _table(raw, name: str, dim: int):
     return _array(raw, name, dim, "table")
 
 
+def _fault(raw, name: str, dim: int):
+    try:
+        return parse_fault(raw, name)
+    except ScenarioError as exc:
+        raise WireError("type", str(exc)) from None
+
+
 _UNPACK = {"int": _int, "float": _float, "str": _str, "ids": _ids,
-           "rows": _rows, "vec": _vec, "floats": _floats, "table": _table}
+           "rows": _rows, "vec": _vec, "floats": _floats, "table": _table, "fault": _fault}
 _FIELDS = {cls: frozenset({"schema", "type", "sender", "seq", "t", *cls.SPEC}) for cls in TYPES.values()}
 _SPECS = {cls: tuple((name, _UNPACK[kind]) for name, kind in cls.SPEC.items()) for cls in TYPES.values()}
 

@@ -3,27 +3,25 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import sys
 from pathlib import Path
 
-from launcher.scenario import ScenarioError, load
+from scenario import ScenarioError, load
+from scenario.modes import RunOptions, add_option_args, at_rate, options_from_args
 
 
 def _cmd_run(a: argparse.Namespace) -> int:
     from launcher.run import launch
 
-    from launcher.modes import at_rate, check_mode
-
     try:
-        check_mode(a.mode, a.rate)
+        opts = options_from_args(a)
     except ValueError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    sc = at_rate(load(a.scenario), a.rate)
+    sc = at_rate(load(a.scenario), opts.rate)
     out = a.out if a.out is not None else Path("runs") / sc.run.name
-    return launch(sc, a.scenario, out, listen=a.listen, connect=a.connect or [],
-                  startup_timeout=a.startup_timeout, command_timeout=a.command_timeout,
-                  step_deadline=a.step_deadline, mode=a.mode, rate=a.rate)
+    return launch(sc, out, opts, listen=a.listen, connect=a.connect or [])
 
 
 def _cmd_fault(a: argparse.Namespace) -> int:
@@ -49,15 +47,10 @@ def _cmd_export(a: argparse.Namespace) -> int:
 
 
 def _cmd_report(a: argparse.Namespace) -> int:
-    import json
-
     from launcher.report import report
+    from launcher.run import SCENARIO_FILE
 
-    info = json.loads((a.run_dir / "run.json").read_text()) if (a.run_dir / "run.json").exists() else {}
-    scenario = a.scenario or info.get("scenario_path")
-    if scenario is None:
-        raise FileNotFoundError(f"{a.run_dir}/run.json: no scenario recorded; pass --scenario")
-    for path in report(a.run_dir, load(scenario)):
+    for path in report(a.run_dir, load(a.scenario or a.run_dir / SCENARIO_FILE)):
         print(path)
     return 0
 
@@ -73,17 +66,7 @@ def parser() -> argparse.ArgumentParser:
                    help="endpoint of the launcher's zenoh router (default: tcp/127.0.0.1:<free port>)")
     r.add_argument("--connect", action="append", metavar="ENDPOINT",
                    help="another zenoh router to link to, e.g. on another host (repeatable)")
-    r.add_argument("--startup-timeout", type=float, default=60.0, metavar="S",
-                   help="seconds for every process to come up (default 60)")
-    r.add_argument("--command-timeout", type=float, default=10.0, metavar="S",
-                   help="seconds with no agent answering at all before the world fails the run (default 10)")
-    r.add_argument("--step-deadline", type=float, default=2.0, metavar="S",
-                   help="seconds the world waits for an agent's command of a step; a late agent "
-                        "stops in place until it answers again (default 2)")
-    r.add_argument("--mode", choices=["lockstep", "realtime"], default="lockstep",
-                   help="lockstep (default): the world waits for every command; realtime: it steps on the wall clock")
-    r.add_argument("--rate", type=float, metavar="HZ",
-                   help="realtime only: steps per second of wall time; dt becomes 1/HZ (default: 1/dt)")
+    add_option_args(r, tuple(f.name for f in dataclasses.fields(RunOptions)))
     r.set_defaults(func=_cmd_run)
 
     f = sub.add_parser("fault", help="inject a fault into a running swarm (no restart)")
@@ -103,7 +86,7 @@ def parser() -> argparse.ArgumentParser:
 
     rp = sub.add_parser("report", help="figures and a metrics table from a run's recording")
     rp.add_argument("run_dir", type=Path)
-    rp.add_argument("--scenario", type=Path, help="scenario file (default: the one the run used)")
+    rp.add_argument("--scenario", type=Path, help="scenario file (default: the run's own, DIR/scenario.toml)")
     rp.set_defaults(func=_cmd_report)
     return p
 

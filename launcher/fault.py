@@ -19,7 +19,7 @@ import zenoh
 
 from bus import keys, wire
 from bus.session import client_config
-from launcher.scenario import FAULT_KINDS, LAYERS, ScenarioError, check_fault, load, parse_fault
+from scenario import FAULT_KINDS, LAYERS, ScenarioError, check_fault, load, parse_fault
 
 
 class FaultActions:
@@ -39,9 +39,9 @@ class FaultActions:
         """Act on one notice; True if a process was started (run.json must be rewritten)."""
         try:
             msg = wire.decode(payload, wire.FaultNotice, self.sc.run.dim, "world")
-            f = parse_fault(json.loads(msg.fault), "fault")
-        except (wire.WireError, ValueError):
+        except wire.WireError:
             return False
+        f = msg.fault
         if f.kind != "kill" or msg.phase not in ("start", "end"):
             return False
         c = self.current(f.agent)
@@ -117,7 +117,8 @@ def inject(run_dir: Path, table: dict, timeout: float = 10.0, stream: TextIO = s
         raise FileNotFoundError(f"{info_path}: not a running swarm's folder ({exc})") from None
     sc = load(info["scenario_path"])
     try:
-        check_fault(parse_fault(table, "fault"), "fault", set(sc.ids))
+        fault = parse_fault(table, "fault")
+        check_fault(fault, "fault", set(sc.ids))
     except ScenarioError as exc:  # the CLI prints it in one line, exit code 2
         raise ScenarioError(f"{run_dir}: {exc}") from None
     run_id = info["run_id"]
@@ -134,7 +135,7 @@ def inject(run_dir: Path, table: dict, timeout: float = 10.0, stream: TextIO = s
     with zenoh.open(client_config(info["router"])) as session:
         sub = session.declare_subscriber(keys.faults(run_id), on_notice)
         time.sleep(0.2)  # let the subscription reach the router before the request
-        req = wire.FaultRequest("formation-fault", 1, 0.0, json.dumps(table))
+        req = wire.FaultRequest("formation-fault", 1, 0.0, fault)
         session.put(keys.control_fault(run_id), wire.encode(req))
         deadline = time.monotonic() + timeout
         while not got and time.monotonic() < deadline:
@@ -145,5 +146,5 @@ def inject(run_dir: Path, table: dict, timeout: float = 10.0, stream: TextIO = s
               f"(is the run still going?)", file=sys.stderr)
         return 1
     msg = got[0]
-    stream.write(f"fault #{msg.index} added at step {msg.step}: {msg.fault}\n")
+    stream.write(f"fault #{msg.index} added at step {msg.step}: {json.dumps(msg.fault.as_table())}\n")
     return 0

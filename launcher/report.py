@@ -13,9 +13,9 @@ matplotlib.use("Agg")  # files only, no screen needed
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from launcher.export import read_scalars, read_trajectories  # noqa: E402
-from world import metrics  # noqa: E402
-from world.kinematics import obstacle_distances, obstacles_at  # noqa: E402
+from recording.read import read_scalars, read_trajectories  # noqa: E402
+from core import metrics  # noqa: E402
+from core.kinematics import obstacle_distances, obstacles_at  # noqa: E402
 
 
 def report(run_dir: Path, scenario) -> list[Path]:

@@ -8,7 +8,6 @@ import json
 import os
 import queue
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -19,19 +18,15 @@ from typing import TextIO
 
 import zenoh
 
+import recording
 from bus import keys, wire
-from bus.session import router_config
-from launcher import recording
+from bus.session import free_tcp_endpoint, router_config
 from launcher.fault import FaultActions
+from scenario import dumps
+from scenario.modes import RunOptions
 
 GRACE = 10.0  # s a process gets to exit after SIGTERM before SIGKILL
 AGENT_EXIT = 15.0  # s the agents get to exit after the world is done
-
-
-def free_tcp_endpoint(host: str = "127.0.0.1") -> str:
-    with socket.socket() as sock:
-        sock.bind((host, 0))
-        return f"tcp/{host}:{sock.getsockname()[1]}"
 
 
 @dataclass
@@ -99,19 +94,23 @@ class Progress:
 
 def _clear_run_dir(run_dir: Path) -> None:
     run_dir.mkdir(parents=True, exist_ok=True)
-    for pattern in ("*.rrd", "*.log", "summary.json", "world.json", "run.json", "agent_*.json"):
+    for pattern in ("*.rrd", "*.log", "summary.json", "world.json", "run.json", "agent_*.json", SCENARIO_FILE):
         for f in run_dir.glob(pattern):
             f.unlink()
 
 
-def launch(scenario, scenario_path: Path, run_dir: Path, listen: list[str] | None = None,
-           connect: list[str] = (), stream: TextIO = sys.stderr,
-           startup_timeout: float = 60.0, command_timeout: float = 10.0, step_deadline: float = 2.0,
-           mode: str = "lockstep", rate: float | None = None) -> int:
-    """Run the scenario as a distributed swarm; returns the exit code for the CLI."""
+SCENARIO_FILE = "scenario.toml"  # the resolved scenario in the run folder, which every process loads
+
+
+def launch(scenario, run_dir: Path, opts: RunOptions = RunOptions(), listen: list[str] | None = None,
+           connect: list[str] = (), stream: TextIO = sys.stderr) -> int:
+    """Run the scenario (already at `opts.rate`) as a distributed swarm; returns the exit
+    code for the CLI."""
     sc = scenario
     run_dir = Path(run_dir)
     _clear_run_dir(run_dir)
+    scenario_path = run_dir / SCENARIO_FILE
+    scenario_path.write_text(dumps(sc))
     listen = list(listen) if listen else [free_tcp_endpoint()]
     endpoint = listen[0]
     run_id = uuid.uuid4().hex
@@ -132,22 +131,23 @@ def launch(scenario, scenario_path: Path, run_dir: Path, listen: list[str] | Non
             notices: queue.Queue = queue.Queue()
             fault_sub = router.declare_subscriber(keys.faults(run_id), lambda s: notices.put(s.payload.to_bytes()))
             common = ["--scenario", str(scenario_path), "--run-id", run_id, "--run-dir", str(run_dir),
-                      "--connect", endpoint, "--startup-timeout", str(startup_timeout), "--mode", mode]
-            common += ["--rate", repr(rate)] if rate is not None else []
+                      "--connect", endpoint, "--startup-timeout", repr(opts.startup_timeout), "--mode", opts.mode]
 
             def spawn(role: str, args: list[str]) -> Child:
                 log_path = run_dir / f"{role}.log"
                 with open(log_path, "wb") as log_file:
                     # A new session: a Ctrl-C on the terminal reaches the launcher only,
                     # which then stops the children in order.
-                    proc = subprocess.Popen([sys.executable, *args], stdout=log_file, stderr=subprocess.STDOUT,
+                    # -P: the working directory does not come first on sys.path, so a folder
+                    # holding packages named like ours cannot shadow them.
+                    proc = subprocess.Popen([sys.executable, "-P", *args], stdout=log_file, stderr=subprocess.STDOUT,
                                             stdin=subprocess.DEVNULL, start_new_session=True)
                 child = Child(role, proc, log_path)
                 children.append(child)
                 return child
 
-            spawn("world", ["-m", "world", *common, "--command-timeout", str(command_timeout),
-                            "--step-deadline", str(step_deadline)])
+            spawn("world", ["-m", "world", *common, "--command-timeout", repr(opts.command_timeout),
+                            "--step-deadline", repr(opts.step_deadline)])
             for i in sc.ids:
                 spawn(keys.sender_name(i), ["-m", "agents", *common, "--id", str(i)])
             _write_run_json(run_dir, sc, run_id, listen, children, t_launch)
@@ -207,7 +207,8 @@ def _write_run_json(run_dir: Path, sc, run_id: str, listen: list[str], children:
     info = {
         "run_id": run_id,
         "scenario": sc.run.name,
-        "scenario_path": str(Path(sc.source).resolve()),
+        "scenario_path": str((run_dir / SCENARIO_FILE).resolve()),
+        "scenario_source": sc.source,
         "router": listen,
         "launched": t_launch,
         "launcher_pid": os.getpid(),

@@ -1,4 +1,7 @@
-"""`python -m world --scenario FILE --run-id R --run-dir DIR --connect ENDPOINT`"""
+"""`python -m world --scenario FILE --run-id R --run-dir DIR --connect ENDPOINT`
+
+The scenario is the resolved one the launcher wrote into the run folder (`--rate` already
+applied)."""
 
 import argparse
 import logging
@@ -6,8 +9,8 @@ import sys
 from pathlib import Path
 
 from bus.session import add_connect_arg, client_config
-from launcher.modes import add_mode_args, load_for_mode
-from launcher.scenario import ScenarioError
+from scenario import ScenarioError, load
+from scenario.modes import add_option_args, options_from_args
 from world.node import run
 
 
@@ -16,22 +19,17 @@ def main(argv=None) -> int:
     p.add_argument("--scenario", required=True, type=Path)
     p.add_argument("--run-id", required=True)
     p.add_argument("--run-dir", required=True, type=Path)
-    p.add_argument("--startup-timeout", type=float, default=60.0, help="seconds to wait for every agent")
-    p.add_argument("--command-timeout", type=float, default=10.0,
-                   help="seconds with no agent answering before the run fails")
-    p.add_argument("--step-deadline", type=float, default=2.0,
-                   help="seconds to wait for an agent's command of a step before it counts as stopped")
-    add_mode_args(p)
+    add_option_args(p, ("mode", "startup_timeout", "command_timeout", "step_deadline"))
     add_connect_arg(p)
     a = p.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s world %(levelname)s %(message)s")
     try:
-        sc = load_for_mode(a.scenario, a.mode, a.rate)
+        opts = options_from_args(a)
+        sc = load(a.scenario)
     except (ScenarioError, ValueError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    return run(client_config(a.connect), sc, a.run_id, a.run_dir, a.startup_timeout, a.command_timeout,
-               a.step_deadline, a.mode)
+    return run(client_config(a.connect), sc, a.run_id, a.run_dir, opts)
 
 
 if __name__ == "__main__":

@@ -41,11 +41,6 @@ class AgentHealth:
         with self.lock:
             return [i for i in self.ids if self.down[i] == "late"]
 
-    def accepts(self, agent: int) -> bool:
-        """Whether a command from `agent` counts this step (up, or late and catching up)."""
-        with self.lock:
-            return self.down[agent] in (None, "late")
-
     # --- transitions ------------------------------------------------------------------
 
     def token_gone(self, agent: int, step: int) -> None:

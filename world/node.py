@@ -20,99 +20,36 @@ from pathlib import Path
 import numpy as np
 import zenoh
 
+import recording
 from bus import keys, wire
 from bus.session import publisher
-from launcher import recording
-from launcher.scenario import ScenarioError, check_fault, parse_fault
-from world.faults import FaultSchedule, sensed
+from core.faults import FaultSchedule, sensed
+from core.kinematics import euler_step, obstacles_at, passage_rows, sense_all
+from scenario import ScenarioError, check_fault
+from scenario.modes import RunOptions
 from world.health import AgentHealth
-from world.kinematics import euler_step, obstacles_at, passage_rows, sense_all
+from world.lockstep import Lockstep, lockstep_loop
 from world.realtime import realtime_loop
 from world.recorder import WorldRecorder
-from world.reference import neighbour_rows
 
 log = logging.getLogger("world")
 
 PROGRESS_PERIOD = 0.5  # s of wall time between progress messages
 
 
-class Lockstep:
-    """The commands of the step in progress; filled from the zenoh callback thread."""
-
-    def __init__(self, ids: tuple[int, ...], dim: int):
-        self.ids = ids
-        self.row = {i: r for r, i in enumerate(ids)}
-        self.v = np.zeros((len(ids), dim))
-        self.agreed = np.tile([1.0, 0.0], (len(ids), 1))  # (σ, θ) each agent applied
-        self.got = np.zeros(len(ids), dtype=bool)
-        self.expect = np.ones(len(ids), dtype=bool)  # the agents the step waits for
-        self.accept = np.ones(len(ids), dtype=bool)  # the agents whose command counts
-        self.step = -1
-        self.lock = threading.Lock()
-        self.complete = threading.Event()
-        self.stale = 0
-
-    def begin(self, step: int, expect: list[int] | None = None, accept: list[int] | None = None) -> None:
-        """Step `step` waits for the commands of `expect` (default all) and takes those of
-        `accept` (default `expect`); every other agent's velocity is zero."""
-        with self.lock:
-            self.step = step
-            self.got[:] = False
-            self.v[:] = 0.0
-            self.expect[:] = expect is None
-            self.accept[:] = expect is None and accept is None
-            for i in expect or ():
-                self.expect[self.row[i]] = True
-            for i in (accept if accept is not None else expect) or ():
-                self.accept[self.row[i]] = True
-            self.complete.clear()
-            if self.got[self.expect].all():
-                self.complete.set()
-
-    def offer(self, agent: int, msg: wire.Command) -> None:
-        with self.lock:
-            r = self.row[agent]
-            if msg.step != self.step or self.got[r] or not self.accept[r]:
-                self.stale += 1
-                return
-            self.v[r] = msg.v
-            self.agreed[r] = (msg.sigma, msg.theta)
-            self.got[r] = True
-            if self.got[self.expect].all():
-                self.complete.set()
-
-    def drop(self, agent: int) -> None:
-        """Stop waiting for `agent` this step (it died): its velocity is zero."""
-        with self.lock:
-            r = self.row[agent]
-            self.expect[r] = self.accept[r] = self.got[r] = False
-            self.v[r] = 0.0
-            if self.got[self.expect].all():
-                self.complete.set()
-
-    def received(self) -> dict[int, bool]:
-        with self.lock:
-            return {i: bool(g) for i, g in zip(self.ids, self.got)}
-
-    def missing(self) -> list[int]:
-        with self.lock:
-            return [i for i, g in zip(self.ids, self.got) if not g]
-
-
 class World:
-    def __init__(self, scenario, run_id: str, run_dir: Path, startup_timeout: float, command_timeout: float,
-                 step_deadline: float = 2.0, mode: str = "lockstep"):
+    def __init__(self, scenario, run_id: str, run_dir: Path, opts: RunOptions):
         self.sc, self.run_id, self.run_dir = scenario, run_id, run_dir
-        self.mode, self.realtime = mode, None
-        self.startup_timeout, self.command_timeout = startup_timeout, command_timeout
-        self.step_deadline = step_deadline
+        self.mode, self.realtime = opts.mode, None
+        self.startup_timeout, self.command_timeout = opts.startup_timeout, opts.command_timeout
+        self.step_deadline = opts.step_deadline
         self.schedule = FaultSchedule(scenario.faults, scenario.run.dt, scenario.ids)
         self.health = AgentHealth(scenario.ids)
         self.requests: queue.Queue = queue.Queue()
         self.fault_counts = {"scheduled": len(scenario.faults), "live": 0, "refused": 0, "started": {}, "ended": {}}
         self.fault_intervals: list[dict] = []
         self.step_now = 0
-        self.rows = neighbour_rows(scenario)
+        self.rows = scenario.neighbour_rows
         self.neighbours = [scenario.out_neighbours(i) for i in scenario.ids]  # N_i, ids; rows of self.rows
         self.passages = passage_rows(scenario.passages)
         self.lockstep = Lockstep(scenario.ids, scenario.run.dim)
@@ -172,14 +109,12 @@ class World:
     def on_fault_request(self, sample: zenoh.Sample) -> None:
         try:
             msg = wire.decode(sample.payload.to_bytes(), wire.FaultRequest, self.sc.run.dim)
-            table = json.loads(msg.fault)
-        except (wire.WireError, ValueError) as err:
-            kind = getattr(err, "kind", "type")
-            self.bad[kind] = self.bad.get(kind, 0) + 1
-            if self.bad[kind] == 1:
+        except wire.WireError as err:
+            self.bad[err.kind] = self.bad.get(err.kind, 0) + 1
+            if self.bad[err.kind] == 1:
                 log.warning("dropped a bad fault request (%s); further ones are only counted", err)
             return
-        self.requests.put(table)
+        self.requests.put(msg.fault)
 
     # --- the process -----------------------------------------------------------------
 
@@ -204,7 +139,7 @@ class World:
                     if self.mode == "realtime":
                         self.realtime = realtime_loop(self)
                     else:
-                        self.step_loop()
+                        lockstep_loop(self)
             finally:
                 self.finish()
                 token.undeclare()
@@ -228,59 +163,50 @@ class World:
         self.started.set()
         return True
 
-    def step_loop(self) -> None:
-        sc = self.sc
-        dt, K = sc.run.dt, sc.run.steps
-        log.info("all %d agents ready; stepping %d steps", sc.n, K)
-        self.recorder.event(0, f"all {sc.n} agents ready; {K} steps of {dt:g} s")
-        s = sc.start
+    # --- the step body both loops share ------------------------------------------------
+
+    def begin_run(self, event: str) -> np.ndarray:
+        """Record s(0) and the start; returns s(0)."""
+        log.info("%s", event)
+        self.recorder.event(0, event)
+        s = self.sc.start
         self.recorder.record(0, s)
         self.t_first = time.time()
-        t_progress = t_flush = time.monotonic()
-        all_down_since = None
-        for k in range(K):
-            if self.stop.is_set():
-                return
-            self.step_now = k
-            self.apply_faults(k)
-            up = self.health.up()
-            self.lockstep.begin(k, up, up + self.health.late())
-            for i in set(up) - set(self.health.up()):  # died since: do not wait for it
-                self.lockstep.drop(i)
-            self.publish_sensing(k, s)
-            if not self.lockstep.complete.wait(self.step_deadline) and not self.stop.is_set():
-                self.health.missed_deadline(self.lockstep.missing(), k, self.step_deadline)
-            self.health.step_done(k, self.lockstep.received())
-            for level, text in self.health.take_events():
-                (log.warning if level == "WARN" else log.info)("%s", text)
-                self.recorder.event(k, text, level=level)
-            if up:
-                all_down_since = None
-            elif all_down_since is None:
-                all_down_since = time.monotonic()
-            elif time.monotonic() - all_down_since > self.command_timeout:
-                self.fail(f"no agent has answered for {self.command_timeout:g} s (step {k})")
-            if self.stop.is_set():
-                return
-            v = self.lockstep.v.copy()
-            s = euler_step(s, v, dt)
-            self.recorder.record(k + 1, s, v, self.lockstep.agreed)
-            self.steps_done = k + 1
-            self.t_last = time.time()
-            if time.monotonic() - t_progress > PROGRESS_PERIOD:
-                t_progress = time.monotonic()
-                self.publish_progress()
-            if time.monotonic() - t_flush > recording.FLUSH_PERIOD:
-                t_flush = time.monotonic()
-                self.recorder.flush()
+        self.t_progress = self.t_flush = time.monotonic()
+        return s
+
+    def begin_step(self, k: int) -> None:
+        """Before step k: faults due (live and scheduled) and what changed in health."""
+        self.step_now = k
+        self.apply_faults(k)
+        self.log_health(k)
+
+    def log_health(self, k: int) -> None:
+        for level, text in self.health.take_events():
+            (log.warning if level == "WARN" else log.info)("%s", text)
+            self.recorder.event(k, text, level=level)
+
+    def end_step(self, k: int, s: np.ndarray, v: np.ndarray, agreed: np.ndarray | None = None) -> np.ndarray:
+        """Integrate eq. (1) to s(k) with the velocities v(k-1), record, report progress."""
+        s = euler_step(s, v, self.sc.run.dt)
+        self.recorder.record(k, s, v, agreed)
+        self.steps_done = k
+        self.t_last = time.time()
+        now = time.monotonic()
+        if now - self.t_progress > PROGRESS_PERIOD:
+            self.t_progress = now
+            self.publish_progress()
+        if now - self.t_flush > recording.FLUSH_PERIOD:
+            self.t_flush = now
+            self.recorder.flush()
+        return s
 
     def apply_faults(self, k: int) -> None:
         """Take live fault requests, then start and end the faults due at step k."""
         sc = self.sc
         while not self.requests.empty():
-            table = self.requests.get()
+            f = self.requests.get()
             try:
-                f = parse_fault(table, "live fault")
                 check_fault(f, "live fault", set(sc.ids))
             except ScenarioError as exc:
                 self.fault_counts["refused"] += 1
@@ -310,8 +236,7 @@ class World:
 
     def publish_fault(self, n: int, phase: str, k: int, f) -> None:
         self.seq += 1
-        self.fault_pub.put(wire.encode(wire.FaultNotice("world", self.seq, k * self.sc.run.dt, n, phase, k,
-                                                         json.dumps(f.as_table()))))
+        self.fault_pub.put(wire.encode(wire.FaultNotice("world", self.seq, k * self.sc.run.dt, n, phase, k, f)))
 
     def publish_sensing(self, k: int, s: np.ndarray) -> None:
         sc = self.sc
@@ -355,7 +280,8 @@ class World:
         if self.started.is_set():
             for n, (f, (k0, k1)) in enumerate(zip(self.schedule.faults, self.schedule.windows)):
                 if k0 < done < k1:
-                    self.recorder.event(done, f"fault #{n} {f.kind} still active at the end: {json.dumps(f.as_table())}")
+                    self.recorder.event(done, f"fault #{n} {f.kind} still active at the end: "
+                                              f"{json.dumps(f.as_table())}")
         if self.started.is_set() and (self.schedule.faults or any(self.health.counts.values())):
             self.recorder.event(done, f"faults: {json.dumps(self.fault_counts | self.health.counts)}")
         status = "completed" if not self.abort else ("interrupted" if self.interrupted else "failed")
@@ -385,7 +311,5 @@ class World:
         (self.run_dir / "world.json").write_text(json.dumps(stats, indent=2))
 
 
-def run(conf: zenoh.Config, scenario, run_id: str, run_dir: Path,
-        startup_timeout: float = 60.0, command_timeout: float = 10.0, step_deadline: float = 2.0,
-        mode: str = "lockstep") -> int:
-    return World(scenario, run_id, run_dir, startup_timeout, command_timeout, step_deadline, mode).run(conf)
+def run(conf: zenoh.Config, scenario, run_id: str, run_dir: Path, opts: RunOptions) -> int:
+    return World(scenario, run_id, run_dir, opts).run(conf)

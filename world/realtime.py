@@ -26,9 +26,8 @@ import time
 
 import numpy as np
 
+import recording
 from bus import wire
-from launcher import recording
-from world.kinematics import euler_step
 
 FRESH, LATE, MISSING = 0, 1, 2
 
@@ -120,13 +119,9 @@ def realtime_loop(world) -> dict:
     cols = recording.StepColumns(
         world.recorder.rec, recording.dt_nanoseconds(dt),
         {f"world/realtime/agent_{i}/{what}": 1 for i in sc.ids for what in ("status", "sensing_age")})
-    world.recorder.event(0, f"all {n} agents ready; {K} steps of {dt:g} s in real time ({1 / dt:g} Hz)")
-    s = sc.start
-    world.recorder.record(0, s)
+    s = world.begin_run(f"all {n} agents ready; {K} steps of {dt:g} s in real time ({1 / dt:g} Hz)")
     t0 = time.monotonic() + 0.01
     t_tick = t0
-    world.t_first = time.time()
-    t_progress = time.monotonic()
     k = 0
     while True:
         target = t0 + k * dt
@@ -137,10 +132,7 @@ def realtime_loop(world) -> dict:
         jitter[k] = now - target
         if world.stop.is_set():
             break
-        world.step_now = k
-        world.apply_faults(k)  # live and scheduled faults, as in lockstep
-        for level, text in world.health.take_events():
-            world.recorder.event(k, text, level=level)
+        world.begin_step(k)
         if k > 0:
             v, held = latest.advance(t_tick, now)
             down = [r for r, i in enumerate(sc.ids) if i not in world.health.up()]
@@ -148,12 +140,9 @@ def realtime_loop(world) -> dict:
             st = np.where(held < 0, MISSING, np.where(held == k - 1, FRESH, LATE))
             status[k - 1] = st
             age[k - 1] = np.where(held < 0, -1, (k - 1) - held)
-            s = euler_step(s, v, dt)
-            world.recorder.record(k, s, v)
             cols.append(k - 1, {f"world/realtime/agent_{i}/{what}": (x[r],) for r, i in enumerate(sc.ids)
                                 for what, x in (("status", st), ("sensing_age", age[k - 1]))})
-            world.steps_done = k
-            world.t_last = time.time()
+            s = world.end_step(k, s, v)
         silent = latest.silent_since(now - world.command_timeout) if now - t0 > world.command_timeout else []
         if len(silent) == sc.n and not world.abort:  # as in lockstep: only when no agent answers
             world.fail(f"no command from any agent within {world.command_timeout:g} s (step {k})")
@@ -162,9 +151,6 @@ def realtime_loop(world) -> dict:
         t_tick = now
         latest.sent[k] = time.monotonic()
         world.publish_sensing(k, s)
-        if time.monotonic() - t_progress > 0.5:
-            t_progress = time.monotonic()
-            world.publish_progress()
         k += 1
     cols.flush()
     done = world.steps_done

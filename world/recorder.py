@@ -6,11 +6,11 @@ from __future__ import annotations
 import numpy as np
 import rerun as rr
 
-from agents.agreement import rotate
-from agents.trajectory import leader_speed_bound
-from launcher import recording
-from world import metrics
-from world.kinematics import obstacle_distances, obstacles_at
+from core.agreement import rotate
+from core.trajectory import leader_speed_bound
+import recording
+from core import metrics
+from core.kinematics import obstacle_distances, obstacles_at
 
 PATH_EVERY = 10  # keep every 10th position for the drawn paths
 

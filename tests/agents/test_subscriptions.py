@@ -7,9 +7,8 @@ import json
 import zenoh
 
 from bus import keys
-from bus.session import client_config
-from launcher.run import free_tcp_endpoint
-from launcher.scenario import load
+from bus.session import client_config, free_tcp_endpoint
+from scenario import load
 from tests.conftest import SCENARIOS, variant
 
 

@@ -4,8 +4,8 @@ generates must stay valid as the wire format and the scenario file change."""
 from bench import rtt
 from bench.scenarios import column_toml, circle_toml
 from bus import wire
-from launcher.scenario import loads
-from world.reference import run_reference
+from scenario import loads
+from core.reference import run_reference
 
 
 def test_the_floor_sends_real_messages():

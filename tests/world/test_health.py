@@ -14,7 +14,7 @@ def _cmd(agent, step, v):
 def test_a_dead_agent_is_down_until_a_fresh_token():
     h = AgentHealth((1, 2, 3))
     h.token_gone(2, 10)
-    assert h.up() == [1, 3] and not h.accepts(2)
+    assert h.up() == [1, 3] and h.late() == []
     h.token_back(2, 50)
     assert h.up() == [1, 2, 3]
     assert h.counts["deaths"] == 1 and h.counts["rejoins"] == 1
@@ -37,7 +37,7 @@ def test_a_killed_agent_stays_killed_when_its_token_goes_and_rejoins_on_a_new_on
 def test_a_late_agent_is_not_waited_for_but_heard_and_resumes_when_it_answers():
     h = AgentHealth((1, 2))
     h.missed_deadline([2], 7, 0.5)
-    assert h.up() == [1] and h.late() == [2] and h.accepts(2)
+    assert h.up() == [1] and h.late() == [2]
     h.step_done(7, {1: True, 2: False})
     h.step_done(8, {1: True, 2: False})
     h.step_done(9, {1: True, 2: True})

@@ -11,9 +11,9 @@ import json
 import numpy as np
 import pytest
 
-from launcher.export import read_scalars, read_trajectories
-from launcher.modes import at_rate, check_mode
-from launcher.scenario import load
+from recording.read import read_scalars, read_trajectories
+from scenario.modes import RunOptions, at_rate
+from scenario import load
 from tests.conftest import SCENARIOS, run_scenario, variant
 from world.realtime import FRESH, LATE, MISSING, Latest
 from bus import wire
@@ -78,9 +78,9 @@ def test_realtime_trajectories_stay_within_tolerance_of_lockstep(runs):
 
 def test_rate_applies_to_realtime_only():
     with pytest.raises(ValueError, match="only the realtime mode"):
-        check_mode("lockstep", 100.0)
+        RunOptions(mode="lockstep", rate=100.0)
     with pytest.raises(ValueError, match="must be positive"):
-        check_mode("realtime", 0.0)
+        RunOptions(mode="realtime", rate=0.0)
     sc = at_rate(load(SCENARIOS / "paper-fig4.toml"), 50.0)
     assert sc.run.dt == 0.02 and sc.run.steps == 500
 

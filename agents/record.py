@@ -1,0 +1,63 @@
+"""What an agent records: what it sensed and the terms of its law each step, its Algorithm 1
+rounds and its events, to its own rerun file under `agents/<i>/…` and `log/agent_<i>`."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import numpy as np
+import rerun as rr
+
+import recording
+
+
+class AgentRecorder:
+    def __init__(self, path: Path, run_id: str, agent_id: int, dim: int, neighbours: tuple[int, ...], dt: float):
+        self.rec = recording.open_stream(path, run_id)
+        self.id, self.dim, self.neighbours = agent_id, dim, neighbours
+        self.dt_ns = recording.dt_nanoseconds(dt)
+        self.prefix = p = f"agents/{agent_id}"
+        series = {f"{p}/law/{term}": dim for term in ("F_s", "f_a", "f_o", "u_o", "v")}
+        series[f"{p}/law/omega"] = 1
+        series |= {f"{p}/sensed/{j}": dim for j in neighbours}
+        series[f"{p}/sensed/proximity_count"] = 1
+        self.columns = recording.StepColumns(self.rec, self.dt_ns, series)
+        self.t_flush = time.monotonic()
+        self.a1_row = 0
+
+    def step(self, msg, terms) -> None:
+        """One step's percept `msg` (a `bus.wire.Sensing`) and the `core.controller.Terms`."""
+        p = self.prefix
+        row = {f"{p}/law/F_s": terms.F_s, f"{p}/law/f_a": terms.f_a, f"{p}/law/f_o": terms.f_o,
+               f"{p}/law/u_o": terms.u_o, f"{p}/law/omega": (float(terms.omega),),
+               f"{p}/law/v": terms.v, f"{p}/sensed/proximity_count": (len(msg.proximity),)}
+        sensed = dict(zip(msg.neighbours, msg.rel_neighbours))
+        for j in self.neighbours:  # a neighbour not sensed this step is recorded as NaN
+            row[f"{p}/sensed/{j}"] = sensed.get(j, np.full(self.dim, np.nan))
+        self.columns.append(msg.step, row)
+        if time.monotonic() - self.t_flush > recording.FLUSH_PERIOD:
+            # A SIGKILLed agent keeps everything up to here (docs/faults.md).
+            self.t_flush = time.monotonic()
+            self.columns.flush()
+            self.rec.flush(timeout_sec=5.0)
+
+    def text(self, step: int, message: str, level: str = "INFO") -> None:
+        recording.text(self.rec, f"log/agent_{self.id}", step, self.dt_ns, message, level)
+
+    def rounds(self, instance: int, log: list) -> None:
+        """An Algorithm 1 instance's rounds (`core.consensus.Instance.log`), one row each on
+        the `a1_row` timeline."""
+        for round_, sent, received, kept, missing in log:
+            recording.set_time(self.rec, instance, self.dt_ns)
+            self.rec.set_time("a1_row", sequence=self.a1_row)
+            self.a1_row += 1
+            self.rec.log(f"{self.prefix}/algorithm1", rr.Scalars([instance, round_, *sent, *kept, len(missing)]))
+            self.rec.log(f"{self.prefix}/algorithm1/rounds", rr.TextLog(
+                f"instance {instance} round {round_}: sent {sent}, received {dict(sorted(received.items()))}, kept {kept}"
+                + (f", no value from {list(missing)}" if missing else "")))
+        self.rec.reset_time()
+
+    def close(self) -> None:
+        self.columns.flush()
+        recording.close_stream(self.rec)

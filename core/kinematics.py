@@ -1,0 +1,139 @@
+"""Single-integrator kinematics (eq. 1) and what each agent can sense. Pure functions."""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+
+from core import geometry
+
+
+def euler_step(s: np.ndarray, v: np.ndarray, dt: float) -> np.ndarray:
+    """s(k+1) = s(k) + dt v(k), explicit Euler on eq. (1). s, v: (n, m)."""
+    return s + dt * v
+
+
+class ObstacleNow(NamedTuple):
+    """One obstacle at the current time."""
+
+    shape: str  # "circle", "sphere" or "polygon"
+    convex: bool
+    center: np.ndarray  # (m,)
+    radius: float
+    vertices: np.ndarray  # (k, 2) for a polygon
+    velocity: np.ndarray  # (m,)
+    enclosing_center: np.ndarray  # (m,): the circle a nonconvex obstacle is seen as
+    enclosing_radius: float
+
+
+def obstacles_at(obstacles, t: float) -> list[ObstacleNow]:
+    """Every obstacle at time t; `obstacles` are `scenario.Obstacle`s (constant velocity)."""
+    out = []
+    for ob in obstacles:
+        center, vertices = ob.at(t)
+        if ob.shape == "polygon":
+            c, r = geometry.enclosing_circle(vertices)
+        else:
+            c, r = center, ob.radius
+        out.append(ObstacleNow(ob.shape, ob.convex, center, ob.radius, vertices, np.array(ob.velocity, float), c, r))
+    return out
+
+
+class Sensed(NamedTuple):
+    """What one agent senses at one step, every position relative to the agent."""
+
+    rel_neighbours: np.ndarray  # (k, m): s_j - s_i for j in N_i, sorted by id
+    proximity: tuple[int, ...]  # indices (rows of s) of the agents within range d
+    rel_proximity: np.ndarray  # (p, m)
+    rel_obstacles: np.ndarray  # (q, m): o_ik - s_i, closest point of each convex obstacle in range
+    rel_circles: np.ndarray  # (c, m): c_oj - s_i, centre of each nonconvex obstacle's circle in range
+    circle_radii: np.ndarray  # (c,): r_oj
+    circle_velocities: np.ndarray  # (c, m): v_oj (zero for stationary: µ_j = 0)
+    passages: np.ndarray  # (p, 8): id, centre - s_i (2), unit axis (2), length, width, rotation
+
+
+def passage_rows(passages) -> np.ndarray:
+    """`scenario.Passage`s as rows [id, centre (2), unit axis (2), length, width, rotation]."""
+    rows = []
+    for k, ps in enumerate(passages):
+        a = np.array(ps.axis, float)
+        rows.append([k, *ps.center, *(a / np.linalg.norm(a)), ps.length, ps.width, ps.rotation])
+    return np.array(rows, float).reshape(-1, 8)
+
+
+def _sense_world(p: np.ndarray, m: int, obstacles: list[ObstacleNow], sensing_range: float,
+                 passages: np.ndarray) -> tuple[np.ndarray, ...]:
+    """What an agent at p senses of the obstacles and passages within `sensing_range`."""
+    points, circles, radii, velocities = [], [], [], []
+    for ob in obstacles:
+        if ob.convex:
+            if ob.shape == "polygon":
+                q = geometry.closest_point_polygon(p, ob.vertices)
+            else:
+                q = geometry.closest_point_circle(p, ob.center, ob.radius)
+            if np.sqrt((q - p) @ (q - p)) <= sensing_range:
+                points.append(q - p)
+        else:
+            gap = np.sqrt((ob.enclosing_center - p) @ (ob.enclosing_center - p)) - ob.enclosing_radius
+            if gap <= sensing_range:
+                circles.append(ob.enclosing_center - p)
+                radii.append(ob.enclosing_radius)
+                velocities.append(ob.velocity)
+    seen = []
+    for row in passages:
+        rel_c = row[1:3] - p
+        along = float(rel_c @ row[3:5])
+        across = float(rel_c @ np.array([-row[4], row[3]]))
+        gap_along = max(0.0, abs(along) - 0.5 * row[5])
+        gap_across = max(0.0, abs(across) - 0.5 * row[6])
+        if np.hypot(gap_along, gap_across) <= sensing_range:
+            seen.append([row[0], *rel_c, *row[3:]])
+    return (np.array(points, float).reshape(-1, m), np.array(circles, float).reshape(-1, m),
+            np.array(radii, float), np.array(velocities, float).reshape(-1, m), np.array(seen, float).reshape(-1, 8))
+
+
+NO_PASSAGES = np.zeros((0, 8))
+
+
+def sense(s: np.ndarray, i: int, neighbours: np.ndarray, d: float,
+          obstacles: list[ObstacleNow] = (), sensing_range: float = np.inf,
+          passages: np.ndarray = NO_PASSAGES) -> Sensed:
+    """Agent i's sensing: relative positions of its out-neighbours, of every other agent
+    within distance d (the proximity sensor that eq. (7)-(8) needs), and of the obstacles
+    within `sensing_range`: the closest point of a convex one, the enclosing circle and
+    velocity of a nonconvex one; and the passages (`passage_rows`) whose corridor is within
+    range. Indices are rows of s."""
+    rel = s - s[i]
+    dist = np.sqrt((rel * rel).sum(axis=1))
+    near = np.flatnonzero(dist <= d)
+    near = near[near != i]
+    return Sensed(rel[neighbours], tuple(int(j) for j in near), rel[near],
+                  *_sense_world(s[i], s.shape[1], obstacles, sensing_range, passages))
+
+
+def sense_all(s: np.ndarray, neighbours: list[np.ndarray], d: float, obstacles: list[ObstacleNow] = (),
+              sensing_range: float = np.inf, passages: np.ndarray = NO_PASSAGES) -> list[Sensed]:
+    """`sense(s, i, neighbours[i], d, ...)` for every row i at once: one (n, n, m)
+    difference instead of n. Each value is computed by the same operations as in `sense`,
+    so the results are identical to the last bit."""
+    rel = s[None, :, :] - s[:, None, :]  # rel[i, j] = s_j - s_i
+    dist = np.sqrt((rel * rel).sum(axis=2))
+    near = dist <= d
+    np.fill_diagonal(near, False)
+    m = s.shape[1]
+    out = []
+    for i, nb in enumerate(neighbours):
+        idx = np.flatnonzero(near[i])
+        out.append(Sensed(rel[i][nb], tuple(idx.tolist()), rel[i][idx],
+                          *_sense_world(s[i], m, obstacles, sensing_range, passages)))
+    return out
+
+
+def obstacle_distances(s: np.ndarray, obstacles: list[ObstacleNow]) -> np.ndarray:
+    """Signed distance of every agent to every obstacle's boundary, (n, o); negative inside."""
+    out = np.empty((len(s), len(obstacles)))
+    for k, ob in enumerate(obstacles):
+        for r, p in enumerate(s):
+            out[r, k] = geometry.signed_distance(p, ob.shape, ob.center, ob.radius, ob.vertices)
+    return out

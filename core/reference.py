@@ -1,0 +1,87 @@
+"""The in-process reference: every agent and the world in one loop, each agent changed only
+by `core.step`, as in the agent processes, with messages delivered at once. The
+distributed lockstep run must reproduce its trajectories (tests/swarm/test_swarm.py): the
+bus, the timing, lockstep and the faults' plumbing change nothing.
+
+Delivery is synchronous: when any agent asks for an agreement at step k, all agents'
+proposals go through the instance's rounds of max (`agreement.algorithm1`), and each
+agent applies the result from step k+1; an agent whose Ω_i changes at step k is muted
+(or followed again) by the agents that sense it from step k+1. The agent processes do
+the same by messages, holding their command until the others have answered.
+
+`scenario` is any object with the interface of `scenario.Scenario`.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+
+from core import step as agent_step
+from core.agreement import algorithm1
+from core.faults import FaultSchedule, sensed
+from core.kinematics import euler_step, obstacles_at, passage_rows, sense
+
+
+class Trajectories(NamedTuple):
+    t: np.ndarray  # (K+1,)
+    s: np.ndarray  # (K+1, n, m), rows by agent id
+    ids: tuple[int, ...]
+
+
+def run_reference(scenario, steps: int | None = None, faults=None) -> Trajectories:
+    """Run the scenario for `steps` steps (default: all) in this process.
+
+    `faults` (default: the scenario's) apply as in the world: a sensing cut sets A_ij = 0,
+    an agent inside a `kill` window stands still (v = 0), and an Algorithm 1 value that a
+    comm cut or a kill stops never arrives (the round goes on without it). Loss and delay
+    change nothing here. A killed agent that restarts is taken to rejoin at once, with its
+    old state, when its window ends; a real restart rejoins later, with a fresh one.
+    """
+    sc = scenario
+    K = sc.run.steps if steps is None else steps
+    schedule = FaultSchedule(sc.faults if faults is None else faults, sc.run.dt, sc.ids)
+    offsets = {a.id: np.array(a.offset, float) for a in sc.agents}
+    params = [sc.agent_params(i) for i in sc.ids]
+    states = [agent_step.initial_state(p, offsets) for p in params]
+    passages = passage_rows(sc.passages)
+    s = sc.start
+    out = np.empty((K + 1,) + s.shape)
+    out[0] = s
+    v = np.empty_like(s)
+    for k in range(K):
+        t = k * sc.run.dt
+        obstacles = obstacles_at(sc.all_obstacles, t)
+        cut, killed = schedule.sensing_cut(k), schedule.killed(k)
+        proposals, evasions, start = {}, [], False
+        for r, p in enumerate(params):
+            if p.id in killed:
+                v[r] = 0.0
+                proposals[p.id] = states[r].agreed  # a dead agent asks for nothing new
+                continue
+            keep = sensed(p.id, p.neighbours, cut)
+            rows = sc.neighbour_rows[r] if len(keep) == len(p.neighbours) else np.array(
+                [sc.index(j) for j in keep], dtype=int)
+            seen = sense(s, r, rows, sc.control.d, obstacles, sc.sensing_range, passages)
+            states[r], o = agent_step.step(p, states[r], agent_step.Percept(
+                k, t, keep, seen.rel_neighbours, seen.rel_proximity, seen.rel_obstacles, seen.rel_circles,
+                seen.circle_radii, seen.circle_velocities, seen.passages))
+            v[r] = o.terms.v
+            proposals[p.id] = o.proposal
+            start |= o.start_agreement
+            if o.evasion is not None:
+                evasions.append((p.id, o.evasion))
+        for i, evading in evasions:  # the agents that sense i stop (or resume) following it from k+1
+            for j in sc.in_neighbours(i):
+                r = sc.index(j)
+                states[r] = agent_step.follow(params[r], states[r], i, evading)
+        if start:
+            ccut = schedule.comm_cut(k)
+            heard = {p.id: tuple(j for j in p.comm if (p.id, j) not in ccut and j not in killed) for p in params}
+            result = algorithm1(proposals, heard, sc.agreement_rounds)[-1]
+            for r, p in enumerate(params):
+                states[r] = agent_step.agree(p, agent_step.joined(states[r], k), result[p.id])
+        s = euler_step(s, v, sc.run.dt)
+        out[k + 1] = s
+    return Trajectories(np.arange(K + 1) * sc.run.dt, out, sc.ids)

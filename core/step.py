@@ -1,0 +1,116 @@
+"""One agent's step as a pure transition: `step(params, state, percept) -> (state, out)`.
+
+The agent process (`agents/node.py`) and the in-process reference (`core/reference.py`)
+both call these functions and nothing else to change an agent's state, so the two compute
+bit-identical commands; what differs between them is only how messages travel.
+
+- `step`: one sensing in, one command out (eq. 6-8, or eq. 12 while Ω_i = 1), with the
+  agent's (σ, θ) proposal (Sec. 3.2) and whether Ω_i changed (Algorithm 2).
+- `joined` / `agree`: an Algorithm 1 instance began / ended with an agreed (σ, θ).
+- `follow`: a neighbour started or stopped evading (Algorithm 2: A_ij ← 0 while it does).
+- `learn_offset`: a neighbour told its offset δ_j (at start, or after a restart).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+from typing import NamedTuple
+
+import numpy as np
+
+from core.agreement import passage_proposal, passed_any, should_start
+from core.controller import AgentModel, AgentParams, Terms, build_model, command, velocity_estimate
+
+NEVER_AGREED = -(10**9)  # the step of the last Algorithm 1 instance before any
+
+
+class Percept(NamedTuple):
+    """What agent i senses at step k, relative to itself; `bus.wire.Sensing` has the same
+    fields. Rows of `rel_neighbours` follow `neighbours`, the part of N_i sensed now."""
+
+    step: int
+    t: float
+    neighbours: tuple[int, ...]
+    rel_neighbours: np.ndarray  # (k, m)
+    rel_proximity: np.ndarray  # (p, m) every agent within d
+    rel_obstacles: np.ndarray  # (q, m) closest points of convex obstacles within d
+    rel_circles: np.ndarray  # (c, m) enclosing circles of nonconvex obstacles in range
+    circle_radii: np.ndarray  # (c,)
+    circle_velocities: np.ndarray  # (c, m)
+    passages: np.ndarray  # (p, 8), see `agreement.passage_proposal`
+
+
+@dataclass(frozen=True)
+class AgentState:
+    """Everything an agent carries from one step to the next."""
+
+    model: AgentModel  # its law now (derived from the fields below and the params)
+    offsets: dict[int, np.ndarray]  # δ_j as each neighbour told it
+    unknown: frozenset = frozenset()  # neighbours whose offset it does not know: A_ij = 0
+    agreed: tuple[float, float] = (1.0, 0.0)  # (σ, θ), Algorithm 1
+    muted: frozenset = frozenset()  # neighbours it does not follow while they evade
+    v_est: np.ndarray = None  # (m,) its smoothed velocity, eq. (11)'s ray
+    hold: np.ndarray | None = None  # u^o_i and the course held while Ω_i = 1
+    evading: bool = False  # Ω_i
+    memory: dict = field(default_factory=dict)  # the passages it has seen
+    last_instance: int = NEVER_AGREED  # the step of the last Algorithm 1 instance
+    last_step: int = -1  # the last step it answered
+
+
+class StepOut(NamedTuple):
+    terms: Terms  # the command `terms.v` and the terms of the law that made it
+    proposal: tuple[float, float]  # (σ_i, θ_i) it would propose now
+    start_agreement: bool  # it needs another (σ, θ): start Algorithm 1
+    evasion: bool | None  # Ω_i's new value when it changed this step, else None
+
+
+def initial_state(params: AgentParams, offsets: dict[int, np.ndarray], unknown=frozenset()) -> AgentState:
+    """The state before the first step. A neighbour in `unknown` (its offset could not be
+    fetched) counts as not sensed until `learn_offset`; its entry in `offsets` is ignored."""
+    offsets = {j: (offsets[j] if j in offsets else params.offset) for j in params.neighbours}
+    return AgentState(model=build_model(params, offsets), offsets=offsets, unknown=frozenset(unknown),
+                      v_est=np.zeros(params.dim))
+
+
+def _rebuilt(params: AgentParams, s: AgentState, **changes) -> AgentState:
+    s = replace(s, **changes)
+    return replace(s, model=build_model(params, s.offsets, *s.agreed, s.muted))
+
+
+def step(params: AgentParams, s: AgentState, x: Percept) -> tuple[AgentState, StepOut]:
+    """One step: the command for percept `x`, the proposal and the Algorithm 2 flag."""
+    ids, rel = tuple(x.neighbours), x.rel_neighbours
+    if s.unknown:
+        keep = [r for r, j in enumerate(ids) if j not in s.unknown]
+        ids, rel = tuple(ids[r] for r in keep), rel[keep]
+    terms = command(s.model, x.t, rel, x.rel_proximity, x.rel_obstacles, x.rel_circles, x.circle_radii,
+                    x.circle_velocities, s.v_est, s.hold, ids)
+    proposal, memory = passage_proposal(x.passages, s.model.known_offsets, params.d, s.memory)
+    start = should_start(proposal, s.agreed, x.step - s.last_instance, params.retry_steps, passed_any(memory))
+    evasion = terms.omega if terms.omega != s.evading else None
+    new = replace(s, v_est=velocity_estimate(s.v_est, terms.v, params.dt), hold=terms.hold, memory=memory,
+                  evading=terms.omega, last_step=x.step)
+    return new, StepOut(terms, proposal, start, evasion)
+
+
+def joined(s: AgentState, instance: int) -> AgentState:
+    """It takes part in the Algorithm 1 instance started at step `instance`."""
+    return replace(s, last_instance=instance)
+
+
+def agree(params: AgentParams, s: AgentState, value: tuple[float, float]) -> AgentState:
+    """An instance ended with `value` = (σ, θ): the offsets scale and turn by eq. (9)-(10)."""
+    return s if value == s.agreed else _rebuilt(params, s, agreed=value)
+
+
+def follow(params: AgentParams, s: AgentState, j: int, evading: bool) -> AgentState:
+    """Neighbour j started (`evading`) or stopped evading: A_ij = 0 while it does."""
+    muted = s.muted | {j} if evading else s.muted - {j}
+    return s if muted == s.muted else _rebuilt(params, s, muted=frozenset(muted))
+
+
+def learn_offset(params: AgentParams, s: AgentState, j: int, offset: np.ndarray) -> AgentState:
+    """Neighbour j told its offset δ_j; a neighbour whose offset was unknown is sensed again."""
+    if j not in s.unknown and np.array_equal(s.offsets[j], offset):
+        return s
+    return _rebuilt(params, s, offsets={**s.offsets, j: np.asarray(offset, float)}, unknown=s.unknown - {j})

@@ -1,0 +1,227 @@
+"""Scenario files: TOML in, a validated `Scenario` out, and the resolved scenario back out
+as TOML (`dumps`), so that a run folder holds exactly what its processes ran."""
+
+from __future__ import annotations
+
+import tomllib
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from core import geometry
+from scenario.faults import parse_faults
+from scenario.fields import (ScenarioError, check_keys, fail, as_integer, as_number, as_positive, as_choice,
+                             as_vector, as_edges)
+from scenario.model import AgentSpec, Control, Graph, Leader, Obstacle, Passage, RunSettings, Scenario
+
+
+
+def _given(table: dict, where: str, readers: dict) -> dict:
+    """The optional keys present in `table`, each read by its reader; an absent key takes
+    the dataclass's default, which is written there only."""
+    return {k: read(table[k], f"{where}.{k}") for k, read in readers.items() if k in table}
+
+
+def _parse_obstacle(t: Any, where: str, dim: int) -> Obstacle:
+    if not isinstance(t, dict) or "shape" not in t:
+        check_keys(t, where, {"shape"}, set())
+    shape = as_choice(t["shape"], f"{where}.shape", ("circle", "sphere", "polygon"))
+    need = {"circle": 2, "sphere": 3, "polygon": 2}[shape]
+    if dim != need:
+        fail(f"{where}.shape", f"a {shape} needs dim = {need}, the scenario has dim = {dim}")
+    geometry_keys = {"vertices"} if shape == "polygon" else {"center", "radius"}
+    check_keys(t, where, {"shape"} | geometry_keys, {"convex", "velocity"})
+    convex = t.get("convex", True)
+    if not isinstance(convex, bool):
+        fail(f"{where}.convex", f"expected true or false, got {convex!r}")
+    velocity = as_vector(t.get("velocity", [0.0] * dim), f"{where}.velocity", dim)
+    if shape == "polygon":
+        vs = t["vertices"]
+        if not isinstance(vs, list) or len(vs) < 3:
+            fail(f"{where}.vertices", "a polygon needs at least 3 vertices")
+        vertices = tuple(as_vector(v, f"{where}.vertices[{k}]", 2) for k, v in enumerate(vs))
+        arr = np.array(vertices)
+        if geometry.signed_area(arr) <= 0:
+            fail(f"{where}.vertices", "must be counter-clockwise (positive area)")
+        if convex and not geometry.is_convex(arr):
+            fail(f"{where}.convex", "the polygon is not convex: set convex = false")
+        return Obstacle(shape=shape, convex=convex, velocity=velocity, vertices=vertices)
+    return Obstacle(shape=shape, convex=convex, velocity=velocity,
+                    center=as_vector(t["center"], f"{where}.center", dim),
+                    radius=as_positive(t["radius"], f"{where}.radius"))
+
+
+def _parse_passage(t: Any, where: str, dim: int) -> Passage:
+    check_keys(t, where, {"center", "axis", "length", "width"}, {"thickness", "rotation"})
+    axis = as_vector(t["axis"], f"{where}.axis", dim)
+    if not any(axis):
+        fail(f"{where}.axis", "must not be zero")
+    return Passage(center=as_vector(t["center"], f"{where}.center", dim), axis=axis,
+                   length=as_positive(t["length"], f"{where}.length"), width=as_positive(t["width"], f"{where}.width"),
+                   **_given(t, where, {"thickness": as_positive, "rotation": as_number}))
+
+
+def _parse(raw: dict) -> Scenario:
+    check_keys(raw, "<top>", {"scenario", "control", "leader", "agent", "graph"},
+                {"obstacle", "passage", "sensing", "fault"})
+    s = check_keys(raw["scenario"], "scenario", {"name", "dim", "dt", "duration"}, {"seed"})
+    if not isinstance(s["name"], str):
+        fail("scenario.name", f"expected a string, got {s['name']!r}")
+    run = RunSettings(
+        name=s["name"],
+        dim=as_integer(s["dim"], "scenario.dim"),
+        dt=as_positive(s["dt"], "scenario.dt"),
+        duration=as_positive(s["duration"], "scenario.duration"),
+        **_given(s, "scenario", {"seed": as_integer}),
+    )
+    dim = run.dim
+
+    c = check_keys(raw["control"], "control", {"law", "alpha", "beta"}, {"d", "eps", "eps1", "lookahead"})
+    control = Control(
+        law=as_choice(c["law"], "control.law", ("eq6", "eq7")),
+        alpha=as_positive(c["alpha"], "control.alpha"),
+        beta=as_positive(c["beta"], "control.beta"),
+        **_given(c, "control", dict.fromkeys(("d", "eps", "eps1", "lookahead"), as_positive)),
+    )
+
+    lt = raw["leader"]
+    if not isinstance(lt, dict) or "trajectory" not in lt:
+        check_keys(lt, "leader", {"id", "trajectory"}, set())
+    kind = as_choice(lt["trajectory"], "leader.trajectory", ("sine", "waypoints"))
+    if kind == "sine":
+        check_keys(lt, "leader", {"id", "trajectory", "velocity", "amplitude", "omega"}, set())
+        leader = Leader(
+            id=as_integer(lt["id"], "leader.id"),
+            trajectory=kind,
+            velocity=as_vector(lt["velocity"], "leader.velocity", dim),
+            amplitude=as_vector(lt["amplitude"], "leader.amplitude", dim),
+            omega=as_number(lt["omega"], "leader.omega"),
+        )
+    else:
+        check_keys(lt, "leader", {"id", "trajectory", "waypoints", "speed"}, set())
+        wps = lt["waypoints"]
+        if not isinstance(wps, list):
+            fail("leader.waypoints", f"expected a list of points, got {wps!r}")
+        leader = Leader(
+            id=as_integer(lt["id"], "leader.id"),
+            trajectory=kind,
+            waypoints=tuple(as_vector(w, f"leader.waypoints[{k}]", dim) for k, w in enumerate(wps)),
+            speed=as_positive(lt["speed"], "leader.speed"),
+        )
+
+    if not isinstance(raw["agent"], list):
+        fail("agent", "write each agent as an [[agent]] table")
+    agents = []
+    for k, a in enumerate(raw["agent"]):
+        where = f"agent[{k}]"
+        check_keys(a, where, {"id", "start", "offset"}, set())
+        aid = as_integer(a["id"], f"{where}.id")
+        where = f"agent[id={aid}]"
+        agents.append(
+            AgentSpec(
+                id=aid,
+                start=as_vector(a["start"], f"{where}.start", dim),
+                offset=as_vector(a["offset"], f"{where}.offset", dim),
+            )
+        )
+
+    g = check_keys(raw["graph"], "graph", {"sensing", "communication"}, set())
+    graph = Graph(
+        sensing=as_edges(g["sensing"], "graph.sensing"),
+        communication=as_edges(g["communication"], "graph.communication"),
+    )
+    tables = {}
+    for name in ("obstacle", "passage"):
+        tables[name] = raw.get(name, [])
+        if not isinstance(tables[name], list):
+            fail(name, f"write each {name} as an [[{name}]] table")
+    obstacles = tuple(_parse_obstacle(t, f"obstacle[{k}]", dim) for k, t in enumerate(tables["obstacle"]))
+    passages = tuple(_parse_passage(t, f"passage[{k}]", dim) for k, t in enumerate(tables["passage"]))
+    sensing = check_keys(raw.get("sensing", {}), "sensing", set(), {"range"})
+    return Scenario(run=run, control=control, leader=leader, agents=tuple(agents), graph=graph,
+                    obstacles=obstacles, passages=passages,
+                    **{f"sensing_{k}": v for k, v in _given(sensing, "sensing", {"range": as_positive}).items()},
+                    faults=parse_faults(raw.get("fault", [])))
+
+
+def loads(text: str, source: str = "<string>") -> Scenario:
+    """Parse and validate scenario text; errors read `source: field: reason`."""
+    try:
+        raw = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError(f"{source}: TOML syntax error: {exc}") from None
+    try:
+        sc = _parse(raw)
+    except ScenarioError as exc:
+        raise ScenarioError(f"{source}: {exc}") from None
+    object.__setattr__(sc, "source", source)
+    return sc
+
+
+def load(path: str | Path) -> Scenario:
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise ScenarioError(f"{path}: cannot read: {exc.strerror}") from None
+    return loads(text, str(path))
+
+
+# --- writing the resolved scenario back out ------------------------------------------------
+
+
+def _toml_value(v) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, (int, float)):
+        return repr(float(v)) if isinstance(v, float) else str(v)  # repr round-trips a float64
+    if isinstance(v, str):
+        return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
+    if isinstance(v, (list, tuple)):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    raise TypeError(f"cannot write {v!r} as TOML")
+
+
+def _table_lines(header: str, table: dict) -> list[str]:
+    return [header] + [f"{k} = {_toml_value(v)}" for k, v in table.items()] + [""]
+
+
+def to_tables(sc: Scenario) -> dict:
+    """The scenario as the TOML tables it loads from (every field written, defaults too)."""
+    r, c, lead = sc.run, sc.control, sc.leader
+    leader = {"id": lead.id, "trajectory": lead.trajectory}
+    if lead.trajectory == "sine":
+        leader |= {"velocity": lead.velocity, "amplitude": lead.amplitude, "omega": lead.omega}
+    else:
+        leader |= {"waypoints": lead.waypoints, "speed": lead.speed}
+    obstacles = []
+    for ob in sc.obstacles:
+        t = {"shape": ob.shape, "convex": ob.convex, "velocity": ob.velocity}
+        t |= {"vertices": ob.vertices} if ob.shape == "polygon" else {"center": ob.center, "radius": ob.radius}
+        obstacles.append(t)
+    return {
+        "scenario": {"name": r.name, "dim": r.dim, "dt": r.dt, "duration": r.duration, "seed": r.seed},
+        "control": {"law": c.law, "alpha": c.alpha, "beta": c.beta, "d": c.d, "eps": c.eps, "eps1": c.eps1,
+                    "lookahead": c.lookahead},
+        "leader": leader,
+        "sensing": {"range": sc.sensing_range},
+        "graph": {"sensing": sc.graph.sensing, "communication": sc.graph.communication},
+        "agent": [{"id": a.id, "start": a.start, "offset": a.offset} for a in sc.agents],
+        "obstacle": obstacles,
+        "passage": [{"center": p.center, "axis": p.axis, "length": p.length, "width": p.width,
+                     "thickness": p.thickness, "rotation": p.rotation} for p in sc.passages],
+        "fault": [f.as_table() for f in sc.faults],
+    }
+
+
+def dumps(sc: Scenario) -> str:
+    """TOML text that `loads` reads back into an equal scenario (floats bit for bit)."""
+    lines = [f"# resolved from {sc.source}", ""]
+    for name, value in to_tables(sc).items():
+        if isinstance(value, list):
+            for t in value:
+                lines += _table_lines(f"[[{name}]]", t)
+        else:
+            lines += _table_lines(f"[{name}]", value)
+    return "\n".join(lines)

@@ -1,0 +1,396 @@
+"""Scenario files: TOML in, frozen dataclasses out, validated once.
+
+Every check raises `ScenarioError` naming the file, the field and the reason, before any
+process starts. Positions are rows of `(n, m)` arrays ordered by agent id (`Scenario.ids`).
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import dataclass, field
+from functools import cached_property
+
+import numpy as np
+
+from core import geometry, trajectory
+from core.agreement import retry_steps
+from core.controller import AgentParams, LeaderPath
+from core.trajectory import leader_speed_bound
+from scenario.faults import Fault, check_fault
+from scenario.fields import ScenarioError, fail, as_choice
+
+
+# --- the dataclasses -------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class RunSettings:
+    name: str
+    dim: int
+    dt: float
+    duration: float
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if not self.name or not all(c.isalnum() or c in "-_." for c in self.name):
+            fail("scenario.name", f"use letters, digits, '-', '_' or '.', got {self.name!r}")
+        if self.dim not in (2, 3):
+            fail("scenario.dim", f"must be 2 or 3, got {self.dim}")
+        if not self.dt > 0:
+            fail("scenario.dt", f"must be positive, got {self.dt}")
+        if not self.duration > 0:
+            fail("scenario.duration", f"must be positive, got {self.duration}")
+        if self.duration < self.dt:
+            fail("scenario.duration", f"shorter than one step (dt = {self.dt})")
+
+    @property
+    def steps(self) -> int:
+        """Number of Euler steps K; positions exist at t_k = k dt for k = 0..K."""
+        return int(round(self.duration / self.dt))
+
+
+@dataclass(frozen=True)
+class Control:
+    law: str
+    alpha: float
+    beta: float
+    d: float = 0.5  # the repulsion distance of eq. (7)-(8), m
+    eps: float = 0.05  # ε of eq. (11) and Assumption 2, m
+    eps1: float = 0.02  # ε_1 < ε of u^o (Sec. 3.3), m
+    lookahead: float = 1.0  # the d of eq. (11): how far ahead a nonconvex obstacle counts, m
+
+    def __post_init__(self) -> None:
+        as_choice(self.law, "control.law", ("eq6", "eq7"))
+        for name in ("alpha", "beta", "d", "eps", "eps1", "lookahead"):
+            if not getattr(self, name) > 0:
+                fail(f"control.{name}", f"must be positive, got {getattr(self, name)}")
+        if not self.eps1 < self.eps:
+            fail("control.eps1", f"Sec. 3.3 needs eps1 < eps, got {self.eps1} >= {self.eps}")
+
+
+
+@dataclass(frozen=True)
+class Leader:
+    id: int
+    trajectory: str
+    velocity: tuple[float, ...] = ()
+    amplitude: tuple[float, ...] = ()
+    omega: float = 0.0
+    waypoints: tuple[tuple[float, ...], ...] = ()
+    speed: float = 0.0
+
+    def __post_init__(self) -> None:
+        as_choice(self.trajectory, "leader.trajectory", ("sine", "waypoints"))
+        if self.trajectory == "waypoints":
+            if len(self.waypoints) < 1:
+                fail("leader.waypoints", "needs at least one waypoint")
+            if not self.speed > 0:
+                fail("leader.speed", f"must be positive, got {self.speed}")
+
+
+@dataclass(frozen=True)
+class AgentSpec:
+    id: int
+    start: tuple[float, ...]
+    offset: tuple[float, ...]
+
+    def __post_init__(self) -> None:
+        if self.id < 1:
+            fail(f"agent[id={self.id}].id", "ids are positive integers")
+
+
+@dataclass(frozen=True)
+class Obstacle:
+    """A circle (2D), sphere (3D) or counter-clockwise polygon (2D). A nonconvex obstacle
+    is handled through its enclosing circle (Sec. 3.3-3.4); `velocity` makes it move."""
+
+    shape: str
+    convex: bool
+    velocity: tuple[float, ...]
+    center: tuple[float, ...] = ()
+    radius: float = 0.0
+    vertices: tuple[tuple[float, ...], ...] = ()
+
+    @property
+    def moving(self) -> bool:
+        """µ_j of Sec. 3.4."""
+        return any(v != 0.0 for v in self.velocity)
+
+    @property
+    def enclosing(self) -> tuple[np.ndarray, float]:
+        """The circle (c_oj, r_oj) the agents see of a nonconvex obstacle, at t = 0."""
+        if self.shape == "polygon":
+            return geometry.enclosing_circle(np.array(self.vertices))
+        return np.array(self.center), self.radius
+
+    def at(self, t: float) -> tuple[np.ndarray, np.ndarray]:
+        """(center, vertices) at time t: the obstacle moves with constant velocity."""
+        shift = np.array(self.velocity) * t
+        center = (np.array(self.center) if self.center else np.zeros(len(self.velocity))) + shift
+        vertices = np.array(self.vertices).reshape(-1, len(self.velocity)) + shift
+        return center, vertices
+
+
+@dataclass(frozen=True)
+class Passage:
+    """A straight corridor between two walls (Sec. 3.2): `center` on its axis, mid-way;
+    `axis` the direction of travel; `width` the free width; `rotation` the θ the formation
+    should take inside (radians, eq. 10)."""
+
+    center: tuple[float, ...]
+    axis: tuple[float, ...]
+    length: float
+    width: float
+    thickness: float = 0.2
+    rotation: float = 0.0
+
+    @property
+    def walls(self) -> list[np.ndarray]:
+        return geometry.passage_walls(np.array(self.center), np.array(self.axis), self.length, self.width, self.thickness)
+
+
+@dataclass(frozen=True)
+class Graph:
+    sensing: tuple[tuple[int, int], ...]
+    communication: tuple[tuple[int, int], ...]
+
+
+@dataclass(frozen=True)
+class Scenario:
+    run: RunSettings
+    control: Control
+    leader: Leader
+    agents: tuple[AgentSpec, ...]
+    graph: Graph
+    obstacles: tuple[Obstacle, ...] = ()
+    passages: tuple[Passage, ...] = ()
+    sensing_range: float = 1.5
+    faults: tuple[Fault, ...] = ()
+    source: str = field(default="<memory>", compare=False)
+
+    def __post_init__(self) -> None:
+        dim = self.run.dim
+        ids = [a.id for a in self.agents]
+        if len(self.agents) < 2:
+            fail("agent", f"needs the leader and at least one follower, got {len(ids)} agent(s)")
+        seen: set[int] = set()
+        for a in self.agents:
+            if a.id in seen:
+                fail(f"agent[id={a.id}].id", "duplicate id")
+            seen.add(a.id)
+            for name in ("start", "offset"):
+                if len(getattr(a, name)) != dim:
+                    fail(f"agent[id={a.id}].{name}", f"expected {dim} numbers (dim = {dim})")
+        if self.leader.id not in seen:
+            fail("leader.id", f"no [[agent]] has id {self.leader.id}")
+        lead = self.leader
+        if lead.trajectory == "sine":
+            for name in ("velocity", "amplitude"):
+                if len(getattr(lead, name)) != dim:
+                    fail(f"leader.{name}", f"expected {dim} numbers (dim = {dim})")
+        else:
+            for k, w in enumerate(lead.waypoints):
+                if len(w) != dim:
+                    fail(f"leader.waypoints[{k}]", f"expected {dim} numbers (dim = {dim})")
+        for layer in ("sensing", "communication"):
+            for k, (i, j) in enumerate(getattr(self.graph, layer)):
+                where = f"graph.{layer}[{k}]"
+                for x in (i, j):
+                    if x not in seen:
+                        fail(where, f"edge [{i}, {j}] names unknown agent {x}")
+                if i == j:
+                    fail(where, f"edge [{i}, {j}] is a self-loop")
+        self._check_assumption_1()
+        self._check_communication_connected()
+        self._check_obstacles()
+        for k, f in enumerate(self.faults):
+            check_fault(f, f"fault[{k}]", seen)
+        bound = leader_speed_bound(self.leader, self.agent(self.leader.id).start)
+        if not bound < self.control.beta:
+            fail(
+                "control.beta",
+                f"Theorem 1 needs |f(t)| < beta in every coordinate: the leader's "
+                f"trajectory reaches {bound:.6g} >= beta = {self.control.beta:g}",
+            )
+
+    def _check_assumption_1(self) -> None:
+        # Assumption 1: every follower has a directed sensing path to the leader.
+        senses_me: dict[int, list[int]] = {i: [] for i in self.ids}
+        for i, j in self.graph.sensing:
+            senses_me[j].append(i)
+        reached = {self.leader.id}
+        todo = deque([self.leader.id])
+        while todo:
+            for i in senses_me[todo.popleft()]:
+                if i not in reached:
+                    reached.add(i)
+                    todo.append(i)
+        cut = sorted(set(self.ids) - reached)
+        if cut:
+            fail(
+                "graph.sensing",
+                f"Assumption 1 violated: agent(s) {cut} have no directed sensing path "
+                f"to the leader {self.leader.id}",
+            )
+
+    def _check_obstacles(self) -> None:
+        dim = self.run.dim
+        if self.passages and dim != 2:
+            fail("passage", "passages are 2D only")
+        for k, ps in enumerate(self.passages):
+            if not ps.width > 2 * self.control.d:
+                fail(f"passage[{k}].width", f"must exceed 2 d = {2 * self.control.d:g}, or no scaling fits "
+                                             f"the formation between the walls' repulsion (eq. 8), got {ps.width:g}")
+        for k, ob in enumerate(self.all_obstacles):
+            where = f"obstacle[{k}]" if k < len(self.obstacles) else f"passage[{(k - len(self.obstacles)) // 2}]"
+            center, vertices = ob.at(0.0)
+            for a in self.agents:
+                gap = geometry.signed_distance(np.array(a.start), ob.shape, center, ob.radius, vertices)
+                if gap <= 0:
+                    fail(where, f"overlaps the start of agent {a.id} ({a.start})")
+        self._check_assumption_2()
+
+    def _check_assumption_2(self) -> None:
+        """Assumption 2: the leader's straight legs keep more than ε from every stationary
+        obstacle (its enclosing circle if nonconvex). Checked for waypoint trajectories."""
+        if self.leader.trajectory != "waypoints" or self.run.dim != 2:
+            return
+        points = np.vstack([np.array(self.agent(self.leader.id).start), np.array(self.leader.waypoints)])
+        for k, ob in enumerate(self.obstacles):
+            if ob.moving:
+                continue
+            for leg, (a, b) in enumerate(zip(points[:-1], points[1:])):
+                if ob.convex and ob.shape == "polygon":
+                    gap = geometry.segment_polygon_distance(a, b, np.array(ob.vertices))
+                elif ob.convex:
+                    center = np.array(ob.center)
+                    gap = float(np.linalg.norm(geometry.closest_point_segment(center, a, b) - center)) - ob.radius
+                else:
+                    c, r = ob.enclosing
+                    gap = float(np.linalg.norm(geometry.closest_point_segment(c, a, b) - c)) - r
+                if gap <= self.control.eps:
+                    how = "crosses it" if gap <= 0 else f"passes {gap:.3g} m from it"
+                    fail(f"obstacle[{k}]", f"Assumption 2 violated: the leader's leg {leg} {how}, "
+                                            f"not more than eps = {self.control.eps:g} away")
+
+    @cached_property  # the scenario is frozen; the world asks every step
+    def all_obstacles(self) -> tuple[Obstacle, ...]:
+        """The scenario's obstacles, then two convex walls per passage."""
+        walls = tuple(
+            Obstacle(shape="polygon", convex=True, velocity=(0.0, 0.0), vertices=tuple(map(tuple, w.tolist())))
+            for p in self.passages for w in p.walls
+        )
+        return self.obstacles + walls
+
+    def _check_communication_connected(self) -> None:
+        if self.communication_diameter < 0:
+            fail("graph.communication", "the communication graph is not connected")
+
+    # --- derived values: computed once (the scenario is frozen) --------------------------
+
+    @cached_property
+    def ids(self) -> tuple[int, ...]:
+        return tuple(sorted(a.id for a in self.agents))
+
+    @property
+    def n(self) -> int:
+        return len(self.agents)
+
+    def index(self, agent_id: int) -> int:
+        return self._index[agent_id]
+
+    @cached_property
+    def _index(self) -> dict[int, int]:
+        return {i: r for r, i in enumerate(self.ids)}
+
+    def agent(self, agent_id: int) -> AgentSpec:
+        return next(a for a in self.agents if a.id == agent_id)
+
+    @property
+    def start(self) -> np.ndarray:
+        """s(0), shape (n, m), rows ordered by id."""
+        return np.array([self.agent(i).start for i in self.ids], dtype=float)
+
+    @property
+    def delta(self) -> np.ndarray:
+        """Offsets δ, shape (n, m), rows ordered by id."""
+        return np.array([self.agent(i).offset for i in self.ids], dtype=float)
+
+    @cached_property
+    def _graphs(self) -> dict[str, dict[int, tuple[int, ...]]]:
+        out = {name: {i: set() for i in self.ids} for name in ("out", "in", "comm")}
+        for i, j in self.graph.sensing:
+            if i in out["out"] and j in out["in"]:
+                out["out"][i].add(j)
+                out["in"][j].add(i)
+        for i, j in self.graph.communication:
+            if i in out["comm"] and j in out["comm"]:
+                out["comm"][i].add(j)
+                out["comm"][j].add(i)
+        return {name: {i: tuple(sorted(s)) for i, s in g.items()} for name, g in out.items()}
+
+    def out_neighbours(self, agent_id: int) -> tuple[int, ...]:
+        """N_i: the agents that agent `agent_id` senses, sorted by id."""
+        return self._graphs["out"][agent_id]
+
+    def in_neighbours(self, agent_id: int) -> tuple[int, ...]:
+        """The agents that sense `agent_id`, sorted by id."""
+        return self._graphs["in"][agent_id]
+
+    def comm_neighbours(self, agent_id: int) -> tuple[int, ...]:
+        return self._graphs["comm"][agent_id]
+
+    @cached_property
+    def neighbour_rows(self) -> tuple[np.ndarray, ...]:
+        """For each agent row, the rows of its out-neighbours N_i (sorted by id)."""
+        return tuple(np.array([self.index(j) for j in self.out_neighbours(i)], dtype=int) for i in self.ids)
+
+    @cached_property
+    def communication_diameter(self) -> int:
+        """L_G, the diameter of the undirected communication graph; -1 if disconnected."""
+        worst = 0
+        for src in self.ids:
+            dist = {src: 0}
+            todo = deque([src])
+            while todo:
+                a = todo.popleft()
+                for b in self.comm_neighbours(a):
+                    if b not in dist:
+                        dist[b] = dist[a] + 1
+                        todo.append(b)
+            if len(dist) < self.n:
+                return -1
+            worst = max(worst, max(dist.values()))
+        return worst
+
+    @property
+    def agreement_rounds(self) -> int:
+        """Rounds per Algorithm 1 instance: L_G (Proposition 1); with faults in the scenario,
+        n - 1, the diameter's upper bound, so that agreement holds whenever the graph that
+        survives the cut links is connected (docs/faults.md)."""
+        return self.n - 1 if self.faults else self.communication_diameter
+
+    @cached_property
+    def _params(self) -> dict[int, AgentParams]:
+        c, dim = self.control, self.run.dim
+        out = {}
+        for i in self.ids:
+            me = self.agent(i)
+            path = None
+            if i == self.leader.id:
+                L = self.leader
+                if L.trajectory == "sine":
+                    path = LeaderPath("sine", np.array(L.velocity, float), np.array(L.amplitude, float), L.omega)
+                else:
+                    leg_end, leg_velocity = trajectory.waypoint_legs(np.array(me.start), np.array(L.waypoints), L.speed)
+                    path = LeaderPath("waypoints", leg_end=leg_end, leg_velocity=leg_velocity)
+            out[i] = AgentParams(
+                id=i, law=c.law, alpha=c.alpha, beta=c.beta, d=c.d, eps=c.eps, eps1=c.eps1, lookahead=c.lookahead,
+                dt=self.run.dt, offset=np.array(me.offset, float).reshape(dim), neighbours=self.out_neighbours(i),
+                senses_me=self.in_neighbours(i), comm=self.comm_neighbours(i), rounds=self.agreement_rounds,
+                retry_steps=retry_steps(self.run.dt), path=path)
+        return out
+
+    def agent_params(self, agent_id: int) -> AgentParams:
+        """What agent `agent_id` is told before it starts (`core.step`)."""
+        return self._params[agent_id]

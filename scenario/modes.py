@@ -1,0 +1,80 @@
+"""How a run is run: its mode, rate and bounded waits, each default written here once.
+
+- `lockstep` (the default): the world waits for every agent's command before it steps;
+  deterministic, as fast as the machine allows.
+- `realtime`: the world steps on the wall clock; each agent acts on the latest sensing it
+  has and its command applies when it arrives (`world/realtime.py`).
+
+The launcher applies `rate` once (`at_rate`) and writes the resolved scenario into the run
+folder; every process and every later reader loads that file.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+from dataclasses import dataclass
+
+MODES = ("lockstep", "realtime")
+
+
+@dataclass(frozen=True)
+class RunOptions:
+    mode: str = "lockstep"
+    rate: float | None = None  # realtime: steps per second of wall time; dt becomes 1/rate
+    startup_timeout: float = 60.0  # s for every process to come up
+    command_timeout: float = 10.0  # s with no agent answering at all before the run fails
+    step_deadline: float = 2.0  # s the world waits for one agent's command of a step
+
+    def __post_init__(self) -> None:
+        if self.mode not in MODES:
+            raise ValueError(f"mode: expected one of {', '.join(MODES)}, got {self.mode!r}")
+        if self.rate is not None:
+            if self.mode != "realtime":
+                raise ValueError("rate: only the realtime mode has a rate")
+            if not self.rate > 0:
+                raise ValueError(f"rate: must be positive, got {self.rate}")
+        for name in ("startup_timeout", "command_timeout", "step_deadline"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"{name.replace('_', '-')}: must be positive, got {getattr(self, name)}")
+
+
+_DEFAULTS = RunOptions()
+_HELP = {
+    "mode": "lockstep (default): the world waits for every command; realtime: it steps on the wall clock",
+    "rate": "realtime only: steps per second of wall time; dt becomes 1/HZ (default: 1/dt)",
+    "startup_timeout": f"seconds for every process to come up (default {_DEFAULTS.startup_timeout:g})",
+    "command_timeout": f"seconds with no agent answering at all before the world fails the run "
+                       f"(default {_DEFAULTS.command_timeout:g})",
+    "step_deadline": f"seconds the world waits for an agent's command of a step; a late agent stops in place "
+                     f"until it answers again (default {_DEFAULTS.step_deadline:g})",
+}
+
+
+def add_option_args(parser: argparse.ArgumentParser, names: tuple[str, ...]) -> None:
+    """Command-line flags for the named `RunOptions` fields, with the dataclass's defaults."""
+    for name in names:
+        flag = "--" + name.replace("_", "-")
+        if name == "mode":
+            parser.add_argument(flag, choices=MODES, default=_DEFAULTS.mode, help=_HELP[name])
+        else:
+            parser.add_argument(flag, type=float, default=getattr(_DEFAULTS, name), help=_HELP[name],
+                                metavar="HZ" if name == "rate" else "S")
+
+
+def options_from_args(a: argparse.Namespace) -> RunOptions:
+    """The `RunOptions` of parsed flags (fields without a flag keep their defaults)."""
+    names = [f.name for f in dataclasses.fields(RunOptions) if hasattr(a, f.name)]
+    return RunOptions(**{n: getattr(a, n) for n in names})
+
+
+def at_rate(scenario, rate: float | None):
+    """The scenario with dt = 1/rate (same duration), or unchanged when rate is None.
+
+    In real time the simulated step is the wall-clock period, so a rate replaces dt, and
+    the number of steps follows from the duration.
+    """
+    if rate is None:
+        return scenario
+    run = dataclasses.replace(scenario.run, dt=1.0 / rate)
+    return dataclasses.replace(scenario, run=run)

@@ -1,0 +1,67 @@
+import numpy as np
+
+from core import metrics
+from core.kinematics import euler_step, sense, sense_all
+
+
+def test_euler_step_is_s_plus_dt_v():
+    s = np.array([[0.0, 1.0], [2.0, 3.0]])
+    v = np.array([[1.0, -1.0], [0.5, 0.0]])
+    np.testing.assert_array_equal(euler_step(s, v, 0.1), s + 0.1 * v)
+
+
+def test_sense_gives_relative_positions_of_neighbours_and_agents_within_d():
+    s = np.array([[0.0, 0.0], [1.0, 0.0], [0.3, 0.0], [0.0, -0.4], [5.0, 5.0]])
+    seen = sense(s, 0, np.array([1, 4]), d=0.5)
+    np.testing.assert_array_equal(seen.rel_neighbours, [[1.0, 0.0], [5.0, 5.0]])
+    assert seen.proximity == (2, 3)  # never the agent itself, never the far ones
+    np.testing.assert_array_equal(seen.rel_proximity, [[0.3, 0.0], [0.0, -0.4]])
+    assert seen.rel_obstacles.shape == (0, 2)
+
+
+def test_formation_error_is_zero_at_the_desired_shape_and_sums_edge_norms():
+    delta = np.array([[0.0, 0.0], [1.0, 1.0], [-1.0, 1.0]])
+    s = delta + np.array([4.0, -2.0])
+    edges = np.array([[1, 0], [2, 0], [1, 2]])
+    assert metrics.formation_error(s, delta, edges) == 0.0
+    s2 = s.copy()
+    s2[1] += [0.3, 0.4]  # agent 1 off by 0.5: two edges touch it
+    assert np.isclose(metrics.formation_error(s2, delta, edges), 1.0)
+
+
+def test_min_distance_names_the_pair():
+    s = np.array([[0.0, 0.0], [3.0, 0.0], [3.0, 0.5]])
+    assert metrics.min_distance(s) == (0.5, 1, 2)
+
+
+def test_convergence_time_is_the_last_entry_into_the_band():
+    t = np.arange(6) * 0.1
+    err = np.array([5.0, 0.01, 2.0, 0.01, 0.02, 0.0])
+    assert metrics.convergence_time(t, err, band=0.05) == 0.30000000000000004
+    assert metrics.convergence_time(t, np.array([5.0] * 6), band=0.05) is None
+
+
+def test_sense_all_equals_sense_for_every_agent_to_the_last_bit():
+    rng = np.random.default_rng(5)
+    for n, m in ((5, 2), (50, 2), (7, 3)):
+        for s in rng.normal(size=(20, n, m)) * 0.6:
+            nb = [np.sort(rng.choice(n, 2, replace=False)) for _ in range(n)]
+            for i, got in enumerate(sense_all(s, nb, 0.5)):
+                want = sense(s, i, nb[i], 0.5)
+                assert got.proximity == want.proximity
+                for a, b in zip(got[::2] + got[3:], want[::2] + want[3:]):
+                    np.testing.assert_array_equal(a, b)
+
+
+def test_batched_metrics_equal_the_per_step_ones_to_the_last_bit():
+    rng = np.random.default_rng(6)
+    for n, m in ((5, 2), (50, 2), (7, 3)):
+        S = rng.normal(size=(40, n, m)) * 0.6
+        S[3, 1] = S[3, 0]  # a collision: distance 0
+        delta = rng.normal(size=(n, m))
+        edges = np.array([[i, (i + 1) % n] for i in range(n)] + [[i, (i + 3) % n] for i in range(n)])
+        value, a, b = metrics.min_distances(S)
+        errors = metrics.formation_errors(S, delta, edges)
+        for k, s in enumerate(S):
+            assert (value[k], a[k], b[k]) == metrics.min_distance(s)
+            assert errors[k] == metrics.formation_error(s, delta, edges)

@@ -1,0 +1,119 @@
+import subprocess
+import sys
+
+import pytest
+
+from scenario import ScenarioError, load, loads
+from tests.conftest import ROOT, SCENARIOS
+
+GOOD = (SCENARIOS / "paper-fig4.toml").read_text()
+
+
+def edited(old: str, new: str) -> str:
+    assert old in GOOD, old
+    return GOOD.replace(old, new, 1)
+
+
+@pytest.mark.parametrize("path", sorted(SCENARIOS.glob("*.toml")), ids=lambda p: p.name)
+def test_shipped_scenarios_load(path):
+    sc = load(path)
+    assert sc.n >= 2 and sc.run.steps > 0
+
+
+def test_derived_values():
+    sc = loads(GOOD)
+    assert sc.ids == (1, 2, 3, 4, 5) and sc.leader.id == 1
+    assert sc.out_neighbours(2) == (1, 3) and sc.in_neighbours(1) == (2, 3, 4, 5)
+    assert sc.communication_diameter == 4  # a path of 5
+    assert 3 in sc.out_neighbours(2) and 2 not in sc.out_neighbours(3)
+    assert sc.run.steps == 10000
+
+
+@pytest.mark.parametrize(
+    "old, new, message",
+    [
+        ("dt = 0.001", "dt = 0.001\nspeed = 3", r"scenario\.speed: unknown key"),
+        ("dt = 0.001", "dt = -0.001", r"scenario\.dt: must be positive"),
+        ("duration = 10.0", "duration = 0", r"scenario\.duration: must be positive"),
+        ("dt = 0.001", "dt = nan", r"scenario\.dt: must be finite"),
+        ("alpha = 1.0", "alpha = inf", r"control\.alpha: must be finite"),
+        ("dim = 2", 'dim = "2"', r"scenario\.dim: expected an integer"),
+        ("dim = 2", "dim = 4", r"scenario\.dim: must be 2 or 3"),
+        ('law = "eq7"', 'law = "eq5"', r"control\.law: expected one of"),
+        ("beta = 3.0", "beta = 0.9", r"control\.beta: Theorem 1 needs \|f\(t\)\| < beta.*reaches 1 >= beta = 0\.9"),
+        ("start = [0.6, -0.45]", "start = [0.6]", r"agent\[id=2\]\.start: expected 2 numbers \(dim = 2\), got 1"),
+        ("offset = [1.0, 1.0]", "offset = [1.0, 1.0, 0.0]", r"agent\[id=3\]\.offset: expected 2 numbers"),
+        ("id = 3", "id = 2", r"agent\[id=2\]\.id: duplicate id"),
+        ("[[2, 1], [3, 1]", "[[2, 1], [3, 9]", r"graph\.sensing\[1\]: edge \[3, 9\] names unknown agent 9"),
+        ("[[2, 1], [3, 1]", "[[2, 2], [3, 1]", r"graph\.sensing\[0\]: edge \[2, 2\] is a self-loop"),
+        ("[[2, 1], [3, 1]", "[[2, 3], [3, 1]", None),  # still fine: 2 reaches the leader via 3
+        ("[[2, 1], [3, 1], [4, 1], [5, 1], [2, 3], [4, 5]]", "[[2, 1], [3, 1], [4, 5], [5, 4]]",
+         r"graph\.sensing: Assumption 1 violated: agent\(s\) \[4, 5\] have no directed sensing path to the leader 1"),
+        ("[[1, 2], [2, 3], [3, 4], [4, 5]]", "[[1, 2], [2, 3], [4, 5]]", r"graph\.communication: .*not connected"),
+        ("[leader]\nid = 1", "[leader]\nid = 7", r"leader\.id: no \[\[agent\]\] has id 7"),
+        ("omega = 1.0", "omega = 1.0\nspeed = 1.0", r"leader\.speed: unknown key"),
+        ('trajectory = "sine"', 'trajectory = "circle"', r"leader\.trajectory: expected one of"),
+        ("[graph]", "[graphs]", r"<top>\.graphs: unknown key"),
+        ("seed = 1", "seed = 1.5", r"scenario\.seed: expected an integer"),
+    ],
+)
+def test_bad_scenarios_are_refused_naming_the_field(old, new, message):
+    text = edited(old, new)
+    if message is None:
+        loads(text, "x.toml")
+        return
+    with pytest.raises(ScenarioError, match=r"^x\.toml: " + message):
+        loads(text, "x.toml")
+
+
+def test_toml_syntax_error_names_the_line():
+    with pytest.raises(ScenarioError, match=r"^bad\.toml: TOML syntax error: .*line 3"):
+        loads("[scenario]\nname = 'x'\ndim = = 2\n", "bad.toml")
+
+
+def test_missing_key_is_named():
+    with pytest.raises(ScenarioError, match=r"scenario\.duration: missing"):
+        loads(GOOD.replace("duration = 10.0\n", ""), "x.toml")
+
+
+def test_cli_refuses_a_bad_file_with_one_line_and_exit_2(tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_text(edited("dt = 0.001", "dt = 0"))
+    out = subprocess.run([sys.executable, "-m", "launcher", "run", str(bad), "--out", str(tmp_path / "run")],
+                         cwd=ROOT, capture_output=True, text=True, timeout=60)
+    assert out.returncode == 2
+    assert out.stderr.strip().splitlines() == [f"error: {bad}: scenario.dt: must be positive, got 0"]
+    assert not (tmp_path / "run").exists()  # refused before any process started
+
+
+FIG8 = (SCENARIOS / "paper-fig8.toml").read_text()
+
+
+@pytest.mark.parametrize(
+    "old, new, message",
+    [
+        ("waypoints = [[13.0, 0.0]]", "waypoints = [[3.0, 0.0], [3.0, 1.0], [13.0, 1.0]]",
+         r"obstacle\[0\]: Assumption 2 violated: the leader's leg 1 crosses it, not more than eps = 0\.1 away"),
+        ("waypoints = [[13.0, 0.0]]", "waypoints = [[13.0, 2.7]]",
+         r"obstacle\[0\]: Assumption 2 violated: the leader's leg 0 passes 0\.0\d+ m from it"),
+        ("eps1 = 0.05", "eps1 = 0.2", r"control\.eps1: Sec\. 3\.3 needs eps1 < eps"),
+        ('shape = "polygon"', 'shape = "sphere"', r"obstacle\[0\]\.shape: a sphere needs dim = 3"),
+        ("convex = false", "convex = true", r"obstacle\[0\]\.convex: the polygon is not convex"),
+    ],
+)
+def test_bad_obstacles_are_refused(old, new, message):
+    assert old in FIG8, old
+    with pytest.raises(ScenarioError, match=r"^x\.toml: " + message):
+        loads(FIG8.replace(old, new, 1), "x.toml")
+
+
+def test_obstacle_on_an_agents_start_is_refused():
+    text = GOOD + '\n[[obstacle]]\nshape = "circle"\ncenter = [1.3, 1.2]\nradius = 0.2\n'
+    with pytest.raises(ScenarioError, match=r"obstacle\[0\]: overlaps the start of agent 3"):
+        loads(text, "x.toml")
+
+
+def test_passage_narrower_than_the_repulsion_band_is_refused():
+    text = GOOD + '\n[[passage]]\ncenter = [50.0, 0.0]\naxis = [1.0, 0.0]\nlength = 2.0\nwidth = 0.8\n'
+    with pytest.raises(ScenarioError, match=r"passage\[0\]\.width: must exceed 2 d"):
+        loads(text, "x.toml")

@@ -1,0 +1,161 @@
+"""The paper's Fig. 3 and Fig. 4 run as real distributed swarms; every assertion is read
+from what the run produced: its merged recording and its summary."""
+
+import csv
+import json
+
+import numpy as np
+import pytest
+
+import recording
+from recording.read import read_scalars, read_trajectories
+from scenario import load
+from tests.conftest import SCENARIOS, pid_alive, run_scenario
+from core import metrics
+from core.reference import run_reference
+
+
+def _run(tmp_path_factory, name):
+    run_dir = tmp_path_factory.mktemp(name)
+    out = run_scenario(SCENARIOS / f"{name}.toml", run_dir)
+    assert out.returncode == 0, out.stderr
+    return run_dir, out
+
+
+@pytest.fixture(scope="module")
+def fig3(tmp_path_factory):
+    return _run(tmp_path_factory, "paper-fig3")
+
+
+@pytest.fixture(scope="module")
+def fig4(tmp_path_factory):
+    return _run(tmp_path_factory, "paper-fig4")
+
+
+def _min_distance_series(tr):
+    return np.array([metrics.min_distance(s)[0] for s in tr.s])
+
+
+def _error_series(sc, tr):
+    edges = np.array([[sc.index(i), sc.index(j)] for i, j in sc.graph.sensing])
+    return np.array([metrics.formation_error(s, sc.delta, edges) for s in tr.s])
+
+
+def test_fig3_agents_collide_near_0_1_s_yet_reach_the_shape(fig3):
+    run_dir, _ = fig3
+    sc = load(SCENARIOS / "paper-fig3.toml")
+    tr = read_trajectories(run_dir)
+    assert tr.s.shape == (sc.run.steps + 1, 5, 2)
+    dist = _min_distance_series(tr)
+    k = int(np.argmin(dist))
+    assert dist[k] < 0.05, "law (6) has no repulsion: the minimum distance should collapse"
+    assert 0.05 <= tr.t[k] <= 0.15
+    err = _error_series(sc, tr)
+    band = json.loads((run_dir / "summary.json").read_text())["formation_error_band"]
+    assert err[0] > 10 * band and (err[-2000:] < band).all()
+
+
+def test_fig3_converges_within_remark2_bound(fig3):
+    run_dir, _ = fig3
+    sc = load(SCENARIOS / "paper-fig3.toml")
+    tr = read_trajectories(run_dir)
+    f_max = 1.0  # the sinusoid's largest coordinate speed: |1 + 0| and |cos t|
+    bound = metrics.remark2_bound(sc.start, sc.delta, sc.index(1), sc.control.beta, f_max)
+    band = metrics.chattering_band(len(sc.graph.sensing), 2, sc.control.beta, f_max, sc.run.dt)
+    t_conv = metrics.convergence_time(tr.t, _error_series(sc, tr), band)
+    assert t_conv is not None and 0 < t_conv <= bound
+    summary = json.loads((run_dir / "summary.json").read_text())
+    assert summary["convergence_time"] == pytest.approx(t_conv)
+    assert summary["remark2_bound"] == pytest.approx(bound)
+
+
+def test_fig4_repulsion_keeps_agents_apart_and_reaches_the_shape(fig4):
+    run_dir, _ = fig4
+    sc = load(SCENARIOS / "paper-fig4.toml")
+    tr = read_trajectories(run_dir)
+    dist = _min_distance_series(tr)
+    assert dist.min() > 0.3
+    err = _error_series(sc, tr)
+    band = json.loads((run_dir / "summary.json").read_text())["formation_error_band"]
+    assert (err[-2000:] < band).all()
+
+
+@pytest.mark.parametrize("name", ["paper-fig3", "paper-fig4"])
+def test_distributed_run_equals_in_process_reference(name, fig3, fig4):
+    run_dir = {"paper-fig3": fig3, "paper-fig4": fig4}[name][0]
+    ref = run_reference(load(SCENARIOS / f"{name}.toml"))
+    tr = read_trajectories(run_dir)
+    assert tr.ids == ref.ids
+    np.testing.assert_array_equal(tr.t, ref.t)
+    assert np.abs(tr.s - ref.s).max() <= 1e-9
+
+
+def test_summary_reports_the_run(fig4):
+    run_dir, out = fig4
+    s = json.loads((run_dir / "summary.json").read_text())
+    assert s["status"] == "completed" and s["failure"] is None
+    assert s["steps"] == 10000 and s["sim_time"] == pytest.approx(10.0)
+    assert s["steps_per_second"] > 0 and s["wall_time"] > s["startup_seconds"] > 0
+    md = s["min_distance"]
+    tr = read_trajectories(run_dir)
+    dist = _min_distance_series(tr)
+    assert md["value"] == dist.min() and md["t"] == pytest.approx(tr.t[int(np.argmin(dist))])
+    assert sorted(s["processes"]) == ["agent-1", "agent-2", "agent-3", "agent-4", "agent-5", "world"]
+    assert all(p["exit_code"] == 0 and p["stopped_by"] is None for p in s["processes"].values())
+    assert not any(pid_alive(p["pid"]) for p in s["processes"].values())
+    assert s["max_step_displacement"] < 0.05
+    assert "recording: " in out.stderr and "recording.rrd" in out.stderr
+
+
+def test_recording_verifies_and_holds_each_agents_view(fig4):
+    run_dir, _ = fig4
+    assert recording.verify(run_dir / "recording.rrd").returncode == 0
+    # What agent 2 sensed (s_1 - s_2) is in the merged file, and equals the ground truth.
+    sensed = read_scalars(run_dir / "recording.rrd", "agents/2/sensed")
+    steps, rel = sensed["/agents/2/sensed/1"]
+    tr = read_trajectories(run_dir)
+    np.testing.assert_array_equal(steps, np.arange(10000))
+    np.testing.assert_array_equal(rel, tr.s[:-1, 0] - tr.s[:-1, 1])
+    law = read_scalars(run_dir / "recording.rrd", "agents/2/law")
+    v = law["/agents/2/law/v"][1]
+    np.testing.assert_allclose(tr.s[1:, 1] - tr.s[:-1, 1], 0.001 * v, atol=1e-15)
+
+
+def test_export_csv_is_the_recording_at_full_precision(fig4, tmp_path):
+    run_dir, _ = fig4
+    from launcher.cli import main
+
+    assert main(["export", str(run_dir), "--csv", str(tmp_path / "t.csv")]) == 0
+    with open(tmp_path / "t.csv") as f:
+        rows = list(csv.reader(f))
+    assert rows[0] == ["t", "agent", "x", "y"]
+    assert len(rows) == 1 + 10001 * 5
+    ref = run_reference(load(SCENARIOS / "paper-fig4.toml"))
+    last = rows[-5:]
+    got = np.array([[float(r[2]), float(r[3])] for r in last])
+    assert [int(r[1]) for r in last] == [1, 2, 3, 4, 5]
+    np.testing.assert_array_equal(got, ref.s[-1])
+
+
+def test_3d_swarm_equals_reference(tmp_path):
+    out = run_scenario(SCENARIOS / "tetrahedron-3d.toml", tmp_path)
+    assert out.returncode == 0, out.stderr
+    tr = read_trajectories(tmp_path)
+    ref = run_reference(load(SCENARIOS / "tetrahedron-3d.toml"))
+    assert tr.s.shape == ref.s.shape == (4001, 5, 3)
+    assert np.abs(tr.s - ref.s).max() <= 1e-9
+    assert _min_distance_series(tr).min() > 0.3
+
+
+def test_report_draws_figures_and_metrics_from_the_recording(fig3):
+    run_dir, _ = fig3
+    from launcher.cli import main
+
+    assert main(["report", str(run_dir)]) == 0
+    png = run_dir / "report" / "overview.png"
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 20_000
+    table = dict(line.split("  ", 1) for line in (run_dir / "report" / "metrics.txt").read_text().splitlines())
+    table = {k.strip(): v.strip() for k, v in table.items()}
+    assert table["status"] == "completed"
+    value, at = table["min inter-agent distance [m]"].split(" at t = ")
+    assert float(value) < 0.05 and 0.05 <= float(at.rstrip(" s")) <= 0.15

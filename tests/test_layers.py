@@ -1,0 +1,107 @@
+"""The layers of the tree, read from the source itself (docs/architecture.md):
+
+    core  <  scenario, recording  <  bus  <  agents, world  <  launcher, bench
+
+Each package imports only from layers below it (and itself); `agents` and `world` never
+import each other; nothing imports `launcher` or `bench`; the pure core imports nothing
+but numpy and the standard library, and no clock, logging or threads.
+"""
+
+from __future__ import annotations
+
+import ast
+import sys
+from collections import defaultdict
+from pathlib import Path
+
+import pytest
+
+from tests.conftest import ROOT
+
+LAYER = {"core": 0, "scenario": 1, "recording": 1, "bus": 2, "agents": 3, "world": 3, "launcher": 4, "bench": 4}
+SIBLINGS_APART = {("agents", "world"), ("world", "agents"), ("scenario", "recording")}
+PURE_EXTRA_FORBIDDEN = {"time", "logging", "threading", "zenoh", "rerun", "msgpack"}
+
+
+def _packages() -> list[str]:
+    """Every top-level folder of the tree that is a Python package (tests aside)."""
+    return sorted(p.parent.name for p in ROOT.glob("*/__init__.py") if p.parent.name != "tests")
+
+
+def _imports(path: Path) -> set[str]:
+    """Top-level names imported by a file, relative imports resolved to its package."""
+    names = set()
+    for node in ast.walk(ast.parse(path.read_text(), str(path))):
+        if isinstance(node, ast.Import):
+            names |= {a.name.split(".")[0] for a in node.names}
+        elif isinstance(node, ast.ImportFrom):
+            if node.level:
+                names.add(path.relative_to(ROOT).parts[0])
+            elif node.module:
+                names.add(node.module.split(".")[0])
+    return names
+
+
+def _graph() -> dict[str, dict[str, set[str]]]:
+    """package -> imported project package -> the files that import it."""
+    ours = set(_packages())
+    graph: dict[str, dict[str, set[str]]] = defaultdict(lambda: defaultdict(set))
+    for pkg in ours:
+        for f in (ROOT / pkg).rglob("*.py"):
+            for name in _imports(f) & ours - {pkg}:
+                graph[pkg][name].add(str(f.relative_to(ROOT)))
+    return graph
+
+
+def test_every_package_has_a_layer():
+    assert set(_packages()) <= set(LAYER), f"give {set(_packages()) - set(LAYER)} a layer in this test and the docs"
+
+
+def test_no_cycle_between_packages():
+    graph = _graph()
+    state: dict[str, int] = {}
+
+    def visit(p: str, path: list[str]) -> None:
+        state[p] = 1
+        for q in graph.get(p, {}):
+            if state.get(q) == 1:
+                pytest.fail(f"import cycle: {' -> '.join(path + [q])}")
+            if q not in state:
+                visit(q, path + [q])
+        state[p] = 2
+
+    for p in _packages():
+        if p not in state:
+            visit(p, [p])
+
+
+@pytest.mark.parametrize("pkg", _packages())
+def test_imports_go_down_the_layers_only(pkg):
+    wrong = {q: sorted(files) for q, files in _graph().get(pkg, {}).items()
+             if LAYER[q] >= LAYER[pkg] or (pkg, q) in SIBLINGS_APART}
+    assert not wrong, f"{pkg} (layer {LAYER[pkg]}) imports {wrong}"
+
+
+def test_nothing_imports_the_launcher_or_the_benchmark():
+    graph = _graph()
+    for top in ("launcher", "bench"):
+        users = {p: sorted(files) for p, deps in graph.items() for q, files in deps.items() if q == top}
+        assert not users, f"{top} is imported by {users}"
+
+
+@pytest.mark.parametrize("path", sorted(str(p.relative_to(ROOT)) for p in (ROOT / "core").rglob("*.py")))
+def test_the_core_is_pure(path):
+    allowed = set(sys.stdlib_module_names) - PURE_EXTRA_FORBIDDEN | {"numpy", "core", "__future__"}
+    assert _imports(ROOT / path) <= allowed, f"{path} imports {_imports(ROOT / path) - allowed}"
+
+
+def test_the_checker_sees_a_violation(tmp_path, monkeypatch):
+    """The rules fail on a tree that breaks them (so this test can fail)."""
+    for pkg, body in {"core": "import rerun\nfrom world import node\n", "world": "from agents import node\n",
+                      "agents": "from launcher import cli\n", "launcher": "", "bus": "from world import x\n"}.items():
+        (tmp_path / pkg).mkdir()
+        (tmp_path / pkg / "__init__.py").write_text(body)
+    monkeypatch.setattr(sys.modules[__name__], "ROOT", tmp_path)
+    g = _graph()
+    assert "world" in g["core"] and "agents" in g["world"] and "launcher" in g["agents"] and "world" in g["bus"]
+    assert _imports(tmp_path / "core" / "__init__.py") - set(sys.stdlib_module_names) >= {"rerun"}

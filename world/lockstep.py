@@ -1,0 +1,103 @@
+"""Lockstep: the world waits for every agent's command of step k (up to the step deadline)
+before it integrates eq. (1). Deterministic, as fast as the slowest agent."""
+
+from __future__ import annotations
+
+import threading
+import time
+
+import numpy as np
+
+from bus import wire
+
+
+class Lockstep:
+    """The commands of the step in progress; filled from the zenoh callback thread."""
+
+    def __init__(self, ids: tuple[int, ...], dim: int):
+        self.ids = ids
+        self.row = {i: r for r, i in enumerate(ids)}
+        self.v = np.zeros((len(ids), dim))
+        self.agreed = np.tile([1.0, 0.0], (len(ids), 1))  # (σ, θ) each agent applied
+        self.got = np.zeros(len(ids), dtype=bool)
+        self.expect = np.ones(len(ids), dtype=bool)  # the agents the step waits for
+        self.accept = np.ones(len(ids), dtype=bool)  # the agents whose command counts
+        self.step = -1
+        self.lock = threading.Lock()
+        self.complete = threading.Event()
+        self.stale = 0
+
+    def begin(self, step: int, expect: list[int] | None = None, accept: list[int] | None = None) -> None:
+        """Step `step` waits for the commands of `expect` (default all) and takes those of
+        `accept` (default `expect`); every other agent's velocity is zero."""
+        with self.lock:
+            self.step = step
+            self.got[:] = False
+            self.v[:] = 0.0
+            self.expect[:] = expect is None
+            self.accept[:] = expect is None and accept is None
+            for i in expect or ():
+                self.expect[self.row[i]] = True
+            for i in (accept if accept is not None else expect) or ():
+                self.accept[self.row[i]] = True
+            self.complete.clear()
+            if self.got[self.expect].all():
+                self.complete.set()
+
+    def offer(self, agent: int, msg: wire.Command) -> None:
+        with self.lock:
+            r = self.row[agent]
+            if msg.step != self.step or self.got[r] or not self.accept[r]:
+                self.stale += 1
+                return
+            self.v[r] = msg.v
+            self.agreed[r] = (msg.sigma, msg.theta)
+            self.got[r] = True
+            if self.got[self.expect].all():
+                self.complete.set()
+
+    def drop(self, agent: int) -> None:
+        """Stop waiting for `agent` this step (it died): its velocity is zero."""
+        with self.lock:
+            r = self.row[agent]
+            self.expect[r] = self.accept[r] = self.got[r] = False
+            self.v[r] = 0.0
+            if self.got[self.expect].all():
+                self.complete.set()
+
+    def received(self) -> dict[int, bool]:
+        with self.lock:
+            return {i: bool(g) for i, g in zip(self.ids, self.got)}
+
+    def missing(self) -> list[int]:
+        with self.lock:
+            return [i for i, g in zip(self.ids, self.got) if not g]
+
+
+def lockstep_loop(world) -> None:
+    """Step `world` (a `world.node.World` whose agents are ready) in lockstep."""
+    sc = world.sc
+    s = world.begin_run(f"all {sc.n} agents ready; {sc.run.steps} steps of {sc.run.dt:g} s")
+    all_down_since = None
+    for k in range(sc.run.steps):
+        if world.stop.is_set():
+            return
+        world.begin_step(k)
+        up = world.health.up()
+        world.lockstep.begin(k, up, up + world.health.late())
+        for i in set(up) - set(world.health.up()):  # died since: do not wait for it
+            world.lockstep.drop(i)
+        world.publish_sensing(k, s)
+        if not world.lockstep.complete.wait(world.step_deadline) and not world.stop.is_set():
+            world.health.missed_deadline(world.lockstep.missing(), k, world.step_deadline)
+        world.health.step_done(k, world.lockstep.received())
+        world.log_health(k)
+        if up:
+            all_down_since = None
+        elif all_down_since is None:
+            all_down_since = time.monotonic()
+        elif time.monotonic() - all_down_since > world.command_timeout:
+            world.fail(f"no agent has answered for {world.command_timeout:g} s (step {k})")
+        if world.stop.is_set():
+            return
+        s = world.end_step(k + 1, s, world.lockstep.v.copy(), world.lockstep.agreed)
