@@ -21,6 +21,7 @@ import zenoh
 
 from agents.latest import LatestSample
 from agents.offsets import fetch_offsets
+from agents.protocol import Protocol
 from agents.record import AgentRecorder
 from bus import keys, wire
 from bus.faults import LinkFilter
@@ -30,7 +31,6 @@ from core.consensus import MaxConsensus
 
 log = logging.getLogger("agent")
 
-ROUND_TIMEOUT = 0.2  # s of wall time an Algorithm 1 round waits for a neighbour's value
 RESTART_FETCH = 3.0  # s a restarted agent waits for its neighbours' offsets
 
 
@@ -48,7 +48,7 @@ class BadMessages:
                         self.who, key, err)
 
 
-class Agent:
+class Agent(Protocol):
     def __init__(self, scenario, agent_id: int, run_id: str, run_dir: Path, startup_timeout: float,
                  restart: int = 0, mode: str = "lockstep"):
         self.params = p = scenario.agent_params(agent_id)
@@ -166,24 +166,6 @@ class Agent:
     def on_query(self, query: zenoh.Query) -> None:
         query.reply(keys.status(self.run_id, self.id), wire.encode(wire.Status(self.name, 0, 0.0, self.params.offset)))
 
-    def on_evasion(self, sample: zenoh.Sample) -> None:
-        got = self._from_neighbour(sample, wire.Evasion)
-        if got is not None:
-            self._guarded(lambda: (self.notices.append(got[1]), self._apply_notices()))
-
-    def on_ack(self, sample: zenoh.Sample) -> None:
-        got = self._from_neighbour(sample, wire.Ack)
-        if got is None:
-            return
-        j, msg = got
-
-        def count():
-            if msg.of == self.id and msg.step == self.ack_step:
-                self.acks_pending.discard(j)
-                if not self.acks_pending:
-                    self._release("evasion")
-        self._guarded(count)
-
     # --- one step --------------------------------------------------------------------
 
     def _check(self, msg: wire.Sensing) -> wire.WireError | None:
@@ -230,86 +212,6 @@ class Agent:
         self._apply_notices()
         if out.start_agreement or msg.step in self.consensus.heard_of():
             self._join(msg.step)
-
-    def _release(self, reason: str) -> None:
-        self.holds.discard(reason)
-        if not self.holds and self.withheld is not None:
-            self.cmd_pub.put(self.withheld)
-            self.withheld = None
-
-    def _apply_notices(self) -> None:
-        """Apply the evasion notices of steps this agent has answered; ack each."""
-        due = [n for n in self.notices if n.step <= self.last_step]
-        if not due:
-            return
-        self.notices = [n for n in self.notices if n.step > self.last_step]
-        before = self.state.muted
-        for n in due:
-            j = int(n.sender.split("-")[1])
-            self.state = agent_step.follow(self.params, self.state, j, bool(n.evading))
-            self.seq += 1
-            self.ack_pub.put(wire.encode(wire.Ack(self.name, self.seq, n.t, n.step, j)))
-        if self.state.muted != before:
-            log.info("%s: not following %s (step %d)", self.name, sorted(self.state.muted), self.last_step)
-
-    # --- Algorithm 1 as message rounds ------------------------------------------------
-
-    def _join(self, instance: int) -> None:
-        self.state = agent_step.joined(self.state, instance)
-        step, proposal = self.proposal
-        done = self.consensus.start(instance, proposal if step == instance else self.state.agreed)
-        if done is not None:
-            self._agreed(instance, done)
-
-    def _on_round(self, sender: int, msg: wire.Round) -> None:
-        done = self.consensus.receive(msg.instance, msg.round, sender, (msg.sigma, msg.theta))
-        if done is not None:
-            self._agreed(msg.instance, done)
-        elif not self.consensus.busy and msg.instance == self.last_step and msg.instance in self.consensus.heard_of():
-            self._join(msg.instance)  # we answered that step already: join with what we proposed then
-
-    def _send_round(self, instance: int, round_: int, value: tuple[float, float]) -> None:
-        self.round_began = time.monotonic()
-        self.round_clock.setdefault(instance, []).append(self.round_began)
-        self.seq += 1
-        self.round_pub.put(wire.encode(wire.Round(self.name, self.seq, instance * self.params.dt, instance, round_,
-                                                  *value)))
-
-    def _expire_round(self) -> None:
-        """Bounded wait: a round that waited ROUND_TIMEOUT goes on without the values that
-        did not come."""
-        if self.consensus.busy and time.monotonic() - self.round_began > ROUND_TIMEOUT:
-            instance = self.consensus.current.id
-            done = self.consensus.expire()
-            if done is not None:
-                self._agreed(instance, done)
-
-    def _agreed(self, instance: int, value: tuple[float, float]) -> None:
-        """Apply the agreed (σ, θ) from the next step on, log the rounds, release what waited."""
-        finished = self.consensus.finished[instance]
-        began = self.round_clock.pop(instance, [])
-        if began:
-            ticks = began + [time.monotonic()]
-            self.a1_timing.append({"instance": instance, "seconds": ticks[-1] - ticks[0],
-                                   "round_seconds": [b - a for a, b in zip(ticks, ticks[1:])]})
-        self.rec.rounds(instance, finished.log)
-        if finished.missing:
-            # Without every neighbour's value the max may not have reached everyone: say so
-            # rather than use it silently. The larger (more contracted) value is kept.
-            warning = (f"{self.name}: Algorithm 1 instance {instance} may not be agreed: no value from "
-                       + "; ".join(f"{list(miss)} in round {r}" for r, miss in sorted(finished.missing.items()))
-                       + f"; using (sigma, theta) = {value}")
-            log.warning("%s", warning)
-            self.rec.text(instance, warning, level="WARN")
-            self.disagreements += 1
-        if value != self.state.agreed:
-            log.info("%s: agreed (sigma, theta) = %s at step %d", self.name, value, instance)
-        self.state = agent_step.agree(self.params, self.state, value)
-        self._release("agreement")
-        while self.deferred and not self.consensus.busy:
-            self.act(self.deferred.pop(0))
-
-    # --- the process -----------------------------------------------------------------
 
     def run(self, conf: zenoh.Config) -> int:
         signal.signal(signal.SIGTERM, self.on_signal)

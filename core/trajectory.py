@@ -37,14 +37,6 @@ def waypoint_velocity(t: float, t_end: np.ndarray, velocity: np.ndarray) -> np.n
     return velocity[k].copy()
 
 
-def leader_velocity(leader, start: np.ndarray, t: float) -> np.ndarray:
-    """v_1 = f(t) for the scenario's leader, eq. (3)."""
-    if leader.trajectory == "sine":
-        return sine_velocity(t, leader.velocity, leader.amplitude, leader.omega)
-    t_end, velocity = waypoint_legs(start, np.array(leader.waypoints, float), leader.speed)
-    return waypoint_velocity(t, t_end, velocity)
-
-
 def leader_speed_bound(leader, start) -> float:
     """f_max = max over t and coordinates of |f(t)| (Theorem 1, Remark 2)."""
     if leader.trajectory == "sine":

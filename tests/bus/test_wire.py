@@ -71,3 +71,23 @@ def test_keys_name_one_agent_each_and_parse_back():
     assert keys.agent_of(keys.alive_agent("r1", 5)) == 5
     with pytest.raises(ValueError, match="run id"):
         keys.sensing("a/b", 1)
+
+
+def test_a_fault_crosses_as_its_table_and_is_parsed_by_the_scenario_codec():
+    from scenario import Fault
+
+    f = Fault("drop-link", at=1.5, duration=0.5, link=(2, 3), layer="comm", directed=True)
+    payload = wire.encode(wire.FaultNotice("world", 4, 1.5, 0, "added", 1500, f))
+    body = msgpack.unpackb(payload)
+    assert isinstance(body["fault"], dict) and body["fault"]["link"] == [2, 3]  # a map, not JSON text
+    assert wire.decode(payload, wire.FaultNotice, 2, "world").fault == f
+    forever = Fault("kill", at=0.0, agent=4)  # no duration: to the end of the run
+    assert wire.decode(wire.encode(wire.FaultRequest("x", 1, 0.0, forever)), wire.FaultRequest, 2).fault == forever
+
+
+def test_a_fault_table_the_scenario_refuses_is_a_wire_error():
+    body = msgpack.unpackb(wire.encode(wire.FaultRequest("x", 1, 0.0, __import__("scenario").Fault("loss", 0.0, 1.0,
+                                                                                                      probability=0.5))))
+    body["fault"]["probability"] = 2.0
+    with pytest.raises(wire.WireError, match="probability"):
+        wire.decode(msgpack.packb(body), wire.FaultRequest, 2)
