@@ -9,6 +9,7 @@ import sys
 from pathlib import Path
 
 from agents.node import run
+from bus.lifecycle import add_launcher_arg, die_with_launcher
 from bus.session import add_connect_arg, client_config
 from scenario import ScenarioError, load
 from scenario.modes import add_option_args, options_from_args
@@ -22,12 +23,15 @@ def main(argv=None) -> int:
     p.add_argument("--run-dir", required=True, type=Path)
     p.add_argument("--restart", type=int, default=0, metavar="N",
                    help="the Nth restart of this agent in the run (its files get the suffix .rN)")
-    add_option_args(p, ("mode", "startup_timeout"))
+    add_option_args(p, ("mode", "startup_timeout", "log_level"))
+    add_launcher_arg(p)
     add_connect_arg(p)
     a = p.parse_args(argv)
-    logging.basicConfig(level=logging.INFO, format=f"%(asctime)s agent-{a.id} %(levelname)s %(message)s")
+    if a.launcher_pid is not None:
+        die_with_launcher(a.launcher_pid)  # before anything that takes time
     try:
         opts = options_from_args(a)
+        logging.basicConfig(level=opts.log_level, format=f"%(asctime)s agent-{a.id} %(levelname)s %(message)s")
         sc = load(a.scenario)
     except (ScenarioError, ValueError) as exc:
         print(f"error: {exc}", file=sys.stderr)

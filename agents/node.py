@@ -24,6 +24,7 @@ from agents.offsets import fetch_offsets
 from agents.record import AgentRecorder
 from bus import keys, wire
 from bus.faults import LinkFilter
+from bus.lifecycle import watch_launcher
 from bus.session import publisher
 from core import step as agent_step
 from core.consensus import MaxConsensus
@@ -91,6 +92,12 @@ class Agent:
 
     def on_signal(self, signum, _frame) -> None:
         log.info("%s: signal %d, stopping", self.name, signum)
+        self.stop.set()
+        if self.latest is not None:
+            self.latest.wake()
+
+    def on_launcher_gone(self) -> None:
+        log.warning("%s: the launcher is gone (its liveliness token went away), stopping", self.name)
         self.stop.set()
         if self.latest is not None:
             self.latest.wake()
@@ -341,6 +348,7 @@ class Agent:
         declared += [session.declare_subscriber(keys.evasion(rid, j), self.on_evasion) for j in p.neighbours]
         declared += [session.declare_subscriber(keys.ack(rid, j), self.on_ack) for j in p.senses_me]
         declared.append(session.declare_subscriber(keys.faults(rid), self.on_fault))
+        declared.append(watch_launcher(session, rid, self.on_launcher_gone))
         # A restarted agent rejoins a running swarm: a neighbour that does not answer soon
         # (it may be dead) counts as not sensed until its status comes.
         timeout = min(self.startup_timeout, RESTART_FETCH) if self.restart else self.startup_timeout

@@ -9,7 +9,9 @@
     formation/<run>/world/progress     world -> launcher
     formation/<run>/alive/agent/<i>    liveliness token of agent i (declared when ready)
     formation/<run>/alive/world        liveliness token of the world
+    formation/<run>/alive/launcher     liveliness token of the launcher (its router's session)
     formation/<run>/control/fault      `formation fault` -> world: inject a fault now
+    formation/<run>/control/stop       `formation stop` -> launcher: stop the run, as Ctrl-C
     formation/<run>/world/faults       world -> agents, launcher: a fault added, started, ended
 """
 
@@ -69,8 +71,16 @@ def alive_world(run: str) -> str:
     return f"{ROOT}/{_check(run)}/alive/world"
 
 
+def alive_launcher(run: str) -> str:
+    return f"{ROOT}/{_check(run)}/alive/launcher"
+
+
 def control_fault(run: str) -> str:
     return f"{ROOT}/{_check(run)}/control/fault"
+
+
+def control_stop(run: str) -> str:
+    return f"{ROOT}/{_check(run)}/control/stop"
 
 
 def faults(run: str) -> str:

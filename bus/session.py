@@ -14,6 +14,27 @@ import socket
 import zenoh
 
 
+# The link protocols of zenoh 1.10 (`zenoh-link`); those with a host:port address first.
+_HOST_PORT = ("tcp", "udp", "tls", "quic", "ws")
+_OTHER = ("unixsock-stream", "unixpipe", "serial", "vsock")
+
+
+def check_endpoint(endpoint: str, name: str = "endpoint") -> str:
+    """`endpoint` if it is a zenoh locator such as tcp/127.0.0.1:7447, else ValueError with
+    one line that says what is wrong (zenoh's own error is a Rust source location)."""
+    proto, sep, address = str(endpoint).partition("/")
+    if not sep or not address:
+        raise ValueError(f"{name}: {endpoint!r} is not an endpoint: expected PROTOCOL/ADDRESS, e.g. tcp/127.0.0.1:7447")
+    if proto not in _HOST_PORT + _OTHER:
+        raise ValueError(f"{name}: {endpoint!r}: unknown protocol {proto!r} "
+                         f"(one of {', '.join(_HOST_PORT + _OTHER)})")
+    if proto in _HOST_PORT:
+        host, colon, port = address.split("#")[0].rpartition(":")
+        if not colon or not host or not port.isdigit() or not 0 <= int(port) <= 65535:
+            raise ValueError(f"{name}: {endpoint!r}: expected {proto}/HOST:PORT with a port 0-65535")
+    return endpoint
+
+
 def _base(mode: str) -> zenoh.Config:
     conf = zenoh.Config()
     conf.insert_json5("mode", json.dumps(mode))

@@ -149,6 +149,15 @@ class FaultRequest(Message):
 
 
 @dataclass(frozen=True)
+class StopRequest(Message):
+    """`formation stop` -> launcher: stop the run as Ctrl-C would (exit 130, `interrupted`)."""
+
+    TYPE: ClassVar[str] = "stop-request"
+    SPEC: ClassVar[dict[str, str]] = {"reason": "str"}
+    reason: str
+
+
+@dataclass(frozen=True)
 class FaultNotice(Message):
     """World -> agents and launcher: fault `index` was added (a live one, with its absolute
     `at`), or started, or ended, at `step`."""
@@ -162,7 +171,8 @@ class FaultNotice(Message):
 
 
 TYPES: dict[str, type[Message]] = {
-    cls.TYPE: cls for cls in (Sensing, Command, Round, Evasion, Ack, Status, Progress, Stop, FaultRequest, FaultNotice)
+    cls.TYPE: cls for cls in (Sensing, Command, Round, Evasion, Ack, Status, Progress, Stop, StopRequest,
+                              FaultRequest, FaultNotice)
 }
 
 

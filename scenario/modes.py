@@ -16,6 +16,7 @@ import dataclasses
 from dataclasses import dataclass
 
 MODES = ("lockstep", "realtime")
+LOG_LEVELS = ("DEBUG", "INFO", "WARNING", "ERROR")  # `formation -v` / `-q` move one step either way
 
 
 @dataclass(frozen=True)
@@ -25,10 +26,13 @@ class RunOptions:
     startup_timeout: float = 60.0  # s for every process to come up
     command_timeout: float = 10.0  # s with no agent answering at all before the run fails
     step_deadline: float = 2.0  # s the world waits for one agent's command of a step
+    log_level: str = "INFO"  # of every child process's log (`formation -v` DEBUG, `-q` WARNING)
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:
             raise ValueError(f"mode: expected one of {', '.join(MODES)}, got {self.mode!r}")
+        if self.log_level not in LOG_LEVELS:
+            raise ValueError(f"log-level: expected one of {', '.join(LOG_LEVELS)}, got {self.log_level!r}")
         if self.rate is not None:
             if self.mode != "realtime":
                 raise ValueError("rate: only the realtime mode has a rate")
@@ -48,6 +52,7 @@ _HELP = {
                        f"(default {_DEFAULTS.command_timeout:g})",
     "step_deadline": f"seconds the world waits for an agent's command of a step; a late agent stops in place "
                      f"until it answers again (default {_DEFAULTS.step_deadline:g})",
+    "log_level": f"level of the process's log (default {_DEFAULTS.log_level})",
 }
 
 
@@ -57,6 +62,8 @@ def add_option_args(parser: argparse.ArgumentParser, names: tuple[str, ...]) -> 
         flag = "--" + name.replace("_", "-")
         if name == "mode":
             parser.add_argument(flag, choices=MODES, default=_DEFAULTS.mode, help=_HELP[name])
+        elif name == "log_level":
+            parser.add_argument(flag, choices=LOG_LEVELS, default=_DEFAULTS.log_level, help=_HELP[name])
         else:
             parser.add_argument(flag, type=float, default=getattr(_DEFAULTS, name), help=_HELP[name],
                                 metavar="HZ" if name == "rate" else "S")

@@ -8,6 +8,7 @@ import logging
 import sys
 from pathlib import Path
 
+from bus.lifecycle import add_launcher_arg, die_with_launcher
 from bus.session import add_connect_arg, client_config
 from scenario import ScenarioError, load
 from scenario.modes import add_option_args, options_from_args
@@ -19,12 +20,15 @@ def main(argv=None) -> int:
     p.add_argument("--scenario", required=True, type=Path)
     p.add_argument("--run-id", required=True)
     p.add_argument("--run-dir", required=True, type=Path)
-    add_option_args(p, ("mode", "startup_timeout", "command_timeout", "step_deadline"))
+    add_option_args(p, ("mode", "startup_timeout", "command_timeout", "step_deadline", "log_level"))
+    add_launcher_arg(p)
     add_connect_arg(p)
     a = p.parse_args(argv)
-    logging.basicConfig(level=logging.INFO, format="%(asctime)s world %(levelname)s %(message)s")
+    if a.launcher_pid is not None:
+        die_with_launcher(a.launcher_pid)  # before anything that takes time
     try:
         opts = options_from_args(a)
+        logging.basicConfig(level=opts.log_level, format="%(asctime)s world %(levelname)s %(message)s")
         sc = load(a.scenario)
     except (ScenarioError, ValueError) as exc:
         print(f"error: {exc}", file=sys.stderr)

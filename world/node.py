@@ -22,6 +22,7 @@ import zenoh
 
 import recording
 from bus import keys, wire
+from bus.lifecycle import watch_launcher
 from bus.session import publisher
 from core.faults import FaultSchedule, sensed
 from core.kinematics import euler_step, obstacles_at, passage_rows, sense_all
@@ -69,6 +70,10 @@ class World:
     def on_signal(self, signum, _frame) -> None:
         self.interrupted = True
         self.fail(f"interrupted by signal {signum}")
+
+    def on_launcher_gone(self) -> None:
+        self.interrupted = True
+        self.fail("the launcher is gone (its liveliness token went away)")
 
     def fail(self, reason: str) -> None:
         self.abort.append(reason)
@@ -131,6 +136,7 @@ class World:
                 session.declare_subscriber(keys.all_commands(self.run_id), self.on_command),
                 session.liveliness().declare_subscriber(keys.alive_agents(self.run_id), self.on_alive, history=True),
                 session.declare_subscriber(keys.control_fault(self.run_id), self.on_fault_request),
+                watch_launcher(session, self.run_id, self.on_launcher_gone),
             ]
             self.fault_pub = publisher(session, keys.faults(self.run_id))
             token = session.liveliness().declare_token(keys.alive_world(self.run_id))
