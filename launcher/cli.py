@@ -1,24 +1,41 @@
-"""`formation`: run a scenario as a distributed swarm, check scenario files, export a run."""
+"""`formation`: run a scenario as a distributed swarm, watch, stop and inspect a run,
+check scenario files, export a run.
+
+Exit codes: 0 done; 1 the run failed (the world failed, an agent did not exit) or a
+command could not finish (`stop`: the launcher did not stop in time); 2 a mistake of the
+user's (bad scenario, flag, endpoint or folder, a run that is not running), said in one
+line; 3 `status` of a run that is not running; 130 interrupted (Ctrl-C, SIGTERM,
+`formation stop`).
+"""
 
 from __future__ import annotations
 
 import argparse
 import dataclasses
+import importlib.metadata
 import sys
 from pathlib import Path
 
+from bus.session import check_endpoint
+from launcher.rundir import UserError, read_run
 from scenario import ScenarioError, load
-from scenario.modes import RunOptions, add_option_args, at_rate, options_from_args
+from scenario.modes import LOG_LEVELS, RunOptions, add_option_args, at_rate, options_from_args
+
+
+def log_level(verbose: int, quiet: int) -> str:
+    """INFO by default; each -v one step towards DEBUG, each -q one towards ERROR."""
+    k = LOG_LEVELS.index(RunOptions().log_level) - verbose + quiet
+    return LOG_LEVELS[min(max(k, 0), len(LOG_LEVELS) - 1)]
 
 
 def _cmd_run(a: argparse.Namespace) -> int:
     from launcher.run import launch
 
-    try:
-        opts = options_from_args(a)
-    except ValueError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
+    opts = dataclasses.replace(options_from_args(a), log_level=log_level(a.verbose, a.quiet))  # ValueError: exit 2
+    for e in a.listen or []:
+        check_endpoint(e, "--listen")
+    for e in a.connect or []:
+        check_endpoint(e, "--connect")
     sc = at_rate(load(a.scenario), opts.rate)
     out = a.out if a.out is not None else Path("runs") / sc.run.name
     return launch(sc, out, opts, listen=a.listen, connect=a.connect or [])
@@ -30,17 +47,39 @@ def _cmd_fault(a: argparse.Namespace) -> int:
     return inject(a.run_dir, table_from_args(a), a.timeout)
 
 
+def _cmd_stop(a: argparse.Namespace) -> int:
+    from launcher.control import stop
+
+    return stop(a.run_dir, a.timeout)
+
+
+def _cmd_status(a: argparse.Namespace) -> int:
+    from launcher.control import status
+
+    return status(a.run_dir)
+
+
 def _cmd_check(a: argparse.Namespace) -> int:
+    """Every file is checked and reported; exit 2 if any is bad."""
+    bad = 0
     for path in a.scenarios:
-        sc = load(path)
+        try:
+            sc = load(path)
+        except ScenarioError as exc:
+            print(f"error: {exc}", file=sys.stderr)
+            bad += 1
+            continue
         print(f"{path}: ok ({sc.run.name}: {sc.n} agents, {sc.run.steps} steps, law {sc.control.law}, "
               f"L_G = {sc.communication_diameter}" + (f", {len(sc.faults)} fault(s)" if sc.faults else "") + ")")
-    return 0
+    if bad and len(a.scenarios) > 1:
+        print(f"{bad} of {len(a.scenarios)} scenario files are bad", file=sys.stderr)
+    return 2 if bad else 0
 
 
 def _cmd_export(a: argparse.Namespace) -> int:
     from launcher.export import export_csv
 
+    read_run(a.run_dir)  # UserError: not a run folder
     rows = export_csv(a.run_dir, a.csv)
     print(f"{a.csv}: {rows} rows from {a.run_dir / 'recording.rrd'}")
     return 0
@@ -48,43 +87,74 @@ def _cmd_export(a: argparse.Namespace) -> int:
 
 def _cmd_report(a: argparse.Namespace) -> int:
     from launcher.report import report
-    from launcher.run import SCENARIO_FILE
+    from launcher.rundir import SCENARIO_FILE
 
+    read_run(a.run_dir)  # UserError: not a run folder
     for path in report(a.run_dir, load(a.scenario or a.run_dir / SCENARIO_FILE)):
         print(path)
     return 0
 
 
+def _version() -> str:
+    try:
+        return importlib.metadata.version("formation-swarm")
+    except importlib.metadata.PackageNotFoundError:
+        return "unknown (not installed)"
+
+
 def parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="formation", description=__doc__)
+    p = argparse.ArgumentParser(prog="formation", description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--version", action="version", version=f"formation {_version()}")
+    # -v/-q before or after the subcommand; SUPPRESS keeps a subcommand from resetting the count.
+    levels = argparse.ArgumentParser(add_help=False)
+    for parser_, default in ((p, 0), (levels, argparse.SUPPRESS)):
+        parser_.add_argument("-v", "--verbose", action="count", default=default,
+                             help="more log from every process of a run (DEBUG)")
+        parser_.add_argument("-q", "--quiet", action="count", default=default,
+                             help="less log from every process of a run (WARNING; -qq ERROR)")
     sub = p.add_subparsers(dest="command", required=True)
 
-    r = sub.add_parser("run", help="run a scenario: router, world and one process per agent")
+    def add(name: str, **kw) -> argparse.ArgumentParser:
+        return sub.add_parser(name, parents=[levels], **kw)
+
+    r = add("run", help="run a scenario: router, world and one process per agent")
     r.add_argument("scenario", type=Path, help="scenario TOML file")
     r.add_argument("--out", type=Path, help="run folder (default: runs/<scenario name>)")
     r.add_argument("--listen", action="append", metavar="ENDPOINT",
                    help="endpoint of the launcher's zenoh router (default: tcp/127.0.0.1:<free port>)")
     r.add_argument("--connect", action="append", metavar="ENDPOINT",
                    help="another zenoh router to link to, e.g. on another host (repeatable)")
-    add_option_args(r, tuple(f.name for f in dataclasses.fields(RunOptions)))
+    # The log level comes from -v/-q.
+    add_option_args(r, tuple(f.name for f in dataclasses.fields(RunOptions) if f.name != "log_level"))
     r.set_defaults(func=_cmd_run)
 
-    f = sub.add_parser("fault", help="inject a fault into a running swarm (no restart)")
+    st = add("stop", help="stop a running swarm from any terminal, as Ctrl-C on its `formation run`")
+    st.add_argument("run_dir", type=Path)
+    st.add_argument("--timeout", type=float, default=60.0, metavar="S",
+                    help="seconds to wait for the launcher to stop (default 60)")
+    st.set_defaults(func=_cmd_stop)
+
+    ss = add("status", help="whether a run is running: its step, steps/s and the processes alive")
+    ss.add_argument("run_dir", type=Path)
+    ss.set_defaults(func=_cmd_status)
+
+    f = add("fault", help="inject a fault into a running swarm (no restart)")
     from launcher.fault import add_arguments
 
     add_arguments(f)
     f.set_defaults(func=_cmd_fault)
 
-    c = sub.add_parser("check", help="validate scenario files without running them")
+    c = add("check", help="validate scenario files without running them")
     c.add_argument("scenarios", type=Path, nargs="+")
     c.set_defaults(func=_cmd_check)
 
-    e = sub.add_parser("export", help="write a run's trajectories, read back from its recording")
+    e = add("export", help="write a run's trajectories, read back from its recording")
     e.add_argument("run_dir", type=Path)
     e.add_argument("--csv", type=Path, required=True, help="output file: t,agent,x,y[,z] per step")
     e.set_defaults(func=_cmd_export)
 
-    rp = sub.add_parser("report", help="figures and a metrics table from a run's recording")
+    rp = add("report", help="figures and a metrics table from a run's recording")
     rp.add_argument("run_dir", type=Path)
     rp.add_argument("--scenario", type=Path, help="scenario file (default: the run's own, DIR/scenario.toml)")
     rp.set_defaults(func=_cmd_report)
@@ -95,12 +165,12 @@ def main(argv: list[str] | None = None) -> int:
     a = parser().parse_args(argv)
     try:
         return a.func(a)
-    except ScenarioError as exc:
+    except (ScenarioError, UserError, ValueError, FileNotFoundError) as exc:
+        # A mistake of the user's: one line, never a traceback.
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    except FileNotFoundError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
+    except KeyboardInterrupt:
+        return 130
 
 
 if __name__ == "__main__":

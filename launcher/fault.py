@@ -18,7 +18,8 @@ from typing import Callable, TextIO
 import zenoh
 
 from bus import keys, wire
-from bus.session import client_config
+from launcher.control import join
+from launcher.rundir import read_run
 from scenario import FAULT_KINDS, LAYERS, ScenarioError, check_fault, load, parse_fault
 
 
@@ -110,18 +111,14 @@ def table_from_args(a) -> dict:
 
 def inject(run_dir: Path, table: dict, timeout: float = 10.0, stream: TextIO = sys.stdout) -> int:
     """Validate `table` against the run's scenario, publish it, wait for the world's notice."""
-    info_path = Path(run_dir) / "run.json"
-    try:
-        info = json.loads(info_path.read_text())
-    except (OSError, ValueError) as exc:
-        raise FileNotFoundError(f"{info_path}: not a running swarm's folder ({exc})") from None
-    sc = load(info["scenario_path"])
+    info = read_run(run_dir)  # UserError: not a run folder
+    sc = load(info.scenario_path)  # ScenarioError: e.g. the file is gone
     try:
         fault = parse_fault(table, "fault")
         check_fault(fault, "fault", set(sc.ids))
     except ScenarioError as exc:  # the CLI prints it in one line, exit code 2
         raise ScenarioError(f"{run_dir}: {exc}") from None
-    run_id = info["run_id"]
+    run_id = info.run_id
     got: list[wire.FaultNotice] = []
 
     def on_notice(sample: zenoh.Sample) -> None:
@@ -132,7 +129,7 @@ def inject(run_dir: Path, table: dict, timeout: float = 10.0, stream: TextIO = s
         if msg.phase == "added":
             got.append(msg)
 
-    with zenoh.open(client_config(info["router"])) as session:
+    with join(info) as session:  # NotRunning: a fault to a run that is not running
         sub = session.declare_subscriber(keys.faults(run_id), on_notice)
         time.sleep(0.2)  # let the subscription reach the router before the request
         req = wire.FaultRequest("formation-fault", 1, 0.0, fault)

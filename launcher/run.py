@@ -22,6 +22,8 @@ import recording
 from bus import keys, wire
 from bus.session import free_tcp_endpoint, router_config
 from launcher.fault import FaultActions
+from launcher.progress import progress_line
+from launcher.rundir import SCENARIO_FILE, UserError, launcher_identity, prepare_out, run_files
 from scenario import dumps
 from scenario.modes import RunOptions
 
@@ -83,23 +85,12 @@ class Progress:
         if not self.tty and not final and now - self.last_line < 5.0:
             return
         self.last_line = now
-        line = (f"[{self.name}] t = {p.t:.2f} s  step {p.step + 1}/{p.steps}  "
-                f"{p.steps_per_second:,.0f} steps/s")
-        if self.tty:
-            self.stream.write("\r" + line + ("\n" if final else ""))
+        line = progress_line(self.name, p, final)
+        if self.tty:  # one line, rewritten in place ("\x1b[K" clears what a longer line left)
+            self.stream.write("\r" + line + "\x1b[K" + ("\n" if final else ""))
         else:
             self.stream.write(line + "\n")
         self.stream.flush()
-
-
-def _clear_run_dir(run_dir: Path) -> None:
-    run_dir.mkdir(parents=True, exist_ok=True)
-    for pattern in ("*.rrd", "*.log", "summary.json", "world.json", "run.json", "agent_*.json", SCENARIO_FILE):
-        for f in run_dir.glob(pattern):
-            f.unlink()
-
-
-SCENARIO_FILE = "scenario.toml"  # the resolved scenario in the run folder, which every process loads
 
 
 def launch(scenario, run_dir: Path, opts: RunOptions = RunOptions(), listen: list[str] | None = None,
@@ -108,17 +99,26 @@ def launch(scenario, run_dir: Path, opts: RunOptions = RunOptions(), listen: lis
     code for the CLI."""
     sc = scenario
     run_dir = Path(run_dir)
-    _clear_run_dir(run_dir)
+    prepare_out(run_dir)  # UserError (exit 2) for a folder that is not an earlier run's
     scenario_path = run_dir / SCENARIO_FILE
     scenario_path.write_text(dumps(sc))
     listen = list(listen) if listen else [free_tcp_endpoint()]
     endpoint = listen[0]
     run_id = uuid.uuid4().hex
     t_launch = time.time()
+    _write_run_json(run_dir, sc, run_id, listen, [], t_launch)  # the folder is a run's from here on
     interrupted: list[int] = []
 
     def on_signal(signum, _frame):
         interrupted.append(signum)
+
+    def on_stop_request(sample: zenoh.Sample, dim: int) -> None:
+        try:
+            msg = wire.decode(sample.payload.to_bytes(), wire.StopRequest, dim)
+        except wire.WireError:
+            return
+        stream.write(f"stopping: {msg.reason} (from {msg.sender})\n")
+        interrupted.append(msg.reason)
 
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     children: list[Child] = []
@@ -126,12 +126,21 @@ def launch(scenario, run_dir: Path, opts: RunOptions = RunOptions(), listen: lis
     progress = Progress(stream, sc.run.name)
     failure: str | None = None
     try:
-        with zenoh.open(router_config(listen, list(connect))) as router:
+        try:
+            router_session = zenoh.open(router_config(listen, list(connect)))
+        except zenoh.ZError as exc:  # e.g. the port is taken: zenoh's message ends in a source location
+            raise UserError(f"cannot host the router on {', '.join(listen)}: {str(exc).split(' at /')[0]}") from None
+        with router_session as router:
+            # The launcher's token: `formation status`/`stop` look for it, and a child on
+            # another host stops when it goes (bus.lifecycle).
+            token = router.liveliness().declare_token(keys.alive_launcher(run_id))
+            stop_sub = router.declare_subscriber(keys.control_stop(run_id), lambda s: on_stop_request(s, sc.run.dim))
             sub = router.declare_subscriber(keys.progress(run_id), lambda s: progress.on_sample(s, sc.run.dim))
             notices: queue.Queue = queue.Queue()
             fault_sub = router.declare_subscriber(keys.faults(run_id), lambda s: notices.put(s.payload.to_bytes()))
             common = ["--scenario", str(scenario_path), "--run-id", run_id, "--run-dir", str(run_dir),
-                      "--connect", endpoint, "--startup-timeout", repr(opts.startup_timeout), "--mode", opts.mode]
+                      "--connect", endpoint, "--startup-timeout", repr(opts.startup_timeout), "--mode", opts.mode,
+                      "--log-level", opts.log_level, "--launcher-pid", str(os.getpid())]
 
             def spawn(role: str, args: list[str]) -> Child:
                 log_path = run_dir / f"{role}.log"
@@ -186,6 +195,8 @@ def launch(scenario, run_dir: Path, opts: RunOptions = RunOptions(), listen: lis
             _stop_all(children)
             sub.undeclare()
             fault_sub.undeclare()
+            stop_sub.undeclare()
+            token.undeclare()
     finally:
         _stop_all(children)
         for s, handler in old.items():
@@ -205,14 +216,15 @@ def launch(scenario, run_dir: Path, opts: RunOptions = RunOptions(), listen: lis
 
 def _write_run_json(run_dir: Path, sc, run_id: str, listen: list[str], children: list[Child], t_launch: float) -> None:
     info = {
+        **launcher_identity(),
         "run_id": run_id,
         "scenario": sc.run.name,
         "scenario_path": str((run_dir / SCENARIO_FILE).resolve()),
         "scenario_source": sc.source,
         "router": listen,
         "launched": t_launch,
-        "launcher_pid": os.getpid(),
         "processes": {c.role: c.proc.pid for c in children},
+        "files": run_files([c.role for c in children]),  # what a later run here may delete
     }
     (run_dir / "run.json").write_text(json.dumps(info, indent=2))
 

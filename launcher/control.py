@@ -1,0 +1,108 @@
+"""`formation stop RUN_DIR` and `formation status RUN_DIR`: a running swarm, from any
+terminal that reaches its router.
+
+Both find the run in `RUN_DIR/run.json`, join its router as a client and look for the
+launcher's liveliness token: without it the run is not running, and they say so in one
+line. `stop` publishes a `StopRequest` on the run's control key; the launcher takes it as
+Ctrl-C (the children stop by pid, the recordings are merged, exit 130).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import sys
+import time
+from pathlib import Path
+from typing import Iterator, TextIO
+
+import zenoh
+
+from bus import keys, wire
+from bus.session import client_config
+from launcher.rundir import NotRunning, RunInfo, read_run, require_running
+from launcher.progress import progress_line
+
+NOT_RUNNING = 3  # `formation status` of a run that is not running (as `systemctl status`)
+
+
+def _short(exc: Exception) -> str:
+    """zenoh's message without the Rust source location it ends with."""
+    return str(exc).split(" at /")[0].strip()
+
+
+@contextlib.contextmanager
+def join(info: RunInfo) -> Iterator[zenoh.Session]:
+    """A client session on the run's router, or UserError if the run is not running."""
+    require_running(info)
+    try:
+        session = zenoh.open(client_config(info.router))
+    except zenoh.ZError as exc:
+        raise NotRunning(info.run_dir, f"no router answers at {', '.join(info.router)} ({_short(exc)})") from None
+    with session:
+        if not _tokens(session, keys.alive_launcher(info.run_id)):
+            raise NotRunning(info.run_dir, f"its launcher does not answer at {', '.join(info.router)}")
+        yield session
+
+
+def _tokens(session: zenoh.Session, key: str, timeout: float = 2.0) -> list[str]:
+    return [str(r.ok.key_expr) for r in session.liveliness().get(key, timeout=timeout) if r.ok is not None]
+
+
+def stop(run_dir: Path, timeout: float = 60.0, stream: TextIO = sys.stdout) -> int:
+    """Ask the run's launcher to stop it; wait until it has (its token goes, then its pid
+    when it runs on this host: the recordings are merged by then)."""
+    info = read_run(run_dir)
+    gone: list[bool] = []
+    with join(info) as session:
+        watch = session.liveliness().declare_subscriber(
+            keys.alive_launcher(info.run_id),
+            lambda s: gone.append(True) if s.kind == zenoh.SampleKind.DELETE else None)
+        request = wire.StopRequest("formation-stop", 1, 0.0, "formation stop")
+        session.put(keys.control_stop(info.run_id), wire.encode(request))
+        deadline = time.monotonic() + timeout
+        while not gone and time.monotonic() < deadline:
+            time.sleep(0.05)
+        watch.undeclare()
+    while info.launcher_alive() and time.monotonic() < deadline:
+        time.sleep(0.1)
+    if not gone or info.launcher_alive():
+        print(f"error: {info.run_dir}: the launcher did not stop within {timeout:g} s", file=sys.stderr)
+        return 1
+    status = info.finished_status()
+    stream.write(f"{info.run_dir}: stopped" + (f" ({status}; summary in {info.run_dir / 'summary.json'})"
+                                               if status else "") + "\n")
+    return 0
+
+
+def status(run_dir: Path, stream: TextIO = sys.stdout, wait: float = 2.0) -> int:
+    """Print whether the run is running and, if it is, its step, steps/s and the processes
+    alive. Exit 0 running, 3 not running."""
+    info = read_run(run_dir)
+    w = stream.write
+    try:
+        with join(info) as session:
+            latest: list[wire.Progress] = []
+
+            def on_progress(sample: zenoh.Sample) -> None:
+                with contextlib.suppress(wire.WireError):
+                    latest.append(wire.decode(sample.payload.to_bytes(), wire.Progress, 2, "world"))
+
+            sub = session.declare_subscriber(keys.progress(info.run_id), on_progress)
+            world = _tokens(session, keys.alive_world(info.run_id))
+            agents = sorted(keys.agent_of(k) for k in _tokens(session, keys.alive_agents(info.run_id)))
+            deadline = time.monotonic() + wait  # the world reports about twice a second
+            while not latest and time.monotonic() < deadline:
+                time.sleep(0.05)
+            sub.undeclare()
+    except NotRunning as exc:
+        w(f"{info.run_dir}: not running: {exc.why}\n")
+        return NOT_RUNNING
+    expected = sorted(int(r.split("-")[1]) for r in info.processes if r.startswith("agent-") and ".r" not in r)
+    w(f"{info.run_dir}: running (run {info.run_id[:8]}, launcher pid {info.launcher_pid}"
+      + (f" on {info.launcher_host}" if info.launcher_host else "") + ")\n")
+    w(f"  progress: {progress_line('', latest[-1])}\n" if latest else
+      "  progress: none yet (the world has not started stepping)\n")
+    w(f"  world: {'alive' if world else 'not alive'}; agents alive {len(agents)}/{len(expected) or '?'}: "
+      f"{' '.join(map(str, agents)) or '-'}\n")
+    w(f"  hosts: {info.launcher_host or 'unknown'} (router {', '.join(info.router)})\n")
+    return 0

@@ -1,0 +1,176 @@
+"""A run folder: what `formation run` writes there (`run.json` first), how the other
+commands read it back, whether its run is still going, and what `--out` may delete.
+
+`run.json` names the run (id, router endpoints, scenario), the launcher (pid, host and the
+kernel's start time of that pid, so that a reused pid is not taken for the launcher) and
+every file the run writes. Only those files are ever deleted by a later run.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import socket
+from dataclasses import dataclass
+from pathlib import Path
+
+RUN_FILE = "run.json"
+SCENARIO_FILE = "scenario.toml"  # the resolved scenario in the run folder, which every process loads
+PROGRAM = "formation-swarm"
+
+
+class UserError(Exception):
+    """A mistake of the user's (a folder, a path, a run that is not running): the CLI prints
+    it in one line and exits 2."""
+
+
+class NotRunning(UserError):
+    """A command for a running swarm, given a run that is not running."""
+
+    def __init__(self, run_dir: Path, why: str):
+        super().__init__(f"{run_dir}: the run is not running: {why}")
+        self.why = why
+
+
+def process_start(pid: int) -> str | None:
+    """The kernel's start time of `pid` (field 22 of /proc/PID/stat), or None if there is no
+    such process (or no /proc)."""
+    try:
+        stat = Path(f"/proc/{int(pid)}/stat").read_text()
+    except OSError:
+        return None
+    fields = stat.rsplit(")", 1)[-1].split()
+    if fields[0] == "Z":  # a zombie: it has exited
+        return None
+    return fields[19]
+
+
+def role_files(role: str) -> list[str]:
+    """The files a process of this role writes: its log, recording and numbers."""
+    stem = "world" if role == "world" else role.replace("agent-", "agent_", 1)
+    return [f"{role}.log", f"{stem}.rrd", f"{stem}.json"]
+
+
+def run_files(roles: list[str]) -> list[str]:
+    """Every file a run with these processes writes into its folder."""
+    names = {RUN_FILE, SCENARIO_FILE, "recording.rrd", "summary.json"}
+    for role in roles:
+        names.update(role_files(role))
+    return sorted(names)
+
+
+@dataclass(frozen=True)
+class RunInfo:
+    run_dir: Path
+    run_id: str
+    router: list[str]
+    scenario_path: Path
+    launcher_pid: int | None
+    launcher_host: str | None
+    launcher_start: str | None
+    processes: dict[str, int]
+    files: list[str] | None  # None: a run.json from before the runs listed their files
+
+    @property
+    def on_this_host(self) -> bool:
+        return self.launcher_host in (None, socket.gethostname())
+
+    def launcher_alive(self) -> bool | None:
+        """Whether the launcher of this run still runs; None when that cannot be told from
+        here (it runs on another host)."""
+        if not self.on_this_host:
+            return None
+        if self.launcher_pid is None:
+            return False
+        start = process_start(self.launcher_pid)
+        if start is None:
+            return False
+        return self.launcher_start is None or start == self.launcher_start
+
+    def finished_status(self) -> str | None:
+        """The status in summary.json ("completed", "failed", "interrupted"), if written."""
+        try:
+            return str(json.loads((self.run_dir / "summary.json").read_text())["status"])
+        except (OSError, ValueError, KeyError, TypeError):
+            return None
+
+
+def read_run(run_dir: Path) -> RunInfo:
+    """The run in `run_dir`, or UserError saying in one line why it is not a run folder."""
+    run_dir = Path(run_dir)
+    path = run_dir / RUN_FILE
+    if not run_dir.is_dir():
+        raise UserError(f"{run_dir}: no such run folder")
+    try:
+        info = json.loads(path.read_text())
+    except FileNotFoundError:
+        raise UserError(f"{run_dir}: not a run folder (no {RUN_FILE}; `formation run --out` makes one)") from None
+    except (OSError, ValueError) as exc:
+        raise UserError(f"{path}: not readable: {exc}") from None
+    try:
+        if not isinstance(info, dict):
+            raise TypeError("not a JSON object")
+        router = info["router"]
+        if not (isinstance(router, list) and router and all(isinstance(e, str) for e in router)):
+            raise TypeError("router: expected a list of endpoints")
+        processes = info.get("processes", {})
+        files = info.get("files")
+        return RunInfo(
+            run_dir=run_dir,
+            run_id=str(info["run_id"]),
+            router=router,
+            scenario_path=Path(info["scenario_path"]),
+            launcher_pid=int(info["launcher_pid"]) if info.get("launcher_pid") is not None else None,
+            launcher_host=info.get("launcher_host"),
+            launcher_start=info.get("launcher_start"),
+            processes={str(k): int(v) for k, v in processes.items()},
+            files=[str(f) for f in files] if isinstance(files, list) else None,
+        )
+    except KeyError as exc:
+        raise UserError(f"{path}: not a run's {RUN_FILE}: no field {exc}") from None
+    except (TypeError, ValueError, AttributeError) as exc:
+        raise UserError(f"{path}: not a run's {RUN_FILE}: {exc}") from None
+
+
+def require_running(info: RunInfo) -> None:
+    """UserError unless the run's launcher is still going (as far as this host can tell)."""
+    if info.launcher_alive() is False:
+        status = info.finished_status()
+        raise NotRunning(info.run_dir, f"it has finished ({status})" if status else "its launcher is gone")
+
+
+def prepare_out(run_dir: Path) -> None:
+    """Make `run_dir` ready for a new run, deleting only what an earlier run wrote there.
+
+    A missing or empty folder is used as it is. A folder of an earlier run loses the files
+    that run's run.json lists, and nothing else. Any other folder is refused: --out never
+    deletes the user's own files.
+    """
+    run_dir = Path(run_dir)
+    if run_dir.exists() and not run_dir.is_dir():
+        raise UserError(f"--out {run_dir}: exists and is not a folder")
+    if not run_dir.exists() or not any(run_dir.iterdir()):
+        run_dir.mkdir(parents=True, exist_ok=True)
+        return
+    if not (run_dir / RUN_FILE).exists():
+        raise UserError(f"--out {run_dir}: the folder holds files and no earlier run ({RUN_FILE}); "
+                        f"choose a new or empty folder")
+    try:
+        info = read_run(run_dir)
+    except UserError as exc:
+        raise UserError(f"--out {run_dir}: not an earlier run's folder ({exc}); choose a new or empty folder") from None
+    if info.launcher_alive():
+        raise UserError(f"--out {run_dir}: a run is still going there (launcher pid {info.launcher_pid}); "
+                        f"`formation stop {run_dir}` first")
+    # A run.json from before the runs listed their files: the files of its processes.
+    names = info.files if info.files is not None else run_files(list(info.processes))
+    for name in names:
+        f = run_dir / name
+        if name == f.name and name not in (".", "..") and (f.is_file() or f.is_symlink()):
+            f.unlink()
+
+
+def launcher_identity() -> dict:
+    """This process as the launcher of a run, for run.json."""
+    return {"program": PROGRAM, "launcher_pid": os.getpid(), "launcher_host": socket.gethostname(),
+            "launcher_start": process_start(os.getpid())}
