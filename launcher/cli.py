@@ -106,12 +106,12 @@ def parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="formation", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--version", action="version", version=f"formation {_version()}")
-    # -v/-q before or after the subcommand; SUPPRESS keeps a subcommand from resetting the count.
+    # -v/-q before or after the subcommand (a subcommand's flags land in a namespace of their own).
     levels = argparse.ArgumentParser(add_help=False)
-    for parser_, default in ((p, 0), (levels, argparse.SUPPRESS)):
-        parser_.add_argument("-v", "--verbose", action="count", default=default,
+    for parser_, prefix in ((p, ""), (levels, "sub_")):
+        parser_.add_argument("-v", "--verbose", action="count", default=0, dest=prefix + "verbose",
                              help="more log from every process of a run (DEBUG)")
-        parser_.add_argument("-q", "--quiet", action="count", default=default,
+        parser_.add_argument("-q", "--quiet", action="count", default=0, dest=prefix + "quiet",
                              help="less log from every process of a run (WARNING; -qq ERROR)")
     sub = p.add_subparsers(dest="command", required=True)
 
@@ -163,6 +163,7 @@ def parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     a = parser().parse_args(argv)
+    a.verbose, a.quiet = a.verbose + a.sub_verbose, a.quiet + a.sub_quiet
     try:
         return a.func(a)
     except (ScenarioError, UserError, ValueError, FileNotFoundError) as exc:

@@ -48,9 +48,10 @@ def _tokens(session: zenoh.Session, key: str, timeout: float = 2.0) -> list[str]
     return [str(r.ok.key_expr) for r in session.liveliness().get(key, timeout=timeout) if r.ok is not None]
 
 
-def stop(run_dir: Path, timeout: float = 60.0, stream: TextIO = sys.stdout) -> int:
+def stop(run_dir: Path, timeout: float = 60.0, stream: TextIO | None = None) -> int:
     """Ask the run's launcher to stop it; wait until it has (its token goes, then its pid
     when it runs on this host: the recordings are merged by then)."""
+    stream = stream or sys.stdout
     info = read_run(run_dir)
     gone: list[bool] = []
     with join(info) as session:
@@ -74,11 +75,11 @@ def stop(run_dir: Path, timeout: float = 60.0, stream: TextIO = sys.stdout) -> i
     return 0
 
 
-def status(run_dir: Path, stream: TextIO = sys.stdout, wait: float = 2.0) -> int:
+def status(run_dir: Path, stream: TextIO | None = None, wait: float = 2.0) -> int:
     """Print whether the run is running and, if it is, its step, steps/s and the processes
     alive. Exit 0 running, 3 not running."""
     info = read_run(run_dir)
-    w = stream.write
+    w = (stream or sys.stdout).write
     try:
         with join(info) as session:
             latest: list[wire.Progress] = []

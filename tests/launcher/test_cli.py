@@ -1,0 +1,203 @@
+"""The `formation` command's user errors: one line on stderr and exit 2, never a
+traceback; `check` reports every file; `--version`, `-v`/`-q`; the progress line.
+
+None of these starts a swarm. A run folder is written by hand where a test needs one.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import os
+import socket
+import subprocess
+import sys
+
+import pytest
+
+from bus import wire
+from bus.session import check_endpoint, free_tcp_endpoint
+from launcher.cli import log_level, main
+from launcher.progress import progress_line
+from launcher.rundir import process_start
+from launcher.run import Progress
+from tests.conftest import ROOT, SCENARIOS
+
+
+def _one_error_line(capsys, *parts: str) -> str:
+    err = capsys.readouterr().err
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: "), err
+    assert "Traceback" not in err
+    for part in parts:
+        assert part in lines[0], lines[0]
+    return lines[0]
+
+
+def _run_folder(path, *, alive: bool, router: list[str] | None = None, scenario=None, summary: str | None = None):
+    """A run folder as `formation run` leaves it: run.json (launcher this test process when
+    `alive`, else a pid whose start time does not match) and, if given, summary.json."""
+    path.mkdir()
+    info = {"program": "formation-swarm", "run_id": "0123abcd", "router": router or [free_tcp_endpoint()],
+            "scenario_path": str(scenario or SCENARIOS / "paper-fig4.toml"), "launcher_pid": os.getpid(),
+            "launcher_host": socket.gethostname(),
+            "launcher_start": process_start(os.getpid()) if alive else "0", "processes": {}, "files": []}
+    (path / "run.json").write_text(json.dumps(info))
+    if summary:
+        (path / "summary.json").write_text(json.dumps({"status": summary}))
+    return path
+
+
+def test_version_names_the_installed_package(capsys):
+    with pytest.raises(SystemExit) as exit_:
+        main(["--version"])
+    assert exit_.value.code == 0
+    assert capsys.readouterr().out.startswith("formation 0.")
+
+
+@pytest.mark.parametrize("endpoint, why", [
+    ("foo/bar", "unknown protocol 'foo'"),
+    ("tcp127.0.0.1:7447", "expected PROTOCOL/ADDRESS"),
+    ("tcp/127.0.0.1", "expected tcp/HOST:PORT"),
+    ("tcp/127.0.0.1:99999", "a port 0-65535"),
+])
+def test_a_bad_endpoint_is_one_line_and_exit_2(tmp_path, capsys, endpoint, why):
+    out = tmp_path / "run"
+    for flag in ("--listen", "--connect"):
+        assert main(["run", str(SCENARIOS / "paper-fig4.toml"), "--out", str(out), flag, endpoint]) == 2
+        _one_error_line(capsys, flag, repr(endpoint), why)
+    assert not out.exists()  # refused before anything was written
+
+
+def test_good_endpoints_pass():
+    for e in ("tcp/127.0.0.1:7447", "udp/[::1]:7447", "tcp/localhost:0", "unixsock-stream//tmp/z.sock"):
+        assert check_endpoint(e) == e
+
+
+def test_a_port_that_is_taken_is_one_line_and_exit_2(tmp_path):
+    with socket.socket() as held:
+        held.bind(("127.0.0.1", 0))
+        held.listen()
+        endpoint = f"tcp/127.0.0.1:{held.getsockname()[1]}"
+        out = subprocess.run([sys.executable, "-m", "launcher", "run", str(SCENARIOS / "paper-fig4.toml"),
+                              "--out", str(tmp_path / "run"), "--listen", endpoint],
+                             cwd=ROOT, capture_output=True, text=True, timeout=60)
+    assert out.returncode == 2, out.stderr
+    assert out.stderr.startswith(f"error: cannot host the router on {endpoint}: ") and out.stderr.count("\n") == 1
+
+
+def test_check_reports_every_file_and_exits_2_if_any_is_bad(tmp_path, capsys):
+    bad = tmp_path / "bad.toml"
+    bad.write_text((SCENARIOS / "paper-fig4.toml").read_text().replace("[scenario]", "[scenario]\nnonsense = 1", 1))
+    files = [SCENARIOS / "paper-fig3.toml", tmp_path / "gone.toml", bad, SCENARIOS / "paper-fig4.toml"]
+    assert main(["check", *map(str, files)]) == 2
+    out = capsys.readouterr()
+    assert out.out.splitlines() == [f"{SCENARIOS / 'paper-fig3.toml'}: ok (paper-fig3: 5 agents, 10000 steps, law eq6, "
+                                    f"L_G = 4)",
+                                    f"{SCENARIOS / 'paper-fig4.toml'}: ok (paper-fig4: 5 agents, 10000 steps, law eq7, "
+                                    f"L_G = 4)"]
+    err = out.err.splitlines()
+    assert err[0].startswith(f"error: {tmp_path / 'gone.toml'}: cannot read")
+    assert err[1].startswith(f"error: {bad}:") and "nonsense" in err[1]
+    assert err[2] == "2 of 4 scenario files are bad"
+    assert main(["check", str(SCENARIOS / "paper-fig4.toml")]) == 0
+
+
+@pytest.mark.parametrize("command", [["fault", "{d}", "kill", "--agent", "2"], ["stop", "{d}"], ["status", "{d}"],
+                                     ["report", "{d}"], ["export", "{d}", "--csv", "{d}/x.csv"]])
+def test_a_folder_without_a_readable_run_json_is_one_line_and_exit_2(tmp_path, capsys, command):
+    def argv(d):
+        return [part.format(d=d) for part in command]
+
+    assert main(argv(tmp_path / "missing")) == 2
+    _one_error_line(capsys, "no such run folder")
+    assert main(argv(tmp_path)) == 2
+    _one_error_line(capsys, "not a run folder (no run.json")
+    (tmp_path / "run.json").write_text('{"run_id": "x"')
+    assert main(argv(tmp_path)) == 2
+    _one_error_line(capsys, "run.json: not readable")
+    (tmp_path / "run.json").write_text('{"run_id": "x"}')
+    assert main(argv(tmp_path)) == 2
+    _one_error_line(capsys, "not a run's run.json: no field 'router'")
+
+
+@pytest.mark.parametrize("command", [["fault", "{d}", "kill", "--agent", "2"], ["stop", "{d}"]])
+def test_fault_or_stop_to_a_run_that_is_not_running_says_so(tmp_path, capsys, command):
+    def argv(d):
+        return [part.format(d=d) for part in command]
+
+    finished = _run_folder(tmp_path / "finished", alive=False, summary="completed")
+    assert main(argv(finished)) == 2
+    _one_error_line(capsys, f"{finished}: the run is not running: it has finished (completed)")
+    gone = _run_folder(tmp_path / "gone", alive=False)
+    assert main(argv(gone)) == 2
+    _one_error_line(capsys, "the run is not running: its launcher is gone")
+    # A launcher that still runs (this test, as far as run.json can tell) but no router:
+    no_router = _run_folder(tmp_path / "no-router", alive=True)
+    assert main(argv(no_router)) == 2
+    _one_error_line(capsys, "the run is not running: no router answers at tcp/127.0.0.1:")
+
+
+def test_status_of_a_run_that_is_not_running_exits_3(tmp_path, capsys):
+    finished = _run_folder(tmp_path / "finished", alive=False, summary="interrupted")
+    assert main(["status", str(finished)]) == 3
+    assert capsys.readouterr().out == f"{finished}: not running: it has finished (interrupted)\n"
+
+
+def test_a_scenario_path_that_no_longer_exists_is_one_line_and_exit_2(tmp_path, capsys):
+    run = _run_folder(tmp_path / "run", alive=True, scenario=tmp_path / "deleted.toml")
+    assert main(["fault", str(run), "kill", "--agent", "2"]) == 2
+    _one_error_line(capsys, f"{tmp_path / 'deleted.toml'}: cannot read")
+    assert main(["report", str(run)]) == 2  # its own scenario.toml is not there either
+    _one_error_line(capsys, "scenario.toml: cannot read")
+    assert main(["run", str(tmp_path / "deleted.toml"), "--out", str(tmp_path / "out")]) == 2
+    _one_error_line(capsys, "deleted.toml: cannot read")
+
+
+def test_log_level_from_v_and_q():
+    assert log_level(0, 0) == "INFO"
+    assert log_level(1, 0) == "DEBUG" and log_level(3, 0) == "DEBUG"
+    assert log_level(0, 1) == "WARNING" and log_level(0, 2) == "ERROR" and log_level(0, 5) == "ERROR"
+
+
+def test_v_and_q_count_before_and_after_the_subcommand():
+    from launcher.cli import parser
+
+    a = parser().parse_args(["-v", "run", "x.toml", "-v"])
+    assert (a.verbose + a.sub_verbose, a.quiet + a.sub_quiet) == (2, 0)
+    a = parser().parse_args(["status", "-q", "d"])
+    assert (a.verbose + a.sub_verbose, a.quiet + a.sub_quiet) == (0, 1)
+
+
+def _progress(step, steps, rate):
+    return wire.Progress("world", step + 1, (step + 1) * 0.001, step, steps, rate)
+
+
+def test_progress_line_has_step_time_rate_and_eta():
+    assert progress_line("fig4", _progress(999, 10000, 900.0)) == \
+        "[fig4] step 1000/10000  t = 1.00 s  900 steps/s  ETA 0:10"
+    assert progress_line("fig4", _progress(999, 4_000_000, 1000.0)).endswith("ETA 1:06:39")
+    assert "ETA" not in progress_line("fig4", _progress(9999, 10000, 900.0))  # done
+    assert "ETA" not in progress_line("fig4", _progress(0, 10000, 0.0))  # no rate yet
+    assert "ETA" not in progress_line("fig4", _progress(10, 10000, 900.0), final=True)
+
+
+class _Terminal(io.StringIO):
+    def isatty(self) -> bool:
+        return True
+
+
+def test_progress_rewrites_one_line_on_a_terminal_and_prints_plain_lines_otherwise():
+    tty, plain = Progress(_Terminal(), "fig4"), Progress(io.StringIO(), "fig4")
+    for p in (tty, plain):
+        for step in (99, 199):
+            p.latest = _progress(step, 10000, 500.0)
+            p.last_line = 0.0  # as if the last line were long ago
+            p.show()
+        p.show(final=True)
+    out = tty.stream.getvalue()
+    assert out.count("\r") == 3 and out.count("\n") == 1 and out.endswith("\n") and "\x1b[K" in out
+    assert "ETA 0:20" in out
+    lines = plain.stream.getvalue().splitlines()
+    assert lines[0] == "[fig4] step 100/10000  t = 0.10 s  500 steps/s  ETA 0:20"
+    assert "\r" not in plain.stream.getvalue() and "\x1b" not in plain.stream.getvalue()

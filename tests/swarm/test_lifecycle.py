@@ -1,0 +1,114 @@
+"""The life of a run seen from outside: `formation status` and `formation stop` from
+another process, `--out` into an earlier run's folder that also holds the user's files,
+`-q` reaching every child, and no child outliving a SIGKILLed launcher."""
+
+from __future__ import annotations
+
+import json
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import recording
+from bus.session import free_tcp_endpoint
+from tests.conftest import ROOT, SCENARIOS, pid_alive, run_pids, run_scenario, variant
+
+
+def _formation(*args: str, timeout: float = 90) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "launcher", *args], cwd=ROOT, capture_output=True, text=True,
+                          timeout=timeout)
+
+
+def _survivors(pids: dict[str, int], within: float) -> list[str]:
+    """The roles still alive after waiting up to `within` seconds for all to go."""
+    deadline = time.monotonic() + within
+    while True:
+        alive = [role for role, pid in pids.items() if pid_alive(pid)]
+        if not alive or time.monotonic() > deadline:
+            return alive
+        time.sleep(0.1)
+
+
+def _run_id(run_dir: Path) -> str | None:
+    try:
+        return json.loads((run_dir / "run.json").read_text())["run_id"]
+    except (OSError, ValueError, KeyError):
+        return None
+
+
+def _stepping(run_dir: Path, not_run: str | None = None):
+    """Whether the run in `run_dir` (another than `not_run`) has all its processes and
+    has recorded its first steps."""
+    def ready() -> bool:
+        rrd = run_dir / "world.rrd"
+        return (_run_id(run_dir) not in (None, not_run) and len(run_pids(run_dir)) == 6
+                and rrd.exists() and rrd.stat().st_size > 100_000)
+    return ready
+
+
+def test_no_child_outlives_a_sigkilled_launcher_and_each_recording_is_complete(tmp_path, launcher):
+    scenario = variant(SCENARIOS / "paper-fig4.toml", tmp_path / "long.toml", duration="60.0")
+    run_dir = tmp_path / "run"
+    lz = launcher(["run", str(scenario), "--out", str(run_dir), "--listen", free_tcp_endpoint()], run_dir)
+    lz.wait_for(_stepping(run_dir), 120, "the first recorded steps")
+    pids = run_pids(run_dir)
+    lz.proc.send_signal(signal.SIGKILL)
+    lz.proc.wait(10)
+    # A bounded wait, not a timing claim: the children get SIGTERM from the kernel when
+    # their parent dies (and see the launcher's token go), and stop as on Ctrl-C.
+    assert _survivors(pids, within=60) == []
+    for role in pids:
+        path = run_dir / (role.replace("agent-", "agent_") + ".rrd")
+        result = recording.verify(path)
+        assert result.returncode == 0, (path.name, result.stderr)
+    world = json.loads((run_dir / "world.json").read_text())
+    assert world["status"] == "interrupted" and 0 < world["steps_done"] < 60000
+
+
+def test_status_and_stop_from_another_terminal_keep_the_users_files(tmp_path, launcher):
+    run_dir = tmp_path / "run"
+    short = variant(SCENARIOS / "paper-fig4.toml", tmp_path / "short.toml", duration="0.3")
+    first = run_scenario(short, run_dir, "--listen", free_tcp_endpoint())
+    assert first.returncode == 0, first.stderr
+    assert " INFO " in (run_dir / "agent-1.log").read_text()  # the default level
+    # The user's own files in the earlier run's folder, some named like a run's.
+    mine = {"notes.txt": "mine", "agent_7.rrd": "not a run's", "world.log.bak": "kept"}
+    for name, text in mine.items():
+        (run_dir / name).write_text(text)
+
+    scenario = variant(SCENARIOS / "paper-fig4.toml", tmp_path / "long.toml", duration="60.0")
+    earlier = _run_id(run_dir)
+    lz = launcher(["-q", "run", str(scenario), "--out", str(run_dir), "--listen", free_tcp_endpoint()], run_dir)
+    lz.wait_for(_stepping(run_dir, not_run=earlier), 120, "the first recorded steps")
+    pids = run_pids(run_dir)
+    assert b"WARNING" in Path(f"/proc/{pids['world']}/cmdline").read_bytes()  # -q reached the children
+
+    status = _formation("status", str(run_dir))
+    assert status.returncode == 0, status.stderr
+    assert f"{run_dir}: running" in status.stdout
+    assert "agents alive 5/5: 1 2 3 4 5" in status.stdout and "world: alive" in status.stdout
+    assert "steps/s" in status.stdout and "/60000" in status.stdout
+
+    stop = _formation("stop", str(run_dir))
+    assert stop.returncode == 0, stop.stderr
+    assert stop.stdout.startswith(f"{run_dir}: stopped (interrupted")
+    out = lz.wait(60)
+    assert out.returncode == 130, out.stderr
+    assert "stopping: formation stop" in out.stderr
+    assert _survivors(pids, within=10) == []
+    s = json.loads((run_dir / "summary.json").read_text())
+    assert s["status"] == "interrupted" and 0 < s["steps"] < 60000
+    assert recording.verify(run_dir / "recording.rrd").returncode == 0
+
+    for name, text in mine.items():
+        assert (run_dir / name).read_text() == text
+    for role in pids:  # -q: the children logged warnings and errors only
+        assert " INFO " not in (run_dir / f"{role}.log").read_text(), role
+
+    again = _formation("status", str(run_dir))
+    assert again.returncode == 3 and again.stdout == f"{run_dir}: not running: it has finished (interrupted)\n"
+    late = _formation("stop", str(run_dir))
+    assert late.returncode == 2
+    assert late.stderr == f"error: {run_dir}: the run is not running: it has finished (interrupted)\n"
