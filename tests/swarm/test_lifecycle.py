@@ -112,3 +112,46 @@ def test_status_and_stop_from_another_terminal_keep_the_users_files(tmp_path, la
     late = _formation("stop", str(run_dir))
     assert late.returncode == 2
     assert late.stderr == f"error: {run_dir}: the run is not running: it has finished (interrupted)\n"
+
+
+def test_a_child_on_another_host_stops_when_the_launchers_token_goes(tmp_path):
+    """No parent to watch there (no --launcher-pid): the world and an agent stop, and
+    close their recordings, when the launcher's liveliness token goes away."""
+    import zenoh
+
+    from bus import keys
+    from bus.session import client_config, router_config
+
+    endpoint, run_id = free_tcp_endpoint(), "lifecycle0token"
+    common = ["--scenario", str(SCENARIOS / "paper-fig4.toml"), "--run-id", run_id, "--run-dir", str(tmp_path),
+              "--connect", endpoint, "--startup-timeout", "120"]
+    procs: list[subprocess.Popen] = []
+    try:
+        with zenoh.open(router_config([endpoint])) as router, zenoh.open(client_config([endpoint])) as probe:
+            token = router.liveliness().declare_token(keys.alive_launcher(run_id))
+            for args in (["-m", "world", *common], ["-m", "agents", *common, "--id", "1"]):
+                with open(tmp_path / f"{args[1]}.log", "wb") as log:
+                    procs.append(subprocess.Popen([sys.executable, "-P", *args], cwd=ROOT, stdout=log,
+                                                  stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL))
+
+            def tokens(key):
+                return [r for r in probe.liveliness().get(key, timeout=1.0) if r.ok is not None]
+
+            # Each declares its own token after it watches the launcher's.
+            deadline = time.monotonic() + 120
+            while not (tokens(keys.alive_world(run_id)) and tokens(keys.alive_agent(run_id, 1))):
+                assert time.monotonic() < deadline and all(p.poll() is None for p in procs), "never came up"
+                time.sleep(0.2)
+            token.undeclare()
+            codes = [p.wait(timeout=60) for p in procs]
+        assert codes == [130, 0], (tmp_path / "world.log").read_text()[-2000:]
+        world = json.loads((tmp_path / "world.json").read_text())
+        assert world["status"] == "interrupted" and "the launcher is gone" in world["reason"]
+        assert "the launcher is gone" in (tmp_path / "agents.log").read_text()
+        for name in ("world.rrd", "agent_1.rrd"):
+            assert recording.verify(tmp_path / name).returncode == 0, name
+    finally:
+        for p in procs:
+            if p.poll() is None:
+                p.kill()
+                p.wait()
