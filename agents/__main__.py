@@ -23,7 +23,7 @@ def main(argv=None) -> int:
     p.add_argument("--run-dir", required=True, type=Path)
     p.add_argument("--restart", type=int, default=0, metavar="N",
                    help="the Nth restart of this agent in the run (its files get the suffix .rN)")
-    add_option_args(p, ("mode", "startup_timeout", "log_level"))
+    add_option_args(p, ("mode", "startup_timeout", "log_level", "stream"))
     add_launcher_arg(p)
     add_connect_arg(p)
     a = p.parse_args(argv)
@@ -39,7 +39,8 @@ def main(argv=None) -> int:
     if a.id not in sc.ids:
         print(f"error: {a.scenario}: no agent with id {a.id}", file=sys.stderr)
         return 2
-    return run(client_config(a.connect), sc, a.id, a.run_id, a.run_dir, opts.startup_timeout, a.restart, opts.mode)
+    return run(client_config(a.connect), sc, a.id, a.run_id, a.run_dir, opts.startup_timeout, a.restart, opts.mode,
+               opts.stream)
 
 
 if __name__ == "__main__":

@@ -51,11 +51,12 @@ class BadMessages:
 
 class Agent:
     def __init__(self, scenario, agent_id: int, run_id: str, run_dir: Path, startup_timeout: float,
-                 restart: int = 0, mode: str = "lockstep"):
+                 restart: int = 0, mode: str = "lockstep", stream: str | None = None):
         self.params = p = scenario.agent_params(agent_id)
         self.dim = scenario.run.dim
         self.id, self.run_id, self.run_dir, self.restart = agent_id, run_id, run_dir, restart
         self.startup_timeout = startup_timeout
+        self.stream = stream  # a live view's gRPC URL, or None
         self.name = keys.sender_name(agent_id)
         self.state: agent_step.AgentState | None = None  # set once the neighbours' offsets are in
         # Real time: the callback only keeps the newest payload; the main thread acts on it.
@@ -322,7 +323,8 @@ class Agent:
         signal.signal(signal.SIGTERM, self.on_signal)
         signal.signal(signal.SIGINT, self.on_signal)
         p, rid = self.params, self.run_id
-        self.rec = AgentRecorder(self.run_dir / f"{self.stem}.rrd", rid, self.id, self.dim, p.neighbours, p.dt)
+        self.rec = AgentRecorder(self.run_dir / f"{self.stem}.rrd", rid, self.id, self.dim, p.neighbours, p.dt,
+                                 live=self.stream)
         with zenoh.open(conf) as session:
             try:
                 code = self._serve(session)
@@ -398,5 +400,5 @@ class Agent:
 
 
 def run(conf: zenoh.Config, scenario, agent_id: int, run_id: str, run_dir: Path, startup_timeout: float,
-        restart: int = 0, mode: str = "lockstep") -> int:
-    return Agent(scenario, agent_id, run_id, run_dir, startup_timeout, restart, mode).run(conf)
+        restart: int = 0, mode: str = "lockstep", stream: str | None = None) -> int:
+    return Agent(scenario, agent_id, run_id, run_dir, startup_timeout, restart, mode, stream).run(conf)

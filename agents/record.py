@@ -13,8 +13,9 @@ import recording
 
 
 class AgentRecorder:
-    def __init__(self, path: Path, run_id: str, agent_id: int, dim: int, neighbours: tuple[int, ...], dt: float):
-        self.rec = recording.open_stream(path, run_id)
+    def __init__(self, path: Path, run_id: str, agent_id: int, dim: int, neighbours: tuple[int, ...], dt: float,
+                 live: str | None = None):
+        self.rec = recording.open_stream(path, run_id, live=live)
         self.id, self.dim, self.neighbours = agent_id, dim, neighbours
         self.dt_ns = recording.dt_nanoseconds(dt)
         self.prefix = p = f"agents/{agent_id}"
@@ -40,7 +41,7 @@ class AgentRecorder:
             # A SIGKILLed agent keeps everything up to here (docs/faults.md).
             self.t_flush = time.monotonic()
             self.columns.flush()
-            self.rec.flush(timeout_sec=5.0)
+            recording.flush(self.rec, 5.0)
 
     def text(self, step: int, message: str, level: str = "INFO") -> None:
         recording.text(self.rec, f"log/agent_{self.id}", step, self.dt_ns, message, level)

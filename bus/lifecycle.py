@@ -57,3 +57,14 @@ def watch_launcher(session: zenoh.Session, run: str, on_gone: Callable[[], None]
 def add_launcher_arg(parser) -> None:
     parser.add_argument("--launcher-pid", type=int, metavar="PID",
                         help="the launcher that started this process: exit cleanly when it dies (Linux)")
+
+
+def main(argv: list[str]) -> None:
+    """`python -m bus.lifecycle PID PROGRAM ARGS...`: run PROGRAM (not ours, e.g. the rerun
+    binary) so that it gets SIGTERM when the launcher PID dies; the signal survives exec."""
+    die_with_launcher(int(argv[0]))
+    os.execv(argv[1], argv[1:])
+
+
+if __name__ == "__main__":
+    main(sys.argv[1:])

@@ -17,6 +17,7 @@ import sys
 from pathlib import Path
 
 from bus.session import check_endpoint
+from launcher.live import DEFAULT_PORT, LiveView
 from launcher.rundir import UserError, read_run
 from scenario import ScenarioError, load
 from scenario.modes import LOG_LEVELS, RunOptions, add_option_args, at_rate, options_from_args
@@ -38,7 +39,8 @@ def _cmd_run(a: argparse.Namespace) -> int:
         check_endpoint(e, "--connect")
     sc = at_rate(load(a.scenario), opts.rate)
     out = a.out if a.out is not None else Path("runs") / sc.run.name
-    return launch(sc, out, opts, listen=a.listen, connect=a.connect or [])
+    live = LiveView(view=a.view, serve=a.serve) if a.view or a.serve is not None else None
+    return launch(sc, out, opts, listen=a.listen, connect=a.connect or [], live=live)
 
 
 def _cmd_fault(a: argparse.Namespace) -> int:
@@ -51,6 +53,12 @@ def _cmd_stop(a: argparse.Namespace) -> int:
     from launcher.control import stop
 
     return stop(a.run_dir, a.timeout)
+
+
+def _cmd_view(a: argparse.Namespace) -> int:
+    from launcher.view import view
+
+    return view(a.run_dir, a.viewer_args)
 
 
 def _cmd_status(a: argparse.Namespace) -> int:
@@ -125,8 +133,14 @@ def parser() -> argparse.ArgumentParser:
                    help="endpoint of the launcher's zenoh router (default: tcp/127.0.0.1:<free port>)")
     r.add_argument("--connect", action="append", metavar="ENDPOINT",
                    help="another zenoh router to link to, e.g. on another host (repeatable)")
-    # The log level comes from -v/-q.
-    add_option_args(r, tuple(f.name for f in dataclasses.fields(RunOptions) if f.name != "log_level"))
+    r.add_argument("--view", action="store_true",
+                   help="open the Rerun viewer and stream every process's recording to it live (the files are "
+                        "written as well; closing the viewer does not stop the run)")
+    r.add_argument("--serve", type=int, nargs="?", const=DEFAULT_PORT, metavar="PORT",
+                   help=f"serve the live stream for a viewer on another machine or a browser, on PORT "
+                        f"(default {DEFAULT_PORT}); prints the URLs to open")
+    # The log level comes from -v/-q, the stream from --view/--serve.
+    add_option_args(r, tuple(f.name for f in dataclasses.fields(RunOptions) if f.name not in ("log_level", "stream")))
     r.set_defaults(func=_cmd_run)
 
     st = add("stop", help="stop a running swarm from any terminal, as Ctrl-C on its `formation run`")
@@ -138,6 +152,13 @@ def parser() -> argparse.ArgumentParser:
     ss = add("status", help="whether a run is running: its step, steps/s and the processes alive")
     ss.add_argument("run_dir", type=Path)
     ss.set_defaults(func=_cmd_status)
+
+    v = add("view", help="open a run in the Rerun viewer: a finished run's recording, or a running run's "
+                         "live stream from its start")
+    v.add_argument("run_dir", type=Path)
+    v.add_argument("viewer_args", nargs=argparse.REMAINDER, metavar="-- VIEWER_ARGS",
+                   help="passed to the viewer, e.g. -- --headless --screenshot-to shot.png")
+    v.set_defaults(func=_cmd_view)
 
     f = add("fault", help="inject a fault into a running swarm (no restart)")
     from launcher.fault import add_arguments

@@ -4,6 +4,7 @@ progress, stop everything cleanly, merge the recordings and write `summary.json`
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import queue
@@ -22,6 +23,7 @@ import recording
 from bus import keys, wire
 from bus.session import free_tcp_endpoint, router_config
 from launcher.fault import FaultActions
+from launcher.live import LiveView
 from launcher.progress import progress_line
 from launcher.rundir import SCENARIO_FILE, UserError, launcher_identity, prepare_out, run_files
 from scenario import dumps
@@ -94,9 +96,9 @@ class Progress:
 
 
 def launch(scenario, run_dir: Path, opts: RunOptions = RunOptions(), listen: list[str] | None = None,
-           connect: list[str] = (), stream: TextIO = sys.stderr) -> int:
+           connect: list[str] = (), stream: TextIO = sys.stderr, live: LiveView | None = None) -> int:
     """Run the scenario (already at `opts.rate`) as a distributed swarm; returns the exit
-    code for the CLI."""
+    code for the CLI. With `live`, every process also streams to a live view."""
     sc = scenario
     run_dir = Path(run_dir)
     prepare_out(run_dir)  # UserError (exit 2) for a folder that is not an earlier run's
@@ -107,6 +109,12 @@ def launch(scenario, run_dir: Path, opts: RunOptions = RunOptions(), listen: lis
     run_id = uuid.uuid4().hex
     t_launch = time.time()
     _write_run_json(run_dir, sc, run_id, listen, [], t_launch)  # the folder is a run's from here on
+    if live is not None:
+        opts = dataclasses.replace(opts, stream=live.start(run_dir, stream))
+        live_info = {"stream": opts.stream, "live_processes": live.pids()}
+        _write_run_json(run_dir, sc, run_id, listen, [], t_launch, live_info)
+    else:
+        live_info = {}
     interrupted: list[int] = []
 
     def on_signal(signum, _frame):
@@ -141,6 +149,8 @@ def launch(scenario, run_dir: Path, opts: RunOptions = RunOptions(), listen: lis
             common = ["--scenario", str(scenario_path), "--run-id", run_id, "--run-dir", str(run_dir),
                       "--connect", endpoint, "--startup-timeout", repr(opts.startup_timeout), "--mode", opts.mode,
                       "--log-level", opts.log_level, "--launcher-pid", str(os.getpid())]
+            if opts.stream:
+                common += ["--stream", opts.stream]
 
             def spawn(role: str, args: list[str]) -> Child:
                 log_path = run_dir / f"{role}.log"
@@ -159,7 +169,7 @@ def launch(scenario, run_dir: Path, opts: RunOptions = RunOptions(), listen: lis
                             "--step-deadline", repr(opts.step_deadline)])
             for i in sc.ids:
                 spawn(keys.sender_name(i), ["-m", "agents", *common, "--id", str(i)])
-            _write_run_json(run_dir, sc, run_id, listen, children, t_launch)
+            _write_run_json(run_dir, sc, run_id, listen, children, t_launch, live_info)
             actions = FaultActions(sc, children, lambda i, n: spawn(
                 f"{keys.sender_name(i)}.r{n}", ["-m", "agents", *common, "--id", str(i), "--restart", str(n)]), stream)
             world = children[0]
@@ -170,7 +180,7 @@ def launch(scenario, run_dir: Path, opts: RunOptions = RunOptions(), listen: lis
                 progress.show()
                 while not notices.empty():
                     if actions.on_notice(notices.get(), stopping=world.poll() is not None):
-                        _write_run_json(run_dir, sc, run_id, listen, children, t_launch)
+                        _write_run_json(run_dir, sc, run_id, listen, children, t_launch, live_info)
                 codes = [c.poll() for c in children]
                 if world.returncode not in (None, 0):
                     failure = world.describe_exit()
@@ -199,6 +209,8 @@ def launch(scenario, run_dir: Path, opts: RunOptions = RunOptions(), listen: lis
             token.undeclare()
     finally:
         _stop_all(children)
+        if live is not None:
+            live.stop()  # after the children: each has flushed its stream
         for s, handler in old.items():
             signal.signal(s, handler)
 
@@ -214,7 +226,8 @@ def launch(scenario, run_dir: Path, opts: RunOptions = RunOptions(), listen: lis
     return 0
 
 
-def _write_run_json(run_dir: Path, sc, run_id: str, listen: list[str], children: list[Child], t_launch: float) -> None:
+def _write_run_json(run_dir: Path, sc, run_id: str, listen: list[str], children: list[Child], t_launch: float,
+                    extra: dict | None = None) -> None:
     info = {
         **launcher_identity(),
         "run_id": run_id,
@@ -225,6 +238,7 @@ def _write_run_json(run_dir: Path, sc, run_id: str, listen: list[str], children:
         "launched": t_launch,
         "processes": {c.role: c.proc.pid for c in children},
         "files": run_files([c.role for c in children]),  # what a later run here may delete
+        **(extra or {}),
     }
     (run_dir / "run.json").write_text(json.dumps(info, indent=2))
 

@@ -53,7 +53,7 @@ def role_files(role: str) -> list[str]:
 
 def run_files(roles: list[str]) -> list[str]:
     """Every file a run with these processes writes into its folder."""
-    names = {RUN_FILE, SCENARIO_FILE, "recording.rrd", "summary.json"}
+    names = {RUN_FILE, SCENARIO_FILE, "recording.rrd", "summary.json", "live.log"}
     for role in roles:
         names.update(role_files(role))
     return sorted(names)
@@ -70,6 +70,7 @@ class RunInfo:
     launcher_start: str | None
     processes: dict[str, int]
     files: list[str] | None  # None: a run.json from before the runs listed their files
+    stream: str | None = None  # the live view's gRPC URL (--view, --serve)
 
     @property
     def on_this_host(self) -> bool:
@@ -125,6 +126,7 @@ def read_run(run_dir: Path) -> RunInfo:
             launcher_start=info.get("launcher_start"),
             processes={str(k): int(v) for k, v in processes.items()},
             files=[str(f) for f in files] if isinstance(files, list) else None,
+            stream=str(info["stream"]) if info.get("stream") else None,
         )
     except KeyError as exc:
         raise UserError(f"{path}: not a run's {RUN_FILE}: no field {exc}") from None

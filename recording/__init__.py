@@ -10,10 +10,12 @@ would cost more than the step itself). Simulated time is kept as integer nanosec
 from __future__ import annotations
 
 import importlib.util
+import logging
 import os
 import shutil
 import subprocess
 import sys
+import weakref
 from pathlib import Path
 
 import numpy as np
@@ -25,18 +27,39 @@ FLUSH_EVERY = 500  # steps buffered between send_columns calls (and file flushes
 FLUSH_PERIOD = 1.0  # s of wall time: every process also flushes its file at least this often
 
 
-def open_stream(path: Path, run_id: str, blueprint: rrb.Blueprint | None = None) -> rr.RecordingStream:
+def open_stream(path: Path, run_id: str, blueprint: rrb.Blueprint | None = None,
+                live: str | None = None) -> rr.RecordingStream:
+    """A stream to the file `path` and, with `live` (a gRPC URL such as
+    rerun+http://127.0.0.1:9876/proxy), to a viewer or proxy as well: the same data goes to
+    both sinks, and the file stays complete whatever happens to the live one."""
     rec = rr.RecordingStream(APP_ID, recording_id=run_id)
-    if blueprint is not None:
+    if live is not None:
+        rec.set_sinks(rr.FileSink(str(path)), rr.GrpcSink(live), default_blueprint=blueprint)
+    elif blueprint is not None:
         rec.save(str(path), default_blueprint=blueprint)
     else:
         rec.save(str(path))
     return rec
 
 
+_LIVE_LOST: weakref.WeakSet = weakref.WeakSet()  # streams whose live sink has gone (said once each)
+
+
+def flush(rec: rr.RecordingStream, timeout_sec: float) -> None:
+    """Flush every sink. A live sink whose viewer or proxy has gone makes `rec.flush` raise
+    (the file sink is flushed all the same): that is said once in the log, and the process
+    goes on."""
+    try:
+        rec.flush(timeout_sec=timeout_sec)
+    except RuntimeError as exc:
+        if rec not in _LIVE_LOST:
+            _LIVE_LOST.add(rec)
+            logging.getLogger("recording").warning("the live stream is gone (%s); the file goes on", exc)
+
+
 def close_stream(rec: rr.RecordingStream) -> None:
     """Flush and finalise the file (writes the footer `rerun rrd verify` checks)."""
-    rec.flush(timeout_sec=30.0)
+    flush(rec, 30.0)
     rec.disconnect()
 
 

@@ -16,6 +16,7 @@ import dataclasses
 from dataclasses import dataclass
 
 MODES = ("lockstep", "realtime")
+STREAM_SCHEMES = ("rerun+http://", "rerun+https://")  # Rerun's gRPC, as in rerun+http://127.0.0.1:9876/proxy
 LOG_LEVELS = ("DEBUG", "INFO", "WARNING", "ERROR")  # `formation -v` / `-q` move one step either way
 
 
@@ -27,12 +28,15 @@ class RunOptions:
     command_timeout: float = 10.0  # s with no agent answering at all before the run fails
     step_deadline: float = 2.0  # s the world waits for one agent's command of a step
     log_level: str = "INFO"  # of every child process's log (`formation -v` DEBUG, `-q` WARNING)
+    stream: str | None = None  # a live view: every process also streams its recording to this gRPC URL
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:
             raise ValueError(f"mode: expected one of {', '.join(MODES)}, got {self.mode!r}")
         if self.log_level not in LOG_LEVELS:
             raise ValueError(f"log-level: expected one of {', '.join(LOG_LEVELS)}, got {self.log_level!r}")
+        if self.stream is not None and not self.stream.startswith(STREAM_SCHEMES):
+            raise ValueError(f"stream: expected a {' or '.join(STREAM_SCHEMES)} URL, got {self.stream!r}")
         if self.rate is not None:
             if self.mode != "realtime":
                 raise ValueError("rate: only the realtime mode has a rate")
@@ -53,6 +57,7 @@ _HELP = {
     "step_deadline": f"seconds the world waits for an agent's command of a step; a late agent stops in place "
                      f"until it answers again (default {_DEFAULTS.step_deadline:g})",
     "log_level": f"level of the process's log (default {_DEFAULTS.log_level})",
+    "stream": "also stream the recording, live, to this Rerun gRPC URL (the .rrd file is written as well)",
 }
 
 
@@ -62,6 +67,8 @@ def add_option_args(parser: argparse.ArgumentParser, names: tuple[str, ...]) -> 
         flag = "--" + name.replace("_", "-")
         if name == "mode":
             parser.add_argument(flag, choices=MODES, default=_DEFAULTS.mode, help=_HELP[name])
+        elif name == "stream":
+            parser.add_argument(flag, metavar="URL", help=_HELP[name])
         elif name == "log_level":
             parser.add_argument(flag, choices=LOG_LEVELS, default=_DEFAULTS.log_level, help=_HELP[name])
         else:

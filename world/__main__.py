@@ -20,7 +20,7 @@ def main(argv=None) -> int:
     p.add_argument("--scenario", required=True, type=Path)
     p.add_argument("--run-id", required=True)
     p.add_argument("--run-dir", required=True, type=Path)
-    add_option_args(p, ("mode", "startup_timeout", "command_timeout", "step_deadline", "log_level"))
+    add_option_args(p, ("mode", "startup_timeout", "command_timeout", "step_deadline", "log_level", "stream"))
     add_launcher_arg(p)
     add_connect_arg(p)
     a = p.parse_args(argv)

@@ -44,6 +44,7 @@ class World:
         self.mode, self.realtime = opts.mode, None
         self.startup_timeout, self.command_timeout = opts.startup_timeout, opts.command_timeout
         self.step_deadline = opts.step_deadline
+        self.stream = opts.stream
         self.schedule = FaultSchedule(scenario.faults, scenario.run.dt, scenario.ids)
         self.health = AgentHealth(scenario.ids)
         self.requests: queue.Queue = queue.Queue()
@@ -127,7 +128,8 @@ class World:
         sc = self.sc
         signal.signal(signal.SIGTERM, self.on_signal)
         signal.signal(signal.SIGINT, self.on_signal)
-        rec = recording.open_stream(self.run_dir / "world.rrd", self.run_id, recording.blueprint(sc.run.dim))
+        rec = recording.open_stream(self.run_dir / "world.rrd", self.run_id, recording.blueprint(sc.run.dim),
+                                    live=self.stream)
         self.recorder = WorldRecorder(rec, sc)
         with zenoh.open(conf) as session:
             self.pubs = {i: publisher(session, keys.sensing(self.run_id, i)) for i in sc.ids}

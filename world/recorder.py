@@ -123,7 +123,7 @@ class WorldRecorder:
         rec.log("world/paths", Strips(strips, labels=[f"{i}" for i in self.ids], colors=self._colours()))
         if any(ob.moving for ob in self.obstacles):
             self._log_obstacles(self.last_step, static=False)
-        rec.flush(timeout_sec=10.0)
+        recording.flush(rec, 10.0)
 
     def event(self, step: int, message: str, level: str = "INFO") -> None:
         recording.text(self.rec, "log/world", step, self.dt_ns, message, level)
