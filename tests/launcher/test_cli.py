@@ -6,6 +6,7 @@ None of these starts a swarm. A run folder is written by hand where a test needs
 
 from __future__ import annotations
 
+import argparse
 import io
 import json
 import os
@@ -175,7 +176,7 @@ def _progress(step, steps, rate):
 
 def test_progress_line_has_step_time_rate_and_eta():
     assert progress_line("fig4", _progress(999, 10000, 900.0)) == \
-        "[fig4] step 1000/10000  t = 1.00 s  900 steps/s  ETA 0:10"
+        "[fig4] t = 1.00 s  step 1000/10000  900 steps/s  ETA 0:10"
     assert progress_line("fig4", _progress(999, 4_000_000, 1000.0)).endswith("ETA 1:06:39")
     assert "ETA" not in progress_line("fig4", _progress(9999, 10000, 900.0))  # done
     assert "ETA" not in progress_line("fig4", _progress(0, 10000, 0.0))  # no rate yet
@@ -199,5 +200,20 @@ def test_progress_rewrites_one_line_on_a_terminal_and_prints_plain_lines_otherwi
     assert out.count("\r") == 3 and out.count("\n") == 1 and out.endswith("\n") and "\x1b[K" in out
     assert "ETA 0:20" in out
     lines = plain.stream.getvalue().splitlines()
-    assert lines[0] == "[fig4] step 100/10000  t = 0.10 s  500 steps/s  ETA 0:20"
+    assert lines[0] == "[fig4] t = 0.10 s  step 100/10000  500 steps/s  ETA 0:20"
     assert "\r" not in plain.stream.getvalue() and "\x1b" not in plain.stream.getvalue()
+
+
+def test_the_readme_lists_every_subcommand_and_every_exit_code():
+    from launcher.cli import parser
+
+    readme = (ROOT / "README.md").read_text()
+    table = readme[readme.index("## The `formation` command"):readme.index("## Stopping and faults")]
+    sub = next(a for a in parser()._actions if isinstance(a, argparse._SubParsersAction))
+    for name in sub.choices:
+        assert f"| `formation {name} " in table, name
+    for flag in ("--version", "-v", "-q", "--view", "--serve"):
+        assert flag in table, flag
+    codes = {line.split("|")[1].strip() for line in table.splitlines() if line.startswith("| ") and
+             line.split("|")[1].strip().isdigit()}
+    assert codes == {"0", "1", "2", "3", "130"}
