@@ -87,6 +87,26 @@ def faults(run: str) -> str:
     return f"{ROOT}/{_check(run)}/world/faults"
 
 
+def alive_all(run: str) -> str:
+    """Every liveliness token of the run: the launcher's, the world's, the agents'."""
+    return f"{ROOT}/{_check(run)}/alive/**"
+
+
+def admin_routers() -> str:
+    """The zenoh admin space of every router reachable: its sessions and their links."""
+    return "@/*/router"
+
+
+def admin_tokens(key: str) -> str:
+    """The routers' view of the liveliness tokens on `key`: which session declared each."""
+    return f"@/*/router/token/{key}"
+
+
+def admin_token_key(admin_key: str) -> str:
+    """The token's own key in an `admin_tokens` reply's key."""
+    return str(admin_key).split("/router/token/", 1)[1]
+
+
 def agent_of(key: str) -> int:
     """The agent id in an `.../agent/<i>/...` or `.../alive/agent/<i>` or `.../sense/<i>` key."""
     parts = str(key).split("/")

@@ -10,6 +10,8 @@ Ctrl-C (the children stop by pid, the recordings are merged, exit 130).
 from __future__ import annotations
 
 import contextlib
+import ipaddress
+import json
 import sys
 import time
 from pathlib import Path
@@ -46,6 +48,60 @@ def join(info: RunInfo) -> Iterator[zenoh.Session]:
 
 def _tokens(session: zenoh.Session, key: str, timeout: float = 2.0) -> list[str]:
     return [str(r.ok.key_expr) for r in session.liveliness().get(key, timeout=timeout) if r.ok is not None]
+
+
+def _host(locator: str) -> str:
+    """The host of a link's address: tcp/10.0.0.7:5555 -> 10.0.0.7, tcp/[::1]:5555 -> ::1."""
+    address = locator.split("/", 1)[-1].split("#")[0]
+    return address.rpartition(":")[0].strip("[]") or address
+
+
+def hosts(session: zenoh.Session, info: RunInfo) -> dict[str, list[str]]:
+    """host -> the run's processes there, from the routers' admin space: which session
+    declared each liveliness token, and the address that session's link comes from. A
+    loopback link is on its router's host: the launcher's for the launcher's own router
+    (which declares the launcher's token), the address it links from for another."""
+    routers: dict[str, dict] = {}
+    for reply in session.get(keys.admin_routers(), timeout=2.0):
+        if reply.ok is not None:
+            routers[str(reply.ok.key_expr).split("/")[1]] = json.loads(reply.ok.payload.to_string())
+    tokens: dict[str, str] = {}  # role -> the session that declared its token
+    for reply in session.get(keys.admin_tokens(keys.alive_all(info.run_id)), timeout=2.0):
+        if reply.ok is None:
+            continue
+        owners = json.loads(reply.ok.payload.to_string())
+        role = keys.admin_token_key(reply.ok.key_expr).rsplit("/alive/", 1)[-1].replace("agent/", "agent ")
+        tokens[role] = (owners.get("clients") or owners.get("peers") or owners.get("routers") or ["?"])[0]
+    router_host = {tokens.get("launcher", ""): info.launcher_host or "this host"}
+    for zid, router in routers.items():
+        for sess in router.get("sessions", []):
+            if sess.get("whatami") == "router" and zid in router_host:
+                for link in sess.get("links", [])[:1]:
+                    host = _host(link.get("dst", ""))
+                    router_host.setdefault(sess["peer"], router_host[zid] if is_loopback(host) else host)
+    where = dict(router_host)  # session id -> host
+    for zid, router in routers.items():
+        for sess in router.get("sessions", []):
+            for link in sess.get("links", [])[:1]:
+                host = _host(link.get("dst", ""))
+                where.setdefault(sess["peer"], router_host.get(zid, f"router {zid[:8]}") if is_loopback(host) else host)
+    out: dict[str, list[str]] = {}
+    for role, zid in tokens.items():
+        out.setdefault(where.get(zid, f"session {zid[:8]}"), []).append(role)
+    return {h: sorted(roles, key=_role_order) for h, roles in sorted(out.items())}
+
+
+def is_loopback(host: str) -> bool:
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return host == "localhost"
+
+
+def _role_order(role: str) -> tuple[int, int]:
+    if role.startswith("agent "):
+        return (2, int(role.split()[1]))
+    return (0 if role == "launcher" else 1, 0)
 
 
 def stop(run_dir: Path, timeout: float = 60.0, stream: TextIO | None = None) -> int:
@@ -91,6 +147,7 @@ def status(run_dir: Path, stream: TextIO | None = None, wait: float = 2.0) -> in
             sub = session.declare_subscriber(keys.progress(info.run_id), on_progress)
             world = _tokens(session, keys.alive_world(info.run_id))
             agents = sorted(keys.agent_of(k) for k in _tokens(session, keys.alive_agents(info.run_id)))
+            where = hosts(session, info)
             deadline = time.monotonic() + wait  # the world reports about twice a second
             while not latest and time.monotonic() < deadline:
                 time.sleep(0.05)
@@ -105,5 +162,6 @@ def status(run_dir: Path, stream: TextIO | None = None, wait: float = 2.0) -> in
       "  progress: none yet (the world has not started stepping)\n")
     w(f"  world: {'alive' if world else 'not alive'}; agents alive {len(agents)}/{len(expected) or '?'}: "
       f"{' '.join(map(str, agents)) or '-'}\n")
-    w(f"  hosts: {info.launcher_host or 'unknown'} (router {', '.join(info.router)})\n")
+    w("  hosts: " + "; ".join(f"{h} ({', '.join(roles)})" for h, roles in where.items())
+      + f"; router {', '.join(info.router)}\n")
     return 0

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import signal
+import socket
 import subprocess
 import sys
 import time
@@ -90,6 +91,8 @@ def test_status_and_stop_from_another_terminal_keep_the_users_files(tmp_path, la
     assert f"{run_dir}: running" in status.stdout
     assert "agents alive 5/5: 1 2 3 4 5" in status.stdout and "world: alive" in status.stdout
     assert "steps/s" in status.stdout and "/60000" in status.stdout
+    roles = "launcher, world, agent 1, agent 2, agent 3, agent 4, agent 5"
+    assert f"  hosts: {socket.gethostname()} ({roles}); router tcp/127.0.0.1:" in status.stdout
 
     stop = _formation("stop", str(run_dir))
     assert stop.returncode == 0, stop.stderr
