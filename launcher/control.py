@@ -21,7 +21,7 @@ import zenoh
 
 from bus import keys, wire
 from bus.session import client_config
-from launcher.rundir import NotRunning, RunInfo, read_run, require_running
+from launcher.rundir import STOP_SENDER, NotRunning, RunInfo, read_run, require_running
 from launcher.progress import progress_line
 
 NOT_RUNNING = 3  # `formation status` of a run that is not running (as `systemctl status`)
@@ -114,7 +114,7 @@ def stop(run_dir: Path, timeout: float = 60.0, stream: TextIO | None = None) -> 
         watch = session.liveliness().declare_subscriber(
             keys.alive_launcher(info.run_id),
             lambda s: gone.append(True) if s.kind == zenoh.SampleKind.DELETE else None)
-        request = wire.StopRequest("formation-stop", 1, 0.0, "formation stop")
+        request = wire.StopRequest(STOP_SENDER, 1, 0.0, "formation stop")
         session.put(keys.control_stop(info.run_id), wire.encode(request))
         deadline = time.monotonic() + timeout
         while not gone and time.monotonic() < deadline:

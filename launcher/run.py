@@ -25,7 +25,8 @@ from bus.session import free_tcp_endpoint, router_config
 from launcher.fault import FaultActions
 from launcher.live import LiveView
 from launcher.progress import progress_line
-from launcher.rundir import SCENARIO_FILE, UserError, launcher_identity, prepare_out, run_files
+from launcher.rundir import (RUN_JSON_TMP, SCENARIO_FILE, STOP_SENDER, UserError, launcher_identity, prepare_out,
+                             run_files)
 from scenario import dumps
 from scenario.modes import RunOptions
 
@@ -122,7 +123,7 @@ def launch(scenario, run_dir: Path, opts: RunOptions = RunOptions(), listen: lis
 
     def on_stop_request(sample: zenoh.Sample, dim: int) -> None:
         try:
-            msg = wire.decode(sample.payload.to_bytes(), wire.StopRequest, dim)
+            msg = wire.decode(sample.payload.to_bytes(), wire.StopRequest, dim, STOP_SENDER)
         except wire.WireError:
             return
         stream.write(f"stopping: {msg.reason} (from {msg.sender})\n")
@@ -240,7 +241,10 @@ def _write_run_json(run_dir: Path, sc, run_id: str, listen: list[str], children:
         "files": run_files([c.role for c in children]),  # what a later run here may delete
         **(extra or {}),
     }
-    (run_dir / "run.json").write_text(json.dumps(info, indent=2))
+    # Whole or not at all: other commands read it while the run goes on.
+    tmp = run_dir / RUN_JSON_TMP
+    tmp.write_text(json.dumps(info, indent=2))
+    os.replace(tmp, run_dir / "run.json")
 
 
 def _stop_all(children: list[Child]) -> None:

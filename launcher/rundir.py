@@ -15,6 +15,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 RUN_FILE = "run.json"
+RUN_JSON_TMP = ".run.json.tmp"  # run.json is written here first, then renamed
+STOP_SENDER = "formation-stop"  # the only sender of a StopRequest the launcher takes
 SCENARIO_FILE = "scenario.toml"  # the resolved scenario in the run folder, which every process loads
 PROGRAM = "formation-swarm"
 
@@ -53,7 +55,7 @@ def role_files(role: str) -> list[str]:
 
 def run_files(roles: list[str]) -> list[str]:
     """Every file a run with these processes writes into its folder."""
-    names = {RUN_FILE, SCENARIO_FILE, "recording.rrd", "summary.json", "live.log"}
+    names = {RUN_FILE, RUN_JSON_TMP, SCENARIO_FILE, "recording.rrd", "summary.json", "live.log"}
     for role in roles:
         names.update(role_files(role))
     return sorted(names)

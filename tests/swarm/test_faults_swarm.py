@@ -250,6 +250,7 @@ def _templates(rid, sc):
     harmless = Fault("loss", at=0.0, duration=0.01, probability=0.0)
     out[keys.faults(rid)] = wire.FaultNotice("world", 1, 0.0, 0, "added", 0, harmless)
     out[keys.control_fault(rid)] = wire.FaultRequest("x", 1, 0.0, harmless)
+    out[keys.control_stop(rid)] = wire.StopRequest("formation-stop", 1, 0.0, "garbage")  # the launcher's
     return out
 
 
