@@ -96,8 +96,13 @@ class LiveView:
     def pids(self) -> dict[str, int]:
         return {name: p.pid for name, p in (("rerun-proxy", self.proxy), ("viewer", self.viewer)) if p is not None}
 
-    def stop(self) -> None:
-        """Stop the proxy (every process has flushed its stream by now). The viewer stays."""
+    def stop(self, stream: TextIO | None = None, run_dir: Path | None = None) -> None:
+        """Stop the proxy (every process has flushed its stream by now). The viewer stays;
+        if it failed (no display, say), that is said, since the run went on without it."""
+        v = self.viewer
+        if stream is not None and v is not None and v.poll() not in (None, 0):
+            where = f" (see {run_dir / LOG_FILE})" if run_dir is not None else ""
+            stream.write(f"warning: the viewer exited with code {v.returncode}{where}; the run went on without it\n")
         p = self.proxy
         if p is not None and p.poll() is None:
             p.send_signal(signal.SIGTERM)

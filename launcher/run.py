@@ -211,7 +211,7 @@ def launch(scenario, run_dir: Path, opts: RunOptions = RunOptions(), listen: lis
     finally:
         _stop_all(children)
         if live is not None:
-            live.stop()  # after the children: each has flushed its stream
+            live.stop(stream, run_dir)  # after the children: each has flushed its stream
         for s, handler in old.items():
             signal.signal(s, handler)
 

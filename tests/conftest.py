@@ -41,17 +41,22 @@ def run_pids(run_dir: Path) -> dict[str, int]:
 
 
 def kill_run(run_dir: Path) -> None:
-    """SIGKILL every process of a run that is still alive and still ours."""
+    """SIGKILL every process of a run that is still alive and still ours: the world and the
+    agents (their command line holds the run id) and the live view's Rerun proxy and viewer
+    (their command line holds the rerun binary)."""
     try:
-        run_id = json.loads((run_dir / "run.json").read_text())["run_id"]
+        info = json.loads((run_dir / "run.json").read_text())
+        run_id = info["run_id"]
     except (OSError, ValueError, KeyError):
         return
-    for pid in run_pids(run_dir).values():
+    marks = [(pid, run_id.encode()) for pid in run_pids(run_dir).values()]
+    marks += [(pid, b"rerun") for pid in info.get("live_processes", {}).values()]
+    for pid, mark in marks:
         try:
             cmdline = Path(f"/proc/{pid}/cmdline").read_bytes()
         except OSError:
             continue
-        if run_id.encode() in cmdline:
+        if mark in cmdline:
             try:
                 os.kill(pid, signal.SIGKILL)
             except ProcessLookupError:

@@ -24,7 +24,7 @@ import pytest
 import recording
 from bus.session import free_tcp_endpoint
 from recording.read import read_scalars, read_text_log
-from tests.conftest import ROOT, SCENARIOS, pid_alive, run_pids, run_scenario, variant
+from tests.conftest import ROOT, SCENARIOS, kill_run, pid_alive, run_pids, run_scenario, variant
 from tests.swarm.test_lifecycle import _formation, _stepping, _survivors
 
 needs_vulkan = pytest.mark.skipif(not glob.glob("/usr/share/vulkan/icd.d/lvp_icd*.json"),
@@ -108,3 +108,27 @@ def test_the_merged_recording_is_the_same_with_and_without_the_live_stream(tmp_p
         for x, y in zip(a[entity], b[entity]):
             np.testing.assert_array_equal(x, y, err_msg=entity)
     assert log_a == log_b and log_a
+
+
+def test_a_viewer_that_cannot_open_changes_nothing_for_the_run(tmp_path):
+    """--view with no display: the viewer fails at once (as a viewer closed by the user),
+    the run completes all the same, and says so."""
+    env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY", "WAYLAND_SOCKET")}
+    scenario = variant(SCENARIOS / "paper-fig4.toml", tmp_path / "short.toml", duration="0.5")
+    run_dir = tmp_path / "run"
+    proc = subprocess.Popen([sys.executable, "-m", "launcher", "run", str(scenario), "--out", str(run_dir),
+                             "--listen", free_tcp_endpoint(), "--view"], cwd=ROOT, env=env,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        _, err = proc.communicate(timeout=240)
+        assert proc.returncode == 0, err
+        assert "warning: the viewer exited with code " in err and "the run went on without it" in err
+        live = json.loads((run_dir / "run.json").read_text())["live_processes"]
+        assert _survivors(live, within=20) == []
+        assert json.loads((run_dir / "summary.json").read_text())["status"] == "completed"
+        assert recording.verify(run_dir / "recording.rrd").returncode == 0
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+        kill_run(run_dir)  # the viewer and the proxy too
