@@ -226,3 +226,23 @@ def test_the_host_of_a_link():
     assert _host("udp/robot-3.lan:7447#iface=eth0") == "robot-3.lan"
     assert is_loopback("127.0.0.1") and is_loopback("::1") and is_loopback("localhost")
     assert not is_loopback("10.0.0.7") and not is_loopback("robot-3.lan")
+
+
+def test_view_opens_the_stream_of_a_running_run_and_the_files_of_a_finished_one(tmp_path, capsys):
+    from launcher.view import viewer_targets
+
+    running = _run_folder(tmp_path / "running", alive=True)
+    assert main(["view", str(running)]) == 2
+    _one_error_line(capsys, "the run is running without a live stream (start it with --view or --serve)")
+    info = json.loads((running / "run.json").read_text())
+    (running / "run.json").write_text(json.dumps(dict(info, stream="rerun+http://127.0.0.1:9876/proxy")))
+    assert viewer_targets(running) == ["rerun+http://127.0.0.1:9876/proxy"]
+
+    killed = _run_folder(tmp_path / "killed", alive=False)  # no merge: its launcher died
+    assert main(["view", str(killed)]) == 2
+    _one_error_line(capsys, "no recording at all")
+    for name in ("world.rrd", "agent_1.rrd"):
+        (killed / name).write_text("")
+    assert viewer_targets(killed) == [str(killed / "agent_1.rrd"), str(killed / "world.rrd")]
+    (killed / "recording.rrd").write_text("")
+    assert viewer_targets(killed) == [str(killed / "recording.rrd")]
