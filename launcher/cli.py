@@ -32,11 +32,14 @@ def log_level(verbose: int, quiet: int) -> str:
 def _cmd_run(a: argparse.Namespace) -> int:
     from launcher.run import launch
 
-    opts = dataclasses.replace(options_from_args(a), log_level=log_level(a.verbose, a.quiet))  # ValueError: exit 2
-    for e in a.listen or []:
-        check_endpoint(e, "--listen")
-    for e in a.connect or []:
-        check_endpoint(e, "--connect")
+    try:
+        opts = dataclasses.replace(options_from_args(a), log_level=log_level(a.verbose, a.quiet))
+        for e in a.listen or []:
+            check_endpoint(e, "--listen")
+        for e in a.connect or []:
+            check_endpoint(e, "--connect")
+    except ValueError as exc:  # a bad flag: the user's mistake
+        raise UserError(str(exc)) from None
     sc = at_rate(load(a.scenario), opts.rate)
     out = a.out if a.out is not None else Path("runs") / sc.run.name
     live = LiveView(view=a.view, serve=a.serve) if a.view or a.serve is not None else None
@@ -187,7 +190,7 @@ def main(argv: list[str] | None = None) -> int:
     a.verbose, a.quiet = a.verbose + a.sub_verbose, a.quiet + a.sub_quiet
     try:
         return a.func(a)
-    except (ScenarioError, UserError, ValueError, FileNotFoundError) as exc:
+    except (ScenarioError, UserError, FileNotFoundError) as exc:
         # A mistake of the user's: one line, never a traceback.
         print(f"error: {exc}", file=sys.stderr)
         return 2

@@ -246,3 +246,12 @@ def test_view_opens_the_stream_of_a_running_run_and_the_files_of_a_finished_one(
     assert viewer_targets(killed) == [str(killed / "agent_1.rrd"), str(killed / "world.rrd")]
     (killed / "recording.rrd").write_text("")
     assert viewer_targets(killed) == [str(killed / "recording.rrd")]
+
+
+def test_a_bad_option_value_is_one_line_and_exit_2(tmp_path, capsys):
+    scenario = str(SCENARIOS / "paper-fig4.toml")
+    assert main(["run", scenario, "--out", str(tmp_path / "a"), "--rate", "50"]) == 2
+    _one_error_line(capsys, "rate: only the realtime mode has a rate")
+    assert main(["run", scenario, "--out", str(tmp_path / "b"), "--step-deadline", "0"]) == 2
+    _one_error_line(capsys, "step-deadline: must be positive")
+    assert not (tmp_path / "a").exists() and not (tmp_path / "b").exists()
