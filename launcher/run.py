@@ -116,7 +116,7 @@ def launch(scenario, run_dir: Path, opts: RunOptions = RunOptions(), listen: lis
         _write_run_json(run_dir, sc, run_id, listen, [], t_launch, live_info)
     else:
         live_info = {}
-    interrupted: list[int] = []
+    interrupted: list[int | str] = []  # signals, or the reason of a StopRequest
 
     def on_signal(signum, _frame):
         interrupted.append(signum)
