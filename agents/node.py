@@ -25,6 +25,7 @@ from agents.protocol import Protocol
 from agents.record import AgentRecorder
 from bus import keys, wire
 from bus.faults import LinkFilter
+from bus.lifecycle import watch_launcher
 from bus.session import publisher
 from core import step as agent_step
 from core.consensus import MaxConsensus
@@ -50,11 +51,12 @@ class BadMessages:
 
 class Agent(Protocol):
     def __init__(self, scenario, agent_id: int, run_id: str, run_dir: Path, startup_timeout: float,
-                 restart: int = 0, mode: str = "lockstep"):
+                 restart: int = 0, mode: str = "lockstep", stream: str | None = None):
         self.params = p = scenario.agent_params(agent_id)
         self.dim = scenario.run.dim
         self.id, self.run_id, self.run_dir, self.restart = agent_id, run_id, run_dir, restart
         self.startup_timeout = startup_timeout
+        self.stream = stream  # a live view's gRPC URL, or None
         self.name = keys.sender_name(agent_id)
         self.state: agent_step.AgentState | None = None  # set once the neighbours' offsets are in
         # Real time: the callback only keeps the newest payload; the main thread acts on it.
@@ -91,6 +93,12 @@ class Agent(Protocol):
 
     def on_signal(self, signum, _frame) -> None:
         log.info("%s: signal %d, stopping", self.name, signum)
+        self.stop.set()
+        if self.latest is not None:
+            self.latest.wake()
+
+    def on_launcher_gone(self) -> None:
+        log.warning("%s: the launcher is gone (its liveliness token went away), stopping", self.name)
         self.stop.set()
         if self.latest is not None:
             self.latest.wake()
@@ -217,7 +225,8 @@ class Agent(Protocol):
         signal.signal(signal.SIGTERM, self.on_signal)
         signal.signal(signal.SIGINT, self.on_signal)
         p, rid = self.params, self.run_id
-        self.rec = AgentRecorder(self.run_dir / f"{self.stem}.rrd", rid, self.id, self.dim, p.neighbours, p.dt)
+        self.rec = AgentRecorder(self.run_dir / f"{self.stem}.rrd", rid, self.id, self.dim, p.neighbours, p.dt,
+                                 live=self.stream)
         with zenoh.open(conf) as session:
             try:
                 code = self._serve(session)
@@ -243,6 +252,7 @@ class Agent(Protocol):
         declared += [session.declare_subscriber(keys.evasion(rid, j), self.on_evasion) for j in p.neighbours]
         declared += [session.declare_subscriber(keys.ack(rid, j), self.on_ack) for j in p.senses_me]
         declared.append(session.declare_subscriber(keys.faults(rid), self.on_fault))
+        declared.append(watch_launcher(session, rid, self.on_launcher_gone))
         # A restarted agent rejoins a running swarm: a neighbour that does not answer soon
         # (it may be dead) counts as not sensed until its status comes.
         timeout = min(self.startup_timeout, RESTART_FETCH) if self.restart else self.startup_timeout
@@ -292,5 +302,5 @@ class Agent(Protocol):
 
 
 def run(conf: zenoh.Config, scenario, agent_id: int, run_id: str, run_dir: Path, startup_timeout: float,
-        restart: int = 0, mode: str = "lockstep") -> int:
-    return Agent(scenario, agent_id, run_id, run_dir, startup_timeout, restart, mode).run(conf)
+        restart: int = 0, mode: str = "lockstep", stream: str | None = None) -> int:
+    return Agent(scenario, agent_id, run_id, run_dir, startup_timeout, restart, mode, stream).run(conf)

@@ -22,6 +22,7 @@ import zenoh
 
 import recording
 from bus import keys, wire
+from bus.lifecycle import watch_launcher
 from bus.session import publisher
 from core.faults import FaultSchedule, sensed
 from core.kinematics import euler_step, obstacles_at, passage_rows, sense_all
@@ -43,6 +44,7 @@ class World:
         self.mode, self.realtime = opts.mode, None
         self.startup_timeout, self.command_timeout = opts.startup_timeout, opts.command_timeout
         self.step_deadline = opts.step_deadline
+        self.stream = opts.stream
         self.schedule = FaultSchedule(scenario.faults, scenario.run.dt, scenario.ids)
         self.health = AgentHealth(scenario.ids)
         self.requests: queue.Queue = queue.Queue()
@@ -69,6 +71,10 @@ class World:
     def on_signal(self, signum, _frame) -> None:
         self.interrupted = True
         self.fail(f"interrupted by signal {signum}")
+
+    def on_launcher_gone(self) -> None:
+        self.interrupted = True
+        self.fail("the launcher is gone (its liveliness token went away)")
 
     def fail(self, reason: str) -> None:
         self.abort.append(reason)
@@ -122,7 +128,8 @@ class World:
         sc = self.sc
         signal.signal(signal.SIGTERM, self.on_signal)
         signal.signal(signal.SIGINT, self.on_signal)
-        rec = recording.open_stream(self.run_dir / "world.rrd", self.run_id, recording.blueprint(sc.run.dim))
+        rec = recording.open_stream(self.run_dir / "world.rrd", self.run_id, recording.blueprint(sc.run.dim),
+                                    live=self.stream)
         self.recorder = WorldRecorder(rec, sc)
         with zenoh.open(conf) as session:
             self.pubs = {i: publisher(session, keys.sensing(self.run_id, i)) for i in sc.ids}
@@ -131,6 +138,7 @@ class World:
                 session.declare_subscriber(keys.all_commands(self.run_id), self.on_command),
                 session.liveliness().declare_subscriber(keys.alive_agents(self.run_id), self.on_alive, history=True),
                 session.declare_subscriber(keys.control_fault(self.run_id), self.on_fault_request),
+                watch_launcher(session, self.run_id, self.on_launcher_gone),
             ]
             self.fault_pub = publisher(session, keys.faults(self.run_id))
             token = session.liveliness().declare_token(keys.alive_world(self.run_id))
