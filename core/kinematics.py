@@ -14,6 +14,23 @@ def euler_step(s: np.ndarray, v: np.ndarray, dt: float) -> np.ndarray:
     return s + dt * v
 
 
+def clip_speed(v: np.ndarray, max_speed: float | None) -> tuple[np.ndarray, np.ndarray]:
+    """A robot's actuator limit: each row of v (n, m) scaled down to the 2-norm
+    `max_speed` (m/s) when it is faster, its direction kept. Returns the applied
+    velocities and the rows that were clipped, (n,) bool. With no limit (None) v itself
+    comes back, untouched, so that a run without a limit is bit-identical to one before
+    limits existed."""
+    speed = np.sqrt((v * v).sum(axis=1))
+    if max_speed is None:
+        return v, np.zeros(len(v), dtype=bool)
+    over = speed > max_speed
+    if not over.any():
+        return v, over
+    out = v.copy()
+    out[over] *= (max_speed / speed[over])[:, None]
+    return out, over
+
+
 class ObstacleNow(NamedTuple):
     """One obstacle at the current time."""
 

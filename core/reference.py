@@ -21,7 +21,7 @@ import numpy as np
 from core import step as agent_step
 from core.agreement import algorithm1
 from core.faults import FaultSchedule, sensed
-from core.kinematics import euler_step, obstacles_at, passage_rows, sense
+from core.kinematics import clip_speed, euler_step, obstacles_at, passage_rows, sense
 
 
 class Trajectories(NamedTuple):
@@ -38,6 +38,7 @@ def run_reference(scenario, steps: int | None = None, faults=None) -> Trajectori
     comm cut or a kill stops never arrives (the round goes on without it). Loss and delay
     change nothing here. A killed agent that restarts is taken to rejoin at once, with its
     old state, when its window ends; a real restart rejoins later, with a fresh one.
+    `[control] max_speed` clips each agent's velocity as the world does (`clip_speed`).
     """
     sc = scenario
     K = sc.run.steps if steps is None else steps
@@ -82,6 +83,6 @@ def run_reference(scenario, steps: int | None = None, faults=None) -> Trajectori
             result = algorithm1(proposals, heard, sc.agreement_rounds)[-1]
             for r, p in enumerate(params):
                 states[r] = agent_step.agree(p, agent_step.joined(states[r], k), result[p.id])
-        s = euler_step(s, v, sc.run.dt)
+        s = euler_step(s, clip_speed(v, sc.control.max_speed)[0], sc.run.dt)  # the world's actuator limit
         out[k + 1] = s
     return Trajectories(np.arange(K + 1) * sc.run.dt, out, sc.ids)

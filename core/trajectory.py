@@ -53,3 +53,14 @@ def leader_speed_bound(leader, start) -> float:
         return float(np.max(v + a))
     _, velocity = waypoint_legs(np.asarray(start, float), np.array(leader.waypoints, float), leader.speed)
     return float(np.max(np.abs(velocity))) if len(velocity) else 0.0
+
+
+def leader_speed_norm_bound(leader, start) -> float:
+    """max over t of ||f(t)||, the leader's largest speed (2-norm). For the sinusoid,
+    ||v + a ω cos(ωt)||² is convex in cos(ωt), so the largest value is at cos = ±1."""
+    if leader.trajectory == "sine":
+        v = np.asarray(leader.velocity, float)
+        a = np.asarray(leader.amplitude, float) * leader.omega
+        return float(max(np.linalg.norm(v + a), np.linalg.norm(v - a)))
+    _, velocity = waypoint_legs(np.asarray(start, float), np.array(leader.waypoints, float), leader.speed)
+    return float(np.linalg.norm(velocity, axis=1).max()) if len(velocity) else 0.0

@@ -77,12 +77,14 @@ def _parse(raw: dict) -> Scenario:
     )
     dim = run.dim
 
-    c = check_keys(raw["control"], "control", {"law", "alpha", "beta"}, {"d", "eps", "eps1", "lookahead"})
+    c = check_keys(raw["control"], "control", {"law", "alpha", "beta"},
+                   {"d", "eps", "eps1", "lookahead", "max_speed", "collision_distance"})
     control = Control(
         law=as_choice(c["law"], "control.law", ("eq6", "eq7")),
         alpha=as_positive(c["alpha"], "control.alpha"),
         beta=as_positive(c["beta"], "control.beta"),
-        **_given(c, "control", dict.fromkeys(("d", "eps", "eps1", "lookahead"), as_positive)),
+        **_given(c, "control", dict.fromkeys(("d", "eps", "eps1", "lookahead", "max_speed", "collision_distance"),
+                                             as_positive)),
     )
 
     lt = raw["leader"]
@@ -203,7 +205,8 @@ def to_tables(sc: Scenario) -> dict:
     return {
         "scenario": {"name": r.name, "dim": r.dim, "dt": r.dt, "duration": r.duration, "seed": r.seed},
         "control": {"law": c.law, "alpha": c.alpha, "beta": c.beta, "d": c.d, "eps": c.eps, "eps1": c.eps1,
-                    "lookahead": c.lookahead},
+                    "lookahead": c.lookahead, "collision_distance": c.collision_distance}
+                   | ({"max_speed": c.max_speed} if c.max_speed is not None else {}),  # TOML has no null
         "leader": leader,
         "sensing": {"range": sc.sensing_range},
         "graph": {"sensing": sc.graph.sensing, "communication": sc.graph.communication},

@@ -15,7 +15,7 @@ import numpy as np
 from core import geometry, trajectory
 from core.agreement import retry_steps
 from core.controller import AgentParams, LeaderPath
-from core.trajectory import leader_speed_bound
+from core.trajectory import leader_speed_bound, leader_speed_norm_bound
 from scenario.faults import Fault, check_fault
 from scenario.fields import ScenarioError, fail, as_choice
 
@@ -58,12 +58,16 @@ class Control:
     eps: float = 0.05  # ε of eq. (11) and Assumption 2, m
     eps1: float = 0.02  # ε_1 < ε of u^o (Sec. 3.3), m
     lookahead: float = 1.0  # the d of eq. (11): how far ahead a nonconvex obstacle counts, m
+    max_speed: float | None = None  # m/s, each agent's actuator limit (2-norm), applied by the world; None: none
+    collision_distance: float = 0.03  # m: two agents closer than this are a collision in the summary
 
     def __post_init__(self) -> None:
         as_choice(self.law, "control.law", ("eq6", "eq7"))
-        for name in ("alpha", "beta", "d", "eps", "eps1", "lookahead"):
+        for name in ("alpha", "beta", "d", "eps", "eps1", "lookahead", "collision_distance"):
             if not getattr(self, name) > 0:
                 fail(f"control.{name}", f"must be positive, got {getattr(self, name)}")
+        if self.max_speed is not None and not self.max_speed > 0:
+            fail("control.max_speed", f"must be positive, got {self.max_speed}")
         if not self.eps1 < self.eps:
             fail("control.eps1", f"Sec. 3.3 needs eps1 < eps, got {self.eps1} >= {self.eps}")
 
@@ -212,6 +216,12 @@ class Scenario:
                 f"Theorem 1 needs |f(t)| < beta in every coordinate: the leader's "
                 f"trajectory reaches {bound:.6g} >= beta = {self.control.beta:g}",
             )
+        limit = self.control.max_speed
+        if limit is not None:
+            top = leader_speed_norm_bound(self.leader, self.agent(self.leader.id).start)
+            if not top < limit:
+                fail("control.max_speed", f"the leader must stay below it: its trajectory reaches a speed of "
+                                          f"{top:.6g} m/s >= max_speed = {limit:g}")
 
     def _check_assumption_1(self) -> None:
         # Assumption 1: every follower has a directed sensing path to the leader.

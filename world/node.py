@@ -24,7 +24,7 @@ import recording
 from bus import keys, wire
 from bus.session import publisher
 from core.faults import FaultSchedule, sensed
-from core.kinematics import euler_step, obstacles_at, passage_rows, sense_all
+from core.kinematics import clip_speed, euler_step, obstacles_at, passage_rows, sense_all
 from scenario import ScenarioError, check_fault
 from scenario.modes import RunOptions
 from world.health import AgentHealth
@@ -63,6 +63,8 @@ class World:
         self.steps_done = 0
         self.t_first = self.t_last = None
         self.seq = 0
+        self.clipped = np.zeros(scenario.n, dtype=np.int64)  # steps each agent's speed was clipped
+        self.first_clip: dict | None = None
 
     # --- callbacks (zenoh threads) ---------------------------------------------------
 
@@ -187,7 +189,11 @@ class World:
             self.recorder.event(k, text, level=level)
 
     def end_step(self, k: int, s: np.ndarray, v: np.ndarray, agreed: np.ndarray | None = None) -> np.ndarray:
-        """Integrate eq. (1) to s(k) with the velocities v(k-1), record, report progress."""
+        """Integrate eq. (1) to s(k) with the velocities v(k-1), each clipped to `[control]
+        max_speed` as the robot's actuators would; record, report progress."""
+        v, over = clip_speed(v, self.sc.control.max_speed)
+        if over.any():
+            self.note_clips(k, over)
         s = euler_step(s, v, self.sc.run.dt)
         self.recorder.record(k, s, v, agreed)
         self.steps_done = k
@@ -200,6 +206,19 @@ class World:
             self.t_flush = now
             self.recorder.flush()
         return s
+
+    def note_clips(self, k: int, over: np.ndarray) -> None:
+        """Count the clipped velocities; log the first clip of each agent."""
+        for r in np.flatnonzero(over):
+            if self.clipped[r] == 0:
+                i = self.sc.ids[r]
+                text = (f"agent {i}: speed clipped to max_speed = {self.sc.control.max_speed:g} m/s at step {k - 1} "
+                        f"(further clips are only counted)")
+                log.warning("%s", text)
+                self.recorder.event(k, text, level="WARN")
+                if self.first_clip is None:
+                    self.first_clip = {"agent": i, "t": (k - 1) * self.sc.run.dt}
+        self.clipped += over
 
     def apply_faults(self, k: int) -> None:
         """Take live fault requests, then start and end the faults due at step k."""
@@ -303,6 +322,12 @@ class World:
             "faults": self.fault_counts | self.health.counts,
             "fault_intervals": self.fault_intervals,
             "mode": self.mode,
+            "speed_limit": {
+                "max_speed": sc.control.max_speed,
+                "clipped": int(self.clipped.sum()),  # agent-steps whose velocity was clipped
+                "agents": {str(i): int(c) for i, c in zip(sc.ids, self.clipped) if c},
+                "first": self.first_clip,
+            },
         }
         if self.realtime is not None:
             stats["realtime"] = self.realtime

@@ -1,7 +1,7 @@
 import numpy as np
 
 from core import metrics
-from core.kinematics import euler_step, sense, sense_all
+from core.kinematics import clip_speed, euler_step, sense, sense_all
 
 
 def test_euler_step_is_s_plus_dt_v():
@@ -65,3 +65,18 @@ def test_batched_metrics_equal_the_per_step_ones_to_the_last_bit():
         for k, s in enumerate(S):
             assert (value[k], a[k], b[k]) == metrics.min_distance(s)
             assert errors[k] == metrics.formation_error(s, delta, edges)
+
+
+def test_clip_speed_scales_fast_rows_down_to_the_limit_keeping_their_direction():
+    v = np.array([[3.0, 4.0], [0.3, 0.4], [0.0, 0.0], [-6.0, 8.0]])
+    out, over = clip_speed(v, 1.0)
+    assert over.tolist() == [True, False, False, True]
+    np.testing.assert_allclose(out[[0, 3]], [[0.6, 0.8], [-0.6, 0.8]], rtol=1e-15)
+    assert (out[[1, 2]] == v[[1, 2]]).all()
+    assert (np.linalg.norm(out, axis=1) <= 1.0 * (1 + 1e-15)).all()
+
+
+def test_clip_speed_without_a_limit_returns_the_very_same_array():
+    v = np.array([[1e9, -1e9]])
+    out, over = clip_speed(v, None)
+    assert out is v and not over.any()

@@ -55,6 +55,12 @@ def test_derived_values():
         ('trajectory = "sine"', 'trajectory = "circle"', r"leader\.trajectory: expected one of"),
         ("[graph]", "[graphs]", r"<top>\.graphs: unknown key"),
         ("seed = 1", "seed = 1.5", r"scenario\.seed: expected an integer"),
+        ("\nd = 0.5\n", "\nd = 0.5\nmax_speed = 0", r"control\.max_speed: must be positive"),
+        # the sinusoid's speed reaches ||(1, 0) ± (0, 1)|| = sqrt(2)
+        ("\nd = 0.5\n", "\nd = 0.5\nmax_speed = 1.4",
+         r"control\.max_speed: the leader must stay below it: its trajectory reaches a speed of 1\.41421 m/s"),
+        ("\nd = 0.5\n", "\nd = 0.5\nmax_speed = 1.5", None),
+        ("\nd = 0.5\n", "\nd = 0.5\ncollision_distance = -0.01", r"control\.collision_distance: must be positive"),
     ],
 )
 def test_bad_scenarios_are_refused_naming_the_field(old, new, message):
@@ -117,3 +123,12 @@ def test_passage_narrower_than_the_repulsion_band_is_refused():
     text = GOOD + '\n[[passage]]\ncenter = [50.0, 0.0]\naxis = [1.0, 0.0]\nlength = 2.0\nwidth = 0.8\n'
     with pytest.raises(ScenarioError, match=r"passage\[0\]\.width: must exceed 2 d"):
         loads(text, "x.toml")
+
+
+def test_max_speed_and_collision_distance_round_trip_and_default_unset():
+    from scenario import dumps
+
+    assert loads(GOOD).control.max_speed is None and loads(GOOD).control.collision_distance == 0.03
+    sc = loads(edited("\nd = 0.5\n", "\nd = 0.5\nmax_speed = 2.5\ncollision_distance = 0.05"))
+    assert sc.control.max_speed == 2.5 and sc.control.collision_distance == 0.05
+    assert loads(dumps(sc)) == sc and loads(dumps(loads(GOOD))) == loads(GOOD)
