@@ -22,7 +22,7 @@ def main(argv=None) -> int:
     p.add_argument("--run-dir", required=True, type=Path)
     p.add_argument("--restart", type=int, default=0, metavar="N",
                    help="the Nth restart of this agent in the run (its files get the suffix .rN)")
-    add_option_args(p, ("mode", "startup_timeout"))
+    add_option_args(p, ("mode", "startup_timeout", "command_max_age"))
     add_connect_arg(p)
     a = p.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format=f"%(asctime)s agent-{a.id} %(levelname)s %(message)s")
@@ -35,7 +35,8 @@ def main(argv=None) -> int:
     if a.id not in sc.ids:
         print(f"error: {a.scenario}: no agent with id {a.id}", file=sys.stderr)
         return 2
-    return run(client_config(a.connect), sc, a.id, a.run_id, a.run_dir, opts.startup_timeout, a.restart, opts.mode)
+    return run(client_config(a.connect), sc, a.id, a.run_id, a.run_dir, opts.startup_timeout, a.restart, opts.mode,
+               opts.command_max_age)
 
 
 if __name__ == "__main__":

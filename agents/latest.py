@@ -8,6 +8,7 @@ agent never works through a queue of stale sensing: it always acts on the latest
 from __future__ import annotations
 
 import threading
+import time
 
 
 class LatestSample:
@@ -15,13 +16,16 @@ class LatestSample:
         self._lock = threading.Lock()
         self._ready = threading.Event()
         self._item = None
+        self._arrived = 0.0
         self.overwritten = 0  # samples replaced before they were read
+        self.waited = 0.0  # s the item `take` returned last had waited in the slot
 
     def offer(self, item) -> None:
         with self._lock:
             if self._item is not None:
                 self.overwritten += 1
             self._item = item
+            self._arrived = time.monotonic()
             self._ready.set()
 
     def take(self, timeout: float):
@@ -31,6 +35,7 @@ class LatestSample:
         with self._lock:
             item, self._item = self._item, None
             self._ready.clear()
+            self.waited = time.monotonic() - self._arrived if item is not None else 0.0
         return item
 
     def wake(self) -> None:

@@ -17,16 +17,18 @@ import threading
 import time
 from pathlib import Path
 
+import numpy as np
 import zenoh
 
 from agents.latest import LatestSample
 from agents.offsets import fetch_offsets
 from agents.record import AgentRecorder
 from bus import keys, wire
-from bus.faults import LinkFilter
+from bus.faults import DelayLine, LinkFilter
 from bus.session import publisher
 from core import step as agent_step
 from core.consensus import MaxConsensus
+from scenario.modes import RunOptions
 
 log = logging.getLogger("agent")
 
@@ -50,7 +52,7 @@ class BadMessages:
 
 class Agent:
     def __init__(self, scenario, agent_id: int, run_id: str, run_dir: Path, startup_timeout: float,
-                 restart: int = 0, mode: str = "lockstep"):
+                 restart: int = 0, mode: str = "lockstep", max_age: float = RunOptions.command_max_age):
         self.params = p = scenario.agent_params(agent_id)
         self.dim = scenario.run.dim
         self.id, self.run_id, self.run_dir, self.restart = agent_id, run_id, run_dir, restart
@@ -59,6 +61,8 @@ class Agent:
         self.state: agent_step.AgentState | None = None  # set once the neighbours' offsets are in
         # Real time: the callback only keeps the newest payload; the main thread acts on it.
         self.latest = LatestSample() if mode == "realtime" else None
+        self.max_age = max_age  # real time: sensing that waited longer in the mailbox is not acted on
+        self.stale_sensing = 0  # ... counted here; each got a stop (v = 0) instead
         self.stop = threading.Event()
         self.failure: list[str] = []
         self.bad = BadMessages(self.name)
@@ -69,7 +73,7 @@ class Agent:
         self.round_began = 0.0  # wall time the current round started (for ROUND_TIMEOUT)
         self.proposal: tuple[int, tuple[float, float]] = (-1, (1.0, 0.0))  # (step, (σ_i, θ_i))
         self.deferred: list[wire.Sensing] = []  # sensing that waits for an agreement to end
-        self.withheld: bytes | None = None  # a command held back so the world waits ...
+        self.withheld: tuple[bytes, int] | None = None  # a command (and its step) held back so the world waits ...
         self.holds: set[str] = set()  # ... for an agreement ("agreement") or for acks ("evasion")
         self.disagreements = 0  # instances that ended without every neighbour's values
         self.round_clock: dict[int, list[float]] = {}  # instance -> wall time each round began
@@ -224,9 +228,9 @@ class Agent:
             self.rec.text(msg.step, f"{self.name} {'starts' if out.evasion else 'stops'} evading "
                                     f"(Omega_i = {int(out.evasion)})")
         if self.holds:
-            self.withheld = cmd
+            self.withheld = (cmd, msg.step)
         else:
-            self.cmd_pub.put(cmd)
+            self._send_command(cmd, msg.step)
         self._apply_notices()
         if out.start_agreement or msg.step in self.consensus.heard_of():
             self._join(msg.step)
@@ -234,8 +238,38 @@ class Agent:
     def _release(self, reason: str) -> None:
         self.holds.discard(reason)
         if not self.holds and self.withheld is not None:
-            self.cmd_pub.put(self.withheld)
+            self._send_command(*self.withheld)
             self.withheld = None
+
+    def _send_command(self, cmd: bytes, step: int) -> None:
+        """Put a command to the world, after the wall-clock delay of a `delay` fault with
+        `commands = true` (a slow link to the world), if one is active at `step`."""
+        self.cmd_line.send(cmd, self.links.command_delay(step))
+
+    def act_stale(self, payload: bytes) -> None:
+        """Real time: sensing that waited in the mailbox more than `max_age` is not acted
+        on: its command would come too late to be applied. The agent sends a stop instead
+        (v = 0 for that step), so the world holds it still at once rather than applying
+        its previous command until the watchdog's age; its state does not change."""
+        try:
+            msg = wire.decode(payload, (wire.Sensing, wire.Stop), self.dim, "world")
+        except wire.WireError as err:
+            self.bad.drop(keys.sensing(self.run_id, self.id), err)
+            return
+        if isinstance(msg, wire.Stop) or self.state is None or self.stop.is_set():
+            self.handle_sensing(payload)
+            return
+        if msg.step <= self.last_step or self.consensus.busy or self.holds:
+            return  # an agreement or evasion under way decides when it answers
+        self.stale_sensing += 1
+        if self.stale_sensing == 1:
+            text = (f"{self.name}: sensing of step {msg.step} waited {self.latest.waited:.3g} s (more than "
+                    f"{self.max_age:g} s) before it could act; it sends a stop instead (further ones are only counted)")
+            log.warning("%s", text)
+            self.rec.text(msg.step, text, level="WARN")
+        self.seq += 1
+        self._send_command(wire.encode(wire.Command(self.name, self.seq, msg.t, msg.step, np.zeros(self.dim),
+                                                    *self.state.agreed)), msg.step)
 
     def _apply_notices(self) -> None:
         """Apply the evasion notices of steps this agent has answered; ack each."""
@@ -329,6 +363,7 @@ class Agent:
     def _serve(self, session: zenoh.Session) -> int:
         p, rid = self.params, self.run_id
         self.cmd_pub = publisher(session, keys.command(rid, self.id))
+        self.cmd_line = DelayLine(self.cmd_pub.put)
         status_pub = publisher(session, keys.status(rid, self.id))
         self.round_pub = publisher(session, keys.round_(rid, self.id))
         self.evasion_pub = publisher(session, keys.evasion(rid, self.id))
@@ -366,13 +401,17 @@ class Agent:
             else:  # real time: act on the newest sensing only
                 payload = self.latest.take(0.2)
                 if payload is not None:
-                    self.handle_sensing(payload)
+                    if self.latest.waited > self.max_age:
+                        self._guarded(lambda: self.act_stale(payload))
+                    else:
+                        self.handle_sensing(payload)
                     continue
             self._guarded(self._expire_round)
             if self.state.unknown:  # keep asking the neighbours a restart could not reach
                 for j, offset in fetch_offsets(session, rid, tuple(sorted(self.state.unknown)), self.dim, 0.0,
                                                self.stop, partial=True).items():
                     self._guarded(lambda: self.apply_status(j, wire.Status(keys.sender_name(j), 0, 0.0, offset)))
+        self.cmd_line.close()
         token.undeclare()
         del declared
         return 0
@@ -386,9 +425,10 @@ class Agent:
         self.rec.close()
         (self.run_dir / f"{self.stem}.json").write_text(json.dumps(
             {"bad_messages": self.bad.counts, "links": self.links.counts, "last_step": self.last_step,
-             "agreement_warnings": self.disagreements, "algorithm1": self.a1_timing}))
+             "agreement_warnings": self.disagreements, "algorithm1": self.a1_timing,
+             "stale_sensing": self.stale_sensing}))
 
 
 def run(conf: zenoh.Config, scenario, agent_id: int, run_id: str, run_dir: Path, startup_timeout: float,
-        restart: int = 0, mode: str = "lockstep") -> int:
-    return Agent(scenario, agent_id, run_id, run_dir, startup_timeout, restart, mode).run(conf)
+        restart: int = 0, mode: str = "lockstep", max_age: float = RunOptions.command_max_age) -> int:
+    return Agent(scenario, agent_id, run_id, run_dir, startup_timeout, restart, mode, max_age).run(conf)

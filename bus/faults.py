@@ -10,13 +10,17 @@ Faults (scenario.Fault) on the comm layer, for the receiving agent `me`:
 - `loss`: on the chosen links (none: all), each message is lost with `probability`, drawn
   from a generator seeded by (scenario seed, me): a run is reproducible.
 - `delay`: on the chosen links, a message is held for ceil(seconds / dt) steps of the
-  receiver.
+  receiver. With `commands = true` the agents' commands to the world are also held, on
+  the sending side, for `seconds` of wall time (`command_delay`, `DelayLine`): a slow
+  link between the agents and the world.
 """
 
 from __future__ import annotations
 
 import math
+import queue
 import threading
+import time
 
 import numpy as np
 
@@ -65,6 +69,12 @@ class LinkFilter:
                     hold = max(hold, int(math.ceil(f.seconds / self.dt - 1e-9)))
         return hold
 
+    def command_delay(self, step: int) -> float:
+        """Seconds of wall time a command for `step` is held before it is sent (0: none)."""
+        with self.lock:
+            return max((f.seconds for f, (k0, k1) in self.faults
+                        if f.kind == "delay" and f.commands and k0 <= step < k1), default=0.0)
+
     def offer(self, sender: int, step: int, item) -> list:
         """`item` came from agent `sender` while the receiver is at `step`: what to deliver now."""
         with self.lock:
@@ -89,3 +99,44 @@ class LinkFilter:
             due = sorted((h for h in self.held if h[0] <= step), key=lambda h: (h[0], h[1]))
             self.held = [h for h in self.held if h[0] > step]
             return [h[2] for h in due]
+
+
+class DelayLine:
+    """Sends payloads with `put` after a delay, in the order given, from its own thread
+    (started on first use). A payload given with no delay while others wait goes after them."""
+
+    def __init__(self, put):
+        self.put = put
+        self.queue: queue.Queue = queue.Queue()
+        self.waiting = 0
+        self.lock = threading.Lock()
+        self.thread: threading.Thread | None = None
+        self.closed = threading.Event()
+
+    def send(self, payload, delay: float) -> None:
+        with self.lock:
+            if delay <= 0 and self.waiting == 0:
+                self.put(payload)
+                return
+            self.waiting += 1
+            if self.thread is None:
+                self.thread = threading.Thread(target=self._run, name="delay-line", daemon=True)
+                self.thread.start()
+        self.queue.put((time.monotonic() + max(delay, 0.0), payload))
+
+    def _run(self) -> None:
+        while not self.closed.is_set():
+            try:
+                due, payload = self.queue.get(timeout=0.2)
+            except queue.Empty:
+                continue
+            wait = due - time.monotonic()
+            if wait > 0 and self.closed.wait(wait):
+                return
+            with self.lock:
+                self.put(payload)
+                self.waiting -= 1
+
+    def close(self) -> None:
+        """Stop; what still waits is dropped (the run is over)."""
+        self.closed.set()

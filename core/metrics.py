@@ -68,12 +68,28 @@ def min_distances(S: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     Only the pairs a < b are computed: (s_b - s_a)^2 equals (s_a - s_b)^2 exactly, and the
     first minimum of the full matrix in row order is always an upper-triangle entry.
     """
-    k, n, _ = S.shape
-    ia, ib = np.triu_indices(n, 1)
-    diff = S[:, ia] - S[:, ib]
-    dist = np.sqrt((diff * diff).sum(axis=2))
+    dist, ia, ib = pair_distances(S)
     at = np.argmin(dist, axis=1)
-    return dist[np.arange(k), at], ia[at], ib[at]
+    return dist[np.arange(len(S)), at], ia[at], ib[at]
+
+
+def pair_distances(S: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """||s_a - s_b|| for every pair a < b of every state of S (k, n, m): (k, P), and the
+    pairs' rows a and b, (P,) each, in `np.triu_indices` order."""
+    ia, ib = np.triu_indices(S.shape[1], 1)
+    diff = S[:, ia] - S[:, ib]
+    return np.sqrt((diff * diff).sum(axis=2)), ia, ib
+
+
+def diverged(errors: np.ndarray, delta: np.ndarray, edges: np.ndarray, factor: float = 10.0) -> tuple[bool, float]:
+    """Whether the formation flew apart: the last formation error is not finite or exceeds
+    `factor` times the larger of the first error and the formation's own size (Σ over
+    sensing edges of ||δ_i - δ_j||). Returns (diverged, the limit)."""
+    i, j = edges[:, 0], edges[:, 1]
+    size = float(np.sqrt(((delta[i] - delta[j]) ** 2).sum(axis=1)).sum())
+    limit = factor * max(float(errors[0]), size)
+    last = float(errors[-1])
+    return (not np.isfinite(last)) or last > limit, limit
 
 
 def formation_errors(S: np.ndarray, delta: np.ndarray, edges: np.ndarray) -> np.ndarray:

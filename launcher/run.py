@@ -27,6 +27,7 @@ from scenario.modes import RunOptions
 
 GRACE = 10.0  # s a process gets to exit after SIGTERM before SIGKILL
 AGENT_EXIT = 15.0  # s the agents get to exit after the world is done
+UNSAFE_EXIT = 3  # exit code of a run that ran to its end but collided or diverged
 
 
 @dataclass
@@ -131,7 +132,8 @@ def launch(scenario, run_dir: Path, opts: RunOptions = RunOptions(), listen: lis
             notices: queue.Queue = queue.Queue()
             fault_sub = router.declare_subscriber(keys.faults(run_id), lambda s: notices.put(s.payload.to_bytes()))
             common = ["--scenario", str(scenario_path), "--run-id", run_id, "--run-dir", str(run_dir),
-                      "--connect", endpoint, "--startup-timeout", repr(opts.startup_timeout), "--mode", opts.mode]
+                      "--connect", endpoint, "--startup-timeout", repr(opts.startup_timeout), "--mode", opts.mode,
+                      "--command-max-age", repr(opts.command_max_age)]
 
             def spawn(role: str, args: list[str]) -> Child:
                 log_path = run_dir / f"{role}.log"
@@ -147,7 +149,7 @@ def launch(scenario, run_dir: Path, opts: RunOptions = RunOptions(), listen: lis
                 return child
 
             spawn("world", ["-m", "world", *common, "--command-timeout", repr(opts.command_timeout),
-                            "--step-deadline", repr(opts.step_deadline)])
+                            "--step-deadline", repr(opts.step_deadline), "--on-overload", opts.on_overload])
             for i in sc.ids:
                 spawn(keys.sender_name(i), ["-m", "agents", *common, "--id", str(i)])
             _write_run_json(run_dir, sc, run_id, listen, children, t_launch)
@@ -198,9 +200,9 @@ def launch(scenario, run_dir: Path, opts: RunOptions = RunOptions(), listen: lis
     _print_summary(summary, run_dir, stream)
     if interrupted:
         return 130
-    if failure or summary["status"] != "completed":
+    if failure or summary["status"] not in ("completed", "unsafe"):
         return 1
-    return 0
+    return UNSAFE_EXIT if summary["status"] == "unsafe" else 0
 
 
 def _write_run_json(run_dir: Path, sc, run_id: str, listen: list[str], children: list[Child], t_launch: float) -> None:
@@ -282,6 +284,12 @@ def _summary(sc, run_dir: Path, run_id: str, children: list[Child], t_launch: fl
         "remark2_bound": world.get("remark2_bound"),
         "max_step_displacement": world.get("max_step_displacement"),
         "min_obstacle_distance": world.get("min_obstacle_distance"),
+        "unsafe": world.get("unsafe", []),
+        "collisions": world.get("collisions"),
+        "max_speed": world.get("max_speed"),
+        "speed_limit": world.get("speed_limit"),
+        "diverged": world.get("diverged"),
+        "divergence_limit": world.get("divergence_limit"),
         "bad_messages": world.get("bad_messages", {}),
         "recording": "recording.rrd" if merged.get("ok") else None,
         "merge": merged,
@@ -291,6 +299,13 @@ def _summary(sc, run_dir: Path, run_id: str, children: list[Child], t_launch: fl
     }
     if "realtime" in world:
         summary["realtime"] = world["realtime"]
+        stale = 0
+        for f in run_dir.glob("agent_*.json"):
+            try:
+                stale += json.loads(f.read_text()).get("stale_sensing", 0)
+            except (OSError, ValueError):
+                pass
+        summary["realtime"]["stale_sensing"] = stale  # sensing the agents did not act on (too old): each got a stop
     return summary
 
 
@@ -337,9 +352,42 @@ def _print_summary(s: dict, run_dir: Path, stream: TextIO) -> None:
         w(f"  real time at {rt['rate_hz']:g} Hz: deadline misses {rt['deadline_misses']} of {rt['commands']} commands "
           f"({100 * rt['deadline_miss_rate']:.2f} %), command latency median {lat['median']:.2f} ms, "
           f"p99 {lat['p99']:.2f} ms; step jitter p99 {jit['p99']:.2f} ms\n")
+        wd, ov = rt.get("watchdog"), rt.get("overload")
+        if wd is not None:
+            w(f"  command watchdog ({rt['command_max_age']:g} s): {wd['stops']} stop(s), {wd['resumes']} resume(s), "
+              f"{wd['steps']} agent-step(s) stopped; agents skipped {rt.get('stale_sensing', 0)} stale sensing(s)\n")
+        if ov is not None:
+            if ov["intervals"]:
+                first = ov["intervals"][0]
+                w(f"  OVERLOAD: {len(ov['intervals'])} interval(s), the first at t = {first['start']:.3f} s "
+                  f"(peak {100 * first['peak_miss_rate']:.0f} % misses); on-overload {ov['on_overload']}")
+                if ov["slowdowns"]:
+                    settled = ov["settled_miss_rate"]
+                    w(f"; slowed down {len(ov['slowdowns'])} time(s) to {ov['slowdown']:.3g} x slower than real time"
+                      + (f", {100 * settled:.1f} % misses since" if settled is not None else ""))
+                w("\n")
+            else:
+                w("  overload: none\n")
+        if rt.get("real_time_factor"):
+            w(f"  simulated time ran at {rt['real_time_factor']:.3g} x the wall clock\n")
     if s["min_distance"]:
         md = s["min_distance"]
         w(f"  minimum inter-agent distance {md['value']:.4f} m at t = {md['t']:.3f} s (agents {md['pair'][0]}, {md['pair'][1]})\n")
+    c, top, lim = s.get("collisions"), s.get("max_speed"), s.get("speed_limit") or {}
+    if c is not None:
+        if c["pairs"]:
+            first = c["first"][0]
+            w(f"  COLLISIONS: {c['pairs']} pair(s) closer than {c['distance']:g} m; first agents {first['pair'][0]}, "
+              f"{first['pair'][1]} at t = {first['t']:.3f} s (closest {first['closest']:.4f} m)\n")
+        else:
+            w(f"  collisions: none (no pair closer than {c['distance']:g} m)\n")
+    if top is not None:
+        w(f"  largest speed {top['value']:.3f} m/s (agent {top['agent']}, t = {top['t']:.3f} s)")
+        if lim.get("max_speed") is not None:
+            w(f"; max_speed {lim['max_speed']:g} m/s clipped {lim['clipped']} agent-step(s)")
+        w("\n")
+    if s.get("diverged"):
+        w(f"  DIVERGED: final formation error above {s['divergence_limit']:.4g} m\n")
     if s["final_formation_error"] is not None:
         conv = s["convergence_time"]
         w(f"  final formation error {s['final_formation_error']:.4f} m, converged "

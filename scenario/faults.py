@@ -19,7 +19,7 @@ LAYERS = ("comm", "sensing", "both")
 _FAULT_FIELDS = {
     "drop-link": ({"link"}, {"layer", "directed"}),
     "loss": ({"probability"}, {"links"}),
-    "delay": ({"seconds"}, {"links"}),
+    "delay": ({"seconds"}, {"links", "commands"}),
     "kill": ({"agent"}, {"restart"}),
     "partition": ({"agents"}, {"layer"}),
 }
@@ -46,6 +46,7 @@ class Fault:
     agent: int = 0
     restart: bool = False
     agents: tuple[int, ...] = ()
+    commands: bool = False  # delay: the agents' commands to the world are held `seconds` of wall time too
 
     @property
     def end(self) -> float:
@@ -95,7 +96,7 @@ def parse_fault(t: Any, where: str) -> Fault:
         (fields["link"],) = as_edges([t["link"]], f"{where}.link")
     if "layer" in t:
         fields["layer"] = as_choice(t["layer"], f"{where}.layer", LAYERS)
-    for name in ("directed", "restart"):
+    for name in ("directed", "restart", "commands"):
         if name in t:
             fields[name] = as_bool(t[name], f"{where}.{name}")
     if "links" in t:

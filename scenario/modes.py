@@ -16,6 +16,7 @@ import dataclasses
 from dataclasses import dataclass
 
 MODES = ("lockstep", "realtime")
+ON_OVERLOAD = ("slow", "stop", "warn")
 
 
 @dataclass(frozen=True)
@@ -25,16 +26,23 @@ class RunOptions:
     startup_timeout: float = 60.0  # s for every process to come up
     command_timeout: float = 10.0  # s with no agent answering at all before the run fails
     step_deadline: float = 2.0  # s the world waits for one agent's command of a step
+    # realtime: the oldest sensing (s of simulated time before the step it applies to) a
+    # command may be computed from and still be applied; the world's watchdog stops an
+    # agent whose newest command is older, an agent does not act on sensing that waited longer
+    command_max_age: float = 0.05
+    on_overload: str = "slow"  # realtime, when too many deadlines are missed: slow down, stop, or only warn
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:
             raise ValueError(f"mode: expected one of {', '.join(MODES)}, got {self.mode!r}")
+        if self.on_overload not in ON_OVERLOAD:
+            raise ValueError(f"on-overload: expected one of {', '.join(ON_OVERLOAD)}, got {self.on_overload!r}")
         if self.rate is not None:
             if self.mode != "realtime":
                 raise ValueError("rate: only the realtime mode has a rate")
             if not self.rate > 0:
                 raise ValueError(f"rate: must be positive, got {self.rate}")
-        for name in ("startup_timeout", "command_timeout", "step_deadline"):
+        for name in ("startup_timeout", "command_timeout", "step_deadline", "command_max_age"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name.replace('_', '-')}: must be positive, got {getattr(self, name)}")
 
@@ -48,6 +56,12 @@ _HELP = {
                        f"(default {_DEFAULTS.command_timeout:g})",
     "step_deadline": f"seconds the world waits for an agent's command of a step; a late agent stops in place "
                      f"until it answers again (default {_DEFAULTS.step_deadline:g})",
+    "command_max_age": f"realtime only: the world applies a command only while the sensing it answers is at most S "
+                       f"seconds (simulated) older than the step; otherwise the agent stops in place until a fresh "
+                       f"command comes (default {_DEFAULTS.command_max_age:g})",
+    "on_overload": f"realtime only: when more than a fifth of the commands miss their deadline over a sliding window, "
+                   f"slow: lower the step rate until deadlines hold; stop: end the run (status overloaded); "
+                   f"warn: only log it (default {_DEFAULTS.on_overload})",
 }
 
 
@@ -55,8 +69,9 @@ def add_option_args(parser: argparse.ArgumentParser, names: tuple[str, ...]) -> 
     """Command-line flags for the named `RunOptions` fields, with the dataclass's defaults."""
     for name in names:
         flag = "--" + name.replace("_", "-")
-        if name == "mode":
-            parser.add_argument(flag, choices=MODES, default=_DEFAULTS.mode, help=_HELP[name])
+        if name in ("mode", "on_overload"):
+            parser.add_argument(flag, choices=MODES if name == "mode" else ON_OVERLOAD, default=getattr(_DEFAULTS, name),
+                                help=_HELP[name])
         else:
             parser.add_argument(flag, type=float, default=getattr(_DEFAULTS, name), help=_HELP[name],
                                 metavar="HZ" if name == "rate" else "S")

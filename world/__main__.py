@@ -19,7 +19,7 @@ def main(argv=None) -> int:
     p.add_argument("--scenario", required=True, type=Path)
     p.add_argument("--run-id", required=True)
     p.add_argument("--run-dir", required=True, type=Path)
-    add_option_args(p, ("mode", "startup_timeout", "command_timeout", "step_deadline"))
+    add_option_args(p, ("mode", "startup_timeout", "command_timeout", "step_deadline", "command_max_age", "on_overload"))
     add_connect_arg(p)
     a = p.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s world %(levelname)s %(message)s")

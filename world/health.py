@@ -2,10 +2,11 @@
 
 An agent is *up* (the world waits for its command each step, up to the step deadline) or
 *down* for a reason: "dead" (its liveliness token is gone), "killed" (a scheduled or
-live `kill` fault started), or "late" (it missed a step deadline; a SIGSTOPped process
-keeps its token for the lease, about 10 s). A down agent commands zero velocity: it stops
+live `kill` fault started), "late" (it missed a step deadline; a SIGSTOPped process
+keeps its token for the lease, about 10 s), or, in real time, "stale" (the command
+watchdog: its newest command answers sensing older than `--command-max-age`). A down agent commands zero velocity: it stops
 where it is. A late agent is up again as soon as a command of the current step arrives
-from it; a dead or killed one when it declares a fresh token (a restart).
+from it, a stale one as soon as a command young enough does; a dead or killed one when it declares a fresh token (a restart).
 
 Everything that changes is returned as an event line for the world's recording, and
 counted in `counts` (summary.json `faults`). Thread-safe: tokens arrive on zenoh threads.
@@ -16,14 +17,18 @@ from __future__ import annotations
 import threading
 
 
+WATCHDOG_LOG = 50  # watchdog stops and resumes logged one by one; the rest only counted
+
+
 class AgentHealth:
     def __init__(self, ids: tuple[int, ...]):
         self.ids = ids
         self.down: dict[int, str | None] = {i: None for i in ids}
         self.lock = threading.Lock()
         self.counts = {"deaths": 0, "rejoins": 0, "deadline_misses": 0, "missed_commands": 0,
-                       "resumed": 0, "kills": 0}
+                       "resumed": 0, "kills": 0, "watchdog_stops": 0, "watchdog_resumes": 0, "watchdog_steps": 0}
         self.pending: list[tuple[str, str]] = []  # (level, text) for the recording
+        self.watchdog_logged = 0  # watchdog events logged; beyond WATCHDOG_LOG they are only counted
 
     def _note(self, level: str, text: str) -> None:
         self.pending.append((level, text))
@@ -36,6 +41,11 @@ class AgentHealth:
     def up(self) -> list[int]:
         with self.lock:
             return [i for i in self.ids if self.down[i] is None]
+
+    def present(self) -> list[int]:
+        """The agents that are neither dead nor killed (up, late or stale)."""
+        with self.lock:
+            return [i for i in self.ids if self.down[i] not in ("dead", "killed")]
 
     def late(self) -> list[int]:
         with self.lock:
@@ -84,3 +94,29 @@ class AgentHealth:
                     self.down[i] = None
                     self.counts["resumed"] += 1
                     self._note("INFO", f"agent {i} answered again at step {step}")
+
+    def watchdog(self, stale: dict[int, float], fresh: list[int], step: int, max_age: float) -> None:
+        """Real time, after the commands applying over `step` are known: `stale` maps the
+        agents whose newest command is too old to that command's age (s); they stop in
+        place. A stale agent in `fresh` (its newest command is young enough) is up again."""
+        with self.lock:
+            for i, age in stale.items():
+                self.counts["watchdog_steps"] += 1
+                if self.down[i] is None:
+                    self.down[i] = "stale"
+                    self.counts["watchdog_stops"] += 1
+                    self._watchdog_note("WARN", f"agent {i}: its newest command answers sensing {age:.3g} s old at "
+                                                f"step {step} (more than {max_age:g} s): it stops where it is "
+                                                f"until a fresh command comes")
+            for i in fresh:
+                if self.down[i] == "stale":
+                    self.down[i] = None
+                    self.counts["watchdog_resumes"] += 1
+                    self._watchdog_note("INFO", f"agent {i}: a fresh command at step {step}; it moves again")
+
+    def _watchdog_note(self, level: str, text: str) -> None:
+        self.watchdog_logged += 1
+        if self.watchdog_logged <= WATCHDOG_LOG:
+            self._note(level, text)
+        elif self.watchdog_logged == WATCHDOG_LOG + 1:
+            self._note("WARN", f"more than {WATCHDOG_LOG} watchdog stops and resumes: further ones are only counted")

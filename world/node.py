@@ -43,6 +43,7 @@ class World:
         self.mode, self.realtime = opts.mode, None
         self.startup_timeout, self.command_timeout = opts.startup_timeout, opts.command_timeout
         self.step_deadline = opts.step_deadline
+        self.command_max_age, self.on_overload = opts.command_max_age, opts.on_overload
         self.schedule = FaultSchedule(scenario.faults, scenario.run.dt, scenario.ids)
         self.health = AgentHealth(scenario.ids)
         self.requests: queue.Queue = queue.Queue()
@@ -55,6 +56,7 @@ class World:
         self.lockstep = Lockstep(scenario.ids, scenario.run.dim)
         self.stop = threading.Event()
         self.abort: list[str] = []  # the first entry is why the run ended early
+        self.ended: tuple[str, str] | None = None  # (status, reason): the run stopped early, on purpose
         self.interrupted = False
         self.alive: set[int] = set()
         self.alive_changed = threading.Event()
@@ -76,6 +78,13 @@ class World:
         self.abort.append(reason)
         self.stop.set()
         self.lockstep.complete.set()  # wake a step that waits for commands
+
+    def end_early(self, status: str, reason: str) -> None:
+        """Stop the run on purpose (`--on-overload stop`): no failure of the world, a status."""
+        if self.ended is None and not self.abort:
+            self.ended = (status, reason)
+            log.warning("%s", reason)
+        self.stop.set()
 
     def on_command(self, sample: zenoh.Sample) -> None:
         key = str(sample.key_expr)
@@ -185,8 +194,12 @@ class World:
 
     def log_health(self, k: int) -> None:
         for level, text in self.health.take_events():
-            (log.warning if level == "WARN" else log.info)("%s", text)
-            self.recorder.event(k, text, level=level)
+            self.note(k, text, level)
+
+    def note(self, k: int, text: str, level: str = "INFO") -> None:
+        """An event line for the log and the recording (`log/world`)."""
+        (log.warning if level == "WARN" else log.info)("%s", text)
+        self.recorder.event(k, text, level=level)
 
     def end_step(self, k: int, s: np.ndarray, v: np.ndarray, agreed: np.ndarray | None = None) -> np.ndarray:
         """Integrate eq. (1) to s(k) with the velocities v(k-1), each clipped to `[control]
@@ -286,16 +299,28 @@ class World:
         """Tell the agents to stop, flush the recording, write world.json."""
         sc, done = self.sc, self.steps_done
         self.stop.set()  # from here, a token that goes is an agent that was told to stop
-        reason = self.abort[0] if self.abort else "completed"
+        if self.abort:
+            status, reason = ("interrupted" if self.interrupted else "failed"), self.abort[0]
+        elif self.ended is not None:
+            status, reason = self.ended
+        else:
+            status, reason = "completed", None
         for i in sc.ids:
-            self.pubs[i].put(wire.encode(wire.Stop("world", 0, done * sc.run.dt, reason)))
+            self.pubs[i].put(wire.encode(wire.Stop("world", 0, done * sc.run.dt, reason or "completed")))
         if self.started.is_set():
-            self.recorder.flush()
+            self.recorder.flush()  # the metrics of the last batch are computed here
+        numbers = self.recorder.numbers(done) if self.started.is_set() else {}
+        unsafe = self.unsafe(numbers)
+        if unsafe and status == "completed":  # it ran to the end, but not safely
+            status, reason = "unsafe", "; ".join(unsafe)
         if self.abort:
             log.error("%s", reason)
             self.recorder.event(done, reason, level="ERROR")
         elif self.started.is_set():
-            self.recorder.event(done, f"completed: {done} steps, t = {done * sc.run.dt:g} s")
+            self.recorder.event(done, f"{status}: {done} steps, t = {done * sc.run.dt:g} s" + (f"; {reason}" if reason else ""),
+                                level="INFO" if status == "completed" else "WARN")
+            if unsafe:
+                log.warning("unsafe run: %s", "; ".join(unsafe))
         if self.started.is_set():
             for n, (f, (k0, k1)) in enumerate(zip(self.schedule.faults, self.schedule.windows)):
                 if k0 < done < k1:
@@ -303,11 +328,11 @@ class World:
                                               f"{json.dumps(f.as_table())}")
         if self.started.is_set() and (self.schedule.faults or any(self.health.counts.values())):
             self.recorder.event(done, f"faults: {json.dumps(self.fault_counts | self.health.counts)}")
-        status = "completed" if not self.abort else ("interrupted" if self.interrupted else "failed")
         elapsed = (self.t_last - self.t_first) if self.t_first and self.t_last else 0.0
         stats = {
             "status": status,
-            "reason": self.abort[0] if self.abort else None,
+            "reason": reason,
+            "unsafe": unsafe,
             "n": sc.n,
             "dt": sc.run.dt,
             "steps": sc.run.steps,
@@ -331,9 +356,23 @@ class World:
         }
         if self.realtime is not None:
             stats["realtime"] = self.realtime
-        if self.started.is_set():
-            stats.update(self.recorder.numbers(done))
+        stats.update(numbers)
         (self.run_dir / "world.json").write_text(json.dumps(stats, indent=2))
+
+
+    def unsafe(self, numbers: dict) -> list[str]:
+        """Why the run was unsafe, from the recorder's numbers: collisions, a formation that
+        flew apart. Empty when it was safe (or never started)."""
+        out = []
+        c = numbers.get("collisions")
+        if c and c["pairs"]:
+            first = c["first"][0]
+            out.append(f"collision: {c['pairs']} pair(s) closer than {c['distance']:g} m, the first agents "
+                       f"{first['pair'][0]} and {first['pair'][1]} at t = {first['t']:.3f} s")
+        if numbers.get("diverged"):
+            out.append(f"diverged: final formation error {numbers['final_formation_error']:.4g} m "
+                       f"> {numbers['divergence_limit']:.4g} m")
+        return out
 
 
 def run(conf: zenoh.Config, scenario, run_id: str, run_dir: Path, opts: RunOptions) -> int:

@@ -17,12 +17,24 @@ status and the age of the sensing the applied command was computed from (in step
 per command its latency (arrival minus the send time of the sensing it answers). Ticks
 are never skipped: a world that falls behind runs the next tick at once, and the lag
 shows as step jitter. Integration always uses the nominal dt.
+
+Degrading safely (docs/architecture.md, real-time mode):
+
+- the command watchdog: a command whose sensing is more than `command_max_age` older
+  (simulated time) than the step it would apply to is not applied; the agent stops where
+  it is (v = 0, from that tick on) until a young enough command comes (`AgentHealth.watchdog`);
+- overload (`Overload`): the miss rate over a sliding window of `OVERLOAD_WINDOW` s of
+  steps above `OVERLOAD_MISS_RATE` is an overload interval, logged; `on_overload` slow
+  lengthens the wall-clock period by `SLOW_FACTOR` (up to `MAX_SLOWDOWN` x dt) each
+  full window that is still overloaded, until deadlines hold; it never speeds up again
+  in the run; stop ends the run with status "overloaded"; warn only logs.
 """
 
 from __future__ import annotations
 
 import threading
 import time
+from collections import deque
 
 import numpy as np
 
@@ -30,6 +42,10 @@ import recording
 from bus import wire
 
 FRESH, LATE, MISSING = 0, 1, 2
+OVERLOAD_WINDOW = 0.5  # s of simulated steps (at least 10 steps) over which the miss rate is measured
+OVERLOAD_MISS_RATE = 0.2  # a window with more misses than this fraction of its commands is overloaded
+SLOW_FACTOR = 1.5  # `on_overload` slow: the wall-clock period grows by this factor at a time ...
+MAX_SLOWDOWN = 64.0  # ... up to this many times dt
 
 
 class Latest:
@@ -86,6 +102,11 @@ class Latest:
                 arrivals.clear()
             return mean, self.step.copy()
 
+    def halt(self, rows) -> None:
+        """The commands held for `rows` stop applying (the watchdog): v = 0 until a new one arrives."""
+        with self.lock:
+            self.v[rows] = 0.0
+
     def missing(self) -> list[int]:
         with self.lock:
             return [i for i, k in zip(self.ids, self.step) if k < 0]
@@ -93,6 +114,85 @@ class Latest:
     def silent_since(self, t: float) -> list[int]:
         with self.lock:
             return [i for i, a in zip(self.ids, self.arrived) if a < t]
+
+
+class Overload:
+    """The miss rate over a sliding window of steps, overload intervals and what is done
+    about them (`action`: "slow", "stop" or "warn"). Times are simulated (step x dt)."""
+
+    def __init__(self, dt: float, action: str, window: int | None = None):
+        self.dt, self.action = dt, action
+        self.window = window if window is not None else max(10, int(round(OVERLOAD_WINDOW / dt)))
+        self.period = dt  # the wall-clock period of a step
+        self.recent: deque = deque(maxlen=self.window)  # (misses, commands) per step
+        self.intervals: list[dict] = []
+        self.changes: list[dict] = []  # each slowdown: step, new period
+        self.since = [0, 0]  # misses and commands since the last slowdown (or the start)
+        self.events: list[tuple[str, str]] = []
+
+    @property
+    def overloaded(self) -> bool:
+        return bool(self.intervals) and self.intervals[-1]["end"] is None
+
+    def step(self, k: int, misses: int, commands: int) -> str | None:
+        """Step k had `misses` deadline misses among `commands` expected commands. Returns
+        "slowed" when the period just grew, "stop" when the run should end, else None."""
+        self.recent.append((misses, commands))
+        self.since[0] += misses
+        self.since[1] += commands
+        if len(self.recent) < self.window:
+            return None
+        m, n = (sum(x) for x in zip(*self.recent))
+        rate = m / n if n else 0.0
+        t = k * self.dt
+        if not self.overloaded:
+            if rate <= OVERLOAD_MISS_RATE:
+                return None
+            self.intervals.append({"start": t, "end": None, "start_step": k, "end_step": None,
+                                   "peak_miss_rate": rate, "period_at_start": self.period})
+            self.events.append(("WARN", f"overload at t = {t:.3f} s: {100 * rate:.0f} % of the commands of the last "
+                                        f"{self.window} steps missed their deadline (over "
+                                        f"{100 * OVERLOAD_MISS_RATE:.0f} %); on-overload {self.action}"))
+            return self._act(k, rate)
+        iv = self.intervals[-1]
+        iv["peak_miss_rate"] = max(iv["peak_miss_rate"], rate)
+        if rate <= OVERLOAD_MISS_RATE:
+            iv["end"], iv["end_step"] = t, k
+            self.events.append(("INFO", f"overload over at t = {t:.3f} s: {100 * rate:.0f} % misses over the last "
+                                        f"{self.window} steps at a period of {1e3 * self.period:.4g} ms "
+                                        f"({self.slowdown:.3g} x slower than real time)"))
+            return None
+        return self._act(k, rate) if self.action == "slow" else None
+
+    def _act(self, k: int, rate: float) -> str | None:
+        if self.action == "stop":
+            return "stop"
+        if self.action != "slow" or self.period >= MAX_SLOWDOWN * self.dt * (1 - 1e-12):
+            return None
+        self.period = min(self.period * SLOW_FACTOR, MAX_SLOWDOWN * self.dt)
+        self.changes.append({"step": k, "t": k * self.dt, "period": self.period, "miss_rate": rate})
+        self.recent.clear()  # judge the new rate on its own steps
+        self.since = [0, 0]
+        self.events.append(("WARN", f"slowing down at t = {k * self.dt:.3f} s: a step now takes "
+                                    f"{1e3 * self.period:.4g} ms of wall time for {1e3 * self.dt:.4g} ms simulated "
+                                    f"({self.slowdown:.3g} x slower than real time)"))
+        return "slowed"
+
+    @property
+    def slowdown(self) -> float:
+        return self.period / self.dt
+
+    def take_events(self) -> list[tuple[str, str]]:
+        out, self.events = self.events, []
+        return out
+
+    def numbers(self) -> dict:
+        m, n = self.since
+        return {"on_overload": self.action, "window_steps": self.window, "miss_rate_threshold": OVERLOAD_MISS_RATE,
+                "intervals": self.intervals, "slowdowns": self.changes, "slowdown": self.slowdown,
+                "period_s": self.period,
+                "settled_miss_rate": m / n if n else None,  # since the last slowdown (or the start)
+                "settled_from_step": self.changes[-1]["step"] if self.changes else 0}
 
 
 def _stats(x: np.ndarray, scale: float = 1.0) -> dict:
@@ -119,12 +219,16 @@ def realtime_loop(world) -> dict:
     cols = recording.StepColumns(
         world.recorder.rec, recording.dt_nanoseconds(dt),
         {f"world/realtime/agent_{i}/{what}": 1 for i in sc.ids for what in ("status", "sensing_age")})
-    s = world.begin_run(f"all {n} agents ready; {K} steps of {dt:g} s in real time ({1 / dt:g} Hz)")
+    max_age = world.command_max_age
+    overload = Overload(dt, world.on_overload)
+    s = world.begin_run(f"all {n} agents ready; {K} steps of {dt:g} s in real time ({1 / dt:g} Hz); "
+                        f"command watchdog {max_age:g} s; on overload: {world.on_overload}")
     t0 = time.monotonic() + 0.01
     t_tick = t0
+    t_base, k_base = t0, 0  # the period changes only when the swarm is slowed down
     k = 0
     while True:
-        target = t0 + k * dt
+        target = t_base + (k - k_base) * overload.period
         wait = target - time.monotonic()
         if wait > 0 and world.stop.wait(wait):
             break
@@ -135,11 +239,29 @@ def realtime_loop(world) -> dict:
         world.begin_step(k)
         if k > 0:
             v, held = latest.advance(t_tick, now)
-            down = [r for r, i in enumerate(sc.ids) if i not in world.health.up()]
-            v[down] = 0.0  # a dead or killed agent stops where it is (docs/faults.md)
             st = np.where(held < 0, MISSING, np.where(held == k - 1, FRESH, LATE))
             status[k - 1] = st
             age[k - 1] = np.where(held < 0, -1, (k - 1) - held)
+            # The watchdog: a command computed from sensing older than max_age is not applied.
+            present = set(world.health.present())
+            live = [r for r, i in enumerate(sc.ids) if i in present]
+            too_old = [r for r in live if held[r] >= 0 and age[k - 1, r] * dt > max_age * (1 + 1e-9)]
+            world.health.watchdog({sc.ids[r]: float(age[k - 1, r] * dt) for r in too_old},
+                                  [sc.ids[r] for r in live if held[r] >= 0 and r not in too_old], k - 1, max_age)
+            if too_old:
+                latest.halt(too_old)
+            down = [r for r, i in enumerate(sc.ids) if i not in world.health.up()]
+            v[down] = 0.0  # a dead, killed or stale agent stops where it is (docs/faults.md)
+            action = overload.step(k - 1, int((st[live] != FRESH).sum()), len(live))
+            for level, text in overload.take_events():
+                world.note(k, text, level)
+            if action == "slowed":
+                t_base, k_base = target, k
+            elif action == "stop" and not world.stop.is_set():
+                iv = overload.intervals[-1]
+                world.end_early("overloaded", f"overloaded: {100 * iv['peak_miss_rate']:.0f} % of the commands missed "
+                                              f"their deadline over {overload.window} steps at t = {iv['start']:.3f} s; "
+                                              f"--on-overload stop ended the run")
             cols.append(k - 1, {f"world/realtime/agent_{i}/{what}": (x[r],) for r, i in enumerate(sc.ids)
                                 for what, x in (("status", st), ("sensing_age", age[k - 1]))})
             s = world.end_step(k, s, v)
@@ -152,6 +274,7 @@ def realtime_loop(world) -> dict:
         latest.sent[k] = time.monotonic()
         world.publish_sensing(k, s)
         k += 1
+    t_end = time.monotonic()
     cols.flush()
     done = world.steps_done
     st = status[:done]
@@ -170,4 +293,9 @@ def realtime_loop(world) -> dict:
         "step_jitter_ms": _stats(jitter[: done + 1], 1e3),
         "sensing_age_steps": _stats(age[:done][age[:done] >= 0].astype(float)),
         "stale_commands": latest.stale,
+        "command_max_age": max_age,
+        "watchdog": {what: world.health.counts[f"watchdog_{what}"] for what in ("stops", "resumes", "steps")},
+        "overload": overload.numbers(),
+        # simulated seconds per wall second while stepping (1 in real time; below 1 when slowed or behind)
+        "real_time_factor": done * dt / (t_end - t0) if t_end > t0 and done else None,
     }

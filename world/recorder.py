@@ -31,6 +31,10 @@ class WorldRecorder:
         self.buf_steps = np.empty(recording.FLUSH_EVERY, dtype=np.int64)
         self.buf_pos = np.empty((recording.FLUSH_EVERY, n, m))
         self.buf_speed = np.zeros(recording.FLUSH_EVERY)  # max_i ||v_i|| that led to each row
+        self.buf_fastest = np.zeros(recording.FLUSH_EVERY, dtype=np.int64)  # ... and its row i
+        self.top_speed = (0.0, 0.0, sc.ids[0])  # (m/s, t of the step it applied over, agent)
+        self.collision_distance = sc.control.collision_distance
+        self.collisions: dict[tuple[int, int], dict] = {}  # (id a, id b) -> first t, closest, t of it
         self.buffered = 0
         self.path: list[np.ndarray] = []
         self.last = sc.start
@@ -64,7 +68,12 @@ class WorldRecorder:
         b = self.buffered
         self.buf_steps[b] = step
         self.buf_pos[b] = s
-        self.buf_speed[b] = float(np.sqrt((v * v).sum(axis=1)).max()) if v is not None else 0.0
+        if v is not None:
+            speed = np.sqrt((v * v).sum(axis=1))
+            r = int(np.argmax(speed))
+            self.buf_speed[b], self.buf_fastest[b] = float(speed[r]), r
+        else:
+            self.buf_speed[b], self.buf_fastest[b] = 0.0, 0
         self.buf_agreed[b] = (1.0, 0.0) if agreed is None else agreed
         self.buffered = b + 1
         self.last, self.last_step = s, step
@@ -74,7 +83,10 @@ class WorldRecorder:
             self.flush()
 
     def _send_batch(self, steps: np.ndarray, pos: np.ndarray) -> None:
-        value, a, b = metrics.min_distances(pos)
+        dist, ia, ib = metrics.pair_distances(pos)
+        at = np.argmin(dist, axis=1)  # as metrics.min_distances, from the one matrix
+        value, a, b = dist[np.arange(len(steps)), at], ia[at], ib[at]
+        self._note_collisions(steps, dist, ia, ib)
         agreed = self.buf_agreed[: len(steps)]
         if (agreed[:, :, 0] == 1.0).all() and not agreed[:, :, 1].any():
             err = metrics.formation_errors(pos, self.delta, self.edges)
@@ -84,7 +96,12 @@ class WorldRecorder:
         at = int(np.argmin(value))  # the first of the batch's minima, as a per-step scan finds
         if value[at] < self.min_d[0]:
             self.min_d = (float(value[at]), int(steps[at]) * self.dt, (self.ids[a[at]], self.ids[b[at]]))
-        self.max_disp = max(self.max_disp, float(self.buf_speed[: len(steps)].max()) * self.dt)
+        speeds = self.buf_speed[: len(steps)]
+        fastest = int(np.argmax(speeds))
+        if speeds[fastest] > self.top_speed[0]:
+            self.top_speed = (float(speeds[fastest]), (int(steps[fastest]) - 1) * self.dt,
+                              self.ids[self.buf_fastest[fastest]])
+        self.max_disp = max(self.max_disp, float(speeds.max()) * self.dt)
         indexes = [rr.TimeColumn("step", sequence=steps),
                    rr.TimeColumn("sim_time", duration=(steps * self.dt_ns).astype("timedelta64[ns]"))]
         for r, i in enumerate(self.ids):
@@ -107,6 +124,25 @@ class WorldRecorder:
                 for c, name in enumerate(("sigma", "theta")):
                     self.rec.send_columns(f"metrics/{name}/agent_{i}", indexes=indexes,
                                           columns=rr.Scalars.columns(scalars=agreed[:, r, c].copy()[:, None]))
+
+    def _note_collisions(self, steps: np.ndarray, dist: np.ndarray, ia: np.ndarray, ib: np.ndarray) -> None:
+        """Every pair closer than the collision distance: when it first was, and its closest."""
+        close = dist < self.collision_distance
+        if not close.any():
+            return
+        for p in np.flatnonzero(close.any(axis=0)):
+            rows = np.flatnonzero(close[:, p])
+            low = rows[int(np.argmin(dist[rows, p]))]
+            pair = (self.ids[ia[p]], self.ids[ib[p]])
+            c = self.collisions.get(pair)
+            if c is None:
+                c = self.collisions[pair] = {"pair": list(pair), "t": int(steps[rows[0]]) * self.dt,
+                                             "closest": np.inf, "t_closest": None}
+                if len(self.collisions) <= 10:
+                    self.event(int(steps[rows[0]]), f"collision: agents {pair[0]} and {pair[1]} closer than "
+                                                    f"{self.collision_distance:g} m at t = {c['t']:.3f} s", "WARN")
+            if dist[low, p] < c["closest"]:
+                c["closest"], c["t_closest"] = float(dist[low, p]), int(steps[low]) * self.dt
 
     def flush(self) -> None:
         """Send what is buffered and flush the file: a killed world keeps up to here."""
@@ -133,7 +169,14 @@ class WorldRecorder:
         sc, dt = self.sc, self.dt
         band = metrics.chattering_band(len(sc.graph.sensing), sc.run.dim, sc.control.beta, self.f_max, dt)
         errors = self.errors[: steps_done + 1]
+        flew_apart, limit = metrics.diverged(errors, self.delta, self.edges)
+        collisions = sorted(self.collisions.values(), key=lambda c: c["t"])
         return {
+            "collisions": {"distance": self.collision_distance, "pairs": len(collisions),
+                           "first": collisions[:20]},
+            "max_speed": {"value": self.top_speed[0], "t": self.top_speed[1], "agent": self.top_speed[2]},
+            "diverged": flew_apart,
+            "divergence_limit": limit,
             "min_distance": {"value": self.min_d[0], "t": self.min_d[1], "pair": list(self.min_d[2])},
             "final_formation_error": float(errors[-1]),
             "convergence_time": metrics.convergence_time(np.arange(steps_done + 1) * dt, errors, band),

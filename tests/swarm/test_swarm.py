@@ -13,18 +13,19 @@ from scenario import load
 from tests.conftest import SCENARIOS, pid_alive, run_scenario
 from core import metrics
 from core.reference import run_reference
+from launcher.run import UNSAFE_EXIT
 
 
-def _run(tmp_path_factory, name):
+def _run(tmp_path_factory, name, code=0):
     run_dir = tmp_path_factory.mktemp(name)
     out = run_scenario(SCENARIOS / f"{name}.toml", run_dir)
-    assert out.returncode == 0, out.stderr
+    assert out.returncode == code, out.stderr
     return run_dir, out
 
 
 @pytest.fixture(scope="module")
 def fig3(tmp_path_factory):
-    return _run(tmp_path_factory, "paper-fig3")
+    return _run(tmp_path_factory, "paper-fig3", code=UNSAFE_EXIT)  # Fig. 3's agents collide, as in the paper
 
 
 @pytest.fixture(scope="module")
@@ -51,8 +52,18 @@ def test_fig3_agents_collide_near_0_1_s_yet_reach_the_shape(fig3):
     assert dist[k] < 0.05, "law (6) has no repulsion: the minimum distance should collapse"
     assert 0.05 <= tr.t[k] <= 0.15
     err = _error_series(sc, tr)
-    band = json.loads((run_dir / "summary.json").read_text())["formation_error_band"]
+    summary = json.loads((run_dir / "summary.json").read_text())
+    band = summary["formation_error_band"]
     assert err[0] > 10 * band and (err[-2000:] < band).all()
+    # The summary says so: not a plain "completed", and which pair came how close when.
+    assert summary["status"] == "unsafe" and summary["unsafe"][0].startswith("collision: ")
+    c = summary["collisions"]
+    assert c["distance"] == sc.control.collision_distance and c["pairs"] >= 1
+    closest = min(c["first"], key=lambda x: x["closest"])
+    assert closest["closest"] == pytest.approx(dist[k]) and closest["t_closest"] == pytest.approx(tr.t[k])
+    assert not summary["diverged"]
+    speed = np.linalg.norm(np.diff(tr.s, axis=0), axis=2) / sc.run.dt
+    assert summary["max_speed"]["value"] == pytest.approx(speed.max(), rel=1e-9)
 
 
 def test_fig3_converges_within_remark2_bound(fig3):
@@ -104,6 +115,9 @@ def test_summary_reports_the_run(fig4):
     assert all(p["exit_code"] == 0 and p["stopped_by"] is None for p in s["processes"].values())
     assert not any(pid_alive(p["pid"]) for p in s["processes"].values())
     assert s["max_step_displacement"] < 0.05
+    assert s["collisions"]["pairs"] == 0 and s["unsafe"] == [] and not s["diverged"]
+    assert s["speed_limit"]["max_speed"] is None and s["speed_limit"]["clipped"] == 0
+    assert "collisions: none" in out.stderr and "largest speed" in out.stderr
     assert "recording: " in out.stderr and "recording.rrd" in out.stderr
 
 
@@ -156,6 +170,6 @@ def test_report_draws_figures_and_metrics_from_the_recording(fig3):
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 20_000
     table = dict(line.split("  ", 1) for line in (run_dir / "report" / "metrics.txt").read_text().splitlines())
     table = {k.strip(): v.strip() for k, v in table.items()}
-    assert table["status"] == "completed"
+    assert table["status"] == "unsafe"
     value, at = table["min inter-agent distance [m]"].split(" at t = ")
     assert float(value) < 0.05 and 0.05 <= float(at.rstrip(" s")) <= 0.15

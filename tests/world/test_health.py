@@ -43,7 +43,29 @@ def test_a_late_agent_is_not_waited_for_but_heard_and_resumes_when_it_answers():
     h.step_done(9, {1: True, 2: True})
     assert h.up() == [1, 2]
     assert h.counts == {"deaths": 0, "rejoins": 0, "deadline_misses": 1, "missed_commands": 2, "resumed": 1,
-                        "kills": 0}
+                        "kills": 0, "watchdog_stops": 0, "watchdog_resumes": 0, "watchdog_steps": 0}
+
+
+def test_the_watchdog_stops_an_agent_with_a_too_old_command_until_a_fresh_one():
+    h = AgentHealth((1, 2, 3))
+    h.watchdog({2: 0.08}, [1, 3], 10, 0.05)
+    h.watchdog({2: 0.1}, [1, 3], 11, 0.05)  # still stale: one stop, two stopped steps
+    assert h.up() == [1, 3] and h.present() == [1, 2, 3] and h.late() == []
+    h.watchdog({}, [1, 2, 3], 12, 0.05)
+    assert h.up() == [1, 2, 3]
+    assert {k: h.counts[f"watchdog_{k}"] for k in ("stops", "resumes", "steps")} == {"stops": 1, "resumes": 1, "steps": 2}
+    assert [t for _, t in h.take_events()] == [
+        "agent 2: its newest command answers sensing 0.08 s old at step 10 (more than 0.05 s): it stops where it is "
+        "until a fresh command comes",
+        "agent 2: a fresh command at step 12; it moves again",
+    ]
+
+
+def test_the_watchdog_leaves_dead_agents_dead():
+    h = AgentHealth((1, 2))
+    h.token_gone(2, 3)
+    h.watchdog({}, [2], 4, 0.05)
+    assert h.up() == [1] and h.present() == [1]
 
 
 def test_lockstep_waits_for_expected_takes_accepted_and_zeroes_the_rest():

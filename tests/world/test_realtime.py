@@ -17,6 +17,7 @@ from scenario import load
 from tests.conftest import SCENARIOS, run_scenario, variant
 from world.realtime import FRESH, LATE, MISSING, Latest
 from bus import wire
+from launcher.run import UNSAFE_EXIT
 
 RATE = 50.0  # Hz; a deadline of 20 ms against command latencies of 1-3 ms
 TOLERANCE = 0.5  # m, while at most MISS_LIMIT of the commands missed their deadline (measured 0.13-0.28)
@@ -33,14 +34,15 @@ def runs(tmp_path_factory):
     out = run_scenario(lock_file, lock_dir)
     assert out.returncode == 0, out.stderr
     out = run_scenario(rt_file, rt_dir, "--mode", "realtime", "--rate", f"{RATE:g}")
-    assert out.returncode == 0, out.stderr
+    assert out.returncode in (0, UNSAFE_EXIT), out.stderr  # law (6) has no repulsion: a collision may be seen
     return lock_dir, rt_dir, out
 
 
 def test_realtime_summary_counts_every_command(runs):
     _, rt_dir, out = runs
     s = json.loads((rt_dir / "summary.json").read_text())
-    assert s["status"] == "completed" and s["mode"] == "realtime" and s["steps"] == 100
+    assert s["status"] in ("completed", "unsafe") and s["mode"] == "realtime" and s["steps"] == 100
+    assert not s["diverged"] and all(u.startswith("collision") for u in s["unsafe"])
     rt = s["realtime"]
     assert rt["rate_hz"] == RATE and rt["commands"] == 5 * 100
     assert rt["fresh"] + rt["late"] + rt["missing"] == rt["commands"]
@@ -126,3 +128,42 @@ def test_a_killed_agent_stops_in_place_in_real_time_too(tmp_path):
     k = int(round(1.0 * RATE)) + 1  # killed at the tick of t = 1 s: from the next step it stands still
     assert (tr.s[k:, 2] == tr.s[k, 2]).all()
     assert not (tr.s[:k, 2] == tr.s[k, 2]).all(axis=1).all()
+
+
+def test_overload_slows_down_each_full_window_until_deadlines_hold_then_reports_it():
+    from world.realtime import OVERLOAD_MISS_RATE, SLOW_FACTOR, Overload
+
+    ov = Overload(dt=0.01, action="slow", window=10)
+    actions = [ov.step(k, 5, 5) for k in range(30)]  # every command misses
+    assert actions.count("slowed") == 3 and actions[9] == "slowed" and actions[19] == "slowed"
+    assert ov.period == pytest.approx(0.01 * SLOW_FACTOR**3) and ov.overloaded
+    for k in range(30, 40):  # now deadlines hold: the next full window ends the interval
+        assert ov.step(k, 0, 5) is None
+    assert not ov.overloaded and ov.intervals[0]["start_step"] == 9 and ov.intervals[0]["end_step"] == 39
+    n = ov.numbers()
+    assert n["slowdown"] == pytest.approx(SLOW_FACTOR**3) and n["settled_miss_rate"] == 0.0
+    assert n["settled_from_step"] == 29 and n["settled_miss_rate"] <= OVERLOAD_MISS_RATE
+    levels = [lv for lv, _ in ov.take_events()]
+    assert levels == ["WARN", "WARN", "WARN", "WARN", "INFO"]  # overload, three slowdowns, over
+
+
+def test_overload_stop_asks_to_end_the_run_and_warn_only_logs():
+    from world.realtime import Overload
+
+    stop, warn = Overload(0.01, "stop", window=10), Overload(0.01, "warn", window=10)
+    assert [stop.step(k, 3, 10) for k in range(10)][-1] == "stop"
+    assert {warn.step(k, 3, 10) for k in range(20)} == {None} and warn.period == 0.01 and warn.overloaded
+    assert [stop.step(k, 2, 10) for k in range(10, 20)] == [None] * 10  # 20 % is not more than 20 %
+    assert not stop.overloaded
+
+
+def test_a_halted_command_stops_applying_until_a_new_one_arrives():
+    latest = Latest((1,), 1, steps=10)
+    latest.sent[:3] = 0.0
+    latest.v[0] = [2.0]
+    latest.halt([0])
+    v, _ = latest.advance(0.0, 1.0)
+    assert v[0, 0] == 0.0
+    latest.pending[0].append((1.5, np.array([4.0])))
+    v, _ = latest.advance(1.0, 2.0)
+    assert v[0, 0] == 2.0  # zero until the arrival at 1.5, then 4
