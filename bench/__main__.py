@@ -188,7 +188,7 @@ def main(argv=None) -> int:
                   f"start-up {s['startup_from_command']:.1f} s", flush=True)
         if "realtime" not in a.skip:
             s = swarm(write_circle(out / "scenarios", n, a.rt_duration, dt=0.01), out / f"realtime-{n}",
-                      "--mode", "realtime", "--rate", "100")
+                      "--mode", "realtime", "--rate", "100", "--on-overload", "warn")  # measure, do not slow down
             res["realtime"][n] = s["realtime"]
             print(f"real-time n={n} at 100 Hz: deadline misses {100 * s['realtime']['deadline_miss_rate']:.2f} %",
                   flush=True)
