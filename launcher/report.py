@@ -141,6 +141,12 @@ def report(run_dir: Path, scenario) -> list[Path]:
         ("Remark 2 bound [s]", f"{summary['remark2_bound']:.3f}"),
         ("largest step displacement [m]", f"{summary['max_step_displacement']:.5f}"),
     ]
+    if summary.get("collisions") is not None:
+        c = summary["collisions"]
+        rows.append((f"collisions (< {c['distance']:g} m)", f"{c['pairs']} pair(s)"))
+    if summary.get("max_speed") is not None:
+        top = summary["max_speed"]
+        rows.append(("largest speed [m/s]", f"{top['value']:.3f} (agent {top['agent']}, t = {top['t']:.3f} s)"))
     if summary.get("min_obstacle_distance"):
         mo = summary["min_obstacle_distance"]
         rows.append(("min agent-obstacle distance [m]", f"{mo['value']:.4f} at t = {mo['t']:.3f} s (agent {mo['agent']})"))

@@ -17,3 +17,13 @@ def test_wake_ends_a_wait_without_an_item():
     box = LatestSample()
     threading.Timer(0.05, box.wake).start()
     assert box.take(5.0) is None
+
+
+def test_take_says_how_long_the_item_waited_in_the_slot(monkeypatch):
+    import agents.latest as latest
+
+    clock = iter([10.0, 10.25])
+    monkeypatch.setattr(latest.time, "monotonic", lambda: next(clock))
+    box = LatestSample()
+    box.offer("sensing")  # arrives at 10.0
+    assert box.take(0.0) == "sensing" and box.waited == 0.25  # taken at 10.25

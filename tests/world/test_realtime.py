@@ -87,6 +87,14 @@ def test_rate_applies_to_realtime_only():
     assert sc.run.dt == 0.02 and sc.run.steps == 500
 
 
+def test_watchdog_and_overload_options_are_checked_and_default_to_slow():
+    assert RunOptions().on_overload == "slow" and RunOptions().command_max_age == 0.05
+    with pytest.raises(ValueError, match="on-overload: expected one of slow, stop, warn"):
+        RunOptions(mode="realtime", on_overload="panic")
+    with pytest.raises(ValueError, match="command-max-age: must be positive"):
+        RunOptions(mode="realtime", command_max_age=0.0)
+
+
 def test_cli_refuses_a_rate_in_lockstep(capsys):
     from launcher.cli import main
 
