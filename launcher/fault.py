@@ -84,6 +84,8 @@ def add_arguments(p) -> None:
                    help="loss, delay: a link (repeatable; default every link)")
     p.add_argument("--probability", type=float, help="loss: probability that a message is lost")
     p.add_argument("--seconds", type=float, help="delay: how much later messages arrive")
+    p.add_argument("--commands", action="store_true",
+                   help="delay: hold the agents' commands to the world too (wall seconds; a slow link to the world)")
     p.add_argument("--agent", type=int, help="kill: the agent")
     p.add_argument("--restart", action="store_true", help="kill: start a fresh process after --duration")
     p.add_argument("--agents", type=int, nargs="+", help="partition: the agents cut off from the rest")
@@ -105,6 +107,8 @@ def table_from_args(a) -> dict:
         t["directed"] = True
     if a.restart:
         t["restart"] = True
+    if a.commands:
+        t["commands"] = True
     return t
 
 

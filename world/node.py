@@ -225,10 +225,8 @@ class World:
         for r in np.flatnonzero(over):
             if self.clipped[r] == 0:
                 i = self.sc.ids[r]
-                text = (f"agent {i}: speed clipped to max_speed = {self.sc.control.max_speed:g} m/s at step {k - 1} "
-                        f"(further clips are only counted)")
-                log.warning("%s", text)
-                self.recorder.event(k, text, level="WARN")
+                self.note(k, f"agent {i}: speed clipped to max_speed = {self.sc.control.max_speed:g} m/s at step "
+                             f"{k - 1} (further clips are only counted)", "WARN")
                 if self.first_clip is None:
                     self.first_clip = {"agent": i, "t": (k - 1) * self.sc.run.dt}
         self.clipped += over
