@@ -48,7 +48,7 @@ class Protocol:
     def _release(self, reason: str) -> None:
         self.holds.discard(reason)
         if not self.holds and self.withheld is not None:
-            self.cmd_pub.put(self.withheld)
+            self._send_command(*self.withheld)
             self.withheld = None
 
     def _apply_notices(self) -> None:

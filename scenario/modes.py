@@ -18,6 +18,7 @@ from dataclasses import dataclass
 MODES = ("lockstep", "realtime")
 STREAM_SCHEMES = ("rerun+http://", "rerun+https://")  # Rerun's gRPC, as in rerun+http://127.0.0.1:9876/proxy
 LOG_LEVELS = ("DEBUG", "INFO", "WARNING", "ERROR")  # `formation -v` / `-q` move one step either way
+ON_OVERLOAD = ("slow", "stop", "warn")
 
 
 @dataclass(frozen=True)
@@ -29,6 +30,11 @@ class RunOptions:
     step_deadline: float = 2.0  # s the world waits for one agent's command of a step
     log_level: str = "INFO"  # of every child process's log (`formation -v` DEBUG, `-q` WARNING)
     stream: str | None = None  # a live view: every process also streams its recording to this gRPC URL
+    # realtime: the oldest sensing (s of simulated time before the step it applies to) a
+    # command may be computed from and still be applied; the world's watchdog stops an
+    # agent whose newest command is older, an agent does not act on sensing that waited longer
+    command_max_age: float = 0.05
+    on_overload: str = "slow"  # realtime, when too many deadlines are missed: slow down, stop, or only warn
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:
@@ -37,12 +43,14 @@ class RunOptions:
             raise ValueError(f"log-level: expected one of {', '.join(LOG_LEVELS)}, got {self.log_level!r}")
         if self.stream is not None and not self.stream.startswith(STREAM_SCHEMES):
             raise ValueError(f"stream: expected a {' or '.join(STREAM_SCHEMES)} URL, got {self.stream!r}")
+        if self.on_overload not in ON_OVERLOAD:
+            raise ValueError(f"on-overload: expected one of {', '.join(ON_OVERLOAD)}, got {self.on_overload!r}")
         if self.rate is not None:
             if self.mode != "realtime":
                 raise ValueError("rate: only the realtime mode has a rate")
             if not self.rate > 0:
                 raise ValueError(f"rate: must be positive, got {self.rate}")
-        for name in ("startup_timeout", "command_timeout", "step_deadline"):
+        for name in ("startup_timeout", "command_timeout", "step_deadline", "command_max_age"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name.replace('_', '-')}: must be positive, got {getattr(self, name)}")
 
@@ -58,6 +66,12 @@ _HELP = {
                      f"until it answers again (default {_DEFAULTS.step_deadline:g})",
     "log_level": f"level of the process's log (default {_DEFAULTS.log_level})",
     "stream": "also stream the recording, live, to this Rerun gRPC URL (the .rrd file is written as well)",
+    "command_max_age": f"realtime only: the world applies a command only while the sensing it answers is at most S "
+                       f"seconds (simulated) older than the step; otherwise the agent stops in place until a fresh "
+                       f"command comes (default {_DEFAULTS.command_max_age:g})",
+    "on_overload": f"realtime only: when more than a fifth of the commands miss their deadline over a sliding window, "
+                   f"slow: lower the step rate until deadlines hold; stop: end the run (status overloaded); "
+                   f"warn: only log it (default {_DEFAULTS.on_overload})",
 }
 
 
@@ -65,8 +79,9 @@ def add_option_args(parser: argparse.ArgumentParser, names: tuple[str, ...]) -> 
     """Command-line flags for the named `RunOptions` fields, with the dataclass's defaults."""
     for name in names:
         flag = "--" + name.replace("_", "-")
-        if name == "mode":
-            parser.add_argument(flag, choices=MODES, default=_DEFAULTS.mode, help=_HELP[name])
+        if name in ("mode", "on_overload"):
+            parser.add_argument(flag, choices=MODES if name == "mode" else ON_OVERLOAD, default=getattr(_DEFAULTS, name),
+                                help=_HELP[name])
         elif name == "stream":
             parser.add_argument(flag, metavar="URL", help=_HELP[name])
         elif name == "log_level":
