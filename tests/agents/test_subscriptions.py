@@ -9,7 +9,7 @@ import zenoh
 from bus import keys
 from bus.session import client_config, free_tcp_endpoint
 from scenario import load
-from tests.conftest import SCENARIOS, variant
+from tests.conftest import SCENARIOS, run_pids, variant
 
 
 def _admin(session, selector):
@@ -26,7 +26,8 @@ def test_agents_subscribe_only_to_their_own_and_their_neighbours_keys(tmp_path, 
     endpoint = free_tcp_endpoint()
     run_dir = tmp_path / "run"
     lz = launcher(["run", str(scenario), "--out", str(run_dir), "--listen", endpoint], run_dir)
-    lz.wait_for(lambda: (run_dir / "run.json").exists(), 60, "run.json")
+    # run.json lists the processes once the router is up and they are started.
+    lz.wait_for(lambda: run_pids(run_dir), 60, "the processes in run.json")
     run_id = json.loads((run_dir / "run.json").read_text())["run_id"]
     with zenoh.open(client_config([endpoint])) as session:
         zid_of = {}

@@ -279,7 +279,7 @@ def test_garbage_on_every_key_is_dropped_counted_and_changes_nothing(tmp_path, l
     sc = load(path)
     run_dir = tmp_path / "run"
     lz = launcher(["run", str(path), "--out", str(run_dir)], run_dir)
-    lz.wait_for(lambda: (run_dir / "run.json").exists(), 60, "run.json")
+    lz.wait_for(lambda: run_pids(run_dir), 60, "the processes in run.json")
     info = json.loads((run_dir / "run.json").read_text())
     rid = info["run_id"]
     # Every key an agent listens to, and the world's.
