@@ -9,7 +9,7 @@ import sys
 from pathlib import Path
 
 from agents.node import run
-from bus.session import add_connect_arg, client_config
+from bus.session import add_connect_arg, client_config_from_args
 from scenario import ScenarioError, load
 from scenario.modes import add_option_args, options_from_args
 
@@ -29,13 +29,14 @@ def main(argv=None) -> int:
     try:
         opts = options_from_args(a)
         sc = load(a.scenario)
-    except (ScenarioError, ValueError) as exc:
+        conf = client_config_from_args(a)
+    except (ScenarioError, ValueError, OSError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     if a.id not in sc.ids:
         print(f"error: {a.scenario}: no agent with id {a.id}", file=sys.stderr)
         return 2
-    return run(client_config(a.connect), sc, a.id, a.run_id, a.run_dir, opts.startup_timeout, a.restart, opts.mode)
+    return run(conf, sc, a.id, a.run_id, a.run_dir, opts.startup_timeout, a.restart, opts.mode)
 
 
 if __name__ == "__main__":

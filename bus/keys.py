@@ -73,6 +73,16 @@ def control_fault(run: str) -> str:
     return f"{ROOT}/{_check(run)}/control/fault"
 
 
+def control(run: str) -> str:
+    """Every control key (`control/fault`, and those a later command adds)."""
+    return f"{ROOT}/{_check(run)}/control/**"
+
+
+def run_space(run: str) -> str:
+    """Every key of a run."""
+    return f"{ROOT}/{_check(run)}/**"
+
+
 def faults(run: str) -> str:
     return f"{ROOT}/{_check(run)}/world/faults"
 

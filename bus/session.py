@@ -2,7 +2,10 @@
 
 Every process but the router is a client of a router: since zenoh 1.9 a router no longer
 relays between peers, and later access control needs every flow to pass a router.
-Multicast scouting is always off: endpoints are explicit.
+Multicast scouting is always off: endpoints are explicit. The admin space is off (it
+would tell any client every key and session of the run). A message larger than
+`MAX_MESSAGE` is dropped by the receiving link instead of being reassembled (zenoh's
+default is 1 GiB); the access control of a run is added by `bus.access`.
 """
 
 from __future__ import annotations
@@ -10,14 +13,23 @@ from __future__ import annotations
 import argparse
 import json
 import socket
+from pathlib import Path
 
 import zenoh
+
+from bus.access import authenticate, read_credential
+from bus.wire import MAX_PAYLOAD
+
+# Bytes a link reassembles at most: the wire's own bound with room for the key and headers,
+# and for an oversized message to arrive and be counted by `wire.decode` (docs/security.md).
+MAX_MESSAGE = 4 * MAX_PAYLOAD
 
 
 def _base(mode: str) -> zenoh.Config:
     conf = zenoh.Config()
     conf.insert_json5("mode", json.dumps(mode))
     conf.insert_json5("scouting/multicast/enabled", "false")
+    conf.insert_json5("transport/link/rx/max_message_size", str(MAX_MESSAGE))
     return conf
 
 
@@ -37,7 +49,6 @@ def router_config(listen: list[str], connect: list[str] = ()) -> zenoh.Config:
     conf.insert_json5("listen/endpoints", json.dumps(list(listen)))
     if connect:
         conf.insert_json5("connect/endpoints", json.dumps(list(connect)))
-    conf.insert_json5("adminspace/enabled", "true")
     return conf
 
 
@@ -53,6 +64,18 @@ def add_connect_arg(parser: argparse.ArgumentParser) -> None:
         "--connect", action="append", required=True, metavar="ENDPOINT",
         help="zenoh router endpoint, e.g. tcp/127.0.0.1:7447 (repeatable)",
     )
+    parser.add_argument(
+        "--credentials", type=Path, metavar="FILE",
+        help="this process's user:password file (0600), written by the launcher into the run folder",
+    )
+
+
+def client_config_from_args(a: argparse.Namespace) -> zenoh.Config:
+    """The client configuration of `--connect` and `--credentials` (OSError, ValueError)."""
+    conf = client_config(a.connect)
+    if a.credentials is not None:
+        authenticate(conf, read_credential(a.credentials))
+    return conf
 
 
 def publisher(session: zenoh.Session, key: str) -> zenoh.Publisher:

@@ -18,16 +18,31 @@ from typing import Callable, TextIO
 import zenoh
 
 from bus import keys, wire
-from bus.session import client_config
+from launcher.secure import control_config
 from scenario import FAULT_KINDS, LAYERS, ScenarioError, check_fault, load, parse_fault
 
 
+MAX_RESTARTS = 8  # fresh processes per agent and run, beyond its scheduled restarts
+
+
 class FaultActions:
-    """What the launcher does on the world's fault notices (`world/faults`)."""
+    """What the launcher does on the world's fault notices (`world/faults`).
+
+    Only the world may publish them (bus.access); still, a notice naming no agent of the
+    scenario is ignored, and an agent is restarted at most `MAX_RESTARTS` times more than
+    its scheduled `kill` faults with `restart` ask for, so no stream of notices can start
+    processes without bound.
+    """
 
     def __init__(self, scenario, children: list, spawn_agent: Callable[[int, int], object], stream: TextIO):
         self.sc, self.children, self.spawn_agent, self.stream = scenario, children, spawn_agent, stream
         self.restarts: dict[int, int] = {}
+        self.ids = set(scenario.ids)
+        self.refused: set[int] = set()  # agents whose restart bound was reached (warned once)
+
+    def restart_bound(self, agent: int) -> int:
+        scheduled = sum(1 for f in self.sc.faults if f.kind == "kill" and f.restart and f.agent == agent)
+        return scheduled + MAX_RESTARTS
 
     def current(self, agent: int):
         """The newest process of `agent` (a restart is a new process)."""
@@ -42,7 +57,7 @@ class FaultActions:
         except wire.WireError:
             return False
         f = msg.fault
-        if f.kind != "kill" or msg.phase not in ("start", "end"):
+        if f.kind != "kill" or msg.phase not in ("start", "end") or f.agent not in self.ids:
             return False
         c = self.current(f.agent)
         if msg.phase == "start":
@@ -55,6 +70,12 @@ class FaultActions:
                 self.stream.write(f"fault #{msg.index}: killed {c.role} (pid {c.proc.pid}) at t = {msg.t:.3f} s\n")
             return False
         if f.restart and not stopping:
+            if self.restarts.get(f.agent, 0) >= self.restart_bound(f.agent):
+                if f.agent not in self.refused:
+                    self.refused.add(f.agent)
+                    self.stream.write(f"warning: fault #{msg.index}: agent {f.agent} was restarted "
+                                      f"{self.restarts[f.agent]} times; no more restarts of it in this run\n")
+                return False
             n = self.restarts.get(f.agent, 0) + 1
             self.restarts[f.agent] = n
             if c is not None and c.poll() is None:  # never two processes for one agent
@@ -132,7 +153,7 @@ def inject(run_dir: Path, table: dict, timeout: float = 10.0, stream: TextIO = s
         if msg.phase == "added":
             got.append(msg)
 
-    with zenoh.open(client_config(info["router"])) as session:
+    with zenoh.open(control_config(run_dir, info["router"])) as session:
         sub = session.declare_subscriber(keys.faults(run_id), on_notice)
         time.sleep(0.2)  # let the subscription reach the router before the request
         req = wire.FaultRequest("formation-fault", 1, 0.0, fault)

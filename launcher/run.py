@@ -22,6 +22,7 @@ import recording
 from bus import keys, wire
 from bus.session import free_tcp_endpoint, router_config
 from launcher.fault import FaultActions
+from launcher.secure import ACCESS_FILE, RunAccess
 from scenario import dumps
 from scenario.modes import RunOptions
 
@@ -94,7 +95,8 @@ class Progress:
 
 def _clear_run_dir(run_dir: Path) -> None:
     run_dir.mkdir(parents=True, exist_ok=True)
-    for pattern in ("*.rrd", "*.log", "summary.json", "world.json", "run.json", "agent_*.json", SCENARIO_FILE):
+    for pattern in ("*.rrd", "*.log", "summary.json", "world.json", "run.json", "agent_*.json", SCENARIO_FILE,
+                    ACCESS_FILE):
         for f in run_dir.glob(pattern):
             f.unlink()
 
@@ -125,8 +127,9 @@ def launch(scenario, run_dir: Path, opts: RunOptions = RunOptions(), listen: lis
     lost: set[str] = set()  # agents that died with no fault to kill them
     progress = Progress(stream, sc.run.name)
     failure: str | None = None
+    run_access = RunAccess(run_dir, sc, run_id)  # this run's credentials and access rules
     try:
-        with zenoh.open(router_config(listen, list(connect))) as router:
+        with zenoh.open(run_access.router(router_config(listen, list(connect)))) as router:
             sub = router.declare_subscriber(keys.progress(run_id), lambda s: progress.on_sample(s, sc.run.dim))
             notices: queue.Queue = queue.Queue()
             fault_sub = router.declare_subscriber(keys.faults(run_id), lambda s: notices.put(s.payload.to_bytes()))
@@ -140,6 +143,8 @@ def launch(scenario, run_dir: Path, opts: RunOptions = RunOptions(), listen: lis
                     # which then stops the children in order.
                     # -P: the working directory does not come first on sys.path, so a folder
                     # holding packages named like ours cannot shadow them.
+                    # --credentials: a file only this user can read; never the secret itself.
+                    args = [*args, *run_access.child_args(role)]
                     proc = subprocess.Popen([sys.executable, "-P", *args], stdout=log_file, stderr=subprocess.STDOUT,
                                             stdin=subprocess.DEVNULL, start_new_session=True)
                 child = Child(role, proc, log_path)
@@ -188,6 +193,7 @@ def launch(scenario, run_dir: Path, opts: RunOptions = RunOptions(), listen: lis
             fault_sub.undeclare()
     finally:
         _stop_all(children)
+        run_access.close()
         for s, handler in old.items():
             signal.signal(s, handler)
 

@@ -8,7 +8,7 @@ import logging
 import sys
 from pathlib import Path
 
-from bus.session import add_connect_arg, client_config
+from bus.session import add_connect_arg, client_config_from_args
 from scenario import ScenarioError, load
 from scenario.modes import add_option_args, options_from_args
 from world.node import run
@@ -26,10 +26,11 @@ def main(argv=None) -> int:
     try:
         opts = options_from_args(a)
         sc = load(a.scenario)
-    except (ScenarioError, ValueError) as exc:
+        conf = client_config_from_args(a)
+    except (ScenarioError, ValueError, OSError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    return run(client_config(a.connect), sc, a.run_id, a.run_dir, opts)
+    return run(conf, sc, a.run_id, a.run_dir, opts)
 
 
 if __name__ == "__main__":

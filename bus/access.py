@@ -1,0 +1,247 @@
+"""Who may do what on the bus: per-run credentials and the access control generated from
+the scenario (docs/security.md).
+
+Every process of a run (the world, each agent, the launcher's control client, each host
+daemon) authenticates to the router with its own user and a fresh random secret (zenoh's
+`transport/auth/usrpwd`); the router checks them against a dictionary file. The router's
+access control (`access_control`, default deny) then lets each user do only what its part
+of the algorithm needs; the rules are built here from the scenario's graphs, with the key
+strings of `bus.keys`:
+
+- agent i puts only on its own keys (command, status, round, evasion, ack), declares only
+  its own liveliness token and its own status queryable, subscribes only to its own
+  sensing, its sensed neighbours' status and evasion notices, its communication
+  neighbours' rounds, the acks of the agents that sense it and the world's fault notices,
+  and queries only its sensed neighbours' status;
+- the world puts sensing, progress and fault notices, reads every agent's command and
+  liveness, and reads the control keys;
+- the control user (`formation fault`, `formation stop`) alone puts on the control keys.
+
+A denied message is dropped by the router without a word to the sender. The launcher's own
+session inside the router is no transport and is not filtered.
+
+Secrets never go on a command line: each process gets a 0600 file in a 0700 folder of the
+run (`credentials_dir`), named by `--credentials FILE`.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import secrets
+import shutil
+import stat
+from dataclasses import dataclass
+from pathlib import Path
+
+import zenoh
+
+from bus import keys
+
+WORLD = "world"
+CONTROL = "control"  # the launcher's control client: `formation fault`, `formation stop`
+SECRETS_DIR = "secrets"  # inside the run folder, 0700
+DICTIONARY = "router-users.txt"  # the router's user:password dictionary, 0600
+MAX_SESSIONS_SLACK = 16  # sessions beyond one per process: control clients, hosts, restarts
+
+# Agent messages by direction, seen from the router: ingress comes from the user's
+# session, egress goes to it.
+_PUB = ("put",)
+_SUB = ("declare_subscriber",)
+
+
+def agent_user(agent: int) -> str:
+    return keys.sender_name(agent)
+
+
+def host_user(name: str) -> str:
+    if not name or any(c in name for c in ":/*$?#\n\r \t"):
+        raise ValueError(f"host name: not usable as a user name: {name!r}")
+    return f"host-{name}"
+
+
+@dataclass(frozen=True)
+class Credential:
+    user: str
+    password: str
+
+    def __post_init__(self) -> None:
+        for field, value in (("user", self.user), ("password", self.password)):
+            if not value or any(c in value for c in ":\n\r \t"):
+                raise ValueError(f"{field}: empty or holds ':' or whitespace")
+
+    def __repr__(self) -> str:  # never print a secret by accident
+        return f"Credential(user={self.user!r}, password=<hidden>)"
+
+
+def users(scenario, hosts: tuple[str, ...] = ()) -> tuple[str, ...]:
+    """Every user of a run: the world, each agent, the control client, each host."""
+    return (WORLD, *(agent_user(i) for i in scenario.ids), CONTROL, *(host_user(h) for h in hosts))
+
+
+def make_credentials(scenario, hosts: tuple[str, ...] = ()) -> dict[str, Credential]:
+    """Fresh credentials for one run: 256 random bits per user (`secrets`)."""
+    return {u: Credential(u, secrets.token_urlsafe(32)) for u in users(scenario, hosts)}
+
+
+def credentials_dir(run_dir: Path) -> Path:
+    return Path(run_dir) / SECRETS_DIR
+
+
+def credential_path(run_dir: Path, user: str) -> Path:
+    return credentials_dir(run_dir) / f"{user}.cred"
+
+
+def _write_private(path: Path, text: str) -> None:
+    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC | os.O_NOFOLLOW, 0o600)
+    with os.fdopen(fd, "w") as f:
+        os.fchmod(f.fileno(), 0o600)
+        f.write(text)
+
+
+def write_credentials(run_dir: Path, creds: dict[str, Credential]) -> Path:
+    """A fresh 0700 `secrets/` folder in the run: one 0600 `<user>.cred` file per user and
+    the router's dictionary. Returns the dictionary's path."""
+    folder = credentials_dir(run_dir)
+    remove_credentials(run_dir)
+    folder.mkdir(mode=0o700)
+    os.chmod(folder, 0o700)
+    for c in creds.values():
+        _write_private(credential_path(run_dir, c.user), f"{c.user}:{c.password}\n")
+    dictionary = folder / DICTIONARY
+    _write_private(dictionary, "".join(f"{c.user}:{c.password}\n" for c in creds.values()))
+    return dictionary
+
+
+def remove_credentials(run_dir: Path) -> None:
+    folder = credentials_dir(run_dir)
+    if folder.is_symlink() or folder.is_file():
+        folder.unlink()
+    elif folder.exists():
+        shutil.rmtree(folder)
+
+
+def read_credential(path: Path) -> Credential:
+    """One `user:password` line from a file only its owner can read (OSError, ValueError)."""
+    path = Path(path)
+    fd = os.open(path, os.O_RDONLY | os.O_NOFOLLOW)
+    with os.fdopen(fd) as f:
+        mode = os.fstat(f.fileno()).st_mode
+        if mode & (stat.S_IRWXG | stat.S_IRWXO):
+            raise ValueError(f"{path}: readable by others (mode {stat.filemode(mode)}); expected 0600")
+        text = f.read().strip()
+    user, sep, password = text.partition(":")
+    if not sep:
+        raise ValueError(f"{path}: expected one user:password line")
+    return Credential(user, password)
+
+
+# --- zenoh configuration pieces ----------------------------------------------------------
+
+
+def authenticate(conf: zenoh.Config, cred: Credential) -> zenoh.Config:
+    """A client's (or a linking router's) user and password."""
+    conf.insert_json5("transport/auth/usrpwd/user", json.dumps(cred.user))
+    conf.insert_json5("transport/auth/usrpwd/password", json.dumps(cred.password))
+    return conf
+
+
+def enforce(conf: zenoh.Config, dictionary: Path, rules: dict, max_sessions: int | None = None) -> zenoh.Config:
+    """A router that admits only the users of `dictionary` and filters with `rules`."""
+    conf.insert_json5("transport/auth/usrpwd/dictionary_file", json.dumps(str(dictionary)))
+    conf.insert_json5("access_control", json.dumps(rules))
+    if max_sessions is not None:
+        conf.insert_json5("transport/unicast/max_sessions", str(int(max_sessions)))
+    return conf
+
+
+# --- access control from the scenario ----------------------------------------------------
+
+
+def grants(scenario, run: str) -> dict[str, dict[tuple[str, str], tuple[str, ...]]]:
+    """user -> {(flow, message): key expressions}: everything a user may do, and nothing
+    else (the router denies the rest). Flows as the router sees them: "ingress" from the
+    user, "egress" to it."""
+    out: dict[str, dict[tuple[str, str], tuple[str, ...]]] = {}
+
+    def allow(user: str, flow: str, message: str, key_exprs) -> None:
+        if not key_exprs:  # e.g. the leader senses nobody: nothing to grant
+            return
+        got = out.setdefault(user, {}).setdefault((flow, message), ())
+        out[user][(flow, message)] = got + tuple(k for k in key_exprs if k not in got)
+
+    def publishes(user: str, key_exprs) -> None:
+        # Egress subscriber declarations on what it may put: a client publisher learns
+        # from them that the key has a subscriber (zenoh's write-side filtering).
+        allow(user, "ingress", "put", key_exprs)
+        allow(user, "egress", "declare_subscriber", key_exprs)
+
+    def subscribes(user: str, key_exprs) -> None:
+        allow(user, "ingress", "declare_subscriber", key_exprs)
+        allow(user, "egress", "put", key_exprs)
+
+    for i in scenario.ids:
+        u = agent_user(i)
+        sensed, sensing_me, comm = scenario.out_neighbours(i), scenario.in_neighbours(i), scenario.comm_neighbours(i)
+        publishes(u, [keys.command(run, i), keys.status(run, i), keys.round_(run, i),
+                      keys.evasion(run, i), keys.ack(run, i)])
+        # The world reads every command with one wildcard subscriber; the router tells each
+        # agent about it under that key (else agent i's publisher sees no subscriber).
+        allow(u, "egress", "declare_subscriber", [keys.all_commands(run)])
+        subscribes(u, [keys.sensing(run, i), keys.faults(run)]
+                   + [keys.status(run, j) for j in sensed]
+                   + [keys.evasion(run, j) for j in sensed]
+                   + [keys.round_(run, j) for j in comm]
+                   + [keys.ack(run, j) for j in sensing_me])
+        # Its own status queryable: declared by it, queried through the router, answered by it.
+        allow(u, "ingress", "declare_queryable", [keys.status(run, i)])
+        allow(u, "egress", "query", [keys.status(run, i)])
+        allow(u, "ingress", "reply", [keys.status(run, i)])
+        # Its sensed neighbours' status, asked at start.
+        asked = [keys.status(run, j) for j in sensed]
+        allow(u, "ingress", "query", asked)
+        allow(u, "egress", "reply", asked)
+        allow(u, "egress", "declare_queryable", asked)
+        allow(u, "ingress", "liveliness_token", [keys.alive_agent(run, i)])
+
+    publishes(WORLD, [keys.sensing(run, i) for i in scenario.ids] + [keys.progress(run), keys.faults(run)])
+    subscribes(WORLD, [keys.all_commands(run), keys.control_fault(run)])
+    allow(WORLD, "ingress", "liveliness_token", [keys.alive_world(run)])
+    allow(WORLD, "ingress", "declare_liveliness_subscriber", [keys.alive_agents(run)])
+    allow(WORLD, "ingress", "liveliness_query", [keys.alive_agents(run)])
+    allow(WORLD, "egress", "liveliness_token", [keys.alive_agents(run)])
+    allow(WORLD, "egress", "reply", [keys.alive_agents(run)])
+
+    publishes(CONTROL, [keys.control(run)])
+    subscribes(CONTROL, [keys.faults(run), keys.progress(run)])
+    return out
+
+
+def access_rules(scenario, run: str, hosts: tuple[str, ...] = ()) -> dict:
+    """The router's `access_control` section: default deny, one subject per user, one rule
+    per (user, flow, message). Host daemons' routers relay for their own clients (which
+    their own copy of these rules filters), so a host user may carry anything of the run."""
+    rules, subjects, policies = [], [], []
+    for user, granted in grants(scenario, run).items():
+        ids = []
+        for (flow, message), key_exprs in granted.items():
+            rid = f"{user} {flow} {message}"
+            rules.append({"id": rid, "permission": "allow", "flows": [flow], "messages": [message],
+                          "key_exprs": list(key_exprs)})
+            ids.append(rid)
+        subjects.append({"id": user, "usernames": [user]})
+        policies.append({"id": user, "rules": ids, "subjects": [user]})
+    if hosts:
+        every = ["put", "delete", "declare_subscriber", "query", "reply", "declare_queryable",
+                 "liveliness_token", "liveliness_query", "declare_liveliness_subscriber"]
+        rules.append({"id": "hosts", "permission": "allow", "flows": ["ingress", "egress"], "messages": every,
+                      "key_exprs": [keys.run_space(run)]})
+        for h in hosts:
+            subjects.append({"id": host_user(h), "usernames": [host_user(h)]})
+        policies.append({"id": "hosts", "rules": ["hosts"], "subjects": [host_user(h) for h in hosts]})
+    return {"enabled": True, "default_permission": "deny", "rules": rules, "subjects": subjects, "policies": policies}
+
+
+def max_sessions(scenario, hosts: tuple[str, ...] = ()) -> int:
+    """Sessions the router admits at once: one per process and some slack."""
+    return len(users(scenario, hosts)) + MAX_SESSIONS_SLACK
