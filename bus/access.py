@@ -201,16 +201,13 @@ def grants(scenario, run: str) -> dict[str, dict[tuple[str, str], tuple[str, ...
         asked = [keys.status(run, j) for j in sensed]
         allow(u, "ingress", "query", asked)
         allow(u, "egress", "reply", asked)
-        allow(u, "egress", "declare_queryable", asked)
         allow(u, "ingress", "liveliness_token", [keys.alive_agent(run, i)])
 
     publishes(WORLD, [keys.sensing(run, i) for i in scenario.ids] + [keys.progress(run), keys.faults(run)])
     subscribes(WORLD, [keys.all_commands(run), keys.control_fault(run)])
     allow(WORLD, "ingress", "liveliness_token", [keys.alive_world(run)])
     allow(WORLD, "ingress", "declare_liveliness_subscriber", [keys.alive_agents(run)])
-    allow(WORLD, "ingress", "liveliness_query", [keys.alive_agents(run)])
     allow(WORLD, "egress", "liveliness_token", [keys.alive_agents(run)])
-    allow(WORLD, "egress", "reply", [keys.alive_agents(run)])
 
     publishes(CONTROL, [keys.control(run)])
     subscribes(CONTROL, [keys.faults(run), keys.progress(run)])
