@@ -2,6 +2,7 @@
 agent caught by the step deadline, live injection with `formation fault`, and garbage on
 every key. Assertions read what the run produced: the merged recording and summary.json."""
 
+import contextlib
 import json
 import os
 import signal
@@ -14,7 +15,7 @@ import numpy as np
 import pytest
 import zenoh
 
-from bus import keys, wire
+from bus import access, keys, wire
 from bus.session import client_config
 import recording
 from recording.read import read_scalars, read_text_log, read_trajectories
@@ -253,6 +254,15 @@ def _templates(rid, sc):
     return out
 
 
+def _owner(key):
+    """The user that may put on `key`."""
+    if "/world/" in key:
+        return access.WORLD
+    if "/control/" in key:
+        return access.CONTROL
+    return access.agent_user(keys.agent_of(key))
+
+
 def _garbage(msg, dim):
     """Each kind of bad message, made from a well-formed one."""
     body = msgpack.unpackb(wire.encode(msg))
@@ -284,8 +294,15 @@ def test_garbage_on_every_key_is_dropped_counted_and_changes_nothing(tmp_path, l
     # Every key an agent listens to, and the world's.
     templates = _templates(rid, sc)
     lz.wait_for(_wait_recorded(run_dir, 50_000), 90, "the first recorded steps")
-    with zenoh.open(client_config(info["router"])) as session:
-        pubs = {k: session.declare_publisher(k) for k in templates}
+    # An insider's garbage: each key's own user sends it (the access control drops anyone
+    # else's, tests/bus/test_access.py).
+    with contextlib.ExitStack() as stack:
+        sessions = {}
+        for user in {_owner(k) for k in templates}:
+            conf = access.authenticate(client_config(info["router"]),
+                                       access.read_credential(access.credential_path(run_dir, user)))
+            sessions[user] = stack.enter_context(zenoh.open(conf))
+        pubs = {k: sessions[_owner(k)].declare_publisher(k) for k in templates}
         for _ in range(3):
             for key, msg in templates.items():
                 for payload in _garbage(msg, sc.run.dim).values():
