@@ -92,7 +92,8 @@ def credential_path(run_dir: Path, user: str) -> Path:
     return credentials_dir(run_dir) / f"{user}.cred"
 
 
-def _write_private(path: Path, text: str) -> None:
+def write_private(path: Path, text: str) -> None:
+    """Write `text` to a new file only its owner can read."""
     fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC | os.O_NOFOLLOW, 0o600)
     with os.fdopen(fd, "w") as f:
         os.fchmod(f.fileno(), 0o600)
@@ -107,9 +108,9 @@ def write_credentials(run_dir: Path, creds: dict[str, Credential]) -> Path:
     folder.mkdir(mode=0o700)
     os.chmod(folder, 0o700)
     for c in creds.values():
-        _write_private(credential_path(run_dir, c.user), f"{c.user}:{c.password}\n")
+        write_private(credential_path(run_dir, c.user), f"{c.user}:{c.password}\n")
     dictionary = folder / DICTIONARY
-    _write_private(dictionary, "".join(f"{c.user}:{c.password}\n" for c in creds.values()))
+    write_private(dictionary, "".join(f"{c.user}:{c.password}\n" for c in creds.values()))
     return dictionary
 
 

@@ -18,6 +18,7 @@ from pathlib import Path
 import zenoh
 
 from bus.access import authenticate, read_credential
+from bus.tls import read_bundle, use_tls
 from bus.wire import MAX_PAYLOAD
 
 # Bytes a link reassembles at most: the wire's own bound with room for the key and headers,
@@ -68,13 +69,20 @@ def add_connect_arg(parser: argparse.ArgumentParser) -> None:
         "--credentials", type=Path, metavar="FILE",
         help="this process's user:password file (0600), written by the launcher into the run folder",
     )
+    parser.add_argument(
+        "--keys", type=Path, metavar="FILE",
+        help="this host's key bundle (0600) for tls/ endpoints (formation keys init)",
+    )
 
 
 def client_config_from_args(a: argparse.Namespace) -> zenoh.Config:
-    """The client configuration of `--connect` and `--credentials` (OSError, ValueError)."""
+    """The client configuration of `--connect`, `--credentials` and `--keys` (OSError,
+    ValueError)."""
     conf = client_config(a.connect)
     if a.credentials is not None:
         authenticate(conf, read_credential(a.credentials))
+    if a.keys is not None:
+        use_tls(conf, read_bundle(a.keys))
     return conf
 
 

@@ -19,9 +19,29 @@ def _cmd_run(a: argparse.Namespace) -> int:
     except ValueError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
+    from bus.tls import InsecureEndpoint, check_endpoints, read_bundle
+
+    endpoints = [*(a.listen or []), *(a.connect or [])]
+    try:  # off loopback only tls/, unless --insecure (then a warning, once)
+        warning = check_endpoints(endpoints, a.insecure)
+        if a.keys is not None:
+            read_bundle(a.keys)
+        elif any(e.startswith("tls/") for e in endpoints):
+            raise ValueError("a tls/ endpoint needs this host's key bundle: --keys FILE (formation keys init)")
+    except (InsecureEndpoint, ValueError, OSError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    if warning:
+        sys.stderr.write(warning)
     sc = at_rate(load(a.scenario), opts.rate)
     out = a.out if a.out is not None else Path("runs") / sc.run.name
-    return launch(sc, out, opts, listen=a.listen, connect=a.connect or [])
+    return launch(sc, out, opts, listen=a.listen, connect=a.connect or [], tls_keys=a.keys)
+
+
+def _cmd_keys(a: argparse.Namespace) -> int:
+    from launcher.keys import main as keys_main
+
+    return keys_main(a)
 
 
 def _cmd_fault(a: argparse.Namespace) -> int:
@@ -66,8 +86,17 @@ def parser() -> argparse.ArgumentParser:
                    help="endpoint of the launcher's zenoh router (default: tcp/127.0.0.1:<free port>)")
     r.add_argument("--connect", action="append", metavar="ENDPOINT",
                    help="another zenoh router to link to, e.g. on another host (repeatable)")
+    r.add_argument("--keys", type=Path, metavar="FILE",
+                   help="this host's key bundle for tls/ endpoints (formation keys init; docs/security.md)")
+    r.add_argument("--insecure", action="store_true", help="allow tcp/ endpoints off loopback (unencrypted)")
     add_option_args(r, tuple(f.name for f in dataclasses.fields(RunOptions)))
     r.set_defaults(func=_cmd_run)
+
+    k = sub.add_parser("keys", help="the swarm's certificate authority and the hosts' key bundles")
+    from launcher.keys import add_arguments as add_keys_arguments
+
+    add_keys_arguments(k)
+    k.set_defaults(func=_cmd_keys)
 
     f = sub.add_parser("fault", help="inject a fault into a running swarm (no restart)")
     from launcher.fault import add_arguments

@@ -105,7 +105,7 @@ SCENARIO_FILE = "scenario.toml"  # the resolved scenario in the run folder, whic
 
 
 def launch(scenario, run_dir: Path, opts: RunOptions = RunOptions(), listen: list[str] | None = None,
-           connect: list[str] = (), stream: TextIO = sys.stderr) -> int:
+           connect: list[str] = (), stream: TextIO = sys.stderr, tls_keys: Path | None = None) -> int:
     """Run the scenario (already at `opts.rate`) as a distributed swarm; returns the exit
     code for the CLI."""
     sc = scenario
@@ -127,7 +127,7 @@ def launch(scenario, run_dir: Path, opts: RunOptions = RunOptions(), listen: lis
     lost: set[str] = set()  # agents that died with no fault to kill them
     progress = Progress(stream, sc.run.name)
     failure: str | None = None
-    run_access = RunAccess(run_dir, sc, run_id)  # this run's credentials and access rules
+    run_access = RunAccess(run_dir, sc, run_id, keys=tls_keys)  # this run's credentials, access rules, TLS
     try:
         with zenoh.open(run_access.router(router_config(listen, list(connect)))) as router:
             sub = router.declare_subscriber(keys.progress(run_id), lambda s: progress.on_sample(s, sc.run.dim))

@@ -1,6 +1,8 @@
 """The launcher's side of a run's access control (docs/security.md): it makes the run's
 credentials, gives the router its dictionary and rules, hands each child its own
-credentials file, and removes them all when the run ends.
+credentials file, and removes them all when the run ends. With a host key bundle
+(`--keys`), the router's `tls/` links use it, and a copy in the run's secrets folder lets
+the children and `formation fault` connect over TLS too.
 """
 
 from __future__ import annotations
@@ -12,27 +14,40 @@ import zenoh
 
 from bus import access
 from bus.session import client_config
+from bus.tls import read_bundle, use_tls
 
 ACCESS_FILE = "access.json"  # the run's access rules (no secret), for the curious and for tests
+TLS_FILE = "tls.json"  # in the secrets folder: this host's bundle, for the run's own clients
+
+
+def tls_path(run_dir: Path) -> Path:
+    return access.credentials_dir(run_dir) / TLS_FILE
 
 
 class RunAccess:
     """Credentials and rules of one run; `close()` removes the secrets."""
 
-    def __init__(self, run_dir: Path, scenario, run_id: str, hosts: tuple[str, ...] = ()):
+    def __init__(self, run_dir: Path, scenario, run_id: str, hosts: tuple[str, ...] = (), keys: Path | None = None):
         self.run_dir = Path(run_dir)
+        self.bundle = read_bundle(keys) if keys is not None else None
         self.creds = access.make_credentials(scenario, hosts)
         self.dictionary = access.write_credentials(self.run_dir, self.creds)
+        if self.bundle is not None:
+            access.write_private(tls_path(self.run_dir), self.bundle.as_json())
         self.rules = access.access_rules(scenario, run_id, hosts)
         self.max_sessions = access.max_sessions(scenario, hosts)
         (self.run_dir / ACCESS_FILE).write_text(json.dumps(self.rules, indent=1))
 
     def router(self, conf: zenoh.Config) -> zenoh.Config:
+        if self.bundle is not None:
+            use_tls(conf, self.bundle)
         return access.enforce(conf, self.dictionary, self.rules, self.max_sessions)
 
     def child_args(self, role: str) -> list[str]:
-        """`--credentials FILE` for a child named `role` ("world", "agent-3", "agent-3.r1")."""
-        return ["--credentials", str(access.credential_path(self.run_dir, role.split(".")[0]))]
+        """`--credentials FILE` (and `--keys FILE`) for a child named `role` ("world",
+        "agent-3", "agent-3.r1")."""
+        args = ["--credentials", str(access.credential_path(self.run_dir, role.split(".")[0]))]
+        return args + (["--keys", str(tls_path(self.run_dir))] if self.bundle is not None else [])
 
     def close(self) -> None:
         access.remove_credentials(self.run_dir)
@@ -44,4 +59,7 @@ def control_config(run_dir: Path, endpoints: list[str]) -> zenoh.Config:
     path = access.credential_path(run_dir, access.CONTROL)
     if not path.exists():
         raise FileNotFoundError(f"{path}: no control credentials (has the run ended?)")
-    return access.authenticate(client_config(endpoints), access.read_credential(path))
+    conf = access.authenticate(client_config(endpoints), access.read_credential(path))
+    if tls_path(run_dir).exists():
+        use_tls(conf, read_bundle(tls_path(run_dir)))
+    return conf

@@ -5,6 +5,9 @@ request, the world's fault notice) at every step and listens to the whole run. T
 still equals the in-process reference, and the insider heard only agent 2's share."""
 
 import json
+import shutil
+import subprocess
+import sys
 import threading
 import time
 
@@ -12,11 +15,12 @@ import numpy as np
 import zenoh
 
 from bus import access, keys, wire
-from bus.session import client_config
+from bus.session import client_config, free_tcp_endpoint
 from core.reference import run_reference
 from recording.read import read_trajectories
+from launcher import keys as swarm_keys
 from scenario import load, parse_fault
-from tests.conftest import SCENARIOS, variant
+from tests.conftest import ROOT, SCENARIOS, run_scenario, variant
 
 
 def _forger(session, rid, sc, forged: list, stop: threading.Event):
@@ -68,6 +72,14 @@ def test_a_swarm_under_forged_commands_and_strangers_equals_the_reference(tmp_pa
 
     stranger = threading.Thread(target=outsider, daemon=True)
     stranger.start()
+    # `formation fault` from a folder that has the run's endpoint and id but not the
+    # launcher's credentials is refused before it touches the bus.
+    copy = tmp_path / "copy"
+    copy.mkdir()
+    shutil.copy(run_dir / "run.json", copy / "run.json")
+    denied = subprocess.run([sys.executable, "-m", "launcher", "fault", str(copy), "kill", "--agent", "1"],
+                            cwd=ROOT, capture_output=True, text=True, timeout=60)
+    assert denied.returncode == 2 and "no control credentials" in denied.stderr, denied.stderr
     heard, forged = [], []
     cred = access.read_credential(access.credential_path(run_dir, "agent-2"))
     try:
@@ -96,3 +108,14 @@ def test_a_swarm_under_forged_commands_and_strangers_equals_the_reference(tmp_pa
              | {keys.round_(rid, j) for j in sc.comm_neighbours(2)})
     assert set(heard) <= share, sorted(set(heard) - share)
     assert not (run_dir / access.SECRETS_DIR).exists(), "the run's secrets outlived it"
+
+
+def test_a_swarm_over_tls_on_loopback_equals_the_reference(tmp_path):
+    bundle = swarm_keys.init(tmp_path / "keys", "alpha")
+    path = variant(SCENARIOS / "paper-fig4.toml", tmp_path / "tls.toml", duration="0.5")
+    endpoint = "tls/" + free_tcp_endpoint().split("/", 1)[1]
+    run_dir = tmp_path / "run"
+    out = run_scenario(path, run_dir, "--listen", endpoint, "--keys", str(bundle), timeout=180)
+    assert out.returncode == 0, out.stderr[-2000:]
+    tr = read_trajectories(run_dir)
+    assert np.abs(tr.s - run_reference(load(path)).s).max() <= 1e-9
