@@ -15,8 +15,8 @@ import time
 import pytest
 import zenoh
 
-from bus import access, keys
-from bus.session import client_config, free_tcp_endpoint, router_config
+from bus import access, keys, wire
+from bus.session import MAX_MESSAGE, client_config, free_tcp_endpoint, router_config
 from scenario import load
 from tests.conftest import SCENARIOS
 
@@ -254,3 +254,22 @@ def test_every_kind_of_rule_the_generator_emits_is_tested_here(sc):
     # Every user of the run has a subject and a policy, and nothing names the whole run.
     assert {s["id"] for s in rules["subjects"]} == set(access.users(sc))
     assert not any(k == keys.run_space(RUN) for r in rules["rules"] for k in r["key_exprs"])
+
+
+def test_a_message_beyond_the_links_bound_is_dropped_and_one_within_arrives(sc, bus, open_as):
+    """zenoh's default bound is 1 GiB; ours is MAX_MESSAGE, above the wire's own bound so
+    that an oversized message still arrives to be counted (bus/wire.py)."""
+    router, _, _ = bus
+    got: list[int] = []
+    sub = router.declare_subscriber(keys.control_fault(RUN), lambda s: got.append(len(s.payload.to_bytes())))
+    control = open_as(access.CONTROL)
+    pub = control.declare_publisher(keys.control_fault(RUN))
+    fits, too_big = wire.MAX_PAYLOAD + 1, 2 * MAX_MESSAGE
+    deadline = time.monotonic() + WAIT
+    while fits not in got and time.monotonic() < deadline:
+        pub.put(b"\0" * too_big)
+        pub.put(b"\0" * fits)
+        time.sleep(0.1)
+    time.sleep(SETTLE)
+    assert fits in got and too_big not in got
+    sub.undeclare()
