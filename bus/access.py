@@ -44,11 +44,6 @@ SECRETS_DIR = "secrets"  # inside the run folder, 0700
 DICTIONARY = "router-users.txt"  # the router's user:password dictionary, 0600
 MAX_SESSIONS_SLACK = 16  # sessions beyond one per process: control clients, hosts, restarts
 
-# Agent messages by direction, seen from the router: ingress comes from the user's
-# session, egress goes to it.
-_PUB = ("put",)
-_SUB = ("declare_subscriber",)
-
 
 def agent_user(agent: int) -> str:
     return keys.sender_name(agent)
