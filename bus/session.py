@@ -5,7 +5,8 @@ relays between peers, and later access control needs every flow to pass a router
 Multicast scouting is always off: endpoints are explicit. The admin space is off (it
 would tell any client every key and session of the run). A message larger than
 `MAX_MESSAGE` is dropped by the receiving link instead of being reassembled (zenoh's
-default is 1 GiB); the access control of a run is added by `bus.access`.
+default is 1 GiB), and shared memory is off so that no message goes around that bound;
+the access control of a run is added by `bus.access`.
 """
 
 from __future__ import annotations
@@ -31,6 +32,9 @@ def _base(mode: str) -> zenoh.Config:
     conf.insert_json5("mode", json.dumps(mode))
     conf.insert_json5("scouting/multicast/enabled", "false")
     conf.insert_json5("transport/link/rx/max_message_size", str(MAX_MESSAGE))
+    # Off: a payload zenoh moved into shared memory skips the link's reassembly and with
+    # it the bound above (seen with zenoh 1.10); the wire's messages are a few KiB.
+    conf.insert_json5("transport/shared_memory/enabled", "false")
     return conf
 
 
