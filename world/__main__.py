@@ -1,7 +1,9 @@
-"""`python -m world --scenario FILE --run-id R --run-dir DIR --connect ENDPOINT`
+"""`python -m world --scenario FILE --run-id R --run-dir DIR --connect ENDPOINT
+--credentials FILE`
 
 The scenario is the resolved one the launcher wrote into the run folder (`--rate` already
-applied)."""
+applied). The credentials file (0600) is the one the launcher wrote for this process
+into the run folder (docs/security.md); `--keys FILE` adds this host's TLS bundle."""
 
 import argparse
 import logging

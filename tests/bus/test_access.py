@@ -273,3 +273,29 @@ def test_a_message_beyond_the_links_bound_is_dropped_and_one_within_arrives(sc, 
     time.sleep(SETTLE)
     assert fits in got and too_big not in got
     sub.undeclare()
+
+
+def test_a_host_daemons_user_carries_its_run_and_nothing_else(sc, tmp_path):
+    """The hosts' rule (for `formation host`, issue 10): a host's router relays anything of
+    its run, since its own copy of the rules filters its own clients; not another run's."""
+    creds = access.make_credentials(sc, hosts=("beta",))
+    dictionary = access.write_credentials(tmp_path, creds)
+    endpoint = free_tcp_endpoint()
+    conf = access.enforce(router_config([endpoint]), dictionary, access.access_rules(sc, RUN, hosts=("beta",)))
+    other = keys.command("otherrun", 3)
+    with zenoh.open(conf) as router, \
+            zenoh.open(access.authenticate(client_config([endpoint]), creds["host-beta"])) as host:
+        got: set[str] = set()
+        for k in (keys.command(RUN, 3), keys.sensing(RUN, 1), other):
+            router.declare_subscriber(k, lambda s: got.add(str(s.key_expr)))
+        pubs = [host.declare_publisher(k) for k in (keys.command(RUN, 3), keys.sensing(RUN, 1), other)]
+        collect_until(got, {keys.command(RUN, 3), keys.sensing(RUN, 1)}, lambda: [p.put(b"x") for p in pubs])
+    assert got == {keys.command(RUN, 3), keys.sensing(RUN, 1)}
+    rules = access.access_rules(sc, RUN, hosts=("beta",))
+    assert {(f, m) for r in rules["rules"] for f in r["flows"] for m in r["messages"]} <= set(TESTED) | HOSTS_ONLY
+
+
+# Kinds only the hosts' rule emits. It is one grant of every kind on the run's keys; the
+# test above checks its scope (this run's keys, not another's) with puts only.
+HOSTS_ONLY = {("ingress", m) for m in ("delete", "liveliness_query")} | {("egress", m) for m in (
+    "delete", "declare_queryable", "liveliness_query", "declare_liveliness_subscriber")}
