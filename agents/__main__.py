@@ -1,7 +1,9 @@
-"""`python -m agents --scenario FILE --id I --run-id R --run-dir DIR --connect ENDPOINT`
+"""`python -m agents --scenario FILE --id I --run-id R --run-dir DIR --connect ENDPOINT
+--credentials FILE`
 
 The scenario is the resolved one the launcher wrote into the run folder (`--rate` already
-applied)."""
+applied). The credentials file (0600) is the one the launcher wrote for this process
+into the run folder (docs/security.md); `--keys FILE` adds this host's TLS bundle."""
 
 import argparse
 import logging
@@ -10,7 +12,7 @@ from pathlib import Path
 
 from agents.node import run
 from bus.lifecycle import add_launcher_arg, die_with_launcher
-from bus.session import add_connect_arg, client_config
+from bus.session import add_connect_arg, client_config_from_args
 from scenario import ScenarioError, load
 from scenario.modes import add_option_args, options_from_args
 
@@ -33,14 +35,15 @@ def main(argv=None) -> int:
         opts = options_from_args(a)
         logging.basicConfig(level=opts.log_level, format=f"%(asctime)s agent-{a.id} %(levelname)s %(message)s")
         sc = load(a.scenario)
-    except (ScenarioError, ValueError) as exc:
+        conf = client_config_from_args(a)
+    except (ScenarioError, ValueError, OSError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     if a.id not in sc.ids:
         print(f"error: {a.scenario}: no agent with id {a.id}", file=sys.stderr)
         return 2
-    return run(client_config(a.connect), sc, a.id, a.run_id, a.run_dir, opts.startup_timeout, a.restart, opts.mode,
-               opts.stream, opts.command_max_age)
+    return run(conf, sc, a.id, a.run_id, a.run_dir, opts.startup_timeout, a.restart, opts.mode, opts.stream,
+               opts.command_max_age)
 
 
 if __name__ == "__main__":

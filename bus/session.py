@@ -2,7 +2,11 @@
 
 Every process but the router is a client of a router: since zenoh 1.9 a router no longer
 relays between peers, and later access control needs every flow to pass a router.
-Multicast scouting is always off: endpoints are explicit.
+Multicast scouting is always off: endpoints are explicit. The admin space is off (it
+would tell any client every key and session of the run). A message larger than
+`MAX_MESSAGE` is dropped by the receiving link instead of being reassembled (zenoh's
+default is 1 GiB), and shared memory is off so that no message goes around that bound;
+the access control of a run is added by `bus.access`.
 """
 
 from __future__ import annotations
@@ -10,8 +14,17 @@ from __future__ import annotations
 import argparse
 import json
 import socket
+from pathlib import Path
 
 import zenoh
+
+from bus.access import authenticate, read_credential
+from bus.tls import read_bundle, use_tls
+from bus.wire import MAX_PAYLOAD
+
+# Bytes a link reassembles at most: the wire's own bound with room for the key and headers,
+# and for an oversized message to arrive and be counted by `wire.decode` (docs/security.md).
+MAX_MESSAGE = 4 * MAX_PAYLOAD
 
 
 # The link protocols of zenoh 1.10 (`zenoh-link`); those with a host:port address first.
@@ -39,6 +52,10 @@ def _base(mode: str) -> zenoh.Config:
     conf = zenoh.Config()
     conf.insert_json5("mode", json.dumps(mode))
     conf.insert_json5("scouting/multicast/enabled", "false")
+    conf.insert_json5("transport/link/rx/max_message_size", str(MAX_MESSAGE))
+    # Off: a payload zenoh moved into shared memory skips the link's reassembly and with
+    # it the bound above (seen with zenoh 1.10); the wire's messages are a few KiB.
+    conf.insert_json5("transport/shared_memory/enabled", "false")
     return conf
 
 
@@ -58,7 +75,6 @@ def router_config(listen: list[str], connect: list[str] = ()) -> zenoh.Config:
     conf.insert_json5("listen/endpoints", json.dumps(list(listen)))
     if connect:
         conf.insert_json5("connect/endpoints", json.dumps(list(connect)))
-    conf.insert_json5("adminspace/enabled", "true")
     return conf
 
 
@@ -74,6 +90,25 @@ def add_connect_arg(parser: argparse.ArgumentParser) -> None:
         "--connect", action="append", required=True, metavar="ENDPOINT",
         help="zenoh router endpoint, e.g. tcp/127.0.0.1:7447 (repeatable)",
     )
+    parser.add_argument(
+        "--credentials", type=Path, metavar="FILE",
+        help="this process's user:password file (0600), written by the launcher into the run folder",
+    )
+    parser.add_argument(
+        "--keys", type=Path, metavar="FILE",
+        help="this host's key bundle (0600) for tls/ endpoints (formation keys init)",
+    )
+
+
+def client_config_from_args(a: argparse.Namespace) -> zenoh.Config:
+    """The client configuration of `--connect`, `--credentials` and `--keys` (OSError,
+    ValueError)."""
+    conf = client_config(a.connect)
+    if a.credentials is not None:
+        authenticate(conf, read_credential(a.credentials))
+    if a.keys is not None:
+        use_tls(conf, read_bundle(a.keys))
+    return conf
 
 
 def publisher(session: zenoh.Session, key: str) -> zenoh.Publisher:

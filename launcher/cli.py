@@ -40,10 +40,29 @@ def _cmd_run(a: argparse.Namespace) -> int:
             check_endpoint(e, "--connect")
     except ValueError as exc:  # a bad flag: the user's mistake
         raise UserError(str(exc)) from None
+    from bus.tls import InsecureEndpoint, check_endpoints, read_bundle
+
+    endpoints = [*(a.listen or []), *(a.connect or [])]
+    try:  # off loopback only tls/, unless --insecure (then a warning, once)
+        warning = check_endpoints(endpoints, a.insecure)
+        if a.keys is not None:
+            read_bundle(a.keys)
+        elif any(e.startswith("tls/") for e in endpoints):
+            raise ValueError("a tls/ endpoint needs this host's key bundle: --keys FILE (formation keys init)")
+    except (InsecureEndpoint, ValueError, OSError) as exc:
+        raise UserError(str(exc)) from None
+    if warning:
+        sys.stderr.write(warning)
     sc = at_rate(load(a.scenario), opts.rate)
     out = a.out if a.out is not None else Path("runs") / sc.run.name
     live = LiveView(view=a.view, serve=a.serve) if a.view or a.serve is not None else None
-    return launch(sc, out, opts, listen=a.listen, connect=a.connect or [], live=live)
+    return launch(sc, out, opts, listen=a.listen, connect=a.connect or [], live=live, tls_keys=a.keys)
+
+
+def _cmd_keys(a: argparse.Namespace) -> int:
+    from launcher.keys import main as keys_main
+
+    return keys_main(a)
 
 
 def _cmd_fault(a: argparse.Namespace) -> int:
@@ -144,7 +163,16 @@ def parser() -> argparse.ArgumentParser:
                         f"(default {DEFAULT_PORT}); prints the URLs to open")
     # The log level comes from -v/-q, the stream from --view/--serve.
     add_option_args(r, tuple(f.name for f in dataclasses.fields(RunOptions) if f.name not in ("log_level", "stream")))
+    r.add_argument("--keys", type=Path, metavar="FILE",
+                   help="this host's key bundle for tls/ endpoints (formation keys init; docs/security.md)")
+    r.add_argument("--insecure", action="store_true", help="allow tcp/ endpoints off loopback (unencrypted)")
     r.set_defaults(func=_cmd_run)
+
+    k = add("keys", help="the swarm's certificate authority and the hosts' key bundles")
+    from launcher.keys import add_arguments as add_keys_arguments
+
+    add_keys_arguments(k)
+    k.set_defaults(func=_cmd_keys)
 
     st = add("stop", help="stop a running swarm from any terminal, as Ctrl-C on its `formation run`")
     st.add_argument("run_dir", type=Path)

@@ -20,7 +20,7 @@ from typing import Iterator, TextIO
 import zenoh
 
 from bus import keys, wire
-from bus.session import client_config
+from launcher.secure import control_config
 from launcher.rundir import STOP_SENDER, NotRunning, RunInfo, read_run, require_running
 from launcher.progress import progress_line
 
@@ -37,7 +37,11 @@ def join(info: RunInfo) -> Iterator[zenoh.Session]:
     """A client session on the run's router, or UserError if the run is not running."""
     require_running(info)
     try:
-        session = zenoh.open(client_config(info.router))
+        conf = control_config(info.run_dir, info.router)  # the launcher's credentials, from the run folder
+    except (FileNotFoundError, OSError, ValueError) as exc:
+        raise NotRunning(info.run_dir, str(exc)) from None
+    try:
+        session = zenoh.open(conf)
     except zenoh.ZError as exc:
         raise NotRunning(info.run_dir, f"no router answers at {', '.join(info.router)} ({_short(exc)})") from None
     with session:

@@ -27,6 +27,7 @@ from launcher.live import LiveView
 from launcher.progress import progress_line
 from launcher.rundir import (RUN_JSON_TMP, SCENARIO_FILE, STOP_SENDER, UserError, launcher_identity, prepare_out,
                              run_files)
+from launcher.secure import ACCESS_FILE, RunAccess
 from scenario import dumps
 from scenario.modes import RunOptions
 
@@ -98,7 +99,8 @@ class Progress:
 
 
 def launch(scenario, run_dir: Path, opts: RunOptions = RunOptions(), listen: list[str] | None = None,
-           connect: list[str] = (), stream: TextIO = sys.stderr, live: LiveView | None = None) -> int:
+           connect: list[str] = (), stream: TextIO = sys.stderr, live: LiveView | None = None,
+           tls_keys: Path | None = None) -> int:
     """Run the scenario (already at `opts.rate`) as a distributed swarm; returns the exit
     code for the CLI. With `live`, every process also streams to a live view."""
     sc = scenario
@@ -135,9 +137,10 @@ def launch(scenario, run_dir: Path, opts: RunOptions = RunOptions(), listen: lis
     lost: set[str] = set()  # agents that died with no fault to kill them
     progress = Progress(stream, sc.run.name)
     failure: str | None = None
+    run_access = RunAccess(run_dir, sc, run_id, keys=tls_keys)  # this run's credentials, access rules, TLS
     try:
         try:
-            router_session = zenoh.open(router_config(listen, list(connect)))
+            router_session = zenoh.open(run_access.router(router_config(listen, list(connect))))
         except zenoh.ZError as exc:  # e.g. the port is taken: zenoh's message ends in a source location
             raise UserError(f"cannot host the router on {', '.join(listen)}: {str(exc).split(' at /')[0]}") from None
         with router_session as router:
@@ -162,6 +165,8 @@ def launch(scenario, run_dir: Path, opts: RunOptions = RunOptions(), listen: lis
                     # which then stops the children in order.
                     # -P: the working directory does not come first on sys.path, so a folder
                     # holding packages named like ours cannot shadow them.
+                    # --credentials: a file only this user can read; never the secret itself.
+                    args = [*args, *run_access.child_args(role)]
                     proc = subprocess.Popen([sys.executable, "-P", *args], stdout=log_file, stderr=subprocess.STDOUT,
                                             stdin=subprocess.DEVNULL, start_new_session=True)
                 child = Child(role, proc, log_path)
@@ -214,6 +219,7 @@ def launch(scenario, run_dir: Path, opts: RunOptions = RunOptions(), listen: lis
         _stop_all(children)
         if live is not None:
             live.stop(stream, run_dir)  # after the children: each has flushed its stream
+        run_access.close()
         for s, handler in old.items():
             signal.signal(s, handler)
 

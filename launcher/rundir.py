@@ -14,6 +14,8 @@ import socket
 from dataclasses import dataclass
 from pathlib import Path
 
+from launcher.secure import ACCESS_FILE
+
 RUN_FILE = "run.json"
 RUN_JSON_TMP = ".run.json.tmp"  # run.json is written here first, then renamed
 STOP_SENDER = "formation-stop"  # the only sender of a StopRequest the launcher takes
@@ -55,7 +57,7 @@ def role_files(role: str) -> list[str]:
 
 def run_files(roles: list[str]) -> list[str]:
     """Every file a run with these processes writes into its folder."""
-    names = {RUN_FILE, RUN_JSON_TMP, SCENARIO_FILE, "recording.rrd", "summary.json", "live.log"}
+    names = {RUN_FILE, RUN_JSON_TMP, SCENARIO_FILE, ACCESS_FILE, "recording.rrd", "summary.json", "live.log"}
     for role in roles:
         names.update(role_files(role))
     return sorted(names)

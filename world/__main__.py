@@ -1,7 +1,9 @@
-"""`python -m world --scenario FILE --run-id R --run-dir DIR --connect ENDPOINT`
+"""`python -m world --scenario FILE --run-id R --run-dir DIR --connect ENDPOINT
+--credentials FILE`
 
 The scenario is the resolved one the launcher wrote into the run folder (`--rate` already
-applied)."""
+applied). The credentials file (0600) is the one the launcher wrote for this process
+into the run folder (docs/security.md); `--keys FILE` adds this host's TLS bundle."""
 
 import argparse
 import logging
@@ -9,7 +11,7 @@ import sys
 from pathlib import Path
 
 from bus.lifecycle import add_launcher_arg, die_with_launcher
-from bus.session import add_connect_arg, client_config
+from bus.session import add_connect_arg, client_config_from_args
 from scenario import ScenarioError, load
 from scenario.modes import add_option_args, options_from_args
 from world.node import run
@@ -31,10 +33,11 @@ def main(argv=None) -> int:
         opts = options_from_args(a)
         logging.basicConfig(level=opts.log_level, format="%(asctime)s world %(levelname)s %(message)s")
         sc = load(a.scenario)
-    except (ScenarioError, ValueError) as exc:
+        conf = client_config_from_args(a)
+    except (ScenarioError, ValueError, OSError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    return run(client_config(a.connect), sc, a.run_id, a.run_dir, opts)
+    return run(conf, sc, a.run_id, a.run_dir, opts)
 
 
 if __name__ == "__main__":

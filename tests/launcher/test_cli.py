@@ -16,12 +16,13 @@ import sys
 
 import pytest
 
-from bus import wire
+from bus import access, wire
 from bus.session import check_endpoint, free_tcp_endpoint
 from launcher.cli import log_level, main
 from launcher.progress import progress_line
 from launcher.rundir import process_start
 from launcher.run import Progress
+from scenario import load
 from tests.conftest import ROOT, SCENARIOS
 
 
@@ -44,6 +45,8 @@ def _run_folder(path, *, alive: bool, router: list[str] | None = None, scenario=
             "launcher_host": socket.gethostname(),
             "launcher_start": process_start(os.getpid()) if alive else "0", "processes": {}, "files": []}
     (path / "run.json").write_text(json.dumps(info))
+    if alive:  # a running run's folder holds its control credentials (bus.access)
+        access.write_credentials(path, access.make_credentials(load(SCENARIOS / "paper-fig4.toml")))
     if summary:
         (path / "summary.json").write_text(json.dumps({"status": summary}))
     return path
