@@ -183,6 +183,13 @@ class Scenario:
                     fail(f"agent[id={a.id}].{name}", f"expected {dim} numbers (dim = {dim})")
         if self.leader.id not in seen:
             fail("leader.id", f"no [[agent]] has id {self.leader.id}")
+        if any(x != 0.0 for x in self.agent(self.leader.id).offset):
+            # The offsets are the desired positions relative to the leader (x*_i = x_1 + δ_i):
+            # the enclosing diameter D (Sec. 3.2) and the rotation of eq. (10) are taken
+            # about the origin of the offsets, which must therefore be the leader.
+            fail(f"agent[id={self.leader.id}].offset",
+                 f"the leader's offset must be zero (offsets are relative to the leader; eq. 9-10 "
+                 f"scale and rotate them about it), got {list(self.agent(self.leader.id).offset)}")
         lead = self.leader
         if lead.trajectory == "sine":
             for name in ("velocity", "amplitude"):

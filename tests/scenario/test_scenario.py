@@ -55,6 +55,8 @@ def test_derived_values():
         ('trajectory = "sine"', 'trajectory = "circle"', r"leader\.trajectory: expected one of"),
         ("[graph]", "[graphs]", r"<top>\.graphs: unknown key"),
         ("seed = 1", "seed = 1.5", r"scenario\.seed: expected an integer"),
+        ("start = [0.0, 0.0]\noffset = [0.0, 0.0]", "start = [0.0, 0.0]\noffset = [0.5, 0.0]",
+         r"agent\[id=1\]\.offset: the leader's offset must be zero .*got \[0\.5, 0\.0\]"),
     ],
 )
 def test_bad_scenarios_are_refused_naming_the_field(old, new, message):
@@ -84,6 +86,15 @@ def test_cli_refuses_a_bad_file_with_one_line_and_exit_2(tmp_path):
     assert out.returncode == 2
     assert out.stderr.strip().splitlines() == [f"error: {bad}: scenario.dt: must be positive, got 0"]
     assert not (tmp_path / "run").exists()  # refused before any process started
+
+
+def test_cli_check_refuses_a_leader_offset_with_exit_2(tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_text(edited("start = [0.0, 0.0]\noffset = [0.0, 0.0]", "start = [0.0, 0.0]\noffset = [0.0, -1.0]"))
+    out = subprocess.run([sys.executable, "-m", "launcher", "check", str(bad)],
+                         cwd=ROOT, capture_output=True, text=True, timeout=60)
+    assert out.returncode == 2
+    assert "agent[id=1].offset: the leader's offset must be zero" in out.stderr
 
 
 FIG8 = (SCENARIOS / "paper-fig8.toml").read_text()
