@@ -47,6 +47,7 @@ class Sensed(NamedTuple):
     proximity: tuple[int, ...]  # indices (rows of s) of the agents within range d
     rel_proximity: np.ndarray  # (p, m)
     rel_obstacles: np.ndarray  # (q, m): o_ik - s_i, closest point of each convex obstacle in range
+    # (mirrored through s_i when the agent is inside it: `repulsion_point`)
     rel_circles: np.ndarray  # (c, m): c_oj - s_i, centre of each nonconvex obstacle's circle in range
     circle_radii: np.ndarray  # (c,): r_oj
     circle_velocities: np.ndarray  # (c, m): v_oj (zero for stationary: µ_j = 0)
@@ -62,16 +63,33 @@ def passage_rows(passages) -> np.ndarray:
     return np.array(rows, float).reshape(-1, 8)
 
 
+def repulsion_point(p: np.ndarray, ob: ObstacleNow) -> np.ndarray:
+    """The point o_ik of a convex obstacle that eq. (7)-(8) repel agent i at p from.
+
+    Outside the obstacle: the closest point of its boundary (eq. 8). Inside it (the agent
+    has crossed the boundary, e.g. by a step too large for the repulsion, see
+    `core.stiffness`): that boundary point mirrored through p, p - (q - p). Eq. (8) pushes
+    away from the point it is given; from the closest boundary point itself it would push
+    an agent inside further in, towards the centre. From the mirror it pushes along the
+    shortest way out, with the magnitude it has at the same distance outside (and, like
+    eq. 8 everywhere, none deeper than d).
+    """
+    if ob.shape == "polygon":
+        q = geometry.closest_point_polygon(p, ob.vertices)
+    else:
+        q = geometry.closest_point_circle(p, ob.center, ob.radius)
+    if geometry.signed_distance(p, ob.shape, ob.center, ob.radius, ob.vertices) < 0:
+        return 2.0 * p - q
+    return q
+
+
 def _sense_world(p: np.ndarray, m: int, obstacles: list[ObstacleNow], sensing_range: float,
                  passages: np.ndarray) -> tuple[np.ndarray, ...]:
     """What an agent at p senses of the obstacles and passages within `sensing_range`."""
     points, circles, radii, velocities = [], [], [], []
     for ob in obstacles:
         if ob.convex:
-            if ob.shape == "polygon":
-                q = geometry.closest_point_polygon(p, ob.vertices)
-            else:
-                q = geometry.closest_point_circle(p, ob.center, ob.radius)
+            q = repulsion_point(p, ob)
             if np.sqrt((q - p) @ (q - p)) <= sensing_range:
                 points.append(q - p)
         else:

@@ -1,7 +1,8 @@
 import numpy as np
 
 from core import metrics
-from core.kinematics import euler_step, sense, sense_all
+from core import laws
+from core.kinematics import euler_step, obstacles_at, sense, sense_all
 
 
 def test_euler_step_is_s_plus_dt_v():
@@ -65,3 +66,37 @@ def test_batched_metrics_equal_the_per_step_ones_to_the_last_bit():
         for k, s in enumerate(S):
             assert (value[k], a[k], b[k]) == metrics.min_distance(s)
             assert errors[k] == metrics.formation_error(s, delta, edges)
+
+
+class _Ob:
+    """A stationary obstacle with the interface `obstacles_at` reads (`scenario.Obstacle`)."""
+
+    def __init__(self, shape, center=(), radius=0.0, vertices=()):
+        self.shape, self.convex, self.radius = shape, True, radius
+        self.center, self.vertices, self.velocity = center, vertices, (0.0, 0.0)
+
+    def at(self, t):
+        return np.array(self.center, float), np.array(self.vertices, float).reshape(-1, 2)
+
+
+def test_repulsion_inside_a_convex_circle_pushes_out_along_the_shortest_way():
+    # Agent 1 cm inside a circle of radius 0.1 centred at the origin, on the +x side: the
+    # shortest way out is +x. Eq. (8) on the closest boundary point itself would push it
+    # towards the centre (issue 9, bug 4).
+    obs = obstacles_at([_Ob("circle", center=(0.0, 0.0), radius=0.1)], 0.0)
+    s = np.array([[0.09, 0.0]])
+    seen = sense(s, 0, np.array([], dtype=int), d=0.5, obstacles=obs)
+    f = laws.f_o(seen.rel_obstacles, 0.5)
+    assert f[0] > 90_000 and abs(f[1]) < 1e-9
+    # the same magnitude as 1 cm outside, mirrored
+    out = sense(np.array([[0.11, 0.0]]), 0, np.array([], dtype=int), d=0.5, obstacles=obs)
+    np.testing.assert_allclose(f, laws.f_o(out.rel_obstacles, 0.5))
+
+
+def test_repulsion_inside_a_convex_polygon_pushes_out_through_the_nearest_edge():
+    # A wall 0.2 thick (y in [0, 0.2]); the agent is 0.05 in from its lower edge: out is -y.
+    wall = _Ob("polygon", vertices=((0.0, 0.0), (2.0, 0.0), (2.0, 0.2), (0.0, 0.2)))
+    obs = obstacles_at([wall], 0.0)
+    seen = sense(np.array([[1.0, 0.05]]), 0, np.array([], dtype=int), d=0.5, obstacles=obs)
+    f = laws.f_o(seen.rel_obstacles, 0.5)
+    assert f[1] < 0 and abs(f[0]) < 1e-9
