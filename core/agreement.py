@@ -2,7 +2,14 @@
 
 Algorithm 1 is max-consensus over the undirected communication graph: every round each
 agent keeps the max of its own value and its neighbours'; after L_G rounds (the graph's
-diameter) all agree (Proposition 1). σ and θ are agreed together, each by its own max.
+diameter) all agree (Proposition 1).
+
+σ and θ are agreed together, as one pair, by the max of one total order (`rank`): the pair
+with the largest σ wins; on equal σ, the larger turn |θ|, then the larger θ. The agreed
+pair is therefore always one agent's proposal, i.e. one passage's (σ, θ) or (1, 0) for
+none: a rotation is never mixed from two passages, and a negative θ is applied as well as
+a positive one (a max over θ alone would never leave 0 for a negative θ). The paper agrees
+only on σ and says θ is agreed "the same way"; this is our reading.
 """
 
 from __future__ import annotations
@@ -41,7 +48,9 @@ def passage_proposal(passages: np.ndarray, offsets: np.ndarray, d: float,
     passages: (p, 8) rows [id, centre - s_i (2), unit axis (2), length, width, rotation],
     the passages sensed now. For a passage still to be passed, the formation's diameter D
     must fit in the free width less d on each side (beyond d the walls exert no repulsion,
-    eq. 8): σ_i = D / (width - 2d); θ_i is the passage's rotation.
+    eq. 8): σ = max(1, D / (width - 2d)); θ is the passage's rotation. Of the passages
+    still to be passed, the one whose (σ, θ) ranks highest (`rank`) is proposed, so the
+    proposal is always one passage's pair (or `NO_PASSAGE`).
 
     A passage is passed, for good, once the agent is past its exit by D/2 + d, or out of
     its range after last seeing it behind; until then it is needed while sensed, and while
@@ -60,14 +69,25 @@ def passage_proposal(passages: np.ndarray, offsets: np.ndarray, d: float,
         length, width, rotation = row[5], row[6], row[7]
         passed = memory.get(pid, (False,))[0] or along < -(0.5 * length + 0.5 * D + d)
         memory[pid] = (passed, along, D / (width - 2.0 * d), float(rotation))
-    sigma, theta = 1.0, 0.0
-    for pid, (passed, along, need, rotation) in list(memory.items()):
+    needed = []
+    for pid, (passed, along, need, rotation) in sorted(memory.items()):
         if not passed and pid not in seen and along < 0:
             passed = True
             memory[pid] = (passed, along, need, rotation)
         if not passed:
-            sigma, theta = max(sigma, need), max(theta, rotation)
-    return (sigma, theta), memory
+            needed.append((max(1.0, need), rotation))
+    return (max(needed, key=rank) if needed else NO_PASSAGE), memory
+
+
+NO_PASSAGE = (1.0, 0.0)  # (σ, θ) with no passage to pass: the offsets as given
+
+
+def rank(value: tuple[float, float]) -> tuple[float, float, float]:
+    """The order of (σ, θ) proposals in Algorithm 1's max (see the module docstring): by σ,
+    then |θ|, then θ. It is a total order on pairs, so the max over any set of proposals is
+    one of them."""
+    sigma, theta = value
+    return (sigma, abs(theta), theta)
 
 
 RETRY_SECONDS = 0.25  # simulated time between attempts to regrow the formation after a passage
@@ -80,12 +100,12 @@ def retry_steps(dt: float) -> int:
 
 def should_start(proposal: tuple[float, float], agreed: tuple[float, float],
                  steps_since_last: int, retry_steps: int, passed_one: bool) -> bool:
-    """Start an agreement when the agent needs more than agreed (a passage ahead), or, having
-    passed a passage (`passed_one`), less, and the last agreement is at least `retry_steps`
+    """Start an agreement when the agent's proposal ranks above the agreed pair (`rank`: a
+    passage ahead), or, having passed a passage (`passed_one`), below it, and the last agreement is at least `retry_steps`
     old: a regrow is refused while any agent still needs the passage, so it is retried,
     not spammed."""
-    more = proposal[0] > agreed[0] or proposal[1] > agreed[1]
-    less = proposal[0] < agreed[0] or proposal[1] < agreed[1]
+    more = rank(proposal) > rank(agreed)
+    less = rank(proposal) < rank(agreed)
     return more or (less and passed_one and steps_since_last >= retry_steps)
 
 
@@ -95,9 +115,9 @@ def passed_any(memory: dict) -> bool:
 
 
 def max_round(own: tuple[float, float], received: list[tuple[float, float]]) -> tuple[float, float]:
-    """One round of Algorithm 1 at one agent: the max over itself and its neighbours."""
-    values = [own, *received]
-    return max(v[0] for v in values), max(v[1] for v in values)
+    """One round of Algorithm 1 at one agent: the max over itself and its neighbours, in the
+    order of `rank` (the first of equal pairs)."""
+    return tuple(max([own, *received], key=rank))
 
 
 def algorithm1(values: dict[int, tuple[float, float]], neighbours: dict[int, tuple[int, ...]],

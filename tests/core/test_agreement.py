@@ -26,6 +26,45 @@ def test_proposal_fits_the_diameter_in_the_width_less_d_each_side():
     assert agreement.passage_proposal(behind, offsets, 0.2, memory)[0] == (1.0, 0.0)
 
 
+def _passage(pid, along, width, rotation):
+    """A passage row (`kinematics.passage_rows`, relative to the agent) `along` m ahead on +x."""
+    return [pid, along, 0.0, 1.0, 0.0, 2.0, width, rotation]
+
+
+OFFSETS = np.array([[0.0, 0.0], [1.0, 1.0], [-1.0, 1.0]])  # D = 2 sqrt 2
+
+
+@pytest.mark.parametrize("rotation", [-0.5, 0.5])
+def test_a_passage_rotation_of_either_sign_is_proposed(rotation):
+    (sigma, theta), _ = agreement.passage_proposal(np.array([_passage(0, 3.0, 3.0, rotation)]), OFFSETS, 0.2, {})
+    assert theta == rotation and sigma == pytest.approx(2 * np.sqrt(2) / 2.6)
+
+
+def test_a_wide_passage_with_a_negative_rotation_still_turns_the_formation():
+    # No scaling needed (sigma = 1): only the turn; a max over theta alone would keep 0.
+    (sigma, theta), _ = agreement.passage_proposal(np.array([_passage(0, 3.0, 10.0, -0.5)]), OFFSETS, 0.2, {})
+    assert (sigma, theta) == (1.0, -0.5)
+    assert agreement.should_start((1.0, -0.5), (1.0, 0.0), 1, 250, False)
+
+
+def test_of_two_passages_the_one_needing_the_larger_sigma_is_proposed_with_its_own_theta():
+    # Passage 0 needs sigma 4 and turns by -0.5; passage 1 needs about 1.33 and turns by +0.3.
+    narrow, wide = 0.4 + np.sqrt(2) / 2, 0.4 + 3 * np.sqrt(2) / 2
+    rows = np.array([_passage(0, 3.0, narrow, -0.5), _passage(1, 2.0, wide, 0.3)])
+    (sigma, theta), _ = agreement.passage_proposal(rows, OFFSETS, 0.2, {})
+    assert sigma == pytest.approx(4.0) and theta == -0.5  # never (4, 0.3): no mix of the two
+    (sigma, theta), _ = agreement.passage_proposal(rows[::-1].copy(), OFFSETS, 0.2, {})
+    assert sigma == pytest.approx(4.0) and theta == -0.5  # the order of sensing does not matter
+
+
+def test_the_agreed_pair_is_one_agents_proposal():
+    values = {1: (1.0, 0.0), 2: (2.0, -0.5), 3: (1.5, 0.8), 4: (2.0, 0.25), 5: (1.0, -0.9)}
+    result = agreement.algorithm1(values, _path(5), rounds=4)[-1]
+    assert set(result.values()) == {(2.0, -0.5)}  # equal sigma: the larger turn |theta| wins
+    # sigma 1 everywhere: a turn wins over none, of either sign
+    assert agreement.algorithm1({1: (1.0, 0.0), 2: (1.0, -0.5)}, _path(2), 1)[-1] == {1: (1.0, -0.5), 2: (1.0, -0.5)}
+
+
 def test_should_start_on_need_and_retries_regrow_only_after_a_pass():
     assert agreement.should_start((4.0, 0.0), (1.0, 0.0), 1, 250, False)
     assert not agreement.should_start((1.0, 0.0), (4.0, 0.0), 1000, 250, False)  # never saw a passage
@@ -83,19 +122,20 @@ def test_consensus_rejects_zero_rounds_and_ignores_strangers():
     assert node.start(5, (1.0, 0.0)) == (3.0, 0.0)
 
 
-def test_agreed_rotation_turns_the_formation_about_the_leader_eq10(tmp_path):
+@pytest.mark.parametrize("rotation", [0.5, -0.5])
+def test_agreed_rotation_turns_the_formation_about_the_leader_eq10(tmp_path, rotation):
     from scenario import load
     from tests.conftest import SCENARIOS, variant
     from core.reference import run_reference
 
     path = variant(SCENARIOS / "paper-fig6.toml", tmp_path / "rot.toml", duration="4.0", width="3.0")
-    text = path.read_text().replace("width = 3.0", "width = 3.0\nrotation = 0.5")
+    text = path.read_text().replace("width = 3.0", f"width = 3.0\nrotation = {rotation}")
     path.write_text(text)
     sc = load(path)
     tr = run_reference(sc)
-    # sigma = D / (3 - 2 d) = 2 sqrt 2 / 2.6; theta = 0.5: the followers sit at R(0.5) δ / σ
+    # sigma = D / (3 - 2 d) = 2 sqrt 2 / 2.6; the followers sit at R(theta) δ / σ
     sigma = 2 * np.sqrt(2) / (3.0 - 2 * 0.2)
-    want = agreement.rotate(sc.delta, 0.5) / sigma
+    want = agreement.rotate(sc.delta, rotation) / sigma
     got = tr.s[-1] - tr.s[-1, sc.index(1)]
     np.testing.assert_allclose(got, want, atol=0.02)
 
