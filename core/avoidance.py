@@ -387,3 +387,44 @@ def threat_passed(rel_centre: np.ndarray, v_o: np.ndarray, v_i: np.ndarray) -> b
     v_o = _vector("v_o", v_o, w.shape[0])
     v_i = _vector("v_i", v_i, w.shape[0])
     return bool(w @ (v_o - v_i) > 0)
+
+
+def crossing_ahead(rel_centre: np.ndarray, v_o: np.ndarray, course: np.ndarray, band: float,
+                   behind: float = 0.0) -> bool:
+    """Sec. 3.4, the end of an evasion from a moving circle: whether its centre can still
+    cross the agent's held course line ahead of the agent, or within `behind` of it.
+
+    rel_centre: (m,) c_oj - s_i (m); v_o: (m,) the obstacle's velocity (m/s); course: (m,)
+    the course held since τ_i (only its direction ĥ is used); band: r_oj + ε (m); behind
+    (m, >= 0): how far back along the course the agent returns when it stops evading.
+    Eq. (12) holds the agent at its formation position plus u^o_i, so released it falls
+    back by u^o_i·ĥ (case 1, it sped up): `command` passes max(0, u^o_i·ĥ). Ending the
+    hold when the crossing is only behind the agent itself let the formation pull a
+    case-1 agent back into the obstacle still crossing its course.
+
+    Let â be the direction of v_o's component across ĥ, of speed w > 0. The centre's
+    distance across the line, y(t) = (c_oj - s_i)·â + w t, grows; it is within `band` of
+    the line for t in [t_in, t_out], t_in = (-band - y(0))/w, t_out = (band - y(0))/w. A
+    crossing ahead is possible while t_out > 0 (it has not crossed the line entirely) and
+    its along-course position x(t) = (c_oj - s_i + v_o t)·ĥ exceeds -band at some t in
+    [max(0, t_in), t_out] (x is linear: at one end), widened by `behind`. So a circle
+    that crosses the line far behind the agent ends the hold. The agent's own motion along ĥ is not counted:
+    it only moves a crossing further behind, so this keeps the hold at least as long.
+    An obstacle with no motion across the line (w = 0) never crosses it: False.
+    """
+    w = _vector("rel_centre", rel_centre)
+    v_o = _vector("v_o", v_o, w.shape[0])
+    h, speed = _unit(_vector("course", course, w.shape[0]))
+    if speed == 0.0:
+        return False
+    across = v_o - (v_o @ h) * h
+    a_hat, w_speed = _unit(across)
+    if w_speed <= _TOL * max(1.0, float(np.linalg.norm(v_o))):
+        return False
+    y0 = float(w @ a_hat)
+    t_out = (band - y0) / w_speed
+    if t_out <= 0.0:
+        return False
+    t_in = max(0.0, (-band - y0) / w_speed)
+    x_in, x_out = float((w + v_o * t_in) @ h), float((w + v_o * t_out) @ h)
+    return max(x_in, x_out) > -(band + max(0.0, float(behind)))

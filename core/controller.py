@@ -193,18 +193,17 @@ def command(
         lateral = np.sqrt(np.maximum(0.0, (w * w).sum(axis=1) - rho * rho))
         band = circle_radii[still] + p.eps
         omega = bool(((lateral <= band) & (rho > -band)).any())
-    # Sec. 3.4: a threat is predicted on the agent's course. Once evading, Ω_i holds until
-    # the obstacle has crossed the held course line entirely (r + ε beyond it): ending
-    # case 1 when "no collision is possible", or case 2 when the distance grows, lets the
-    # formation pull the agent back into the obstacle's path while it is still there.
+    # Sec. 3.4: a threat is predicted on the agent's course. Once evading, Ω_i holds while
+    # the obstacle can still cross the held course line ahead of the agent, or between it
+    # and the formation position it falls back to (`avoidance.crossing_ahead`): ending case 1 when "no collision is possible", or case 2
+    # when the distance grows, lets the formation pull the agent back into the obstacle's
+    # path while it is still there; a circle crossing the line behind the agent ends it.
     v_ref = v_i if hold is None else hold[1]
     for j in np.flatnonzero(moving):
         c, v_o, r = rel_circles[j], circle_velocities[j], circle_radii[j]
         if hold is not None:
-            h = hold[1] / np.linalg.norm(hold[1])
-            across = v_o - (v_o @ h) * h
-            if np.linalg.norm(across) > 0 and (c @ across) / np.linalg.norm(across) < r + p.eps:
-                omega = True
+            back = float(hold[0] @ hold[1]) / float(np.linalg.norm(hold[1]))  # u^o_i·ĥ
+            omega |= avoidance.crossing_ahead(c, v_o, hold[1], r + p.eps, max(0.0, back))
             continue
         if avoidance.threat_passed(c, v_o, v_i):
             continue
