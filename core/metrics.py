@@ -56,7 +56,12 @@ def convergence_time(t: np.ndarray, error: np.ndarray, band: float) -> float | N
 
 
 def remark2_bound(start: np.ndarray, delta: np.ndarray, leader: int, beta: float, f_max: float) -> float:
-    """Remark 2: t ≤ max_i |x_i(0) - x_1(0) - δ_i| / (β - f_max), maximised over coordinates."""
+    """Remark 2: t ≤ max_i |x_i(0) - x_1(0) - δ_i| / (β - f_max), maximised over coordinates.
+
+    The paper prints u_xi where we take δ_i, the desired position relative to the leader
+    (docs/glossary.md, "Remark 2"): u_xi of eq. (5) is a degree-weighted sum of offset
+    differences, not a position. On Fig. 3 this gives 0.8 s; the literal reading 1.8 s.
+    """
     e0 = start - start[leader] - (delta - delta[leader])
     return float(np.max(np.abs(e0)) / (beta - f_max))
 
