@@ -11,6 +11,26 @@ from scenario import ScenarioError, load
 from scenario.modes import RunOptions, add_option_args, at_rate, options_from_args
 
 
+def warnings(sc) -> list[str]:
+    """What a user should know about a scenario that is valid but may not run as meant."""
+    out = []
+    st = sc.stiffness
+    if st is not None:
+        c = sc.control
+        where = ("everywhere in the repulsion band" if st.overshoot >= c.d
+                 else f"below {st.overshoot:.3g} m (unstable below {st.unstable:.3g} m)")
+        out.append(f"stiff repulsion: with dt = {sc.run.dt:g} s, alpha = {c.alpha:g}, d = {c.d:g} m one Euler "
+                   f"step overshoots {where}: dt*alpha*|df/dr| = {st.edge:.3g} at r = d, and {st.probe * 100:g} cm "
+                   f"inside the band one step kicks {st.kick:.3g} m; keep distances above it or lower dt "
+                   f"(docs/architecture.md, 'Step size')")
+    return out
+
+
+def _warn(sc) -> None:
+    for line in warnings(sc):
+        print(f"warning: {sc.source}: {line}", file=sys.stderr)
+
+
 def _cmd_run(a: argparse.Namespace) -> int:
     from launcher.run import launch
 
@@ -20,6 +40,7 @@ def _cmd_run(a: argparse.Namespace) -> int:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     sc = at_rate(load(a.scenario), opts.rate)
+    _warn(sc)
     out = a.out if a.out is not None else Path("runs") / sc.run.name
     return launch(sc, out, opts, listen=a.listen, connect=a.connect or [])
 
@@ -35,6 +56,7 @@ def _cmd_check(a: argparse.Namespace) -> int:
         sc = load(path)
         print(f"{path}: ok ({sc.run.name}: {sc.n} agents, {sc.run.steps} steps, law {sc.control.law}, "
               f"L_G = {sc.communication_diameter}" + (f", {len(sc.faults)} fault(s)" if sc.faults else "") + ")")
+        _warn(sc)
     return 0
 
 

@@ -15,6 +15,7 @@ import numpy as np
 from core import geometry, trajectory
 from core.agreement import retry_steps
 from core.controller import AgentParams, LeaderPath
+from core.stiffness import Stiffness, repulsion_stiffness
 from core.trajectory import leader_speed_bound
 from scenario.faults import Fault, check_fault
 from scenario.fields import ScenarioError, fail, as_choice
@@ -397,6 +398,13 @@ class Scenario:
                 senses_me=self.in_neighbours(i), comm=self.comm_neighbours(i), rounds=self.agreement_rounds,
                 retry_steps=retry_steps(self.run.dt), path=path)
         return out
+
+    @property
+    def stiffness(self) -> Stiffness | None:
+        """How stiff eq. (7)-(8) is for Euler at this dt, α and d (`core.stiffness`); None
+        under law (6), which has no repulsion."""
+        c = self.control
+        return None if c.law == "eq6" else repulsion_stiffness(c.alpha, c.d, self.run.dt)
 
     def agent_params(self, agent_id: int) -> AgentParams:
         """What agent `agent_id` is told before it starts (`core.step`)."""

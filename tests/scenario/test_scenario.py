@@ -128,3 +128,24 @@ def test_passage_narrower_than_the_repulsion_band_is_refused():
     text = GOOD + '\n[[passage]]\ncenter = [50.0, 0.0]\naxis = [1.0, 0.0]\nlength = 2.0\nwidth = 0.8\n'
     with pytest.raises(ScenarioError, match=r"passage\[0\]\.width: must exceed 2 d"):
         loads(text, "x.toml")
+
+
+def test_check_warns_of_stiff_repulsion_naming_the_distance():
+    fig6 = SCENARIOS / "paper-fig6.toml"
+    out = subprocess.run([sys.executable, "-m", "launcher", "check", str(fig6), str(SCENARIOS / "paper-fig3.toml"),
+                          str(SCENARIOS / "paper-fig4.toml")], cwd=ROOT, capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0
+    lines = out.stderr.splitlines()
+    fig6_line = next(line for line in lines if str(fig6) in line and "stiff repulsion" in line)
+    assert "overshoots everywhere in the repulsion band" in fig6_line and "kicks 0.394 m" in fig6_line
+    assert any("paper-fig4.toml" in line and "overshoots below 0.384 m" in line for line in lines)
+    assert not any("paper-fig3.toml" in line and "stiff" in line for line in lines)  # law (6): no repulsion
+
+
+def test_run_warns_of_stiff_repulsion_before_it_starts(tmp_path, monkeypatch, capsys):
+    import launcher.run
+    from launcher.cli import main
+
+    monkeypatch.setattr(launcher.run, "launch", lambda *a, **k: 0)  # no processes: only the warning
+    assert main(["run", str(SCENARIOS / "paper-fig6.toml"), "--out", str(tmp_path / "run")]) == 0
+    assert "stiff repulsion" in capsys.readouterr().err
