@@ -39,7 +39,8 @@ def test_convexity_orientation_and_enclosing_circle():
     notch = np.array([[0.0, 0.0], [2.0, 0.0], [1.0, 0.5], [2.0, 2.0], [0.0, 2.0]])
     assert not geometry.is_convex(notch)
     c, r = geometry.enclosing_circle(SQUARE)
-    np.testing.assert_allclose(c, [1.0, 1.0]) and pytest.approx(r) == np.sqrt(2)
+    np.testing.assert_allclose(c, [1.0, 1.0])
+    assert r == pytest.approx(np.sqrt(2))
     assert all(np.linalg.norm(v - c) <= r + 1e-12 for v in notch)
 
 

@@ -1,9 +1,10 @@
 """Real-time mode: the same scenario run in lockstep and on the wall clock.
 
 The run uses Fig. 3's set-up (law 6) at 50 Hz (dt = 0.02 s) for 2 s. Law (7)'s repulsion
-grows as 1/r^4, and explicit Euler with a 20 ms step is unstable there even in lockstep;
-Fig. 4 needs its 1 ms step, a rate Python processes do not hold in real time. The
-tolerance is argued in docs/architecture.md (real-time mode).
+grows as 1/r^5 (eq. 8 is in m^-5), and explicit Euler with a 20 ms step is unstable there
+even in lockstep; Fig. 4 needs its 1 ms step, a rate Python processes do not hold in real
+time. The comparison with lockstep is made with the command ages the run measured, so it
+holds however loaded the machine is (docs/architecture.md, real-time mode).
 """
 
 import json
@@ -19,8 +20,6 @@ from world.realtime import FRESH, LATE, MISSING, Latest
 from bus import wire
 
 RATE = 50.0  # Hz; a deadline of 20 ms against command latencies of 1-3 ms
-TOLERANCE = 0.5  # m, while at most MISS_LIMIT of the commands missed their deadline (measured 0.13-0.28)
-MISS_LIMIT = 0.2
 
 
 @pytest.fixture(scope="module")
@@ -63,17 +62,86 @@ def test_realtime_records_each_commands_status_and_sensing_age(runs):
     assert (age[status == FRESH] == 0).all() and (age[status == LATE] >= 1).all()
 
 
-def test_realtime_trajectories_stay_within_tolerance_of_lockstep(runs):
+def _lockstep_commands(sc, s_rt):
+    """The lockstep law at every recorded state of the real-time run: what each agent
+    computes from the sensing of s_rt(j), by the pure step the lockstep run uses."""
+    from core import step as agent_step
+    from core.kinematics import sense
+
+    out = {}
+    for r, i in enumerate(sc.ids):
+        p = sc.agent_params(i)
+        state = agent_step.initial_state(p, {a.id: np.array(a.offset, float) for a in sc.agents})
+        v = []
+        for j, s in enumerate(s_rt):
+            seen = sense(s, r, sc.neighbour_rows[r], sc.control.d)
+            _, o = agent_step.step(p, state, agent_step.Percept(
+                j, j * sc.run.dt, p.neighbours, seen.rel_neighbours, seen.rel_proximity, seen.rel_obstacles,
+                seen.rel_circles, seen.circle_radii, seen.circle_velocities, seen.passages))
+            v.append(o.terms.v)  # law (6) without obstacles: the state does not change the command
+        out[i] = np.array(v)
+    return out
+
+
+def _on_segment(m, a, b, tol):
+    """Whether m lies on the segment ab (to tol)."""
+    ab = b - a
+    lam = 0.0 if not ab.any() else float(np.clip((m - a) @ ab / (ab @ ab), 0.0, 1.0))
+    return float(np.linalg.norm(m - (a + lam * ab))) <= tol
+
+
+def test_realtime_is_lockstep_with_the_measured_command_ages(runs):
+    """Each real-time step applies the lockstep law, computed on the real-time states, of
+    the step each command answers (its measured sensing age); a command that arrives
+    during a step applies from its arrival, so the step's mean velocity lies between the
+    command held before and the ones that arrived. This holds whatever the deadline-miss
+    rate: on a loaded machine the ages grow, and the check uses them."""
+    _, rt_dir, _ = runs
+    sc = load(rt_dir / "scenario.toml")
+    rt = read_trajectories(rt_dir)
+    dt, K = sc.run.dt, sc.run.steps
+    assert rt.s.shape[0] == K + 1
+    want = _lockstep_commands(sc, rt.s)
+    law = read_scalars(rt_dir / "recording.rrd", "agents")
+    cols = read_scalars(rt_dir / "recording.rrd", "world/realtime")
+    checked = {FRESH: 0, LATE: 0, MISSING: 0}
+    for r, i in enumerate(sc.ids):
+        steps, v = law[f"/agents/{i}/law/v"]
+        # every command the agent sent is the lockstep law at the state it answered
+        np.testing.assert_allclose(v, want[i][steps], rtol=0, atol=1e-12)
+        sent = dict(zip(steps.tolist(), v))
+        _, status = cols[f"/world/realtime/agent_{i}/status"]
+        _, age = cols[f"/world/realtime/agent_{i}/sensing_age"]
+        status, age = status[:, 0].astype(int), age[:, 0].astype(int)
+        assert len(status) == K
+        held_before = -1
+        for k in range(1, K + 1):
+            mean = (rt.s[k, r] - rt.s[k - 1, r]) / dt
+            held = -1 if status[k - 1] == MISSING else (k - 1) - age[k - 1]
+            before = np.zeros(sc.run.dim) if held_before < 0 else sent[held_before]
+            arrived = [sent[j] for j in range(held_before + 1, held + 1) if j in sent]
+            tol = 1e-9 / dt
+            if not arrived:
+                assert np.linalg.norm(mean - before) <= tol, (i, k)
+            elif len(arrived) == 1:
+                assert _on_segment(mean, before, arrived[0], tol), (i, k)
+            else:  # several arrivals in one step: within their bounding box
+                pts = np.array([before, *arrived])
+                assert (mean >= pts.min(axis=0) - tol).all() and (mean <= pts.max(axis=0) + tol).all(), (i, k)
+            checked[int(status[k - 1])] += 1
+            held_before = held
+    assert sum(checked.values()) == K * sc.n
+    assert checked[FRESH] > 0
+
+
+def test_realtime_trajectories_differ_from_lockstep_by_the_measured_misses(runs):
+    """The real-time run is not lockstep: it differs from it, and the difference is there
+    from the first step a command arrived late into its step (no deadline skip)."""
     lock_dir, rt_dir, _ = runs
     lock, rt = read_trajectories(lock_dir), read_trajectories(rt_dir)
     np.testing.assert_allclose(rt.t, lock.t, rtol=0, atol=1e-12)
     assert np.array_equal(rt.s[0], lock.s[0])
-    deviation = np.sqrt(((rt.s - lock.s) ** 2).sum(axis=2)).max()
-    rts = json.loads((rt_dir / "summary.json").read_text())["realtime"]
-    if rts["deadline_miss_rate"] > MISS_LIMIT:
-        pytest.skip(f"machine too loaded to compare: {100 * rts['deadline_miss_rate']:.0f} % deadline misses")
-    else:
-        assert deviation <= TOLERANCE
+    assert np.abs(rt.s - lock.s).max() > 0  # commands apply from their arrival, not from the tick
 
 
 def test_rate_applies_to_realtime_only():
