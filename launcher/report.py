@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
+from typing import NamedTuple
 
 import matplotlib
 
@@ -18,11 +19,36 @@ from core import metrics  # noqa: E402
 from core.kinematics import obstacle_distances, obstacles_at  # noqa: E402
 
 
+DPI = 110
+
+
+class Overview(NamedTuple):
+    """The overview figure and what it was drawn from (the run's recording and summary)."""
+
+    fig: plt.Figure
+    tr: object  # recording.read.Trajectories
+    dist: np.ndarray  # (K+1,) the world's minimum inter-agent distance per step
+    err: np.ndarray  # (K+1,) its formation error per step
+    summary: dict
+
+
 def report(run_dir: Path, scenario) -> list[Path]:
     """Write DIR/report/overview.png and DIR/report/metrics.txt; returns the paths."""
     run_dir = Path(run_dir)
     out = run_dir / "report"
     out.mkdir(exist_ok=True)
+    sc = scenario
+    fig, tr, dist, err, summary = overview(run_dir, sc)
+    png = out / "overview.png"
+    fig.savefig(png, dpi=DPI)
+    plt.close(fig)
+    return [png, _metrics_table(out, sc, tr, dist, err, summary)]
+
+
+def overview(run_dir: Path, scenario) -> Overview:
+    """The figure of `report`, laid out at its final size and `DPI`: what is drawn where
+    in overview.png is `fig.axes[k].transData` of this figure."""
+    run_dir = Path(run_dir)
     sc = scenario
     tr = read_trajectories(run_dir)
     edges = np.array([[sc.index(i), sc.index(j)] for i, j in sc.graph.sensing])
@@ -39,7 +65,7 @@ def report(run_dir: Path, scenario) -> list[Path]:
     if t_zoom < 0.5 * tr.t[-1]:
         spans.append((t_zoom, f"first {t_zoom:.2g} s"))
     n_rows = -(-(1 + len(spans) + bool(sc.all_obstacles) + bool(sc.passages)) // 3)
-    fig = plt.figure(figsize=(14, 4.2 * n_rows))
+    fig = plt.figure(figsize=(14, 4.2 * n_rows), dpi=DPI)
     m = tr.s.shape[2]
     ax = fig.add_subplot(n_rows, 3, 1, projection="3d" if m == 3 else None)
     for r, i in enumerate(tr.ids):
@@ -123,10 +149,10 @@ def report(run_dir: Path, scenario) -> list[Path]:
         ax4.set_title("scaling factor \u03c3 per agent (Algorithm 1)")
         ax4.legend(fontsize=7)
     fig.tight_layout()
-    png = out / "overview.png"
-    fig.savefig(png, dpi=110)
-    plt.close(fig)
+    return Overview(fig, tr, dist, err, summary)
 
+
+def _metrics_table(out: Path, sc, tr, dist: np.ndarray, err: np.ndarray, summary: dict) -> Path:
     k = int(np.argmin(dist))
     rows = [
         ("scenario", sc.run.name),
@@ -147,4 +173,4 @@ def report(run_dir: Path, scenario) -> list[Path]:
     width = max(len(a) for a, _ in rows)
     txt = out / "metrics.txt"
     txt.write_text("".join(f"{a:<{width}}  {b}\n" for a, b in rows))
-    return [png, txt]
+    return txt

@@ -55,18 +55,52 @@ def test_fig3_agents_collide_near_0_1_s_yet_reach_the_shape(fig3):
     assert err[0] > 10 * band and (err[-2000:] < band).all()
 
 
-def test_fig3_converges_within_remark2_bound(fig3):
+def _exported(run_dir, tmp_path):
+    """(t (K+1,), s (K+1, n, m), ids) from `formation export`'s CSV: the test's own reading
+    of the run, not the recording reader's nor the world's metrics."""
+    from launcher.cli import main
+
+    csv_path = tmp_path / "run.csv"
+    assert main(["export", str(run_dir), "--csv", str(csv_path)]) == 0
+    with open(csv_path) as f:
+        rows = list(csv.reader(f))[1:]
+    ids = sorted({int(r[1]) for r in rows})
+    values = np.array([[float(x) for x in r[2:]] for r in rows])
+    t = np.array([float(r[0]) for r in rows[:: len(ids)]])
+    return t, values.reshape(len(t), len(ids), -1), ids
+
+
+def test_fig3_summary_metrics_match_a_computation_from_the_exported_trajectories(fig3, tmp_path):
     run_dir, _ = fig3
     sc = load(SCENARIOS / "paper-fig3.toml")
-    tr = read_trajectories(run_dir)
-    f_max = 1.0  # the sinusoid's largest coordinate speed: |1 + 0| and |cos t|
-    bound = metrics.remark2_bound(sc.start, sc.delta, sc.index(1), sc.control.beta, f_max)
-    band = metrics.chattering_band(len(sc.graph.sensing), 2, sc.control.beta, f_max, sc.run.dt)
-    t_conv = metrics.convergence_time(tr.t, _error_series(sc, tr), band)
-    assert t_conv is not None and 0 < t_conv <= bound
+    t, s, ids = _exported(run_dir, tmp_path)
+    row = {i: r for r, i in enumerate(ids)}
+    # formation error: Σ over sensing edges of ||(s_i - s_j) - (δ_i - δ_j)||, written out here
+    delta = {a.id: np.array(a.offset) for a in sc.agents}
+    err = np.zeros(len(t))
+    for i, j in sc.graph.sensing:
+        e = (s[:, row[i]] - s[:, row[j]]) - (delta[i] - delta[j])
+        err += np.sqrt((e ** 2).sum(axis=1))
+    # the band: 4 √m (β + f_max) dt per edge, with f_max = 1 (the sinusoid |1 + 0|, |cos t|)
+    band = 4 * np.sqrt(2) * (3.0 + 1.0) * 0.001 * len(sc.graph.sensing)
+    above = np.flatnonzero(err > band)
+    t_conv = t[above[-1] + 1]
     summary = json.loads((run_dir / "summary.json").read_text())
-    assert summary["convergence_time"] == pytest.approx(t_conv)
-    assert summary["remark2_bound"] == pytest.approx(bound)
+    assert summary["formation_error_band"] == pytest.approx(band, rel=1e-12)
+    assert summary["convergence_time"] == pytest.approx(t_conv, abs=1e-12)
+    assert summary["final_formation_error"] == pytest.approx(err[-1], abs=1e-9)
+    # Remark 2's bound by hand (tests/core/test_metrics.py): 1.6 / (3 - 1) = 0.8 s
+    assert summary["remark2_bound"] == pytest.approx(0.8, rel=1e-12)
+    assert 0 < t_conv <= 0.8
+    # the closest pair, over all pairs and steps
+    pair_d = {(a, b): np.linalg.norm(s[:, row[a]] - s[:, row[b]], axis=1) for a in ids for b in ids if a < b}
+    (a, b), d = min(pair_d.items(), key=lambda kv: kv[1].min())
+    md = summary["min_distance"]
+    assert md["value"] == pytest.approx(d.min(), abs=1e-12) and md["pair"] == [a, b]
+    assert md["t"] == pytest.approx(t[int(np.argmin(d))])
+    # the largest step displacement
+    disp = np.linalg.norm(np.diff(s, axis=0), axis=2).max()
+    assert summary["max_step_displacement"] == pytest.approx(disp, rel=1e-9)
 
 
 def test_fig4_repulsion_keeps_agents_apart_and_reaches_the_shape(fig4):
@@ -98,12 +132,14 @@ def test_summary_reports_the_run(fig4):
     assert s["steps_per_second"] > 0 and s["wall_time"] > s["startup_seconds"] > 0
     md = s["min_distance"]
     tr = read_trajectories(run_dir)
-    dist = _min_distance_series(tr)
+    pairs = [np.linalg.norm(tr.s[:, a] - tr.s[:, b], axis=1) for a in range(5) for b in range(a + 1, 5)]
+    dist = np.min(pairs, axis=0)  # the closest pair at each step, computed here
     assert md["value"] == dist.min() and md["t"] == pytest.approx(tr.t[int(np.argmin(dist))])
     assert sorted(s["processes"]) == ["agent-1", "agent-2", "agent-3", "agent-4", "agent-5", "world"]
     assert all(p["exit_code"] == 0 and p["stopped_by"] is None for p in s["processes"].values())
     assert not any(pid_alive(p["pid"]) for p in s["processes"].values())
-    assert s["max_step_displacement"] < 0.05
+    disp = np.linalg.norm(np.diff(tr.s, axis=0), axis=2).max()
+    assert s["max_step_displacement"] == pytest.approx(disp, rel=1e-9) and disp < 0.05
     assert "recording: " in out.stderr and "recording.rrd" in out.stderr
 
 
@@ -147,13 +183,49 @@ def test_3d_swarm_equals_reference(tmp_path):
     assert _min_distance_series(tr).min() > 0.3
 
 
+def _drawn_fraction(fig, ax, img, xy, colour, tol=0.2, reach=2):
+    """The fraction of the data points xy (k, 2) of axes `ax` at which overview.png (img,
+    RGBA floats) has a pixel of `colour` within `reach` pixels."""
+    px = ax.transData.transform(xy)
+    h, w = img.shape[:2]
+    hits = 0
+    for x, y in px:
+        col, row = int(round(x)), int(round(h - y))
+        patch = img[max(0, row - reach): row + reach + 1, max(0, col - reach): col + reach + 1, :3]
+        hits += bool(patch.size) and bool((np.abs(patch - colour).max(axis=2) < tol).any())
+    return hits / len(px)
+
+
 def test_report_draws_figures_and_metrics_from_the_recording(fig3):
+    import matplotlib.colors as mcolors
+    import matplotlib.pyplot as plt
+
+    from launcher.report import overview
+
     run_dir, _ = fig3
     from launcher.cli import main
 
     assert main(["report", str(run_dir)]) == 0
     png = run_dir / "report" / "overview.png"
-    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 20_000
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    img = plt.imread(png)
+    sc = load(SCENARIOS / "paper-fig3.toml")
+    ov = overview(run_dir, sc)
+    ov.fig.canvas.draw()  # the layout overview.png was saved with
+    assert img.shape[:2] == (ov.fig.canvas.get_width_height()[1], ov.fig.canvas.get_width_height()[0])
+    tr = read_trajectories(run_dir)
+    red, blue = np.array(mcolors.to_rgb("tab:red")), np.array(mcolors.to_rgb("tab:blue"))
+    ax = ov.fig.axes[0]
+    leader = tr.s[::50, sc.index(sc.leader.id)]
+    # the leader's path is drawn in red where the run put it, and not 0.5 m above it
+    assert _drawn_fraction(ov.fig, ax, img, leader, red) > 0.9
+    assert _drawn_fraction(ov.fig, ax, img, leader + [0.0, 0.5], red) < 0.3
+    # the minimum distance curve of the run, in blue, on the time panel
+    ax2 = ov.fig.axes[1]
+    t = tr.t[::50]
+    d = np.array([metrics.min_distance(x)[0] for x in tr.s[::50]])
+    assert _drawn_fraction(ov.fig, ax2, img, np.column_stack([t, d]), blue) > 0.8
+    plt.close(ov.fig)
     table = dict(line.split("  ", 1) for line in (run_dir / "report" / "metrics.txt").read_text().splitlines())
     table = {k.strip(): v.strip() for k, v in table.items()}
     assert table["status"] == "completed"
