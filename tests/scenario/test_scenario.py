@@ -149,3 +149,16 @@ def test_run_warns_of_stiff_repulsion_before_it_starts(tmp_path, monkeypatch, ca
     monkeypatch.setattr(launcher.run, "launch", lambda *a, **k: 0)  # no processes: only the warning
     assert main(["run", str(SCENARIOS / "paper-fig6.toml"), "--out", str(tmp_path / "run")]) == 0
     assert "stiff repulsion" in capsys.readouterr().err
+
+
+def test_algorithm1_runs_exactly_L_G_rounds_and_that_is_enough_proposition1():
+    from core import agreement
+
+    sc = load(SCENARIOS / "algorithm1-path6.toml")
+    assert sc.communication_diameter == 5
+    assert sc.agreement_rounds == 5 and all(sc.agent_params(i).rounds == 5 for i in sc.ids)
+    values = {i: (1.0, 0.0) for i in sc.ids}
+    values[6] = (4.0, 0.0)  # only the front agent needs the passage
+    neighbours = {i: sc.comm_neighbours(i) for i in sc.ids}
+    final = agreement.algorithm1(values, neighbours, sc.agent_params(1).rounds)[-1]
+    assert set(final.values()) == {(4.0, 0.0)}

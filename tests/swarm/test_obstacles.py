@@ -15,7 +15,9 @@ from core.reference import run_reference
 
 
 # The long scenarios run with twice the paper files' step here, to keep the suite short
-# (docs/scenarios.md); the largest step displacement stays far below d.
+# (docs/scenarios.md); `test_coarse_steps_stay_far_below_d` asserts that the largest step
+# displacement stays far below d, and docs/scenarios.md says what the step changes.
+FAR_BELOW = 0.1  # of d
 COARSE = {"paper-fig5": "0.002", "paper-fig6": "0.002"}
 
 
@@ -48,6 +50,19 @@ def test_distributed_run_equals_reference(runs, name):
     tr = read_trajectories(run_dir)
     ref = run_reference(sc)
     assert np.abs(tr.s - ref.s).max() <= 1e-9
+
+
+def _assert_steps_far_below_d(run_dir, sc):
+    tr = read_trajectories(run_dir)
+    disp = float(np.linalg.norm(np.diff(tr.s, axis=0), axis=2).max())
+    assert disp < FAR_BELOW * sc.control.d, f"a step moved an agent {disp:.4f} m, d = {sc.control.d}"
+    summary = json.loads((run_dir / "summary.json").read_text())
+    assert summary["max_step_displacement"] == pytest.approx(disp, rel=1e-9)
+
+
+@pytest.mark.parametrize("name", sorted(COARSE))
+def test_coarse_steps_stay_far_below_d(runs, name):
+    _assert_steps_far_below_d(*runs[name])
 
 
 def test_fig5_agents_pass_the_obstacles_apart_and_regain_the_shape(runs):
@@ -121,6 +136,11 @@ def _circle_gaps(sc, tr, every=2):
         obs = [o for o in obstacles_at(sc.all_obstacles, t) if not o.convex]
         gaps.append([[np.linalg.norm(p - o.enclosing_center) - o.enclosing_radius for o in obs] for p in s])
     return np.array(gaps)
+
+
+@pytest.mark.parametrize("name", ["paper-fig8", "paper-fig9"])
+def test_nonconvex_coarse_steps_stay_far_below_d(nonconvex, name):
+    _assert_steps_far_below_d(*nonconvex[name])
 
 
 @pytest.mark.parametrize("name", ["paper-fig8", "paper-fig9"])
