@@ -18,7 +18,7 @@ import numpy as np
 from scenario.faults import Fault, parse_fault
 from scenario.fields import ScenarioError
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2  # 2: Command carries Ω_i (`evading`)
 MAX_PAYLOAD = 1 << 16  # bytes; a sensing message of 50 agents in 3D is about 4 KiB
 
 
@@ -69,11 +69,13 @@ class Command(Message):
     """Agent i -> world: the velocity command for step k."""
 
     TYPE: ClassVar[str] = "command"
-    SPEC: ClassVar[dict[str, str]] = {"step": "int", "v": "vec", "sigma": "float", "theta": "float"}
+    SPEC: ClassVar[dict[str, str]] = {"step": "int", "v": "vec", "sigma": "float", "theta": "float",
+                                      "evading": "int"}
     step: int
     v: np.ndarray
     sigma: float = 1.0  # the scaling (eq. 9) and rotation (eq. 10) the agent applied
     theta: float = 0.0
+    evading: int = 0  # Ω_i at this step (the world checks Assumptions 1 and 3 with it)
 
 
 @dataclass(frozen=True)

@@ -283,6 +283,7 @@ def _summary(sc, run_dir: Path, run_id: str, children: list[Child], t_launch: fl
         "max_step_displacement": world.get("max_step_displacement"),
         "min_obstacle_distance": world.get("min_obstacle_distance"),
         "bad_messages": world.get("bad_messages", {}),
+        "assumptions": world.get("assumptions"),
         "recording": "recording.rrd" if merged.get("ok") else None,
         "merge": merged,
         "processes": {

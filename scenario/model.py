@@ -13,6 +13,7 @@ from functools import cached_property
 import numpy as np
 
 from core import geometry, trajectory
+from core.assumptions import without_leader_path
 from core.agreement import retry_steps
 from core.controller import AgentParams, LeaderPath
 from core.stiffness import Stiffness, repulsion_stiffness
@@ -223,21 +224,11 @@ class Scenario:
 
     def _check_assumption_1(self) -> None:
         # Assumption 1: every follower has a directed sensing path to the leader.
-        senses_me: dict[int, list[int]] = {i: [] for i in self.ids}
-        for i, j in self.graph.sensing:
-            senses_me[j].append(i)
-        reached = {self.leader.id}
-        todo = deque([self.leader.id])
-        while todo:
-            for i in senses_me[todo.popleft()]:
-                if i not in reached:
-                    reached.add(i)
-                    todo.append(i)
-        cut = sorted(set(self.ids) - reached)
+        cut = without_leader_path(self.ids, self.leader.id, self.graph.sensing)
         if cut:
             fail(
                 "graph.sensing",
-                f"Assumption 1 violated: agent(s) {cut} have no directed sensing path "
+                f"Assumption 1 violated: agent(s) {list(cut)} have no directed sensing path "
                 f"to the leader {self.leader.id}",
             )
 

@@ -19,6 +19,7 @@ class Lockstep:
         self.row = {i: r for r, i in enumerate(ids)}
         self.v = np.zeros((len(ids), dim))
         self.agreed = np.tile([1.0, 0.0], (len(ids), 1))  # (σ, θ) each agent applied
+        self.evading = np.zeros(len(ids), dtype=bool)  # Ω_i of each agent's last command
         self.got = np.zeros(len(ids), dtype=bool)
         self.expect = np.ones(len(ids), dtype=bool)  # the agents the step waits for
         self.accept = np.ones(len(ids), dtype=bool)  # the agents whose command counts
@@ -52,6 +53,7 @@ class Lockstep:
                 return
             self.v[r] = msg.v
             self.agreed[r] = (msg.sigma, msg.theta)
+            self.evading[r] = bool(msg.evading)
             self.got[r] = True
             if self.got[self.expect].all():
                 self.complete.set()
@@ -100,4 +102,5 @@ def lockstep_loop(world) -> None:
             world.fail(f"no agent has answered for {world.command_timeout:g} s (step {k})")
         if world.stop.is_set():
             return
+        world.check_assumptions(k, world.lockstep.evading)
         s = world.end_step(k + 1, s, world.lockstep.v.copy(), world.lockstep.agreed)

@@ -23,6 +23,7 @@ import zenoh
 import recording
 from bus import keys, wire
 from bus.session import publisher
+from core.assumptions import assumption3_broken, followed_edges, without_leader_path
 from core.faults import FaultSchedule, sensed
 from core.kinematics import euler_step, obstacles_at, passage_rows, sense_all
 from scenario import ScenarioError, check_fault
@@ -63,6 +64,9 @@ class World:
         self.steps_done = 0
         self.t_first = self.t_last = None
         self.seq = 0
+        self.unfollowed: set[int] = set()  # agents that evaded at the last step: unfollowed now
+        self.broken: dict[str, tuple[int, ...]] = {"assumption1": (), "assumption3": ()}
+        self.assumptions = {name: {"breaks": 0, "steps": 0, "agents": []} for name in self.broken}
 
     # --- callbacks (zenoh threads) ---------------------------------------------------
 
@@ -201,6 +205,42 @@ class World:
             self.recorder.flush()
         return s
 
+    def check_assumptions(self, k: int, evading: np.ndarray) -> None:
+        """Assumptions 1 and 3 at step k, given each agent's Ω_i of step k (`evading`, rows
+        by id). Assumption 1 on the sensing edges that count at k: not cut by a fault and
+        not into an agent unfollowed because it evaded at k-1 (Algorithm 2). Assumption 3 on
+        the Ω_i of step k. A change is a world event naming the agents; `assumptions` in
+        world.json counts the breaks and the steps they lasted."""
+        sc = self.sc
+        now = {i for i, e in zip(sc.ids, evading) if e}
+        edges = followed_edges(sc.graph.sensing, self.schedule.sensing_cut(k), self.unfollowed)
+        found = {
+            "assumption1": without_leader_path(sc.ids, sc.leader.id, edges),
+            "assumption3": assumption3_broken({i: sc.out_neighbours(i) for i in sc.ids}, now),
+        }
+        self.unfollowed = now
+        for name, agents in found.items():
+            count = self.assumptions[name]
+            if agents:
+                count["steps"] += 1
+                count["agents"] = sorted(set(count["agents"]) | set(agents))
+            if agents == self.broken[name]:
+                continue
+            if agents:
+                count["breaks"] += 1
+                text = (f"Assumption 1 broken at step {k}: agent(s) {list(agents)} have no sensing path to the "
+                        f"leader {sc.leader.id} (links cut or unfollowed while evading: "
+                        f"{sorted(set(sc.graph.sensing) - set(edges))})" if name == "assumption1" else
+                        f"Assumption 3 broken at step {k}: agent(s) {list(agents)} evade while every agent "
+                        f"they sense evades too; they follow no one")
+                log.warning("%s", text)
+                self.recorder.event(k, text, level="WARN")
+            else:
+                text = f"{name.replace('assumption', 'Assumption ')} holds again at step {k}"
+                log.info("%s", text)
+                self.recorder.event(k, text)
+            self.broken[name] = agents
+
     def apply_faults(self, k: int) -> None:
         """Take live fault requests, then start and end the faults due at step k."""
         sc = self.sc
@@ -303,6 +343,7 @@ class World:
             "faults": self.fault_counts | self.health.counts,
             "fault_intervals": self.fault_intervals,
             "mode": self.mode,
+            "assumptions": self.assumptions,
         }
         if self.realtime is not None:
             stats["realtime"] = self.realtime

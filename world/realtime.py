@@ -46,6 +46,7 @@ class Latest:
         self.pending: list[list[tuple[float, np.ndarray]]] = [[] for _ in ids]  # arrivals since
         self.step = np.full(len(ids), -1, dtype=np.int64)  # step the newest command answers
         self.arrived = np.full(len(ids), -np.inf)  # monotonic time of its arrival
+        self.evading = np.zeros(len(ids), dtype=bool)  # Ω_i of each agent's newest command
         self.sent = np.full(steps + 1, np.nan)  # monotonic send time of each step's sensing
         self.latency = np.full((steps + 1, len(ids)), np.nan)  # s, per step answered
         self.lock = threading.Lock()
@@ -60,6 +61,7 @@ class Latest:
                 self.stale += 1
                 return
             self.pending[r].append((now, msg.v))
+            self.evading[r] = bool(msg.evading)
             self.step[r] = msg.step
             self.arrived[r] = now
             self.latency[msg.step, r] = now - self.sent[msg.step]
@@ -142,6 +144,9 @@ def realtime_loop(world) -> dict:
             age[k - 1] = np.where(held < 0, -1, (k - 1) - held)
             cols.append(k - 1, {f"world/realtime/agent_{i}/{what}": (x[r],) for r, i in enumerate(sc.ids)
                                 for what, x in (("status", st), ("sensing_age", age[k - 1]))})
+            with latest.lock:
+                evading = latest.evading.copy()
+            world.check_assumptions(k - 1, evading)
             s = world.end_step(k, s, v)
         silent = latest.silent_since(now - world.command_timeout) if now - t0 > world.command_timeout else []
         if len(silent) == sc.n and not world.abort:  # as in lockstep: only when no agent answers

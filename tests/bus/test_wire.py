@@ -47,7 +47,7 @@ def _raw(**override):
     [
         (b"\xc1\x00garbage", "not-msgpack"),
         (msgpack.packb([1, 2, 3]), "not-msgpack"),
-        (_raw(schema=2), "schema"),
+        (_raw(schema=wire.SCHEMA_VERSION + 1), "schema"),
         (_raw(sender="agent-3"), "sender"),
         (_raw(v=[1, 3, np.zeros(3).tobytes()]), "shape"),
         (_raw(v=[1, 2, b"\x00" * 8]), "shape"),

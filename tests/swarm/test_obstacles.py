@@ -144,6 +144,14 @@ def test_nonconvex_coarse_steps_stay_far_below_d(nonconvex, name):
 
 
 @pytest.mark.parametrize("name", ["paper-fig8", "paper-fig9"])
+def test_evasions_keep_assumptions_1_and_3(nonconvex, name):
+    # every evading agent's in-neighbours still sense another agent with a path to the leader
+    run_dir, _ = nonconvex[name]
+    assumptions = json.loads((run_dir / "summary.json").read_text())["assumptions"]
+    assert assumptions["assumption1"]["breaks"] == 0 and assumptions["assumption3"]["breaks"] == 0
+
+
+@pytest.mark.parametrize("name", ["paper-fig8", "paper-fig9"])
 def test_nonconvex_runs_equal_reference(nonconvex, name):
     run_dir, sc = nonconvex[name]
     assert np.abs(read_trajectories(run_dir).s - run_reference(sc).s).max() <= 1e-9
