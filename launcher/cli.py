@@ -56,6 +56,10 @@ def _cmd_check(a: argparse.Namespace) -> int:
         sc = load(path)
         print(f"{path}: ok ({sc.run.name}: {sc.n} agents, {sc.run.steps} steps, law {sc.control.law}, "
               f"L_G = {sc.communication_diameter}" + (f", {len(sc.faults)} fault(s)" if sc.faults else "") + ")")
+        for what in sc.unchecked:
+            print(f"  not checked: {what}")
+        for what in sc.checked_while_running:
+            print(f"  checked while running: {what}")
         _warn(sc)
     return 0
 

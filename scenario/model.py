@@ -250,27 +250,73 @@ class Scenario:
         self._check_assumption_2()
 
     def _check_assumption_2(self) -> None:
-        """Assumption 2: the leader's straight legs keep more than ε from every stationary
-        obstacle (its enclosing circle if nonconvex). Checked for waypoint trajectories."""
-        if self.leader.trajectory != "waypoints" or self.run.dim != 2:
-            return
-        points = np.vstack([np.array(self.agent(self.leader.id).start), np.array(self.leader.waypoints)])
-        for k, ob in enumerate(self.obstacles):
-            if ob.moving:
+        """Assumption 2: the leader's path keeps more than ε from every stationary obstacle
+        (its enclosing circle if nonconvex) and every passage wall. Waypoint legs are
+        checked exactly (2D; in 3D against spheres); a sine leader's path
+        s_1(0) + v t + a sin(ω t) is sampled at most ε/4 apart over the run. Moving
+        obstacles are not checked (`unchecked`)."""
+        eps = self.control.eps
+        for k, ob in enumerate(self.all_obstacles):
+            if ob.moving or (ob.shape == "polygon" and self.run.dim != 2):
                 continue
-            for leg, (a, b) in enumerate(zip(points[:-1], points[1:])):
-                if ob.convex and ob.shape == "polygon":
-                    gap = geometry.segment_polygon_distance(a, b, np.array(ob.vertices))
-                elif ob.convex:
-                    center = np.array(ob.center)
-                    gap = float(np.linalg.norm(geometry.closest_point_segment(center, a, b) - center)) - ob.radius
-                else:
-                    c, r = ob.enclosing
-                    gap = float(np.linalg.norm(geometry.closest_point_segment(c, a, b) - c)) - r
-                if gap <= self.control.eps:
-                    how = "crosses it" if gap <= 0 else f"passes {gap:.3g} m from it"
-                    fail(f"obstacle[{k}]", f"Assumption 2 violated: the leader's leg {leg} {how}, "
-                                            f"not more than eps = {self.control.eps:g} away")
+            where = f"obstacle[{k}]" if k < len(self.obstacles) else f"passage[{(k - len(self.obstacles)) // 2}]"
+            gap, what = self._leader_gap(ob)
+            if gap <= eps:
+                how = "crosses it" if gap <= 0 else f"passes {gap:.3g} m from it"
+                fail(where, f"Assumption 2 violated: the leader's {what} {how}, not more than eps = {eps:g} away")
+
+    def _leader_gap(self, ob: Obstacle) -> tuple[float, str]:
+        """The smallest distance of the leader's planned path to `ob` (its enclosing circle
+        if nonconvex), and which part of the path comes that close."""
+        start = np.array(self.agent(self.leader.id).start, float)
+        L = self.leader
+        if ob.convex and ob.shape == "polygon":
+            vertices = np.array(ob.vertices)
+            gap = lambda p: geometry.signed_distance(p, "polygon", None, 0.0, vertices)  # noqa: E731
+            segment = lambda a, b: geometry.segment_polygon_distance(a, b, vertices)  # noqa: E731
+        else:
+            c, r = (np.array(ob.center), ob.radius) if ob.convex else ob.enclosing
+            gap = lambda p: float(np.linalg.norm(p - c)) - r  # noqa: E731
+            segment = lambda a, b: gap(geometry.closest_point_segment(c, a, b))  # noqa: E731
+        if L.trajectory == "waypoints":
+            points = np.vstack([start, np.array(L.waypoints, float)])
+            gaps = [segment(a, b) for a, b in zip(points[:-1], points[1:])]
+            leg = int(np.argmin(gaps))
+            return float(gaps[leg]), f"leg {leg}"
+        v, a = np.array(L.velocity, float), np.array(L.amplitude, float)
+        speed = float(np.linalg.norm(np.abs(v) + np.abs(a * L.omega)))
+        h = self.control.eps / 4 / speed if speed > 0 else self.run.duration
+        t = np.append(np.arange(0.0, self.run.duration, h), self.run.duration)
+        path = start + np.outer(t, v) + np.outer(np.sin(L.omega * t), a)
+        gaps = [gap(p) for p in path]
+        at = int(np.argmin(gaps))
+        return float(gaps[at]), f"sine path at t = {t[at]:.3g} s"
+
+    @property
+    def unchecked(self) -> list[str]:
+        """The paper's assumptions this scenario's validation does not cover (what
+        `formation check` prints), given what the scenario holds."""
+        out = []
+        if any(ob.moving for ob in self.obstacles):
+            out.append("Assumption 2 against moving obstacles (only stationary ones are checked)")
+        if self.run.dim == 3 and any(ob.shape == "polygon" for ob in self.all_obstacles):
+            out.append("Assumption 2 against polygons in 3D")
+        if any(not ob.convex for ob in self.obstacles):
+            out.append("Assumption 3, second part: that the convex obstacles near a nonconvex one lie "
+                       "inside its enclosing circle")
+        return out
+
+    @property
+    def checked_while_running(self) -> list[str]:
+        """The assumptions the world checks while the run goes (a warning event, counted in
+        summary.json), given what the scenario holds."""
+        out = []
+        if self.faults or any(not ob.convex for ob in self.obstacles):
+            out.append("Assumption 1 under sensing faults and evasions (an agent that lost a neighbour's "
+                       "offset after a restart is not counted)")
+        if any(not ob.convex for ob in self.obstacles):
+            out.append("Assumption 3, first part: no evading agent whose neighbours all evade")
+        return out
 
     @cached_property  # the scenario is frozen; the world asks every step
     def all_obstacles(self) -> tuple[Obstacle, ...]:

@@ -162,3 +162,31 @@ def test_algorithm1_runs_exactly_L_G_rounds_and_that_is_enough_proposition1():
     neighbours = {i: sc.comm_neighbours(i) for i in sc.ids}
     final = agreement.algorithm1(values, neighbours, sc.agent_params(1).rounds)[-1]
     assert set(final.values()) == {(4.0, 0.0)}
+
+
+FIG5 = (SCENARIOS / "paper-fig5.toml").read_text()
+
+
+def test_assumption2_is_checked_on_a_sine_leaders_sampled_path():
+    # fig. 5's leader goes straight along y = 0 at 1 m/s: an obstacle 0.03 m off its path
+    text = FIG5 + '\n[[obstacle]]\nshape = "circle"\ncenter = [4.0, 0.13]\nradius = 0.1\n'
+    with pytest.raises(ScenarioError, match=r"obstacle\[3\]: Assumption 2 violated: the leader's sine path "
+                                            r"at t = 4 s passes 0\.03 m from it"):
+        loads(text, "x.toml")
+    loads(text.replace("[4.0, 0.13]", "[4.0, 0.16]"), "x.toml")  # 0.06 > eps = 0.05: fine
+
+
+def test_assumption2_is_checked_against_passage_walls():
+    # a corridor beside fig. 8's straight leg y = 0 whose lower wall (y in [0.05, 0.25]) is 0.05 from it
+    text = FIG8 + ('\n[[passage]]\ncenter = [7.0, 1.45]\naxis = [1.0, 0.0]\nlength = 1.0\nwidth = 2.4\n')
+    with pytest.raises(ScenarioError, match=r"passage\[0\]: Assumption 2 violated: the leader's leg 0 passes 0\.05"):
+        loads(text, "x.toml")
+
+
+def test_check_says_which_assumptions_it_does_not_cover():
+    out = subprocess.run([sys.executable, "-m", "launcher", "check", str(SCENARIOS / "paper-fig9.toml")],
+                         cwd=ROOT, capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0
+    assert "not checked: Assumption 2 against moving obstacles" in out.stdout
+    assert "not checked: Assumption 3, second part" in out.stdout
+    assert "checked while running: Assumption 3, first part" in out.stdout
