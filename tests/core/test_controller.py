@@ -118,11 +118,11 @@ def test_crossing_ahead_by_hand():
 # --------------------------------------------------------------------------- closed loops
 
 
-def _loop(circle, v_o, steps, leader_v=np.array([1.0, 0.0]), evade=True):
+def _loop(circle, v_o, steps, leader_v=np.array([1.0, 0.0]), evade=True, beta=BETA):
     """A follower with offset (0, -1) below a leader moving at leader_v along y = 1; a
     circle starting at `circle` moving at v_o. Runs `command` and `velocity_estimate`
     as `core.step` does; returns the closest distance to the centre and whether it evaded."""
-    m = model(offsets={1: np.array([0.0, 1.0])}, offset=(0.0, 0.0))
+    m = model(offsets={1: np.array([0.0, 1.0])}, offset=(0.0, 0.0), beta=beta)
     s, lead, c = np.zeros(2), np.array([0.0, 1.0]), np.array(circle, float)
     v_est, hold, evaded, dmin = leader_v.copy(), None, False, np.inf
     for _ in range(steps):
@@ -150,3 +150,12 @@ def test_the_shipped_law_lets_a_crossing_moving_circle_pass(oy):
     assert _loop([3.0, oy], [0.0, 1.0], 6000, evade=False)[0] < R
     dmin, evaded, _ = _loop([3.0, oy], [0.0, 1.0], 6000)
     assert evaded and dmin > R
+
+
+def test_without_beta_the_same_evasion_enters_the_circle():
+    # Eq. (12) with β = 0 is α(F_s + Δ_ii u^o): the agent approaches its shifted target
+    # only exponentially (and lags the leader by |f|/α), so it reaches the circle before
+    # it is out of the way. The scheme's safety rests on β (docs/obstacles-and-agreement.md).
+    assert _loop([2.0, 0.0], [0.0, 0.0], 4000)[0] > R
+    dmin, evaded, _ = _loop([2.0, 0.0], [0.0, 0.0], 4000, beta=0.0)
+    assert evaded and dmin < R
