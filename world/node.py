@@ -64,7 +64,9 @@ class World:
         self.steps_done = 0
         self.t_first = self.t_last = None
         self.seq = 0
-        self.unfollowed: set[int] = set()  # agents that evaded at the last step: unfollowed now
+        self.unfollowed: frozenset[int] = frozenset()  # agents that evaded at the last step: unfollowed now
+        self._out = {i: scenario.out_neighbours(i) for i in scenario.ids}
+        self._a1_key, self._a1 = None, ((), [])
         self.broken: dict[str, tuple[int, ...]] = {"assumption1": (), "assumption3": ()}
         self.assumptions = {name: {"breaks": 0, "steps": 0, "agents": []} for name in self.broken}
 
@@ -212,11 +214,15 @@ class World:
         the Ω_i of step k. A change is a world event naming the agents; `assumptions` in
         world.json counts the breaks and the steps they lasted."""
         sc = self.sc
-        now = {i for i, e in zip(sc.ids, evading) if e}
-        edges = followed_edges(sc.graph.sensing, self.schedule.sensing_cut(k), self.unfollowed)
+        now = frozenset(i for i, e in zip(sc.ids, evading) if e)
+        key = (self.schedule.sensing_cut(k), self.unfollowed)
+        if key != self._a1_key:  # the graph changes rarely: search it only then
+            edges = followed_edges(sc.graph.sensing, *key)
+            self._a1_key, self._a1 = key, (without_leader_path(sc.ids, sc.leader.id, edges), edges)
+        lost, edges = self._a1
         found = {
-            "assumption1": without_leader_path(sc.ids, sc.leader.id, edges),
-            "assumption3": assumption3_broken({i: sc.out_neighbours(i) for i in sc.ids}, now),
+            "assumption1": lost,
+            "assumption3": assumption3_broken(self._out, now) if now else (),
         }
         self.unfollowed = now
         for name, agents in found.items():
