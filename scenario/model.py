@@ -248,6 +248,35 @@ class Scenario:
                 if gap <= 0:
                     fail(where, f"overlaps the start of agent {a.id} ({a.start})")
         self._check_assumption_2()
+        self._check_assumption_3_circles()
+
+    def _check_assumption_3_circles(self) -> None:
+        """Assumption 3, second part: a convex obstacle near a nonconvex one is inside its
+        enclosing circle (c_oj, r_oj). While Ω_i = 1 an agent follows eq. (12), which has
+        no repulsion, on a course r_oj + ε_1 from c_oj: a stationary convex obstacle that
+        reaches within r_oj + ε of c_oj without lying inside the circle is in its way."""
+        eps = self.control.eps
+        for j, non in enumerate(self.obstacles):
+            if non.convex or non.moving:
+                continue
+            c, r = non.enclosing
+            for k, ob in enumerate(self.all_obstacles):
+                if not ob.convex or ob.moving:
+                    continue
+                if ob.shape == "polygon":
+                    vertices = np.array(ob.vertices)
+                    near = max(0.0, geometry.signed_distance(c, "polygon", None, 0.0, vertices))
+                    far = float(np.sqrt(((vertices - c) ** 2).sum(axis=1)).max())
+                else:
+                    gap = float(np.linalg.norm(np.array(ob.center) - c))
+                    near, far = max(0.0, gap - ob.radius), gap + ob.radius
+                if near <= r + eps and far > r:
+                    where = f"obstacle[{k}]" if k < len(self.obstacles) else \
+                        f"passage[{(k - len(self.obstacles)) // 2}]"
+                    fail(where, f"Assumption 3 violated: this convex obstacle comes within r + eps = "
+                                f"{r + eps:.3g} m of the centre of nonconvex obstacle[{j}] but is not inside "
+                                f"its enclosing circle (radius {r:.3g} m), where an evading agent (eq. 12, "
+                                f"no repulsion) passes")
 
     def _check_assumption_2(self) -> None:
         """Assumption 2: the leader's path keeps more than ε from every stationary obstacle
@@ -301,9 +330,9 @@ class Scenario:
             out.append("Assumption 2 against moving obstacles (only stationary ones are checked)")
         if self.run.dim == 3 and any(ob.shape == "polygon" for ob in self.all_obstacles):
             out.append("Assumption 2 against polygons in 3D")
-        if any(not ob.convex for ob in self.obstacles):
-            out.append("Assumption 3, second part: that the convex obstacles near a nonconvex one lie "
-                       "inside its enclosing circle")
+        if any(not ob.convex for ob in self.obstacles) and any(ob.moving for ob in self.obstacles):
+            out.append("Assumption 3, second part, for moving obstacles (checked for stationary ones: "
+                       "convex obstacles near a nonconvex one must lie inside its enclosing circle)")
         return out
 
     @property

@@ -188,5 +188,17 @@ def test_check_says_which_assumptions_it_does_not_cover():
                          cwd=ROOT, capture_output=True, text=True, timeout=60)
     assert out.returncode == 0
     assert "not checked: Assumption 2 against moving obstacles" in out.stdout
-    assert "not checked: Assumption 3, second part" in out.stdout
+    assert "not checked: Assumption 3, second part, for moving obstacles" in out.stdout
     assert "checked while running: Assumption 3, first part" in out.stdout
+
+
+def test_assumption3_convex_obstacles_near_a_nonconvex_one_must_be_inside_its_circle():
+    # fig. 8's first U obstacle: vertices (2.8..3.2, 0.8..1.2), enclosing circle about (3, 1)
+    # (the vertices' mean) of radius 0.30. A convex circle beside it, reaching into the evasion band:
+    beside = '\n[[obstacle]]\nshape = "circle"\ncenter = [3.0, 1.45]\nradius = 0.1\n'
+    with pytest.raises(ScenarioError, match=r"obstacle\[\d\]: Assumption 3 violated: this convex obstacle comes "
+                                            r"within r \+ eps = 0\.401 m of the centre of nonconvex obstacle\[0\] but is not inside its enclosing circle"):
+        loads(FIG8 + beside, "x.toml")
+    # inside the circle (in the U's notch) it is fine, and so is one far away
+    loads(FIG8 + beside.replace("[3.0, 1.45]", "[3.0, 1.05]").replace("0.1\n", "0.04\n"), "x.toml")
+    loads(FIG8 + beside.replace("[3.0, 1.45]", "[3.0, 2.0]"), "x.toml")
