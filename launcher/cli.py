@@ -29,6 +29,26 @@ def log_level(verbose: int, quiet: int) -> str:
     return LOG_LEVELS[min(max(k, 0), len(LOG_LEVELS) - 1)]
 
 
+def warnings(sc) -> list[str]:
+    """What a user should know about a scenario that is valid but may not run as meant."""
+    out = []
+    st = sc.stiffness
+    if st is not None:
+        c = sc.control
+        where = ("everywhere in the repulsion band" if st.overshoot >= c.d
+                 else f"below {st.overshoot:.3g} m (unstable below {st.unstable:.3g} m)")
+        out.append(f"stiff repulsion: with dt = {sc.run.dt:g} s, alpha = {c.alpha:g}, d = {c.d:g} m one Euler "
+                   f"step overshoots {where}: dt*alpha*|df/dr| = {st.edge:.3g} at r = d, and {st.probe * 100:g} cm "
+                   f"inside the band one step kicks {st.kick:.3g} m; keep distances above it or lower dt "
+                   f"(docs/architecture.md, 'Step size')")
+    return out
+
+
+def _warn(sc) -> None:
+    for line in warnings(sc):
+        print(f"warning: {sc.source}: {line}", file=sys.stderr)
+
+
 def _cmd_run(a: argparse.Namespace) -> int:
     from launcher.run import launch
 
@@ -54,6 +74,7 @@ def _cmd_run(a: argparse.Namespace) -> int:
     if warning:
         sys.stderr.write(warning)
     sc = at_rate(load(a.scenario), opts.rate)
+    _warn(sc)
     out = a.out if a.out is not None else Path("runs") / sc.run.name
     live = LiveView(view=a.view, serve=a.serve) if a.view or a.serve is not None else None
     return launch(sc, out, opts, listen=a.listen, connect=a.connect or [], live=live, tls_keys=a.keys)
@@ -101,6 +122,11 @@ def _cmd_check(a: argparse.Namespace) -> int:
             continue
         print(f"{path}: ok ({sc.run.name}: {sc.n} agents, {sc.run.steps} steps, law {sc.control.law}, "
               f"L_G = {sc.communication_diameter}" + (f", {len(sc.faults)} fault(s)" if sc.faults else "") + ")")
+        for what in sc.unchecked:
+            print(f"  not checked: {what}")
+        for what in sc.checked_while_running:
+            print(f"  checked while running: {what}")
+        _warn(sc)
     if bad and len(a.scenarios) > 1:
         print(f"{bad} of {len(a.scenarios)} scenario files are bad", file=sys.stderr)
     return 2 if bad else 0

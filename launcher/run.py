@@ -327,6 +327,7 @@ def _summary(sc, run_dir: Path, run_id: str, children: list[Child], t_launch: fl
         "diverged": world.get("diverged"),
         "divergence_limit": world.get("divergence_limit"),
         "bad_messages": world.get("bad_messages", {}),
+        "assumptions": world.get("assumptions"),
         "recording": "recording.rrd" if merged.get("ok") else None,
         "merge": merged,
         "processes": {

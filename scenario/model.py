@@ -13,8 +13,10 @@ from functools import cached_property
 import numpy as np
 
 from core import geometry, trajectory
+from core.assumptions import without_leader_path
 from core.agreement import retry_steps
 from core.controller import AgentParams, LeaderPath
+from core.stiffness import Stiffness, repulsion_stiffness
 from core.trajectory import leader_speed_bound, leader_speed_norm_bound
 from scenario.faults import Fault, check_fault
 from scenario.fields import ScenarioError, fail, as_choice
@@ -187,6 +189,13 @@ class Scenario:
                     fail(f"agent[id={a.id}].{name}", f"expected {dim} numbers (dim = {dim})")
         if self.leader.id not in seen:
             fail("leader.id", f"no [[agent]] has id {self.leader.id}")
+        if any(x != 0.0 for x in self.agent(self.leader.id).offset):
+            # The offsets are the desired positions relative to the leader (x*_i = x_1 + δ_i):
+            # the enclosing diameter D (Sec. 3.2) and the rotation of eq. (10) are taken
+            # about the origin of the offsets, which must therefore be the leader.
+            fail(f"agent[id={self.leader.id}].offset",
+                 f"the leader's offset must be zero (offsets are relative to the leader; eq. 9-10 "
+                 f"scale and rotate them about it), got {list(self.agent(self.leader.id).offset)}")
         lead = self.leader
         if lead.trajectory == "sine":
             for name in ("velocity", "amplitude"):
@@ -225,21 +234,11 @@ class Scenario:
 
     def _check_assumption_1(self) -> None:
         # Assumption 1: every follower has a directed sensing path to the leader.
-        senses_me: dict[int, list[int]] = {i: [] for i in self.ids}
-        for i, j in self.graph.sensing:
-            senses_me[j].append(i)
-        reached = {self.leader.id}
-        todo = deque([self.leader.id])
-        while todo:
-            for i in senses_me[todo.popleft()]:
-                if i not in reached:
-                    reached.add(i)
-                    todo.append(i)
-        cut = sorted(set(self.ids) - reached)
+        cut = without_leader_path(self.ids, self.leader.id, self.graph.sensing)
         if cut:
             fail(
                 "graph.sensing",
-                f"Assumption 1 violated: agent(s) {cut} have no directed sensing path "
+                f"Assumption 1 violated: agent(s) {list(cut)} have no directed sensing path "
                 f"to the leader {self.leader.id}",
             )
 
@@ -259,29 +258,104 @@ class Scenario:
                 if gap <= 0:
                     fail(where, f"overlaps the start of agent {a.id} ({a.start})")
         self._check_assumption_2()
+        self._check_assumption_3_circles()
+
+    def _check_assumption_3_circles(self) -> None:
+        """Assumption 3, second part: a convex obstacle near a nonconvex one is inside its
+        enclosing circle (c_oj, r_oj). While Ω_i = 1 an agent follows eq. (12), which has
+        no repulsion, on a course r_oj + ε_1 from c_oj: a stationary convex obstacle that
+        reaches within r_oj + ε of c_oj without lying inside the circle is in its way."""
+        eps = self.control.eps
+        for j, non in enumerate(self.obstacles):
+            if non.convex or non.moving:
+                continue
+            c, r = non.enclosing
+            for k, ob in enumerate(self.all_obstacles):
+                if not ob.convex or ob.moving:
+                    continue
+                if ob.shape == "polygon":
+                    vertices = np.array(ob.vertices)
+                    near = max(0.0, geometry.signed_distance(c, "polygon", None, 0.0, vertices))
+                    far = float(np.sqrt(((vertices - c) ** 2).sum(axis=1)).max())
+                else:
+                    gap = float(np.linalg.norm(np.array(ob.center) - c))
+                    near, far = max(0.0, gap - ob.radius), gap + ob.radius
+                if near <= r + eps and far > r:
+                    where = f"obstacle[{k}]" if k < len(self.obstacles) else \
+                        f"passage[{(k - len(self.obstacles)) // 2}]"
+                    fail(where, f"Assumption 3 violated: this convex obstacle comes within r + eps = "
+                                f"{r + eps:.3g} m of the centre of nonconvex obstacle[{j}] but is not inside "
+                                f"its enclosing circle (radius {r:.3g} m), where an evading agent (eq. 12, "
+                                f"no repulsion) passes")
 
     def _check_assumption_2(self) -> None:
-        """Assumption 2: the leader's straight legs keep more than ε from every stationary
-        obstacle (its enclosing circle if nonconvex). Checked for waypoint trajectories."""
-        if self.leader.trajectory != "waypoints" or self.run.dim != 2:
-            return
-        points = np.vstack([np.array(self.agent(self.leader.id).start), np.array(self.leader.waypoints)])
-        for k, ob in enumerate(self.obstacles):
-            if ob.moving:
+        """Assumption 2: the leader's path keeps more than ε from every stationary obstacle
+        (its enclosing circle if nonconvex) and every passage wall. Waypoint legs are
+        checked exactly (2D; in 3D against spheres); a sine leader's path
+        s_1(0) + v t + a sin(ω t) is sampled at most ε/4 apart over the run. Moving
+        obstacles are not checked (`unchecked`)."""
+        eps = self.control.eps
+        for k, ob in enumerate(self.all_obstacles):
+            if ob.moving or (ob.shape == "polygon" and self.run.dim != 2):
                 continue
-            for leg, (a, b) in enumerate(zip(points[:-1], points[1:])):
-                if ob.convex and ob.shape == "polygon":
-                    gap = geometry.segment_polygon_distance(a, b, np.array(ob.vertices))
-                elif ob.convex:
-                    center = np.array(ob.center)
-                    gap = float(np.linalg.norm(geometry.closest_point_segment(center, a, b) - center)) - ob.radius
-                else:
-                    c, r = ob.enclosing
-                    gap = float(np.linalg.norm(geometry.closest_point_segment(c, a, b) - c)) - r
-                if gap <= self.control.eps:
-                    how = "crosses it" if gap <= 0 else f"passes {gap:.3g} m from it"
-                    fail(f"obstacle[{k}]", f"Assumption 2 violated: the leader's leg {leg} {how}, "
-                                            f"not more than eps = {self.control.eps:g} away")
+            where = f"obstacle[{k}]" if k < len(self.obstacles) else f"passage[{(k - len(self.obstacles)) // 2}]"
+            gap, what = self._leader_gap(ob)
+            if gap <= eps:
+                how = "crosses it" if gap <= 0 else f"passes {gap:.3g} m from it"
+                fail(where, f"Assumption 2 violated: the leader's {what} {how}, not more than eps = {eps:g} away")
+
+    def _leader_gap(self, ob: Obstacle) -> tuple[float, str]:
+        """The smallest distance of the leader's planned path to `ob` (its enclosing circle
+        if nonconvex), and which part of the path comes that close."""
+        start = np.array(self.agent(self.leader.id).start, float)
+        L = self.leader
+        if ob.convex and ob.shape == "polygon":
+            vertices = np.array(ob.vertices)
+            gap = lambda p: geometry.signed_distance(p, "polygon", None, 0.0, vertices)  # noqa: E731
+            segment = lambda a, b: geometry.segment_polygon_distance(a, b, vertices)  # noqa: E731
+        else:
+            c, r = (np.array(ob.center), ob.radius) if ob.convex else ob.enclosing
+            gap = lambda p: float(np.linalg.norm(p - c)) - r  # noqa: E731
+            segment = lambda a, b: gap(geometry.closest_point_segment(c, a, b))  # noqa: E731
+        if L.trajectory == "waypoints":
+            points = np.vstack([start, np.array(L.waypoints, float)])
+            gaps = [segment(a, b) for a, b in zip(points[:-1], points[1:])]
+            leg = int(np.argmin(gaps))
+            return float(gaps[leg]), f"leg {leg}"
+        v, a = np.array(L.velocity, float), np.array(L.amplitude, float)
+        speed = float(np.linalg.norm(np.abs(v) + np.abs(a * L.omega)))
+        h = self.control.eps / 4 / speed if speed > 0 else self.run.duration
+        t = np.append(np.arange(0.0, self.run.duration, h), self.run.duration)
+        path = start + np.outer(t, v) + np.outer(np.sin(L.omega * t), a)
+        gaps = [gap(p) for p in path]
+        at = int(np.argmin(gaps))
+        return float(gaps[at]), f"sine path at t = {t[at]:.3g} s"
+
+    @property
+    def unchecked(self) -> list[str]:
+        """The paper's assumptions this scenario's validation does not cover (what
+        `formation check` prints), given what the scenario holds."""
+        out = []
+        if any(ob.moving for ob in self.obstacles):
+            out.append("Assumption 2 against moving obstacles (only stationary ones are checked)")
+        if self.run.dim == 3 and any(ob.shape == "polygon" for ob in self.all_obstacles):
+            out.append("Assumption 2 against polygons in 3D")
+        if any(not ob.convex for ob in self.obstacles) and any(ob.moving for ob in self.obstacles):
+            out.append("Assumption 3, second part, for moving obstacles (checked for stationary ones: "
+                       "convex obstacles near a nonconvex one must lie inside its enclosing circle)")
+        return out
+
+    @property
+    def checked_while_running(self) -> list[str]:
+        """The assumptions the world checks while the run goes (a warning event, counted in
+        summary.json), given what the scenario holds."""
+        out = []
+        if self.faults or any(not ob.convex for ob in self.obstacles):
+            out.append("Assumption 1 under sensing faults and evasions (an agent that lost a neighbour's "
+                       "offset after a restart is not counted)")
+        if any(not ob.convex for ob in self.obstacles):
+            out.append("Assumption 3, first part: no evading agent whose neighbours all evade")
+        return out
 
     @cached_property  # the scenario is frozen; the world asks every step
     def all_obstacles(self) -> tuple[Obstacle, ...]:
@@ -400,6 +474,13 @@ class Scenario:
                 senses_me=self.in_neighbours(i), comm=self.comm_neighbours(i), rounds=self.agreement_rounds,
                 retry_steps=retry_steps(self.run.dt), path=path)
         return out
+
+    @property
+    def stiffness(self) -> Stiffness | None:
+        """How stiff eq. (7)-(8) is for Euler at this dt, α and d (`core.stiffness`); None
+        under law (6), which has no repulsion."""
+        c = self.control
+        return None if c.law == "eq6" else repulsion_stiffness(c.alpha, c.d, self.run.dt)
 
     def agent_params(self, agent_id: int) -> AgentParams:
         """What agent `agent_id` is told before it starts (`core.step`)."""

@@ -24,6 +24,7 @@ import recording
 from bus import keys, wire
 from bus.lifecycle import watch_launcher
 from bus.session import publisher
+from core.assumptions import assumption3_broken, followed_edges, without_leader_path
 from core.faults import FaultSchedule, sensed
 from core.kinematics import clip_speed, euler_step, obstacles_at, passage_rows, sense_all
 from scenario import ScenarioError, check_fault
@@ -69,6 +70,11 @@ class World:
         self.seq = 0
         self.clipped = np.zeros(scenario.n, dtype=np.int64)  # steps each agent's speed was clipped
         self.first_clip: dict | None = None
+        self.unfollowed: frozenset[int] = frozenset()  # agents that evaded at the last step: unfollowed now
+        self._out = {i: scenario.out_neighbours(i) for i in scenario.ids}
+        self._a1_key, self._a1 = None, ((), [])
+        self.broken: dict[str, tuple[int, ...]] = {"assumption1": (), "assumption3": ()}
+        self.assumptions = {name: {"breaks": 0, "steps": 0, "agents": []} for name in self.broken}
 
     # --- callbacks (zenoh threads) ---------------------------------------------------
 
@@ -239,6 +245,46 @@ class World:
                     self.first_clip = {"agent": i, "t": (k - 1) * self.sc.run.dt}
         self.clipped += over
 
+    def check_assumptions(self, k: int, evading: np.ndarray) -> None:
+        """Assumptions 1 and 3 at step k, given each agent's Ω_i of step k (`evading`, rows
+        by id). Assumption 1 on the sensing edges that count at k: not cut by a fault and
+        not into an agent unfollowed because it evaded at k-1 (Algorithm 2). Assumption 3 on
+        the Ω_i of step k. A change is a world event naming the agents; `assumptions` in
+        world.json counts the breaks and the steps they lasted."""
+        sc = self.sc
+        now = frozenset(i for i, e in zip(sc.ids, evading) if e)
+        key = (self.schedule.sensing_cut(k), self.unfollowed)
+        if key != self._a1_key:  # the graph changes rarely: search it only then
+            edges = followed_edges(sc.graph.sensing, *key)
+            self._a1_key, self._a1 = key, (without_leader_path(sc.ids, sc.leader.id, edges), edges)
+        lost, edges = self._a1
+        found = {
+            "assumption1": lost,
+            "assumption3": assumption3_broken(self._out, now) if now else (),
+        }
+        self.unfollowed = now
+        for name, agents in found.items():
+            count = self.assumptions[name]
+            if agents:
+                count["steps"] += 1
+                count["agents"] = sorted(set(count["agents"]) | set(agents))
+            if agents == self.broken[name]:
+                continue
+            if agents:
+                count["breaks"] += 1
+                text = (f"Assumption 1 broken at step {k}: agent(s) {list(agents)} have no sensing path to the "
+                        f"leader {sc.leader.id} (links cut or unfollowed while evading: "
+                        f"{sorted(set(sc.graph.sensing) - set(edges))})" if name == "assumption1" else
+                        f"Assumption 3 broken at step {k}: agent(s) {list(agents)} evade while every agent "
+                        f"they sense evades too; they follow no one")
+                log.warning("%s", text)
+                self.recorder.event(k, text, level="WARN")
+            else:
+                text = f"{name.replace('assumption', 'Assumption ')} holds again at step {k}"
+                log.info("%s", text)
+                self.recorder.event(k, text)
+            self.broken[name] = agents
+
     def apply_faults(self, k: int) -> None:
         """Take live fault requests, then start and end the faults due at step k."""
         sc = self.sc
@@ -359,6 +405,8 @@ class World:
                 "agents": {str(i): int(c) for i, c in zip(sc.ids, self.clipped) if c},
                 "first": self.first_clip,
             },
+
+            "assumptions": self.assumptions,
         }
         if self.realtime is not None:
             stats["realtime"] = self.realtime

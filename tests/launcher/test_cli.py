@@ -28,7 +28,7 @@ from tests.conftest import ROOT, SCENARIOS
 
 def _one_error_line(capsys, *parts: str) -> str:
     err = capsys.readouterr().err
-    lines = err.strip().splitlines()
+    lines = [line for line in err.strip().splitlines() if not line.startswith("warning: ")]  # e.g. stiff repulsion
     assert len(lines) == 1 and lines[0].startswith("error: "), err
     assert "Traceback" not in err
     for part in parts:
@@ -87,7 +87,8 @@ def test_a_port_that_is_taken_is_one_line_and_exit_2(tmp_path):
                               "--out", str(tmp_path / "run"), "--listen", endpoint],
                              cwd=ROOT, capture_output=True, text=True, timeout=60)
     assert out.returncode == 2, out.stderr
-    assert out.stderr.startswith(f"error: cannot host the router on {endpoint}: ") and out.stderr.count("\n") == 1
+    errors = [line for line in out.stderr.splitlines() if not line.startswith("warning:")]  # e.g. stiff repulsion
+    assert len(errors) == 1 and errors[0].startswith(f"error: cannot host the router on {endpoint}: "), out.stderr
 
 
 def test_check_reports_every_file_and_exits_2_if_any_is_bad(tmp_path, capsys):
@@ -96,11 +97,11 @@ def test_check_reports_every_file_and_exits_2_if_any_is_bad(tmp_path, capsys):
     files = [SCENARIOS / "paper-fig3.toml", tmp_path / "gone.toml", bad, SCENARIOS / "paper-fig4.toml"]
     assert main(["check", *map(str, files)]) == 2
     out = capsys.readouterr()
-    assert out.out.splitlines() == [f"{SCENARIOS / 'paper-fig3.toml'}: ok (paper-fig3: 5 agents, 10000 steps, law eq6, "
+    assert [line for line in out.out.splitlines() if not line.startswith("  ")] == [f"{SCENARIOS / 'paper-fig3.toml'}: ok (paper-fig3: 5 agents, 10000 steps, law eq6, "
                                     f"L_G = 4)",
                                     f"{SCENARIOS / 'paper-fig4.toml'}: ok (paper-fig4: 5 agents, 10000 steps, law eq7, "
                                     f"L_G = 4)"]
-    err = out.err.splitlines()
+    err = [line for line in out.err.splitlines() if not line.startswith("warning: ")]
     assert err[0].startswith(f"error: {tmp_path / 'gone.toml'}: cannot read")
     assert err[1].startswith(f"error: {bad}:") and "nonsense" in err[1]
     assert err[2] == "2 of 4 scenario files are bad"

@@ -38,7 +38,7 @@ def test_a_folder_with_files_and_no_run_is_refused_and_left_alone(tmp_path, caps
     out = tmp_path / "mine"
     _user_files(out)
     assert main(["run", str(SCENARIOS / "paper-fig4.toml"), "--out", str(out)]) == 2
-    err = capsys.readouterr().err
+    err = "".join(line for line in capsys.readouterr().err.splitlines(keepends=True) if not line.startswith("warning: "))
     assert err == f"error: --out {out}: the folder holds files and no earlier run (run.json); " \
                   f"choose a new or empty folder\n"
     assert sorted(p.name for p in out.iterdir()) == sorted(USER_FILES)

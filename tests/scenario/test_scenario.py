@@ -61,6 +61,8 @@ def test_derived_values():
          r"control\.max_speed: the leader must stay below it: its trajectory reaches a speed of 1\.41421 m/s"),
         ("\nd = 0.5\n", "\nd = 0.5\nmax_speed = 1.5", None),
         ("\nd = 0.5\n", "\nd = 0.5\ncollision_distance = -0.01", r"control\.collision_distance: must be positive"),
+        ("start = [0.0, 0.0]\noffset = [0.0, 0.0]", "start = [0.0, 0.0]\noffset = [0.5, 0.0]",
+         r"agent\[id=1\]\.offset: the leader's offset must be zero .*got \[0\.5, 0\.0\]"),
     ],
 )
 def test_bad_scenarios_are_refused_naming_the_field(old, new, message):
@@ -90,6 +92,15 @@ def test_cli_refuses_a_bad_file_with_one_line_and_exit_2(tmp_path):
     assert out.returncode == 2
     assert out.stderr.strip().splitlines() == [f"error: {bad}: scenario.dt: must be positive, got 0"]
     assert not (tmp_path / "run").exists()  # refused before any process started
+
+
+def test_cli_check_refuses_a_leader_offset_with_exit_2(tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_text(edited("start = [0.0, 0.0]\noffset = [0.0, 0.0]", "start = [0.0, 0.0]\noffset = [0.0, -1.0]"))
+    out = subprocess.run([sys.executable, "-m", "launcher", "check", str(bad)],
+                         cwd=ROOT, capture_output=True, text=True, timeout=60)
+    assert out.returncode == 2
+    assert "agent[id=1].offset: the leader's offset must be zero" in out.stderr
 
 
 FIG8 = (SCENARIOS / "paper-fig8.toml").read_text()
@@ -132,3 +143,77 @@ def test_max_speed_and_collision_distance_round_trip_and_default_unset():
     sc = loads(edited("\nd = 0.5\n", "\nd = 0.5\nmax_speed = 2.5\ncollision_distance = 0.05"))
     assert sc.control.max_speed == 2.5 and sc.control.collision_distance == 0.05
     assert loads(dumps(sc)) == sc and loads(dumps(loads(GOOD))) == loads(GOOD)
+
+
+def test_check_warns_of_stiff_repulsion_naming_the_distance():
+    fig6 = SCENARIOS / "paper-fig6.toml"
+    out = subprocess.run([sys.executable, "-m", "launcher", "check", str(fig6), str(SCENARIOS / "paper-fig3.toml"),
+                          str(SCENARIOS / "paper-fig4.toml")], cwd=ROOT, capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0
+    lines = out.stderr.splitlines()
+    fig6_line = next(line for line in lines if str(fig6) in line and "stiff repulsion" in line)
+    assert "overshoots everywhere in the repulsion band" in fig6_line and "kicks 0.394 m" in fig6_line
+    assert any("paper-fig4.toml" in line and "overshoots below 0.384 m" in line for line in lines)
+    assert not any("paper-fig3.toml" in line and "stiff" in line for line in lines)  # law (6): no repulsion
+
+
+def test_run_warns_of_stiff_repulsion_before_it_starts(tmp_path, monkeypatch, capsys):
+    import launcher.run
+    from launcher.cli import main
+
+    monkeypatch.setattr(launcher.run, "launch", lambda *a, **k: 0)  # no processes: only the warning
+    assert main(["run", str(SCENARIOS / "paper-fig6.toml"), "--out", str(tmp_path / "run")]) == 0
+    assert "stiff repulsion" in capsys.readouterr().err
+
+
+def test_algorithm1_runs_exactly_L_G_rounds_and_that_is_enough_proposition1():
+    from core import agreement
+
+    sc = load(SCENARIOS / "algorithm1-path6.toml")
+    assert sc.communication_diameter == 5
+    assert sc.agreement_rounds == 5 and all(sc.agent_params(i).rounds == 5 for i in sc.ids)
+    values = {i: (1.0, 0.0) for i in sc.ids}
+    values[6] = (4.0, 0.0)  # only the front agent needs the passage
+    neighbours = {i: sc.comm_neighbours(i) for i in sc.ids}
+    final = agreement.algorithm1(values, neighbours, sc.agent_params(1).rounds)[-1]
+    assert set(final.values()) == {(4.0, 0.0)}
+
+
+FIG5 = (SCENARIOS / "paper-fig5.toml").read_text()
+
+
+def test_assumption2_is_checked_on_a_sine_leaders_sampled_path():
+    # fig. 5's leader goes straight along y = 0 at 1 m/s: an obstacle 0.03 m off its path
+    text = FIG5 + '\n[[obstacle]]\nshape = "circle"\ncenter = [4.0, 0.13]\nradius = 0.1\n'
+    with pytest.raises(ScenarioError, match=r"obstacle\[3\]: Assumption 2 violated: the leader's sine path "
+                                            r"at t = 4 s passes 0\.03 m from it"):
+        loads(text, "x.toml")
+    loads(text.replace("[4.0, 0.13]", "[4.0, 0.16]"), "x.toml")  # 0.06 > eps = 0.05: fine
+
+
+def test_assumption2_is_checked_against_passage_walls():
+    # a corridor beside fig. 8's straight leg y = 0 whose lower wall (y in [0.05, 0.25]) is 0.05 from it
+    text = FIG8 + ('\n[[passage]]\ncenter = [7.0, 1.45]\naxis = [1.0, 0.0]\nlength = 1.0\nwidth = 2.4\n')
+    with pytest.raises(ScenarioError, match=r"passage\[0\]: Assumption 2 violated: the leader's leg 0 passes 0\.05"):
+        loads(text, "x.toml")
+
+
+def test_check_says_which_assumptions_it_does_not_cover():
+    out = subprocess.run([sys.executable, "-m", "launcher", "check", str(SCENARIOS / "paper-fig9.toml")],
+                         cwd=ROOT, capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0
+    assert "not checked: Assumption 2 against moving obstacles" in out.stdout
+    assert "not checked: Assumption 3, second part, for moving obstacles" in out.stdout
+    assert "checked while running: Assumption 3, first part" in out.stdout
+
+
+def test_assumption3_convex_obstacles_near_a_nonconvex_one_must_be_inside_its_circle():
+    # fig. 8's first U obstacle: vertices (2.8..3.2, 0.8..1.2), enclosing circle about (3, 1)
+    # (the vertices' mean) of radius 0.30. A convex circle beside it, reaching into the evasion band:
+    beside = '\n[[obstacle]]\nshape = "circle"\ncenter = [3.0, 1.45]\nradius = 0.1\n'
+    with pytest.raises(ScenarioError, match=r"obstacle\[\d\]: Assumption 3 violated: this convex obstacle comes "
+                                            r"within r \+ eps = 0\.401 m of the centre of nonconvex obstacle\[0\] but is not inside its enclosing circle"):
+        loads(FIG8 + beside, "x.toml")
+    # inside the circle (in the U's notch) it is fine, and so is one far away
+    loads(FIG8 + beside.replace("[3.0, 1.45]", "[3.0, 1.05]").replace("0.1\n", "0.04\n"), "x.toml")
+    loads(FIG8 + beside.replace("[3.0, 1.45]", "[3.0, 2.0]"), "x.toml")
