@@ -11,6 +11,13 @@
     formation/<run>/alive/world        liveliness token of the world
     formation/<run>/control/fault      `formation fault` -> world: inject a fault now
     formation/<run>/world/faults       world -> agents, launcher: a fault added, started, ended
+    formation/<run>/alive/launcher     liveliness token of the launcher (hosts stop the run when it goes)
+
+Between the launcher and a `formation host` daemon (not per run; the messages carry the run id):
+
+    formation/host/<name>/alive        liveliness token of host <name>
+    formation/host/<name>/request      queryable: start agents, signal one, send the files, release
+    formation/host/<name>/exit         host -> launcher: one of its processes ended
 """
 
 from __future__ import annotations
@@ -75,6 +82,41 @@ def control_fault(run: str) -> str:
 
 def faults(run: str) -> str:
     return f"{ROOT}/{_check(run)}/world/faults"
+
+
+def alive_launcher(run: str) -> str:
+    return f"{ROOT}/{_check(run)}/alive/launcher"
+
+
+def check_host_name(name: str) -> str:
+    """A host name is one key chunk of letters, digits, '-' and '_'."""
+    if not name or not all(c.isascii() and (c.isalnum() or c in "-_") for c in name):
+        raise ValueError(f"host name: expected letters, digits, '-' or '_', got {name!r}")
+    return name
+
+
+def host_alive(name: str) -> str:
+    return f"{ROOT}/host/{check_host_name(name)}/alive"
+
+
+def all_hosts_alive() -> str:
+    return f"{ROOT}/host/*/alive"
+
+
+def host_of(key: str) -> str:
+    """The host name in a `formation/host/<name>/...` key."""
+    parts = str(key).split("/")
+    if len(parts) < 3 or parts[0] != ROOT or parts[1] != "host":
+        raise ValueError(f"no host name in key {key!r}")
+    return parts[2]
+
+
+def host_request(name: str) -> str:
+    return f"{ROOT}/host/{check_host_name(name)}/request"
+
+
+def host_exit(name: str) -> str:
+    return f"{ROOT}/host/{check_host_name(name)}/exit"
 
 
 def agent_of(key: str) -> int:

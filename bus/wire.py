@@ -31,7 +31,7 @@ class WireError(ValueError):
 
 
 # Field kinds: "int", "float", "str", "ids" (tuple of ints), "vec" (m,), "rows" (k, m),
-# "floats" (k,), "table" (k, any number of columns), "fault" (a `scenario.Fault`, sent as
+# "floats" (k,), "table" (k, any number of columns), "bytes" (file content), "fault" (a `scenario.Fault`, sent as
 # its table: a msgpack map, decoded by the scenario's own parser).
 @dataclass(frozen=True)
 class Message:
@@ -161,8 +161,85 @@ class FaultNotice(Message):
     fault: Fault
 
 
+# --- the launcher and `formation host` daemons (launcher/placement.py, launcher/host.py) ---
+
+
+@dataclass(frozen=True)
+class HostStart(Message):
+    """Launcher -> host: start these agents of run `run` (the `restart`th time, 0 at first)
+    from the resolved scenario's text, which must hash (SHA-256, hex) to `sha256`."""
+
+    TYPE: ClassVar[str] = "host-start"
+    SPEC: ClassVar[dict[str, str]] = {"run": "str", "scenario": "str", "sha256": "str", "agents": "ids",
+                                      "restart": "int", "mode": "str", "startup_timeout": "float"}
+    MAX_PAYLOAD: ClassVar[int] = 1 << 20
+    run: str
+    scenario: str
+    sha256: str
+    agents: tuple[int, ...]
+    restart: int
+    mode: str
+    startup_timeout: float
+
+
+@dataclass(frozen=True)
+class HostSignal(Message):
+    """Launcher -> host: send signal `signal` (SIGTERM, SIGKILL) to process `role` of `run`."""
+
+    TYPE: ClassVar[str] = "host-signal"
+    SPEC: ClassVar[dict[str, str]] = {"run": "str", "role": "str", "signal": "int"}
+    run: str
+    role: str
+    signal: int
+
+
+@dataclass(frozen=True)
+class HostCollect(Message):
+    """Launcher -> host: send the files of `run` (answered with `FileChunk`s); with
+    `release` = 1, delete them from the host afterwards."""
+
+    TYPE: ClassVar[str] = "host-collect"
+    SPEC: ClassVar[dict[str, str]] = {"run": "str", "release": "int"}
+    run: str
+    release: int
+
+
+@dataclass(frozen=True)
+class ProcessState(Message):
+    """Host -> launcher: one process of a run (a reply, or put on `host/<name>/exit` when it
+    ends). `code` is its exit code (negative: killed by that signal) once `running` is 0."""
+
+    TYPE: ClassVar[str] = "process-state"
+    SPEC: ClassVar[dict[str, str]] = {"run": "str", "role": "str", "pid": "int", "running": "int", "code": "int",
+                                      "stopped_by": "str"}
+    run: str
+    role: str
+    pid: int
+    running: int
+    code: int
+    stopped_by: str  # "" or the signal the launcher asked for
+
+
+FILE_CHUNK = 1 << 18  # bytes of file content per FileChunk
+
+
+@dataclass(frozen=True)
+class FileChunk(Message):
+    """Host -> launcher: bytes [offset, offset + len(data)) of file `name` (`size` bytes)."""
+
+    TYPE: ClassVar[str] = "file-chunk"
+    SPEC: ClassVar[dict[str, str]] = {"run": "str", "name": "str", "offset": "int", "size": "int", "data": "bytes"}
+    MAX_PAYLOAD: ClassVar[int] = FILE_CHUNK + 4096
+    run: str
+    name: str
+    offset: int
+    size: int
+    data: bytes
+
+
 TYPES: dict[str, type[Message]] = {
-    cls.TYPE: cls for cls in (Sensing, Command, Round, Evasion, Ack, Status, Progress, Stop, FaultRequest, FaultNotice)
+    cls.TYPE: cls for cls in (Sensing, Command, Round, Evasion, Ack, Status, Progress, Stop, FaultRequest, FaultNotice,
+                              HostStart, HostSignal, HostCollect, ProcessState, FileChunk)
 }
 
 
@@ -253,6 +330,12 @@ def _table(raw, name: str, dim: int):
     return _array(raw, name, dim, "table")
 
 
+def _bytes(raw, name: str, dim: int):
+    if type(raw) is not bytes:
+        raise WireError("type", f"{name}: expected bytes")
+    return raw
+
+
 def _fault(raw, name: str, dim: int):
     try:
         return parse_fault(raw, name)
@@ -261,7 +344,8 @@ def _fault(raw, name: str, dim: int):
 
 
 _UNPACK = {"int": _int, "float": _float, "str": _str, "ids": _ids,
-           "rows": _rows, "vec": _vec, "floats": _floats, "table": _table, "fault": _fault}
+           "rows": _rows, "vec": _vec, "floats": _floats, "table": _table, "fault": _fault,
+           "bytes": _bytes}
 _FIELDS = {cls: frozenset({"schema", "type", "sender", "seq", "t", *cls.SPEC}) for cls in TYPES.values()}
 _SPECS = {cls: tuple((name, _UNPACK[kind]) for name, kind in cls.SPEC.items()) for cls in TYPES.values()}
 
@@ -271,8 +355,10 @@ def decode(payload: bytes, expect: type[Message] | tuple[type[Message], ...], di
     dimension `dim`. `sender`, if given, is the only sender allowed on the key the message
     came from.
     """
-    if len(payload) > MAX_PAYLOAD:
-        raise WireError("oversized", f"{len(payload)} bytes > {MAX_PAYLOAD}")
+    kinds = expect if isinstance(expect, tuple) else (expect,)
+    limit = max(getattr(k, "MAX_PAYLOAD", MAX_PAYLOAD) for k in kinds)
+    if len(payload) > limit:
+        raise WireError("oversized", f"{len(payload)} bytes > {limit}")
     try:
         body = msgpack.unpackb(payload, raw=False, strict_map_key=True)
     except Exception as exc:  # msgpack raises several unrelated types on garbage
@@ -281,7 +367,6 @@ def decode(payload: bytes, expect: type[Message] | tuple[type[Message], ...], di
         raise WireError("not-msgpack", "top level is not a map")
     if body.get("schema") != SCHEMA_VERSION:
         raise WireError("schema", f"version {body.get('schema')!r}, expected {SCHEMA_VERSION}")
-    kinds = expect if isinstance(expect, tuple) else (expect,)
     cls = TYPES.get(body.get("type")) if isinstance(body.get("type"), str) else None
     if cls not in kinds:
         raise WireError("type", f"message type {body.get('type')!r}, expected {' or '.join(k.TYPE for k in kinds)}")

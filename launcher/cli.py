@@ -12,6 +12,7 @@ from scenario.modes import RunOptions, add_option_args, at_rate, options_from_ar
 
 
 def _cmd_run(a: argparse.Namespace) -> int:
+    from launcher.placement import parse_places
     from launcher.run import launch
 
     try:
@@ -20,8 +21,13 @@ def _cmd_run(a: argparse.Namespace) -> int:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     sc = at_rate(load(a.scenario), opts.rate)
+    try:
+        places = parse_places(a.place or [], sc.ids)
+    except ValueError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
     out = a.out if a.out is not None else Path("runs") / sc.run.name
-    return launch(sc, out, opts, listen=a.listen, connect=a.connect or [])
+    return launch(sc, out, opts, listen=a.listen, connect=a.connect or [], places=places)
 
 
 def _cmd_fault(a: argparse.Namespace) -> int:
@@ -66,8 +72,16 @@ def parser() -> argparse.ArgumentParser:
                    help="endpoint of the launcher's zenoh router (default: tcp/127.0.0.1:<free port>)")
     r.add_argument("--connect", action="append", metavar="ENDPOINT",
                    help="another zenoh router to link to, e.g. on another host (repeatable)")
+    r.add_argument("--place", action="append", metavar="NAME=ID,ID,...",
+                   help="start these agents on the `formation host --name NAME` daemon (repeatable)")
     add_option_args(r, tuple(f.name for f in dataclasses.fields(RunOptions)))
     r.set_defaults(func=_cmd_run)
+
+    from launcher import host
+
+    h = sub.add_parser("host", help="serve `formation run --place` on this machine: a router and its agents")
+    host.add_arguments(h)
+    h.set_defaults(func=host.main)
 
     f = sub.add_parser("fault", help="inject a fault into a running swarm (no restart)")
     from launcher.fault import add_arguments

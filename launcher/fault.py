@@ -8,8 +8,6 @@ comm faults, the world sensing faults, and the launcher kills.
 from __future__ import annotations
 
 import json
-import os
-import signal
 import sys
 import time
 from pathlib import Path
@@ -48,10 +46,7 @@ class FaultActions:
         if msg.phase == "start":
             if c is not None and c.poll() is None:
                 c.killed_by_fault = True
-                try:
-                    os.kill(c.proc.pid, signal.SIGKILL)
-                except ProcessLookupError:
-                    pass
+                c.proc.kill()  # by pid, here or through its host (a placement.RemoteProc)
                 self.stream.write(f"fault #{msg.index}: killed {c.role} (pid {c.proc.pid}) at t = {msg.t:.3f} s\n")
             return False
         if f.restart and not stopping:

@@ -22,6 +22,7 @@ import recording
 from bus import keys, wire
 from bus.session import free_tcp_endpoint, router_config
 from launcher.fault import FaultActions
+from launcher.placement import Hosts, PlacementError
 from scenario import dumps
 from scenario.modes import RunOptions
 
@@ -37,6 +38,7 @@ class Child:
     returncode: int | None = None
     stopped_by: str | None = None  # "SIGTERM"/"SIGKILL" when the launcher had to stop it
     killed_by_fault: bool = False  # a `kill` fault: its end is no failure
+    host: str = "local"  # or the `formation host` it runs on (proc is then a placement.RemoteProc)
 
     def poll(self) -> int | None:
         if self.returncode is None:
@@ -46,6 +48,8 @@ class Child:
     def describe_exit(self) -> str:
         """How the process ended, with the last error line of its log if it wrote one."""
         code = self.returncode
+        if getattr(self.proc, "lost", ""):
+            return f"{self.role} on host {self.host}: {self.proc.lost}"
         if code is not None and code < 0:
             how = f"{self.role} was killed by {signal.Signals(-code).name}"
         else:
@@ -103,9 +107,10 @@ SCENARIO_FILE = "scenario.toml"  # the resolved scenario in the run folder, whic
 
 
 def launch(scenario, run_dir: Path, opts: RunOptions = RunOptions(), listen: list[str] | None = None,
-           connect: list[str] = (), stream: TextIO = sys.stderr) -> int:
+           connect: list[str] = (), stream: TextIO = sys.stderr, places: dict[str, tuple[int, ...]] | None = None) -> int:
     """Run the scenario (already at `opts.rate`) as a distributed swarm; returns the exit
-    code for the CLI."""
+    code for the CLI. `places` ({host: agent ids}, launcher/placement.py) puts agents on
+    `formation host` daemons."""
     sc = scenario
     run_dir = Path(run_dir)
     _clear_run_dir(run_dir)
@@ -125,8 +130,16 @@ def launch(scenario, run_dir: Path, opts: RunOptions = RunOptions(), listen: lis
     lost: set[str] = set()  # agents that died with no fault to kill them
     progress = Progress(stream, sc.run.name)
     failure: str | None = None
+    hosts: Hosts | None = None
     try:
         with zenoh.open(router_config(listen, list(connect))) as router:
+            if places:
+                hosts = Hosts(router, run_id, places, scenario_path.read_text(), opts, stream)
+                try:
+                    hosts.wait(opts.startup_timeout)
+                except PlacementError as exc:
+                    stream.write(f"error: {exc}\n")
+                    return 1
             sub = router.declare_subscriber(keys.progress(run_id), lambda s: progress.on_sample(s, sc.run.dim))
             notices: queue.Queue = queue.Queue()
             fault_sub = router.declare_subscriber(keys.faults(run_id), lambda s: notices.put(s.payload.to_bytes()))
@@ -146,17 +159,27 @@ def launch(scenario, run_dir: Path, opts: RunOptions = RunOptions(), listen: lis
                 children.append(child)
                 return child
 
+            def spawn_agent(i: int, n: int = 0) -> Child:
+                role = keys.sender_name(i) + (f".r{n}" if n else "")
+                if hosts is not None and hosts.placed(i):
+                    child = Child(role, hosts.start(i, n), run_dir / f"{role}.log", host=hosts.placed(i))
+                    children.append(child)
+                    return child
+                return spawn(role, ["-m", "agents", *common, "--id", str(i)] + (["--restart", str(n)] if n else []))
+
             spawn("world", ["-m", "world", *common, "--command-timeout", repr(opts.command_timeout),
                             "--step-deadline", repr(opts.step_deadline)])
-            for i in sc.ids:
-                spawn(keys.sender_name(i), ["-m", "agents", *common, "--id", str(i)])
+            try:
+                for i in sc.ids:
+                    spawn_agent(i)
+            except PlacementError as exc:
+                failure = str(exc)
             _write_run_json(run_dir, sc, run_id, listen, children, t_launch)
-            actions = FaultActions(sc, children, lambda i, n: spawn(
-                f"{keys.sender_name(i)}.r{n}", ["-m", "agents", *common, "--id", str(i), "--restart", str(n)]), stream)
+            actions = FaultActions(sc, children, spawn_agent, stream)
             world = children[0]
             world_done_at = None
             while True:
-                if interrupted:
+                if interrupted or failure:
                     break
                 progress.show()
                 while not notices.empty():
@@ -184,16 +207,22 @@ def launch(scenario, run_dir: Path, opts: RunOptions = RunOptions(), listen: lis
             if progress.latest is not None:
                 progress.show(final=True)
             _stop_all(children)
+            if hosts is not None:
+                hosts.collect(run_dir)
             sub.undeclare()
             fault_sub.undeclare()
     finally:
         _stop_all(children)
+        if hosts is not None:
+            hosts.close()
         for s, handler in old.items():
             signal.signal(s, handler)
 
     merged = _merge(run_dir, stream)
     summary = _summary(sc, run_dir, run_id, children, t_launch, interrupted, failure, merged)
     summary["faults"] = _fault_summary(run_dir, children, lost)
+    if hosts is not None:
+        hosts.annotate(summary)
     (run_dir / "summary.json").write_text(json.dumps(summary, indent=2))
     _print_summary(summary, run_dir, stream)
     if interrupted:
@@ -213,6 +242,7 @@ def _write_run_json(run_dir: Path, sc, run_id: str, listen: list[str], children:
         "launched": t_launch,
         "launcher_pid": os.getpid(),
         "processes": {c.role: c.proc.pid for c in children},
+        "hosts": {c.role: c.host for c in children},
     }
     (run_dir / "run.json").write_text(json.dumps(info, indent=2))
 
@@ -286,7 +316,8 @@ def _summary(sc, run_dir: Path, run_id: str, children: list[Child], t_launch: fl
         "recording": "recording.rrd" if merged.get("ok") else None,
         "merge": merged,
         "processes": {
-            c.role: {"pid": c.proc.pid, "exit_code": c.returncode, "stopped_by": c.stopped_by} for c in children
+            c.role: {"pid": c.proc.pid, "exit_code": c.returncode, "stopped_by": c.stopped_by, "host": c.host}
+            for c in children
         },
     }
     if "realtime" in world:

@@ -1,0 +1,324 @@
+"""`formation host --name NAME --connect ENDPOINT [--listen ENDPOINT]`: the daemon of one
+extra machine. It hosts that machine's zenoh router (on `--listen`, linked to the
+launcher's router through `--connect`), announces itself with a liveliness token
+(`formation/host/<name>/alive`) and serves `formation run --place NAME=…`
+(launcher/placement.py) on its request key:
+
+- `HostStart`: checks the scenario text against its hash, writes it into the run's folder
+  under `--work` and starts the agents as clients of its own router, by pid;
+- `HostSignal`: SIGTERM or SIGKILL to one of them (a stop, a `kill` fault);
+- `HostCollect`: the run's `.rrd`, `.json` and `.log` files in `FileChunk`s, then (with
+  `release`) deletes them.
+
+Each exit is put on `formation/host/<name>/exit`. When the launcher's liveliness token of a
+run goes (it stopped, died, or its link is gone for longer than zenoh's lease), the host
+stops that run's agents. Its agents also get SIGTERM if the daemon itself dies
+(PR_SET_PDEATHSIG). It serves one run after another; Ctrl-C or SIGTERM stops it and its
+children.
+"""
+
+from __future__ import annotations
+
+import argparse
+import ctypes
+import hashlib
+import logging
+import os
+import queue
+import shutil
+import signal
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import zenoh
+
+from bus import keys, wire
+from bus.session import free_tcp_endpoint, router_config
+from scenario import ScenarioError, loads
+
+log = logging.getLogger("formation.host")
+
+GRACE = 10.0  # s an agent gets to exit after SIGTERM before SIGKILL
+SCENARIO_FILE = "scenario.toml"
+SENT = ("*.rrd", "*.json", "*.log")  # what goes back to the launcher
+PR_SET_PDEATHSIG = 1
+
+
+def _libc_prctl():
+    try:
+        return ctypes.CDLL(None, use_errno=True).prctl
+    except (OSError, AttributeError):  # not Linux: the agents then outlive a SIGKILLed daemon
+        return None
+
+
+_PRCTL = _libc_prctl()
+
+
+def _die_with_host() -> None:
+    """In the child between fork and exec: SIGTERM when the daemon dies."""
+    if _PRCTL is not None:
+        _PRCTL(PR_SET_PDEATHSIG, int(signal.SIGTERM))
+
+
+def local_endpoint(listen: str) -> str:
+    """The endpoint this machine's clients use for a router listening on `listen`."""
+    for any_addr in ("0.0.0.0", "[::]"):
+        proto, sep, rest = listen.partition("/")
+        if sep and rest.startswith(any_addr + ":"):
+            return f"{proto}/127.0.0.1:{rest[len(any_addr) + 1:]}"
+    return listen
+
+
+@dataclass
+class Proc:
+    role: str
+    agent: int
+    popen: subprocess.Popen
+    stopped_by: str = ""
+    term_at: float | None = None  # when it got SIGTERM (SIGKILL after GRACE)
+    reported: bool = False
+
+
+@dataclass
+class HostedRun:
+    run: str
+    folder: Path
+    sha256: str
+    procs: dict[str, Proc] = field(default_factory=dict)
+    watch: object = None  # the liveliness subscriber on the launcher's token
+    launcher_gone: bool = False
+
+    def running(self) -> list[Proc]:
+        return [p for p in self.procs.values() if p.popen.poll() is None]
+
+
+class Host:
+    """One `formation host` daemon: its state and the handlers of the launcher's requests."""
+
+    def __init__(self, name: str, work: Path, endpoint: str):
+        self.name, self.work, self.endpoint = keys.check_host_name(name), Path(work), endpoint
+        self.sender = f"host-{name}"
+        self.runs: dict[str, HostedRun] = {}
+        self.gone: queue.Queue[str] = queue.Queue()  # runs whose launcher token went
+        self.seq = 0
+
+    def _msg(self, cls, **kw):
+        self.seq += 1
+        return wire.encode(cls(self.sender, self.seq, 0.0, **kw))
+
+    def state(self, run: str, p: Proc) -> bytes:
+        code = p.popen.poll()
+        return self._msg(wire.ProcessState, run=run, role=p.role, pid=p.popen.pid, running=int(code is None),
+                         code=0 if code is None else code, stopped_by=p.stopped_by)
+
+    # --- requests ------------------------------------------------------------------------
+
+    def handle(self, session: zenoh.Session, query: zenoh.Query) -> None:
+        try:
+            payload = query.payload.to_bytes() if query.payload is not None else b""
+            msg = wire.decode(payload, (wire.HostStart, wire.HostSignal, wire.HostCollect), 0, "launcher")
+        except wire.WireError as exc:
+            query.reply_err(f"bad request: {exc}")
+            return
+        try:
+            if isinstance(msg, wire.HostStart):
+                replies = self.start(session, msg)
+            elif isinstance(msg, wire.HostSignal):
+                replies = self.send_signal(msg)
+            else:
+                replies = self.collect(msg)
+            for r in replies:
+                query.reply(query.key_expr, r)
+        except ValueError as exc:
+            log.warning("%s: refused: %s", self.name, exc)
+            query.reply_err(str(exc))
+
+    def start(self, session: zenoh.Session, msg: wire.HostStart) -> list[bytes]:
+        if hashlib.sha256(msg.scenario.encode()).hexdigest() != msg.sha256:
+            raise ValueError(f"run {msg.run}: the scenario does not match its hash")
+        keys.alive_launcher(msg.run)  # a valid run id
+        try:
+            sc = loads(msg.scenario, f"run {msg.run}: scenario")
+        except ScenarioError as exc:
+            raise ValueError(str(exc)) from None
+        unknown = sorted(set(msg.agents) - set(sc.ids))
+        if unknown:
+            raise ValueError(f"run {msg.run}: no agent(s) {unknown} in the scenario")
+        hosted = self.runs.get(msg.run)
+        if hosted is None:
+            folder = self.work / msg.run
+            folder.mkdir(parents=True, exist_ok=True)
+            (folder / SCENARIO_FILE).write_text(msg.scenario)
+            hosted = HostedRun(msg.run, folder, msg.sha256)
+            run = msg.run
+
+            def on_launcher(sample: zenoh.Sample) -> None:
+                if sample.kind == zenoh.SampleKind.DELETE:
+                    self.gone.put(run)
+
+            hosted.watch = session.liveliness().declare_subscriber(keys.alive_launcher(run), on_launcher, history=True)
+            self.runs[msg.run] = hosted
+        elif hosted.sha256 != msg.sha256:
+            raise ValueError(f"run {msg.run}: a different scenario than the run's")
+        if hosted.launcher_gone:
+            raise ValueError(f"run {msg.run}: its launcher is gone")
+        busy = [p.role for p in hosted.running() if p.agent in msg.agents]
+        if busy:
+            raise ValueError(f"run {msg.run}: {', '.join(busy)} still running")
+        out = []
+        for i in msg.agents:
+            role = keys.sender_name(i) + (f".r{msg.restart}" if msg.restart else "")
+            args = ["-m", "agents", "--scenario", str(hosted.folder / SCENARIO_FILE), "--id", str(i),
+                    "--run-id", msg.run, "--run-dir", str(hosted.folder), "--connect", self.endpoint,
+                    "--startup-timeout", repr(msg.startup_timeout), "--mode", msg.mode]
+            if msg.restart:
+                args += ["--restart", str(msg.restart)]
+            with open(hosted.folder / f"{role}.log", "wb") as log_file:
+                popen = subprocess.Popen([sys.executable, "-P", *args], stdout=log_file, stderr=subprocess.STDOUT,
+                                         stdin=subprocess.DEVNULL, start_new_session=True, cwd=hosted.folder,
+                                         preexec_fn=_die_with_host)
+            hosted.procs[role] = p = Proc(role, i, popen)
+            log.info("%s: run %s: started %s (pid %d)", self.name, msg.run, role, popen.pid)
+            out.append(self.state(msg.run, p))
+        return out
+
+    def send_signal(self, msg: wire.HostSignal) -> list[bytes]:
+        hosted = self.runs.get(msg.run)
+        p = hosted.procs.get(msg.role) if hosted else None
+        if p is None:
+            raise ValueError(f"run {msg.run}: no process {msg.role!r} on host {self.name}")
+        if msg.signal not in (signal.SIGTERM, signal.SIGKILL):
+            raise ValueError(f"signal {msg.signal}: only SIGTERM and SIGKILL")
+        if p.popen.poll() is None:
+            self._send(p, signal.Signals(msg.signal))
+            if msg.signal == signal.SIGKILL:
+                p.popen.wait()
+        return [self.state(msg.run, p)]
+
+    def _send(self, p: Proc, sig: signal.Signals) -> None:
+        try:
+            p.popen.send_signal(sig)
+        except ProcessLookupError:
+            return
+        p.stopped_by = sig.name
+        if sig == signal.SIGTERM and p.term_at is None:
+            p.term_at = time.monotonic()
+
+    def collect(self, msg: wire.HostCollect) -> list[bytes]:
+        hosted = self.runs.get(msg.run)
+        if hosted is None:
+            raise ValueError(f"run {msg.run}: not on host {self.name}")
+        out = []
+        for path in sorted({f for pattern in SENT for f in hosted.folder.glob(pattern)}):
+            data = path.read_bytes()
+            for offset in range(0, max(len(data), 1), wire.FILE_CHUNK):
+                out.append(self._msg(wire.FileChunk, run=msg.run, name=path.name, offset=offset, size=len(data),
+                                     data=data[offset:offset + wire.FILE_CHUNK]))
+        if msg.release and not hosted.running():
+            self._forget(hosted)
+        return out
+
+    def _forget(self, hosted: HostedRun) -> None:
+        if hosted.watch is not None:
+            hosted.watch.undeclare()
+        shutil.rmtree(hosted.folder, ignore_errors=True)
+        del self.runs[hosted.run]
+        log.info("%s: run %s: released", self.name, hosted.run)
+
+    # --- the loop ------------------------------------------------------------------------
+
+    def tick(self, exit_pub: zenoh.Publisher) -> None:
+        """Report exits, stop the runs whose launcher is gone, SIGKILL what outlived GRACE."""
+        while not self.gone.empty():
+            hosted = self.runs.get(self.gone.get())
+            if hosted is not None and not hosted.launcher_gone:
+                hosted.launcher_gone = True
+                log.warning("%s: run %s: the launcher is gone; stopping its agents (files kept in %s)",
+                            self.name, hosted.run, hosted.folder)
+                for p in hosted.running():
+                    self._send(p, signal.SIGTERM)
+        now = time.monotonic()
+        for hosted in self.runs.values():
+            for p in hosted.procs.values():
+                code = p.popen.poll()
+                if code is None:
+                    if p.term_at is not None and now - p.term_at > GRACE:
+                        self._send(p, signal.SIGKILL)
+                elif not p.reported:
+                    p.reported = True
+                    log.info("%s: run %s: %s exited with code %d", self.name, hosted.run, p.role, code)
+                    exit_pub.put(self.state(hosted.run, p))
+
+    def stop_all(self) -> None:
+        """SIGTERM every agent of every run, wait up to GRACE, then SIGKILL; by pid."""
+        procs = [p for hosted in self.runs.values() for p in hosted.running()]
+        for p in procs:
+            self._send(p, signal.SIGTERM)
+        deadline = time.monotonic() + GRACE
+        for p in procs:
+            try:
+                p.popen.wait(timeout=max(0.0, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                self._send(p, signal.SIGKILL)
+                p.popen.wait()
+
+
+def serve(conf: zenoh.Config, name: str, work: Path, endpoint: str, stop: threading.Event) -> int:
+    host = Host(name, work, endpoint)
+    with zenoh.open(conf) as session:
+        queryable = session.declare_queryable(keys.host_request(name))
+        exit_pub = session.declare_publisher(keys.host_exit(name))
+        token = session.liveliness().declare_token(keys.host_alive(name))
+        log.info("%s: ready; its agents connect to %s; files under %s", name, endpoint, work)
+        try:
+            while not stop.is_set():
+                query = queryable.try_recv()
+                if query is not None:
+                    with query:
+                        host.handle(session, query)
+                    continue
+                host.tick(exit_pub)
+                stop.wait(0.05)
+        finally:
+            host.stop_all()
+            host.tick(exit_pub)
+            token.undeclare()
+            queryable.undeclare()
+    log.info("%s: stopped", name)
+    return 0
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--name", required=True, help="this host's name, as in `formation run --place NAME=…`")
+    p.add_argument("--connect", action="append", required=True, metavar="ENDPOINT",
+                   help="the launcher's zenoh router, e.g. tcp/192.168.1.10:7447 (repeatable)")
+    p.add_argument("--listen", action="append", metavar="ENDPOINT",
+                   help="endpoint of this host's router; its agents connect to the first "
+                        "(default: tcp/127.0.0.1:<free port>)")
+    p.add_argument("--work", type=Path, help="folder for the runs' files until they are sent "
+                                             "(default: <temp dir>/formation-host-<name>)")
+
+
+def main(a: argparse.Namespace) -> int:
+    try:
+        name = keys.check_host_name(a.name)
+    except ValueError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    listen = list(a.listen) if a.listen else [free_tcp_endpoint()]
+    work = a.work if a.work is not None else Path(tempfile.gettempdir()) / f"formation-host-{name}"
+    stop = threading.Event()
+
+    def on_signal(signum, _frame):
+        log.info("%s: signal %d, stopping", name, signum)
+        stop.set()
+
+    for s in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(s, on_signal)
+    return serve(router_config(listen, list(a.connect)), name, work, local_endpoint(listen[0]), stop)

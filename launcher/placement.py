@@ -1,0 +1,261 @@
+"""`formation run … --place NAME=ID,ID,…`: agents started on other machines by their
+`formation host` daemons (launcher/host.py), through the routers' link.
+
+`parse_places` checks the flags before anything starts. `Hosts` is the launcher's side of
+the protocol: it declares the run's launcher token (`formation/<run>/alive/launcher`; a
+host stops the run's agents when it goes), waits a bounded time for each host's token,
+starts agents there (`HostStart`: the resolved scenario's text and its SHA-256), follows
+their exits (`formation/host/<name>/exit`) and, at the end, brings their files back
+(`HostCollect`). A `RemoteProc` stands for one remote process where the launcher expects a
+`subprocess.Popen`: pid, poll, wait, send_signal, kill.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import re
+import signal
+import subprocess
+import threading
+import time
+from pathlib import Path
+from typing import TextIO
+
+import zenoh
+
+from bus import keys, wire
+
+REQUEST_TIMEOUT = 10.0  # s for a host to answer a start or a signal
+COLLECT_TIMEOUT = 120.0  # s for a host to send a run's files
+EXIT_WAIT = 15.0  # s `wait()` without a timeout waits for a host's exit report
+FILE_NAME = re.compile(r"agent[-_]\d+(\.r\d+)?\.(rrd|json|log)")  # what a host may write into the run folder
+
+
+class PlacementError(RuntimeError):
+    """A host that is missing, refuses or does not answer; the message names it."""
+
+
+def parse_places(values: list[str], ids) -> dict[str, tuple[int, ...]]:
+    """`NAME=ID,ID,…` values -> {host: agent ids}. ValueError, naming the value, for a
+    malformed one, an unknown agent, an agent placed twice or a host named twice."""
+    known = set(ids)
+    places: dict[str, tuple[int, ...]] = {}
+    where: dict[int, str] = {}
+    for value in values:
+        name, sep, rest = value.partition("=")
+        if not sep:
+            raise ValueError(f"--place {value!r}: expected NAME=ID,ID,...")
+        try:
+            keys.check_host_name(name)
+        except ValueError as exc:
+            raise ValueError(f"--place {value!r}: {exc}") from None
+        if name in places:
+            raise ValueError(f"--place {value!r}: host {name} is placed twice (one --place per host)")
+        items = rest.split(",")
+        if not all(re.fullmatch(r"\d+", x.strip()) for x in items):
+            raise ValueError(f"--place {value!r}: expected agent ids separated by commas after '='")
+        agents = tuple(int(x) for x in items)
+        for i in agents:
+            if i not in known:
+                raise ValueError(f"--place {value!r}: no agent {i} in the scenario (agents {sorted(known)})")
+            if i in where:
+                raise ValueError(f"--place {value!r}: agent {i} is placed twice (also on {where[i]})")
+            where[i] = name
+        places[name] = agents
+    return places
+
+
+class RemoteProc:
+    """One agent process on a host, with the part of `subprocess.Popen` the launcher uses."""
+
+    def __init__(self, hosts: "Hosts", host: str, role: str, pid: int):
+        self.hosts, self.host, self.role, self.pid = hosts, host, role, pid
+        self.returncode: int | None = None
+        self.lost = ""  # why its end is unknown (its host is gone)
+        self.done = threading.Event()
+
+    def ended(self, code: int, lost: str = "") -> None:
+        if self.returncode is None:
+            self.returncode, self.lost = code, lost
+            self.done.set()
+
+    def poll(self) -> int | None:
+        return self.returncode
+
+    def wait(self, timeout: float | None = None) -> int:
+        if not self.done.wait(EXIT_WAIT if timeout is None else timeout):
+            if timeout is not None:
+                raise subprocess.TimeoutExpired(self.role, timeout)
+            self.ended(1, f"host {self.host} did not report its exit")
+        return self.returncode
+
+    def send_signal(self, sig: int) -> None:
+        if self.returncode is None:
+            self.hosts.signal(self, sig)
+
+    def terminate(self) -> None:
+        self.send_signal(signal.SIGTERM)
+
+    def kill(self) -> None:
+        self.send_signal(signal.SIGKILL)
+
+
+class Hosts:
+    """The launcher's side of the hosts of one run (on the launcher's router session)."""
+
+    def __init__(self, session: zenoh.Session, run_id: str, places: dict[str, tuple[int, ...]],
+                 scenario_text: str, opts, stream: TextIO):
+        self.session, self.run_id, self.places, self.opts, self.stream = session, run_id, places, opts, stream
+        self.scenario_text = scenario_text
+        self.sha256 = hashlib.sha256(scenario_text.encode()).hexdigest()
+        self.where = {i: name for name, ids in places.items() for i in ids}
+        self.procs: dict[str, RemoteProc] = {}
+        self.present: set[str] = set()
+        self.lost: dict[str, str] = {}  # host -> why
+        self.files: dict[str, list[str]] = {name: [] for name in places}
+        self.lock = threading.Lock()
+        self.seq = 0
+        self.token = session.liveliness().declare_token(keys.alive_launcher(run_id))
+        self.declared = [session.liveliness().declare_subscriber(keys.all_hosts_alive(), self._on_alive, history=True)]
+        self.declared += [session.declare_subscriber(keys.host_exit(name), self._on_exit) for name in places]
+
+    def placed(self, agent: int) -> str | None:
+        return self.where.get(agent)
+
+    def _msg(self, cls, **kw) -> bytes:
+        self.seq += 1
+        return wire.encode(cls("launcher", self.seq, 0.0, **kw))
+
+    def _on_alive(self, sample: zenoh.Sample) -> None:
+        try:
+            name = keys.host_of(str(sample.key_expr))
+        except ValueError:
+            return
+        with self.lock:
+            if sample.kind == zenoh.SampleKind.PUT:
+                self.present.add(name)
+                return
+            self.present.discard(name)
+            if name not in self.places or name in self.lost:
+                return
+            self.lost[name] = f"host {name} is gone"
+            procs = [p for p in self.procs.values() if p.host == name and p.returncode is None]
+        for p in procs:
+            p.ended(1, f"lost with host {name} (its daemon or its link is gone)")
+        self.stream.write(f"warning: host {name} is gone; lost {', '.join(p.role for p in procs) or 'no process'}\n")
+
+    def _on_exit(self, sample: zenoh.Sample) -> None:
+        try:
+            name = keys.host_of(str(sample.key_expr))
+            msg = wire.decode(sample.payload.to_bytes(), wire.ProcessState, 0, f"host-{name}")
+        except (ValueError, wire.WireError):
+            return
+        self._update(name, msg)
+
+    def _update(self, host: str, msg: wire.ProcessState) -> None:
+        p = self.procs.get(msg.role)
+        if msg.run == self.run_id and p is not None and p.host == host and not msg.running:
+            p.ended(msg.code)
+
+    def _ask(self, host: str, payload: bytes, timeout: float, expect) -> list:
+        """One request to a host: its decoded replies; PlacementError on an error or none."""
+        replies, errors = [], []
+        # No consolidation: every reply comes on the request key, and each one counts.
+        for reply in self.session.get(keys.host_request(host), payload=payload, timeout=timeout,
+                                      consolidation=zenoh.ConsolidationMode.NONE):
+            if reply.ok is not None:
+                try:
+                    replies.append(wire.decode(reply.ok.payload.to_bytes(), expect, 0, f"host-{host}"))
+                except wire.WireError as exc:
+                    errors.append(f"bad reply: {exc}")
+            else:
+                errors.append(reply.err.payload.to_string())
+        if errors:
+            raise PlacementError(f"host {host}: {errors[0]}")
+        if not replies:
+            raise PlacementError(f"host {host} did not answer within {timeout:g} s")
+        return replies
+
+    def wait(self, timeout: float) -> None:
+        """Until every placed host's token is present; PlacementError naming the missing."""
+        deadline = time.monotonic() + timeout
+        while True:
+            with self.lock:
+                missing = sorted(set(self.places) - self.present)
+            if not missing:
+                return
+            if time.monotonic() > deadline:
+                raise PlacementError(
+                    f"host(s) {', '.join(missing)} did not answer within {timeout:g} s "
+                    f"(is `formation host --name {missing[0]}` running and linked to this router?)")
+            time.sleep(0.05)
+
+    def start(self, agent: int, restart: int = 0) -> RemoteProc:
+        host = self.where[agent]
+        if host in self.lost:
+            raise PlacementError(f"agent {agent}: {self.lost[host]}")
+        req = self._msg(wire.HostStart, run=self.run_id, scenario=self.scenario_text, sha256=self.sha256,
+                        agents=(agent,), restart=restart, mode=self.opts.mode,
+                        startup_timeout=self.opts.startup_timeout)
+        (state,) = self._ask(host, req, REQUEST_TIMEOUT, wire.ProcessState)[:1]
+        p = RemoteProc(self, host, state.role, state.pid)
+        self.procs[state.role] = p
+        self._update(host, state)
+        return p
+
+    def signal(self, p: RemoteProc, sig: int) -> None:
+        if p.host in self.lost:
+            p.ended(1, f"lost with host {p.host}")
+            return
+        req = self._msg(wire.HostSignal, run=self.run_id, role=p.role, signal=int(sig))
+        try:
+            for state in self._ask(p.host, req, REQUEST_TIMEOUT, wire.ProcessState):
+                self._update(p.host, state)
+        except PlacementError as exc:
+            self.stream.write(f"warning: {exc}\n")
+
+    def collect(self, run_dir: Path) -> None:
+        """Each reachable host's files of the run into `run_dir`; the host then deletes them."""
+        for host in self.places:
+            if host in self.lost:
+                continue
+            req = self._msg(wire.HostCollect, run=self.run_id, release=1)
+            try:
+                chunks = self._ask(host, req, COLLECT_TIMEOUT, wire.FileChunk)
+            except PlacementError as exc:
+                self.stream.write(f"warning: {exc}; its files stay on the host\n")
+                continue
+            files: dict[str, bytearray] = {}
+            got: dict[str, int] = {}
+            for c in chunks:
+                if c.run != self.run_id or not FILE_NAME.fullmatch(c.name) or c.offset + len(c.data) > c.size:
+                    continue
+                buf = files.setdefault(c.name, bytearray(c.size))
+                buf[c.offset:c.offset + len(c.data)] = c.data
+                got[c.name] = got.get(c.name, 0) + len(c.data)
+            for name, data in files.items():
+                if got[name] != len(data):
+                    self.stream.write(f"warning: host {host}: {name} arrived incomplete; not kept\n")
+                    continue
+                (Path(run_dir) / name).write_bytes(bytes(data))
+                self.files[host].append(name)
+
+    def annotate(self, summary: dict) -> None:
+        """The summary's `hosts` section, and which processes were lost with their host."""
+        for role, p in self.procs.items():
+            if p.lost and role in summary["processes"]:
+                summary["processes"][role]["lost"] = p.lost
+        summary["hosts"] = {
+            name: {"agents": list(ids), "status": "lost" if name in self.lost else "ok",
+                   "lost": sorted(r for r, p in self.procs.items() if p.host == name and p.lost),
+                   "files": self.files[name]}
+            for name, ids in self.places.items()
+        }
+
+    def close(self) -> None:
+        for d in self.declared:
+            d.undeclare()
+        self.declared = []
+        if self.token is not None:
+            self.token.undeclare()
+            self.token = None
