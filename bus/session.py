@@ -55,8 +55,14 @@ def add_connect_arg(parser: argparse.ArgumentParser) -> None:
     )
 
 
-def publisher(session: zenoh.Session, key: str) -> zenoh.Publisher:
+def publisher(session: zenoh.Session, key: str, drop_when_congested: bool = False) -> zenoh.Publisher:
     """A publisher for lockstep traffic: reliable, never dropped under congestion.
+
+    With `drop_when_congested` (the world's sensing), a message that finds a link's queue
+    full is dropped instead of blocking: a router blocked on the full queue of one link
+    (another host's, cut off) would hold every message behind it, the local agents' too.
+    Under lockstep a queue holds at most a step's messages, so nothing is dropped unless a
+    link is down; the agent beyond it misses that step, and the step deadline covers it.
 
     Not `express`: an express put writes to the socket before it returns (about 26 µs of
     the caller's time here), a plain put queues for zenoh's transmit task (about 1.5 µs) and
@@ -64,6 +70,7 @@ def publisher(session: zenoh.Session, key: str) -> zenoh.Publisher:
     as soon as the task runs, so the round trip is the same (docs/benchmarks.md).
     """
     return session.declare_publisher(
-        key, congestion_control=zenoh.CongestionControl.BLOCK, express=False,
+        key, congestion_control=zenoh.CongestionControl.DROP if drop_when_congested else zenoh.CongestionControl.BLOCK,
+        express=False,
     )
 

@@ -125,7 +125,7 @@ class World:
         rec = recording.open_stream(self.run_dir / "world.rrd", self.run_id, recording.blueprint(sc.run.dim))
         self.recorder = WorldRecorder(rec, sc)
         with zenoh.open(conf) as session:
-            self.pubs = {i: publisher(session, keys.sensing(self.run_id, i)) for i in sc.ids}
+            self.pubs = {i: publisher(session, keys.sensing(self.run_id, i), drop_when_congested=True) for i in sc.ids}
             self.progress = session.declare_publisher(keys.progress(self.run_id))
             declared = [
                 session.declare_subscriber(keys.all_commands(self.run_id), self.on_command),
