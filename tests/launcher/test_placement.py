@@ -1,0 +1,68 @@
+"""`formation run --place`: every malformed value is refused in one line with exit 2
+before anything starts, and a host that does not answer fails the run in one line that
+names it, with exit 1 and nothing left running."""
+
+import subprocess
+import sys
+
+import pytest
+
+from launcher.cli import main
+from launcher.placement import parse_places
+from tests.conftest import ROOT, SCENARIOS, run_pids, variant
+
+IDS = (1, 2, 3, 4, 5)
+
+
+def test_places_map_hosts_to_their_agents():
+    assert parse_places(["a=2,3", "b-2=4", "c_3=5, 1"], IDS) == {"a": (2, 3), "b-2": (4,), "c_3": (5, 1)}
+    assert parse_places([], IDS) == {}
+
+
+@pytest.mark.parametrize("value, reason", [
+    ("a", "expected NAME=ID,ID"),
+    ("a:2", "expected NAME=ID,ID"),
+    ("=2", "host name"),
+    ("a/b=2", "host name"),
+    ("a*=2", "host name"),
+    ("a=", "agent ids separated by commas"),
+    ("a=2,", "agent ids separated by commas"),
+    ("a=x", "agent ids separated by commas"),
+    ("a=-1", "agent ids separated by commas"),
+    ("a=2.5", "agent ids separated by commas"),
+    ("a=9", "no agent 9 in the scenario"),
+    ("a=2,2", "agent 2 is placed twice"),
+])
+def test_a_malformed_place_is_refused(value, reason):
+    with pytest.raises(ValueError, match=reason):
+        parse_places([value], IDS)
+
+
+def test_an_agent_or_a_host_placed_twice_is_refused():
+    with pytest.raises(ValueError, match=r"agent 3 is placed twice \(also on a\)"):
+        parse_places(["a=2,3", "b=3"], IDS)
+    with pytest.raises(ValueError, match="host a is placed twice"):
+        parse_places(["a=2", "a=3"], IDS)
+
+
+@pytest.mark.parametrize("places", [["a"], ["a=9"], ["a=2", "b=2"], ["a=2", "a=3"], ["=1"], ["a=1;2"]])
+def test_formation_run_refuses_a_bad_place_with_exit_2_before_anything_starts(tmp_path, capsys, places):
+    out = tmp_path / "run"
+    args = ["run", str(SCENARIOS / "paper-fig4.toml"), "--out", str(out)]
+    for p in places:
+        args += ["--place", p]
+    assert main(args) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: --place ") and err.count("\n") == 1, err
+    assert not out.exists()
+
+
+def test_a_host_that_does_not_answer_fails_the_run_naming_it(tmp_path):
+    scenario = variant(SCENARIOS / "paper-fig4.toml", tmp_path / "short.toml", duration="0.2")
+    run_dir = tmp_path / "run"
+    proc = subprocess.run([sys.executable, "-m", "launcher", "run", str(scenario), "--out", str(run_dir),
+                           "--place", "ghost=2,3", "--startup-timeout", "1"],
+                          cwd=ROOT, capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 1, proc.stderr
+    assert proc.stderr.startswith("error: host(s) ghost did not answer within 1 s") and proc.stderr.count("\n") == 1
+    assert run_pids(run_dir) == {}  # nothing was started

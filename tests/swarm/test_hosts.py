@@ -1,0 +1,183 @@
+"""One swarm over several hosts: network namespaces that the test makes (tests/netns.py),
+the launcher in one, a `formation host` daemon in each of the others, linked only by
+their veth pairs. The daemons serve one run after another through the whole module."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import time
+
+import numpy as np
+import pytest
+
+import recording
+from core.reference import run_reference
+from recording.read import read_trajectories
+from scenario import load
+from tests.conftest import SCENARIOS, pid_alive, run_pids, variant
+from tests.netns import HostDaemon, Net, NsLauncher, can_make_namespaces, wait_until
+
+pytestmark = pytest.mark.skipif(can_make_namespaces() is not None, reason=str(can_make_namespaces()))
+
+HOSTS = ["a", "b"]
+
+
+@pytest.fixture(scope="module")
+def net(tmp_path_factory):
+    work = tmp_path_factory.mktemp("hosts")
+    n = Net(HOSTS)
+    daemons: dict[str, HostDaemon] = {}
+    try:
+        for h in HOSTS:
+            daemons[h] = HostDaemon(n, h, work)
+        n.daemons, n.work = daemons, work
+        yield n
+    finally:
+        for d in daemons.values():
+            d.stop()
+        n.close()
+
+
+@pytest.fixture
+def hosts(net):
+    """The module's namespaces, with every daemon running (a test may have killed one)."""
+    for d in net.daemons.values():
+        if d.proc.poll() is not None:
+            d.start(net.work)
+    return net
+
+
+@pytest.fixture
+def started(hosts):
+    launched: list[NsLauncher] = []
+
+    def start(args, run_dir):
+        lz = NsLauncher(hosts, args, run_dir)
+        launched.append(lz)
+        return lz
+
+    yield start
+    for lz in launched:
+        lz.cleanup()
+        for pid in run_pids(lz.run_dir).values():  # by pid, whichever namespace it is in
+            if pid_alive(pid):
+                os.kill(pid, signal.SIGKILL)
+
+
+def _run_args(net: Net, scenario, run_dir, *extra: str) -> list[str]:
+    return ["run", str(scenario), "--out", str(run_dir), *net.launcher_listen(), "--startup-timeout", "30", *extra]
+
+
+def _only_daemons_left(net: Net) -> dict[str, list[int]]:
+    """Processes in the namespaces other than the host daemons."""
+    daemons = {d.proc.pid for d in net.daemons.values()}
+    spaces = {"L": net.launcher_ns, **net.ns}
+    return {k: p for k, ns in spaces.items() if (p := [x for x in net.pids(ns) if x not in daemons])}
+
+
+def test_three_namespaces_give_the_single_host_trajectories(tmp_path, hosts, started):
+    scenario = variant(SCENARIOS / "paper-fig4.toml", tmp_path / "fig4.toml", duration="1.5")
+    run_dir = tmp_path / "run"
+    lz = started(_run_args(hosts, scenario, run_dir, "--place", "a=2,3", "--place", "b=4,5"), run_dir)
+    # Where each agent runs, read while they run: /proc/<pid>/ns/net against the namespace.
+    wait_until(lambda: len(run_pids(run_dir)) == 6 or lz.proc.poll() is not None, 60, "every process started")
+    where = {}
+    for role, pid in run_pids(run_dir).items():
+        try:
+            where[role] = os.stat(f"/proc/{pid}/ns/net").st_ino
+        except OSError:
+            where[role] = None
+    out = lz.wait(120)
+    assert out.returncode == 0, out.stderr[-3000:]
+    placed = {"world": "L", "agent-1": "L", "agent-2": "a", "agent-3": "a", "agent-4": "b", "agent-5": "b"}
+    spaces = {"L": hosts.launcher_ns, **hosts.ns}
+    assert where == {role: hosts.inode(spaces[k]) for role, k in placed.items()}
+    summary = json.loads((run_dir / "summary.json").read_text())
+    assert {r: p["host"] for r, p in summary["processes"].items()} == {
+        r: ("local" if k == "L" else k) for r, k in placed.items()}
+    assert summary["status"] == "completed" and summary["merge"]["ok"]
+    assert summary["hosts"]["b"]["status"] == "ok" and "agent_4.rrd" in summary["hosts"]["b"]["files"]
+    tr = read_trajectories(run_dir)
+    np.testing.assert_allclose(tr.s, run_reference(load(scenario)).s, rtol=0, atol=1e-9)
+    assert not _only_daemons_left(hosts)
+    assert "released" in hosts.daemons["a"].log()  # the host keeps nothing of a finished run
+    assert not any((hosts.work / "work-a").iterdir())
+
+
+def test_a_link_cut_mid_run_is_caught_by_the_step_deadline_and_healed(tmp_path, hosts, started):
+    scenario = variant(SCENARIOS / "paper-fig4.toml", tmp_path / "fig4.toml", duration="3.0")
+    run_dir = tmp_path / "run"
+    lz = started(_run_args(hosts, scenario, run_dir, "--place", "b=4,5", "--step-deadline", "0.3"), run_dir)
+    wait_until(lambda: "agents ready" in _read(run_dir / "world.log") or lz.proc.poll() is not None, 60,
+               "the world to start stepping")
+    time.sleep(0.2)
+    hosts.link("b", up=False)
+    try:
+        time.sleep(1.0)
+    finally:
+        hosts.link("b", up=True)
+    out = lz.wait(120)
+    assert out.returncode == 0, out.stderr[-3000:]
+    summary = json.loads((run_dir / "summary.json").read_text())
+    assert summary["status"] == "completed", summary["failure"]
+    faults = summary["faults"]
+    assert faults["deadline_misses"] >= 1 and faults["resumed"] >= 1, faults
+    log = _read(run_dir / "world.log")
+    beyond = [i for i in (4, 5) if f"agent {i}: no command for step" in log]
+    assert beyond and all(f"agent {i} answered again" in log for i in beyond), log[-3000:]
+    assert not any(f"agent {i}: no command for step" in log for i in (1, 2, 3))
+    assert summary["hosts"]["b"]["status"] == "ok"
+    assert recording.verify(run_dir / "recording.rrd").returncode == 0
+
+
+def test_a_sigkilled_host_daemon_leaves_a_run_that_ends_on_its_own(tmp_path, hosts, started):
+    scenario = variant(SCENARIOS / "paper-fig4.toml", tmp_path / "fig4.toml", duration="2.0")
+    run_dir = tmp_path / "run"
+    lz = started(_run_args(hosts, scenario, run_dir, "--place", "a=2,3", "--place", "b=4,5"), run_dir)
+    wait_until(lambda: "agents ready" in _read(run_dir / "world.log") or lz.proc.poll() is not None, 60,
+               "the world to start stepping")
+    hosts.daemons["b"].proc.kill()
+    hosts.daemons["b"].proc.wait()
+    out = lz.wait(120)
+    assert out.returncode == 0, out.stderr[-3000:]
+    assert "warning: host b is gone; lost agent-4, agent-5" in out.stderr
+    assert not hosts.pids(hosts.ns["b"])  # its agents went with it
+    assert not _only_daemons_left(hosts)
+    summary = json.loads((run_dir / "summary.json").read_text())
+    assert summary["status"] == "completed"
+    assert summary["hosts"]["b"] == {"agents": [4, 5], "status": "lost", "lost": ["agent-4", "agent-5"], "files": []}
+    assert summary["hosts"]["a"]["status"] == "ok" and "agent_2.rrd" in summary["hosts"]["a"]["files"]
+    assert "lost with host b" in summary["processes"]["agent-4"]["lost"]
+    assert summary["faults"]["deaths"] == 2  # the world saw their tokens go and stopped them in place
+    assert recording.verify(run_dir / "recording.rrd").returncode == 0
+
+
+def test_ctrl_c_on_the_launcher_stops_every_host_and_keeps_one_recording(tmp_path, hosts, started):
+    scenario = variant(SCENARIOS / "paper-fig4.toml", tmp_path / "fig4.toml", duration="30.0")
+    run_dir = tmp_path / "run"
+    lz = started(_run_args(hosts, scenario, run_dir, "--place", "a=2,3", "--place", "b=4,5"), run_dir)
+    wait_until(lambda: "agents ready" in _read(run_dir / "world.log") or lz.proc.poll() is not None, 60,
+               "the world to start stepping")
+    time.sleep(0.3)
+    lz.proc.send_signal(signal.SIGINT)
+    out = lz.wait(120)
+    assert out.returncode == 130, out.stderr[-3000:]
+    assert not _only_daemons_left(hosts)
+    assert all(d.proc.poll() is None for d in hosts.daemons.values())  # they survive the run
+    summary = json.loads((run_dir / "summary.json").read_text())
+    assert summary["status"] == "interrupted"
+    for h, ids in (("a", (2, 3)), ("b", (4, 5))):
+        assert summary["hosts"][h]["status"] == "ok"
+        assert {f"agent_{i}.rrd" for i in ids} <= set(summary["hosts"][h]["files"])
+        for i in ids:
+            assert summary["processes"][f"agent-{i}"]["stopped_by"] == "SIGTERM"
+    assert recording.verify(run_dir / "recording.rrd").returncode == 0
+
+
+def _read(path) -> str:
+    try:
+        return path.read_text(errors="replace")
+    except OSError:
+        return ""
