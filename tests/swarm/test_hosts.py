@@ -7,6 +7,8 @@ from __future__ import annotations
 import json
 import os
 import signal
+import subprocess
+import sys
 import time
 
 import numpy as np
@@ -16,7 +18,7 @@ import recording
 from core.reference import run_reference
 from recording.read import read_trajectories
 from scenario import load
-from tests.conftest import SCENARIOS, pid_alive, run_pids, variant
+from tests.conftest import ROOT, SCENARIOS, pid_alive, run_pids, variant
 from tests.netns import HostDaemon, Net, NsLauncher, can_make_namespaces, wait_until
 
 pytestmark = pytest.mark.skipif(can_make_namespaces() is not None, reason=str(can_make_namespaces()))
@@ -106,13 +108,18 @@ def test_three_namespaces_give_the_single_host_trajectories(tmp_path, hosts, sta
     assert not any((hosts.work / "work-a").iterdir())
 
 
-def test_a_link_cut_mid_run_is_caught_by_the_step_deadline_and_healed(tmp_path, hosts, started):
+def test_a_link_cut_and_a_kill_fault_on_other_hosts_are_survived(tmp_path, hosts, started):
     scenario = variant(SCENARIOS / "paper-fig4.toml", tmp_path / "fig4.toml", duration="3.0")
     run_dir = tmp_path / "run"
-    lz = started(_run_args(hosts, scenario, run_dir, "--place", "b=4,5", "--step-deadline", "0.3"), run_dir)
+    lz = started(_run_args(hosts, scenario, run_dir, "--place", "a=3", "--place", "b=4,5", "--step-deadline", "0.3"),
+                 run_dir)
     wait_until(lambda: "agents ready" in _read(run_dir / "world.log") or lz.proc.poll() is not None, 60,
                "the world to start stepping")
-    time.sleep(0.2)
+    # `formation fault` on the launcher's machine kills agent 3 on host a.
+    fault = subprocess.run([*hosts.exec_prefix(hosts.launcher_ns), sys.executable, "-m", "launcher", "fault",
+                            str(run_dir), "kill", "--agent", "3"],
+                           cwd=ROOT, capture_output=True, text=True, timeout=60)
+    assert fault.returncode == 0, fault.stderr
     hosts.link("b", up=False)
     try:
         time.sleep(1.0)
@@ -127,8 +134,11 @@ def test_a_link_cut_mid_run_is_caught_by_the_step_deadline_and_healed(tmp_path, 
     log = _read(run_dir / "world.log")
     beyond = [i for i in (4, 5) if f"agent {i}: no command for step" in log]
     assert beyond and all(f"agent {i} answered again" in log for i in beyond), log[-3000:]
-    assert not any(f"agent {i}: no command for step" in log for i in (1, 2, 3))
+    assert not any(f"agent {i}: no command for step" in log for i in (1, 2))
     assert summary["hosts"]["b"]["status"] == "ok"
+    assert faults["killed_by_fault"] == ["agent-3"] and faults["kills"] == 1
+    assert summary["processes"]["agent-3"]["exit_code"] == -signal.SIGKILL
+    assert "agent_3.rrd" in summary["hosts"]["a"]["files"]  # what it flushed before the kill
     assert recording.verify(run_dir / "recording.rrd").returncode == 0
 
 
