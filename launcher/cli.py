@@ -23,6 +23,8 @@ def _cmd_run(a: argparse.Namespace) -> int:
     sc = at_rate(load(a.scenario), opts.rate)
     try:
         places = parse_places(a.place or [], sc.ids)
+        if places and not a.listen:
+            raise ValueError("--place: give the router an endpoint the hosts connect to, with --listen ENDPOINT")
     except ValueError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

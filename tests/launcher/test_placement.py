@@ -7,6 +7,7 @@ import sys
 
 import pytest
 
+from bus.session import free_tcp_endpoint
 from launcher.cli import main
 from launcher.placement import parse_places
 from tests.conftest import ROOT, SCENARIOS, run_pids, variant
@@ -48,7 +49,7 @@ def test_an_agent_or_a_host_placed_twice_is_refused():
 @pytest.mark.parametrize("places", [["a"], ["a=9"], ["a=2", "b=2"], ["a=2", "a=3"], ["=1"], ["a=1;2"]])
 def test_formation_run_refuses_a_bad_place_with_exit_2_before_anything_starts(tmp_path, capsys, places):
     out = tmp_path / "run"
-    args = ["run", str(SCENARIOS / "paper-fig4.toml"), "--out", str(out)]
+    args = ["run", str(SCENARIOS / "paper-fig4.toml"), "--out", str(out), "--listen", "tcp/127.0.0.1:7447"]
     for p in places:
         args += ["--place", p]
     assert main(args) == 2
@@ -57,11 +58,19 @@ def test_formation_run_refuses_a_bad_place_with_exit_2_before_anything_starts(tm
     assert not out.exists()
 
 
+def test_a_place_needs_an_endpoint_the_hosts_can_reach(tmp_path, capsys):
+    out = tmp_path / "run"
+    assert main(["run", str(SCENARIOS / "paper-fig4.toml"), "--out", str(out), "--place", "a=2"]) == 2
+    assert capsys.readouterr().err == "error: --place: give the router an endpoint the hosts connect to, " \
+                                      "with --listen ENDPOINT\n"
+    assert not out.exists()
+
+
 def test_a_host_that_does_not_answer_fails_the_run_naming_it(tmp_path):
     scenario = variant(SCENARIOS / "paper-fig4.toml", tmp_path / "short.toml", duration="0.2")
     run_dir = tmp_path / "run"
     proc = subprocess.run([sys.executable, "-m", "launcher", "run", str(scenario), "--out", str(run_dir),
-                           "--place", "ghost=2,3", "--startup-timeout", "1"],
+                           "--listen", free_tcp_endpoint(), "--place", "ghost=2,3", "--startup-timeout", "1"],
                           cwd=ROOT, capture_output=True, text=True, timeout=60)
     assert proc.returncode == 1, proc.stderr
     assert proc.stderr.startswith("error: host(s) ghost did not answer within 1 s") and proc.stderr.count("\n") == 1
