@@ -44,6 +44,7 @@ from scenario import ScenarioError, loads
 log = logging.getLogger("formation.host")
 
 GRACE = 10.0  # s an agent gets to exit after SIGTERM before SIGKILL
+LAST_WORDS = 0.5  # s between the last exit reports and the removal of the host's token
 SCENARIO_FILE = "scenario.toml"
 SENT = ("*.rrd", "*.json", "*.log")  # what goes back to the launcher
 PR_SET_PDEATHSIG = 1
@@ -167,12 +168,14 @@ class Host:
             raise ValueError(f"run {msg.run}: a different scenario than the run's")
         if hosted.launcher_gone:
             raise ValueError(f"run {msg.run}: its launcher is gone")
+        roles = {i: keys.sender_name(i) + (f".r{msg.restart}" if msg.restart else "") for i in msg.agents}
+        if all(r in hosted.procs for r in roles.values()):  # asked again: the same processes
+            return [self.state(msg.run, hosted.procs[r]) for r in roles.values()]
         busy = [p.role for p in hosted.running() if p.agent in msg.agents]
         if busy:
             raise ValueError(f"run {msg.run}: {', '.join(busy)} still running")
         out = []
-        for i in msg.agents:
-            role = keys.sender_name(i) + (f".r{msg.restart}" if msg.restart else "")
+        for i, role in roles.items():
             args = ["-m", "agents", "--scenario", str(hosted.folder / SCENARIO_FILE), "--id", str(i),
                     "--run-id", msg.run, "--run-dir", str(hosted.folder), "--connect", self.endpoint,
                     "--startup-timeout", repr(msg.startup_timeout), "--mode", msg.mode]
@@ -287,6 +290,10 @@ def serve(conf: zenoh.Config, name: str, work: Path, endpoint: str, stop: thread
         finally:
             host.stop_all()
             host.tick(exit_pub)
+            # The token's removal travels as a declaration, which can overtake the last
+            # exit reports (a put): give them time to leave before the launcher hears the
+            # host is gone.
+            time.sleep(LAST_WORDS)
             token.undeclare()
             queryable.undeclare()
     log.info("%s: stopped", name)

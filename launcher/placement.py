@@ -110,6 +110,7 @@ class Hosts:
         self.sha256 = hashlib.sha256(scenario_text.encode()).hexdigest()
         self.where = {i: name for name, ids in places.items() for i in ids}
         self.procs: dict[str, RemoteProc] = {}
+        self.early: dict[tuple[str, str], wire.ProcessState] = {}
         self.present: set[str] = set()
         self.lost: dict[str, str] = {}  # host -> why
         self.files: dict[str, list[str]] = {name: [] for name in places}
@@ -153,28 +154,44 @@ class Hosts:
         self._update(name, msg)
 
     def _update(self, host: str, msg: wire.ProcessState) -> None:
-        p = self.procs.get(msg.role)
-        if msg.run == self.run_id and p is not None and p.host == host and not msg.running:
+        if msg.run != self.run_id or msg.running:
+            return
+        with self.lock:
+            p = self.procs.get(msg.role)
+            if p is None:  # its exit came before the reply that started it
+                self.early[(host, msg.role)] = msg
+                return
+        if p.host == host:
             p.ended(msg.code)
 
     def _ask(self, host: str, payload: bytes, timeout: float, expect) -> list:
-        """One request to a host: its decoded replies; PlacementError on an error or none."""
-        replies, errors = [], []
-        # No consolidation: every reply comes on the request key, and each one counts.
-        for reply in self.session.get(keys.host_request(host), payload=payload, timeout=timeout,
-                                      consolidation=zenoh.ConsolidationMode.NONE):
-            if reply.ok is not None:
-                try:
-                    replies.append(wire.decode(reply.ok.payload.to_bytes(), expect, 0, f"host-{host}"))
-                except wire.WireError as exc:
-                    errors.append(f"bad reply: {exc}")
-            else:
-                errors.append(reply.err.payload.to_string())
-        if errors:
-            raise PlacementError(f"host {host}: {errors[0]}")
-        if not replies:
-            raise PlacementError(f"host {host} did not answer within {timeout:g} s")
-        return replies
+        """One request to a host: its decoded replies; PlacementError on an error or none.
+
+        A request that finds no queryable returns at once with no reply: right after the
+        routers link up, a host's token can arrive before its queryable. So an empty
+        answer is asked again until `timeout`; every request is idempotent on the host.
+        """
+        deadline = time.monotonic() + timeout
+        while True:
+            replies, errors = [], []
+            # No consolidation: every reply comes on the request key, and each one counts.
+            for reply in self.session.get(keys.host_request(host), payload=payload,
+                                          timeout=max(0.1, deadline - time.monotonic()),
+                                          consolidation=zenoh.ConsolidationMode.NONE):
+                if reply.ok is not None:
+                    try:
+                        replies.append(wire.decode(reply.ok.payload.to_bytes(), expect, 0, f"host-{host}"))
+                    except wire.WireError as exc:
+                        errors.append(f"bad reply: {exc}")
+                else:
+                    errors.append(reply.err.payload.to_string())
+            if errors:
+                raise PlacementError(f"host {host}: {errors[0]}")
+            if replies:
+                return replies
+            if time.monotonic() > deadline or host in self.lost:
+                raise PlacementError(f"host {host} did not answer within {timeout:g} s")
+            time.sleep(0.1)
 
     def wait(self, timeout: float) -> None:
         """Until every placed host's token is present; PlacementError naming the missing."""
@@ -199,8 +216,10 @@ class Hosts:
                         startup_timeout=self.opts.startup_timeout)
         (state,) = self._ask(host, req, REQUEST_TIMEOUT, wire.ProcessState)[:1]
         p = RemoteProc(self, host, state.role, state.pid)
-        self.procs[state.role] = p
-        self._update(host, state)
+        with self.lock:
+            self.procs[state.role] = p
+            early = self.early.pop((host, state.role), None)
+        self._update(host, early or state)
         return p
 
     def signal(self, p: RemoteProc, sig: int) -> None:

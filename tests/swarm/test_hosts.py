@@ -186,6 +186,29 @@ def test_ctrl_c_on_the_launcher_stops_every_host_and_keeps_one_recording(tmp_pat
     assert recording.verify(run_dir / "recording.rrd").returncode == 0
 
 
+def test_sigterm_on_a_host_daemon_stops_its_agents_and_the_run_goes_on(tmp_path, hosts, started):
+    scenario = variant(SCENARIOS / "paper-fig4.toml", tmp_path / "fig4.toml", duration="30.0")
+    run_dir = tmp_path / "run"
+    lz = started(_run_args(hosts, scenario, run_dir, "--place", "b=4,5"), run_dir)
+    wait_until(lambda: "agents ready" in _read(run_dir / "world.log") or lz.proc.poll() is not None, 60,
+               "the world to start stepping")
+    daemon = hosts.daemons["b"].proc
+    daemon.send_signal(signal.SIGTERM)
+    assert daemon.wait(timeout=30) == 0
+    assert not hosts.pids(hosts.ns["b"])
+    wait_until(lambda: "agent 5 died" in _read(run_dir / "world.log") or lz.proc.poll() is not None, 30,
+               "the world to see host b's agents go")
+    assert lz.proc.poll() is None  # the run goes on without them
+    lz.proc.send_signal(signal.SIGINT)
+    out = lz.wait(120)
+    assert out.returncode == 130, out.stderr[-3000:]
+    assert "warning: host b is gone" in out.stderr
+    summary = json.loads((run_dir / "summary.json").read_text())
+    assert summary["hosts"]["b"]["status"] == "lost"
+    assert {summary["processes"][f"agent-{i}"]["exit_code"] for i in (4, 5)} == {0}  # they stopped cleanly
+    assert not _only_daemons_left(hosts)
+
+
 def _read(path) -> str:
     try:
         return path.read_text(errors="replace")
