@@ -209,6 +209,23 @@ def test_sigterm_on_a_host_daemon_stops_its_agents_and_the_run_goes_on(tmp_path,
     assert not _only_daemons_left(hosts)
 
 
+def test_a_host_stops_the_agents_of_a_launcher_that_died(tmp_path, hosts, started):
+    scenario = variant(SCENARIOS / "paper-fig4.toml", tmp_path / "fig4.toml", duration="30.0")
+    run_dir = tmp_path / "run"
+    lz = started(_run_args(hosts, scenario, run_dir, "--place", "b=4,5"), run_dir)
+    wait_until(lambda: "agents ready" in _read(run_dir / "world.log") or lz.proc.poll() is not None, 60,
+               "the world to start stepping")
+    run_id = json.loads((run_dir / "run.json").read_text())["run_id"]
+    lz.proc.kill()  # the launcher, and the router in it
+    lz.proc.wait()
+    wait_until(lambda: f"run {run_id}: the launcher is gone" in hosts.daemons["b"].log(), 30,
+               "host b to see the launcher go")
+    wait_until(lambda: not _only_daemons_left(hosts).get("b"), 30, "host b to stop the run's agents")
+    assert hosts.daemons["b"].proc.poll() is None  # and it serves on
+    kept = hosts.work / "work-b" / run_id
+    assert (kept / "agent_4.rrd").is_file()  # nobody collected them: they stay on the host
+
+
 def _read(path) -> str:
     try:
         return path.read_text(errors="replace")

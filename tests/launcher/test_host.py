@@ -1,0 +1,41 @@
+"""`formation host` refuses a start it cannot trust before it touches anything."""
+
+import hashlib
+
+import pytest
+
+from bus import wire
+from launcher.host import Host, local_endpoint
+from scenario import dumps, load
+from tests.conftest import SCENARIOS
+
+
+def _start(text: str, sha256: str | None = None, agents=(2,)) -> wire.HostStart:
+    digest = sha256 or hashlib.sha256(text.encode()).hexdigest()
+    return wire.HostStart("launcher", 1, 0.0, "r1", text, digest, tuple(agents), 0, "lockstep", 5.0)
+
+
+@pytest.fixture
+def host(tmp_path):
+    return Host("a", tmp_path / "work", "tcp/127.0.0.1:7447")
+
+
+def test_a_scenario_that_does_not_match_its_hash_is_refused(host, tmp_path):
+    text = dumps(load(SCENARIOS / "paper-fig4.toml"))
+    with pytest.raises(ValueError, match="does not match its hash"):
+        host.start(None, _start(text, sha256="0" * 64))
+    assert not (tmp_path / "work").exists()
+
+
+def test_a_bad_scenario_or_an_unknown_agent_is_refused(host, tmp_path):
+    with pytest.raises(ValueError, match="run r1: scenario: "):
+        host.start(None, _start("[run]\nname = 3\n"))
+    with pytest.raises(ValueError, match=r"no agent\(s\) \[9\] in the scenario"):
+        host.start(None, _start(dumps(load(SCENARIOS / "paper-fig4.toml")), agents=(2, 9)))
+    assert not (tmp_path / "work").exists() and host.runs == {}
+
+
+def test_agents_reach_a_router_listening_on_every_address_through_loopback():
+    assert local_endpoint("tcp/0.0.0.0:7447") == "tcp/127.0.0.1:7447"
+    assert local_endpoint("tcp/[::]:7000") == "tcp/127.0.0.1:7000"
+    assert local_endpoint("tcp/10.0.0.2:7447") == "tcp/10.0.0.2:7447"
