@@ -135,7 +135,7 @@ class Host:
                 replies = self.collect(msg)
             for r in replies:
                 query.reply(query.key_expr, r)
-        except ValueError as exc:
+        except (ValueError, OSError) as exc:  # OSError: the work folder, or a process that cannot start
             log.warning("%s: refused: %s", self.name, exc)
             query.reply_err(str(exc))
 
