@@ -183,8 +183,11 @@ def launch(scenario, run_dir: Path, opts: RunOptions = RunOptions(), listen: lis
                     break
                 progress.show()
                 while not notices.empty():
-                    if actions.on_notice(notices.get(), stopping=world.poll() is not None):
-                        _write_run_json(run_dir, sc, run_id, listen, children, t_launch)
+                    try:
+                        if actions.on_notice(notices.get(), stopping=world.poll() is not None):
+                            _write_run_json(run_dir, sc, run_id, listen, children, t_launch)
+                    except PlacementError as exc:  # a restart on a host that is gone
+                        stream.write(f"warning: {exc}\n")
                 codes = [c.poll() for c in children]
                 if world.returncode not in (None, 0):
                     failure = world.describe_exit()
