@@ -328,4 +328,8 @@ def main(a: argparse.Namespace) -> int:
 
     for s in (signal.SIGINT, signal.SIGTERM):
         signal.signal(s, on_signal)
-    return serve(router_config(listen, list(a.connect)), name, work, local_endpoint(listen[0]), stop)
+    try:
+        return serve(router_config(listen, list(a.connect)), name, work, local_endpoint(listen[0]), stop)
+    except zenoh.ZError as exc:  # e.g. the --listen port is taken
+        print(f"error: {name}: {str(exc).split(' at /')[0]}", file=sys.stderr)
+        return 1
