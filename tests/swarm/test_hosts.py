@@ -16,7 +16,7 @@ import pytest
 
 import recording
 from core.reference import run_reference
-from recording.read import read_trajectories
+from recording.read import read_text_log, read_trajectories
 from scenario import load
 from tests.conftest import ROOT, SCENARIOS, pid_alive, run_pids, variant
 from tests.netns import HostDaemon, Net, NsLauncher, can_make_namespaces, wait_until
@@ -131,10 +131,10 @@ def test_a_link_cut_and_a_kill_fault_on_other_hosts_are_survived(tmp_path, hosts
     assert summary["status"] == "completed", summary["failure"]
     faults = summary["faults"]
     assert faults["deadline_misses"] >= 1 and faults["resumed"] >= 1, faults
-    log = _read(run_dir / "world.log")
-    beyond = [i for i in (4, 5) if f"agent {i}: no command for step" in log]
-    assert beyond and all(f"agent {i} answered again" in log for i in beyond), log[-3000:]
-    assert not any(f"agent {i}: no command for step" in log for i in (1, 2))
+    events = read_text_log(run_dir / "recording.rrd", "log/world")  # the world's recording says so
+    late = {i for i in range(1, 6) if any(e.startswith(f"agent {i}: no command for step") for e in events)}
+    assert late and late <= {4, 5}, events  # only those beyond the cut
+    assert all(any(e.startswith(f"agent {i} answered again") for e in events) for i in late), events
     assert summary["hosts"]["b"]["status"] == "ok"
     assert faults["killed_by_fault"] == ["agent-3"] and faults["kills"] == 1
     assert summary["processes"]["agent-3"]["exit_code"] == -signal.SIGKILL
