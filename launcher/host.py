@@ -25,6 +25,7 @@ import hashlib
 import logging
 import os
 import queue
+import re
 import shutil
 import signal
 import subprocess
@@ -40,6 +41,7 @@ import zenoh
 from bus import keys, wire
 from bus.session import free_tcp_endpoint, router_config
 from scenario import ScenarioError, loads
+from scenario.modes import RunOptions
 
 log = logging.getLogger("formation.host")
 
@@ -48,6 +50,7 @@ LAST_WORDS = 0.5  # s between the last exit reports and the removal of the host'
 SCENARIO_FILE = "scenario.toml"
 SENT = ("*.rrd", "*.json", "*.log")  # what goes back to the launcher
 PR_SET_PDEATHSIG = 1
+RUN_ID = re.compile(r"[A-Za-z0-9_-]{1,64}")
 
 
 def _libc_prctl():
@@ -142,7 +145,11 @@ class Host:
     def start(self, session: zenoh.Session, msg: wire.HostStart) -> list[bytes]:
         if hashlib.sha256(msg.scenario.encode()).hexdigest() != msg.sha256:
             raise ValueError(f"run {msg.run}: the scenario does not match its hash")
-        keys.alive_launcher(msg.run)  # a valid run id
+        if not RUN_ID.fullmatch(msg.run):  # it names a folder under --work: no "..", no "/"
+            raise ValueError(f"run id: expected letters, digits, '-' or '_', got {msg.run!r}")
+        RunOptions(mode=msg.mode, startup_timeout=msg.startup_timeout)  # ValueError naming the field
+        if msg.restart < 0:
+            raise ValueError(f"restart: must be 0 or more, got {msg.restart}")
         try:
             sc = loads(msg.scenario, f"run {msg.run}: scenario")
         except ScenarioError as exc:

@@ -1,5 +1,6 @@
 """`formation host` refuses a start it cannot trust before it touches anything."""
 
+import dataclasses
 import hashlib
 
 import pytest
@@ -10,9 +11,9 @@ from scenario import dumps, load
 from tests.conftest import SCENARIOS
 
 
-def _start(text: str, sha256: str | None = None, agents=(2,)) -> wire.HostStart:
+def _start(text: str, sha256: str | None = None, agents=(2,), run: str = "r1") -> wire.HostStart:
     digest = sha256 or hashlib.sha256(text.encode()).hexdigest()
-    return wire.HostStart("launcher", 1, 0.0, "r1", text, digest, tuple(agents), 0, "lockstep", 5.0)
+    return wire.HostStart("launcher", 1, 0.0, run, text, digest, tuple(agents), 0, "lockstep", 5.0)
 
 
 @pytest.fixture
@@ -33,6 +34,24 @@ def test_a_bad_scenario_or_an_unknown_agent_is_refused(host, tmp_path):
     with pytest.raises(ValueError, match=r"no agent\(s\) \[9\] in the scenario"):
         host.start(None, _start(dumps(load(SCENARIOS / "paper-fig4.toml")), agents=(2, 9)))
     assert not (tmp_path / "work").exists() and host.runs == {}
+
+
+@pytest.mark.parametrize("run", ["..", "a/b", "", "x" * 65, "r.1"])
+def test_a_run_id_that_is_not_one_folder_name_is_refused(host, tmp_path, run):
+    with pytest.raises(ValueError, match="run id"):
+        host.start(None, _start(dumps(load(SCENARIOS / "paper-fig4.toml")), run=run))
+    assert not (tmp_path / "work").exists() and not (tmp_path / "scenario.toml").exists()
+
+
+def test_a_bad_mode_or_timeout_is_refused(host):
+    text = dumps(load(SCENARIOS / "paper-fig4.toml"))
+    good = _start(text)
+    for bad, reason in ((dataclasses.replace(good, mode="--restart"), "mode"),
+                        (dataclasses.replace(good, startup_timeout=0.0), "startup-timeout"),
+                        (dataclasses.replace(good, restart=-1), "restart")):
+        with pytest.raises(ValueError, match=reason):
+            host.start(None, bad)
+    assert host.runs == {}
 
 
 def test_agents_reach_a_router_listening_on_every_address_through_loopback():
