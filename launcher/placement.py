@@ -65,6 +65,10 @@ def parse_places(values: list[str], ids) -> dict[str, tuple[int, ...]]:
     return places
 
 
+def _twins(host: str, n: int) -> str:
+    return f"host {host}: {n} daemons answer to this name (give each machine its own --name)"
+
+
 class RemoteProc:
     """One agent process on a host, with the part of `subprocess.Popen` the launcher uses."""
 
@@ -173,11 +177,12 @@ class Hosts:
         """
         deadline = time.monotonic() + timeout
         while True:
-            replies, errors = [], []
+            replies, errors, repliers = [], [], set()
             # No consolidation: every reply comes on the request key, and each one counts.
             for reply in self.session.get(keys.host_request(host), payload=payload,
                                           timeout=max(0.1, deadline - time.monotonic()),
                                           consolidation=zenoh.ConsolidationMode.NONE):
+                repliers.add(str(reply.replier_id))
                 if reply.ok is not None:
                     try:
                         replies.append(wire.decode(reply.ok.payload.to_bytes(), expect, 0, f"host-{host}"))
@@ -185,6 +190,8 @@ class Hosts:
                         errors.append(f"bad reply: {exc}")
                 else:
                     errors.append(reply.err.payload.to_string())
+            if len(repliers) > 1:
+                raise PlacementError(_twins(host, len(repliers)))
             if errors:
                 raise PlacementError(f"host {host}: {errors[0]}")
             if replies:
@@ -194,18 +201,39 @@ class Hosts:
             time.sleep(0.1)
 
     def wait(self, timeout: float) -> None:
-        """Until every placed host's token is present; PlacementError naming the missing."""
+        """Until every placed host's token is present and one daemon answers to each name;
+        PlacementError naming the missing or doubled."""
         deadline = time.monotonic() + timeout
         while True:
             with self.lock:
                 missing = sorted(set(self.places) - self.present)
             if not missing:
-                return
+                break
             if time.monotonic() > deadline:
                 raise PlacementError(
                     f"host(s) {', '.join(missing)} did not answer within {timeout:g} s "
                     f"(is `formation host --name {missing[0]}` running and linked to this router?)")
             time.sleep(0.05)
+        for host in self.places:
+            self._one_daemon(host, max(REQUEST_TIMEOUT, deadline - time.monotonic()))
+
+    def _one_daemon(self, host: str, timeout: float) -> None:
+        """Ask `host` about this run (it has none yet, so every daemon answers with an
+        error) and count who answers: two daemons with one name would each start the
+        agents placed there."""
+        req = self._msg(wire.HostCollect, run=self.run_id, release=0)
+        deadline = time.monotonic() + timeout
+        while True:
+            repliers = {str(r.replier_id) for r in self.session.get(
+                keys.host_request(host), payload=req, timeout=max(0.1, min(2.0, deadline - time.monotonic())),
+                consolidation=zenoh.ConsolidationMode.NONE)}
+            if len(repliers) > 1:
+                raise PlacementError(_twins(host, len(repliers)))
+            if repliers:
+                return
+            if time.monotonic() > deadline:  # its token came, its queryable never did
+                raise PlacementError(f"host {host} did not answer within {timeout:g} s")
+            time.sleep(0.1)
 
     def start(self, agent: int, restart: int = 0) -> RemoteProc:
         host = self.where[agent]

@@ -2,14 +2,17 @@
 before anything starts, and a host that does not answer fails the run in one line that
 names it, with exit 1 and nothing left running."""
 
+import io
 import subprocess
 import sys
+import types
 
 import pytest
 
 from bus.session import free_tcp_endpoint
 from launcher.cli import main
-from launcher.placement import parse_places
+from launcher.placement import Hosts, PlacementError, parse_places
+from scenario.modes import RunOptions
 from tests.conftest import ROOT, SCENARIOS, run_pids, variant
 
 IDS = (1, 2, 3, 4, 5)
@@ -75,3 +78,40 @@ def test_a_host_that_does_not_answer_fails_the_run_naming_it(tmp_path):
     assert proc.returncode == 1, proc.stderr
     assert proc.stderr.startswith("error: host(s) ghost did not answer within 1 s") and proc.stderr.count("\n") == 1
     assert run_pids(run_dir) == {}  # nothing was started
+
+
+class _Declared:
+    def undeclare(self):
+        pass
+
+
+class _FakeSession:
+    """Enough of a zenoh session for `Hosts`: every request is answered by `repliers`."""
+
+    def __init__(self, repliers):
+        self.repliers = repliers
+
+    def liveliness(self):
+        return self
+
+    def declare_token(self, key):
+        return _Declared()
+
+    def declare_subscriber(self, key, handler, history=False):
+        return _Declared()
+
+    def get(self, key, payload, timeout, consolidation):
+        return [types.SimpleNamespace(replier_id=r, ok=None, err=types.SimpleNamespace(
+            payload=types.SimpleNamespace(to_string=lambda: "run r1: not on host a"))) for r in self.repliers]
+
+
+def test_two_daemons_answering_to_one_name_are_refused():
+    hosts = Hosts(_FakeSession(["zid-1", "zid-2"]), "r1", {"a": (2,)}, "[run]\n", RunOptions(), io.StringIO())
+    hosts.present.add("a")
+    with pytest.raises(PlacementError, match=r"^host a: 2 daemons answer to this name \(give each machine"):
+        hosts.wait(1.0)
+    with pytest.raises(PlacementError, match="2 daemons answer"):
+        hosts.start(2)
+    one = Hosts(_FakeSession(["zid-1"]), "r1", {"a": (2,)}, "[run]\n", RunOptions(), io.StringIO())
+    one.present.add("a")
+    one.wait(1.0)  # one daemon: its error answer ("no such run yet") is the sign of life
