@@ -23,7 +23,6 @@ import argparse
 import ctypes
 import hashlib
 import logging
-import os
 import queue
 import re
 import shutil
