@@ -38,7 +38,7 @@ from pathlib import Path
 import zenoh
 
 from bus import keys, wire
-from bus.session import free_tcp_endpoint, router_config
+from bus.session import free_tcp_endpoint, publisher, router_config
 from scenario import ScenarioError, loads
 from scenario.modes import RunOptions
 
@@ -262,6 +262,10 @@ class Host:
                     p.reported = True
                     log.info("%s: run %s: %s exited with code %d", self.name, hosted.run, p.role, code)
                     exit_pub.put(self.state(hosted.run, p))
+        for hosted in [h for h in self.runs.values() if h.launcher_gone and not h.running()]:
+            if hosted.watch is not None:  # nobody will ask for it: forget the run, keep its files
+                hosted.watch.undeclare()
+            del self.runs[hosted.run]
 
     def stop_all(self) -> None:
         """SIGTERM every agent of every run, wait up to GRACE, then SIGKILL; by pid."""
@@ -281,7 +285,7 @@ def serve(conf: zenoh.Config, name: str, work: Path, endpoint: str, stop: thread
     host = Host(name, work, endpoint)
     with zenoh.open(conf) as session:
         queryable = session.declare_queryable(keys.host_request(name))
-        exit_pub = session.declare_publisher(keys.host_exit(name))
+        exit_pub = publisher(session, keys.host_exit(name))  # reliable and never dropped
         token = session.liveliness().declare_token(keys.host_alive(name))
         log.info("%s: ready; its agents connect to %s; files under %s", name, endpoint, work)
         try:
