@@ -200,7 +200,7 @@ class Hosts:
                 raise PlacementError(f"host {host} did not answer within {timeout:g} s")
             time.sleep(0.1)
 
-    def wait(self, timeout: float) -> None:
+    def wait(self, timeout: float, stop=lambda: False) -> None:
         """Until every placed host's token is present and one daemon answers to each name;
         PlacementError naming the missing or doubled."""
         deadline = time.monotonic() + timeout
@@ -209,6 +209,8 @@ class Hosts:
                 missing = sorted(set(self.places) - self.present)
             if not missing:
                 break
+            if stop():
+                raise PlacementError(f"interrupted while waiting for host(s) {', '.join(missing)}")
             if time.monotonic() > deadline:
                 raise PlacementError(
                     f"host(s) {', '.join(missing)} did not answer within {timeout:g} s "

@@ -136,10 +136,10 @@ def launch(scenario, run_dir: Path, opts: RunOptions = RunOptions(), listen: lis
             if places:
                 hosts = Hosts(router, run_id, places, scenario_path.read_text(), opts, stream)
                 try:
-                    hosts.wait(opts.startup_timeout)
+                    hosts.wait(opts.startup_timeout, stop=lambda: bool(interrupted))
                 except PlacementError as exc:
                     stream.write(f"error: {exc}\n")
-                    return 1
+                    return 130 if interrupted else 1
             sub = router.declare_subscriber(keys.progress(run_id), lambda s: progress.on_sample(s, sc.run.dim))
             notices: queue.Queue = queue.Queue()
             fault_sub = router.declare_subscriber(keys.faults(run_id), lambda s: notices.put(s.payload.to_bytes()))

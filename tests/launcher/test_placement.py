@@ -3,8 +3,10 @@ before anything starts, and a host that does not answer fails the run in one lin
 names it, with exit 1 and nothing left running."""
 
 import io
+import signal
 import subprocess
 import sys
+import time
 import types
 
 import pytest
@@ -115,3 +117,23 @@ def test_two_daemons_answering_to_one_name_are_refused():
     one = Hosts(_FakeSession(["zid-1"]), "r1", {"a": (2,)}, "[run]\n", RunOptions(), io.StringIO())
     one.present.add("a")
     one.wait(1.0)  # one daemon: its error answer ("no such run yet") is the sign of life
+
+
+def test_ctrl_c_while_waiting_for_hosts_ends_the_wait(tmp_path):
+    scenario = variant(SCENARIOS / "paper-fig4.toml", tmp_path / "short.toml", duration="0.2")
+    proc = subprocess.Popen([sys.executable, "-m", "launcher", "run", str(scenario), "--out", str(tmp_path / "run"),
+                             "--listen", free_tcp_endpoint(), "--place", "ghost=2", "--startup-timeout", "120"],
+                            cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 60
+        while not (tmp_path / "run" / "scenario.toml").exists() and time.monotonic() < deadline:
+            time.sleep(0.05)
+        time.sleep(0.5)  # the router is up and the wait has begun
+        proc.send_signal(signal.SIGINT)
+        _, err = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == 130, err
+    assert err == "error: interrupted while waiting for host(s) ghost\n"
