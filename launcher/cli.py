@@ -50,6 +50,7 @@ def _warn(sc) -> None:
 
 
 def _cmd_run(a: argparse.Namespace) -> int:
+    from launcher.placement import parse_places
     from launcher.run import launch
 
     try:
@@ -75,9 +76,21 @@ def _cmd_run(a: argparse.Namespace) -> int:
         sys.stderr.write(warning)
     sc = at_rate(load(a.scenario), opts.rate)
     _warn(sc)
+    from launcher.placement import parse_places
+
+    try:
+        places = parse_places(a.place or [], sc.ids)
+        if places and not a.listen:
+            raise ValueError("--place: give the router an endpoint the hosts connect to, with --listen ENDPOINT")
+    except ValueError as exc:
+        raise UserError(str(exc)) from None
+    if places:
+        sys.stderr.write("warning: a run with --place enforces no credentials or access control yet: run it on a "
+                         "network you trust (docs/security.md)\n")
     out = a.out if a.out is not None else Path("runs") / sc.run.name
     live = LiveView(view=a.view, serve=a.serve) if a.view or a.serve is not None else None
-    return launch(sc, out, opts, listen=a.listen, connect=a.connect or [], live=live, tls_keys=a.keys)
+    return launch(sc, out, opts, listen=a.listen, connect=a.connect or [], live=live, tls_keys=a.keys,
+                  places=places)
 
 
 def _cmd_keys(a: argparse.Namespace) -> int:
@@ -189,6 +202,8 @@ def parser() -> argparse.ArgumentParser:
                         f"(default {DEFAULT_PORT}); prints the URLs to open")
     # The log level comes from -v/-q, the stream from --view/--serve.
     add_option_args(r, tuple(f.name for f in dataclasses.fields(RunOptions) if f.name not in ("log_level", "stream")))
+    r.add_argument("--place", action="append", metavar="NAME=ID,ID,...",
+                   help="start these agents on the `formation host --name NAME` daemon (repeatable)")
     r.add_argument("--keys", type=Path, metavar="FILE",
                    help="this host's key bundle for tls/ endpoints (formation keys init; docs/security.md)")
     r.add_argument("--insecure", action="store_true", help="allow tcp/ endpoints off loopback (unencrypted)")
@@ -199,6 +214,12 @@ def parser() -> argparse.ArgumentParser:
 
     add_keys_arguments(k)
     k.set_defaults(func=_cmd_keys)
+
+    from launcher import host
+
+    h = add("host", help="serve `formation run --place` on this machine: a router and its agents")
+    host.add_arguments(h)
+    h.set_defaults(func=host.main)
 
     st = add("stop", help="stop a running swarm from any terminal, as Ctrl-C on its `formation run`")
     st.add_argument("run_dir", type=Path)

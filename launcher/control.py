@@ -60,7 +60,7 @@ def _host(locator: str) -> str:
     return address.rpartition(":")[0].strip("[]") or address
 
 
-def hosts(session: zenoh.Session, info: RunInfo) -> dict[str, list[str]]:
+def hosts(session: zenoh.Session, info: RunInfo, alive: set[str] = frozenset()) -> dict[str, list[str]]:
     """host -> the run's processes there, from the routers' admin space: which session
     declared each liveliness token, and the address that session's link comes from. A
     loopback link is on its router's host: the launcher's for the launcher's own router
@@ -92,7 +92,24 @@ def hosts(session: zenoh.Session, info: RunInfo) -> dict[str, list[str]]:
     out: dict[str, list[str]] = {}
     for role, zid in tokens.items():
         out.setdefault(where.get(zid, f"session {zid[:8]}"), []).append(role)
+    if not out:
+        out = placed_hosts(info, alive)
     return {h: sorted(roles, key=_role_order) for h, roles in sorted(out.items())}
+
+
+def placed_hosts(info: RunInfo, alive: set[str]) -> dict[str, list[str]]:
+    """host -> the run's live processes there, from run.json's placement: what `hosts`
+    says when the routers' admin space is closed (it is, under access control)."""
+    try:
+        placed = json.loads((info.run_dir / "run.json").read_text()).get("hosts", {})
+    except (OSError, ValueError):
+        placed = {}
+    here = info.launcher_host or "this host"
+    out: dict[str, list[str]] = {here: ["launcher"]}
+    for role in sorted(alive):
+        host = placed.get(role.replace("agent ", "agent-"), "local")
+        out.setdefault(here if host in (None, "local") else host, []).append(role)
+    return out
 
 
 def is_loopback(host: str) -> bool:
@@ -151,7 +168,7 @@ def status(run_dir: Path, stream: TextIO | None = None, wait: float = 2.0) -> in
             sub = session.declare_subscriber(keys.progress(info.run_id), on_progress)
             world = _tokens(session, keys.alive_world(info.run_id))
             agents = sorted(keys.agent_of(k) for k in _tokens(session, keys.alive_agents(info.run_id)))
-            where = hosts(session, info)
+            where = hosts(session, info, ({"world"} if world else set()) | {f"agent {i}" for i in agents})
             deadline = time.monotonic() + wait  # the world reports about twice a second
             while not latest and time.monotonic() < deadline:
                 time.sleep(0.05)

@@ -28,6 +28,7 @@ from launcher.progress import progress_line
 from launcher.rundir import (RUN_JSON_TMP, SCENARIO_FILE, STOP_SENDER, UserError, launcher_identity, prepare_out,
                              run_files)
 from launcher.secure import ACCESS_FILE, RunAccess
+from launcher.placement import Hosts, PlacementError
 from scenario import dumps
 from scenario.modes import RunOptions
 
@@ -44,6 +45,7 @@ class Child:
     returncode: int | None = None
     stopped_by: str | None = None  # "SIGTERM"/"SIGKILL" when the launcher had to stop it
     killed_by_fault: bool = False  # a `kill` fault: its end is no failure
+    host: str = "local"  # or the `formation host` it runs on (proc is then a placement.RemoteProc)
 
     def poll(self) -> int | None:
         if self.returncode is None:
@@ -53,6 +55,8 @@ class Child:
     def describe_exit(self) -> str:
         """How the process ended, with the last error line of its log if it wrote one."""
         code = self.returncode
+        if getattr(self.proc, "lost", ""):
+            return f"{self.role} on host {self.host}: {self.proc.lost}"
         if code is not None and code < 0:
             how = f"{self.role} was killed by {signal.Signals(-code).name}"
         else:
@@ -100,9 +104,10 @@ class Progress:
 
 def launch(scenario, run_dir: Path, opts: RunOptions = RunOptions(), listen: list[str] | None = None,
            connect: list[str] = (), stream: TextIO = sys.stderr, live: LiveView | None = None,
-           tls_keys: Path | None = None) -> int:
+           tls_keys: Path | None = None, places: dict[str, tuple[int, ...]] | None = None) -> int:
     """Run the scenario (already at `opts.rate`) as a distributed swarm; returns the exit
-    code for the CLI. With `live`, every process also streams to a live view."""
+    code for the CLI. With `live`, every process also streams to a live view. `places`
+    ({host: agent ids}, launcher/placement.py) puts agents on `formation host` daemons."""
     sc = scenario
     run_dir = Path(run_dir)
     prepare_out(run_dir)  # UserError (exit 2) for a folder that is not an earlier run's
@@ -137,7 +142,10 @@ def launch(scenario, run_dir: Path, opts: RunOptions = RunOptions(), listen: lis
     lost: set[str] = set()  # agents that died with no fault to kill them
     progress = Progress(stream, sc.run.name)
     failure: str | None = None
-    run_access = RunAccess(run_dir, sc, run_id, keys=tls_keys)  # this run's credentials, access rules, TLS
+    # This run's credentials, access rules and TLS. A run with agents on host daemons has
+    # none enforced yet: a daemon outlives runs and cannot hold a run's fresh secrets.
+    run_access = RunAccess(run_dir, sc, run_id, keys=tls_keys, enforce=not places)
+    hosts: Hosts | None = None
     try:
         try:
             router_session = zenoh.open(run_access.router(router_config(listen, list(connect))))
@@ -148,6 +156,13 @@ def launch(scenario, run_dir: Path, opts: RunOptions = RunOptions(), listen: lis
             # another host stops when it goes (bus.lifecycle).
             token = router.liveliness().declare_token(keys.alive_launcher(run_id))
             stop_sub = router.declare_subscriber(keys.control_stop(run_id), lambda s: on_stop_request(s, sc.run.dim))
+            if places:
+                hosts = Hosts(router, run_id, places, scenario_path.read_text(), opts, stream)
+                try:
+                    hosts.wait(opts.startup_timeout, stop=lambda: bool(interrupted))
+                except PlacementError as exc:
+                    stream.write(f"error: {exc}\n")
+                    return 130 if interrupted else 1
             sub = router.declare_subscriber(keys.progress(run_id), lambda s: progress.on_sample(s, sc.run.dim))
             notices: queue.Queue = queue.Queue()
             fault_sub = router.declare_subscriber(keys.faults(run_id), lambda s: notices.put(s.payload.to_bytes()))
@@ -173,22 +188,35 @@ def launch(scenario, run_dir: Path, opts: RunOptions = RunOptions(), listen: lis
                 children.append(child)
                 return child
 
+            def spawn_agent(i: int, n: int = 0) -> Child:
+                role = keys.sender_name(i) + (f".r{n}" if n else "")
+                if hosts is not None and hosts.placed(i):
+                    child = Child(role, hosts.start(i, n), run_dir / f"{role}.log", host=hosts.placed(i))
+                    children.append(child)
+                    return child
+                return spawn(role, ["-m", "agents", *common, "--id", str(i)] + (["--restart", str(n)] if n else []))
+
             spawn("world", ["-m", "world", *common, "--command-timeout", repr(opts.command_timeout),
                             "--step-deadline", repr(opts.step_deadline), "--on-overload", opts.on_overload])
-            for i in sc.ids:
-                spawn(keys.sender_name(i), ["-m", "agents", *common, "--id", str(i)])
+            try:
+                for i in sc.ids:
+                    spawn_agent(i)
+            except PlacementError as exc:
+                failure = str(exc)
             _write_run_json(run_dir, sc, run_id, listen, children, t_launch, live_info)
-            actions = FaultActions(sc, children, lambda i, n: spawn(
-                f"{keys.sender_name(i)}.r{n}", ["-m", "agents", *common, "--id", str(i), "--restart", str(n)]), stream)
+            actions = FaultActions(sc, children, spawn_agent, stream)
             world = children[0]
             world_done_at = None
             while True:
-                if interrupted:
+                if interrupted or failure:
                     break
                 progress.show()
                 while not notices.empty():
-                    if actions.on_notice(notices.get(), stopping=world.poll() is not None):
-                        _write_run_json(run_dir, sc, run_id, listen, children, t_launch, live_info)
+                    try:
+                        if actions.on_notice(notices.get(), stopping=world.poll() is not None):
+                            _write_run_json(run_dir, sc, run_id, listen, children, t_launch, live_info)
+                    except PlacementError as exc:  # a restart on a host that is gone
+                        stream.write(f"warning: {exc}\n")
                 codes = [c.poll() for c in children]
                 if world.returncode not in (None, 0):
                     failure = world.describe_exit()
@@ -211,6 +239,8 @@ def launch(scenario, run_dir: Path, opts: RunOptions = RunOptions(), listen: lis
             if progress.latest is not None:
                 progress.show(final=True)
             _stop_all(children)
+            if hosts is not None:
+                hosts.collect(run_dir)
             sub.undeclare()
             fault_sub.undeclare()
             stop_sub.undeclare()
@@ -220,12 +250,16 @@ def launch(scenario, run_dir: Path, opts: RunOptions = RunOptions(), listen: lis
         if live is not None:
             live.stop(stream, run_dir)  # after the children: each has flushed its stream
         run_access.close()
+        if hosts is not None:
+            hosts.close()
         for s, handler in old.items():
             signal.signal(s, handler)
 
     merged = _merge(run_dir, stream)
     summary = _summary(sc, run_dir, run_id, children, t_launch, interrupted, failure, merged)
     summary["faults"] = _fault_summary(run_dir, children, lost)
+    if hosts is not None:
+        hosts.annotate(summary)
     (run_dir / "summary.json").write_text(json.dumps(summary, indent=2))
     _print_summary(summary, run_dir, stream)
     if interrupted:
@@ -248,6 +282,7 @@ def _write_run_json(run_dir: Path, sc, run_id: str, listen: list[str], children:
         "processes": {c.role: c.proc.pid for c in children},
         "files": run_files([c.role for c in children]),  # what a later run here may delete
         **(extra or {}),
+        "hosts": {c.role: c.host for c in children},
     }
     # Whole or not at all: other commands read it while the run goes on.
     tmp = run_dir / RUN_JSON_TMP
@@ -331,7 +366,8 @@ def _summary(sc, run_dir: Path, run_id: str, children: list[Child], t_launch: fl
         "recording": "recording.rrd" if merged.get("ok") else None,
         "merge": merged,
         "processes": {
-            c.role: {"pid": c.proc.pid, "exit_code": c.returncode, "stopped_by": c.stopped_by} for c in children
+            c.role: {"pid": c.proc.pid, "exit_code": c.returncode, "stopped_by": c.stopped_by, "host": c.host}
+            for c in children
         },
     }
     if "realtime" in world:

@@ -18,6 +18,7 @@ from bus.tls import read_bundle, use_tls
 
 ACCESS_FILE = "access.json"  # the run's access rules (no secret), for the curious and for tests
 TLS_FILE = "tls.json"  # in the secrets folder: this host's bundle, for the run's own clients
+OPEN_FILE = "open"  # in the secrets folder of a run whose router admits anyone (agents on host daemons)
 
 
 def tls_path(run_dir: Path) -> Path:
@@ -27,11 +28,15 @@ def tls_path(run_dir: Path) -> Path:
 class RunAccess:
     """Credentials and rules of one run; `close()` removes the secrets."""
 
-    def __init__(self, run_dir: Path, scenario, run_id: str, hosts: tuple[str, ...] = (), keys: Path | None = None):
+    def __init__(self, run_dir: Path, scenario, run_id: str, hosts: tuple[str, ...] = (), keys: Path | None = None,
+                 enforce: bool = True):
         self.run_dir = Path(run_dir)
+        self.enforce = enforce  # False: the router admits anyone (a run with agents on host daemons)
         self.bundle = read_bundle(keys) if keys is not None else None
-        self.creds = access.make_credentials(scenario, hosts)
+        self.creds = access.make_credentials(scenario, hosts) if enforce else {}
         self.dictionary = access.write_credentials(self.run_dir, self.creds)
+        if not enforce:
+            access.write_private(access.credentials_dir(self.run_dir) / OPEN_FILE, "no credentials: see docs/security.md\n")
         if self.bundle is not None:
             access.write_private(tls_path(self.run_dir), self.bundle.as_json())
         self.rules = access.access_rules(scenario, run_id, hosts)
@@ -41,12 +46,14 @@ class RunAccess:
     def router(self, conf: zenoh.Config) -> zenoh.Config:
         if self.bundle is not None:
             use_tls(conf, self.bundle)
+        if not self.enforce:
+            return conf
         return access.enforce(conf, self.dictionary, self.rules, self.max_sessions)
 
     def child_args(self, role: str) -> list[str]:
         """`--credentials FILE` (and `--keys FILE`) for a child named `role` ("world",
         "agent-3", "agent-3.r1")."""
-        args = ["--credentials", str(access.credential_path(self.run_dir, role.split(".")[0]))]
+        args = ["--credentials", str(access.credential_path(self.run_dir, role.split(".")[0]))] if self.enforce else []
         return args + (["--keys", str(tls_path(self.run_dir))] if self.bundle is not None else [])
 
     def close(self) -> None:
@@ -57,9 +64,12 @@ def control_config(run_dir: Path, endpoints: list[str]) -> zenoh.Config:
     """A client session with the launcher's control credentials, read from the run folder
     (`formation fault`, `formation stop`). FileNotFoundError if the run has none (ended)."""
     path = access.credential_path(run_dir, access.CONTROL)
-    if not path.exists():
+    if (access.credentials_dir(run_dir) / OPEN_FILE).exists():  # a run that enforces nothing
+        conf = client_config(endpoints)
+    elif not path.exists():
         raise FileNotFoundError(f"{path}: no control credentials (has the run ended?)")
-    conf = access.authenticate(client_config(endpoints), access.read_credential(path))
+    else:
+        conf = access.authenticate(client_config(endpoints), access.read_credential(path))
     if tls_path(run_dir).exists():
         use_tls(conf, read_bundle(tls_path(run_dir)))
     return conf

@@ -128,3 +128,8 @@ def variant(src: Path, dst: Path, **replace: str) -> Path:
             raise KeyError(key)
     dst.write_text("\n".join(lines) + "\n")
     return dst
+
+
+def not_warnings(stderr: str) -> list[str]:
+    """The lines of a command's stderr that are not `warning: …` lines (e.g. stiff repulsion)."""
+    return [line for line in stderr.splitlines() if not line.startswith("warning: ")]
