@@ -14,12 +14,11 @@ import json
 import logging
 import signal
 import threading
-import time
 from pathlib import Path
 
-import numpy as np
 import zenoh
 
+from agents.inbox import BadMessages
 from agents.latest import LatestSample
 from agents.offsets import fetch_offsets
 from agents.protocol import Protocol
@@ -35,20 +34,6 @@ from scenario.modes import RunOptions
 log = logging.getLogger("agent")
 
 RESTART_FETCH = 3.0  # s a restarted agent waits for its neighbours' offsets
-
-
-class BadMessages:
-    """Counts dropped messages by kind; logs the first of each kind only."""
-
-    def __init__(self, who: str):
-        self.who, self.counts = who, {}
-
-    def drop(self, key: str, err: wire.WireError) -> None:
-        n = self.counts.get(err.kind, 0) + 1
-        self.counts[err.kind] = n
-        if n == 1:
-            log.warning("%s: dropped a bad message on %s (%s); further ones of this kind are only counted",
-                        self.who, key, err)
 
 
 class Agent(Protocol):
@@ -226,36 +211,6 @@ class Agent(Protocol):
         self._apply_notices()
         if out.start_agreement or msg.step in self.consensus.heard_of():
             self._join(msg.step)
-
-    def _send_command(self, cmd: bytes, step: int) -> None:
-        """Put a command to the world, after the wall-clock delay of a `delay` fault with
-        `commands = true` (a slow link to the world), if one is active at `step`."""
-        self.cmd_line.send(cmd, self.links.command_delay(step))
-
-    def act_stale(self, payload: bytes) -> None:
-        """Real time: sensing that waited in the mailbox more than `max_age` is not acted
-        on: its command would come too late to be applied. The agent sends a stop instead
-        (v = 0 for that step), so the world holds it still at once rather than applying
-        its previous command until the watchdog's age; its state does not change."""
-        try:
-            msg = wire.decode(payload, (wire.Sensing, wire.Stop), self.dim, "world")
-        except wire.WireError as err:
-            self.bad.drop(keys.sensing(self.run_id, self.id), err)
-            return
-        if isinstance(msg, wire.Stop) or self.state is None or self.stop.is_set():
-            self.handle_sensing(payload)
-            return
-        if msg.step <= self.last_step or self.consensus.busy or self.holds:
-            return  # an agreement or evasion under way decides when it answers
-        self.stale_sensing += 1
-        if self.stale_sensing == 1:
-            text = (f"{self.name}: sensing of step {msg.step} waited {self.latest.waited:.3g} s (more than "
-                    f"{self.max_age:g} s) before it could act; it sends a stop instead (further ones are only counted)")
-            log.warning("%s", text)
-            self.rec.text(msg.step, text, level="WARN")
-        self.seq += 1
-        self._send_command(wire.encode(wire.Command(self.name, self.seq, msg.t, msg.step, np.zeros(self.dim),
-                                                    *self.state.agreed)), msg.step)
 
     def run(self, conf: zenoh.Config) -> int:
         signal.signal(signal.SIGTERM, self.on_signal)

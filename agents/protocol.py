@@ -11,9 +11,10 @@ from __future__ import annotations
 import logging
 import time
 
+import numpy as np
 import zenoh
 
-from bus import wire
+from bus import keys, wire
 from core import step as agent_step
 
 log = logging.getLogger("agent")
@@ -24,6 +25,38 @@ ROUND_TIMEOUT = 0.2  # s of wall time an Algorithm 1 round waits for a neighbour
 class Protocol:
     """The holds: a command is withheld while `holds` is not empty ("agreement": an
     Algorithm 1 instance is running; "evasion": acks of an Algorithm 2 notice are due)."""
+
+    # --- the command to the world -------------------------------------------------------
+
+    def _send_command(self, cmd: bytes, step: int) -> None:
+        """Put a command to the world, after the wall-clock delay of a `delay` fault with
+        `commands = true` (a slow link to the world), if one is active at `step`."""
+        self.cmd_line.send(cmd, self.links.command_delay(step))
+
+    def act_stale(self, payload: bytes) -> None:
+        """Real time: sensing that waited in the mailbox more than `max_age` is not acted
+        on: its command would come too late to be applied. The agent sends a stop instead
+        (v = 0 for that step), so the world holds it still at once rather than applying
+        its previous command until the watchdog's age; its state does not change."""
+        try:
+            msg = wire.decode(payload, (wire.Sensing, wire.Stop), self.dim, "world")
+        except wire.WireError as err:
+            self.bad.drop(keys.sensing(self.run_id, self.id), err)
+            return
+        if isinstance(msg, wire.Stop) or self.state is None or self.stop.is_set():
+            self.handle_sensing(payload)
+            return
+        if msg.step <= self.last_step or self.consensus.busy or self.holds:
+            return  # an agreement or evasion under way decides when it answers
+        self.stale_sensing += 1
+        if self.stale_sensing == 1:
+            text = (f"{self.name}: sensing of step {msg.step} waited {self.latest.waited:.3g} s (more than "
+                    f"{self.max_age:g} s) before it could act; it sends a stop instead (further ones are only counted)")
+            log.warning("%s", text)
+            self.rec.text(msg.step, text, level="WARN")
+        self.seq += 1
+        self._send_command(wire.encode(wire.Command(self.name, self.seq, msg.t, msg.step, np.zeros(self.dim),
+                                                    *self.state.agreed)), msg.step)
 
     # --- Algorithm 2: notices and acks ---------------------------------------------------
 

@@ -117,15 +117,20 @@ def remove_credentials(run_dir: Path) -> None:
         shutil.rmtree(folder)
 
 
-def read_credential(path: Path) -> Credential:
-    """One `user:password` line from a file only its owner can read (OSError, ValueError)."""
-    path = Path(path)
+def read_private(path: Path) -> str:
+    """The text of a file only its owner may read (OSError; ValueError if others can)."""
     fd = os.open(path, os.O_RDONLY | os.O_NOFOLLOW)
     with os.fdopen(fd) as f:
         mode = os.fstat(f.fileno()).st_mode
         if mode & (stat.S_IRWXG | stat.S_IRWXO):
             raise ValueError(f"{path}: readable by others (mode {stat.filemode(mode)}); expected 0600")
-        text = f.read().strip()
+        return f.read()
+
+
+def read_credential(path: Path) -> Credential:
+    """One `user:password` line from a file only its owner can read (OSError, ValueError)."""
+    path = Path(path)
+    text = read_private(path).strip()
     user, sep, password = text.partition(":")
     if not sep:
         raise ValueError(f"{path}: expected one user:password line")

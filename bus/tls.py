@@ -15,12 +15,12 @@ from __future__ import annotations
 import base64
 import ipaddress
 import json
-import os
-import stat
 from dataclasses import dataclass
 from pathlib import Path
 
 import zenoh
+
+from bus.access import read_private
 
 LOOPBACK_NAMES = ("localhost",)
 
@@ -42,15 +42,11 @@ class Bundle:
 def read_bundle(path: Path) -> Bundle:
     """A host's bundle (OSError, ValueError): its owner alone may read it."""
     path = Path(path)
-    fd = os.open(path, os.O_RDONLY | os.O_NOFOLLOW)
-    with os.fdopen(fd) as f:
-        mode = os.fstat(f.fileno()).st_mode
-        if mode & (stat.S_IRWXG | stat.S_IRWXO):
-            raise ValueError(f"{path}: readable by others (mode {stat.filemode(mode)}); expected 0600")
-        try:
-            raw = json.load(f)
-        except ValueError as exc:
-            raise ValueError(f"{path}: not a key bundle ({exc})") from None
+    text = read_private(path)
+    try:
+        raw = json.loads(text)
+    except ValueError as exc:
+        raise ValueError(f"{path}: not a key bundle ({exc})") from None
     if not isinstance(raw, dict) or set(raw) != {"name", "ca", "cert", "key"}:
         raise ValueError(f"{path}: a key bundle has exactly the fields name, ca, cert, key")
     for field in ("ca", "cert", "key"):

@@ -76,8 +76,6 @@ def _cmd_run(a: argparse.Namespace) -> int:
         sys.stderr.write(warning)
     sc = at_rate(load(a.scenario), opts.rate)
     _warn(sc)
-    from launcher.placement import parse_places
-
     try:
         places = parse_places(a.place or [], sc.ids)
         if places and not a.listen:

@@ -15,7 +15,6 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from recording.read import read_scalars, read_trajectories  # noqa: E402
-from core import metrics  # noqa: E402
 from core.kinematics import obstacle_distances, obstacles_at  # noqa: E402
 
 

@@ -27,7 +27,7 @@ from launcher.live import LiveView
 from launcher.progress import progress_line
 from launcher.rundir import (RUN_JSON_TMP, SCENARIO_FILE, STOP_SENDER, UserError, launcher_identity, prepare_out,
                              run_files)
-from launcher.secure import ACCESS_FILE, RunAccess
+from launcher.secure import RunAccess
 from launcher.placement import Hosts, PlacementError
 from scenario import dumps
 from scenario.modes import RunOptions

@@ -19,7 +19,7 @@ from core.controller import AgentParams, LeaderPath
 from core.stiffness import Stiffness, repulsion_stiffness
 from core.trajectory import leader_speed_bound, leader_speed_norm_bound
 from scenario.faults import Fault, check_fault
-from scenario.fields import ScenarioError, fail, as_choice
+from scenario.fields import as_choice, fail
 
 
 # --- the dataclasses -------------------------------------------------------------------

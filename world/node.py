@@ -14,7 +14,6 @@ import queue
 import signal
 import threading
 import time
-from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -24,12 +23,13 @@ import recording
 from bus import keys, wire
 from bus.lifecycle import watch_launcher
 from bus.session import publisher
-from core.assumptions import assumption3_broken, followed_edges, without_leader_path
 from core.faults import FaultSchedule, sensed
 from core.kinematics import clip_speed, euler_step, obstacles_at, passage_rows, sense_all
-from scenario import ScenarioError, check_fault
 from scenario.modes import RunOptions
+from world.checks import Checks, unsafe_reasons
+from world.faultlog import FaultLog
 from world.health import AgentHealth
+from world.numbers import world_json
 from world.lockstep import Lockstep, lockstep_loop
 from world.realtime import realtime_loop
 from world.recorder import WorldRecorder
@@ -39,7 +39,7 @@ log = logging.getLogger("world")
 PROGRESS_PERIOD = 0.5  # s of wall time between progress messages
 
 
-class World:
+class World(FaultLog, Checks):
     def __init__(self, scenario, run_id: str, run_dir: Path, opts: RunOptions):
         self.sc, self.run_id, self.run_dir = scenario, run_id, run_dir
         self.mode, self.realtime = opts.mode, None
@@ -51,7 +51,7 @@ class World:
         self.health = AgentHealth(scenario.ids)
         self.requests: queue.Queue = queue.Queue()
         self.fault_counts = {"scheduled": len(scenario.faults), "live": 0, "refused": 0, "started": {}, "ended": {}}
-        self.fault_intervals: list[dict] = []
+        self.fault_intervals: list[dict] = []  # [start, end) of each fault in simulated s (formation report)
         self.step_now = 0
         self.rows = scenario.neighbour_rows
         self.neighbours = [scenario.out_neighbours(i) for i in scenario.ids]  # N_i, ids; rows of self.rows
@@ -68,13 +68,7 @@ class World:
         self.steps_done = 0
         self.t_first = self.t_last = None
         self.seq = 0
-        self.clipped = np.zeros(scenario.n, dtype=np.int64)  # steps each agent's speed was clipped
-        self.first_clip: dict | None = None
-        self.unfollowed: frozenset[int] = frozenset()  # agents that evaded at the last step: unfollowed now
-        self._out = {i: scenario.out_neighbours(i) for i in scenario.ids}
-        self._a1_key, self._a1 = None, ((), [])
-        self.broken: dict[str, tuple[int, ...]] = {"assumption1": (), "assumption3": ()}
-        self.assumptions = {name: {"breaks": 0, "steps": 0, "agents": []} for name in self.broken}
+        self.init_checks(scenario)
 
     # --- callbacks (zenoh threads) ---------------------------------------------------
 
@@ -234,94 +228,6 @@ class World:
             self.recorder.flush()
         return s
 
-    def note_clips(self, k: int, over: np.ndarray) -> None:
-        """Count the clipped velocities; log the first clip of each agent."""
-        for r in np.flatnonzero(over):
-            if self.clipped[r] == 0:
-                i = self.sc.ids[r]
-                self.note(k, f"agent {i}: speed clipped to max_speed = {self.sc.control.max_speed:g} m/s at step "
-                             f"{k - 1} (further clips are only counted)", "WARN")
-                if self.first_clip is None:
-                    self.first_clip = {"agent": i, "t": (k - 1) * self.sc.run.dt}
-        self.clipped += over
-
-    def check_assumptions(self, k: int, evading: np.ndarray) -> None:
-        """Assumptions 1 and 3 at step k, given each agent's Ω_i of step k (`evading`, rows
-        by id). Assumption 1 on the sensing edges that count at k: not cut by a fault and
-        not into an agent unfollowed because it evaded at k-1 (Algorithm 2). Assumption 3 on
-        the Ω_i of step k. A change is a world event naming the agents; `assumptions` in
-        world.json counts the breaks and the steps they lasted."""
-        sc = self.sc
-        now = frozenset(i for i, e in zip(sc.ids, evading) if e)
-        key = (self.schedule.sensing_cut(k), self.unfollowed)
-        if key != self._a1_key:  # the graph changes rarely: search it only then
-            edges = followed_edges(sc.graph.sensing, *key)
-            self._a1_key, self._a1 = key, (without_leader_path(sc.ids, sc.leader.id, edges), edges)
-        lost, edges = self._a1
-        found = {
-            "assumption1": lost,
-            "assumption3": assumption3_broken(self._out, now) if now else (),
-        }
-        self.unfollowed = now
-        for name, agents in found.items():
-            count = self.assumptions[name]
-            if agents:
-                count["steps"] += 1
-                count["agents"] = sorted(set(count["agents"]) | set(agents))
-            if agents == self.broken[name]:
-                continue
-            if agents:
-                count["breaks"] += 1
-                text = (f"Assumption 1 broken at step {k}: agent(s) {list(agents)} have no sensing path to the "
-                        f"leader {sc.leader.id} (links cut or unfollowed while evading: "
-                        f"{sorted(set(sc.graph.sensing) - set(edges))})" if name == "assumption1" else
-                        f"Assumption 3 broken at step {k}: agent(s) {list(agents)} evade while every agent "
-                        f"they sense evades too; they follow no one")
-                log.warning("%s", text)
-                self.recorder.event(k, text, level="WARN")
-            else:
-                text = f"{name.replace('assumption', 'Assumption ')} holds again at step {k}"
-                log.info("%s", text)
-                self.recorder.event(k, text)
-            self.broken[name] = agents
-
-    def apply_faults(self, k: int) -> None:
-        """Take live fault requests, then start and end the faults due at step k."""
-        sc = self.sc
-        while not self.requests.empty():
-            f = self.requests.get()
-            try:
-                check_fault(f, "live fault", set(sc.ids))
-            except ScenarioError as exc:
-                self.fault_counts["refused"] += 1
-                log.warning("refused a live fault: %s", exc)
-                self.recorder.event(k, f"refused a live fault: {exc}", level="WARN")
-                continue
-            f = replace(f, at=k * sc.run.dt + f.at)
-            n = self.schedule.add(f)
-            self.fault_counts["live"] += 1
-            self.recorder.event(k, f"live fault #{n} added: {json.dumps(f.as_table())}")
-            self.publish_fault(n, "added", k, f)
-        for n, f, phase in self.schedule.transitions(k):
-            counts = self.fault_counts["started" if phase == "start" else "ended"]
-            counts[f.kind] = counts.get(f.kind, 0) + 1
-            if phase == "start":  # for formation report's shading: [start, end) in simulated s
-                self.fault_intervals.append({"fault": n, "kind": f.kind, "start": k * sc.run.dt, "end": None})
-            else:
-                for iv in self.fault_intervals:
-                    if iv["fault"] == n and iv["end"] is None:
-                        iv["end"] = k * sc.run.dt
-            text = f"fault #{n} {f.kind} {'starts' if phase == 'start' else 'ends'}: {json.dumps(f.as_table())}"
-            log.info("%s", text)
-            self.recorder.event(k, text, level="WARN" if phase == "start" else "INFO")
-            self.publish_fault(n, phase, k, f)
-            if f.kind == "kill" and phase == "start":
-                self.health.killed(f.agent, k)
-
-    def publish_fault(self, n: int, phase: str, k: int, f) -> None:
-        self.seq += 1
-        self.fault_pub.put(wire.encode(wire.FaultNotice("world", self.seq, k * self.sc.run.dt, n, phase, k, f)))
-
     def publish_sensing(self, k: int, s: np.ndarray) -> None:
         sc = self.sc
         t = k * sc.run.dt
@@ -362,7 +268,7 @@ class World:
         if self.started.is_set():
             self.recorder.flush()  # the metrics of the last batch are computed here
         numbers = self.recorder.numbers(done) if self.started.is_set() else {}
-        unsafe = self.unsafe(numbers)
+        unsafe = unsafe_reasons(numbers)
         if unsafe and status == "completed":  # it ran to the end, but not safely
             status, reason = "unsafe", "; ".join(unsafe)
         if self.abort:
@@ -380,53 +286,8 @@ class World:
                                               f"{json.dumps(f.as_table())}")
         if self.started.is_set() and (self.schedule.faults or any(self.health.counts.values())):
             self.recorder.event(done, f"faults: {json.dumps(self.fault_counts | self.health.counts)}")
-        elapsed = (self.t_last - self.t_first) if self.t_first and self.t_last else 0.0
-        stats = {
-            "status": status,
-            "reason": reason,
-            "unsafe": unsafe,
-            "n": sc.n,
-            "dt": sc.run.dt,
-            "steps": sc.run.steps,
-            "steps_done": done,
-            "sim_time": done * sc.run.dt,
-            "wall_first_step": self.t_first,
-            "wall_last_step": self.t_last,
-            "steps_per_second": done / elapsed if elapsed > 0 else None,
-            "bad_messages": self.bad,
-            "stale_commands": self.lockstep.stale,
-            "step_deadline": self.step_deadline,
-            "faults": self.fault_counts | self.health.counts,
-            "fault_intervals": self.fault_intervals,
-            "mode": self.mode,
-            "speed_limit": {
-                "max_speed": sc.control.max_speed,
-                "clipped": int(self.clipped.sum()),  # agent-steps whose velocity was clipped
-                "agents": {str(i): int(c) for i, c in zip(sc.ids, self.clipped) if c},
-                "first": self.first_clip,
-            },
-
-            "assumptions": self.assumptions,
-        }
-        if self.realtime is not None:
-            stats["realtime"] = self.realtime
-        stats.update(numbers)
+        stats = world_json(self, status, reason, unsafe, numbers)
         (self.run_dir / "world.json").write_text(json.dumps(stats, indent=2))
-
-
-    def unsafe(self, numbers: dict) -> list[str]:
-        """Why the run was unsafe, from the recorder's numbers: collisions, a formation that
-        flew apart. Empty when it was safe (or never started)."""
-        out = []
-        c = numbers.get("collisions")
-        if c and c["pairs"]:
-            first = c["first"][0]
-            out.append(f"collision: {c['pairs']} pair(s) closer than {c['distance']:g} m, the first agents "
-                       f"{first['pair'][0]} and {first['pair'][1]} at t = {first['t']:.3f} s")
-        if numbers.get("diverged"):
-            out.append(f"diverged: final formation error {numbers['final_formation_error']:.4g} m "
-                       f"> {numbers['divergence_limit']:.4g} m")
-        return out
 
 
 def run(conf: zenoh.Config, scenario, run_id: str, run_dir: Path, opts: RunOptions) -> int:

@@ -6,8 +6,8 @@ and `velocity_estimate` as `core.step` runs them."""
 import numpy as np
 import pytest
 
-from core import avoidance, laws
-from core.controller import AgentParams, LeaderPath, build_model, command, velocity_estimate
+from core import avoidance
+from core.controller import AgentParams, build_model, command, velocity_estimate
 
 R, EPS, EPS1 = 0.25, 0.125, 0.02
 ALPHA, BETA, DT = 1.0, 1.0, 1e-3

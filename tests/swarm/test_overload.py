@@ -22,7 +22,8 @@ from launcher.run import UNSAFE_EXIT
 from recording.read import read_scalars, read_trajectories
 from scenario import load
 from tests.conftest import SCENARIOS, run_scenario, variant
-from world.realtime import FRESH, OVERLOAD_MISS_RATE
+from world.overload import OVERLOAD_MISS_RATE
+from world.realtime import FRESH
 
 RATE = 50.0
 DELAY = 0.1  # s of wall time each command is held: 5 steps

@@ -207,7 +207,7 @@ def test_a_killed_agent_stops_in_place_in_real_time_too(tmp_path):
 
 
 def test_overload_slows_down_each_full_window_until_deadlines_hold_then_reports_it():
-    from world.realtime import OVERLOAD_MISS_RATE, SLOW_FACTOR, Overload
+    from world.overload import OVERLOAD_MISS_RATE, SLOW_FACTOR, Overload
 
     ov = Overload(dt=0.01, action="slow", window=10)
     actions = [ov.step(k, 5, 5) for k in range(30)]  # every command misses
