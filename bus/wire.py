@@ -182,7 +182,8 @@ class HostStart(Message):
 
     TYPE: ClassVar[str] = "host-start"
     SPEC: ClassVar[dict[str, str]] = {"run": "str", "scenario": "str", "sha256": "str", "agents": "ids",
-                                      "restart": "int", "mode": "str", "startup_timeout": "float"}
+                                      "restart": "int", "mode": "str", "startup_timeout": "float",
+                                      "log_level": "str", "command_max_age": "float", "stream": "str"}
     MAX_PAYLOAD: ClassVar[int] = 1 << 20
     run: str
     scenario: str
@@ -191,6 +192,9 @@ class HostStart(Message):
     restart: int
     mode: str
     startup_timeout: float
+    log_level: str  # the run's options, as the launcher's own agents get them (scenario.modes)
+    command_max_age: float
+    stream: str  # a live view's gRPC URL, "" for none
 
 
 @dataclass(frozen=True)

@@ -182,11 +182,7 @@ class Host:
             raise ValueError(f"run {msg.run}: {', '.join(busy)} still running")
         out = []
         for i, role in roles.items():
-            args = ["-m", "agents", "--scenario", str(hosted.folder / SCENARIO_FILE), "--id", str(i),
-                    "--run-id", msg.run, "--run-dir", str(hosted.folder), "--connect", self.endpoint,
-                    "--startup-timeout", repr(msg.startup_timeout), "--mode", msg.mode]
-            if msg.restart:
-                args += ["--restart", str(msg.restart)]
+            args = agent_args(msg, i, hosted.folder, self.endpoint)
             with open(hosted.folder / f"{role}.log", "wb") as log_file:
                 popen = subprocess.Popen([sys.executable, "-P", *args], stdout=log_file, stderr=subprocess.STDOUT,
                                          stdin=subprocess.DEVNULL, start_new_session=True, cwd=hosted.folder,
@@ -343,3 +339,17 @@ def main(a: argparse.Namespace) -> int:
     except zenoh.ZError as exc:  # e.g. the --listen port is taken
         print(f"error: {name}: {str(exc).split(' at /')[0]}", file=sys.stderr)
         return 1
+
+
+def agent_args(msg: wire.HostStart, agent: int, folder: Path, endpoint: str) -> list[str]:
+    """`python -P` arguments of an agent this host starts: the run's options as the
+    launcher's own agents get them, a client of this host's router."""
+    args = ["-m", "agents", "--scenario", str(folder / SCENARIO_FILE), "--id", str(agent),
+            "--run-id", msg.run, "--run-dir", str(folder), "--connect", endpoint,
+            "--startup-timeout", repr(msg.startup_timeout), "--mode", msg.mode,
+            "--log-level", msg.log_level, "--command-max-age", repr(msg.command_max_age)]
+    if msg.stream:
+        args += ["--stream", msg.stream]
+    if msg.restart:
+        args += ["--restart", str(msg.restart)]
+    return args

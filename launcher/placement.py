@@ -243,7 +243,8 @@ class Hosts:
             raise PlacementError(f"agent {agent}: {self.lost[host]}")
         req = self._msg(wire.HostStart, run=self.run_id, scenario=self.scenario_text, sha256=self.sha256,
                         agents=(agent,), restart=restart, mode=self.opts.mode,
-                        startup_timeout=self.opts.startup_timeout)
+                        startup_timeout=self.opts.startup_timeout, log_level=self.opts.log_level,
+                        command_max_age=self.opts.command_max_age, stream=self.opts.stream or "")
         (state,) = self._ask(host, req, REQUEST_TIMEOUT, wire.ProcessState)[:1]
         p = RemoteProc(self, host, state.role, state.pid)
         with self.lock:

@@ -6,14 +6,14 @@ import hashlib
 import pytest
 
 from bus import wire
-from launcher.host import Host, local_endpoint
+from launcher.host import Host, agent_args, local_endpoint
 from scenario import dumps, load
 from tests.conftest import SCENARIOS
 
 
 def _start(text: str, sha256: str | None = None, agents=(2,), run: str = "r1") -> wire.HostStart:
     digest = sha256 or hashlib.sha256(text.encode()).hexdigest()
-    return wire.HostStart("launcher", 1, 0.0, run, text, digest, tuple(agents), 0, "lockstep", 5.0)
+    return wire.HostStart("launcher", 1, 0.0, run, text, digest, tuple(agents), 0, "lockstep", 5.0, "WARNING", 0.05, "")
 
 
 @pytest.fixture
@@ -58,3 +58,22 @@ def test_agents_reach_a_router_listening_on_every_address_through_loopback():
     assert local_endpoint("tcp/0.0.0.0:7447") == "tcp/127.0.0.1:7447"
     assert local_endpoint("tcp/[::]:7000") == "tcp/127.0.0.1:7000"
     assert local_endpoint("tcp/10.0.0.2:7447") == "tcp/10.0.0.2:7447"
+
+
+def test_a_hosted_agent_gets_the_runs_options_as_a_local_one_does(tmp_path):
+    import argparse
+
+    from bus.session import add_connect_arg
+    from scenario.modes import add_option_args, options_from_args
+
+    msg = dataclasses.replace(_start("x"), log_level="WARNING", command_max_age=0.2, stream="rerun+http://h:9876/proxy",
+                              restart=2)
+    args = agent_args(msg, 3, tmp_path, "tcp/127.0.0.1:7447")
+    assert args[:2] == ["-m", "agents"]
+    p = argparse.ArgumentParser()
+    for flag in ("--scenario", "--id", "--run-id", "--run-dir", "--restart"):
+        p.add_argument(flag)
+    add_option_args(p, ("mode", "startup_timeout", "log_level", "stream", "command_max_age"))
+    add_connect_arg(p)
+    opts = options_from_args(p.parse_args(args[2:]))
+    assert (opts.log_level, opts.command_max_age, opts.stream) == ("WARNING", 0.2, "rerun+http://h:9876/proxy")

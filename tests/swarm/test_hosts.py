@@ -111,7 +111,9 @@ def test_three_namespaces_give_the_single_host_trajectories(tmp_path, hosts, sta
 
 
 def test_a_link_cut_and_a_kill_fault_on_other_hosts_are_survived(tmp_path, hosts, started):
-    scenario = variant(SCENARIOS / "paper-fig4.toml", tmp_path / "fig4.toml", duration="3.0")
+    # Long enough in wall time for the agents beyond the cut to answer again after the link
+    # returns (2-3 s here) before the world ends: the late ones do not slow the world down.
+    scenario = variant(SCENARIOS / "paper-fig4.toml", tmp_path / "fig4.toml", duration="8.0")
     run_dir = tmp_path / "run"
     lz = started(_run_args(hosts, scenario, run_dir, "--place", "a=3", "--place", "b=4,5", "--step-deadline", "0.3"),
                  run_dir)
