@@ -39,6 +39,7 @@ import zenoh
 
 from bus import keys, wire
 from bus.session import free_tcp_endpoint, publisher, router_config
+from bus.tls import InsecureEndpoint, check_endpoints, read_bundle, use_tls
 from scenario import ScenarioError, loads
 from scenario.modes import RunOptions
 
@@ -315,14 +316,24 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "(default: tcp/127.0.0.1:<free port>)")
     p.add_argument("--work", type=Path, help="folder for the runs' files until they are sent "
                                              "(default: <temp dir>/formation-host-<name>)")
+    p.add_argument("--keys", type=Path, metavar="FILE",
+                   help="this host's key bundle (formation keys issue NAME): mutual TLS on tls/ links")
+    p.add_argument("--insecure", action="store_true", help="allow tcp/ endpoints off loopback (unencrypted)")
 
 
 def main(a: argparse.Namespace) -> int:
+    endpoints = [*a.connect, *(a.listen or [])]
     try:
         name = keys.check_host_name(a.name)
-    except ValueError as exc:
+        warning = check_endpoints(endpoints, a.insecure)  # off loopback only tls/, unless --insecure
+        bundle = read_bundle(a.keys) if a.keys is not None else None
+        if bundle is None and any(e.startswith("tls/") for e in endpoints):
+            raise ValueError("a tls/ endpoint needs this host's key bundle: --keys FILE (formation keys issue NAME)")
+    except (InsecureEndpoint, ValueError, OSError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
+    if warning:
+        sys.stderr.write(warning)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
     listen = list(a.listen) if a.listen else [free_tcp_endpoint()]
     work = a.work if a.work is not None else Path(tempfile.gettempdir()) / f"formation-host-{name}"
@@ -335,7 +346,10 @@ def main(a: argparse.Namespace) -> int:
     for s in (signal.SIGINT, signal.SIGTERM):
         signal.signal(s, on_signal)
     try:
-        return serve(router_config(listen, list(a.connect)), name, work, local_endpoint(listen[0]), stop)
+        conf = router_config(listen, list(a.connect))
+        if bundle is not None:
+            use_tls(conf, bundle)
+        return serve(conf, name, work, local_endpoint(listen[0]), stop)
     except zenoh.ZError as exc:  # e.g. the --listen port is taken
         print(f"error: {name}: {str(exc).split(' at /')[0]}", file=sys.stderr)
         return 1

@@ -66,9 +66,9 @@ class Net:
         """The launcher's end of the link to `host` (in the launcher's namespace)."""
         return f"to-{host}"
 
-    def launcher_endpoint(self, host: str) -> str:
+    def launcher_endpoint(self, host: str, scheme: str = "tcp", port: int = PORT) -> str:
         """The launcher's router as `host` reaches it."""
-        return f"tcp/10.77.{self.subnet[host]}.1:{PORT}"
+        return f"{scheme}/10.77.{self.subnet[host]}.1:{port}"
 
     def launcher_listen(self) -> list[str]:
         out = []
@@ -109,16 +109,23 @@ class Net:
 class HostDaemon:
     """`formation host` in its namespace, a child of the test, stopped by pid."""
 
-    def __init__(self, net: Net, name: str, work: Path):
+    def __init__(self, net: Net, name: str, work: Path, where: str | None = None, keys: Path | None = None,
+                 port: int = PORT):
+        """Daemon `name` in the namespace of host `where` (default: its own), linked to the
+        launcher's router on `port`: plain TCP (--insecure: off loopback), or mutual TLS
+        with the key bundle `keys`."""
         self.net, self.name, self.log_path = net, name, work / f"host-{name}.log"
+        self.where, self.keys, self.port = where or name, keys, port
         self.start(work)
 
     def start(self, work: Path) -> None:
+        scheme = "tls" if self.keys else "tcp"
+        link = ["--keys", str(self.keys)] if self.keys else ["--insecure"]
         with open(self.log_path, "ab") as log:
             self.proc = subprocess.Popen(
-                [*self.net.exec_prefix(self.net.ns[self.name]), sys.executable, "-m", "launcher", "host",
-                 "--name", self.name, "--connect", self.net.launcher_endpoint(self.name),
-                 "--listen", f"tcp/127.0.0.1:{PORT}", "--work", str(work / f"work-{self.name}")],
+                [*self.net.exec_prefix(self.net.ns[self.where]), sys.executable, "-m", "launcher", "host",
+                 "--name", self.name, "--connect", self.net.launcher_endpoint(self.where, scheme, self.port), *link,
+                 "--listen", f"tcp/127.0.0.1:{self.port}", "--work", str(work / f"work-{self.name}")],
                 cwd=ROOT, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
 
     def log(self) -> str:

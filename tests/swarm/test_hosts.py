@@ -19,7 +19,7 @@ from core.reference import run_reference
 from recording.read import read_text_log, read_trajectories
 from scenario import load
 from tests.conftest import ROOT, SCENARIOS, pid_alive, run_pids, variant
-from tests.netns import HostDaemon, Net, NsLauncher, can_make_namespaces, wait_until
+from tests.netns import PORT, HostDaemon, Net, NsLauncher, can_make_namespaces, wait_until
 
 pytestmark = pytest.mark.skipif(can_make_namespaces() is not None, reason=str(can_make_namespaces()))
 
@@ -235,3 +235,39 @@ def _read(path) -> str:
         return path.read_text(errors="replace")
     except OSError:
         return ""
+
+
+def _keys(*args) -> None:
+    out = subprocess.run([sys.executable, "-m", "launcher", "keys", *map(str, args)], cwd=ROOT,
+                         capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0, out.stderr
+
+
+def test_hosts_over_mutual_tls_and_a_host_the_swarm_did_not_certify_cannot_join(tmp_path, hosts, started):
+    swarm, stranger = tmp_path / "keys", tmp_path / "other-keys"
+    _keys("init", "--dir", swarm, "--name", "launcher")
+    _keys("issue", "sa", "--out", swarm / "sa.json", "--dir", swarm)
+    _keys("init", "--dir", stranger, "--name", "x")  # another authority
+    _keys("issue", "sb", "--out", stranger / "sb.json", "--dir", stranger)
+    port = PORT + 1  # beside the module's plain daemons, in the same namespaces
+    daemons = [HostDaemon(hosts, "sa", hosts.work, where="a", keys=swarm / "sa.json", port=port),
+               HostDaemon(hosts, "sb", hosts.work, where="b", keys=stranger / "sb.json", port=port)]
+    try:
+        scenario = variant(SCENARIOS / "paper-fig4.toml", tmp_path / "fig4.toml", duration="1.0")
+        listen = [x for h in hosts.ns for x in ("--listen", hosts.launcher_endpoint(h, "tls", port))]
+        common = ["run", str(scenario), *listen, "--keys", str(swarm / "launcher.json")]
+        run_dir = tmp_path / "run"
+        out = started([*common, "--out", str(run_dir), "--startup-timeout", "30", "--place", "sa=2,3"], run_dir).wait(120)
+        assert out.returncode == 0, out.stderr[-3000:]
+        summary = json.loads((run_dir / "summary.json").read_text())
+        assert {r: p["host"] for r, p in summary["processes"].items() if r in ("agent-2", "agent-3")} == {
+            "agent-2": "sa", "agent-3": "sa"}
+        np.testing.assert_allclose(read_trajectories(run_dir).s, run_reference(load(scenario)).s, rtol=0, atol=1e-9)
+        # A host whose certificate another authority signed never links: the run says so.
+        refused = tmp_path / "refused"
+        out = started([*common, "--out", str(refused), "--startup-timeout", "5", "--place", "sb=4"], refused).wait(60)
+        assert out.returncode == 1, out.stderr[-3000:]
+        assert "error: host(s) sb did not answer within 5 s" in out.stderr
+    finally:
+        for d in daemons:
+            d.stop()
