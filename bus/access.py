@@ -244,7 +244,7 @@ def access_rules(scenario, run: str, hosts: tuple[str, ...] = ()) -> dict:
         every = ["put", "delete", "declare_subscriber", "query", "reply", "declare_queryable",
                  "liveliness_token", "liveliness_query", "declare_liveliness_subscriber"]
         rules.append({"id": "hosts", "permission": "allow", "flows": ["ingress", "egress"], "messages": every,
-                      "key_exprs": [keys.run_space(run)]})
+                      "key_exprs": [keys.run_space(run), *(keys.host_space(h) for h in hosts)]})
         for h in hosts:
             subjects.append({"id": host_user(h), "usernames": [host_user(h)]})
         policies.append({"id": "hosts", "rules": ["hosts"], "subjects": [host_user(h) for h in hosts]})

@@ -147,6 +147,11 @@ def host_of(key: str) -> str:
     return parts[2]
 
 
+def host_space(name: str) -> str:
+    """Every key of host `name`'s daemon: its token, its requests, its agents' exits."""
+    return f"{ROOT}/host/{check_host_name(name)}/**"
+
+
 def host_request(name: str) -> str:
     return f"{ROOT}/host/{check_host_name(name)}/request"
 

@@ -31,12 +31,14 @@ class Bundle:
     ca: str  # PEM
     cert: str  # PEM
     key: str  # PEM
+    password: str = ""  # a host's: its router's link password (launcher.keys.host_password), "" for none
 
     def __repr__(self) -> str:
         return f"Bundle(name={self.name!r}, key=<hidden>)"
 
     def as_json(self) -> str:
-        return json.dumps({"name": self.name, "ca": self.ca, "cert": self.cert, "key": self.key}, indent=1)
+        out = {"name": self.name, "ca": self.ca, "cert": self.cert, "key": self.key}
+        return json.dumps(out | ({"password": self.password} if self.password else {}), indent=1)
 
 
 def read_bundle(path: Path) -> Bundle:
@@ -47,12 +49,15 @@ def read_bundle(path: Path) -> Bundle:
         raw = json.loads(text)
     except ValueError as exc:
         raise ValueError(f"{path}: not a key bundle ({exc})") from None
-    if not isinstance(raw, dict) or set(raw) != {"name", "ca", "cert", "key"}:
-        raise ValueError(f"{path}: a key bundle has exactly the fields name, ca, cert, key")
+    if not isinstance(raw, dict) or not {"name", "ca", "cert", "key"} <= set(raw) <= {"name", "ca", "cert", "key",
+                                                                                       "password"}:
+        raise ValueError(f"{path}: a key bundle has the fields name, ca, cert, key (and a host's password)")
+    if not isinstance(raw.get("password", ""), str):
+        raise ValueError(f"{path}: password: expected text")
     for field in ("ca", "cert", "key"):
         if not isinstance(raw[field], str) or "-----BEGIN " not in raw[field]:
             raise ValueError(f"{path}: {field}: expected PEM text")
-    return Bundle(str(raw["name"]), raw["ca"], raw["cert"], raw["key"])
+    return Bundle(str(raw["name"]), raw["ca"], raw["cert"], raw["key"], raw.get("password", ""))
 
 
 def _b64(pem: str) -> str:

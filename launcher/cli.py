@@ -82,9 +82,6 @@ def _cmd_run(a: argparse.Namespace) -> int:
             raise ValueError("--place: give the router an endpoint the hosts connect to, with --listen ENDPOINT")
     except ValueError as exc:
         raise UserError(str(exc)) from None
-    if places:
-        sys.stderr.write("warning: a run with --place enforces no credentials or access control yet: run it on a "
-                         "network you trust (docs/security.md)\n")
     out = a.out if a.out is not None else Path("runs") / sc.run.name
     live = LiveView(view=a.view, serve=a.serve) if a.view or a.serve is not None else None
     return launch(sc, out, opts, listen=a.listen, connect=a.connect or [], live=live, tls_keys=a.keys,

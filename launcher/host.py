@@ -22,9 +22,12 @@ from __future__ import annotations
 import argparse
 import ctypes
 import hashlib
+import json
 import logging
+import os
 import queue
 import re
+import secrets
 import shutil
 import signal
 import subprocess
@@ -39,6 +42,7 @@ import zenoh
 
 from bus import keys, wire
 from bus.session import free_tcp_endpoint, publisher, router_config
+from bus.access import Credential, authenticate, host_user, write_private
 from bus.tls import InsecureEndpoint, check_endpoints, read_bundle, use_tls
 from scenario import ScenarioError, loads
 from scenario.modes import RunOptions
@@ -67,6 +71,21 @@ def _die_with_host() -> None:
     """In the child between fork and exec: SIGTERM when the daemon dies."""
     if _PRCTL is not None:
         _PRCTL(PR_SET_PDEATHSIG, int(signal.SIGTERM))
+
+
+LOCAL_USERS = "local-users.txt"  # in the work folder: the one credential of this host's own agents
+LOCAL_CREDENTIAL = "local.cred"
+
+
+def local_credentials(work: Path) -> Path:
+    """A fresh credential for this daemon's own agents and its router's dictionary of it,
+    0600 files in the 0700 work folder; returns the agents' credential file."""
+    work.mkdir(parents=True, exist_ok=True)
+    os.chmod(work, 0o700)
+    cred = Credential("agents", secrets.token_urlsafe(32))
+    write_private(work / LOCAL_CREDENTIAL, f"{cred.user}:{cred.password}\n")
+    write_private(work / LOCAL_USERS, f"{cred.user}:{cred.password}\n")
+    return work / LOCAL_CREDENTIAL
 
 
 def local_endpoint(listen: str) -> str:
@@ -104,8 +123,9 @@ class HostedRun:
 class Host:
     """One `formation host` daemon: its state and the handlers of the launcher's requests."""
 
-    def __init__(self, name: str, work: Path, endpoint: str):
+    def __init__(self, name: str, work: Path, endpoint: str, credentials: Path | None = None):
         self.name, self.work, self.endpoint = keys.check_host_name(name), Path(work), endpoint
+        self.credentials = credentials  # what its agents present to its router, or None
         self.sender = f"host-{name}"
         self.runs: dict[str, HostedRun] = {}
         self.gone: queue.Queue[str] = queue.Queue()  # runs whose launcher token went
@@ -183,7 +203,7 @@ class Host:
             raise ValueError(f"run {msg.run}: {', '.join(busy)} still running")
         out = []
         for i, role in roles.items():
-            args = agent_args(msg, i, hosted.folder, self.endpoint)
+            args = agent_args(msg, i, hosted.folder, self.endpoint, self.credentials)
             with open(hosted.folder / f"{role}.log", "wb") as log_file:
                 popen = subprocess.Popen([sys.executable, "-P", *args], stdout=log_file, stderr=subprocess.STDOUT,
                                          stdin=subprocess.DEVNULL, start_new_session=True, cwd=hosted.folder,
@@ -278,8 +298,9 @@ class Host:
                 p.popen.wait()
 
 
-def serve(conf: zenoh.Config, name: str, work: Path, endpoint: str, stop: threading.Event) -> int:
-    host = Host(name, work, endpoint)
+def serve(conf: zenoh.Config, name: str, work: Path, endpoint: str, stop: threading.Event,
+          credentials: Path | None = None) -> int:
+    host = Host(name, work, endpoint, credentials)
     with zenoh.open(conf) as session:
         queryable = session.declare_queryable(keys.host_request(name))
         exit_pub = publisher(session, keys.host_exit(name))  # reliable and never dropped
@@ -327,6 +348,8 @@ def main(a: argparse.Namespace) -> int:
         name = keys.check_host_name(a.name)
         warning = check_endpoints(endpoints, a.insecure)  # off loopback only tls/, unless --insecure
         bundle = read_bundle(a.keys) if a.keys is not None else None
+        if bundle is not None and bundle.name != name:
+            raise ValueError(f"--keys {a.keys}: the bundle is host {bundle.name!r}'s, not {name!r}'s")
         if bundle is None and any(e.startswith("tls/") for e in endpoints):
             raise ValueError("a tls/ endpoint needs this host's key bundle: --keys FILE (formation keys issue NAME)")
     except (InsecureEndpoint, ValueError, OSError) as exc:
@@ -337,6 +360,7 @@ def main(a: argparse.Namespace) -> int:
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
     listen = list(a.listen) if a.listen else [free_tcp_endpoint()]
     work = a.work if a.work is not None else Path(tempfile.gettempdir()) / f"formation-host-{name}"
+    credentials = None
     stop = threading.Event()
 
     def on_signal(signum, _frame):
@@ -349,13 +373,19 @@ def main(a: argparse.Namespace) -> int:
         conf = router_config(listen, list(a.connect))
         if bundle is not None:
             use_tls(conf, bundle)
-        return serve(conf, name, work, local_endpoint(listen[0]), stop)
+            if bundle.password:  # its link to each run's router (bus.access: the hosts' rule) ...
+                authenticate(conf, Credential(host_user(name), bundle.password))
+                # ... and then its own router asks its agents for a credential too (zenoh's
+                # user/password handshake is all or nothing on a router): one of its own.
+                credentials = local_credentials(work)
+                conf.insert_json5("transport/auth/usrpwd/dictionary_file", json.dumps(str(work / LOCAL_USERS)))
+        return serve(conf, name, work, local_endpoint(listen[0]), stop, credentials)
     except zenoh.ZError as exc:  # e.g. the --listen port is taken
         print(f"error: {name}: {str(exc).split(' at /')[0]}", file=sys.stderr)
         return 1
 
 
-def agent_args(msg: wire.HostStart, agent: int, folder: Path, endpoint: str) -> list[str]:
+def agent_args(msg: wire.HostStart, agent: int, folder: Path, endpoint: str, credentials: Path | None = None) -> list[str]:
     """`python -P` arguments of an agent this host starts: the run's options as the
     launcher's own agents get them, a client of this host's router."""
     args = ["-m", "agents", "--scenario", str(folder / SCENARIO_FILE), "--id", str(agent),
@@ -364,6 +394,8 @@ def agent_args(msg: wire.HostStart, agent: int, folder: Path, endpoint: str) -> 
             "--log-level", msg.log_level, "--command-max-age", repr(msg.command_max_age)]
     if msg.stream:
         args += ["--stream", msg.stream]
+    if credentials is not None:
+        args += ["--credentials", str(credentials)]
     if msg.restart:
         args += ["--restart", str(msg.restart)]
     return args

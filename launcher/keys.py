@@ -15,6 +15,8 @@ The folder is `$XDG_CONFIG_HOME/formation-swarm/keys` (default `~/.config/...`),
 
 from __future__ import annotations
 
+import hashlib
+import hmac
 import ipaddress
 import os
 import re
@@ -90,6 +92,15 @@ def init(folder: Path | None = None, name: str | None = None) -> Path:
     return issue(name, folder / f"{name}.json", folder)
 
 
+def host_password(folder: Path, name: str) -> str:
+    """Host `name`'s router link password: an HMAC of its name under the authority's private
+    key. The launcher, on the machine that holds `ca.key`, derives it for the hosts it
+    places, so a host daemon that outlives runs can still authenticate to each run's router
+    (`bus.access.host_user`), and no list of host secrets is kept anywhere."""
+    key = (Path(folder) / "ca.key").read_bytes()
+    return hmac.new(key, f"formation-host:{name}".encode(), hashlib.sha256).hexdigest()
+
+
 def issue(name: str, out: Path, folder: Path | None = None, addresses: tuple[str, ...] = ()) -> Path:
     """A bundle for host `name`, signed by the authority in `folder`, written to `out` (0600)."""
     folder = Path(folder) if folder is not None else default_dir()
@@ -112,7 +123,8 @@ def issue(name: str, out: Path, folder: Path | None = None, addresses: tuple[str
         _openssl("x509", "-req", "-in", "host.csr", "-CA", str((folder / "ca.pem").resolve()),
                  "-CAkey", str((folder / "ca.key").resolve()), "-set_serial", str(int.from_bytes(os.urandom(8), "big")),
                  "-days", str(HOST_DAYS), "-extfile", "ext.cnf", "-out", "host.pem", cwd=t)
-        bundle = Bundle(name, (folder / "ca.pem").read_text(), (t / "host.pem").read_text(), (t / "host.key").read_text())
+        bundle = Bundle(name, (folder / "ca.pem").read_text(), (t / "host.pem").read_text(), (t / "host.key").read_text(),
+                        host_password(folder, name))
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     _write_private(out, bundle.as_json())

@@ -28,19 +28,23 @@ def tls_path(run_dir: Path) -> Path:
 class RunAccess:
     """Credentials and rules of one run; `close()` removes the secrets."""
 
-    def __init__(self, run_dir: Path, scenario, run_id: str, hosts: tuple[str, ...] = (), keys: Path | None = None,
-                 enforce: bool = True):
+    def __init__(self, run_dir: Path, scenario, run_id: str, hosts: dict[str, str] | None = None,
+                 keys: Path | None = None, enforce: bool = True):
+        """`hosts`: each placed host's link password (launcher.keys.host_password)."""
+        hosts = dict(hosts or {})
         self.run_dir = Path(run_dir)
         self.enforce = enforce  # False: the router admits anyone (a run with agents on host daemons)
         self.bundle = read_bundle(keys) if keys is not None else None
-        self.creds = access.make_credentials(scenario, hosts) if enforce else {}
+        self.creds = access.make_credentials(scenario, tuple(hosts)) if enforce else {}
+        for name, password in hosts.items():
+            self.creds[access.host_user(name)] = access.Credential(access.host_user(name), password)
         self.dictionary = access.write_credentials(self.run_dir, self.creds)
         if not enforce:
             access.write_private(access.credentials_dir(self.run_dir) / OPEN_FILE, "no credentials: see docs/security.md\n")
         if self.bundle is not None:
             access.write_private(tls_path(self.run_dir), self.bundle.as_json())
-        self.rules = access.access_rules(scenario, run_id, hosts)
-        self.max_sessions = access.max_sessions(scenario, hosts)
+        self.rules = access.access_rules(scenario, run_id, tuple(hosts))
+        self.max_sessions = access.max_sessions(scenario, tuple(hosts))
         (self.run_dir / ACCESS_FILE).write_text(json.dumps(self.rules, indent=1))
 
     def router(self, conf: zenoh.Config) -> zenoh.Config:

@@ -244,6 +244,8 @@ def _keys(*args) -> None:
 
 
 def test_hosts_over_mutual_tls_and_a_host_the_swarm_did_not_certify_cannot_join(tmp_path, hosts, started):
+    """With the swarm's authority beside the launcher's bundle, a run with hosts is enforced
+    as one on a single machine (credentials, access rules) and its links are mutual TLS."""
     swarm, stranger = tmp_path / "keys", tmp_path / "other-keys"
     _keys("init", "--dir", swarm, "--name", "launcher")
     _keys("issue", "sa", "--out", swarm / "sa.json", "--dir", swarm)
@@ -259,6 +261,12 @@ def test_hosts_over_mutual_tls_and_a_host_the_swarm_did_not_certify_cannot_join(
         run_dir = tmp_path / "run"
         out = started([*common, "--out", str(run_dir), "--startup-timeout", "30", "--place", "sa=2,3"], run_dir).wait(120)
         assert out.returncode == 0, out.stderr[-3000:]
+        # Enforced: the host proved itself with the password its bundle holds, and the
+        # router's rules let its user carry its run and its own keys only.
+        assert "enforces no credentials" not in out.stderr
+        rules = json.loads((run_dir / "access.json").read_text())
+        host_rule = next(r for r in rules["rules"] if r["id"] == "hosts")
+        assert host_rule["key_exprs"][1:] == ["formation/host/sa/**"] and rules["default_permission"] == "deny"
         summary = json.loads((run_dir / "summary.json").read_text())
         assert {r: p["host"] for r, p in summary["processes"].items() if r in ("agent-2", "agent-3")} == {
             "agent-2": "sa", "agent-3": "sa"}
