@@ -73,19 +73,21 @@ def _die_with_host() -> None:
         _PRCTL(PR_SET_PDEATHSIG, int(signal.SIGTERM))
 
 
-LOCAL_USERS = "local-users.txt"  # in the work folder: the one credential of this host's own agents
+SECRETS = "secrets"  # in the work folder, 0700: the one credential of this daemon's own agents
+LOCAL_USERS = "local-users.txt"
 LOCAL_CREDENTIAL = "local.cred"
 
 
 def local_credentials(work: Path) -> Path:
     """A fresh credential for this daemon's own agents and its router's dictionary of it,
-    0600 files in the 0700 work folder; returns the agents' credential file."""
-    work.mkdir(parents=True, exist_ok=True)
-    os.chmod(work, 0o700)
+    0600 files in a 0700 folder of the work folder; returns the agents' credential file."""
+    folder = work / SECRETS
+    folder.mkdir(parents=True, exist_ok=True)
+    os.chmod(folder, 0o700)
     cred = Credential("agents", secrets.token_urlsafe(32))
-    write_private(work / LOCAL_CREDENTIAL, f"{cred.user}:{cred.password}\n")
-    write_private(work / LOCAL_USERS, f"{cred.user}:{cred.password}\n")
-    return work / LOCAL_CREDENTIAL
+    write_private(folder / LOCAL_CREDENTIAL, f"{cred.user}:{cred.password}\n")
+    write_private(folder / LOCAL_USERS, f"{cred.user}:{cred.password}\n")
+    return folder / LOCAL_CREDENTIAL
 
 
 def local_endpoint(listen: str) -> str:
@@ -378,7 +380,8 @@ def main(a: argparse.Namespace) -> int:
                 # ... and then its own router asks its agents for a credential too (zenoh's
                 # user/password handshake is all or nothing on a router): one of its own.
                 credentials = local_credentials(work)
-                conf.insert_json5("transport/auth/usrpwd/dictionary_file", json.dumps(str(work / LOCAL_USERS)))
+                conf.insert_json5("transport/auth/usrpwd/dictionary_file",
+                                  json.dumps(str(work / SECRETS / LOCAL_USERS)))
         return serve(conf, name, work, local_endpoint(listen[0]), stop, credentials)
     except zenoh.ZError as exc:  # e.g. the --listen port is taken
         print(f"error: {name}: {str(exc).split(' at /')[0]}", file=sys.stderr)

@@ -70,10 +70,10 @@ class Net:
         """The launcher's router as `host` reaches it."""
         return f"{scheme}/10.77.{self.subnet[host]}.1:{port}"
 
-    def launcher_listen(self) -> list[str]:
+    def launcher_listen(self, scheme: str = "tcp") -> list[str]:
         out = []
         for h in self.ns:
-            out += ["--listen", self.launcher_endpoint(h)]
+            out += ["--listen", self.launcher_endpoint(h, scheme)]
         return out
 
     def link(self, host: str, up: bool) -> None:

@@ -26,15 +26,27 @@ pytestmark = pytest.mark.skipif(can_make_namespaces() is not None, reason=str(ca
 HOSTS = ["a", "b"]
 
 
+def _keys(*args) -> None:
+    out = subprocess.run([sys.executable, "-m", "launcher", "keys", *map(str, args)], cwd=ROOT,
+                         capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0, out.stderr
+
+
 @pytest.fixture(scope="module")
 def net(tmp_path_factory):
+    """The namespaces, the swarm's authority (`keys/`, with the launcher's bundle) and one
+    daemon per host, linked over mutual TLS."""
     work = tmp_path_factory.mktemp("hosts")
+    keys = work / "keys"
+    _keys("init", "--dir", keys, "--name", "launcher")
+    for h in HOSTS:
+        _keys("issue", h, "--out", keys / f"{h}.json", "--dir", keys)
     n = Net(HOSTS)
     daemons: dict[str, HostDaemon] = {}
     try:
         for h in HOSTS:
-            daemons[h] = HostDaemon(n, h, work)
-        n.daemons, n.work = daemons, work
+            daemons[h] = HostDaemon(n, h, work, keys=keys / f"{h}.json")
+        n.daemons, n.work, n.keys = daemons, work, keys
         yield n
     finally:
         for d in daemons.values():
@@ -69,9 +81,10 @@ def started(hosts):
 
 
 def _run_args(net: Net, scenario, run_dir, *extra: str) -> list[str]:
-    # Plain TCP on the test's veth links: off loopback that needs --insecure (docs/security.md).
-    return ["run", str(scenario), "--out", str(run_dir), *net.launcher_listen(), "--startup-timeout", "30", "--insecure",
-            *extra]
+    # Mutual TLS on the test's veth links, with the swarm's authority beside the launcher's
+    # bundle: the run's credentials and access rules hold as on one machine (docs/security.md).
+    return ["run", str(scenario), "--out", str(run_dir), *net.launcher_listen("tls"), "--keys",
+            str(net.keys / "launcher.json"), "--startup-timeout", "30", *extra]
 
 
 def _only_daemons_left(net: Net) -> dict[str, list[int]]:
@@ -107,7 +120,7 @@ def test_three_namespaces_give_the_single_host_trajectories(tmp_path, hosts, sta
     np.testing.assert_allclose(tr.s, run_reference(load(scenario)).s, rtol=0, atol=1e-9)
     assert not _only_daemons_left(hosts)
     assert "released" in hosts.daemons["a"].log()  # the host keeps nothing of a finished run
-    assert not any((hosts.work / "work-a").iterdir())
+    assert [p.name for p in (hosts.work / "work-a").iterdir()] == ["secrets"]  # the daemon's own credential only
 
 
 def test_a_link_cut_and_a_kill_fault_on_other_hosts_are_survived(tmp_path, hosts, started):
@@ -235,12 +248,6 @@ def _read(path) -> str:
         return path.read_text(errors="replace")
     except OSError:
         return ""
-
-
-def _keys(*args) -> None:
-    out = subprocess.run([sys.executable, "-m", "launcher", "keys", *map(str, args)], cwd=ROOT,
-                         capture_output=True, text=True, timeout=60)
-    assert out.returncode == 0, out.stderr
 
 
 def test_hosts_over_mutual_tls_and_a_host_the_swarm_did_not_certify_cannot_join(tmp_path, hosts, started):
