@@ -9,11 +9,10 @@
     formation/<run>/world/progress     world -> launcher
     formation/<run>/alive/agent/<i>    liveliness token of agent i (declared when ready)
     formation/<run>/alive/world        liveliness token of the world
-    formation/<run>/alive/launcher     liveliness token of the launcher (its router's session)
+    formation/<run>/alive/launcher     liveliness token of the launcher: status/stop find it, children and hosts stop when it goes
     formation/<run>/control/fault      `formation fault` -> world: inject a fault now
     formation/<run>/control/stop       `formation stop` -> launcher: stop the run, as Ctrl-C
     formation/<run>/world/faults       world -> agents, launcher: a fault added, started, ended
-    formation/<run>/alive/launcher     liveliness token of the launcher (hosts stop the run when it goes)
 
 Between the launcher and a `formation host` daemon (not per run; the messages carry the run id):
 
@@ -107,21 +106,6 @@ def faults(run: str) -> str:
 def alive_all(run: str) -> str:
     """Every liveliness token of the run: the launcher's, the world's, the agents'."""
     return f"{ROOT}/{_check(run)}/alive/**"
-
-
-def admin_routers() -> str:
-    """The zenoh admin space of every router reachable: its sessions and their links."""
-    return "@/*/router"
-
-
-def admin_tokens(key: str) -> str:
-    """The routers' view of the liveliness tokens on `key`: which session declared each."""
-    return f"@/*/router/token/{key}"
-
-
-def admin_token_key(admin_key: str) -> str:
-    """The token's own key in an `admin_tokens` reply's key."""
-    return str(admin_key).split("/router/token/", 1)[1]
 
 
 def check_host_name(name: str) -> str:

@@ -10,8 +10,6 @@ Ctrl-C (the children stop by pid, the recordings are merged, exit 130).
 from __future__ import annotations
 
 import contextlib
-import ipaddress
-import json
 import sys
 import time
 from pathlib import Path
@@ -54,69 +52,16 @@ def _tokens(session: zenoh.Session, key: str, timeout: float = 2.0) -> list[str]
     return [str(r.ok.key_expr) for r in session.liveliness().get(key, timeout=timeout) if r.ok is not None]
 
 
-def _host(locator: str) -> str:
-    """The host of a link's address: tcp/10.0.0.7:5555 -> 10.0.0.7, tcp/[::1]:5555 -> ::1."""
-    address = locator.split("/", 1)[-1].split("#")[0]
-    return address.rpartition(":")[0].strip("[]") or address
-
-
-def hosts(session: zenoh.Session, info: RunInfo, alive: set[str] = frozenset()) -> dict[str, list[str]]:
-    """host -> the run's processes there, from the routers' admin space: which session
-    declared each liveliness token, and the address that session's link comes from. A
-    loopback link is on its router's host: the launcher's for the launcher's own router
-    (which declares the launcher's token), the address it links from for another."""
-    routers: dict[str, dict] = {}
-    for reply in session.get(keys.admin_routers(), timeout=2.0):
-        if reply.ok is not None:
-            routers[str(reply.ok.key_expr).split("/")[1]] = json.loads(reply.ok.payload.to_string())
-    tokens: dict[str, str] = {}  # role -> the session that declared its token
-    for reply in session.get(keys.admin_tokens(keys.alive_all(info.run_id)), timeout=2.0):
-        if reply.ok is None:
-            continue
-        owners = json.loads(reply.ok.payload.to_string())
-        role = keys.admin_token_key(reply.ok.key_expr).rsplit("/alive/", 1)[-1].replace("agent/", "agent ")
-        tokens[role] = (owners.get("clients") or owners.get("peers") or owners.get("routers") or ["?"])[0]
-    router_host = {tokens.get("launcher", ""): info.launcher_host or "this host"}
-    for zid, router in routers.items():
-        for sess in router.get("sessions", []):
-            if sess.get("whatami") == "router" and zid in router_host:
-                for link in sess.get("links", [])[:1]:
-                    host = _host(link.get("dst", ""))
-                    router_host.setdefault(sess["peer"], router_host[zid] if is_loopback(host) else host)
-    where = dict(router_host)  # session id -> host
-    for zid, router in routers.items():
-        for sess in router.get("sessions", []):
-            for link in sess.get("links", [])[:1]:
-                host = _host(link.get("dst", ""))
-                where.setdefault(sess["peer"], router_host.get(zid, f"router {zid[:8]}") if is_loopback(host) else host)
-    out: dict[str, list[str]] = {}
-    for role, zid in tokens.items():
-        out.setdefault(where.get(zid, f"session {zid[:8]}"), []).append(role)
-    if not out:
-        out = placed_hosts(info, alive)
-    return {h: sorted(roles, key=_role_order) for h, roles in sorted(out.items())}
-
-
-def placed_hosts(info: RunInfo, alive: set[str]) -> dict[str, list[str]]:
-    """host -> the run's live processes there, from run.json's placement: what `hosts`
-    says when the routers' admin space is closed (it is, under access control)."""
-    try:
-        placed = json.loads((info.run_dir / "run.json").read_text()).get("hosts", {})
-    except (OSError, ValueError):
-        placed = {}
+def hosts(info: RunInfo, alive: set[str]) -> dict[str, list[str]]:
+    """host -> the run's live processes there ("launcher", "world", "agent 3"): the
+    launcher's host for its own, and each placed process's host from run.json (the
+    routers' admin space is closed under access control)."""
     here = info.launcher_host or "this host"
     out: dict[str, list[str]] = {here: ["launcher"]}
-    for role in sorted(alive):
-        host = placed.get(role.replace("agent ", "agent-"), "local")
-        out.setdefault(here if host in (None, "local") else host, []).append(role)
-    return out
-
-
-def is_loopback(host: str) -> bool:
-    try:
-        return ipaddress.ip_address(host).is_loopback
-    except ValueError:
-        return host == "localhost"
+    for role in alive:
+        host = (info.hosts or {}).get(role.replace("agent ", "agent-"), "local")
+        out.setdefault(here if host == "local" else host, []).append(role)
+    return {h: sorted(roles, key=_role_order) for h, roles in sorted(out.items())}
 
 
 def _role_order(role: str) -> tuple[int, int]:
@@ -168,7 +113,7 @@ def status(run_dir: Path, stream: TextIO | None = None, wait: float = 2.0) -> in
             sub = session.declare_subscriber(keys.progress(info.run_id), on_progress)
             world = _tokens(session, keys.alive_world(info.run_id))
             agents = sorted(keys.agent_of(k) for k in _tokens(session, keys.alive_agents(info.run_id)))
-            where = hosts(session, info, ({"world"} if world else set()) | {f"agent {i}" for i in agents})
+            where = hosts(info, ({"world"} if world else set()) | {f"agent {i}" for i in agents})
             deadline = time.monotonic() + wait  # the world reports about twice a second
             while not latest and time.monotonic() < deadline:
                 time.sleep(0.05)

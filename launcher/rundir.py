@@ -75,6 +75,7 @@ class RunInfo:
     processes: dict[str, int]
     files: list[str] | None  # None: a run.json from before the runs listed their files
     stream: str | None = None  # the live view's gRPC URL (--view, --serve)
+    hosts: dict[str, str] | None = None  # process role -> "local" or the `formation host` it runs on
 
     @property
     def on_this_host(self) -> bool:
@@ -131,6 +132,7 @@ def read_run(run_dir: Path) -> RunInfo:
             processes={str(k): int(v) for k, v in processes.items()},
             files=[str(f) for f in files] if isinstance(files, list) else None,
             stream=str(info["stream"]) if info.get("stream") else None,
+            hosts={str(k): str(v) for k, v in info.get("hosts", {}).items()},
         )
     except KeyError as exc:
         raise UserError(f"{path}: not a run's {RUN_FILE}: no field {exc}") from None

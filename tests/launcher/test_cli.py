@@ -223,15 +223,6 @@ def test_the_readme_lists_every_subcommand_and_every_exit_code():
     assert codes == {"0", "1", "2", "3", "130"}
 
 
-def test_the_host_of_a_link():
-    from launcher.control import _host, is_loopback
-
-    assert _host("tcp/10.0.0.7:5555") == "10.0.0.7" and _host("tcp/[::1]:5555") == "::1"
-    assert _host("udp/robot-3.lan:7447#iface=eth0") == "robot-3.lan"
-    assert is_loopback("127.0.0.1") and is_loopback("::1") and is_loopback("localhost")
-    assert not is_loopback("10.0.0.7") and not is_loopback("robot-3.lan")
-
-
 def test_view_opens_the_stream_of_a_running_run_and_the_files_of_a_finished_one(tmp_path, capsys):
     from launcher.view import viewer_targets
 
