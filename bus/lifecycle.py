@@ -56,7 +56,8 @@ def watch_launcher(session: zenoh.Session, run: str, on_gone: Callable[[], None]
 
 def add_launcher_arg(parser) -> None:
     parser.add_argument("--launcher-pid", type=int, metavar="PID",
-                        help="the launcher that started this process: exit cleanly when it dies (Linux)")
+                        help="the process that started this one (the launcher, or a host daemon): exit cleanly "
+                             "when it dies (Linux)")
 
 
 def main(argv: list[str]) -> None:

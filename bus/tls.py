@@ -120,6 +120,17 @@ class InsecureEndpoint(ValueError):
     """A `tcp/` endpoint off loopback without `--insecure` (the CLI exits 2)."""
 
 
+def link_keys(endpoints, keys: Path | None, insecure: bool) -> tuple[Bundle | None, str | None]:
+    """This process's key bundle for its links (None without `keys`) and the warning to
+    print once (None): off loopback only tls/, unless `insecure`; a tls/ endpoint needs a
+    bundle. Raises InsecureEndpoint, ValueError or OSError, each said in one line."""
+    warning = check_endpoints(endpoints, insecure)
+    bundle = read_bundle(keys) if keys is not None else None
+    if bundle is None and any(str(e).startswith("tls/") for e in endpoints):
+        raise ValueError("a tls/ endpoint needs this host's key bundle: --keys FILE (formation keys)")
+    return bundle, warning
+
+
 def check_endpoints(endpoints, insecure: bool) -> str | None:
     """Raise InsecureEndpoint for an unencrypted endpoint off loopback; with `insecure`,
     return the warning to print once instead (None if there is nothing to warn about)."""

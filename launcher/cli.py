@@ -61,16 +61,11 @@ def _cmd_run(a: argparse.Namespace) -> int:
             check_endpoint(e, "--connect")
     except ValueError as exc:  # a bad flag: the user's mistake
         raise UserError(str(exc)) from None
-    from bus.tls import InsecureEndpoint, check_endpoints, read_bundle
+    from bus.tls import link_keys
 
-    endpoints = [*(a.listen or []), *(a.connect or [])]
-    try:  # off loopback only tls/, unless --insecure (then a warning, once)
-        warning = check_endpoints(endpoints, a.insecure)
-        if a.keys is not None:
-            read_bundle(a.keys)
-        elif any(e.startswith("tls/") for e in endpoints):
-            raise ValueError("a tls/ endpoint needs this host's key bundle: --keys FILE (formation keys init)")
-    except (InsecureEndpoint, ValueError, OSError) as exc:
+    try:
+        _, warning = link_keys([*(a.listen or []), *(a.connect or [])], a.keys, a.insecure)
+    except (ValueError, OSError) as exc:  # InsecureEndpoint is a ValueError
         raise UserError(str(exc)) from None
     if warning:
         sys.stderr.write(warning)

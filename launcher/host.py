@@ -13,14 +13,13 @@ launcher's router through `--connect`), announces itself with a liveliness token
 Each exit is put on `formation/host/<name>/exit`. When the launcher's liveliness token of a
 run goes (it stopped, died, or its link is gone for longer than zenoh's lease), the host
 stops that run's agents. Its agents also get SIGTERM if the daemon itself dies
-(PR_SET_PDEATHSIG). It serves one run after another; Ctrl-C or SIGTERM stops it and its
+(`--launcher-pid`, bus.lifecycle). It serves one run after another; Ctrl-C or SIGTERM stops it and its
 children.
 """
 
 from __future__ import annotations
 
 import argparse
-import ctypes
 import hashlib
 import json
 import logging
@@ -41,9 +40,9 @@ from pathlib import Path
 import zenoh
 
 from bus import keys, wire
-from bus.session import free_tcp_endpoint, publisher, router_config
+from bus.session import check_endpoint, free_tcp_endpoint, publisher, router_config
 from bus.access import Credential, authenticate, host_user, write_private
-from bus.tls import InsecureEndpoint, check_endpoints, read_bundle, use_tls
+from bus.tls import link_keys, use_tls
 from scenario import ScenarioError, loads
 from scenario.modes import RunOptions
 
@@ -53,24 +52,8 @@ GRACE = 10.0  # s an agent gets to exit after SIGTERM before SIGKILL
 LAST_WORDS = 0.5  # s between the last exit reports and the removal of the host's token
 SCENARIO_FILE = "scenario.toml"
 SENT = ("*.rrd", "*.json", "*.log")  # what goes back to the launcher
-PR_SET_PDEATHSIG = 1
 RUN_ID = re.compile(r"[A-Za-z0-9_-]{1,64}")
 
-
-def _libc_prctl():
-    try:
-        return ctypes.CDLL(None, use_errno=True).prctl
-    except (OSError, AttributeError):  # not Linux: the agents then outlive a SIGKILLed daemon
-        return None
-
-
-_PRCTL = _libc_prctl()
-
-
-def _die_with_host() -> None:
-    """In the child between fork and exec: SIGTERM when the daemon dies."""
-    if _PRCTL is not None:
-        _PRCTL(PR_SET_PDEATHSIG, int(signal.SIGTERM))
 
 
 SECRETS = "secrets"  # in the work folder, 0700: the one credential of this daemon's own agents
@@ -205,11 +188,10 @@ class Host:
             raise ValueError(f"run {msg.run}: {', '.join(busy)} still running")
         out = []
         for i, role in roles.items():
-            args = agent_args(msg, i, hosted.folder, self.endpoint, self.credentials)
+            args = agent_args(msg, i, hosted.folder, self.endpoint, os.getpid(), self.credentials)
             with open(hosted.folder / f"{role}.log", "wb") as log_file:
                 popen = subprocess.Popen([sys.executable, "-P", *args], stdout=log_file, stderr=subprocess.STDOUT,
-                                         stdin=subprocess.DEVNULL, start_new_session=True, cwd=hosted.folder,
-                                         preexec_fn=_die_with_host)
+                                         stdin=subprocess.DEVNULL, start_new_session=True, cwd=hosted.folder)
             hosted.procs[role] = p = Proc(role, i, popen)
             log.info("%s: run %s: started %s (pid %d)", self.name, msg.run, role, popen.pid)
             out.append(self.state(msg.run, p))
@@ -348,13 +330,12 @@ def main(a: argparse.Namespace) -> int:
     endpoints = [*a.connect, *(a.listen or [])]
     try:
         name = keys.check_host_name(a.name)
-        warning = check_endpoints(endpoints, a.insecure)  # off loopback only tls/, unless --insecure
-        bundle = read_bundle(a.keys) if a.keys is not None else None
+        for e in endpoints:
+            check_endpoint(e, "--connect/--listen")
+        bundle, warning = link_keys(endpoints, a.keys, a.insecure)
         if bundle is not None and bundle.name != name:
             raise ValueError(f"--keys {a.keys}: the bundle is host {bundle.name!r}'s, not {name!r}'s")
-        if bundle is None and any(e.startswith("tls/") for e in endpoints):
-            raise ValueError("a tls/ endpoint needs this host's key bundle: --keys FILE (formation keys issue NAME)")
-    except (InsecureEndpoint, ValueError, OSError) as exc:
+    except (ValueError, OSError) as exc:  # InsecureEndpoint is a ValueError
         print(f"error: {exc}", file=sys.stderr)
         return 2
     if warning:
@@ -388,13 +369,16 @@ def main(a: argparse.Namespace) -> int:
         return 1
 
 
-def agent_args(msg: wire.HostStart, agent: int, folder: Path, endpoint: str, credentials: Path | None = None) -> list[str]:
+def agent_args(msg: wire.HostStart, agent: int, folder: Path, endpoint: str, parent: int,
+               credentials: Path | None = None) -> list[str]:
     """`python -P` arguments of an agent this host starts: the run's options as the
-    launcher's own agents get them, a client of this host's router."""
+    launcher's own agents get them, a client of this host's router, and SIGTERM when its
+    `parent` (this daemon) dies, as a local agent when its launcher dies (bus.lifecycle)."""
     args = ["-m", "agents", "--scenario", str(folder / SCENARIO_FILE), "--id", str(agent),
             "--run-id", msg.run, "--run-dir", str(folder), "--connect", endpoint,
             "--startup-timeout", repr(msg.startup_timeout), "--mode", msg.mode,
-            "--log-level", msg.log_level, "--command-max-age", repr(msg.command_max_age)]
+            "--log-level", msg.log_level, "--command-max-age", repr(msg.command_max_age),
+            "--launcher-pid", str(parent)]
     if msg.stream:
         args += ["--stream", msg.stream]
     if credentials is not None:
