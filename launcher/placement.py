@@ -2,8 +2,8 @@
 `formation host` daemons (launcher/host.py), through the routers' link.
 
 `parse_places` checks the flags before anything starts. `Hosts` is the launcher's side of
-the protocol: it declares the run's launcher token (`formation/<run>/alive/launcher`; a
-host stops the run's agents when it goes), waits a bounded time for each host's token,
+the protocol (a host stops a run's agents when the launcher's token goes; `launch`
+declares it): it waits a bounded time for each host's token,
 starts agents there (`HostStart`: the resolved scenario's text and its SHA-256), follows
 their exits (`formation/host/<name>/exit`) and, at the end, brings their files back
 (`HostCollect`). A `RemoteProc` stands for one remote process where the launcher expects a
@@ -120,7 +120,6 @@ class Hosts:
         self.files: dict[str, list[str]] = {name: [] for name in places}
         self.lock = threading.Lock()
         self.seq = 0
-        self.token = session.liveliness().declare_token(keys.alive_launcher(run_id))
         self.declared = [session.liveliness().declare_subscriber(keys.all_hosts_alive(), self._on_alive, history=True)]
         self.declared += [session.declare_subscriber(keys.host_exit(name), self._on_exit) for name in places]
 
@@ -306,6 +305,3 @@ class Hosts:
         for d in self.declared:
             d.undeclare()
         self.declared = []
-        if self.token is not None:
-            self.token.undeclare()
-            self.token = None

@@ -27,7 +27,6 @@ from launcher.live import LiveView
 from launcher.progress import progress_line
 from launcher.rundir import (RUN_JSON_TMP, SCENARIO_FILE, STOP_SENDER, UserError, launcher_identity, prepare_out,
                              run_files)
-from launcher.keys import host_password
 from launcher.secure import RunAccess
 from launcher.placement import Hosts, PlacementError
 from scenario import dumps
@@ -143,19 +142,7 @@ def launch(scenario, run_dir: Path, opts: RunOptions = RunOptions(), listen: lis
     lost: set[str] = set()  # agents that died with no fault to kill them
     progress = Progress(stream, sc.run.name)
     failure: str | None = None
-    # This run's credentials, access rules and TLS. A host daemon outlives runs: it proves
-    # itself with the link password in its key bundle, which the launcher derives from the
-    # swarm's authority (beside its own bundle). Without that, a run with hosts is open.
-    host_passwords, enforce = {}, True
-    if places:
-        ca_folder = Path(tls_keys).parent if tls_keys is not None else None
-        if ca_folder is not None and (ca_folder / "ca.key").exists():
-            host_passwords = {h: host_password(ca_folder, h) for h in places}
-        else:
-            enforce = False
-            stream.write("warning: a run with --place and no swarm authority beside --keys enforces no credentials "
-                         "or access control: run it on a network you trust (docs/security.md)\n")
-    run_access = RunAccess(run_dir, sc, run_id, hosts=host_passwords, keys=tls_keys, enforce=enforce)
+    run_access = RunAccess.for_run(run_dir, sc, run_id, tuple(places or ()), tls_keys, stream)
     hosts: Hosts | None = None
     try:
         try:

@@ -9,12 +9,14 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
+from typing import TextIO
 
 import zenoh
 
 from bus import access
 from bus.session import client_config
 from bus.tls import read_bundle, use_tls
+from launcher.keys import host_password
 
 ACCESS_FILE = "access.json"  # the run's access rules (no secret), for the curious and for tests
 TLS_FILE = "tls.json"  # in the secrets folder: this host's bundle, for the run's own clients
@@ -46,6 +48,22 @@ class RunAccess:
         self.rules = access.access_rules(scenario, run_id, tuple(hosts))
         self.max_sessions = access.max_sessions(scenario, tuple(hosts))
         (self.run_dir / ACCESS_FILE).write_text(json.dumps(self.rules, indent=1))
+
+    @classmethod
+    def for_run(cls, run_dir: Path, scenario, run_id: str, hosts: tuple[str, ...], keys: Path | None,
+                stream: TextIO) -> RunAccess:
+        """A run's access. A host daemon outlives runs: it proves itself with the link
+        password in its key bundle, which the launcher derives from the swarm's authority
+        beside its own bundle (`keys`). Without that authority a run with hosts is open,
+        and `stream` is told so."""
+        if not hosts:
+            return cls(run_dir, scenario, run_id, keys=keys)
+        authority = Path(keys).parent if keys is not None else None
+        if authority is not None and (authority / "ca.key").exists():
+            return cls(run_dir, scenario, run_id, {h: host_password(authority, h) for h in hosts}, keys)
+        stream.write("warning: a run with --place and no swarm authority beside --keys enforces no credentials "
+                     "or access control: run it on a network you trust (docs/security.md)\n")
+        return cls(run_dir, scenario, run_id, keys=keys, enforce=False)
 
     def router(self, conf: zenoh.Config) -> zenoh.Config:
         if self.bundle is not None:
