@@ -235,7 +235,7 @@ class ProcessState(Message):
     stopped_by: str  # "" or the signal the launcher asked for
 
 
-FILE_CHUNK = 1 << 17  # bytes of file content per FileChunk: with its envelope well within the links' bound (bus.session.MAX_MESSAGE)
+FILE_CHUNK = 1 << 17  # bytes of file content per FileChunk: well within the links' bound (session.MAX_MESSAGE)
 
 
 @dataclass(frozen=True)

@@ -20,9 +20,9 @@ def clip_speed(v: np.ndarray, max_speed: float | None) -> tuple[np.ndarray, np.n
     velocities and the rows that were clipped, (n,) bool. With no limit (None) v itself
     comes back, untouched, so that a run without a limit is bit-identical to one before
     limits existed."""
-    speed = np.sqrt((v * v).sum(axis=1))
     if max_speed is None:
         return v, np.zeros(len(v), dtype=bool)
+    speed = np.sqrt((v * v).sum(axis=1))
     over = speed > max_speed
     if not over.any():
         return v, over

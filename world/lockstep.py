@@ -102,5 +102,4 @@ def lockstep_loop(world) -> None:
             world.fail(f"no agent has answered for {world.command_timeout:g} s (step {k})")
         if world.stop.is_set():
             return
-        world.check_assumptions(k, world.lockstep.evading)
-        s = world.end_step(k + 1, s, world.lockstep.v.copy(), world.lockstep.agreed)
+        s = world.end_step(k + 1, s, world.lockstep.v.copy(), world.lockstep.evading, world.lockstep.agreed)

@@ -209,9 +209,12 @@ class World(FaultLog, Checks):
         (log.warning if level == "WARN" else log.info)("%s", text)
         self.recorder.event(k, text, level=level)
 
-    def end_step(self, k: int, s: np.ndarray, v: np.ndarray, agreed: np.ndarray | None = None) -> np.ndarray:
-        """Integrate eq. (1) to s(k) with the velocities v(k-1), each clipped to `[control]
-        max_speed` as the robot's actuators would; record, report progress."""
+    def end_step(self, k: int, s: np.ndarray, v: np.ndarray, evading: np.ndarray,
+                 agreed: np.ndarray | None = None) -> np.ndarray:
+        """Check Assumptions 1 and 3 on step k-1's Ω_i (`evading`), integrate eq. (1) to s(k)
+        with the velocities v(k-1), each clipped to `[control] max_speed` as the robot's
+        actuators would; record, report progress."""
+        self.check_assumptions(k - 1, evading)
         v, over = clip_speed(v, self.sc.control.max_speed)
         if over.any():
             self.note_clips(k, over)

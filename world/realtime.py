@@ -185,8 +185,7 @@ def realtime_loop(world) -> dict:
                                 for what, x in (("status", st), ("sensing_age", age[k - 1]))})
             with latest.lock:
                 evading = latest.evading.copy()
-            world.check_assumptions(k - 1, evading)
-            s = world.end_step(k, s, v)
+            s = world.end_step(k, s, v, evading)
         silent = latest.silent_since(now - world.command_timeout) if now - t0 > world.command_timeout else []
         if len(silent) == sc.n and not world.abort:  # as in lockstep: only when no agent answers
             world.fail(f"no command from any agent within {world.command_timeout:g} s (step {k})")
