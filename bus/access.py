@@ -87,6 +87,13 @@ def credential_path(run_dir: Path, user: str) -> Path:
     return credentials_dir(run_dir) / f"{user}.cred"
 
 
+def private_dir(path: Path) -> Path:
+    """`path` as a folder only its owner can enter (0700), made if missing."""
+    path.mkdir(parents=True, mode=0o700, exist_ok=True)
+    os.chmod(path, 0o700)
+    return path
+
+
 def write_private(path: Path, text: str) -> None:
     """Write `text` to a new file only its owner can read."""
     fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC | os.O_NOFOLLOW, 0o600)
@@ -100,8 +107,7 @@ def write_credentials(run_dir: Path, creds: dict[str, Credential]) -> Path:
     the router's dictionary. Returns the dictionary's path."""
     folder = credentials_dir(run_dir)
     remove_credentials(run_dir)
-    folder.mkdir(mode=0o700)
-    os.chmod(folder, 0o700)
+    private_dir(folder)
     for c in creds.values():
         write_private(credential_path(run_dir, c.user), f"{c.user}:{c.password}\n")
     dictionary = folder / DICTIONARY

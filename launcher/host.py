@@ -41,7 +41,7 @@ import zenoh
 
 from bus import keys, wire
 from bus.session import check_endpoint, free_tcp_endpoint, publisher, router_config
-from bus.access import Credential, authenticate, host_user, write_private
+from bus.access import Credential, authenticate, host_user, private_dir, write_private
 from bus.tls import link_keys, use_tls
 from scenario import ScenarioError, loads
 from scenario.modes import RunOptions
@@ -64,9 +64,7 @@ LOCAL_CREDENTIAL = "local.cred"
 def local_credentials(work: Path) -> Path:
     """A fresh credential for this daemon's own agents and its router's dictionary of it,
     0600 files in a 0700 folder of the work folder; returns the agents' credential file."""
-    folder = work / SECRETS
-    folder.mkdir(parents=True, exist_ok=True)
-    os.chmod(folder, 0o700)
+    folder = private_dir(work / SECRETS)
     cred = Credential("agents", secrets.token_urlsafe(32))
     write_private(folder / LOCAL_CREDENTIAL, f"{cred.user}:{cred.password}\n")
     write_private(folder / LOCAL_USERS, f"{cred.user}:{cred.password}\n")

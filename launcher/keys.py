@@ -27,6 +27,7 @@ import sys
 import tempfile
 from pathlib import Path
 
+from bus.access import private_dir, write_private
 from bus.tls import Bundle
 
 CA_DAYS = 3650
@@ -52,18 +53,6 @@ def _openssl(*args: str, cwd: Path) -> None:
         raise KeysError(f"openssl {args[0]} failed: {out.stderr.strip()[-500:]}")
 
 
-def _private_dir(path: Path) -> Path:
-    path.mkdir(parents=True, mode=0o700, exist_ok=True)
-    os.chmod(path, 0o700)
-    return path
-
-
-def _write_private(path: Path, text: str) -> None:
-    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC | os.O_NOFOLLOW, 0o600)
-    with os.fdopen(fd, "w") as f:
-        os.fchmod(f.fileno(), 0o600)
-        f.write(text)
-
 
 def _check_name(name: str) -> str:
     if not NAME.match(name):
@@ -78,7 +67,7 @@ def init(folder: Path | None = None, name: str | None = None) -> Path:
     name = _check_name(name or socket.gethostname().split(".")[0])
     if (folder / "ca.key").exists():
         raise KeysError(f"{folder}: already holds an authority (ca.key); remove the folder or use --dir")
-    _private_dir(folder)
+    private_dir(folder)
     with tempfile.TemporaryDirectory() as tmp:
         t = Path(tmp)
         os.chmod(t, 0o700)
@@ -87,7 +76,7 @@ def init(folder: Path | None = None, name: str | None = None) -> Path:
                  "-subj", f"/CN=formation-swarm authority {os.urandom(4).hex()}",
                  "-addext", "basicConstraints=critical,CA:TRUE",
                  "-addext", "keyUsage=critical,keyCertSign,cRLSign", cwd=t)
-        _write_private(folder / "ca.key", (t / "ca.key").read_text())
+        write_private(folder / "ca.key", (t / "ca.key").read_text())
         (folder / "ca.pem").write_text((t / "ca.pem").read_text())
     return issue(name, folder / f"{name}.json", folder)
 
@@ -127,7 +116,7 @@ def issue(name: str, out: Path, folder: Path | None = None, addresses: tuple[str
                         host_password(folder, name))
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    _write_private(out, bundle.as_json())
+    write_private(out, bundle.as_json())
     return out
 
 
