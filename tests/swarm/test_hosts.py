@@ -87,6 +87,17 @@ def _run_args(net: Net, scenario, run_dir, *extra: str) -> list[str]:
             str(net.keys / "launcher.json"), "--startup-timeout", "30", *extra]
 
 
+def _stepping(tmp_path, hosts, started, duration: str, *extra: str):
+    """Fig. 4 for `duration` s with `extra` flags (the placement), once the world steps:
+    (its launcher, its run folder)."""
+    scenario = variant(SCENARIOS / "paper-fig4.toml", tmp_path / "fig4.toml", duration=duration)
+    run_dir = tmp_path / "run"
+    lz = started(_run_args(hosts, scenario, run_dir, *extra), run_dir)
+    wait_until(lambda: "agents ready" in _read(run_dir / "world.log") or lz.proc.poll() is not None, 60,
+               "the world to start stepping")
+    return lz, run_dir
+
+
 def _only_daemons_left(net: Net) -> dict[str, list[int]]:
     """Processes in the namespaces other than the host daemons."""
     daemons = {d.proc.pid for d in net.daemons.values()}
@@ -126,12 +137,8 @@ def test_three_namespaces_give_the_single_host_trajectories(tmp_path, hosts, sta
 def test_a_link_cut_and_a_kill_fault_on_other_hosts_are_survived(tmp_path, hosts, started):
     # Long enough in wall time for the agents beyond the cut to answer again after the link
     # returns (2-3 s here) before the world ends: the late ones do not slow the world down.
-    scenario = variant(SCENARIOS / "paper-fig4.toml", tmp_path / "fig4.toml", duration="8.0")
-    run_dir = tmp_path / "run"
-    lz = started(_run_args(hosts, scenario, run_dir, "--place", "a=3", "--place", "b=4,5", "--step-deadline", "0.3"),
-                 run_dir)
-    wait_until(lambda: "agents ready" in _read(run_dir / "world.log") or lz.proc.poll() is not None, 60,
-               "the world to start stepping")
+    lz, run_dir = _stepping(tmp_path, hosts, started, "8.0", "--place", "a=3", "--place", "b=4,5",
+                            "--step-deadline", "0.3")
     # `formation fault` on the launcher's machine kills agent 3 on host a.
     fault = subprocess.run([*hosts.exec_prefix(hosts.launcher_ns), sys.executable, "-m", "launcher", "fault",
                             str(run_dir), "kill", "--agent", "3"],
@@ -160,11 +167,7 @@ def test_a_link_cut_and_a_kill_fault_on_other_hosts_are_survived(tmp_path, hosts
 
 
 def test_a_sigkilled_host_daemon_leaves_a_run_that_ends_on_its_own(tmp_path, hosts, started):
-    scenario = variant(SCENARIOS / "paper-fig4.toml", tmp_path / "fig4.toml", duration="2.0")
-    run_dir = tmp_path / "run"
-    lz = started(_run_args(hosts, scenario, run_dir, "--place", "a=2,3", "--place", "b=4,5"), run_dir)
-    wait_until(lambda: "agents ready" in _read(run_dir / "world.log") or lz.proc.poll() is not None, 60,
-               "the world to start stepping")
+    lz, run_dir = _stepping(tmp_path, hosts, started, "2.0", "--place", "a=2,3", "--place", "b=4,5")
     hosts.daemons["b"].proc.kill()
     hosts.daemons["b"].proc.wait()
     out = lz.wait(120)
@@ -182,11 +185,7 @@ def test_a_sigkilled_host_daemon_leaves_a_run_that_ends_on_its_own(tmp_path, hos
 
 
 def test_ctrl_c_on_the_launcher_stops_every_host_and_keeps_one_recording(tmp_path, hosts, started):
-    scenario = variant(SCENARIOS / "paper-fig4.toml", tmp_path / "fig4.toml", duration="30.0")
-    run_dir = tmp_path / "run"
-    lz = started(_run_args(hosts, scenario, run_dir, "--place", "a=2,3", "--place", "b=4,5"), run_dir)
-    wait_until(lambda: "agents ready" in _read(run_dir / "world.log") or lz.proc.poll() is not None, 60,
-               "the world to start stepping")
+    lz, run_dir = _stepping(tmp_path, hosts, started, "30.0", "--place", "a=2,3", "--place", "b=4,5")
     time.sleep(0.3)
     lz.proc.send_signal(signal.SIGINT)
     out = lz.wait(120)
@@ -204,11 +203,7 @@ def test_ctrl_c_on_the_launcher_stops_every_host_and_keeps_one_recording(tmp_pat
 
 
 def test_sigterm_on_a_host_daemon_stops_its_agents_and_the_run_goes_on(tmp_path, hosts, started):
-    scenario = variant(SCENARIOS / "paper-fig4.toml", tmp_path / "fig4.toml", duration="30.0")
-    run_dir = tmp_path / "run"
-    lz = started(_run_args(hosts, scenario, run_dir, "--place", "b=4,5"), run_dir)
-    wait_until(lambda: "agents ready" in _read(run_dir / "world.log") or lz.proc.poll() is not None, 60,
-               "the world to start stepping")
+    lz, run_dir = _stepping(tmp_path, hosts, started, "30.0", "--place", "b=4,5")
     daemon = hosts.daemons["b"].proc
     daemon.send_signal(signal.SIGTERM)
     assert daemon.wait(timeout=30) == 0
@@ -227,11 +222,7 @@ def test_sigterm_on_a_host_daemon_stops_its_agents_and_the_run_goes_on(tmp_path,
 
 
 def test_a_host_stops_the_agents_of_a_launcher_that_died(tmp_path, hosts, started):
-    scenario = variant(SCENARIOS / "paper-fig4.toml", tmp_path / "fig4.toml", duration="30.0")
-    run_dir = tmp_path / "run"
-    lz = started(_run_args(hosts, scenario, run_dir, "--place", "b=4,5"), run_dir)
-    wait_until(lambda: "agents ready" in _read(run_dir / "world.log") or lz.proc.poll() is not None, 60,
-               "the world to start stepping")
+    lz, run_dir = _stepping(tmp_path, hosts, started, "30.0", "--place", "b=4,5")
     run_id = json.loads((run_dir / "run.json").read_text())["run_id"]
     lz.proc.kill()  # the launcher, and the router in it
     lz.proc.wait()
