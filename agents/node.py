@@ -83,15 +83,16 @@ class Agent(Protocol):
 
     def on_signal(self, signum, _frame) -> None:
         log.info("%s: signal %d, stopping", self.name, signum)
-        self.stop.set()
-        if self.latest is not None:
-            self.latest.wake()
+        self._halt()
 
     def on_launcher_gone(self) -> None:
         log.warning("%s: the launcher is gone (its liveliness token went away), stopping", self.name)
+        self._halt()
+
+    def _halt(self) -> None:
         self.stop.set()
         if self.latest is not None:
-            self.latest.wake()
+            self.latest.wake()  # a real-time loop waiting for sensing sees the stop at once
 
     def on_sensing(self, sample: zenoh.Sample) -> None:
         if self.latest is not None:
