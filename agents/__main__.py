@@ -14,7 +14,7 @@ from agents.node import run
 from bus.lifecycle import add_launcher_arg, die_with_launcher
 from bus.session import add_connect_arg, client_config_from_args
 from scenario import ScenarioError, load
-from scenario.modes import add_option_args, options_from_args
+from scenario.modes import AGENT_OPTIONS, add_option_args, options_from_args
 
 
 def main(argv=None) -> int:
@@ -25,7 +25,7 @@ def main(argv=None) -> int:
     p.add_argument("--run-dir", required=True, type=Path)
     p.add_argument("--restart", type=int, default=0, metavar="N",
                    help="the Nth restart of this agent in the run (its files get the suffix .rN)")
-    add_option_args(p, ("mode", "startup_timeout", "log_level", "stream", "command_max_age"))
+    add_option_args(p, AGENT_OPTIONS)
     add_launcher_arg(p)
     add_connect_arg(p)
     a = p.parse_args(argv)

@@ -44,7 +44,7 @@ from bus.session import check_endpoint, free_tcp_endpoint, publisher, router_con
 from bus.access import Credential, authenticate, host_user, private_dir, write_private
 from bus.tls import link_keys, use_tls
 from scenario import ScenarioError, loads
-from scenario.modes import RunOptions
+from scenario.modes import AGENT_OPTIONS, RunOptions, option_flags
 
 log = logging.getLogger("formation.host")
 
@@ -150,7 +150,7 @@ class Host:
             raise ValueError(f"run {msg.run}: the scenario does not match its hash")
         if not RUN_ID.fullmatch(msg.run):  # it names a folder under --work: no "..", no "/"
             raise ValueError(f"run id: expected letters, digits, '-' or '_', got {msg.run!r}")
-        RunOptions(mode=msg.mode, startup_timeout=msg.startup_timeout)  # ValueError naming the field
+        run_options(msg)  # ValueError naming the field
         if msg.restart < 0:
             raise ValueError(f"restart: must be 0 or more, got {msg.restart}")
         try:
@@ -367,18 +367,20 @@ def main(a: argparse.Namespace) -> int:
         return 1
 
 
+def run_options(msg: wire.HostStart) -> RunOptions:
+    """The run's options a start request carries (ValueError naming a bad one)."""
+    return RunOptions(mode=msg.mode, startup_timeout=msg.startup_timeout, log_level=msg.log_level,
+                      stream=msg.stream or None, command_max_age=msg.command_max_age)
+
+
 def agent_args(msg: wire.HostStart, agent: int, folder: Path, endpoint: str, parent: int,
                credentials: Path | None = None) -> list[str]:
     """`python -P` arguments of an agent this host starts: the run's options as the
     launcher's own agents get them, a client of this host's router, and SIGTERM when its
     `parent` (this daemon) dies, as a local agent when its launcher dies (bus.lifecycle)."""
     args = ["-m", "agents", "--scenario", str(folder / SCENARIO_FILE), "--id", str(agent),
-            "--run-id", msg.run, "--run-dir", str(folder), "--connect", endpoint,
-            "--startup-timeout", repr(msg.startup_timeout), "--mode", msg.mode,
-            "--log-level", msg.log_level, "--command-max-age", repr(msg.command_max_age),
-            "--launcher-pid", str(parent)]
-    if msg.stream:
-        args += ["--stream", msg.stream]
+            "--run-id", msg.run, "--run-dir", str(folder), "--connect", endpoint, "--launcher-pid", str(parent),
+            *option_flags(run_options(msg), AGENT_OPTIONS)]
     if credentials is not None:
         args += ["--credentials", str(credentials)]
     if msg.restart:

@@ -30,7 +30,7 @@ from launcher.rundir import (RUN_JSON_TMP, SCENARIO_FILE, STOP_SENDER, UserError
 from launcher.secure import RunAccess
 from launcher.placement import Hosts, PlacementError
 from scenario import dumps
-from scenario.modes import RunOptions
+from scenario.modes import AGENT_OPTIONS, WORLD_OPTIONS, RunOptions, option_flags
 
 GRACE = 10.0  # s a process gets to exit after SIGTERM before SIGKILL
 AGENT_EXIT = 15.0  # s the agents get to exit after the world is done
@@ -165,11 +165,7 @@ def launch(scenario, run_dir: Path, opts: RunOptions = RunOptions(), listen: lis
             notices: queue.Queue = queue.Queue()
             fault_sub = router.declare_subscriber(keys.faults(run_id), lambda s: notices.put(s.payload.to_bytes()))
             common = ["--scenario", str(scenario_path), "--run-id", run_id, "--run-dir", str(run_dir),
-                      "--connect", endpoint, "--startup-timeout", repr(opts.startup_timeout), "--mode", opts.mode,
-                      "--log-level", opts.log_level, "--launcher-pid", str(os.getpid()),
-                      "--command-max-age", repr(opts.command_max_age)]
-            if opts.stream:
-                common += ["--stream", opts.stream]
+                      "--connect", endpoint, "--launcher-pid", str(os.getpid())]
 
             def spawn(role: str, args: list[str]) -> Child:
                 log_path = run_dir / f"{role}.log"
@@ -192,10 +188,10 @@ def launch(scenario, run_dir: Path, opts: RunOptions = RunOptions(), listen: lis
                     child = Child(role, hosts.start(i, n), run_dir / f"{role}.log", host=hosts.placed(i))
                     children.append(child)
                     return child
-                return spawn(role, ["-m", "agents", *common, "--id", str(i)] + (["--restart", str(n)] if n else []))
+                return spawn(role, ["-m", "agents", *common, *option_flags(opts, AGENT_OPTIONS), "--id", str(i)]
+                             + (["--restart", str(n)] if n else []))
 
-            spawn("world", ["-m", "world", *common, "--command-timeout", repr(opts.command_timeout),
-                            "--step-deadline", repr(opts.step_deadline), "--on-overload", opts.on_overload])
+            spawn("world", ["-m", "world", *common, *option_flags(opts, WORLD_OPTIONS)])
             try:
                 for i in sc.ids:
                     spawn_agent(i)

@@ -37,14 +37,12 @@ class RunOptions:
     on_overload: str = "slow"  # realtime, when too many deadlines are missed: slow down, stop, or only warn
 
     def __post_init__(self) -> None:
-        if self.mode not in MODES:
-            raise ValueError(f"mode: expected one of {', '.join(MODES)}, got {self.mode!r}")
-        if self.log_level not in LOG_LEVELS:
-            raise ValueError(f"log-level: expected one of {', '.join(LOG_LEVELS)}, got {self.log_level!r}")
+        for name, choices in (("mode", MODES), ("log_level", LOG_LEVELS), ("on_overload", ON_OVERLOAD)):
+            if getattr(self, name) not in choices:
+                raise ValueError(f"{name.replace('_', '-')}: expected one of {', '.join(choices)}, "
+                                 f"got {getattr(self, name)!r}")
         if self.stream is not None and not self.stream.startswith(STREAM_SCHEMES):
             raise ValueError(f"stream: expected a {' or '.join(STREAM_SCHEMES)} URL, got {self.stream!r}")
-        if self.on_overload not in ON_OVERLOAD:
-            raise ValueError(f"on-overload: expected one of {', '.join(ON_OVERLOAD)}, got {self.on_overload!r}")
         if self.rate is not None:
             if self.mode != "realtime":
                 raise ValueError("rate: only the realtime mode has a rate")
@@ -54,6 +52,10 @@ class RunOptions:
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name.replace('_', '-')}: must be positive, got {getattr(self, name)}")
 
+
+# The options each process takes (`rate` is applied by the launcher, in the scenario file).
+AGENT_OPTIONS = ("mode", "startup_timeout", "log_level", "stream", "command_max_age")
+WORLD_OPTIONS = AGENT_OPTIONS + ("command_timeout", "step_deadline", "on_overload")
 
 _DEFAULTS = RunOptions()
 _HELP = {
@@ -89,6 +91,17 @@ def add_option_args(parser: argparse.ArgumentParser, names: tuple[str, ...]) -> 
         else:
             parser.add_argument(flag, type=float, default=getattr(_DEFAULTS, name), help=_HELP[name],
                                 metavar="HZ" if name == "rate" else "S")
+
+
+def option_flags(opts: RunOptions, names: tuple[str, ...]) -> list[str]:
+    """The flags that `add_option_args(parser, names)` parses back into these options (a
+    field that is None is left out)."""
+    out: list[str] = []
+    for name in names:
+        value = getattr(opts, name)
+        if value is not None:
+            out += ["--" + name.replace("_", "-"), value if isinstance(value, str) else repr(value)]
+    return out
 
 
 def options_from_args(a: argparse.Namespace) -> RunOptions:

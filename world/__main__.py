@@ -13,7 +13,7 @@ from pathlib import Path
 from bus.lifecycle import add_launcher_arg, die_with_launcher
 from bus.session import add_connect_arg, client_config_from_args
 from scenario import ScenarioError, load
-from scenario.modes import add_option_args, options_from_args
+from scenario.modes import WORLD_OPTIONS, add_option_args, options_from_args
 from world.node import run
 
 
@@ -22,8 +22,7 @@ def main(argv=None) -> int:
     p.add_argument("--scenario", required=True, type=Path)
     p.add_argument("--run-id", required=True)
     p.add_argument("--run-dir", required=True, type=Path)
-    add_option_args(p, ("mode", "startup_timeout", "command_timeout", "step_deadline", "log_level", "stream",
-                        "command_max_age", "on_overload"))
+    add_option_args(p, WORLD_OPTIONS)
     add_launcher_arg(p)
     add_connect_arg(p)
     a = p.parse_args(argv)

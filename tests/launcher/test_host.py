@@ -65,7 +65,7 @@ def test_a_hosted_agent_gets_the_runs_options_as_a_local_one_does(tmp_path):
 
     from bus.lifecycle import add_launcher_arg
     from bus.session import add_connect_arg
-    from scenario.modes import add_option_args, options_from_args
+    from scenario.modes import AGENT_OPTIONS, add_option_args, options_from_args
 
     msg = dataclasses.replace(_start("x"), log_level="WARNING", command_max_age=0.2, stream="rerun+http://h:9876/proxy",
                               restart=2)
@@ -74,7 +74,7 @@ def test_a_hosted_agent_gets_the_runs_options_as_a_local_one_does(tmp_path):
     p = argparse.ArgumentParser()
     for flag in ("--scenario", "--id", "--run-id", "--run-dir", "--restart"):
         p.add_argument(flag)
-    add_option_args(p, ("mode", "startup_timeout", "log_level", "stream", "command_max_age"))
+    add_option_args(p, AGENT_OPTIONS)
     add_connect_arg(p)
     add_launcher_arg(p)
     parsed = p.parse_args(args[2:])
