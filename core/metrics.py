@@ -73,9 +73,14 @@ def min_distances(S: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     Only the pairs a < b are computed: (s_b - s_a)^2 equals (s_a - s_b)^2 exactly, and the
     first minimum of the full matrix in row order is always an upper-triangle entry.
     """
-    dist, ia, ib = pair_distances(S)
+    return closest_pairs(*pair_distances(S))
+
+
+def closest_pairs(dist: np.ndarray, ia: np.ndarray, ib: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """From `pair_distances`: each state's smallest distance (k,) and its pair's rows a < b
+    (the first minimum in `np.triu_indices` order)."""
     at = np.argmin(dist, axis=1)
-    return dist[np.arange(len(S)), at], ia[at], ib[at]
+    return dist[np.arange(len(dist)), at], ia[at], ib[at]
 
 
 def pair_distances(S: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -84,8 +84,7 @@ class WorldRecorder:
 
     def _send_batch(self, steps: np.ndarray, pos: np.ndarray) -> None:
         dist, ia, ib = metrics.pair_distances(pos)
-        at = np.argmin(dist, axis=1)  # as metrics.min_distances, from the one matrix
-        value, a, b = dist[np.arange(len(steps)), at], ia[at], ib[at]
+        value, a, b = metrics.closest_pairs(dist, ia, ib)  # metrics.min_distances, from the one matrix
         self._note_collisions(steps, dist, ia, ib)
         agreed = self.buf_agreed[: len(steps)]
         if (agreed[:, :, 0] == 1.0).all() and not agreed[:, :, 1].any():
