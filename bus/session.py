@@ -78,11 +78,16 @@ def router_config(listen: list[str], connect: list[str] = ()) -> zenoh.Config:
     return conf
 
 
-def free_tcp_endpoint(host: str = "127.0.0.1") -> str:
-    """A TCP endpoint on a port that is free now (for a router this process will host)."""
+def free_port(host: str = "127.0.0.1") -> int:
+    """A TCP port on `host` that is free now."""
     with socket.socket() as sock:
         sock.bind((host, 0))
-        return f"tcp/{host}:{sock.getsockname()[1]}"
+        return sock.getsockname()[1]
+
+
+def free_tcp_endpoint(host: str = "127.0.0.1") -> str:
+    """A TCP endpoint on a port that is free now (for a router this process will host)."""
+    return f"tcp/{host}:{free_port(host)}"
 
 
 def add_connect_arg(parser: argparse.ArgumentParser) -> None:

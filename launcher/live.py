@@ -30,17 +30,12 @@ from pathlib import Path
 from typing import TextIO
 
 import recording
+from bus.session import free_port
 from launcher.rundir import UserError
 
 DEFAULT_PORT = 9876  # Rerun's own default gRPC port
 READY_TIMEOUT = 30.0  # s for the proxy to listen
 LOG_FILE = "live.log"  # the proxy's and the viewer's output, in the run folder
-
-
-def free_port(host: str = "127.0.0.1") -> int:
-    with socket.socket() as sock:
-        sock.bind((host, 0))
-        return sock.getsockname()[1]
 
 
 def grpc_url(host: str, port: int) -> str:
