@@ -9,6 +9,7 @@ cross the bus bit-exact. `decode` validates everything and raises `WireError` wi
 from __future__ import annotations
 
 import math
+import sys
 from dataclasses import dataclass
 from typing import ClassVar
 
@@ -258,22 +259,40 @@ TYPES: dict[str, type[Message]] = {
 }
 
 
-def _pack_value(kind: str, value):
+_LITTLE = sys.byteorder == "little"  # the wire's float64 are little-endian: a memoryview reads them as is
+_F8 = np.dtype("<f8")
+
+
+def _pack_array(kind: str, value):
+    # tobytes() writes C order whatever the layout; only another dtype needs converting.
+    a = value if type(value) is np.ndarray and value.dtype == _F8 else np.ascontiguousarray(value, dtype="<f8")
+    rows, cols = (a.shape if a.ndim == 2 else (1, a.shape[0]) if kind == "vec" else (a.shape[0], 1))
+    return [rows, cols, a.tobytes()]
+
+
+def _pack_ids(value):
+    return [int(x) for x in value]
+
+
+def _pack_fault(value):
+    return value.as_table()
+
+
+def _packer(kind: str):
+    """How a field of `kind` goes into the map; None: as it is."""
     if kind in ("rows", "vec", "floats", "table"):
-        a = np.ascontiguousarray(value, dtype="<f8")
-        rows, cols = (a.shape if a.ndim == 2 else (1, a.shape[0]) if kind == "vec" else (a.shape[0], 1))
-        return [rows, cols, a.tobytes()]
-    if kind == "ids":
-        return [int(x) for x in value]
-    if kind == "fault":
-        return value.as_table()
-    return value
+        return lambda value: _pack_array(kind, value)
+    return {"ids": _pack_ids, "fault": _pack_fault}.get(kind)
+
+
+_PACKERS = {cls: tuple((name, _packer(kind)) for name, kind in cls.SPEC.items()) for cls in TYPES.values()}
 
 
 def encode(msg: Message) -> bytes:
+    fields = msg.__dict__
     body = {"schema": SCHEMA_VERSION, "type": msg.TYPE, "sender": msg.sender, "seq": msg.seq, "t": msg.t}
-    for name, kind in msg.SPEC.items():
-        body[name] = _pack_value(kind, getattr(msg, name))
+    for name, pack in _PACKERS[type(msg)]:
+        body[name] = fields[name] if pack is None else pack(fields[name])
     return msgpack.packb(body, use_bin_type=True)
 
 
@@ -311,8 +330,38 @@ def _ids(raw, name: str, dim: int):
     return tuple(raw)
 
 
+
+
+def _finite(data: bytes) -> bool:
+    """Every float64 in `data` is finite. The sum of finite numbers is finite unless it
+    overflows, and one NaN or infinity makes it non-finite: only then is each value
+    looked at. A fraction of a microsecond, against several for `np.isfinite(a).all()`."""
+    if not _LITTLE:
+        return bool(np.isfinite(np.frombuffer(data, dtype="<f8")).all())
+    values = memoryview(data).cast("d")
+    return math.isfinite(sum(values)) or all(map(math.isfinite, values))
+
+
+def _read_only(a: np.ndarray) -> np.ndarray:
+    a.setflags(write=False)
+    return a
+
+
+# The empty arrays a message carries (no obstacle, no passage in range) are shared; like
+# every decoded array they are read-only.
+_EMPTY: dict[tuple[int, ...], np.ndarray] = {}
+
+
+def _empty(shape: tuple[int, ...]) -> np.ndarray:
+    a = _EMPTY.get(shape)
+    if a is None:
+        a = _EMPTY[shape] = _read_only(np.zeros(shape))
+    return a
+
+
 def _array(raw, name: str, dim: int, kind: str):
-    """An array field: "rows" (k, dim), "vec" (dim,), "floats" (k,), "table" (k, any)."""
+    """An array field: "rows" (k, dim), "vec" (dim,), "floats" (k,), "table" (k, any).
+    The array is a read-only view of the payload's bytes (no copy)."""
     if type(raw) is not list or len(raw) != 3:
         raise WireError("type", f"{name}: expected [rows, cols, bytes]")
     rows, cols, data = raw
@@ -321,12 +370,16 @@ def _array(raw, name: str, dim: int, kind: str):
     want_cols = dim if kind in ("rows", "vec") else 1 if kind == "floats" else cols
     if cols != want_cols or (kind == "vec" and rows != 1) or len(data) != rows * cols * 8:
         raise WireError("shape", f"{name}: shape ({rows}, {cols}) with {len(data)} bytes, dim = {dim}")
-    a = np.frombuffer(data, dtype="<f8").reshape(rows, cols).astype(float)
-    if rows and not np.isfinite(a).all():
+    if rows == 0:
+        return _empty((0,) if kind == "floats" else (0, cols))
+    if not _finite(data):
         raise WireError("non-finite", f"{name}: NaN or infinite value")
-    if kind == "vec":
-        return a[0]
-    return a[:, 0] if kind == "floats" else a
+    a = np.frombuffer(data, dtype="<f8")
+    if not _LITTLE:
+        a = _read_only(a.astype(float))
+    if kind == "vec" or kind == "floats":
+        return a
+    return a.reshape(rows, cols)
 
 
 def _rows(raw, name: str, dim: int):
@@ -365,35 +418,47 @@ _FIELDS = {cls: frozenset({"schema", "type", "sender", "seq", "t", *cls.SPEC}) f
 _SPECS = {cls: tuple((name, _UNPACK[kind]) for name, kind in cls.SPEC.items()) for cls in TYPES.values()}
 
 
+_LIMITS: dict = {}  # `expect` -> (the classes, the largest payload they allow)
+
+
+def _limits(expect) -> tuple[tuple[type[Message], ...], int]:
+    got = _LIMITS.get(expect)
+    if got is None:
+        kinds = expect if isinstance(expect, tuple) else (expect,)
+        got = _LIMITS[expect] = (kinds, max(getattr(k, "MAX_PAYLOAD", MAX_PAYLOAD) for k in kinds))
+    return got
+
+
 def decode(payload: bytes, expect: type[Message] | tuple[type[Message], ...], dim: int, sender: str | None = None) -> Message:
     """Decode and validate one message of type `expect` (or one of several) with arrays of
     dimension `dim`. `sender`, if given, is the only sender allowed on the key the message
     came from.
     """
-    kinds = expect if isinstance(expect, tuple) else (expect,)
-    limit = max(getattr(k, "MAX_PAYLOAD", MAX_PAYLOAD) for k in kinds)
+    kinds, limit = _limits(expect)
     if len(payload) > limit:
         raise WireError("oversized", f"{len(payload)} bytes > {limit}")
     try:
         body = msgpack.unpackb(payload, raw=False, strict_map_key=True)
     except Exception as exc:  # msgpack raises several unrelated types on garbage
         raise WireError("not-msgpack", str(exc) or type(exc).__name__) from None
-    if not isinstance(body, dict):
+    if type(body) is not dict:
         raise WireError("not-msgpack", "top level is not a map")
     if body.get("schema") != SCHEMA_VERSION:
         raise WireError("schema", f"version {body.get('schema')!r}, expected {SCHEMA_VERSION}")
     cls = TYPES.get(body.get("type")) if isinstance(body.get("type"), str) else None
     if cls not in kinds:
         raise WireError("type", f"message type {body.get('type')!r}, expected {' or '.join(k.TYPE for k in kinds)}")
-    expect = cls
-    if body.keys() != _FIELDS[expect]:
-        raise WireError("type", f"fields {sorted(map(str, body))}, expected {sorted(_FIELDS[expect])}")
+    if body.keys() != _FIELDS[cls]:
+        raise WireError("type", f"fields {sorted(map(str, body))}, expected {sorted(_FIELDS[cls])}")
     if type(body["sender"]) is not str:
         raise WireError("type", "sender: expected a string")
     if sender is not None and body["sender"] != sender:
         raise WireError("sender", f"{body['sender']!r} on a key that belongs to {sender!r}")
     values = {"sender": body["sender"], "seq": _int(body["seq"], "seq", dim), "t": _float(body["t"], "t", dim)}
-    for name, unpack in _SPECS[expect]:
+    for name, unpack in _SPECS[cls]:
         values[name] = unpack(body[name], name, dim)
-    return expect(**values)
-
+    # Every field is checked above; a frozen dataclass's __init__ would only set them one
+    # by one through object.__setattr__, a few microseconds per message.
+    msg = object.__new__(cls)
+    msg.__dict__.update(values)
+    return msg
