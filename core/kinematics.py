@@ -147,21 +147,37 @@ def sense(s: np.ndarray, i: int, neighbours: np.ndarray, d: float,
                   *_sense_world(s[i], s.shape[1], obstacles, sensing_range, passages))
 
 
+def _nothing_around(m: int) -> tuple[np.ndarray, ...]:
+    """`_sense_world` with no obstacle and no passage: five empty arrays."""
+    return np.zeros((0, m)), np.zeros((0, m)), np.zeros(0), np.zeros((0, m)), np.zeros((0, 8))
+
+
 def sense_all(s: np.ndarray, neighbours: list[np.ndarray], d: float, obstacles: list[ObstacleNow] = (),
               sensing_range: float = np.inf, passages: np.ndarray = NO_PASSAGES) -> list[Sensed]:
     """`sense(s, i, neighbours[i], d, ...)` for every row i at once: one (n, n, m)
-    difference instead of n. Each value is computed by the same operations as in `sense`,
-    so the results are identical to the last bit."""
+    difference instead of n, and one gather of the rows every agent senses. Each value is
+    computed by the same operations as in `sense`, so the results are identical to the
+    last bit."""
     rel = s[None, :, :] - s[:, None, :]  # rel[i, j] = s_j - s_i
     dist = np.sqrt((rel * rel).sum(axis=2))
     near = dist <= d
     np.fill_diagonal(near, False)
-    m = s.shape[1]
+    n, m = s.shape
+    rows, cols = np.nonzero(near)  # row-major: each agent's proximity ids in order
+    rel_near = rel[rows, cols]
+    ends = np.searchsorted(rows, np.arange(1, n + 1)).tolist()
+    near_ids = cols.tolist()
+    counts = [len(nb) for nb in neighbours]
+    rel_nb = rel[np.repeat(np.arange(n), counts), np.concatenate([np.asarray(nb, dtype=np.intp) for nb in neighbours])]
+    # The same empty arrays for every agent when there is nothing else to sense.
+    around = None if len(obstacles) or len(passages) else _nothing_around(m)
     out = []
-    for i, nb in enumerate(neighbours):
-        idx = np.flatnonzero(near[i])
-        out.append(Sensed(rel[i][nb], tuple(idx.tolist()), rel[i][idx],
-                          *_sense_world(s[i], m, obstacles, sensing_range, passages)))
+    a = b = 0
+    for i in range(n):
+        e, c = ends[i], b + counts[i]
+        out.append(Sensed(rel_nb[b:c], tuple(near_ids[a:e]), rel_near[a:e],
+                          *(around or _sense_world(s[i], m, obstacles, sensing_range, passages))))
+        a, b = e, c
     return out
 
 

@@ -1,8 +1,9 @@
 import numpy as np
 
 from core import metrics
+from scenario.model import Obstacle, Passage
 from core import laws
-from core.kinematics import clip_speed, euler_step, obstacles_at, sense, sense_all
+from core.kinematics import NO_PASSAGES, clip_speed, euler_step, obstacles_at, passage_rows, sense, sense_all
 
 
 def test_euler_step_is_s_plus_dt_v():
@@ -44,14 +45,21 @@ def test_convergence_time_is_the_last_entry_into_the_band():
 
 def test_sense_all_equals_sense_for_every_agent_to_the_last_bit():
     rng = np.random.default_rng(5)
+    circle = Obstacle(shape="circle", convex=True, center=(0.3, 0.0), radius=0.2, velocity=(0.1, 0.0))
+    polygon = Obstacle(shape="polygon", convex=False, velocity=(0.0, 0.0), vertices=((-1.0, -1.0), (-0.5, -1.0), (-0.5, -0.5), (-0.8, -0.8), (-1.0, -0.5)))
+    passages = passage_rows([Passage(center=(0.5, 0.5), axis=(1.0, 1.0), length=1.0, width=0.6)])
+    worlds = {2: [((), NO_PASSAGES), (obstacles_at([circle, polygon], 0.4), passages)], 3: [((), NO_PASSAGES)]}
     for n, m in ((5, 2), (50, 2), (7, 3)):
-        for s in rng.normal(size=(20, n, m)) * 0.6:
-            nb = [np.sort(rng.choice(n, 2, replace=False)) for _ in range(n)]
-            for i, got in enumerate(sense_all(s, nb, 0.5)):
-                want = sense(s, i, nb[i], 0.5)
-                assert got.proximity == want.proximity
-                for a, b in zip(got[::2] + got[3:], want[::2] + want[3:]):
-                    np.testing.assert_array_equal(a, b)
+        for obstacles, rows in worlds[m]:
+            for s in rng.normal(size=(10, n, m)) * 0.6:
+                # 0 to 3 neighbours each (a leader senses none), any order of rows
+                nb = [np.sort(rng.choice(n, rng.integers(0, 4), replace=False)) for _ in range(n)]
+                for i, got in enumerate(sense_all(s, nb, 0.5, obstacles, 0.8, rows)):
+                    want = sense(s, i, nb[i], 0.5, obstacles, 0.8, rows)
+                    assert got.proximity == want.proximity
+                    for a, b in zip(got[::2] + got[3:], want[::2] + want[3:]):
+                        assert a.shape == b.shape
+                        np.testing.assert_array_equal(a, b)
 
 
 def test_batched_metrics_equal_the_per_step_ones_to_the_last_bit():
