@@ -19,24 +19,31 @@ class AgentRecorder:
         self.id, self.dim, self.neighbours = agent_id, dim, neighbours
         self.dt_ns = recording.dt_nanoseconds(dt)
         self.prefix = p = f"agents/{agent_id}"
+        # A step's row: the five terms (m each), Ω_i, the proximity count, then what was
+        # sensed of each neighbour (m each, NaN when not sensed this step).
         series = {f"{p}/law/{term}": dim for term in ("F_s", "f_a", "f_o", "u_o", "v")}
         series[f"{p}/law/omega"] = 1
-        series |= {f"{p}/sensed/{j}": dim for j in neighbours}
         series[f"{p}/sensed/proximity_count"] = 1
+        series |= {f"{p}/sensed/{j}": dim for j in neighbours}
         self.columns = recording.StepColumns(self.rec, self.dt_ns, series)
+        self.sensed_at = 5 * dim + 2
         self.t_flush = time.monotonic()
         self.a1_row = 0
 
     def step(self, msg, terms) -> None:
         """One step's percept `msg` (a `bus.wire.Sensing`) and the `core.controller.Terms`."""
-        p = self.prefix
-        row = {f"{p}/law/F_s": terms.F_s, f"{p}/law/f_a": terms.f_a, f"{p}/law/f_o": terms.f_o,
-               f"{p}/law/u_o": terms.u_o, f"{p}/law/omega": (float(terms.omega),),
-               f"{p}/law/v": terms.v, f"{p}/sensed/proximity_count": (len(msg.proximity),)}
-        sensed = dict(zip(msg.neighbours, msg.rel_neighbours))
-        for j in self.neighbours:  # a neighbour not sensed this step is recorded as NaN
-            row[f"{p}/sensed/{j}"] = sensed.get(j, np.full(self.dim, np.nan))
-        self.columns.append(msg.step, row)
+        m, at = self.dim, self.sensed_at
+        row = self.columns.row(msg.step)
+        row[0:m], row[m:2 * m], row[2 * m:3 * m], row[3 * m:4 * m], row[4 * m:5 * m] = \
+            terms.F_s, terms.f_a, terms.f_o, terms.u_o, terms.v
+        row[5 * m] = float(terms.omega)
+        row[5 * m + 1] = len(msg.proximity)
+        if msg.neighbours == self.neighbours:
+            row[at:] = msg.rel_neighbours.ravel()
+        else:
+            sensed = dict(zip(msg.neighbours, msg.rel_neighbours))
+            for k, j in enumerate(self.neighbours):
+                row[at + k * m:at + (k + 1) * m] = sensed.get(j, np.nan)
         if time.monotonic() - self.t_flush > recording.FLUSH_PERIOD:
             # A SIGKILLed agent keeps everything up to here (docs/faults.md).
             self.t_flush = time.monotonic()

@@ -19,8 +19,14 @@ import weakref
 from pathlib import Path
 
 import numpy as np
+import pyarrow as pa
 import rerun as rr
 import rerun.blueprint as rrb
+
+# pyarrow imports pandas (installed with rerun's [catalog] extra) on its first conversion
+# of a numpy array: a third of a second, which would otherwise stall every process at its
+# first flush, in the middle of the run. Done here, at start-up (once, in a fork server).
+pa.array(np.zeros(1, dtype=np.int64), pa.int64())
 
 APP_ID = "formation-swarm"
 FLUSH_EVERY = 500  # steps buffered between send_columns calls (and file flushes)
@@ -80,24 +86,36 @@ def text(rec: rr.RecordingStream, entity: str, step: int, dt_ns: int, message: s
 class StepColumns:
     """Per-step rows of float64 scalars for a fixed set of entities, sent in batches.
 
-    `entities` maps an entity path to its row width (e.g. m for a position).
+    `entities` maps an entity path to its row width (e.g. m for a position); a step's row
+    is their values side by side, in that order. A caller fills the row in place (`row`),
+    so no per-step dict is built.
     """
 
     def __init__(self, rec: rr.RecordingStream, dt_ns: int, entities: dict[str, int], capacity: int = FLUSH_EVERY):
         self.rec, self.dt_ns, self.capacity = rec, dt_ns, capacity
-        self.entities = dict(entities)
+        self.slices: dict[str, slice] = {}
+        at = 0
+        for e, w in entities.items():
+            self.slices[e] = slice(at, at + w)
+            at += w
         self.steps = np.empty(capacity, dtype=np.int64)
-        self.values = {e: np.empty((capacity, w)) for e, w in self.entities.items()}
+        self.buf = np.empty((capacity, at))
         self.count = 0
 
-    def append(self, step: int, row: dict[str, np.ndarray]) -> None:
-        k = self.count
-        self.steps[k] = step
-        for e, buf in self.values.items():
-            buf[k] = row[e]
-        self.count += 1
+    def row(self, step: int) -> np.ndarray:
+        """The row of `step`, (width,), to fill before the next call (a full batch is sent
+        first)."""
         if self.count == self.capacity:
             self.flush()
+        k = self.count
+        self.steps[k] = step
+        self.count = k + 1
+        return self.buf[k]
+
+    def append(self, step: int, row: dict[str, np.ndarray]) -> None:
+        out = self.row(step)
+        for e, sl in self.slices.items():
+            out[sl] = row[e]
 
     def flush(self) -> None:
         k = self.count
@@ -108,8 +126,8 @@ class StepColumns:
             rr.TimeColumn("step", sequence=steps.copy()),
             rr.TimeColumn("sim_time", duration=(steps * self.dt_ns).astype("timedelta64[ns]")),
         ]
-        for e, buf in self.values.items():
-            self.rec.send_columns(e, indexes=indexes, columns=rr.Scalars.columns(scalars=buf[:k].copy()))
+        for e, sl in self.slices.items():
+            self.rec.send_columns(e, indexes=indexes, columns=rr.Scalars.columns(scalars=self.buf[:k, sl].copy()))
         self.count = 0
 
 

@@ -181,8 +181,8 @@ def realtime_loop(world) -> dict:
                 world.end_early("overloaded", f"overloaded: {100 * iv['peak_miss_rate']:.0f} % of the commands missed "
                                               f"their deadline over {overload.window} steps at t = {iv['start']:.3f} s; "
                                               f"--on-overload stop ended the run")
-            cols.append(k - 1, {f"world/realtime/agent_{i}/{what}": (x[r],) for r, i in enumerate(sc.ids)
-                                for what, x in (("status", st), ("sensing_age", age[k - 1]))})
+            row = cols.row(k - 1)  # agent by agent: status, sensing age
+            row[0::2], row[1::2] = st, age[k - 1]
             with latest.lock:
                 evading = latest.evading.copy()
             s = world.end_step(k, s, v, evading)
