@@ -27,6 +27,7 @@ class Lockstep:
         self.lock = threading.Lock()
         self.complete = threading.Event()
         self.stale = 0
+        self.waiting = 0
 
     def begin(self, step: int, expect: list[int] | None = None, accept: list[int] | None = None) -> None:
         """Step `step` waits for the commands of `expect` (default all) and takes those of
@@ -41,8 +42,9 @@ class Lockstep:
                 self.expect[self.row[i]] = True
             for i in (accept if accept is not None else expect) or ():
                 self.accept[self.row[i]] = True
+            self.waiting = int(self.expect.sum())  # expected commands not yet in
             self.complete.clear()
-            if self.got[self.expect].all():
+            if not self.waiting:
                 self.complete.set()
 
     def offer(self, agent: int, msg: wire.Command) -> None:
@@ -52,19 +54,23 @@ class Lockstep:
                 self.stale += 1
                 return
             self.v[r] = msg.v
-            self.agreed[r] = (msg.sigma, msg.theta)
-            self.evading[r] = bool(msg.evading)
+            self.agreed[r, 0], self.agreed[r, 1] = msg.sigma, msg.theta
+            self.evading[r] = msg.evading
             self.got[r] = True
-            if self.got[self.expect].all():
-                self.complete.set()
+            if self.expect[r]:
+                self.waiting -= 1
+                if not self.waiting:
+                    self.complete.set()
 
     def drop(self, agent: int) -> None:
         """Stop waiting for `agent` this step (it died): its velocity is zero."""
         with self.lock:
             r = self.row[agent]
+            if self.expect[r] and not self.got[r]:
+                self.waiting -= 1
             self.expect[r] = self.accept[r] = self.got[r] = False
             self.v[r] = 0.0
-            if self.got[self.expect].all():
+            if not self.waiting:
                 self.complete.set()
 
     def received(self) -> dict[int, bool]:

@@ -68,6 +68,7 @@ class World(FaultLog, Checks):
         self.steps_done = 0
         self.t_first = self.t_last = None
         self.seq = 0
+        self.senders: dict[str, tuple[int, str]] = {}  # command key -> (agent, sender name)
         self.init_checks(scenario)
 
     # --- callbacks (zenoh threads) ---------------------------------------------------
@@ -95,10 +96,8 @@ class World(FaultLog, Checks):
     def on_command(self, sample: zenoh.Sample) -> None:
         key = str(sample.key_expr)
         try:
-            agent = keys.agent_of(key)
-            if agent not in self.lockstep.row:
-                raise wire.WireError("sender", f"no agent {agent} in this run")
-            msg = wire.decode(sample.payload.to_bytes(), wire.Command, self.sc.run.dim, keys.sender_name(agent))
+            agent, name = self.senders.get(key) or self._sender(key)
+            msg = wire.decode(sample.payload.to_bytes(), wire.Command, self.sc.run.dim, name)
         except (wire.WireError, ValueError) as err:
             kind = getattr(err, "kind", "key")
             self.bad[kind] = self.bad.get(kind, 0) + 1
@@ -106,6 +105,14 @@ class World(FaultLog, Checks):
                 log.warning("dropped a bad command on %s (%s); further ones are only counted", key, err)
             return
         self.lockstep.offer(agent, msg)
+
+    def _sender(self, key: str) -> tuple[int, str]:
+        """(agent id, sender name) of a command key of this run's agents, kept for the next."""
+        agent = keys.agent_of(key)
+        if agent not in self.lockstep.row:
+            raise wire.WireError("sender", f"no agent {agent} in this run")
+        got = self.senders[key] = (agent, keys.sender_name(agent))
+        return got
 
     def on_alive(self, sample: zenoh.Sample) -> None:
         agent = keys.agent_of(str(sample.key_expr))
