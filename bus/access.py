@@ -18,7 +18,8 @@ strings of `bus.keys`:
 - the control user (`formation fault`, `formation stop`) alone puts on the control keys.
 
 A denied message is dropped by the router without a word to the sender. The launcher's own
-session inside the router is no transport and is not filtered.
+session inside the router is no transport and is not filtered. A host daemon gives each run
+its own router with the same rules, for the agents placed on it (launcher/host.py).
 
 Secrets never go on a command line: each process gets a 0600 file in a 0700 folder of the
 run (`credentials_dir`), named by `--credentials FILE`.
@@ -43,6 +44,8 @@ CONTROL = "control"  # the launcher's control client: `formation fault`, `format
 SECRETS_DIR = "secrets"  # inside the run folder, 0700
 DICTIONARY = "router-users.txt"  # the router's user:password dictionary, 0600
 MAX_SESSIONS_SLACK = 16  # sessions beyond one per process: control clients, hosts, restarts
+RELAY = "relay"  # a host daemon's router, as its routers of each run see it (launcher/host.py)
+RELAY_LINK = "unixsock-stream"  # the only link a relay comes over
 
 
 def agent_user(agent: int) -> str:
@@ -74,9 +77,14 @@ def users(scenario, hosts: tuple[str, ...] = ()) -> tuple[str, ...]:
     return (WORLD, *(agent_user(i) for i in scenario.ids), CONTROL, *(host_user(h) for h in hosts))
 
 
+def new_credential(user: str) -> Credential:
+    """A fresh credential: 256 random bits (`secrets`)."""
+    return Credential(user, secrets.token_urlsafe(32))
+
+
 def make_credentials(scenario, hosts: tuple[str, ...] = ()) -> dict[str, Credential]:
-    """Fresh credentials for one run: 256 random bits per user (`secrets`)."""
-    return {u: Credential(u, secrets.token_urlsafe(32)) for u in users(scenario, hosts)}
+    """Fresh credentials for one run, one per user."""
+    return {u: new_credential(u) for u in users(scenario, hosts)}
 
 
 def credentials_dir(run_dir: Path) -> Path:
@@ -232,10 +240,16 @@ def grants(scenario, run: str) -> dict[str, dict[tuple[str, str], tuple[str, ...
     return out
 
 
-def access_rules(scenario, run: str, hosts: tuple[str, ...] = ()) -> dict:
+def access_rules(scenario, run: str, hosts: tuple[str, ...] = (), relay: str | None = None) -> dict:
     """The router's `access_control` section: default deny, one subject per user, one rule
     per (user, flow, message). Host daemons' routers relay for their own clients (which
-    their own copy of these rules filters), so a host user may carry anything of the run."""
+    their own copy of these rules filters), so a host user may carry anything of the run.
+
+    `relay`: the zid of the router this one links to through a unix socket, for a host
+    daemon's router of one run (launcher/host.py), which links to the daemon's own router:
+    that link may carry anything of the run. Its subject is that zid *and* that protocol,
+    and the run's router listens on TCP only, so no session opened to it can match: an
+    agent that claimed the zid would still come over TCP."""
     rules, subjects, policies = [], [], []
     for user, granted in grants(scenario, run).items():
         ids = []
@@ -246,14 +260,20 @@ def access_rules(scenario, run: str, hosts: tuple[str, ...] = ()) -> dict:
             ids.append(rid)
         subjects.append({"id": user, "usernames": [user]})
         policies.append({"id": user, "rules": ids, "subjects": [user]})
-    if hosts:
+
+    def carries(rule: str, key_exprs: list[str], carriers: list[dict]) -> None:
         every = ["put", "delete", "declare_subscriber", "query", "reply", "declare_queryable",
                  "liveliness_token", "liveliness_query", "declare_liveliness_subscriber"]
-        rules.append({"id": "hosts", "permission": "allow", "flows": ["ingress", "egress"], "messages": every,
-                      "key_exprs": [keys.run_space(run), *(keys.host_space(h) for h in hosts)]})
-        for h in hosts:
-            subjects.append({"id": host_user(h), "usernames": [host_user(h)]})
-        policies.append({"id": "hosts", "rules": ["hosts"], "subjects": [host_user(h) for h in hosts]})
+        rules.append({"id": rule, "permission": "allow", "flows": ["ingress", "egress"], "messages": every,
+                      "key_exprs": key_exprs})
+        subjects.extend(carriers)
+        policies.append({"id": rule, "rules": [rule], "subjects": [c["id"] for c in carriers]})
+
+    if hosts:
+        carries("hosts", [keys.run_space(run), *(keys.host_space(h) for h in hosts)],
+                [{"id": host_user(h), "usernames": [host_user(h)]} for h in hosts])
+    if relay is not None:
+        carries(RELAY, [keys.run_space(run)], [{"id": RELAY, "zids": [relay], "link_protocols": [RELAY_LINK]}])
     return {"enabled": True, "default_permission": "deny", "rules": rules, "subjects": subjects, "policies": policies}
 
 

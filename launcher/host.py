@@ -1,11 +1,12 @@
 """`formation host --name NAME --connect ENDPOINT [--listen ENDPOINT]`: the daemon of one
-extra machine. It hosts that machine's zenoh router (on `--listen`, linked to the
-launcher's router through `--connect`), announces itself with a liveliness token
+extra machine. It hosts that machine's zenoh router (linked to the launcher's router
+through `--connect`), announces itself with a liveliness token
 (`formation/host/<name>/alive`) and serves `formation run --place NAME=…`
 (launcher/placement.py) on its request key:
 
 - `HostStart`: checks the scenario text against its hash, writes it into the run's folder
-  under `--work` and starts the agents as clients of its own router, by pid;
+  under `--work`, opens the run's own router (below) and starts the agents as its
+  clients, by pid;
 - `HostSignal`: SIGTERM or SIGKILL to one of them (a stop, a `kill` fault);
 - `HostCollect`: the run's `.rrd`, `.json` and `.log` files in `FileChunk`s, then (with
   `release`) deletes them.
@@ -15,6 +16,12 @@ run goes (it stopped, died, or its link is gone for longer than zenoh's lease), 
 stops that run's agents. Its agents also get SIGTERM if the daemon itself dies
 (`--launcher-pid`, bus.lifecycle). It serves one run after another; Ctrl-C or SIGTERM stops it and its
 children.
+
+Each run gets a router of its own in the daemon (docs/security.md): on a fresh loopback
+port, with fresh credentials for the run's agents (0600 files in the run's folder) and the
+run's access rules, generated from the scenario by `bus.access` as for the launcher's
+router. It links to the daemon's router through a unix socket in the daemon's 0700
+`secrets` folder (the relay, which carries the run), and closes when the run ends.
 """
 
 from __future__ import annotations
@@ -26,7 +33,6 @@ import logging
 import os
 import queue
 import re
-import secrets
 import shutil
 import signal
 import subprocess
@@ -39,7 +45,7 @@ from pathlib import Path
 
 import zenoh
 
-from bus import keys, wire
+from bus import access, keys, wire
 from bus.session import check_endpoint, free_tcp_endpoint, publisher, router_config
 from bus.access import Credential, authenticate, host_user, private_dir, write_private
 from bus.tls import link_keys, use_tls
@@ -54,30 +60,28 @@ SCENARIO_FILE = "scenario.toml"
 SENT = ("*.rrd", "*.json", "*.log")  # what goes back to the launcher
 RUN_ID = re.compile(r"[A-Za-z0-9_-]{1,64}")
 
+SECRETS = "secrets"  # in the work folder, 0700: the relay's socket and its router's dictionary
+RELAY_SOCKET = "relay.sock"
+RELAY_USERS = "relay-users.txt"
+UNIX_PATH_MAX = 107  # bytes in a unix socket's path (Linux sun_path, less its NUL)
+LINK_WAIT = 5.0  # s for a run's router to link to the daemon's
 
 
-SECRETS = "secrets"  # in the work folder, 0700: the one credential of this daemon's own agents
-LOCAL_USERS = "local-users.txt"
-LOCAL_CREDENTIAL = "local.cred"
+def relay_endpoint(work: Path) -> str:
+    """Where the daemon's router listens for its runs' routers: a unix socket in its 0700
+    secrets folder (ValueError if `work` makes the path too long for one)."""
+    path = (Path(work) / SECRETS / RELAY_SOCKET).absolute()
+    if len(os.fsencode(path)) > UNIX_PATH_MAX:
+        raise ValueError(f"--work {work}: too long for the unix socket {path} (at most {UNIX_PATH_MAX} bytes)")
+    return f"{access.RELAY_LINK}/{path}"
 
 
-def local_credentials(work: Path) -> Path:
-    """A fresh credential for this daemon's own agents and its router's dictionary of it,
-    0600 files in a 0700 folder of the work folder; returns the agents' credential file."""
-    folder = private_dir(work / SECRETS)
-    cred = Credential("agents", secrets.token_urlsafe(32))
-    write_private(folder / LOCAL_CREDENTIAL, f"{cred.user}:{cred.password}\n")
-    write_private(folder / LOCAL_USERS, f"{cred.user}:{cred.password}\n")
-    return folder / LOCAL_CREDENTIAL
-
-
-def local_endpoint(listen: str) -> str:
-    """The endpoint this machine's clients use for a router listening on `listen`."""
-    for any_addr in ("0.0.0.0", "[::]"):
-        proto, sep, rest = listen.partition("/")
-        if sep and rest.startswith(any_addr + ":"):
-            return f"{proto}/127.0.0.1:{rest[len(any_addr) + 1:]}"
-    return listen
+def relay_credential(work: Path) -> Credential:
+    """A fresh credential for the runs' routers' links to the daemon's router, and that
+    router's dictionary of it (0600 in the 0700 secrets folder)."""
+    cred = access.new_credential(access.RELAY)
+    write_private(private_dir(Path(work) / SECRETS) / RELAY_USERS, f"{cred.user}:{cred.password}\n")
+    return cred
 
 
 @dataclass
@@ -98,17 +102,22 @@ class HostedRun:
     procs: dict[str, Proc] = field(default_factory=dict)
     watch: object = None  # the liveliness subscriber on the launcher's token
     launcher_gone: bool = False
+    router: zenoh.Session | None = None  # the run's own router, its agents' only endpoint
+    endpoint: str = ""
 
     def running(self) -> list[Proc]:
         return [p for p in self.procs.values() if p.popen.poll() is None]
+
+    def credential(self, agent: int) -> Path:
+        return access.credential_path(self.folder, access.agent_user(agent))
 
 
 class Host:
     """One `formation host` daemon: its state and the handlers of the launcher's requests."""
 
-    def __init__(self, name: str, work: Path, endpoint: str, credentials: Path | None = None):
+    def __init__(self, name: str, work: Path, endpoint: str, credentials: Credential | None = None):
         self.name, self.work, self.endpoint = keys.check_host_name(name), Path(work), endpoint
-        self.credentials = credentials  # what its agents present to its router, or None
+        self.credentials = credentials  # what the runs' routers present at `endpoint` (the relay), or None
         self.sender = f"host-{name}"
         self.runs: dict[str, HostedRun] = {}
         self.gone: queue.Queue[str] = queue.Queue()  # runs whose launcher token went
@@ -166,6 +175,7 @@ class Host:
             folder.mkdir(parents=True, exist_ok=True)
             (folder / SCENARIO_FILE).write_text(msg.scenario)
             hosted = HostedRun(msg.run, folder, msg.sha256)
+            self._open_router(session, hosted, sc)
             run = msg.run
 
             def on_launcher(sample: zenoh.Sample) -> None:
@@ -186,7 +196,7 @@ class Host:
             raise ValueError(f"run {msg.run}: {', '.join(busy)} still running")
         out = []
         for i, role in roles.items():
-            args = agent_args(msg, i, hosted.folder, self.endpoint, os.getpid(), self.credentials)
+            args = agent_args(msg, i, hosted.folder, hosted.endpoint, os.getpid(), hosted.credential(i))
             with open(hosted.folder / f"{role}.log", "wb") as log_file:
                 popen = subprocess.Popen([sys.executable, "-P", *args], stdout=log_file, stderr=subprocess.STDOUT,
                                          stdin=subprocess.DEVNULL, start_new_session=True, cwd=hosted.folder)
@@ -194,6 +204,39 @@ class Host:
             log.info("%s: run %s: started %s (pid %d)", self.name, msg.run, role, popen.pid)
             out.append(self.state(msg.run, p))
         return out
+
+    def _open_router(self, session: zenoh.Session, hosted: HostedRun, sc) -> None:
+        """The run's own router: fresh credentials for each of its agents, the run's rules
+        (`bus.access`, as on the launcher's router), a link to this daemon's router, which
+        it lets carry the run. OSError if it does not open or link."""
+        dictionary = access.write_credentials(hosted.folder, {
+            u: access.new_credential(u) for u in map(access.agent_user, sc.ids)})
+        relay = str(session.info.zid())
+        endpoint = free_tcp_endpoint()
+        conf = router_config([endpoint], [self.endpoint])
+        conf.insert_json5("scouting/gossip/enabled", "false")  # it links to the relay and to nothing else
+        if self.credentials is not None:
+            authenticate(conf, self.credentials)
+        access.enforce(conf, dictionary, access.access_rules(sc, hosted.run, relay=relay), access.max_sessions(sc))
+        try:
+            router = zenoh.open(conf)
+        except zenoh.ZError as exc:  # e.g. its port was taken meanwhile
+            access.remove_credentials(hosted.folder)
+            raise OSError(f"run {hosted.run}: its router: {str(exc).split(' at /')[0]}") from None
+        deadline = time.monotonic() + LINK_WAIT
+        while relay not in {str(z) for z in router.info.routers_zid()}:
+            if time.monotonic() > deadline:
+                router.close()
+                access.remove_credentials(hosted.folder)
+                raise OSError(f"run {hosted.run}: its router did not link to the host's within {LINK_WAIT:g} s")
+            time.sleep(0.01)
+        hosted.router, hosted.endpoint = router, endpoint
+
+    def _close_router(self, hosted: HostedRun) -> None:
+        if hosted.router is not None:
+            hosted.router.close()
+            hosted.router = None
+        access.remove_credentials(hosted.folder)
 
     def send_signal(self, msg: wire.HostSignal) -> list[bytes]:
         hosted = self.runs.get(msg.run)
@@ -234,6 +277,7 @@ class Host:
     def _forget(self, hosted: HostedRun) -> None:
         if hosted.watch is not None:
             hosted.watch.undeclare()
+        self._close_router(hosted)
         shutil.rmtree(hosted.folder, ignore_errors=True)
         del self.runs[hosted.run]
         log.info("%s: run %s: released", self.name, hosted.run)
@@ -264,6 +308,7 @@ class Host:
         for hosted in [h for h in self.runs.values() if h.launcher_gone and not h.running()]:
             if hosted.watch is not None:  # nobody will ask for it: forget the run, keep its files
                 hosted.watch.undeclare()
+            self._close_router(hosted)
             del self.runs[hosted.run]
 
     def stop_all(self) -> None:
@@ -278,16 +323,18 @@ class Host:
             except subprocess.TimeoutExpired:
                 self._send(p, signal.SIGKILL)
                 p.popen.wait()
+        for hosted in self.runs.values():
+            self._close_router(hosted)
 
 
 def serve(conf: zenoh.Config, name: str, work: Path, endpoint: str, stop: threading.Event,
-          credentials: Path | None = None) -> int:
+          credentials: Credential | None = None) -> int:
     host = Host(name, work, endpoint, credentials)
     with zenoh.open(conf) as session:
         queryable = session.declare_queryable(keys.host_request(name))
         exit_pub = publisher(session, keys.host_exit(name))  # reliable and never dropped
         token = session.liveliness().declare_token(keys.host_alive(name))
-        log.info("%s: ready; its agents connect to %s; files under %s", name, endpoint, work)
+        log.info("%s: ready; its runs' routers link to %s; files under %s", name, endpoint, work)
         try:
             while not stop.is_set():
                 query = queryable.try_recv()
@@ -315,8 +362,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--connect", action="append", required=True, metavar="ENDPOINT",
                    help="the launcher's zenoh router, e.g. tcp/192.168.1.10:7447 (repeatable)")
     p.add_argument("--listen", action="append", metavar="ENDPOINT",
-                   help="endpoint of this host's router; its agents connect to the first "
-                        "(default: tcp/127.0.0.1:<free port>)")
+                   help="an endpoint of this host's router besides its unix socket in --work (default: none; "
+                        "its agents connect to a router of their run)")
     p.add_argument("--work", type=Path, help="folder for the runs' files until they are sent "
                                              "(default: <temp dir>/formation-host-<name>)")
     p.add_argument("--keys", type=Path, metavar="FILE",
@@ -333,14 +380,15 @@ def main(a: argparse.Namespace) -> int:
         bundle, warning = link_keys(endpoints, a.keys, a.insecure)
         if bundle is not None and bundle.name != name:
             raise ValueError(f"--keys {a.keys}: the bundle is host {bundle.name!r}'s, not {name!r}'s")
+        work = a.work if a.work is not None else Path(tempfile.gettempdir()) / f"formation-host-{name}"
+        relay = relay_endpoint(work)
+        private_dir(work / SECRETS)
     except (ValueError, OSError) as exc:  # InsecureEndpoint is a ValueError
         print(f"error: {exc}", file=sys.stderr)
         return 2
     if warning:
         sys.stderr.write(warning)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
-    listen = list(a.listen) if a.listen else [free_tcp_endpoint()]
-    work = a.work if a.work is not None else Path(tempfile.gettempdir()) / f"formation-host-{name}"
     credentials = None
     stop = threading.Event()
 
@@ -351,17 +399,17 @@ def main(a: argparse.Namespace) -> int:
     for s in (signal.SIGINT, signal.SIGTERM):
         signal.signal(s, on_signal)
     try:
-        conf = router_config(listen, list(a.connect))
+        conf = router_config([*(a.listen or []), relay], list(a.connect))
         if bundle is not None:
             use_tls(conf, bundle)
             if bundle.password:  # its link to each run's router (bus.access: the hosts' rule) ...
                 authenticate(conf, Credential(host_user(name), bundle.password))
-                # ... and then its own router asks its agents for a credential too (zenoh's
-                # user/password handshake is all or nothing on a router): one of its own.
-                credentials = local_credentials(work)
+                # ... and then its own router asks for a credential too (zenoh's user/password
+                # handshake is all or nothing on a router): the relay's, of its runs' routers.
+                credentials = relay_credential(work)
                 conf.insert_json5("transport/auth/usrpwd/dictionary_file",
-                                  json.dumps(str(work / SECRETS / LOCAL_USERS)))
-        return serve(conf, name, work, local_endpoint(listen[0]), stop, credentials)
+                                  json.dumps(str(work / SECRETS / RELAY_USERS)))
+        return serve(conf, name, work, relay, stop, credentials)
     except zenoh.ZError as exc:  # e.g. the --listen port is taken
         print(f"error: {name}: {str(exc).split(' at /')[0]}", file=sys.stderr)
         return 1

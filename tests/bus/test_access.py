@@ -10,6 +10,7 @@ or sensing and communication, would show here.
 from __future__ import annotations
 
 import contextlib
+import json
 import time
 
 import pytest
@@ -333,3 +334,45 @@ def test_a_host_daemons_user_carries_its_run_and_nothing_else(sc, tmp_path):
 # test above checks its scope (this run's keys, not another's) with puts only.
 HOSTS_ONLY = {("ingress", m) for m in ("delete", "liveliness_query")} | {("egress", m) for m in (
     "delete", "declare_queryable", "liveliness_query", "declare_liveliness_subscriber")}
+
+
+def test_a_runs_router_on_a_host_lets_only_its_link_to_the_hosts_router_carry_the_run(sc, tmp_path):
+    """A host daemon's router of one run (launcher/host.py) links to the daemon's own
+    router through a unix socket; the relay rule lets that link carry the run both ways,
+    and a session that claims the daemon router's zid over TCP, holding agent 2's
+    credentials, gets no more than agent 2 may."""
+    creds = {u: c for u, c in access.make_credentials(sc).items() if u.startswith("agent-")}
+    dictionary = access.write_credentials(tmp_path, creds)
+    relay_ep = f"unixsock-stream/{tmp_path}/relay.sock"
+    with zenoh.open(router_config([relay_ep])) as host:
+        relay = str(host.info.zid())
+        endpoint = free_tcp_endpoint()
+        rules = access.access_rules(sc, RUN, relay=relay)
+        conf = access.enforce(router_config([endpoint], [relay_ep]), dictionary, rules, access.max_sessions(sc))
+        with zenoh.open(conf) as run_router, \
+                zenoh.open(access.authenticate(client_config([endpoint]), creds["agent-3"])) as agent3:
+            assert relay in {str(z) for z in run_router.info.routers_zid()}
+            got: set[tuple[str, str]] = set()  # (who heard, key)
+            for k in (keys.command(RUN, 3), keys.command(RUN, 4)):
+                host.declare_subscriber(k, lambda s: got.add(("host", str(s.key_expr))))
+            for k in (keys.sensing(RUN, 3), keys.sensing(RUN, 2)):
+                agent3.declare_subscriber(k, lambda s: got.add(("agent-3", str(s.key_expr))))
+            conf = access.authenticate(client_config([endpoint]), creds["agent-2"])
+            conf.insert_json5("id", json.dumps(relay))
+            try:
+                claimer = zenoh.open(conf)
+            except zenoh.ZError:
+                claimer = None  # refused outright: as good
+            pubs = [agent3.declare_publisher(keys.command(RUN, 3))]
+            pubs += [claimer.declare_publisher(keys.command(RUN, 4))] if claimer else []
+            pubs += [host.declare_publisher(k) for k in (keys.sensing(RUN, 3), keys.sensing(RUN, 2))]
+            expected = {("host", keys.command(RUN, 3)), ("agent-3", keys.sensing(RUN, 3))}
+            collect_until(got, expected, lambda: [p.put(b"x") for p in pubs])
+            if claimer is not None:
+                claimer.close()
+    assert got == expected, f"forged: {sorted(got - expected)}; lost: {sorted(expected - got)}"
+    relay_rule = next(r for r in rules["rules"] if r["id"] == access.RELAY)
+    assert relay_rule["key_exprs"] == [keys.run_space(RUN)]
+    assert next(s for s in rules["subjects"] if s["id"] == access.RELAY) == {
+        "id": access.RELAY, "zids": [relay], "link_protocols": ["unixsock-stream"]}
+    assert {(f, m) for r in rules["rules"] for f in r["flows"] for m in r["messages"]} <= set(TESTED) | HOSTS_ONLY

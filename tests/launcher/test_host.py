@@ -6,7 +6,7 @@ import hashlib
 import pytest
 
 from bus import wire
-from launcher.host import Host, agent_args, local_endpoint
+from launcher.host import UNIX_PATH_MAX, Host, agent_args, relay_endpoint
 from scenario import dumps, load
 from tests.conftest import SCENARIOS
 
@@ -54,10 +54,11 @@ def test_a_bad_mode_or_timeout_is_refused(host):
     assert host.runs == {}
 
 
-def test_agents_reach_a_router_listening_on_every_address_through_loopback():
-    assert local_endpoint("tcp/0.0.0.0:7447") == "tcp/127.0.0.1:7447"
-    assert local_endpoint("tcp/[::]:7000") == "tcp/127.0.0.1:7000"
-    assert local_endpoint("tcp/10.0.0.2:7447") == "tcp/10.0.0.2:7447"
+def test_the_relay_is_a_unix_socket_in_the_work_folders_secrets_and_a_too_long_path_is_refused(tmp_path):
+    assert relay_endpoint(tmp_path) == f"unixsock-stream/{tmp_path}/secrets/relay.sock"
+    deep = tmp_path / ("d" * (UNIX_PATH_MAX - len(str(tmp_path))))
+    with pytest.raises(ValueError, match=r"--work .*: too long for the unix socket"):
+        relay_endpoint(deep)
 
 
 def test_a_hosted_agent_gets_the_runs_options_as_a_local_one_does(tmp_path):

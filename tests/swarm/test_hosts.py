@@ -131,7 +131,7 @@ def test_three_namespaces_give_the_single_host_trajectories(tmp_path, hosts, sta
     np.testing.assert_allclose(tr.s, run_reference(load(scenario)).s, rtol=0, atol=1e-9)
     assert not _only_daemons_left(hosts)
     assert "released" in hosts.daemons["a"].log()  # the host keeps nothing of a finished run
-    assert [p.name for p in (hosts.work / "work-a").iterdir()] == ["secrets"]  # the daemon's own credential only
+    assert [p.name for p in (hosts.work / "work-a").iterdir()] == ["secrets"]  # the relay socket and its dictionary only
 
 
 def test_a_link_cut_and_a_kill_fault_on_other_hosts_are_survived(tmp_path, hosts, started):

@@ -5,10 +5,14 @@ request, the world's fault notice) at every step and listens to the whole run. T
 still equals the in-process reference, and the insider heard only agent 2's share."""
 
 import json
+import os
 import shutil
+import signal
+import stat
 import subprocess
 import sys
 import threading
+from pathlib import Path
 
 import numpy as np
 import zenoh
@@ -19,14 +23,14 @@ from core.reference import run_reference
 from recording.read import read_trajectories
 from launcher import keys as swarm_keys
 from scenario import load, parse_fault
-from tests.conftest import ROOT, SCENARIOS, run_scenario, variant
+from tests.conftest import ROOT, SCENARIOS, run_pids, run_scenario, variant
 
 
-def _forger(session, rid, sc, forged: list, stop: threading.Event):
-    """Agent 2's credentials, used against the others at each step it learns of."""
+def _forger(session, rid, sc, forged: list, stop: threading.Event, me: int = 2):
+    """Agent `me`'s credentials, used against the others at each step it learns of."""
     kill1 = parse_fault({"kind": "kill", "at": 0.0, "agent": 1}, "fault")
     kill3 = parse_fault({"kind": "kill", "at": 0.0, "agent": 3, "duration": 0.01, "restart": True}, "fault")
-    others = [i for i in sc.ids if i != 2]
+    others = [i for i in sc.ids if i != me]
     pubs = {k: session.declare_publisher(k) for k in
             [keys.command(rid, i) for i in others] + [keys.status(rid, 1), keys.control_fault(rid), keys.faults(rid)]}
 
@@ -46,7 +50,7 @@ def _forger(session, rid, sc, forged: list, stop: threading.Event):
                                                                     msg.step, kill3)))
         forged.append(msg.step)
 
-    return [session.declare_subscriber(keys.sensing(rid, 2), on_sensing)]
+    return [session.declare_subscriber(keys.sensing(rid, me), on_sensing)]
 
 
 def test_a_swarm_under_forged_commands_and_strangers_equals_the_reference(tmp_path, launcher):
@@ -118,3 +122,79 @@ def test_a_swarm_over_tls_on_loopback_equals_the_reference(tmp_path):
     assert out.returncode == 0, out.stderr[-2000:]
     tr = read_trajectories(run_dir)
     assert np.abs(tr.s - run_reference(load(path)).s).max() <= 1e-9
+
+
+def _every_key(rid, sc) -> list[str]:
+    """Every data key of a run (the control keys and each agent's and the world's)."""
+    per_agent = (keys.sensing, keys.command, keys.status, keys.round_, keys.evasion, keys.ack)
+    return ([k(rid, i) for i in sc.ids for k in per_agent]
+            + [keys.progress(rid), keys.faults(rid), keys.control_fault(rid), keys.control_stop(rid)])
+
+
+def test_inside_a_host_an_agents_credentials_act_and_hear_only_as_that_agent(tmp_path, launcher):
+    """A `formation host` daemon (on loopback here: the same code as on another machine)
+    runs agents 2 and 3 of paper-fig4. A process holding agent 3's credentials, the file the
+    host wrote for it, on the router the host opened for the run, forges agent 2's command
+    (an agent of the same host), the other agents' commands, agent 1's offset, kill requests
+    and fault notices at every step, and subscribes to every key of the run: the run equals
+    the in-process reference, and it hears only what agent 3 needs, nothing of agent 2's."""
+    authority = tmp_path / "keys"
+    swarm_keys.init(authority, "launcher")
+    swarm_keys.issue("h1", authority / "h1.json", authority)
+    link = "tls/" + free_tcp_endpoint().split("/", 1)[1]
+    work = tmp_path / "work"
+    with open(tmp_path / "host.log", "wb") as log:
+        daemon = subprocess.Popen([sys.executable, "-m", "launcher", "host", "--name", "h1", "--connect", link,
+                                   "--keys", str(authority / "h1.json"), "--work", str(work)],
+                                  cwd=ROOT, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
+    try:
+        path = variant(SCENARIOS / "paper-fig4.toml", tmp_path / "hosted.toml", duration="2.0")
+        sc = load(path)
+        run_dir = tmp_path / "run"
+        lz = launcher(["run", str(path), "--out", str(run_dir), "--listen", link, "--keys",
+                       str(authority / "launcher.json"), "--place", "h1=2,3", "--startup-timeout", "30"], run_dir)
+        lz.wait_for(lambda: "agent-3" in run_pids(run_dir), 60, "agent 3 to start on the host")
+        rid = json.loads((run_dir / "run.json").read_text())["run_id"]
+        argv = Path(f"/proc/{run_pids(run_dir)['agent-3']}/cmdline").read_bytes().decode().split("\0")
+        endpoint, cred_file = argv[argv.index("--connect") + 1], Path(argv[argv.index("--credentials") + 1])
+        assert cred_file == work / rid / access.SECRETS_DIR / "agent-3.cred"
+        assert stat.S_IMODE(cred_file.stat().st_mode) == 0o600
+        assert stat.S_IMODE(cred_file.parent.stat().st_mode) == 0o700
+        cred = access.read_credential(cred_file)
+        assert cred.password not in " ".join(argv)  # a path on its command line, never the secret
+        heard: set[str] = set()
+        forged: list[int] = []
+        stop = threading.Event()
+        try:
+            # Two sessions: one's own puts would reach its own subscribers locally.
+            with zenoh.open(access.authenticate(client_config([endpoint]), cred)) as session, \
+                    zenoh.open(access.authenticate(client_config([endpoint]), cred)) as listener:
+                declared = _forger(session, rid, sc, forged, stop, me=3)
+                declared += [listener.declare_subscriber(k, lambda s: heard.add(str(s.key_expr)))
+                             for k in _every_key(rid, sc)]
+                out = lz.wait(180)
+                stop.set()
+                del declared
+        finally:
+            stop.set()
+        assert out.returncode == 0, out.stderr[-2000:]
+        assert "enforces no credentials" not in out.stderr
+        assert len(forged) > 100, "the insider heard too few steps to attack them"
+        np.testing.assert_allclose(read_trajectories(run_dir).s, run_reference(sc).s, rtol=0, atol=1e-9)
+        s = json.loads((run_dir / "summary.json").read_text())
+        assert s["faults"]["live"] == 0 and s["faults"]["restarted"] == [] and s["faults"]["killed_by_fault"] == []
+        assert {r: p["host"] for r, p in s["processes"].items() if r in ("agent-2", "agent-3")} == {
+            "agent-2": "h1", "agent-3": "h1"}
+        # Agent 3 senses 1, talks to 2 and 4, and agent 2 senses it.
+        share = {keys.sensing(rid, 3), keys.faults(rid), keys.status(rid, 1), keys.evasion(rid, 1),
+                 keys.round_(rid, 2), keys.round_(rid, 4), keys.ack(rid, 2)}
+        assert keys.sensing(rid, 3) in heard and heard <= share, sorted(heard - share)
+        assert not (work / rid).exists(), "the host kept the run's folder (and its secrets)"
+    finally:
+        if daemon.poll() is None:
+            daemon.send_signal(signal.SIGINT)
+            try:
+                daemon.wait(timeout=20)
+            except subprocess.TimeoutExpired:
+                os.kill(daemon.pid, signal.SIGKILL)
+                daemon.wait()
