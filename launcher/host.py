@@ -215,6 +215,7 @@ class Host:
         endpoint = free_tcp_endpoint()
         conf = router_config([endpoint], [self.endpoint])
         conf.insert_json5("scouting/gossip/enabled", "false")  # it links to the relay and to nothing else
+        conf.insert_json5("scouting/delay", "0")  # zenoh.open waits 0.5 s for scouting: that link is waited for below
         if self.credentials is not None:
             authenticate(conf, self.credentials)
         access.enforce(conf, dictionary, access.access_rules(sc, hosted.run, relay=relay), access.max_sessions(sc))

@@ -2,7 +2,8 @@
 trying to open a session, and an insider holding agent 2's credentials forges what the
 other processes would say (commands of the other agents, a neighbour's offset, a kill
 request, the world's fault notice) at every step and listens to the whole run. The run
-still equals the in-process reference, and the insider heard only agent 2's share."""
+still equals the in-process reference, and the insider heard only agent 2's share. The
+same holds inside a `formation host` daemon, among the agents placed on it."""
 
 import json
 import os
