@@ -330,8 +330,9 @@ def test_a_host_daemons_user_carries_its_run_and_nothing_else(sc, tmp_path):
     assert {(f, m) for r in rules["rules"] for f in r["flows"] for m in r["messages"]} <= set(TESTED) | HOSTS_ONLY
 
 
-# Kinds only the hosts' rule emits. It is one grant of every kind on the run's keys; the
-# test above checks its scope (this run's keys, not another's) with puts only.
+# Kinds only the hosts' rule and the relay's emit. Each is one grant of every kind on the
+# run's keys; the tests check the hosts' scope (this run's keys, not another's) with puts,
+# and the relay's effect with puts both ways.
 HOSTS_ONLY = {("ingress", m) for m in ("delete", "liveliness_query")} | {("egress", m) for m in (
     "delete", "declare_queryable", "liveliness_query", "declare_liveliness_subscriber")}
 
