@@ -337,11 +337,10 @@ HOSTS_ONLY = {("ingress", m) for m in ("delete", "liveliness_query")} | {("egres
     "delete", "declare_queryable", "liveliness_query", "declare_liveliness_subscriber")}
 
 
-def test_a_runs_router_on_a_host_lets_only_its_link_to_the_hosts_router_carry_the_run(sc, tmp_path):
+def test_a_runs_router_on_a_host_lets_its_link_to_the_hosts_router_carry_the_run(sc, tmp_path):
     """A host daemon's router of one run (launcher/host.py) links to the daemon's own
     router through a unix socket; the relay rule lets that link carry the run both ways,
-    and a session that claims the daemon router's zid over TCP, holding agent 2's
-    credentials, gets no more than agent 2 may."""
+    while the agents on the run's router keep their own rules."""
     creds = {u: c for u, c in access.make_credentials(sc).items() if u.startswith("agent-")}
     dictionary = access.write_credentials(tmp_path, creds)
     relay_ep = f"unixsock-stream/{tmp_path}/relay.sock"
@@ -358,22 +357,34 @@ def test_a_runs_router_on_a_host_lets_only_its_link_to_the_hosts_router_carry_th
                 host.declare_subscriber(k, lambda s: got.add(("host", str(s.key_expr))))
             for k in (keys.sensing(RUN, 3), keys.sensing(RUN, 2)):
                 agent3.declare_subscriber(k, lambda s: got.add(("agent-3", str(s.key_expr))))
-            conf = access.authenticate(client_config([endpoint]), creds["agent-2"])
-            conf.insert_json5("id", json.dumps(relay))
-            try:
-                claimer = zenoh.open(conf)
-            except zenoh.ZError:
-                claimer = None  # refused outright: as good
-            pubs = [agent3.declare_publisher(keys.command(RUN, 3))]
-            pubs += [claimer.declare_publisher(keys.command(RUN, 4))] if claimer else []
+            pubs = [agent3.declare_publisher(k) for k in (keys.command(RUN, 3), keys.command(RUN, 4))]
             pubs += [host.declare_publisher(k) for k in (keys.sensing(RUN, 3), keys.sensing(RUN, 2))]
             expected = {("host", keys.command(RUN, 3)), ("agent-3", keys.sensing(RUN, 3))}
             collect_until(got, expected, lambda: [p.put(b"x") for p in pubs])
-            if claimer is not None:
-                claimer.close()
     assert got == expected, f"forged: {sorted(got - expected)}; lost: {sorted(expected - got)}"
     relay_rule = next(r for r in rules["rules"] if r["id"] == access.RELAY)
     assert relay_rule["key_exprs"] == [keys.run_space(RUN)]
-    assert next(s for s in rules["subjects"] if s["id"] == access.RELAY) == {
-        "id": access.RELAY, "zids": [relay], "link_protocols": ["unixsock-stream"]}
     assert {(f, m) for r in rules["rules"] for f in r["flows"] for m in r["messages"]} <= set(TESTED) | HOSTS_ONLY
+
+
+def test_a_session_over_tcp_that_claims_the_relays_zid_gets_only_its_users_rights(sc, tmp_path):
+    """The relay's subject is its zid and the unix socket together; a run's router listens on
+    TCP only, so a session that names itself with that zid still comes over TCP. (While
+    the relay is linked, zenoh refuses a second session under its zid anyway.)"""
+    creds = {u: c for u, c in access.make_credentials(sc).items() if u.startswith("agent-")}
+    dictionary = access.write_credentials(tmp_path, creds)
+    zid = "5eed" * 8
+    endpoint = free_tcp_endpoint()
+    conf = access.enforce(router_config([endpoint]), dictionary, access.access_rules(sc, RUN, relay=zid))
+    claim = access.authenticate(client_config([endpoint]), creds["agent-2"])
+    claim.insert_json5("id", json.dumps(zid))
+    with zenoh.open(conf) as run_router, zenoh.open(claim) as claimer, \
+            zenoh.open(access.authenticate(client_config([endpoint]), creds["agent-4"])) as agent4:
+        assert str(claimer.info.zid()) == zid
+        got: set[tuple[str, str]] = set()  # (who put, key)
+        run_router.declare_subscriber(keys.command(RUN, 4), lambda s: got.add((s.payload.to_string(), str(s.key_expr))))
+        pubs = [(name, s.declare_publisher(keys.command(RUN, 4))) for name, s in (("claimer", claimer),
+                                                                                   ("agent-4", agent4))]
+        expected = {("agent-4", keys.command(RUN, 4))}
+        collect_until(got, expected, lambda: [p.put(name) for name, p in pubs])
+    assert got == expected, f"forged: {sorted(got - expected)}; lost: {sorted(expected - got)}"
