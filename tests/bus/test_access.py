@@ -10,6 +10,7 @@ or sensing and communication, would show here.
 from __future__ import annotations
 
 import contextlib
+import json
 import time
 
 import pytest
@@ -329,7 +330,61 @@ def test_a_host_daemons_user_carries_its_run_and_nothing_else(sc, tmp_path):
     assert {(f, m) for r in rules["rules"] for f in r["flows"] for m in r["messages"]} <= set(TESTED) | HOSTS_ONLY
 
 
-# Kinds only the hosts' rule emits. It is one grant of every kind on the run's keys; the
-# test above checks its scope (this run's keys, not another's) with puts only.
+# Kinds only the hosts' rule and the relay's emit. Each is one grant of every kind on the
+# run's keys; the tests check the hosts' scope (this run's keys, not another's) with puts,
+# and the relay's effect with puts both ways.
 HOSTS_ONLY = {("ingress", m) for m in ("delete", "liveliness_query")} | {("egress", m) for m in (
     "delete", "declare_queryable", "liveliness_query", "declare_liveliness_subscriber")}
+
+
+def test_a_runs_router_on_a_host_lets_its_link_to_the_hosts_router_carry_the_run(sc, tmp_path):
+    """A host daemon's router of one run (launcher/host.py) links to the daemon's own
+    router through a unix socket; the relay rule lets that link carry the run both ways,
+    while the agents on the run's router keep their own rules."""
+    creds = {u: c for u, c in access.make_credentials(sc).items() if u.startswith("agent-")}
+    dictionary = access.write_credentials(tmp_path, creds)
+    relay_ep = f"unixsock-stream/{tmp_path}/relay.sock"
+    with zenoh.open(router_config([relay_ep])) as host:
+        relay = str(host.info.zid())
+        endpoint = free_tcp_endpoint()
+        rules = access.access_rules(sc, RUN, relay=relay)
+        conf = access.enforce(router_config([endpoint], [relay_ep]), dictionary, rules, access.max_sessions(sc))
+        with zenoh.open(conf) as run_router, \
+                zenoh.open(access.authenticate(client_config([endpoint]), creds["agent-3"])) as agent3:
+            assert relay in {str(z) for z in run_router.info.routers_zid()}
+            got: set[tuple[str, str]] = set()  # (who heard, key)
+            for k in (keys.command(RUN, 3), keys.command(RUN, 4)):
+                host.declare_subscriber(k, lambda s: got.add(("host", str(s.key_expr))))
+            for k in (keys.sensing(RUN, 3), keys.sensing(RUN, 2)):
+                agent3.declare_subscriber(k, lambda s: got.add(("agent-3", str(s.key_expr))))
+            pubs = [agent3.declare_publisher(k) for k in (keys.command(RUN, 3), keys.command(RUN, 4))]
+            pubs += [host.declare_publisher(k) for k in (keys.sensing(RUN, 3), keys.sensing(RUN, 2))]
+            expected = {("host", keys.command(RUN, 3)), ("agent-3", keys.sensing(RUN, 3))}
+            collect_until(got, expected, lambda: [p.put(b"x") for p in pubs])
+    assert got == expected, f"forged: {sorted(got - expected)}; lost: {sorted(expected - got)}"
+    relay_rule = next(r for r in rules["rules"] if r["id"] == access.RELAY)
+    assert relay_rule["key_exprs"] == [keys.run_space(RUN)]
+    assert {(f, m) for r in rules["rules"] for f in r["flows"] for m in r["messages"]} <= set(TESTED) | HOSTS_ONLY
+
+
+def test_a_session_over_tcp_that_claims_the_relays_zid_gets_only_its_users_rights(sc, tmp_path):
+    """The relay's subject is its zid and the unix socket together; a run's router listens on
+    TCP only, so a session that names itself with that zid still comes over TCP. (While
+    the relay is linked, zenoh refuses a second session under its zid anyway.)"""
+    creds = {u: c for u, c in access.make_credentials(sc).items() if u.startswith("agent-")}
+    dictionary = access.write_credentials(tmp_path, creds)
+    zid = "5eed" * 8
+    endpoint = free_tcp_endpoint()
+    conf = access.enforce(router_config([endpoint]), dictionary, access.access_rules(sc, RUN, relay=zid))
+    claim = access.authenticate(client_config([endpoint]), creds["agent-2"])
+    claim.insert_json5("id", json.dumps(zid))
+    with zenoh.open(conf) as run_router, zenoh.open(claim) as claimer, \
+            zenoh.open(access.authenticate(client_config([endpoint]), creds["agent-4"])) as agent4:
+        assert str(claimer.info.zid()) == zid
+        got: set[tuple[str, str]] = set()  # (who put, key)
+        run_router.declare_subscriber(keys.command(RUN, 4), lambda s: got.add((s.payload.to_string(), str(s.key_expr))))
+        pubs = [(name, s.declare_publisher(keys.command(RUN, 4))) for name, s in (("claimer", claimer),
+                                                                                   ("agent-4", agent4))]
+        expected = {("agent-4", keys.command(RUN, 4))}
+        collect_until(got, expected, lambda: [p.put(name) for name, p in pubs])
+    assert got == expected, f"forged: {sorted(got - expected)}; lost: {sorted(expected - got)}"
