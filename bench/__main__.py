@@ -241,7 +241,12 @@ def _measure(res: dict, section: str, key, what: str, fn, show) -> None:
         res.setdefault(section, {})[key] = r
 
 
+def _interrupted(signum, _frame) -> None:
+    raise KeyboardInterrupt  # a SIGTERM stops the benchmark as Ctrl-C does: through every `finally`
+
+
 def main(argv=None) -> int:
+    signal.signal(signal.SIGTERM, _interrupted)
     p = argparse.ArgumentParser(prog="python -m bench", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--out", type=Path, default=ROOT / "runs" / "bench")

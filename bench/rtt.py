@@ -185,7 +185,7 @@ def fanout(scenario_path: Path, folder: Path, agents: list[int] | None = None, r
     endpoint = free_tcp_endpoint()
     folder.mkdir(parents=True, exist_ok=True)
     dictionary = access.write_credentials(folder, access.make_credentials(sc))
-    startup_timeout = 60.0 + len(agents)  # the repliers start at once: n imports on the machine's cores
+    startup_timeout = 60.0 + 2.0 * len(agents)  # the repliers start at once: n imports on the machine's cores
     conf = access.enforce(router_config([endpoint]), dictionary, access.access_rules(sc, run), access.max_sessions(sc))
     cmd = [sys.executable, "-m", "bench.rtt"]
 
@@ -196,16 +196,17 @@ def fanout(scenario_path: Path, folder: Path, agents: list[int] | None = None, r
     try:
         with zenoh.open(conf):
             try:
-                for i in agents:
-                    procs.append(subprocess.Popen(
-                        [*cmd, "agent", *common(access.agent_user(i)), "--agent", str(i), "--dim", str(sc.run.dim)],
-                        cwd=ROOT))
+                # All at once, the sender first: it waits for the repliers' tokens.
                 sender = subprocess.Popen(
                     [*cmd, "world", *common(access.WORLD), "--scenario", str(scenario_path),
                      "--agents", *map(str, agents), "--rounds", str(rounds), "--warmup", str(warmup),
                      "--max-seconds", str(max_seconds), "--startup-timeout", str(startup_timeout)],
                     cwd=ROOT, stdout=subprocess.PIPE, text=True)
                 procs.append(sender)
+                for i in agents:
+                    procs.append(subprocess.Popen(
+                        [*cmd, "agent", *common(access.agent_user(i)), "--agent", str(i), "--dim", str(sc.run.dim)],
+                        cwd=ROOT))
                 out, _ = sender.communicate(timeout=startup_timeout + max_seconds + (warmup + 10) * REPLY_TIMEOUT)
             finally:
                 for p in procs:
