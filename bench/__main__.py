@@ -395,7 +395,7 @@ def table(res: dict) -> str:
                       " / ".join(_num(pss[k], "{:.0f}") for k in ("world", "agent_mean", "agent_max")) + " MB",
                       " / ".join(_num(rss[k], "{:.0f}") for k in ("world", "agent_max")) + " MB"]
         else:
-            cells += ["failed" if lk else "–"] + ["–"] * 6
+            cells += ["failed" if lk else "–"] + ["–"] * 5
         cells.append(f"{100 * r['deadline_miss_rate']:.2f} %, {r['command_latency_ms']['p99']:.1f} ms" if _ok(r)
                      else ("failed" if r else "–"))
         rows.append("| " + " | ".join(cells) + " |")

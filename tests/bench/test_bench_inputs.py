@@ -47,3 +47,28 @@ def test_generated_scenarios_are_valid_and_the_column_agrees_on_sigma_4():
     tr = run_reference(ring)
     gaps = tr.s[-1, 1:, 0] - tr.s[-1, :-1, 0]
     assert gaps.min() < 0.3  # sigma = 4 was agreed: the column shrinks from 1 m spacing towards 1 / 4
+
+
+def test_the_targets_are_judged_from_the_numbers_of_the_run():
+    from bench.__main__ import derive
+
+    def lock(sps, startup, pss):
+        return {"steps_per_second": sps, "agent_steps_per_second": sps * 5, "startup_seconds": startup,
+                "memory": {"pss_mb": {"world": 90.0, "agent_mean": pss, "agent_max": pss, "polls": 3}}}
+
+    def rt(miss):
+        return {"deadline_miss_rate": miss}
+
+    res = {"sizes": [5, 50, 100], "floor": {"median_us": 200.0},
+           "fanout": {5: {"rate_hz": 1000.0}, 50: {"rate_hz": 100.0}, 100: {"error": "no reply"}},
+           "lockstep": {5: lock(800.0, 3.0, 30.0), 50: lock(60.0, 4.0, 45.0), 100: lock(20.0, 12.0, 35.0)},
+           "realtime": {5: rt(0.0), 50: rt(0.005), 100: rt(0.2)},
+           "algorithm1": {"path": {"round_median_s": 300e-6}, "ring": {"round_median_s": 500e-6}}}
+    derive(res)
+    met = {t["target"].split(":")[0]: t["met"] for t in res["targets"]}
+    assert met["lockstep, 5 agents"] is True and met["lockstep, 50 agents"] is False  # 0.8 and 0.6
+    assert met["lockstep, 100 agents"] is None  # its floor failed: no ratio
+    assert (met["start-up, 50 agents"], met["start-up, 100 agents"]) == (True, False)
+    assert met["peak PSS per agent process under 40 MB (goal; largest over the lockstep runs)"] is False
+    assert met["real time at 100 Hz, 50 agents"] is True and res["realtime_largest_n_within_goal"] == 50
+    assert (met["Algorithm 1, path of 10"], met["Algorithm 1, ring of 10"]) == (True, False)  # 1.5 and 2.5
