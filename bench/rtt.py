@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import signal
 import subprocess
 import sys
@@ -40,7 +41,7 @@ from scenario import load
 ROOT = Path(__file__).resolve().parents[1]
 STOP = b"stop"  # not a wire message: tells a replier to leave
 REPLY_TIMEOUT = 10.0  # s a round waits for its replies before the floor fails
-LIFETIME = 900.0  # s a replier stays at most, should its sender never say stop
+LIFETIME = 900.0  # s a replier stays at most, should its sender never say stop and the benchmark live on
 
 
 def sensing_payloads(sc, step: int = 0) -> dict[int, bytes]:
@@ -82,7 +83,9 @@ def agent(conf: zenoh.Config, run: str, agent_id: int, dim: int, lifetime: float
 
         sub = session.declare_subscriber(keys.sensing(run, agent_id), on_sensing)
         token = session.liveliness().declare_token(keys.alive_agent(run, agent_id))
-        stop.wait(lifetime)
+        parent, deadline = os.getppid(), time.monotonic() + lifetime
+        while not stop.wait(1.0) and os.getppid() == parent and time.monotonic() < deadline:
+            pass  # a benchmark killed outright leaves no replier behind for long
         token.undeclare()
         del sub
     return 0
