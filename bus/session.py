@@ -75,6 +75,8 @@ def router_config(listen: list[str], connect: list[str] = ()) -> zenoh.Config:
     conf.insert_json5("listen/endpoints", json.dumps(list(listen)))
     if connect:
         conf.insert_json5("connect/endpoints", json.dumps(list(connect)))
+    else:  # zenoh.open would wait 0.5 s for links that scouting might make: there are none
+        conf.insert_json5("scouting/delay", "0")
     return conf
 
 

@@ -18,7 +18,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from core.agreement import passage_proposal, passed_any, should_start
+from core.agreement import NO_PASSAGE, passage_proposal, passed_any, should_start
 from core.controller import AgentModel, AgentParams, Terms, build_model, command, velocity_estimate
 
 NEVER_AGREED = -(10**9)  # the step of the last Algorithm 1 instance before any
@@ -85,7 +85,10 @@ def step(params: AgentParams, s: AgentState, x: Percept) -> tuple[AgentState, St
         ids, rel = tuple(ids[r] for r in keep), rel[keep]
     terms = command(s.model, x.t, rel, x.rel_proximity, x.rel_obstacles, x.rel_circles, x.circle_radii,
                     x.circle_velocities, s.v_est, s.hold, ids)
-    proposal, memory = passage_proposal(x.passages, s.model.known_offsets, params.d, s.memory)
+    if len(x.passages) or s.memory:
+        proposal, memory = passage_proposal(x.passages, s.model.known_offsets, params.d, s.memory)
+    else:  # what passage_proposal gives for no passage, seen now or before
+        proposal, memory = NO_PASSAGE, s.memory
     start = should_start(proposal, s.agreed, x.step - s.last_instance, params.retry_steps, passed_any(memory))
     evasion = terms.omega if terms.omega != s.evading else None
     new = replace(s, v_est=velocity_estimate(s.v_est, terms.v, params.dt), hold=terms.hold, memory=memory,
