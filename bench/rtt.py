@@ -34,7 +34,7 @@ import numpy as np
 import zenoh
 
 from bus import access, keys, wire
-from bus.session import add_connect_arg, client_config_from_args, free_tcp_endpoint, publisher, router_config
+from bus.session import add_connect_arg, client_config_from_args, free_tcp_endpoint, publisher, router_config, unix_endpoint
 from core.kinematics import obstacles_at, passage_rows, sense_all
 from scenario import load
 
@@ -185,8 +185,10 @@ def fanout(scenario_path: Path, folder: Path, agents: list[int] | None = None, r
     sc = load(scenario_path)
     agents = list(sc.ids) if agents is None else list(agents)
     run = uuid.uuid4().hex
-    endpoint = free_tcp_endpoint()
     folder.mkdir(parents=True, exist_ok=True)
+    # As `formation run` serves its own machine's processes: a unix socket (TCP loopback
+    # when the folder's path is too long for one).
+    endpoint = unix_endpoint(folder, f"router-{run[:8]}.sock") or free_tcp_endpoint()
     dictionary = access.write_credentials(folder, access.make_credentials(sc))
     startup_timeout = 60.0 + 2.0 * len(agents)  # the repliers start at once: n imports on the machine's cores
     conf = access.enforce(router_config([endpoint]), dictionary, access.access_rules(sc, run), access.max_sessions(sc))

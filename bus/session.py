@@ -59,6 +59,17 @@ def _base(mode: str) -> zenoh.Config:
     return conf
 
 
+UNIX_PATH_MAX = 107  # bytes in a unix socket's path (Linux sun_path, less its NUL)
+
+
+def unix_endpoint(folder: Path, name: str = "router.sock") -> str | None:
+    """A `unixsock-stream/` endpoint for a socket in `folder` (private to this user), for
+    the processes a router serves on its own machine: fewer copies and wake-ups than TCP
+    loopback (docs/benchmarks.md). None when the path is too long for a unix socket."""
+    path = str(Path(folder).resolve() / name)
+    return f"unixsock-stream/{path}" if len(path.encode()) <= UNIX_PATH_MAX else None
+
+
 def client_config(connect: list[str]) -> zenoh.Config:
     if not connect:
         raise ValueError("connect: a client needs at least one router endpoint")

@@ -9,8 +9,10 @@ import json
 import os
 import queue
 import signal
+import shutil
 import subprocess
 import sys
+import tempfile
 import time
 import uuid
 from dataclasses import dataclass, field
@@ -20,8 +22,8 @@ from typing import TextIO
 import zenoh
 
 import recording
-from bus import keys, wire
-from bus.session import free_tcp_endpoint, router_config
+from bus import access, keys, wire
+from bus.session import free_tcp_endpoint, router_config, unix_endpoint
 from launcher.fault import FaultActions
 from launcher.live import LiveView
 from launcher.progress import progress_line
@@ -114,7 +116,6 @@ def launch(scenario, run_dir: Path, opts: RunOptions = RunOptions(), listen: lis
     scenario_path = run_dir / SCENARIO_FILE
     scenario_path.write_text(dumps(sc))
     listen = list(listen) if listen else [free_tcp_endpoint()]
-    endpoint = listen[0]
     run_id = uuid.uuid4().hex
     t_launch = time.time()
     _write_run_json(run_dir, sc, run_id, listen, [], t_launch)  # the folder is a run's from here on
@@ -144,9 +145,19 @@ def launch(scenario, run_dir: Path, opts: RunOptions = RunOptions(), listen: lis
     failure: str | None = None
     run_access = RunAccess.for_run(run_dir, sc, run_id, tuple(places or ()), tls_keys, stream)
     hosts: Hosts | None = None
+    # This machine's children reach the router over a unix socket in a folder only this
+    # user can enter (the run's secrets, removed at the end; a short temporary one when
+    # that path is too long for a socket); hosts, `formation fault`/`stop` over `listen`.
+    socket_dir = None
+    local = unix_endpoint(access.private_dir(access.credentials_dir(run_dir)))
+    if local is None:
+        socket_dir = Path(tempfile.mkdtemp(prefix="formation-"))
+        local = unix_endpoint(socket_dir)
+    endpoint = local or listen[0]
     try:
         try:
-            router_session = zenoh.open(run_access.router(router_config(listen, list(connect))))
+            router_session = zenoh.open(run_access.router(router_config(listen + ([local] if local else []),
+                                                                        list(connect))))
         except zenoh.ZError as exc:  # e.g. the port is taken: zenoh's message ends in a source location
             raise UserError(f"cannot host the router on {', '.join(listen)}: {str(exc).split(' at /')[0]}") from None
         with router_session as router:
@@ -241,6 +252,8 @@ def launch(scenario, run_dir: Path, opts: RunOptions = RunOptions(), listen: lis
             token.undeclare()
     finally:
         _stop_all(children)
+        if socket_dir is not None:
+            shutil.rmtree(socket_dir, ignore_errors=True)
         if live is not None:
             live.stop(stream, run_dir)  # after the children: each has flushed its stream
         run_access.close()
