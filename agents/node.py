@@ -66,6 +66,7 @@ class Agent(Protocol):
         self.disagreements = 0  # instances that ended without every neighbour's values
         self.round_clock: dict[int, list[float]] = {}  # instance -> wall time each round began
         self.a1_timing: list[dict] = []  # per instance: seconds per round and in all (the benchmark's)
+        self.unrecorded: list[tuple[int, list]] = []  # (instance, round log) not recorded yet
         # Algorithm 2's notices: those of neighbours not yet due, and the acks this agent waits for.
         self.notices: list[wire.Evasion] = []
         self.acks_pending: set[int] = set()
@@ -288,6 +289,7 @@ class Agent(Protocol):
 
     def _finish(self) -> None:
         step = max(self.last_step, 0)
+        self._record_rounds()
         if self.bad.counts:
             self.rec.text(step, f"{self.name} dropped messages: {self.bad.counts}", level="WARN")
         if any(self.links.counts.values()):

@@ -32,6 +32,17 @@ class Protocol:
         """Put a command to the world, after the wall-clock delay of a `delay` fault with
         `commands = true` (a slow link to the world), if one is active at `step`."""
         self.cmd_line.send(cmd, self.links.command_delay(step))
+        if self.unrecorded and self.unrecorded[0][0] < step:
+            self._record_rounds()
+
+    def _record_rounds(self) -> None:
+        """Record the rounds of the finished Algorithm 1 instances. Not when an instance
+        ends: the agents end theirs within a hop or two of each other, and recording a
+        round log costs about as much CPU as the rounds; right after the next step's
+        command, the neighbours are done with it too."""
+        for instance, rounds in self.unrecorded:
+            self.rec.rounds(instance, rounds)
+        self.unrecorded = []
 
     def act_stale(self, payload: bytes) -> None:
         """Real time: sensing that waited in the mailbox more than `max_age` is not acted
@@ -139,7 +150,7 @@ class Protocol:
             ticks = began + [time.monotonic()]
             self.a1_timing.append({"instance": instance, "seconds": ticks[-1] - ticks[0],
                                    "round_seconds": [b - a for a, b in zip(ticks, ticks[1:])]})
-        self.rec.rounds(instance, finished.log)
+        self.unrecorded.append((instance, finished.log))
         if finished.missing:
             # Without every neighbour's value the max may not have reached everyone: say so
             # rather than use it silently. The larger (more contracted) value is kept.

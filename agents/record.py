@@ -48,16 +48,20 @@ class AgentRecorder:
 
     def rounds(self, instance: int, log: list) -> None:
         """An Algorithm 1 instance's rounds (`core.consensus.Instance.log`), one row each on
-        the `a1_row` timeline."""
-        for round_, sent, received, kept, missing in log:
-            recording.set_time(self.rec, instance, self.dt_ns)
-            self.rec.set_time("a1_row", sequence=self.a1_row)
-            self.a1_row += 1
-            self.rec.log(f"{self.prefix}/algorithm1", rr.Scalars([instance, round_, *sent, *kept, len(missing)]))
-            self.rec.log(f"{self.prefix}/algorithm1/rounds", rr.TextLog(
-                f"instance {instance} round {round_}: sent {sent}, received {dict(sorted(received.items()))}, kept {kept}"
-                + (f", no value from {list(missing)}" if missing else "")))
-        self.rec.reset_time()
+        the `a1_row` timeline, at step = instance; sent as columns (two calls, not two per
+        round)."""
+        n = len(log)
+        indexes = [rr.TimeColumn("step", sequence=np.full(n, instance)),
+                   rr.TimeColumn("sim_time", duration=np.full(n, instance * self.dt_ns).astype("timedelta64[ns]")),
+                   rr.TimeColumn("a1_row", sequence=np.arange(self.a1_row, self.a1_row + n))]
+        self.a1_row += n
+        scalars = np.array([[instance, round_, *sent, *kept, len(missing)] for round_, sent, _, kept, missing in log],
+                           dtype=float)
+        self.rec.send_columns(f"{self.prefix}/algorithm1", indexes=indexes, columns=rr.Scalars.columns(scalars=scalars))
+        self.rec.send_columns(f"{self.prefix}/algorithm1/rounds", indexes=indexes, columns=rr.TextLog.columns(text=[
+            f"instance {instance} round {round_}: sent {sent}, received {dict(sorted(received.items()))}, kept {kept}"
+            + (f", no value from {list(missing)}" if missing else "")
+            for round_, sent, received, kept, missing in log]))
 
     def close(self) -> None:
         self.columns.flush()
