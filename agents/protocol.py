@@ -37,9 +37,9 @@ class Protocol:
 
     def _record_rounds(self) -> None:
         """Record the rounds of the finished Algorithm 1 instances. Not when an instance
-        ends: the agents end theirs within a hop or two of each other, and recording a
-        round log costs about as much CPU as the rounds; right after the next step's
-        command, the neighbours are done with it too."""
+        ends: the agents end theirs within a hop or two of each other, and recording the
+        round logs cost over half as much CPU as the rounds (10 agents, 2 cores); right
+        after the next step's command, the neighbours are done with it too."""
         for instance, rounds in self.unrecorded:
             self.rec.rounds(instance, rounds)
         self.unrecorded = []
