@@ -359,43 +359,34 @@ def _empty(shape: tuple[int, ...]) -> np.ndarray:
     return a
 
 
-def _array(raw, name: str, dim: int, kind: str):
-    """An array field: "rows" (k, dim), "vec" (dim,), "floats" (k,), "table" (k, any).
-    The array is a read-only view of the payload's bytes (no copy)."""
-    if type(raw) is not list or len(raw) != 3:
-        raise WireError("type", f"{name}: expected [rows, cols, bytes]")
-    rows, cols, data = raw
-    if type(data) is not bytes or type(rows) is not int or type(cols) is not int or rows < 0 or cols < 0:
-        raise WireError("type", f"{name}: expected [rows, cols, bytes]")
-    want_cols = dim if kind in ("rows", "vec") else 1 if kind == "floats" else cols
-    if cols != want_cols or (kind == "vec" and rows != 1) or len(data) != rows * cols * 8:
-        raise WireError("shape", f"{name}: shape ({rows}, {cols}) with {len(data)} bytes, dim = {dim}")
-    if rows == 0:
-        return _empty((0,) if kind == "floats" else (0, cols))
-    if not _finite(data):
-        raise WireError("non-finite", f"{name}: NaN or infinite value")
-    a = np.frombuffer(data, dtype="<f8")
-    if not _LITTLE:
-        a = _read_only(a.astype(float))
-    if kind == "vec" or kind == "floats":
-        return a
-    return a.reshape(rows, cols)
+def _array_field(kind: str):
+    """The checker of an array field of `kind`: "rows" (k, dim), "vec" (dim,), "floats"
+    (k,), "table" (k, any). Its array is a read-only view of the payload's bytes (no copy)."""
+    flat = kind in ("vec", "floats")
+
+    def unpack(raw, name: str, dim: int):
+        if type(raw) is not list or len(raw) != 3:
+            raise WireError("type", f"{name}: expected [rows, cols, bytes]")
+        rows, cols, data = raw
+        if type(data) is not bytes or type(rows) is not int or type(cols) is not int or rows < 0 or cols < 0:
+            raise WireError("type", f"{name}: expected [rows, cols, bytes]")
+        want_cols = dim if kind in ("rows", "vec") else 1 if kind == "floats" else cols
+        if cols != want_cols or (kind == "vec" and rows != 1) or len(data) != rows * cols * 8:
+            raise WireError("shape", f"{name}: shape ({rows}, {cols}) with {len(data)} bytes, dim = {dim}")
+        if not rows:
+            return _empty((0,) if flat else (0, cols))
+        if not _finite(data):
+            raise WireError("non-finite", f"{name}: NaN or infinite value")
+        a = np.frombuffer(data, dtype="<f8")
+        if not _LITTLE:
+            a = _read_only(a.astype(float))
+        return a if flat else a.reshape(rows, cols)
+
+    unpack.__name__ = f"_{kind}"
+    return unpack
 
 
-def _rows(raw, name: str, dim: int):
-    return _array(raw, name, dim, "rows")
-
-
-def _vec(raw, name: str, dim: int):
-    return _array(raw, name, dim, "vec")
-
-
-def _floats(raw, name: str, dim: int):
-    return _array(raw, name, dim, "floats")
-
-
-def _table(raw, name: str, dim: int):
-    return _array(raw, name, dim, "table")
+_rows, _vec, _floats, _table = (_array_field(kind) for kind in ("rows", "vec", "floats", "table"))
 
 
 def _bytes(raw, name: str, dim: int):
