@@ -12,9 +12,9 @@ launcher's router through `--connect`), announces itself with a liveliness token
 
 Each exit is put on `formation/host/<name>/exit`. When the launcher's liveliness token of a
 run goes (it stopped, died, or its link is gone for longer than zenoh's lease), the host
-stops that run's agents. Its agents also get SIGTERM if the daemon itself dies
-(`--launcher-pid`, bus.lifecycle). It serves one run after another; Ctrl-C or SIGTERM stops it and its
-children.
+stops that run's agents. They are forked from its fork server (launcher/spawn.py), as the
+launcher's are, and get SIGTERM if the daemon itself dies (the server goes with it). It
+serves one run after another; Ctrl-C or SIGTERM stops it and its children.
 """
 
 from __future__ import annotations
@@ -23,7 +23,6 @@ import argparse
 import hashlib
 import json
 import logging
-import os
 import queue
 import re
 import secrets
@@ -43,6 +42,7 @@ from bus import keys, wire
 from bus.session import check_endpoint, free_tcp_endpoint, publisher, router_config
 from bus.access import Credential, authenticate, host_user, private_dir, write_private
 from bus.tls import link_keys, use_tls
+from launcher.spawn import ForkedProc, ForkServer
 from scenario import ScenarioError, loads
 from scenario.modes import AGENT_OPTIONS, RunOptions, option_flags
 
@@ -84,7 +84,7 @@ def local_endpoint(listen: str) -> str:
 class Proc:
     role: str
     agent: int
-    popen: subprocess.Popen
+    popen: ForkedProc
     stopped_by: str = ""
     term_at: float | None = None  # when it got SIGTERM (SIGKILL after GRACE)
     reported: bool = False
@@ -106,9 +106,11 @@ class HostedRun:
 class Host:
     """One `formation host` daemon: its state and the handlers of the launcher's requests."""
 
-    def __init__(self, name: str, work: Path, endpoint: str, credentials: Path | None = None):
+    def __init__(self, name: str, work: Path, endpoint: str, credentials: Path | None = None,
+                 spawner: ForkServer | None = None):
         self.name, self.work, self.endpoint = keys.check_host_name(name), Path(work), endpoint
         self.credentials = credentials  # what its agents present to its router, or None
+        self.spawner = spawner  # what forks its agents (None: it starts none)
         self.sender = f"host-{name}"
         self.runs: dict[str, HostedRun] = {}
         self.gone: queue.Queue[str] = queue.Queue()  # runs whose launcher token went
@@ -184,12 +186,12 @@ class Host:
         busy = [p.role for p in hosted.running() if p.agent in msg.agents]
         if busy:
             raise ValueError(f"run {msg.run}: {', '.join(busy)} still running")
+        if self.spawner is None:
+            raise OSError(f"host {self.name} starts no agents")
         out = []
         for i, role in roles.items():
-            args = agent_args(msg, i, hosted.folder, self.endpoint, os.getpid(), self.credentials)
-            with open(hosted.folder / f"{role}.log", "wb") as log_file:
-                popen = subprocess.Popen([sys.executable, "-P", *args], stdout=log_file, stderr=subprocess.STDOUT,
-                                         stdin=subprocess.DEVNULL, start_new_session=True, cwd=hosted.folder)
+            args = agent_args(msg, i, hosted.folder, self.endpoint, self.spawner.pid, self.credentials)
+            popen = self.spawner.start("agents", args, hosted.folder / f"{role}.log", cwd=hosted.folder)
             hosted.procs[role] = p = Proc(role, i, popen)
             log.info("%s: run %s: started %s (pid %d)", self.name, msg.run, role, popen.pid)
             out.append(self.state(msg.run, p))
@@ -282,7 +284,15 @@ class Host:
 
 def serve(conf: zenoh.Config, name: str, work: Path, endpoint: str, stop: threading.Event,
           credentials: Path | None = None) -> int:
-    host = Host(name, work, endpoint, credentials)
+    spawner = ForkServer()  # one import for all the runs it serves
+    try:
+        return _serve(Host(name, work, endpoint, credentials, spawner), conf, stop)
+    finally:
+        spawner.close()  # after stop_all: nothing of it is left to report
+
+
+def _serve(host: Host, conf: zenoh.Config, stop: threading.Event) -> int:
+    name, work, endpoint = host.name, host.work, host.endpoint
     with zenoh.open(conf) as session:
         queryable = session.declare_queryable(keys.host_request(name))
         exit_pub = publisher(session, keys.host_exit(name))  # reliable and never dropped
@@ -375,10 +385,11 @@ def run_options(msg: wire.HostStart) -> RunOptions:
 
 def agent_args(msg: wire.HostStart, agent: int, folder: Path, endpoint: str, parent: int,
                credentials: Path | None = None) -> list[str]:
-    """`python -P` arguments of an agent this host starts: the run's options as the
+    """`python -m agents` arguments of an agent this host starts: the run's options as the
     launcher's own agents get them, a client of this host's router, and SIGTERM when its
-    `parent` (this daemon) dies, as a local agent when its launcher dies (bus.lifecycle)."""
-    args = ["-m", "agents", "--scenario", str(folder / SCENARIO_FILE), "--id", str(agent),
+    `parent` (this daemon's fork server) dies, as a local agent when its launcher dies
+    (bus.lifecycle)."""
+    args = ["--scenario", str(folder / SCENARIO_FILE), "--id", str(agent),
             "--run-id", msg.run, "--run-dir", str(folder), "--connect", endpoint, "--launcher-pid", str(parent),
             *option_flags(run_options(msg), AGENT_OPTIONS)]
     if credentials is not None:

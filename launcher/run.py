@@ -28,6 +28,7 @@ from launcher.progress import progress_line
 from launcher.rundir import (RUN_JSON_TMP, SCENARIO_FILE, STOP_SENDER, UserError, launcher_identity, prepare_out,
                              run_files)
 from launcher.secure import RunAccess
+from launcher.spawn import ForkServer
 from launcher.placement import Hosts, PlacementError
 from scenario import dumps
 from scenario.modes import AGENT_OPTIONS, WORLD_OPTIONS, RunOptions, option_flags
@@ -40,12 +41,12 @@ UNSAFE_EXIT = 3  # exit code of a run that ran to its end but collided or diverg
 @dataclass
 class Child:
     role: str  # "world" or "agent-<i>"
-    proc: subprocess.Popen
+    proc: object  # a spawn.ForkedProc, or a placement.RemoteProc: the part of subprocess.Popen used here
     log_path: Path
     returncode: int | None = None
     stopped_by: str | None = None  # "SIGTERM"/"SIGKILL" when the launcher had to stop it
     killed_by_fault: bool = False  # a `kill` fault: its end is no failure
-    host: str = "local"  # or the `formation host` it runs on (proc is then a placement.RemoteProc)
+    host: str = "local"  # or the `formation host` it runs on
 
     def poll(self) -> int | None:
         if self.returncode is None:
@@ -144,6 +145,7 @@ def launch(scenario, run_dir: Path, opts: RunOptions = RunOptions(), listen: lis
     failure: str | None = None
     run_access = RunAccess.for_run(run_dir, sc, run_id, tuple(places or ()), tls_keys, stream)
     hosts: Hosts | None = None
+    spawner = ForkServer()  # it imports while the router opens and the hosts answer
     try:
         try:
             router_session = zenoh.open(run_access.router(router_config(listen, list(connect))))
@@ -165,20 +167,14 @@ def launch(scenario, run_dir: Path, opts: RunOptions = RunOptions(), listen: lis
             notices: queue.Queue = queue.Queue()
             fault_sub = router.declare_subscriber(keys.faults(run_id), lambda s: notices.put(s.payload.to_bytes()))
             common = ["--scenario", str(scenario_path), "--run-id", run_id, "--run-dir", str(run_dir),
-                      "--connect", endpoint, "--launcher-pid", str(os.getpid())]
+                      "--connect", endpoint, "--launcher-pid", str(spawner.pid)]  # their parent
 
-            def spawn(role: str, args: list[str]) -> Child:
+            def spawn(role: str, module: str, args: list[str]) -> Child:
+                # Forked, each in its own session: a Ctrl-C on the terminal reaches the
+                # launcher only, which then stops the children in order (launcher/spawn.py).
+                # --credentials: a file only this user can read; never the secret itself.
                 log_path = run_dir / f"{role}.log"
-                with open(log_path, "wb") as log_file:
-                    # A new session: a Ctrl-C on the terminal reaches the launcher only,
-                    # which then stops the children in order.
-                    # -P: the working directory does not come first on sys.path, so a folder
-                    # holding packages named like ours cannot shadow them.
-                    # --credentials: a file only this user can read; never the secret itself.
-                    args = [*args, *run_access.child_args(role)]
-                    proc = subprocess.Popen([sys.executable, "-P", *args], stdout=log_file, stderr=subprocess.STDOUT,
-                                            stdin=subprocess.DEVNULL, start_new_session=True)
-                child = Child(role, proc, log_path)
+                child = Child(role, spawner.start(module, [*args, *run_access.child_args(role)], log_path), log_path)
                 children.append(child)
                 return child
 
@@ -188,10 +184,10 @@ def launch(scenario, run_dir: Path, opts: RunOptions = RunOptions(), listen: lis
                     child = Child(role, hosts.start(i, n), run_dir / f"{role}.log", host=hosts.placed(i))
                     children.append(child)
                     return child
-                return spawn(role, ["-m", "agents", *common, *option_flags(opts, AGENT_OPTIONS), "--id", str(i)]
+                return spawn(role, "agents", [*common, *option_flags(opts, AGENT_OPTIONS), "--id", str(i)]
                              + (["--restart", str(n)] if n else []))
 
-            spawn("world", ["-m", "world", *common, *option_flags(opts, WORLD_OPTIONS)])
+            spawn("world", "world", [*common, *option_flags(opts, WORLD_OPTIONS)])
             try:
                 for i in sc.ids:
                     spawn_agent(i)
@@ -241,6 +237,7 @@ def launch(scenario, run_dir: Path, opts: RunOptions = RunOptions(), listen: lis
             token.undeclare()
     finally:
         _stop_all(children)
+        spawner.close()
         if live is not None:
             live.stop(stream, run_dir)  # after the children: each has flushed its stream
         run_access.close()

@@ -70,14 +70,13 @@ def test_a_hosted_agent_gets_the_runs_options_as_a_local_one_does(tmp_path):
     msg = dataclasses.replace(_start("x"), log_level="WARNING", command_max_age=0.2, stream="rerun+http://h:9876/proxy",
                               restart=2)
     args = agent_args(msg, 3, tmp_path, "tcp/127.0.0.1:7447", 4242)
-    assert args[:2] == ["-m", "agents"]
     p = argparse.ArgumentParser()
     for flag in ("--scenario", "--id", "--run-id", "--run-dir", "--restart"):
         p.add_argument(flag)
     add_option_args(p, AGENT_OPTIONS)
     add_connect_arg(p)
     add_launcher_arg(p)
-    parsed = p.parse_args(args[2:])
+    parsed = p.parse_args(args)
     assert parsed.launcher_pid == 4242  # it dies with the daemon that started it
     opts = options_from_args(parsed)
     assert (opts.log_level, opts.command_max_age, opts.stream) == ("WARNING", 0.2, "rerun+http://h:9876/proxy")
