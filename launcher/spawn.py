@@ -6,8 +6,8 @@ run, not once per process, and the children share those pages.
 imports `PRELOAD`, freezes the heap for the garbage collector and then, on request over a
 private socket pair, forks. A child starts as `python -P -m MODULE ARGS` would: its own
 session (setsid), its log file as stdout and stderr, stdin from /dev/null, the working
-directory it was given, `sys.argv` and `__main__` set by `runpy`, the interpreter's normal
-exit. The server reports each child's pid and, when it reaps it, its exit status; it also
+directory it was given, its command line as ps shows it, `sys.argv` and `__main__` set by
+`runpy`, the interpreter's normal exit. The server reports each child's pid and, when it reaps it, its exit status; it also
 sends the parent's signals, so that a pid is never signalled after it was reaped and
 possibly reused. `ForkedProc` stands for one child where the launcher expects a
 `subprocess.Popen`: pid, returncode, poll, wait, send_signal, terminate, kill.
@@ -36,6 +36,8 @@ import sys
 import threading
 from dataclasses import dataclass
 from pathlib import Path
+
+import setproctitle
 
 from bus.lifecycle import die_with_launcher
 
@@ -269,6 +271,11 @@ def main(argv: list[str]) -> None:
     job = serve(fd, preload)
     if job is None:
         return
+    # What ps, /proc/PID/cmdline and a check of a pid against its run id see: the command
+    # that would have started it (joined by spaces, where exec separates by NULs).
+    comm = Path("/proc/self/comm").read_text().strip()
+    setproctitle.setproctitle(" ".join([sys.executable, "-P", "-m", job.module, *job.args]))
+    setproctitle.setthreadtitle(comm)  # and the name top shows, which setproctitle changes too: as exec set it
     sys.argv = ["-m", *job.args]  # runpy puts the module's path in sys.argv[0]
     runpy.run_module(job.module, run_name="__main__", alter_sys=True)
 
