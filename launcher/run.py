@@ -146,6 +146,7 @@ def launch(scenario, run_dir: Path, opts: RunOptions = RunOptions(), listen: lis
     run_access = RunAccess.for_run(run_dir, sc, run_id, tuple(places or ()), tls_keys, stream)
     hosts: Hosts | None = None
     spawner = ForkServer()  # it imports while the router opens and the hosts answer
+    live_info["fork_server"] = spawner.pid  # the children's parent
     try:
         try:
             router_session = zenoh.open(run_access.router(router_config(listen, list(connect))))

@@ -3,7 +3,7 @@ preloaded fork server, so that numpy, zenoh, rerun and the project are imported 
 run, not once per process, and the children share those pages.
 
 `ForkServer` (the parent's side) starts `python -P -m launcher.spawn FD PARENT`, which
-imports `PRELOAD`, freezes the heap for the garbage collector and then, on request over a
+imports `PRELOAD` and what rerun imports on first use (`recording.warm_up`), freezes the heap for the garbage collector and then, on request over a
 private socket pair, forks. A child starts as `python -P -m MODULE ARGS` would: its own
 session (setsid), its log file as stdout and stderr, stdin from /dev/null, the working
 directory it was given, its command line as ps shows it, `sys.argv` and `__main__` set by
@@ -39,6 +39,7 @@ from pathlib import Path
 
 import setproctitle
 
+import recording
 from bus.lifecycle import die_with_launcher
 
 # What the children import (not their __main__ modules: runpy runs those afresh, and warns
@@ -196,6 +197,7 @@ def serve(fd: int, preload: list[str]) -> Job | None:
     with no frame of the server's beneath it but `main`)."""
     for name in preload:
         importlib.import_module(name)
+    recording.warm_up()
     gc.collect()
     gc.freeze()  # the preloaded objects go to a generation the collector never touches: fewer pages copied
     sock = socket.socket(fileno=fd)

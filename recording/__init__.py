@@ -127,6 +127,25 @@ def send_points(rec: rr.RecordingStream, entity: str, steps: np.ndarray, dt_ns: 
     )
 
 
+def warm_up() -> None:
+    """Build one of each kind of thing a process logs, with no stream: rerun imports some
+    400 modules (pandas among them) on the first archetype built, 0.1-0.5 s of a process's
+    start-up; a fork server (launcher/spawn.py) does it once for all its children."""
+    steps = np.arange(2)
+    rr.TextLog("warm-up", level="INFO")
+    rr.SeriesLines(names=["x"])
+    rr.Scalars([0.0])
+    rr.Scalars.columns(scalars=np.zeros((2, 1)))
+    rr.TimeColumn("step", sequence=steps)
+    rr.TimeColumn("sim_time", duration=steps.astype("timedelta64[ns]"))
+    for m, Points, Strips in ((2, rr.Points2D, rr.LineStrips2D), (3, rr.Points3D, rr.LineStrips3D)):
+        Points.columns(positions=np.zeros((2, m))).partition(np.ones(2, dtype=int))
+        Strips([np.zeros((2, m))], colors=[(0, 0, 0)])
+    rr.Ellipsoids3D(centers=[(0.0, 0.0, 0.0)], half_sizes=[(1.0, 1.0, 1.0)])
+    for dim in (2, 3):
+        blueprint(dim)
+
+
 def blueprint(dim: int) -> rrb.Blueprint:
     """The layout a run opens with: the world on the left, the two metrics on the right."""
     world = (rrb.Spatial2DView if dim == 2 else rrb.Spatial3DView)(name="World", origin="/world", contents="/world/**")

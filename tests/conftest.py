@@ -42,8 +42,8 @@ def run_pids(run_dir: Path) -> dict[str, int]:
 
 def kill_run(run_dir: Path) -> None:
     """SIGKILL every process of a run that is still alive and still ours: the world and the
-    agents (their command line holds the run id) and the live view's Rerun proxy and viewer
-    (their command line holds the rerun binary)."""
+    agents (their command line holds the run id), the fork server they came from, and the
+    live view's Rerun proxy and viewer (their command line holds the rerun binary)."""
     try:
         info = json.loads((run_dir / "run.json").read_text())
         run_id = info["run_id"]
@@ -51,6 +51,8 @@ def kill_run(run_dir: Path) -> None:
         return
     marks = [(pid, run_id.encode()) for pid in run_pids(run_dir).values()]
     marks += [(pid, b"rerun") for pid in info.get("live_processes", {}).values()]
+    if info.get("fork_server"):
+        marks.append((info["fork_server"], b"launcher.spawn"))
     for pid, mark in marks:
         try:
             cmdline = Path(f"/proc/{pid}/cmdline").read_bytes()

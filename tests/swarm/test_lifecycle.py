@@ -32,6 +32,10 @@ def _survivors(pids: dict[str, int], within: float) -> list[str]:
         time.sleep(0.1)
 
 
+def _parent(pid: int) -> int:
+    return int(next(ln for ln in Path(f"/proc/{pid}/status").read_text().splitlines() if ln.startswith("PPid:")).split()[1])
+
+
 def _run_id(run_dir: Path) -> str | None:
     try:
         return json.loads((run_dir / "run.json").read_text())["run_id"]
@@ -55,11 +59,19 @@ def test_no_child_outlives_a_sigkilled_launcher_and_each_recording_is_complete(t
     lz = launcher(["run", str(scenario), "--out", str(run_dir), "--listen", free_tcp_endpoint()], run_dir)
     lz.wait_for(_stepping(run_dir), 120, "the first recorded steps")
     pids = run_pids(run_dir)
+    server = json.loads((run_dir / "run.json").read_text())["fork_server"]
+    # Forked from the launcher's fork server, not started by the launcher itself, and
+    # showing their own command line.
+    assert _parent(server) == lz.proc.pid
+    for role, pid in pids.items():
+        assert _parent(pid) == server, role
+        assert b" -P -m " + (b"world" if role == "world" else b"agents") in Path(f"/proc/{pid}/cmdline").read_bytes()
     lz.proc.send_signal(signal.SIGKILL)
     lz.proc.wait(10)
-    # A bounded wait, not a timing claim: the children get SIGTERM from the kernel when
-    # their parent dies (and see the launcher's token go), and stop as on Ctrl-C.
-    assert _survivors(pids, within=60) == []
+    # A bounded wait, not a timing claim: the fork server gets SIGTERM from the kernel when
+    # the launcher dies, and the children when the server goes (they also see the
+    # launcher's token go); they stop as on Ctrl-C.
+    assert _survivors({**pids, "fork server": server}, within=60) == []
     for role in pids:
         path = run_dir / (role.replace("agent-", "agent_") + ".rrd")
         result = recording.verify(path)
