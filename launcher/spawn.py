@@ -99,7 +99,8 @@ class ForkServer:
         theirs.close()
         self.pid = self.proc.pid  # the children's parent: their --launcher-pid
         self.children: dict[int, ForkedProc] = {}
-        self.replies: queue.Queue[dict | None] = queue.Queue()
+        self.pending: list[str] = []  # the command of the start request waiting for its answer
+        self.replies: queue.Queue[ForkedProc | str | None] = queue.Queue()
         self.ready = threading.Event()
         self.gone = False
         self.send_lock, self.start_lock = threading.Lock(), threading.Lock()
@@ -119,7 +120,8 @@ class ForkServer:
         with self.start_lock:
             if not self.ready.wait(READY_TIMEOUT) or self.gone:
                 raise OSError(self._gone_reason())
-            self.send({"op": "start", "module": module, "args": [str(a) for a in args], "log": str(log_path),
+            self.pending = [sys.executable, "-P", "-m", module, *map(str, args)]
+            self.send({"op": "start", "module": module, "args": self.pending[4:], "log": str(log_path),
                        "cwd": str(cwd) if cwd is not None else None})
             try:
                 reply = self.replies.get(timeout=REPLY_TIMEOUT)
@@ -127,11 +129,9 @@ class ForkServer:
                 reply = None
             if reply is None:
                 raise OSError(self._gone_reason())
-            if "error" in reply:
-                raise OSError(reply["error"])
-            proc = ForkedProc(self, reply["pid"], [sys.executable, "-P", "-m", module, *args])
-            self.children[proc.pid] = proc
-            return proc
+            if isinstance(reply, str):
+                raise OSError(reply)
+            return reply
 
     def close(self) -> None:
         """Let the server exit (a child still running then gets SIGTERM, bus.lifecycle)."""
@@ -171,8 +171,11 @@ class ForkServer:
                     proc = self.children.get(msg["pid"])
                     if proc is not None:
                         proc._ended(os.waitstatus_to_exitcode(msg["status"]))
-                else:  # "started" or "error": the answer to the one pending start
-                    self.replies.put(msg)
+                elif msg["op"] == "started":  # known here, before its exit report can come
+                    proc = self.children[msg["pid"]] = ForkedProc(self, msg["pid"], self.pending)
+                    self.replies.put(proc)
+                else:  # "error": the answer to the one pending start
+                    self.replies.put(msg["error"])
         self.gone = True
         self.ready.set()
         self.replies.put(None)
