@@ -82,11 +82,12 @@ def in_process(path: Path) -> dict:
 
 
 class Memory(threading.Thread):
-    """Polls VmHWM (peak resident set) of a run's processes, found in its run.json."""
+    """Polls VmHWM (peak resident set) and the peak PSS (proportional set: each shared page
+    divided among the processes that map it) of a run's processes, found in its run.json."""
 
     def __init__(self, run_dir: Path):
         super().__init__(daemon=True)
-        self.run_dir, self.peak, self.done = run_dir, {}, threading.Event()
+        self.run_dir, self.peak, self.peak_pss, self.done = run_dir, {}, {}, threading.Event()
 
     def run(self) -> None:
         while not self.done.wait(0.2):
@@ -100,6 +101,10 @@ class Memory(threading.Thread):
                         if line.startswith("VmHWM:"):
                             kb = int(line.split()[1])
                             self.peak[role] = max(self.peak.get(role, 0), kb)
+                    for line in Path(f"/proc/{pid}/smaps_rollup").read_text().splitlines():
+                        if line.startswith("Pss:"):
+                            kb = int(line.split()[1])
+                            self.peak_pss[role] = max(self.peak_pss.get(role, 0), kb)
                 except (OSError, ValueError):
                     pass
 
@@ -121,11 +126,11 @@ def swarm(path: Path, run_dir: Path, *extra: str, timeout: float = 600.0) -> dic
     world = json.loads((run_dir / "world.json").read_text())
     if summary["status"] != "completed":
         raise RuntimeError(f"{path.name}: {summary['status']}: {summary['failure']}\n{err[-2000:]}")
-    agents = [kb for role, kb in mem.peak.items() if role.startswith("agent")]
     summary["startup_from_command"] = world["wall_first_step"] - t0
-    summary["peak_rss_mb"] = {"world": mem.peak.get("world", 0) / 1024,
-                              "agent_max": max(agents, default=0) / 1024,
-                              "agent_mean": (sum(agents) / len(agents) / 1024) if agents else 0}
+    for key, peak in (("peak_rss_mb", mem.peak), ("peak_pss_mb", mem.peak_pss)):
+        agents = [kb for role, kb in peak.items() if role.startswith("agent")]
+        summary[key] = {"world": peak.get("world", 0) / 1024, "agent_max": max(agents, default=0) / 1024,
+                        "agent_mean": (sum(agents) / len(agents) / 1024) if agents else 0}
     return summary
 
 
@@ -183,9 +188,10 @@ def main(argv=None) -> int:
             s = swarm(write_circle(out / "scenarios", n, a.duration), out / f"lockstep-{n}")
             res["lockstep"][n] = {"steps_per_second": s["steps_per_second"],
                                   "agent_steps_per_second": s["steps_per_second"] * n,
-                                  "startup_seconds": s["startup_from_command"], "peak_rss_mb": s["peak_rss_mb"]}
+                                  "startup_seconds": s["startup_from_command"], "peak_rss_mb": s["peak_rss_mb"],
+                                  "peak_pss_mb": s["peak_pss_mb"]}
             print(f"lockstep n={n}: {s['steps_per_second']:.0f} steps/s, {s['steps_per_second'] * n:.0f} agent-steps/s, "
-                  f"start-up {s['startup_from_command']:.1f} s", flush=True)
+                  f"start-up {s['startup_from_command']:.1f} s, agent PSS {s['peak_pss_mb']['agent_mean']:.0f} MB", flush=True)
         if "realtime" not in a.skip:
             s = swarm(write_circle(out / "scenarios", n, a.rt_duration, dt=0.01), out / f"realtime-{n}",
                       "--mode", "realtime", "--rate", "100", "--on-overload", "warn")  # measure, do not slow down
@@ -226,9 +232,11 @@ def table(res: dict) -> str:
         rows.append(f"| lockstep, {n} agents | {sps:,.0f} steps/s, {r['agent_steps_per_second']:,.0f} agent-steps/s | "
                     + (f"{sps / rate:.2f} |" if rate else "– |"))
     for n, r in res.get("lockstep", {}).items():
-        m = r["peak_rss_mb"]
+        m, pss = r["peak_rss_mb"], r.get("peak_pss_mb")
         rows.append(f"| start-up, {n} agents | {r['startup_seconds']:.1f} s; peak RSS world {m['world']:.0f} MB, "
-                    f"agent {m['agent_mean']:.0f} MB (max {m['agent_max']:.0f}) | – |")
+                    f"agent {m['agent_mean']:.0f} MB (max {m['agent_max']:.0f})"
+                    + (f"; peak PSS world {pss['world']:.0f} MB, agent {pss['agent_mean']:.0f} MB "
+                       f"(max {pss['agent_max']:.0f})" if pss else "") + " | – |")
     for n, r in res.get("realtime", {}).items():
         rows.append(f"| real-time 100 Hz, {n} agents | misses {100 * r['deadline_miss_rate']:.2f} %; latency median "
                     f"{r['command_latency_ms']['median']:.2f} ms, p99 {r['command_latency_ms']['p99']:.2f} ms; "
