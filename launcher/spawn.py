@@ -134,7 +134,10 @@ class ForkServer:
             return reply
 
     def close(self) -> None:
-        """Let the server exit (a child still running then gets SIGTERM, bus.lifecycle)."""
+        """Let the server exit (a child still running then gets SIGTERM, bus.lifecycle);
+        one still importing has no child and is killed (a run that failed early)."""
+        if not self.ready.is_set():
+            self.proc.kill()
         try:
             self.sock.shutdown(socket.SHUT_RDWR)
         except OSError:
@@ -210,10 +213,15 @@ def serve(fd: int, preload: list[str]) -> Job | None:
     signal.set_wakeup_fd(wake_w)
     running: set[int] = set()
 
-    def send(msg: dict) -> None:
-        sock.sendall(json.dumps(msg).encode() + b"\n")
+    def send(msg: dict) -> bool:
+        try:
+            sock.sendall(json.dumps(msg).encode() + b"\n")
+            return True
+        except OSError:  # the parent closed its end (it is done, or gone): exit quietly
+            return False
 
-    send({"op": "ready", "pid": os.getpid()})
+    if not send({"op": "ready", "pid": os.getpid()}):
+        return None
     buf = b""
     while True:
         readable, _, _ = select.select([sock, wake_r], [], [])
@@ -224,10 +232,14 @@ def serve(fd: int, preload: list[str]) -> Job | None:
             if pid == 0:
                 break
             running.discard(pid)
-            send({"op": "exit", "pid": pid, "status": status})
+            if not send({"op": "exit", "pid": pid, "status": status}):
+                return None
         if sock not in readable:
             continue
-        data = sock.recv(65536)
+        try:
+            data = sock.recv(65536)
+        except OSError:
+            data = b""
         if not data:
             return None
         buf += data
@@ -241,7 +253,8 @@ def serve(fd: int, preload: list[str]) -> Job | None:
             try:
                 log_fd = os.open(req["log"], os.O_WRONLY | os.O_CREAT | os.O_TRUNC | os.O_CLOEXEC, 0o666)
             except OSError as exc:
-                send({"op": "error", "error": f"cannot open {req['log']}: {exc.strerror}"})
+                if not send({"op": "error", "error": f"cannot open {req['log']}: {exc.strerror}"}):
+                    return None
                 continue
             sys.stdout.flush()
             sys.stderr.flush()
@@ -251,7 +264,8 @@ def serve(fd: int, preload: list[str]) -> Job | None:
                 return Job(req["module"], req["args"])
             os.close(log_fd)
             running.add(pid)
-            send({"op": "started", "pid": pid})
+            if not send({"op": "started", "pid": pid}):
+                return None
 
 
 def _become_child(log_fd: int, cwd: str | None, server_fds: tuple[int, ...]) -> None:
