@@ -10,6 +10,7 @@ import signal
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -99,10 +100,28 @@ def _stepping(tmp_path, hosts, started, duration: str, *extra: str):
 
 
 def _only_daemons_left(net: Net) -> dict[str, list[int]]:
-    """Processes in the namespaces other than the host daemons."""
+    """Processes in the namespaces other than the host daemons and their fork servers
+    (launcher/spawn.py), which live as long as their daemon."""
     daemons = {d.proc.pid for d in net.daemons.values()}
+    daemons |= {pid for ns in net.ns.values() for pid in net.pids(ns) if _parent(pid) in daemons
+                and b"launcher.spawn" in _cmdline(pid)}
     spaces = {"L": net.launcher_ns, **net.ns}
     return {k: p for k, ns in spaces.items() if (p := [x for x in net.pids(ns) if x not in daemons])}
+
+
+def _parent(pid: int) -> int | None:
+    try:
+        return int(next(ln for ln in Path(f"/proc/{pid}/status").read_text().splitlines()
+                        if ln.startswith("PPid:")).split()[1])
+    except OSError:
+        return None
+
+
+def _cmdline(pid: int) -> bytes:
+    try:
+        return Path(f"/proc/{pid}/cmdline").read_bytes()
+    except OSError:
+        return b""
 
 
 def test_three_namespaces_give_the_single_host_trajectories(tmp_path, hosts, started):
