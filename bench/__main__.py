@@ -191,7 +191,8 @@ def main(argv=None) -> int:
                                   "startup_seconds": s["startup_from_command"], "peak_rss_mb": s["peak_rss_mb"],
                                   "peak_pss_mb": s["peak_pss_mb"]}
             print(f"lockstep n={n}: {s['steps_per_second']:.0f} steps/s, {s['steps_per_second'] * n:.0f} agent-steps/s, "
-                  f"start-up {s['startup_from_command']:.1f} s, agent PSS {s['peak_pss_mb']['agent_mean']:.0f} MB", flush=True)
+                  f"start-up {s['startup_from_command']:.1f} s, agent PSS {s['peak_pss_mb']['agent_mean']:.0f} MB",
+                  flush=True)
         if "realtime" not in a.skip:
             s = swarm(write_circle(out / "scenarios", n, a.rt_duration, dt=0.01), out / f"realtime-{n}",
                       "--mode", "realtime", "--rate", "100", "--on-overload", "warn")  # measure, do not slow down

@@ -3,13 +3,14 @@ preloaded fork server, so that numpy, zenoh, rerun and the project are imported 
 run, not once per process, and the children share those pages.
 
 `ForkServer` (the parent's side) starts `python -P -m launcher.spawn FD PARENT`, which
-imports `PRELOAD` and what rerun imports on first use (`recording.warm_up`), freezes the heap for the garbage collector and then, on request over a
-private socket pair, forks. A child starts as `python -P -m MODULE ARGS` would: its own
-session (setsid), its log file as stdout and stderr, stdin from /dev/null, the working
-directory it was given, its command line as ps shows it, `sys.argv` and `__main__` set by
-`runpy`, the interpreter's normal exit. The server reports each child's pid and, when it reaps it, its exit status; it also
-sends the parent's signals, so that a pid is never signalled after it was reaped and
-possibly reused. `ForkedProc` stands for one child where the launcher expects a
+imports `PRELOAD` and what rerun imports on first use (`recording.warm_up`), freezes the
+heap for the garbage collector and then, on request over a private socket pair, forks. A
+child starts as `python -P -m MODULE ARGS` would: its own session (setsid), its log file
+as stdout and stderr, stdin from /dev/null, the working directory it was given, its
+command line as ps shows it, `sys.argv` and `__main__` set by `runpy`, the interpreter's
+normal exit. The server reports each child's pid and, when it reaps it, its exit status;
+it also sends the parent's signals, so that a pid is never signalled after it was reaped
+and possibly reused. `ForkedProc` stands for one child where the launcher expects a
 `subprocess.Popen`: pid, returncode, poll, wait, send_signal, terminate, kill.
 
 The server opens no session, stream or thread of its own before a fork (numpy's OpenBLAS

@@ -33,7 +33,8 @@ def _survivors(pids: dict[str, int], within: float) -> list[str]:
 
 
 def _parent(pid: int) -> int:
-    return int(next(ln for ln in Path(f"/proc/{pid}/status").read_text().splitlines() if ln.startswith("PPid:")).split()[1])
+    status = Path(f"/proc/{pid}/status").read_text().splitlines()
+    return int(next(ln for ln in status if ln.startswith("PPid:")).split()[1])
 
 
 def _run_id(run_dir: Path) -> str | None:
