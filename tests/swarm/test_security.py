@@ -156,7 +156,8 @@ def test_inside_a_host_an_agents_credentials_act_and_hear_only_as_that_agent(tmp
                        str(authority / "launcher.json"), "--place", "h1=2,3", "--startup-timeout", "30"], run_dir)
         lz.wait_for(lambda: "agent-3" in run_pids(run_dir), 60, "agent 3 to start on the host")
         rid = json.loads((run_dir / "run.json").read_text())["run_id"]
-        argv = Path(f"/proc/{run_pids(run_dir)['agent-3']}/cmdline").read_bytes().decode().split("\0")
+        # A forked child's command line (setproctitle) is one space-joined string.
+        argv = Path(f"/proc/{run_pids(run_dir)['agent-3']}/cmdline").read_bytes().decode().replace("\0", " ").split()
         endpoint, cred_file = argv[argv.index("--connect") + 1], Path(argv[argv.index("--credentials") + 1])
         assert cred_file == work / rid / access.SECRETS_DIR / "agent-3.cred"
         assert stat.S_IMODE(cred_file.stat().st_mode) == 0o600
