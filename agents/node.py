@@ -113,7 +113,13 @@ class Agent(Protocol):
             return
         if self.stop.is_set() or self.state is None:
             return
-        self._guarded(lambda: self.deferred.append(msg) if self.consensus.busy else self.act(msg))
+        self._guarded(self._take, msg)
+
+    def _take(self, msg: wire.Sensing) -> None:
+        if self.consensus.busy:
+            self.deferred.append(msg)  # acted on when the agreement ends
+        else:
+            self.act(msg)
 
     def _from_neighbour(self, sample: zenoh.Sample, cls: type[wire.Message]):
         """(sender id, message) from a neighbour's key, or None for a bad message (counted)."""
@@ -124,10 +130,10 @@ class Agent(Protocol):
             self.bad.drop(str(sample.key_expr), err)
             return None
 
-    def _guarded(self, work) -> None:
+    def _guarded(self, work, *args) -> None:
         with self.lock:
             try:
-                work()
+                work(*args)
             except Exception as exc:  # a bug here must end the process, not hang the world
                 log.exception("%s: failed", self.name)
                 self.failure.append(f"{type(exc).__name__}: {exc}")

@@ -27,7 +27,9 @@ class AgentRecorder:
         series |= {f"{p}/sensed/{j}": dim for j in neighbours}
         self.columns = recording.StepColumns(self.rec, self.dt_ns, series)
         self.sensed_at = 5 * dim + 2
-        self.t_flush = time.monotonic()
+        # Agents started together would all flush in the same step, once a second, and in
+        # real time all miss that step's deadline: each flushes at its own phase of the period.
+        self.t_flush = time.monotonic() - recording.FLUSH_PERIOD * ((agent_id * 0.6180339887) % 1.0)
         self.a1_row = 0
 
     def step(self, msg, terms) -> None:

@@ -151,9 +151,10 @@ def _drain(stream, keep: list[str], on_line=None) -> threading.Thread:
     return t
 
 
-def swarm(path: Path, run_dir: Path, n: int, *extra: str) -> dict:
+def swarm(path: Path, run_dir: Path, n: int, *extra: str, memory: bool = True) -> dict:
     """`formation run` as a child; start-up from its launch to the world's first step, and
-    peak memory per process."""
+    (`memory`) peak memory per process. Real-time and Algorithm 1 runs go without: a PSS
+    poll of 50 processes is a burst of about 0.1 s of CPU, a missed deadline for each."""
     startup_timeout = 60.0 + 2.0 * n  # n agents import numpy, zenoh and rerun on the machine's cores
     stepping = threading.Event()
     out: list[str] = []
@@ -169,7 +170,8 @@ def swarm(path: Path, run_dir: Path, n: int, *extra: str) -> dict:
                 stepping.set()
 
         readers = [_drain(proc.stdout, out, on_line), _drain(proc.stderr, err, on_line)]
-        mem.start()
+        if memory:
+            mem.start()
         proc.wait(startup_timeout + 600.0 + 5.0 * n)
         for r in readers:
             r.join(10.0)
@@ -189,7 +191,7 @@ def swarm(path: Path, run_dir: Path, n: int, *extra: str) -> dict:
     if summary["status"] != "completed":
         raise RuntimeError(f"{path.name}: {summary['status']}: {summary['failure']}\n{tail}")
     summary["startup_from_command"] = world["wall_first_step"] - t0
-    summary["memory"] = mem.numbers()
+    summary["memory"] = mem.numbers() if memory else None
     return summary
 
 
@@ -197,7 +199,7 @@ def algorithm1(path: Path, run_dir: Path) -> dict:
     """Wall time per round and per agreement of the run's Algorithm 1 instances, from the
     agents' own clocks (agent_<i>.json): an agreement is the longest any agent took."""
     sc = load(path)
-    swarm(path, run_dir, sc.n)
+    swarm(path, run_dir, sc.n, memory=False)
     rounds, per_instance = [], {}
     for f in sorted(run_dir.glob("agent_*.json")):
         for inst in json.loads(f.read_text()).get("algorithm1", []):
@@ -285,7 +287,8 @@ def main(argv=None) -> int:
         if "realtime" not in a.skip:
             _measure(res, "realtime", n, f"real-time n={n} at 100 Hz",
                      lambda: swarm(write_circle(scenarios, n, a.rt_duration, dt=0.01), out / f"realtime-{n}", n,
-                                   "--mode", "realtime", "--rate", "100", "--on-overload", "warn")["realtime"],
+                                   "--mode", "realtime", "--rate", "100", "--on-overload", "warn",
+                                   memory=False)["realtime"],
                      lambda r: f"deadline misses {100 * r['deadline_miss_rate']:.2f} %")
     if "algorithm1" not in a.skip:
         for comm in ("path", "ring"):

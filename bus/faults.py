@@ -71,6 +71,8 @@ class LinkFilter:
 
     def command_delay(self, step: int) -> float:
         """Seconds of wall time a command for `step` is held before it is sent (0: none)."""
+        if not self.faults:  # a live fault added meanwhile starts at a later step anyway
+            return 0.0
         with self.lock:
             return max((f.seconds for f, (k0, k1) in self.faults
                         if f.kind == "delay" and f.commands and k0 <= step < k1), default=0.0)

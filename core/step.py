@@ -89,11 +89,22 @@ def step(params: AgentParams, s: AgentState, x: Percept) -> tuple[AgentState, St
         proposal, memory = passage_proposal(x.passages, s.model.known_offsets, params.d, s.memory)
     else:  # what passage_proposal gives for no passage, seen now or before
         proposal, memory = NO_PASSAGE, s.memory
-    start = should_start(proposal, s.agreed, x.step - s.last_instance, params.retry_steps, passed_any(memory))
+    # A proposal equal to the agreed pair ranks neither above nor below it: no agreement.
+    start = proposal != s.agreed and should_start(proposal, s.agreed, x.step - s.last_instance, params.retry_steps,
+                                                  passed_any(memory))
     evasion = terms.omega if terms.omega != s.evading else None
-    new = replace(s, v_est=velocity_estimate(s.v_est, terms.v, params.dt), hold=terms.hold, memory=memory,
-                  evading=terms.omega, last_step=x.step)
+    new = _updated(s, v_est=velocity_estimate(s.v_est, terms.v, params.dt), hold=terms.hold, memory=memory,
+                   evading=terms.omega, last_step=x.step)
     return new, StepOut(terms, proposal, start, evasion)
+
+
+def _updated(s: AgentState, **changes) -> AgentState:
+    """`replace(s, **changes)` for the fields `step` sets, none of which `__init__` derives:
+    a copy of the fields, not a call of the frozen dataclass's `__init__` (a few µs a step)."""
+    new = object.__new__(AgentState)
+    new.__dict__.update(s.__dict__)
+    new.__dict__.update(changes)
+    return new
 
 
 def joined(s: AgentState, instance: int) -> AgentState:

@@ -235,7 +235,7 @@ class World(FaultLog, Checks):
             self.publish_progress()
         if now - self.t_flush > recording.FLUSH_PERIOD:
             self.t_flush = now
-            self.recorder.flush()
+            self.recorder.flush(wait=False)  # on the recorder's thread: the loop goes on
         return s
 
     def publish_sensing(self, k: int, s: np.ndarray) -> None:

@@ -32,6 +32,7 @@ Degrading safely (docs/architecture.md, real-time mode):
 
 from __future__ import annotations
 
+import sys
 import threading
 import time
 
@@ -130,6 +131,9 @@ def realtime_loop(world) -> dict:
     """
     sc = world.sc
     dt, K, n = sc.run.dt, sc.run.steps, sc.n
+    # The recorder's thread holds the GIL while it sends a batch: the tick waits at most
+    # this long for it (Python's default, 5 ms, is half a period at 100 Hz).
+    sys.setswitchinterval(0.0005)
     latest = Latest(sc.ids, sc.run.dim, K)
     world.lockstep = latest  # the command callback offers to whatever is here
     status = np.full((K, n), MISSING, dtype=np.int8)

@@ -3,6 +3,9 @@ buffered and sent to its rerun stream in batches; and the run's numbers for worl
 
 from __future__ import annotations
 
+import queue
+import threading
+
 import numpy as np
 import rerun as rr
 
@@ -42,6 +45,9 @@ class WorldRecorder:
         self.errors = np.empty(sc.run.steps + 1)
         self.min_d = (np.inf, 0.0, (0, 0))
         self.max_disp = 0.0
+        self._jobs: queue.Queue = queue.Queue()  # batches for the recorder's thread (flush(wait=False))
+        self._worker: threading.Thread | None = None
+        self._failed: list[Exception] = []
         self._log_static()
 
     def edge_offsets(self, agreed: np.ndarray) -> np.ndarray:
@@ -80,13 +86,13 @@ class WorldRecorder:
         if step % PATH_EVERY == 0:
             self.path.append(s.copy())
         if self.buffered == recording.FLUSH_EVERY:
-            self.flush()
+            self.flush(wait=False)
 
-    def _send_batch(self, steps: np.ndarray, pos: np.ndarray) -> None:
+    def _send_batch(self, steps: np.ndarray, pos: np.ndarray, agreed: np.ndarray, speeds: np.ndarray,
+                    fastest_rows: np.ndarray) -> None:
         dist, ia, ib = metrics.pair_distances(pos)
         value, a, b = metrics.closest_pairs(dist, ia, ib)  # metrics.min_distances, from the one matrix
         self._note_collisions(steps, dist, ia, ib)
-        agreed = self.buf_agreed[: len(steps)]
         if (agreed[:, :, 0] == 1.0).all() and not agreed[:, :, 1].any():
             err = metrics.formation_errors(pos, self.delta, self.edges)
         else:  # some agent scales or rotates its offsets (Algorithm 1): per step, as it sees them
@@ -95,11 +101,10 @@ class WorldRecorder:
         at = int(np.argmin(value))  # the first of the batch's minima, as a per-step scan finds
         if value[at] < self.min_d[0]:
             self.min_d = (float(value[at]), int(steps[at]) * self.dt, (self.ids[a[at]], self.ids[b[at]]))
-        speeds = self.buf_speed[: len(steps)]
         fastest = int(np.argmax(speeds))
         if speeds[fastest] > self.top_speed[0]:
             self.top_speed = (float(speeds[fastest]), (int(steps[fastest]) - 1) * self.dt,
-                              self.ids[self.buf_fastest[fastest]])
+                              self.ids[fastest_rows[fastest]])
         self.max_disp = max(self.max_disp, float(speeds.max()) * self.dt)
         indexes = [rr.TimeColumn("step", sequence=steps),
                    rr.TimeColumn("sim_time", duration=(steps * self.dt_ns).astype("timedelta64[ns]"))]
@@ -143,22 +148,59 @@ class WorldRecorder:
             if dist[low, p] < c["closest"]:
                 c["closest"], c["t_closest"] = float(dist[low, p]), int(steps[low]) * self.dt
 
-    def flush(self) -> None:
-        """Send what is buffered and flush the file: a killed world keeps up to here."""
-        rec, k = self.rec, self.buffered
+    def flush(self, wait: bool = True) -> None:
+        """Send what is buffered and flush the file: a killed world keeps up to here.
+
+        With `wait=False` a copy of the batch is sent from the recorder's own thread, so
+        that the world's step loop does not stop for it (several ms at 50 agents, a missed
+        deadline for every agent in real time); batches go out in order, and a flush that
+        waits first waits for those still under way (and raises what failed there)."""
+        k = self.buffered
+        batch = None
         if k:
-            steps = self.buf_steps[:k].copy()
-            self._send_batch(steps, self.buf_pos[:k])
-            recording.send_points(rec, "world/agents", steps, self.dt_ns, self.buf_pos[:k].astype(np.float32))
-            self._send_graph(steps, self.buf_pos[:k])
+            batch = (self.buf_steps[:k].copy(), self.buf_pos[:k].copy(), self.buf_agreed[:k].copy(),
+                     self.buf_speed[:k].copy(), self.buf_fastest[:k].copy())
             self.buffered = 0
-        recording.set_time(rec, self.last_step, self.dt_ns)
-        strips = np.stack(self.path + [self.last], axis=1)  # (n, points, m)
+        job = (batch, self.last_step, self.path + [self.last], wait)
+        if wait:
+            self._drain()
+            self._send(*job)
+            return
+        if self._worker is None:
+            self._worker = threading.Thread(target=self._work, name="world-recorder", daemon=True)
+            self._worker.start()
+        self._jobs.put(job)
+
+    def _send(self, batch, last_step: int, path: list[np.ndarray], wait_file: bool = True) -> None:
+        rec = self.rec
+        if batch is not None:
+            steps, pos, agreed, speeds, fastest_rows = batch
+            self._send_batch(steps, pos, agreed, speeds, fastest_rows)
+            recording.send_points(rec, "world/agents", steps, self.dt_ns, pos.astype(np.float32))
+            self._send_graph(steps, pos)
+        recording.set_time(rec, last_step, self.dt_ns)  # per thread in rerun: this one's own
+        strips = np.stack(path, axis=1)  # (n, points, m)
         Strips = rr.LineStrips2D if strips.shape[2] == 2 else rr.LineStrips3D
         rec.log("world/paths", Strips(strips, labels=[f"{i}" for i in self.ids], colors=self._colours()))
         if any(ob.moving for ob in self.obstacles):
-            self._log_obstacles(self.last_step, static=False)
-        recording.flush(rec, 10.0)
+            self._log_obstacles(last_step, static=False)
+        recording.flush(rec, 10.0 if wait_file else 0.0)
+
+    def _work(self) -> None:
+        while True:
+            job = self._jobs.get()
+            try:
+                self._send(*job)
+            except Exception as exc:  # raised again by the next flush that waits
+                self._failed.append(exc)
+            finally:
+                self._jobs.task_done()
+
+    def _drain(self) -> None:
+        if self._worker is not None:
+            self._jobs.join()
+        if self._failed:
+            raise self._failed.pop(0)
 
     def event(self, step: int, message: str, level: str = "INFO") -> None:
         recording.text(self.rec, "log/world", step, self.dt_ns, message, level)
