@@ -188,6 +188,8 @@ class Agent(Protocol):
         return None
 
     def act(self, msg: wire.Sensing) -> None:
+        if msg.step == self.last_step:
+            return  # the world sent this step again (a copy may have been lost): answered already
         err = self._check(msg)
         if err is not None:
             self.bad.drop(keys.sensing(self.run_id, self.id), err)

@@ -77,9 +77,32 @@ class Lockstep:
         with self.lock:
             return {i: bool(g) for i, g in zip(self.ids, self.got)}
 
+    def awaited(self) -> list[int]:
+        """The agents this step still waits for."""
+        with self.lock:
+            return [i for i, e, g in zip(self.ids, self.expect, self.got) if e and not g]
+
     def missing(self) -> list[int]:
         with self.lock:
             return [i for i, g in zip(self.ids, self.got) if not g]
+
+
+RESEND_AFTER = 0.25  # s without an agent's command before its sensing of the step is sent again
+
+
+def _wait_commands(world, k: int) -> bool:
+    """Wait up to the step deadline for step k's commands. Sensing is published
+    drop-when-congested (a congested link must not stall the swarm), so a message can be
+    lost: each agent still missing after RESEND_AFTER gets the same sensing again, which
+    an agent that did answer ignores. Lockstep stays the in-process reference's step."""
+    deadline = time.monotonic() + world.step_deadline
+    while True:
+        left = deadline - time.monotonic()
+        if world.lockstep.complete.wait(min(RESEND_AFTER, max(left, 0.0))):
+            return True
+        if left <= RESEND_AFTER or world.stop.is_set():
+            return False
+        world.resend_sensing(world.lockstep.awaited())
 
 
 def lockstep_loop(world) -> None:
@@ -96,7 +119,7 @@ def lockstep_loop(world) -> None:
         for i in set(up) - set(world.health.up()):  # died since: do not wait for it
             world.lockstep.drop(i)
         world.publish_sensing(k, s)
-        if not world.lockstep.complete.wait(world.step_deadline) and not world.stop.is_set():
+        if not _wait_commands(world, k) and not world.stop.is_set():
             world.health.missed_deadline(world.lockstep.missing(), k, world.step_deadline)
         world.health.step_done(k, world.lockstep.received())
         world.log_health(k)

@@ -69,6 +69,8 @@ class World(FaultLog, Checks):
         self.t_first = self.t_last = None
         self.seq = 0
         self.senders: dict[str, tuple[int, str]] = {}  # command key -> (agent, sender name)
+        self.sent_sensing: dict[int, bytes] = {}  # the step's sensing payload per agent (resend_sensing)
+        self.resent = 0  # sensing messages sent again (world.json)
         self.init_checks(scenario)
 
     # --- callbacks (zenoh threads) ---------------------------------------------------
@@ -249,13 +251,22 @@ class World(FaultLog, Checks):
                 ids[r] = sensed(i, ids[r], cut)
                 rows[r] = np.array([sc.index(j) for j in ids[r]], dtype=int)
         seen_all = sense_all(s, rows, sc.control.d, obstacles_at(sc.all_obstacles, t), sc.sensing_range, self.passages)
+        sent = self.sent_sensing = {}
         for r, (i, seen) in enumerate(zip(sc.ids, seen_all)):
             neighbours = ids[r]
             self.seq += 1
-            self.pubs[i].put(wire.encode(wire.Sensing(
+            sent[i] = payload = wire.encode(wire.Sensing(
                 "world", self.seq, t, k, neighbours, seen.rel_neighbours,
                 tuple(sc.ids[j] for j in seen.proximity), seen.rel_proximity, seen.rel_obstacles,
-                seen.rel_circles, seen.circle_radii, seen.circle_velocities, seen.passages)))
+                seen.rel_circles, seen.circle_radii, seen.circle_velocities, seen.passages))
+            self.pubs[i].put(payload)
+
+    def resend_sensing(self, agents: list[int]) -> None:
+        """This step's sensing again, to `agents` (one may have been dropped on the way)."""
+        for i in agents:
+            if i in self.sent_sensing:
+                self.resent += 1
+                self.pubs[i].put(self.sent_sensing[i])
 
     def publish_progress(self) -> None:
         k, K = self.steps_done, self.sc.run.steps

@@ -24,6 +24,7 @@ def world_json(world, status: str, reason: str | None, unsafe: list[str], number
         "steps_per_second": done / elapsed if elapsed > 0 else None,
         "bad_messages": world.bad,
         "stale_commands": world.lockstep.stale,
+        "sensing_resent": world.resent,  # lockstep: sensing sent again to an agent that had not answered
         "step_deadline": world.step_deadline,
         "faults": world.fault_counts | world.health.counts,
         "fault_intervals": world.fault_intervals,

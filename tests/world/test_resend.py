@@ -1,0 +1,80 @@
+"""Lockstep sensing lost on the way (it is published drop-when-congested): the world sends
+that step's sensing again to the agents it still waits for, and an agent that already
+answered the step ignores the copy."""
+
+import tempfile
+import threading
+from pathlib import Path
+
+import numpy as np
+
+from agents.node import Agent
+from agents.record import AgentRecorder
+from bus import keys, wire
+from bus.faults import DelayLine
+from core import step as agent_step
+from scenario import load
+from scenario.modes import RunOptions
+from tests.conftest import SCENARIOS
+from world import lockstep
+from world.node import World
+
+
+class Sample:
+    def __init__(self, key: str, payload: bytes):
+        self.key_expr, self.payload = key, self
+
+    def to_bytes(self):
+        return self.data
+
+
+def _sample(key: str, payload: bytes) -> Sample:
+    s = Sample(key, payload)
+    s.data = payload
+    return s
+
+
+def test_a_lost_sensing_message_is_sent_again_and_the_step_completes(monkeypatch):
+    monkeypatch.setattr(lockstep, "RESEND_AFTER", 0.05)
+    sc = load(SCENARIOS / "paper-fig4.toml")
+    world = World(sc, "r", Path(tempfile.mkdtemp()), RunOptions())
+    lost, puts = sc.ids[2], {i: [] for i in sc.ids}
+
+    class Pub:  # an agent that answers each sensing it gets; the first one to `lost` never arrives
+        def __init__(self, i):
+            self.i = i
+
+        def put(self, payload):
+            puts[self.i].append(payload)
+            if self.i == lost and len(puts[self.i]) == 1:
+                return
+            msg = wire.decode(payload, wire.Sensing, sc.run.dim, "world")
+            cmd = wire.encode(wire.Command(keys.sender_name(self.i), 1, msg.t, msg.step, np.zeros(sc.run.dim)))
+            threading.Timer(0.01, world.on_command, [_sample(keys.command("r", self.i), cmd)]).start()
+
+    world.pubs = {i: Pub(i) for i in sc.ids}
+    world.lockstep.begin(0)
+    world.publish_sensing(0, sc.start)
+    assert lockstep._wait_commands(world, 0)
+    assert len(puts[lost]) == 2 and puts[lost][0] == puts[lost][1]  # the same message again
+    assert all(len(puts[i]) == 1 for i in sc.ids if i != lost)
+    assert world.resent == 1 and world.lockstep.got.all()
+
+
+def test_an_agent_ignores_a_copy_of_the_step_it_answered(tmp_path):
+    sc = load(SCENARIOS / "paper-fig4.toml")
+    i = sc.ids[1]
+    agent = Agent(sc, i, "r", tmp_path, 5.0)
+    agent.rec = AgentRecorder(tmp_path / "a.rrd", "r", i, sc.run.dim, agent.params.neighbours, sc.run.dt)
+    agent.state = agent_step.initial_state(agent.params, {j: sc.agent(j).offset for j in agent.params.neighbours})
+    sent = []
+    agent.cmd_line = DelayLine(sent.append)
+    none = np.zeros((0, sc.run.dim))
+    payload = wire.encode(wire.Sensing("world", 1, 0.0, 0, agent.params.neighbours,
+                                       np.ones((len(agent.params.neighbours), sc.run.dim)), (), none, none, none,
+                                       np.zeros(0), none, np.zeros((0, 8))))
+    agent.handle_sensing(payload)
+    agent.handle_sensing(payload)
+    agent.rec.close()
+    assert len(sent) == 1 and agent.last_step == 0
+    assert agent.bad.counts == {}  # a copy is no bad message
