@@ -3,7 +3,8 @@
 An agent is *up* (the world waits for its command each step, up to the step deadline) or
 *down* for a reason: "dead" (its liveliness token is gone), "killed" (a scheduled or
 live `kill` fault started), "late" (it missed a step deadline; a SIGSTOPped process
-keeps its token for the lease, about 10 s), or, in real time, "stale" (the command
+keeps its token for the lease, about 10 s), "back" (a fresh token came during a step: up
+from the next one), or, in real time, "stale" (the command
 watchdog: its newest command answers sensing older than `--command-max-age`). A down agent commands zero velocity: it stops
 where it is. A late agent is up again as soon as a command of the current step arrives
 from it, a stale one as soon as a command young enough does; a dead or killed one when it declares a fresh token (a restart).
@@ -60,12 +61,22 @@ class AgentHealth:
             self.down[agent] = "dead" if was != "killed" else "killed"
             self._note("WARN", f"agent {agent} died at step {step} (its liveliness token is gone); it stops where it is")
 
-    def token_back(self, agent: int, step: int) -> None:
+    def token_back(self, agent: int) -> None:
+        """A dead or killed agent declared a fresh token (a restart): it is up from the next
+        step that begins (`admit`), the first whose sensing it gets and whose command counts.
+        The token arrives on a zenoh thread at any moment of a step."""
         with self.lock:
             if self.down[agent] in ("dead", "killed"):
-                self.down[agent] = None
-                self.counts["rejoins"] += 1
-                self._note("INFO", f"agent {agent} rejoined at step {step} (a fresh liveliness token)")
+                self.down[agent] = "back"
+
+    def admit(self, step: int) -> None:
+        """Before step `step` begins: the agents back since the last step are up from it."""
+        with self.lock:
+            for i in self.ids:
+                if self.down[i] == "back":
+                    self.down[i] = None
+                    self.counts["rejoins"] += 1
+                    self._note("INFO", f"agent {i} rejoined at step {step} (a fresh liveliness token)")
 
     def killed(self, agent: int, step: int) -> None:
         with self.lock:

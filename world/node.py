@@ -123,7 +123,7 @@ class World(FaultLog, Checks):
         if sample.kind == zenoh.SampleKind.PUT:
             self.alive.add(agent)
             if self.started.is_set():
-                self.health.token_back(agent, self.step_now)
+                self.health.token_back(agent)
         else:
             self.alive.discard(agent)
             if self.started.is_set() and not self.stop.is_set():
@@ -207,6 +207,7 @@ class World(FaultLog, Checks):
         """Before step k: faults due (live and scheduled) and what changed in health."""
         self.step_now = k
         self.apply_faults(k)
+        self.health.admit(k)
         self.log_health(k)
 
     def log_health(self, k: int) -> None:

@@ -15,7 +15,9 @@ def test_a_dead_agent_is_down_until_a_fresh_token():
     h = AgentHealth((1, 2, 3))
     h.token_gone(2, 10)
     assert h.up() == [1, 3] and h.late() == []
-    h.token_back(2, 50)
+    h.token_back(2)  # during a step: up from the next one that begins
+    assert h.up() == [1, 3]
+    h.admit(50)
     assert h.up() == [1, 2, 3]
     assert h.counts["deaths"] == 1 and h.counts["rejoins"] == 1
     assert [t for _, t in h.take_events()] == [
@@ -30,7 +32,8 @@ def test_a_killed_agent_stays_killed_when_its_token_goes_and_rejoins_on_a_new_on
     h.killed(2, 100)
     h.token_gone(2, 103)
     assert h.down[2] == "killed" and h.counts["kills"] == 1 and h.counts["deaths"] == 1
-    h.token_back(2, 900)
+    h.token_back(2)
+    h.admit(900)
     assert h.up() == [1, 2]
 
 
