@@ -227,7 +227,7 @@ class Agent(Protocol):
         signal.signal(signal.SIGINT, self.on_signal)
         p, rid = self.params, self.run_id
         self.rec = AgentRecorder(self.run_dir / f"{self.stem}.rrd", rid, self.id, self.dim, p.neighbours, p.dt,
-                                 live=self.stream)
+                                 live=self.stream, stagger=self.latest is not None)
         with zenoh.open(conf) as session:
             try:
                 code = self._serve(session)

@@ -14,7 +14,7 @@ import recording
 
 class AgentRecorder:
     def __init__(self, path: Path, run_id: str, agent_id: int, dim: int, neighbours: tuple[int, ...], dt: float,
-                 live: str | None = None):
+                 live: str | None = None, stagger: bool = False):
         self.rec = recording.open_stream(path, run_id, live=live)
         self.id, self.dim, self.neighbours = agent_id, dim, neighbours
         self.dt_ns = recording.dt_nanoseconds(dt)
@@ -27,9 +27,11 @@ class AgentRecorder:
         series |= {f"{p}/sensed/{j}": dim for j in neighbours}
         self.columns = recording.StepColumns(self.rec, self.dt_ns, series)
         self.sensed_at = 5 * dim + 2
-        # Agents started together would all flush in the same step, once a second, and in
-        # real time all miss that step's deadline: each flushes at its own phase of the period.
-        self.t_flush = time.monotonic() - recording.FLUSH_PERIOD * ((agent_id * 0.6180339887) % 1.0)
+        # Agents started together flush in the same step, once a second. In lockstep that
+        # is best (one short stall a second); in real time (`stagger`) all would miss that
+        # step's deadline, so each flushes at its own phase of the period.
+        phase = (agent_id * 0.6180339887) % 1.0 if stagger else 0.0
+        self.t_flush = time.monotonic() - recording.FLUSH_PERIOD * phase
         self.a1_row = 0
 
     def step(self, msg, terms) -> None:
