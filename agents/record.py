@@ -27,11 +27,12 @@ class AgentRecorder:
         series |= {f"{p}/sensed/{j}": dim for j in neighbours}
         self.columns = recording.StepColumns(self.rec, self.dt_ns, series)
         self.sensed_at = 5 * dim + 2
-        # Agents started together flush in the same step, once a second. In lockstep that
-        # is best (one short stall a second); in real time (`stagger`) all would miss that
-        # step's deadline, so each flushes at its own phase of the period.
-        phase = (agent_id * 0.6180339887) % 1.0 if stagger else 0.0
-        self.t_flush = time.monotonic() - recording.FLUSH_PERIOD * phase
+        # Flushes fall on a grid of FLUSH_PERIOD from the first step. Agents started
+        # together then flush in the same step: in lockstep that is best (one short stall a
+        # second); in real time (`stagger`) all would miss that step's deadline, so each
+        # has its own phase of the grid, kept from flush to flush.
+        self.phase = (agent_id * 0.6180339887) % 1.0 if stagger else 1.0
+        self.t_flush: float | None = None  # when the next flush is due
         self.a1_row = 0
 
     def step(self, msg, terms) -> None:
@@ -48,9 +49,13 @@ class AgentRecorder:
             sensed = dict(zip(msg.neighbours, msg.rel_neighbours))
             for k, j in enumerate(self.neighbours):
                 row[at + k * m:at + (k + 1) * m] = sensed.get(j, np.nan)
-        if time.monotonic() - self.t_flush > recording.FLUSH_PERIOD:
+        now = time.monotonic()
+        if self.t_flush is None:
+            self.t_flush = now + recording.FLUSH_PERIOD * self.phase
+        elif now >= self.t_flush:
             # A SIGKILLed agent keeps everything up to here (docs/faults.md).
-            self.t_flush = time.monotonic()
+            while self.t_flush <= now:
+                self.t_flush += recording.FLUSH_PERIOD
             self.columns.flush()
             recording.flush(self.rec, 5.0)
 
