@@ -67,8 +67,7 @@ class AgentRecorder:
         the `a1_row` timeline, at step = instance; sent as columns (two calls, not two per
         round)."""
         n = len(log)
-        indexes = [rr.TimeColumn("step", sequence=np.full(n, instance)),
-                   rr.TimeColumn("sim_time", duration=np.full(n, instance * self.dt_ns).astype("timedelta64[ns]")),
+        indexes = [*recording.time_columns(np.full(n, instance), self.dt_ns),
                    rr.TimeColumn("a1_row", sequence=np.arange(self.a1_row, self.a1_row + n))]
         self.a1_row += n
         scalars = np.array([[instance, round_, *sent, *kept, len(missing)] for round_, sent, _, kept, missing in log],

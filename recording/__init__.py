@@ -74,6 +74,12 @@ def set_time(rec: rr.RecordingStream, step: int, dt_ns: int) -> None:
     rec.set_time("sim_time", duration=np.timedelta64(int(step) * dt_ns, "ns"))
 
 
+def time_columns(steps: np.ndarray, dt_ns: int) -> list[rr.TimeColumn]:
+    """The `step` and `sim_time` timelines of rows at `steps`, for `send_columns`."""
+    return [rr.TimeColumn("step", sequence=steps),
+            rr.TimeColumn("sim_time", duration=(steps * dt_ns).astype("timedelta64[ns]"))]
+
+
 def dt_nanoseconds(dt: float) -> int:
     return int(round(dt * 1e9))
 
@@ -121,11 +127,7 @@ class StepColumns:
         k = self.count
         if k == 0:
             return
-        steps = self.steps[:k]
-        indexes = [
-            rr.TimeColumn("step", sequence=steps.copy()),
-            rr.TimeColumn("sim_time", duration=(steps * self.dt_ns).astype("timedelta64[ns]")),
-        ]
+        indexes = time_columns(self.steps[:k].copy(), self.dt_ns)  # the buffer is reused
         for e, sl in self.slices.items():
             self.rec.send_columns(e, indexes=indexes, columns=rr.Scalars.columns(scalars=self.buf[:k, sl].copy()))
         self.count = 0
@@ -137,10 +139,7 @@ def send_points(rec: rr.RecordingStream, entity: str, steps: np.ndarray, dt_ns: 
     Points = rr.Points2D if m == 2 else rr.Points3D
     rec.send_columns(
         entity,
-        indexes=[
-            rr.TimeColumn("step", sequence=steps),
-            rr.TimeColumn("sim_time", duration=(steps * dt_ns).astype("timedelta64[ns]")),
-        ],
+        indexes=time_columns(steps, dt_ns),
         columns=Points.columns(positions=positions.reshape(-1, m)).partition(np.full(rows, n)),
     )
 
@@ -149,13 +148,11 @@ def warm_up() -> None:
     """Build one of each kind of thing a process logs, with no stream: rerun imports some
     400 modules (pandas among them) on the first archetype built, 0.1-0.5 s of a process's
     start-up; a fork server (launcher/spawn.py) does it once for all its children."""
-    steps = np.arange(2)
     rr.TextLog("warm-up", level="INFO")
     rr.SeriesLines(names=["x"])
     rr.Scalars([0.0])
     rr.Scalars.columns(scalars=np.zeros((2, 1)))
-    rr.TimeColumn("step", sequence=steps)
-    rr.TimeColumn("sim_time", duration=steps.astype("timedelta64[ns]"))
+    time_columns(np.arange(2), 1)
     for m, Points, Strips in ((2, rr.Points2D, rr.LineStrips2D), (3, rr.Points3D, rr.LineStrips3D)):
         Points.columns(positions=np.zeros((2, m))).partition(np.ones(2, dtype=int))
         Strips([np.zeros((2, m))], colors=[(0, 0, 0)])

@@ -106,8 +106,7 @@ class WorldRecorder:
             self.top_speed = (float(speeds[fastest]), (int(steps[fastest]) - 1) * self.dt,
                               self.ids[fastest_rows[fastest]])
         self.max_disp = max(self.max_disp, float(speeds.max()) * self.dt)
-        indexes = [rr.TimeColumn("step", sequence=steps),
-                   rr.TimeColumn("sim_time", duration=(steps * self.dt_ns).astype("timedelta64[ns]"))]
+        indexes = recording.time_columns(steps, self.dt_ns)
         for r, i in enumerate(self.ids):
             self.rec.send_columns(f"world/truth/agent_{i}", indexes=indexes,
                                   columns=rr.Scalars.columns(scalars=pos[:, r].copy()))
@@ -271,7 +270,6 @@ class WorldRecorder:
         Arrows = rr.Arrows2D if m == 2 else rr.Arrows3D
         self.rec.send_columns(
             "world/graph",
-            indexes=[rr.TimeColumn("step", sequence=steps),
-                     rr.TimeColumn("sim_time", duration=(steps * self.dt_ns).astype("timedelta64[ns]"))],
+            indexes=recording.time_columns(steps, self.dt_ns),
             columns=Arrows.columns(origins=origins, vectors=vectors).partition(np.full(rows, len(e))),
         )
