@@ -19,14 +19,8 @@ import weakref
 from pathlib import Path
 
 import numpy as np
-import pyarrow as pa
 import rerun as rr
 import rerun.blueprint as rrb
-
-# pyarrow imports pandas (installed with rerun's [catalog] extra) on its first conversion
-# of a numpy array: a third of a second, which would otherwise stall every process at its
-# first flush, in the middle of the run. Done here, at start-up (once, in a fork server).
-pa.array(np.zeros(1, dtype=np.int64), pa.int64())
 
 APP_ID = "formation-swarm"
 FLUSH_EVERY = 500  # steps buffered between send_columns calls (and file flushes)
@@ -38,6 +32,10 @@ def open_stream(path: Path, run_id: str, blueprint: rrb.Blueprint | None = None,
     """A stream to the file `path` and, with `live` (a gRPC URL such as
     rerun+http://127.0.0.1:9876/proxy), to a viewer or proxy as well: the same data goes to
     both sinks, and the file stays complete whatever happens to the live one."""
+    # pyarrow imports pandas (installed with rerun's [catalog] extra) on its first
+    # conversion of a numpy array, a third of a second: here, at the process's start, not
+    # at its first flush in the middle of the run (a forked child has it from `warm_up`).
+    time_columns(np.zeros(1, dtype=np.int64), 1)
     rec = rr.RecordingStream(APP_ID, recording_id=run_id)
     if live is not None:
         rec.set_sinks(rr.FileSink(str(path)), rr.GrpcSink(live), default_blueprint=blueprint)
