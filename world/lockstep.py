@@ -77,14 +77,10 @@ class Lockstep:
         with self.lock:
             return {i: bool(g) for i, g in zip(self.ids, self.got)}
 
-    def awaited(self) -> list[int]:
-        """The agents this step still waits for."""
+    def missing(self) -> list[int]:
+        """The agents this step still waits for (the others are down already)."""
         with self.lock:
             return [i for i, e, g in zip(self.ids, self.expect, self.got) if e and not g]
-
-    def missing(self) -> list[int]:
-        with self.lock:
-            return [i for i, g in zip(self.ids, self.got) if not g]
 
 
 RESEND_AFTER = 0.25  # s without an agent's command before its sensing of the step is sent again
@@ -102,7 +98,7 @@ def _wait_commands(world, k: int) -> bool:
             return True
         if left <= RESEND_AFTER or world.stop.is_set():
             return False
-        world.resend_sensing(world.lockstep.awaited())
+        world.resend_sensing(world.lockstep.missing())
 
 
 def lockstep_loop(world) -> None:
