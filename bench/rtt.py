@@ -35,7 +35,6 @@ import zenoh
 
 from bus import access, keys, wire
 from bus.session import add_connect_arg, client_config_from_args, free_tcp_endpoint, publisher, router_config, unix_endpoint
-from core.kinematics import obstacles_at, passage_rows, sense_all
 from scenario import load
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -44,19 +43,21 @@ REPLY_TIMEOUT = 10.0  # s a round waits for its replies before the floor fails
 LIFETIME = 900.0  # s a replier stays at most, should its sender never say stop and the benchmark live on
 
 
+class _Unsent:
+    def put(self, payload: bytes) -> None:
+        pass
+
+
 def sensing_payloads(sc, step: int = 0) -> dict[int, bytes]:
     """agent id -> the `Sensing` the world publishes to it at step `step` with every agent
-    at its start (`world.node.World.publish_sensing`, no fault cutting a link)."""
-    t = step * sc.run.dt
-    seen_all = sense_all(sc.start, list(sc.neighbour_rows), sc.control.d, obstacles_at(sc.all_obstacles, t),
-                         sc.sensing_range, passage_rows(sc.passages))
-    out = {}
-    for seq, (i, seen) in enumerate(zip(sc.ids, seen_all), start=1):
-        out[i] = wire.encode(wire.Sensing(
-            "world", seq, t, step, sc.out_neighbours(i), seen.rel_neighbours,
-            tuple(sc.ids[j] for j in seen.proximity), seen.rel_proximity, seen.rel_obstacles,
-            seen.rel_circles, seen.circle_radii, seen.circle_velocities, seen.passages))
-    return out
+    at its start: `World.publish_sensing` itself, on publishers that send nothing."""
+    from scenario.modes import RunOptions
+    from world.node import World  # here: the repliers, one process per agent, need neither rerun nor the world
+
+    world = World(sc, "bench", Path("."), RunOptions())
+    world.pubs = {i: _Unsent() for i in sc.ids}
+    world.publish_sensing(step, sc.start)
+    return dict(world.sent_sensing)
 
 
 def command_payload(agent: int, dim: int, step: int = 0) -> bytes:
