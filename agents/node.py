@@ -200,7 +200,6 @@ class Agent(Protocol):
         self.seq += 1
         cmd = wire.encode(wire.Command(self.name, self.seq, msg.t, msg.step, out.terms.v, *self.state.agreed,
                                        int(out.terms.omega)))
-        self.rec.step(msg, out.terms)
         self.proposal = (msg.step, out.proposal)
         if out.start_agreement:
             self.holds.add("agreement")
@@ -218,6 +217,7 @@ class Agent(Protocol):
             self.withheld = (cmd, msg.step)
         else:
             self._send_command(cmd, msg.step)
+        self.rec.step(msg, out.terms)  # after the command: the world waits for that, not for this
         self._apply_notices()
         if out.start_agreement or msg.step in self.consensus.heard_of():
             self._join(msg.step)

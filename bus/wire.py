@@ -296,6 +296,66 @@ def encode(msg: Message) -> bytes:
     return msgpack.packb(body, use_bin_type=True)
 
 
+# The world's hot path: every agent's Sensing of a step at once (`encode_sensings`).
+
+_KEYS = {name: msgpack.packb(name) for name in ("schema", "type", "sender", "seq", "t", *Sensing.SPEC)}
+_HEADS: dict[tuple[int, int], bytes] = {}  # (rows, cols) -> what msgpack writes before the array's bytes
+_IDS: dict[tuple[int, ...], bytes] = {}  # an id tuple, packed
+_AROUND = tuple(Sensing.SPEC.items())[5:]  # rel_obstacles ... passages: what an agent senses of the world
+_MAP15 = b"\x8f"  # msgpack's map of 15 entries, as many as a Sensing has
+assert 5 + len(Sensing.SPEC) == 15
+
+
+def _array_head(rows: int, cols: int) -> bytes:
+    head = _HEADS.get((rows, cols))
+    if head is None:
+        size = rows * cols * 8
+        full = msgpack.packb([rows, cols, bytes(size)], use_bin_type=True)
+        head = _HEADS[(rows, cols)] = full[: len(full) - size]
+    return head
+
+
+def _ids_packed(ids: tuple[int, ...]) -> bytes:
+    got = _IDS.get(ids)
+    if got is None:
+        if len(_IDS) > 4096:  # proximity sets come and go
+            _IDS.clear()
+        got = _IDS[ids] = msgpack.packb(_pack_ids(ids))
+    return got
+
+
+def encode_sensings(sender: str, seq: int, t: float, step: int, neighbours: list[tuple[int, ...]],
+                    rel_neighbours: np.ndarray, ends: list[int], proximity: list[int], rel_proximity: np.ndarray,
+                    near_ends: list[int], around: list[tuple[np.ndarray, ...]]) -> list[bytes]:
+    """The Sensing of every agent r of one step: for each r, the bytes of
+    `encode(Sensing(sender, seq + r, t, step, neighbours[r], rel_neighbours[ends[r]:ends[r + 1]],
+    tuple(proximity[a:b]), rel_proximity[a:b], *around[r]))` with a, b = near_ends[r],
+    near_ends[r + 1]. Written from parts: what the messages share is packed once, each
+    agent's rows are slices of one buffer, and an `around` that is the same object as the
+    agent before's is not packed again. A few microseconds less per agent and step."""
+    m = rel_neighbours.shape[1]
+    row = 8 * m
+    head = b"".join((_MAP15, _KEYS["schema"], msgpack.packb(SCHEMA_VERSION),
+                     _KEYS["type"], msgpack.packb(Sensing.TYPE), _KEYS["sender"], msgpack.packb(sender), _KEYS["seq"]))
+    when = b"".join((_KEYS["t"], msgpack.packb(t), _KEYS["step"], msgpack.packb(step), _KEYS["neighbours"]))
+    nb = _pack_array("rows", rel_neighbours)[2]
+    near = _pack_array("rows", rel_proximity)[2]
+    k_rel_nb, k_prox, k_rel_prox = _KEYS["rel_neighbours"], _KEYS["proximity"], _KEYS["rel_proximity"]
+    out, last, last_packed = [], None, b""
+    for r, seen in enumerate(around):
+        if seen is not last:
+            last, last_packed = seen, b"".join(
+                _KEYS[name] + msgpack.packb(_pack_array(kind, a), use_bin_type=True)
+                for (name, kind), a in zip(_AROUND, seen))
+        a0, a1 = ends[r], ends[r + 1]
+        p0, p1 = near_ends[r], near_ends[r + 1]
+        out.append(b"".join((head, msgpack.packb(seq + r), when, _ids_packed(neighbours[r]),
+                             k_rel_nb, _array_head(a1 - a0, m), nb[a0 * row: a1 * row],
+                             k_prox, _ids_packed(tuple(proximity[p0:p1])),
+                             k_rel_prox, _array_head(p1 - p0, m), near[p0 * row: p1 * row], last_packed)))
+    return out
+
+
 # One checker per field kind. `type(x) is int` is `isinstance(x, int) and not a bool`
 # for what msgpack returns; the checks are those of the schema, written for speed (the
 # decode is most of an agent's Python time per step).

@@ -152,33 +152,44 @@ def _nothing_around(m: int) -> tuple[np.ndarray, ...]:
     return np.zeros((0, m)), np.zeros((0, m)), np.zeros(0), np.zeros((0, m)), np.zeros((0, 8))
 
 
-def sense_all(s: np.ndarray, neighbours: list[np.ndarray], d: float, obstacles: list[ObstacleNow] = (),
-              sensing_range: float = np.inf, passages: np.ndarray = NO_PASSAGES) -> list[Sensed]:
-    """`sense(s, i, neighbours[i], d, ...)` for every row i at once: one (n, n, m)
-    difference instead of n, and one gather of the rows every agent senses. Each value is
-    computed by the same operations as in `sense`, so the results are identical to the
-    last bit."""
+class Gathered(NamedTuple):
+    """The agent rows every agent senses, gathered for all agents at once (`gather`):
+    agent r's out-neighbours are rows ends[r]:ends[r + 1] of `rel_neighbours`, and the
+    agents within d of it are near[a:b] (rows of s), rel_near[a:b], with a, b =
+    near_ends[r], near_ends[r + 1]."""
+
+    rel_neighbours: np.ndarray  # (sum of |N_i|, m)
+    ends: list[int]  # n + 1
+    near: list[int]
+    rel_near: np.ndarray  # (len(near), m)
+    near_ends: list[int]  # n + 1
+
+
+def gather(s: np.ndarray, neighbours: list[np.ndarray], d: float) -> Gathered:
+    """The agent part of `sense` for every row of s at once: one (n, n, m) difference
+    instead of n, and one gather of the rows every agent senses, by the same operations
+    as `sense` (identical to the last bit). With `sense_around`, what the world sends
+    every agent each step."""
     rel = s[None, :, :] - s[:, None, :]  # rel[i, j] = s_j - s_i
     dist = np.sqrt((rel * rel).sum(axis=2))
     near = dist <= d
     np.fill_diagonal(near, False)
-    n, m = s.shape
+    n = len(s)
     rows, cols = np.nonzero(near)  # row-major: each agent's proximity ids in order
-    rel_near = rel[rows, cols]
-    ends = np.searchsorted(rows, np.arange(1, n + 1)).tolist()
-    near_ids = cols.tolist()
     counts = [len(nb) for nb in neighbours]
     rel_nb = rel[np.repeat(np.arange(n), counts), np.concatenate([np.asarray(nb, dtype=np.intp) for nb in neighbours])]
-    # The same empty arrays for every agent when there is nothing else to sense.
-    around = None if len(obstacles) or len(passages) else _nothing_around(m)
-    out = []
-    a = b = 0
-    for i in range(n):
-        e, c = ends[i], b + counts[i]
-        out.append(Sensed(rel_nb[b:c], tuple(near_ids[a:e]), rel_near[a:e],
-                          *(around or _sense_world(s[i], m, obstacles, sensing_range, passages))))
-        a, b = e, c
-    return out
+    return Gathered(rel_nb, [0, *np.cumsum(counts).tolist()], cols.tolist(), rel[rows, cols],
+                    [0, *np.searchsorted(rows, np.arange(1, n + 1)).tolist()])
+
+
+def sense_around(s: np.ndarray, obstacles: list[ObstacleNow] = (), sensing_range: float = np.inf,
+                 passages: np.ndarray = NO_PASSAGES) -> list[tuple[np.ndarray, ...]]:
+    """The obstacle and passage part of `sense` (the last five fields of `Sensed`) for
+    every row of s; with nothing of either in the scenario, the same five empty arrays for
+    every agent."""
+    if not len(obstacles) and not len(passages):
+        return [_nothing_around(s.shape[1])] * len(s)
+    return [_sense_world(p, s.shape[1], obstacles, sensing_range, passages) for p in s]
 
 
 def obstacle_distances(s: np.ndarray, obstacles: list[ObstacleNow]) -> np.ndarray:

@@ -24,7 +24,7 @@ from bus import keys, wire
 from bus.lifecycle import watch_launcher
 from bus.session import publisher
 from core.faults import FaultSchedule, sensed
-from core.kinematics import clip_speed, euler_step, obstacles_at, passage_rows, sense_all
+from core.kinematics import clip_speed, euler_step, gather, obstacles_at, passage_rows, sense_around
 from scenario.modes import RunOptions
 from world.checks import Checks, unsafe_reasons
 from world.faultlog import FaultLog
@@ -251,15 +251,15 @@ class World(FaultLog, Checks):
             for r, i in enumerate(sc.ids):
                 ids[r] = sensed(i, ids[r], cut)
                 rows[r] = np.array([sc.index(j) for j in ids[r]], dtype=int)
-        seen_all = sense_all(s, rows, sc.control.d, obstacles_at(sc.all_obstacles, t), sc.sensing_range, self.passages)
-        sent = self.sent_sensing = {}
-        for r, (i, seen) in enumerate(zip(sc.ids, seen_all)):
-            neighbours = ids[r]
-            self.seq += 1
-            sent[i] = payload = wire.encode(wire.Sensing(
-                "world", self.seq, t, k, neighbours, seen.rel_neighbours,
-                tuple(sc.ids[j] for j in seen.proximity), seen.rel_proximity, seen.rel_obstacles,
-                seen.rel_circles, seen.circle_radii, seen.circle_velocities, seen.passages))
+        g = gather(s, rows, sc.control.d)
+        around = sense_around(s, obstacles_at(sc.all_obstacles, t), sc.sensing_range, self.passages)
+        payloads = wire.encode_sensings("world", self.seq + 1, t, k, ids, g.rel_neighbours, g.ends,
+                                        [sc.ids[j] for j in g.near], g.rel_near, g.near_ends, around)
+        self.seq += len(payloads)
+        self.sent_sensing = dict(zip(sc.ids, payloads))
+        # Put back to back, after encoding all: zenoh batches them on the way out, which
+        # costs the world's and the router's threads less CPU than one frame per message.
+        for i, payload in zip(sc.ids, payloads):
             self.pubs[i].put(payload)
 
     def resend_sensing(self, agents: list[int]) -> None:

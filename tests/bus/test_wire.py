@@ -91,3 +91,33 @@ def test_a_fault_table_the_scenario_refuses_is_a_wire_error():
     body["fault"]["probability"] = 2.0
     with pytest.raises(wire.WireError, match="probability"):
         wire.decode(msgpack.packb(body), wire.FaultRequest, 2)
+
+
+def test_the_worlds_batch_of_sensing_is_byte_for_byte_each_agents_own_encoding():
+    rng = np.random.default_rng(3)
+    m = 2
+    nothing = (np.zeros((0, m)), np.zeros((0, m)), np.zeros(0), np.zeros((0, m)), np.zeros((0, 8)))
+    some = (rng.normal(size=(2, m)), rng.normal(size=(1, m)), np.array([0.3]), rng.normal(size=(1, m)),
+            rng.normal(size=(1, 8)))
+    # 0 to 20 neighbours (20 rows: past msgpack's 8-bit bin length), sequence numbers and
+    # steps across msgpack's integer widths, agents that sense obstacles and agents that do not.
+    for n, seq, step in ((1, 0, 0), (6, 120, 255), (30, 70_000, 65_536), (4, 2**32 + 5, 2**31)):
+        counts = rng.integers(0, 21, n)
+        counts[0] = 0
+        near_counts = rng.integers(0, 3, n)
+        neighbours = [tuple(int(x) for x in rng.choice(100, c, replace=False)) for c in counts]
+        rel_nb = rng.normal(size=(int(counts.sum()), m))
+        proximity = [int(x) for x in rng.integers(1, 100, int(near_counts.sum()))]
+        rel_near = rng.normal(size=(len(proximity), m))
+        around = [some if r % 3 == 1 else nothing for r in range(n)]
+        ends = [0, *np.cumsum(counts).tolist()]
+        near_ends = [0, *np.cumsum(near_counts).tolist()]
+        got = wire.encode_sensings("world", seq, 0.1 * step, step, neighbours, rel_nb, ends, proximity, rel_near,
+                                   near_ends, around)
+        assert len(got) == n
+        for r in range(n):
+            a, b = near_ends[r], near_ends[r + 1]
+            want = wire.encode(wire.Sensing("world", seq + r, 0.1 * step, step, neighbours[r],
+                                            rel_nb[ends[r]:ends[r + 1]], tuple(proximity[a:b]), rel_near[a:b],
+                                            *around[r]))
+            assert got[r] == want

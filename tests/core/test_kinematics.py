@@ -3,7 +3,7 @@ import numpy as np
 from core import metrics
 from scenario.model import Obstacle, Passage
 from core import laws
-from core.kinematics import NO_PASSAGES, clip_speed, euler_step, obstacles_at, passage_rows, sense, sense_all
+from core.kinematics import NO_PASSAGES, clip_speed, euler_step, gather, obstacles_at, passage_rows, sense, sense_around
 
 
 def test_euler_step_is_s_plus_dt_v():
@@ -43,7 +43,7 @@ def test_convergence_time_is_the_last_entry_into_the_band():
     assert metrics.convergence_time(t, np.array([5.0] * 6), band=0.05) is None
 
 
-def test_sense_all_equals_sense_for_every_agent_to_the_last_bit():
+def test_gather_and_sense_around_equal_sense_for_every_agent_to_the_last_bit():
     rng = np.random.default_rng(5)
     circle = Obstacle(shape="circle", convex=True, center=(0.3, 0.0), radius=0.2, velocity=(0.1, 0.0))
     polygon = Obstacle(shape="polygon", convex=False, velocity=(0.0, 0.0), vertices=((-1.0, -1.0), (-0.5, -1.0), (-0.5, -0.5), (-0.8, -0.8), (-1.0, -0.5)))
@@ -54,12 +54,15 @@ def test_sense_all_equals_sense_for_every_agent_to_the_last_bit():
             for s in rng.normal(size=(10, n, m)) * 0.6:
                 # 0 to 3 neighbours each (a leader senses none), any order of rows
                 nb = [np.sort(rng.choice(n, rng.integers(0, 4), replace=False)) for _ in range(n)]
-                for i, got in enumerate(sense_all(s, nb, 0.5, obstacles, 0.8, rows)):
+                g = gather(s, nb, 0.5)
+                for i, around in enumerate(sense_around(s, obstacles, 0.8, rows)):
                     want = sense(s, i, nb[i], 0.5, obstacles, 0.8, rows)
-                    assert got.proximity == want.proximity
-                    for a, b in zip(got[::2] + got[3:], want[::2] + want[3:]):
-                        assert a.shape == b.shape
-                        np.testing.assert_array_equal(a, b)
+                    a, b = g.near_ends[i], g.near_ends[i + 1]
+                    assert tuple(g.near[a:b]) == want.proximity
+                    got = (g.rel_neighbours[g.ends[i]:g.ends[i + 1]], g.rel_near[a:b], *around)
+                    for x, y in zip(got, (want.rel_neighbours, *want[2:])):
+                        assert x.shape == y.shape
+                        np.testing.assert_array_equal(x, y)
 
 
 def test_batched_metrics_equal_the_per_step_ones_to_the_last_bit():
