@@ -23,7 +23,10 @@ import rerun as rr
 import rerun.blueprint as rrb
 
 APP_ID = "formation-swarm"
-FLUSH_EVERY = 500  # steps buffered between send_columns calls (and file flushes)
+# Steps buffered between send_columns calls (and file flushes). Each flush stalls its
+# process for about half a millisecond, the whole swarm in lockstep: fast runs (over 1,000
+# steps/s) flush on this count, slower ones once a FLUSH_PERIOD.
+FLUSH_EVERY = 1000
 FLUSH_PERIOD = 1.0  # s of wall time: every process also flushes its file at least this often
 
 

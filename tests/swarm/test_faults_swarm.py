@@ -127,8 +127,9 @@ def test_a_killed_agents_recording_keeps_a_prefix_and_the_merge_verifies(schedul
     _, run_dir, _ = scheduled
     assert recording.verify(run_dir / "recording.rrd").returncode == 0
     steps, _ = read_scalars(run_dir / "recording.rrd", "agents/3/law")["/agents/3/law/v"]
-    # Everything up to its last flush (every 500 steps or 1 s of wall time) is there.
-    assert len(steps) >= 1500 and np.array_equal(steps, np.arange(len(steps)))
+    # Everything up to its last flush (every FLUSH_EVERY steps or 1 s of wall time) is
+    # there: it was killed at step 2000.
+    assert len(steps) >= 2000 - recording.FLUSH_EVERY and np.array_equal(steps, np.arange(len(steps)))
     # A cut sensing link is recorded as NaN in the agent's view: agent 2 lost the leader.
     sensed = read_scalars(run_dir / "recording.rrd", "agents/2/sensed")["/agents/2/sensed/1"][1]
     assert np.isnan(sensed[300:1000]).all() and np.isfinite(sensed[:300]).all() and np.isfinite(sensed[1000:]).all()
