@@ -198,8 +198,8 @@ class Agent(Protocol):
             (self._on_round if isinstance(late, wire.Round) else self.apply_status)(j, late)
         self.state, out = agent_step.step(self.params, self.state, msg)
         self.seq += 1
-        cmd = wire.encode(wire.Command(self.name, self.seq, msg.t, msg.step, out.terms.v, *self.state.agreed,
-                                       int(out.terms.omega)))
+        cmd = wire.encode_command(self.name, self.seq, msg.t, msg.step, out.terms.v, *self.state.agreed,
+                                  int(out.terms.omega))
         self.proposal = (msg.step, out.proposal)
         if out.start_agreement:
             self.holds.add("agreement")

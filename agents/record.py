@@ -39,8 +39,7 @@ class AgentRecorder:
         """One step's percept `msg` (a `bus.wire.Sensing`) and the `core.controller.Terms`."""
         m, at = self.dim, self.sensed_at
         row = self.columns.row(msg.step)
-        row[0:m], row[m:2 * m], row[2 * m:3 * m], row[3 * m:4 * m], row[4 * m:5 * m] = \
-            terms.F_s, terms.f_a, terms.f_o, terms.u_o, terms.v
+        np.concatenate(terms[:5], out=row[:5 * m])  # F_s, f_a, f_o, u_o, v
         row[5 * m] = float(terms.omega)
         row[5 * m + 1] = len(msg.proximity)
         if msg.neighbours == self.neighbours:

@@ -9,6 +9,7 @@ cross the bus bit-exact. `decode` validates everything and raises `WireError` wi
 from __future__ import annotations
 
 import math
+import struct
 import sys
 from dataclasses import dataclass
 from typing import ClassVar
@@ -354,6 +355,32 @@ def encode_sensings(sender: str, seq: int, t: float, step: int, neighbours: list
                              k_prox, _ids_packed(tuple(proximity[p0:p1])),
                              k_rel_prox, _array_head(p1 - p0, m), near[p0 * row: p1 * row], last_packed)))
     return out
+
+
+_CMD_KEYS = {name: msgpack.packb(name) for name in ("schema", "type", "sender", "seq", "t", *Command.SPEC)}
+_CMD_HEADS: dict[str, bytes] = {}  # sender -> the map's start, up to the key "seq"
+_DOUBLE = struct.Struct(">d").pack
+
+
+def _scalar(x) -> bytes:
+    return b"\xcb" + _DOUBLE(x) if type(x) is float else msgpack.packb(x)  # a float as msgpack packs it
+
+
+def encode_command(sender: str, seq: int, t: float, step: int, v: np.ndarray, sigma: float = 1.0,
+                   theta: float = 0.0, evading: int = 0) -> bytes:
+    """The bytes of `encode(Command(sender, seq, t, step, v, sigma, theta, evading))`,
+    without building the message: an agent's hot path, once a step."""
+    head = _CMD_HEADS.get(sender)
+    if head is None:
+        head = _CMD_HEADS[sender] = b"".join((bytes((0x80 | (5 + len(Command.SPEC)),)), _CMD_KEYS["schema"],
+                                              msgpack.packb(SCHEMA_VERSION), _CMD_KEYS["type"],
+                                              msgpack.packb(Command.TYPE), _CMD_KEYS["sender"],
+                                              msgpack.packb(sender), _CMD_KEYS["seq"]))
+    rows, cols, data = _pack_array("vec", v)
+    k = _CMD_KEYS
+    return b"".join((head, msgpack.packb(seq), k["t"], _scalar(t), k["step"], msgpack.packb(step), k["v"],
+                     _array_head(rows, cols), data, k["sigma"], _scalar(sigma), k["theta"], _scalar(theta),
+                     k["evading"], msgpack.packb(evading)))
 
 
 # One checker per field kind. `type(x) is int` is `isinstance(x, int) and not a bool`

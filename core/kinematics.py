@@ -165,20 +165,35 @@ class Gathered(NamedTuple):
     near_ends: list[int]  # n + 1
 
 
-def gather(s: np.ndarray, neighbours: list[np.ndarray], d: float) -> Gathered:
+class NeighbourIndex(NamedTuple):
+    """Which rows of s every agent senses, flat for `gather`: the pairs (rows[e], cols[e])
+    of agent r are e in ends[r]:ends[r + 1]."""
+
+    rows: np.ndarray  # (E,): the row of the agent that senses
+    cols: np.ndarray  # (E,): the row it senses
+    ends: list[int]  # n + 1
+
+
+def neighbour_index(neighbours: list[np.ndarray]) -> NeighbourIndex:
+    """From the rows of each agent's out-neighbours (`Scenario.neighbour_rows`)."""
+    counts = [len(nb) for nb in neighbours]
+    return NeighbourIndex(np.repeat(np.arange(len(neighbours)), counts),
+                          np.concatenate([np.asarray(nb, dtype=np.intp) for nb in neighbours]),
+                          [0, *np.cumsum(counts).tolist()])
+
+
+def gather(s: np.ndarray, index: NeighbourIndex, d: float) -> Gathered:
     """The agent part of `sense` for every row of s at once: one (n, n, m) difference
-    instead of n, and one gather of the rows every agent senses, by the same operations
-    as `sense` (identical to the last bit). With `sense_around`, what the world sends
-    every agent each step."""
+    instead of n, and one gather of the rows every agent senses (`index`), by the same
+    operations as `sense` (identical to the last bit). With `sense_around`, what the world
+    sends every agent each step."""
     rel = s[None, :, :] - s[:, None, :]  # rel[i, j] = s_j - s_i
     dist = np.sqrt((rel * rel).sum(axis=2))
     near = dist <= d
-    np.fill_diagonal(near, False)
     n = len(s)
+    near.flat[:: n + 1] = False  # not itself
     rows, cols = np.nonzero(near)  # row-major: each agent's proximity ids in order
-    counts = [len(nb) for nb in neighbours]
-    rel_nb = rel[np.repeat(np.arange(n), counts), np.concatenate([np.asarray(nb, dtype=np.intp) for nb in neighbours])]
-    return Gathered(rel_nb, [0, *np.cumsum(counts).tolist()], cols.tolist(), rel[rows, cols],
+    return Gathered(rel[index.rows, index.cols], index.ends, cols.tolist(), rel[rows, cols],
                     [0, *np.searchsorted(rows, np.arange(1, n + 1)).tolist()])
 
 

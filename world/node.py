@@ -24,7 +24,7 @@ from bus import keys, wire
 from bus.lifecycle import watch_launcher
 from bus.session import publisher
 from core.faults import FaultSchedule, sensed
-from core.kinematics import clip_speed, euler_step, gather, obstacles_at, passage_rows, sense_around
+from core.kinematics import clip_speed, euler_step, gather, neighbour_index, obstacles_at, passage_rows, sense_around
 from scenario.modes import RunOptions
 from world.checks import Checks, unsafe_reasons
 from world.faultlog import FaultLog
@@ -53,8 +53,8 @@ class World(FaultLog, Checks):
         self.fault_counts = {"scheduled": len(scenario.faults), "live": 0, "refused": 0, "started": {}, "ended": {}}
         self.fault_intervals: list[dict] = []  # [start, end) of each fault in simulated s (formation report)
         self.step_now = 0
-        self.rows = scenario.neighbour_rows
-        self.neighbours = [scenario.out_neighbours(i) for i in scenario.ids]  # N_i, ids; rows of self.rows
+        self.neighbours = [scenario.out_neighbours(i) for i in scenario.ids]  # N_i, ids
+        self.sensing_index = neighbour_index(scenario.neighbour_rows)  # ... as rows, for gather
         self.passages = passage_rows(scenario.passages)
         self.lockstep = Lockstep(scenario.ids, scenario.run.dim)
         self.stop = threading.Event()
@@ -245,13 +245,11 @@ class World(FaultLog, Checks):
         sc = self.sc
         t = k * sc.run.dt
         cut = self.schedule.sensing_cut(k)
-        ids = list(self.neighbours)
-        rows = list(self.rows)
+        ids, index = self.neighbours, self.sensing_index
         if cut:  # A_ij = 0 for a cut link: i does not sense j (its proximity sensor still works)
-            for r, i in enumerate(sc.ids):
-                ids[r] = sensed(i, ids[r], cut)
-                rows[r] = np.array([sc.index(j) for j in ids[r]], dtype=int)
-        g = gather(s, rows, sc.control.d)
+            ids = [sensed(i, nb, cut) for i, nb in zip(sc.ids, ids)]
+            index = neighbour_index([np.array([sc.index(j) for j in nb], dtype=int) for nb in ids])
+        g = gather(s, index, sc.control.d)
         around = sense_around(s, obstacles_at(sc.all_obstacles, t), sc.sensing_range, self.passages)
         payloads = wire.encode_sensings("world", self.seq + 1, t, k, ids, g.rel_neighbours, g.ends,
                                         [sc.ids[j] for j in g.near], g.rel_near, g.near_ends, around)

@@ -121,3 +121,10 @@ def test_the_worlds_batch_of_sensing_is_byte_for_byte_each_agents_own_encoding()
                                             rel_nb[ends[r]:ends[r + 1]], tuple(proximity[a:b]), rel_near[a:b],
                                             *around[r]))
             assert got[r] == want
+
+
+def test_an_agents_command_is_byte_for_byte_its_encoded_message():
+    for args in (("agent-2", 1, 0.5, 3, np.array([np.nextafter(1.0, 2.0), -3.0]), 1.0, 0.0, 0),
+                 ("agent-17", 70_000, 1e-3 * 70_000, 2**32 + 1, np.array([0.25, -0.0, 5e-324]), 0.75, -1.5, 1),
+                 ("agent-3", 5, 0.0, 0, [1, 2], 2, 0, 0)):  # a list and ints: packed as `encode` packs them
+        assert wire.encode_command(*args) == wire.encode(wire.Command(*args))

@@ -3,7 +3,7 @@ import numpy as np
 from core import metrics
 from scenario.model import Obstacle, Passage
 from core import laws
-from core.kinematics import NO_PASSAGES, clip_speed, euler_step, gather, obstacles_at, passage_rows, sense, sense_around
+from core.kinematics import NO_PASSAGES, clip_speed, euler_step, gather, neighbour_index, obstacles_at, passage_rows, sense, sense_around
 
 
 def test_euler_step_is_s_plus_dt_v():
@@ -54,7 +54,7 @@ def test_gather_and_sense_around_equal_sense_for_every_agent_to_the_last_bit():
             for s in rng.normal(size=(10, n, m)) * 0.6:
                 # 0 to 3 neighbours each (a leader senses none), any order of rows
                 nb = [np.sort(rng.choice(n, rng.integers(0, 4), replace=False)) for _ in range(n)]
-                g = gather(s, nb, 0.5)
+                g = gather(s, neighbour_index(nb), 0.5)
                 for i, around in enumerate(sense_around(s, obstacles, 0.8, rows)):
                     want = sense(s, i, nb[i], 0.5, obstacles, 0.8, rows)
                     a, b = g.near_ends[i], g.near_ends[i + 1]
