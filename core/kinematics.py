@@ -183,17 +183,24 @@ def neighbour_index(neighbours: list[np.ndarray]) -> NeighbourIndex:
 
 
 def gather(s: np.ndarray, index: NeighbourIndex, d: float) -> Gathered:
-    """The agent part of `sense` for every row of s at once: one (n, n, m) difference
+    """The agent part of `sense` for every row of s at once: one (m, n, n) difference
     instead of n, and one gather of the rows every agent senses (`index`), by the same
     operations as `sense` (identical to the last bit). With `sense_around`, what the world
     sends every agent each step."""
-    rel = s[None, :, :] - s[:, None, :]  # rel[i, j] = s_j - s_i
-    dist = np.sqrt((rel * rel).sum(axis=2))
-    near = dist <= d
+    # ||s_j - s_i||^2 coordinate by coordinate, summed in the order numpy sums the
+    # (s_j - s_i)^2 of a row in `sense`: (m, n, n) arrays are ten times faster than
+    # (n, n, m) ones, whose last axis is too short for numpy's loops.
     n = len(s)
+    x = np.ascontiguousarray(s.T)
+    diff = x[:, None, :] - x[:, :, None]  # diff[c, i, j] = s_j[c] - s_i[c]
+    sq = diff * diff
+    d2 = sq[0]
+    for c in range(1, len(sq)):
+        d2 = d2 + sq[c]
+    near = np.sqrt(d2) <= d
     near.flat[:: n + 1] = False  # not itself
     rows, cols = np.nonzero(near)  # row-major: each agent's proximity ids in order
-    return Gathered(rel[index.rows, index.cols], index.ends, cols.tolist(), rel[rows, cols],
+    return Gathered(s[index.cols] - s[index.rows], index.ends, cols.tolist(), s[cols] - s[rows],
                     [0, *np.searchsorted(rows, np.arange(1, n + 1)).tolist()])
 
 
