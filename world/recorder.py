@@ -33,8 +33,7 @@ class WorldRecorder:
         self._edge_cache: dict = {}
         self.buf_steps = np.empty(recording.FLUSH_EVERY, dtype=np.int64)
         self.buf_pos = np.empty((recording.FLUSH_EVERY, n, m))
-        self.buf_speed = np.zeros(recording.FLUSH_EVERY)  # max_i ||v_i|| that led to each row
-        self.buf_fastest = np.zeros(recording.FLUSH_EVERY, dtype=np.int64)  # ... and its row i
+        self.buf_v = np.zeros((recording.FLUSH_EVERY, n, m))  # the velocities that led to each row
         self.top_speed = (0.0, 0.0, sc.ids[0])  # (m/s, t of the step it applied over, agent)
         self.collision_distance = sc.control.collision_distance
         self.collisions: dict[tuple[int, int], dict] = {}  # (id a, id b) -> first t, closest, t of it
@@ -74,12 +73,7 @@ class WorldRecorder:
         b = self.buffered
         self.buf_steps[b] = step
         self.buf_pos[b] = s
-        if v is not None:
-            speed = np.sqrt((v * v).sum(axis=1))
-            r = int(np.argmax(speed))
-            self.buf_speed[b], self.buf_fastest[b] = float(speed[r]), r
-        else:
-            self.buf_speed[b], self.buf_fastest[b] = 0.0, 0
+        self.buf_v[b] = 0.0 if v is None else v
         self.buf_agreed[b] = (1.0, 0.0) if agreed is None else agreed
         self.buffered = b + 1
         self.last, self.last_step = s, step
@@ -88,8 +82,10 @@ class WorldRecorder:
         if self.buffered == recording.FLUSH_EVERY:
             self.flush(wait=False)
 
-    def _send_batch(self, steps: np.ndarray, pos: np.ndarray, agreed: np.ndarray, speeds: np.ndarray,
-                    fastest_rows: np.ndarray) -> None:
+    def _send_batch(self, steps: np.ndarray, pos: np.ndarray, agreed: np.ndarray, v: np.ndarray) -> None:
+        speed = np.sqrt((v * v).sum(axis=2))  # (rows, n): ||v_i|| of each row, as per step
+        fastest_rows = np.argmax(speed, axis=1)
+        speeds = speed[np.arange(len(speed)), fastest_rows]
         dist, ia, ib = metrics.pair_distances(pos)
         value, a, b = metrics.closest_pairs(dist, ia, ib)  # metrics.min_distances, from the one matrix
         self._note_collisions(steps, dist, ia, ib)
@@ -158,7 +154,7 @@ class WorldRecorder:
         batch = None
         if k:
             batch = (self.buf_steps[:k].copy(), self.buf_pos[:k].copy(), self.buf_agreed[:k].copy(),
-                     self.buf_speed[:k].copy(), self.buf_fastest[:k].copy())
+                     self.buf_v[:k].copy())
             self.buffered = 0
         job = (batch, self.last_step, self.path + [self.last], wait)
         if wait:
@@ -173,8 +169,8 @@ class WorldRecorder:
     def _send(self, batch, last_step: int, path: list[np.ndarray], wait_file: bool = True) -> None:
         rec = self.rec
         if batch is not None:
-            steps, pos, agreed, speeds, fastest_rows = batch
-            self._send_batch(steps, pos, agreed, speeds, fastest_rows)
+            steps, pos, agreed, v = batch
+            self._send_batch(steps, pos, agreed, v)
             recording.send_points(rec, "world/agents", steps, self.dt_ns, pos.astype(np.float32))
             self._send_graph(steps, pos)
         recording.set_time(rec, last_step, self.dt_ns)  # per thread in rerun: this one's own
