@@ -36,16 +36,21 @@ class Lockstep:
             self.step = step
             self.got[:] = False
             self.v[:] = 0.0
-            self.expect[:] = expect is None
-            self.accept[:] = expect is None and accept is None
-            for i in expect or ():
-                self.expect[self.row[i]] = True
-            for i in (accept if accept is not None else expect) or ():
-                self.accept[self.row[i]] = True
+            self._mark(self.expect, expect)
+            self._mark(self.accept, accept if accept is not None else expect)
             self.waiting = int(self.expect.sum())  # expected commands not yet in
             self.complete.clear()
             if not self.waiting:
                 self.complete.set()
+
+    def _mark(self, flags: np.ndarray, agents: list[int] | None) -> None:
+        """flags[r] = the agent of row r is in `agents` (distinct ids; None: all)."""
+        if agents is None or len(agents) == len(self.ids):
+            flags[:] = True
+            return
+        flags[:] = False
+        for i in agents:
+            flags[self.row[i]] = True
 
     def offer(self, agent: int, msg: wire.Command) -> None:
         with self.lock:
@@ -110,14 +115,16 @@ def lockstep_loop(world) -> None:
         if world.stop.is_set():
             return
         world.begin_step(k)
-        up = world.health.up()
-        world.lockstep.begin(k, up, up + world.health.late())
+        up, late = world.health.up(), world.health.late()
+        world.lockstep.begin(k, up, up + late)
         for i in set(up) - set(world.health.up()):  # died since: do not wait for it
             world.lockstep.drop(i)
         world.publish_sensing(k, s)
-        if not _wait_commands(world, k) and not world.stop.is_set():
+        complete = _wait_commands(world, k)
+        if not complete and not world.stop.is_set():
             world.health.missed_deadline(world.lockstep.missing(), k, world.step_deadline)
-        world.health.step_done(k, world.lockstep.received())
+        if late or not complete:  # only a late agent changes there
+            world.health.step_done(k, world.lockstep.received())
         world.log_health(k)
         if up:
             all_down_since = None
