@@ -342,6 +342,7 @@ def encode_sensings(sender: str, seq: int, t: float, step: int, neighbours: list
     nb = _pack_array("rows", rel_neighbours)[2]
     near = _pack_array("rows", rel_proximity)[2]
     k_rel_nb, k_prox, k_rel_prox = _KEYS["rel_neighbours"], _KEYS["proximity"], _KEYS["rel_proximity"]
+    no_one_near = b"".join((k_prox, _ids_packed(()), k_rel_prox, _array_head(0, m)))
     out, last, last_packed = [], None, b""
     for r, seen in enumerate(around):
         if seen is not last:
@@ -350,10 +351,10 @@ def encode_sensings(sender: str, seq: int, t: float, step: int, neighbours: list
                 for (name, kind), a in zip(_AROUND, seen))
         a0, a1 = ends[r], ends[r + 1]
         p0, p1 = near_ends[r], near_ends[r + 1]
+        close = no_one_near if p0 == p1 else b"".join((
+            k_prox, _ids_packed(tuple(proximity[p0:p1])), k_rel_prox, _array_head(p1 - p0, m), near[p0 * row: p1 * row]))
         out.append(b"".join((head, msgpack.packb(seq + r), when, _ids_packed(neighbours[r]),
-                             k_rel_nb, _array_head(a1 - a0, m), nb[a0 * row: a1 * row],
-                             k_prox, _ids_packed(tuple(proximity[p0:p1])),
-                             k_rel_prox, _array_head(p1 - p0, m), near[p0 * row: p1 * row], last_packed)))
+                             k_rel_nb, _array_head(a1 - a0, m), nb[a0 * row: a1 * row], close, last_packed)))
     return out
 
 

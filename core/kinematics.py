@@ -200,6 +200,8 @@ def gather(s: np.ndarray, index: NeighbourIndex, d: float) -> Gathered:
     near = np.sqrt(d2) <= d
     near.flat[:: n + 1] = False  # not itself
     rows, cols = np.nonzero(near)  # row-major: each agent's proximity ids in order
+    if not len(rows):  # no two agents within d: most steps of a formation
+        return Gathered(s[index.cols] - s[index.rows], index.ends, [], np.empty((0, s.shape[1])), [0] * (n + 1))
     return Gathered(s[index.cols] - s[index.rows], index.ends, cols.tolist(), s[cols] - s[rows],
                     [0, *np.searchsorted(rows, np.arange(1, n + 1)).tolist()])
 
