@@ -10,6 +10,18 @@ from __future__ import annotations
 import numpy as np
 
 
+def coordinate_norms(diff: np.ndarray) -> np.ndarray:
+    """||v|| of vectors stored coordinate-major, diff[c, ...] = v[c]: summed coordinate by
+    coordinate in the order numpy sums a row's squares, so `np.sqrt((v * v).sum(axis=-1))`
+    of the same vectors to the last bit. (m, ...) arrays are several times faster than
+    (..., m) ones, whose last axis is too short for numpy's loops."""
+    sq = diff * diff
+    d2 = sq[0]
+    for c in range(1, len(sq)):
+        d2 = d2 + sq[c]
+    return np.sqrt(d2)
+
+
 def closest_point_circle(p: np.ndarray, center: np.ndarray, radius: float) -> np.ndarray:
     """The point of a circle's (sphere's) boundary closest to p. At p = center, any boundary
     point is closest: we take the one along +x."""

@@ -187,22 +187,15 @@ def gather(s: np.ndarray, index: NeighbourIndex, d: float) -> Gathered:
     instead of n, and one gather of the rows every agent senses (`index`), by the same
     operations as `sense` (identical to the last bit). With `sense_around`, what the world
     sends every agent each step."""
-    # ||s_j - s_i||^2 coordinate by coordinate, summed in the order numpy sums the
-    # (s_j - s_i)^2 of a row in `sense`: (m, n, n) arrays are ten times faster than
-    # (n, n, m) ones, whose last axis is too short for numpy's loops.
     n = len(s)
     x = np.ascontiguousarray(s.T)
-    diff = x[:, None, :] - x[:, :, None]  # diff[c, i, j] = s_j[c] - s_i[c]
-    sq = diff * diff
-    d2 = sq[0]
-    for c in range(1, len(sq)):
-        d2 = d2 + sq[c]
-    near = np.sqrt(d2) <= d
+    near = geometry.coordinate_norms(x[:, None, :] - x[:, :, None]) <= d  # [i, j]: ||s_j - s_i|| <= d
     near.flat[:: n + 1] = False  # not itself
     rows, cols = np.nonzero(near)  # row-major: each agent's proximity ids in order
+    rel_neighbours = s[index.cols] - s[index.rows]
     if not len(rows):  # no two agents within d: most steps of a formation
-        return Gathered(s[index.cols] - s[index.rows], index.ends, [], np.empty((0, s.shape[1])), [0] * (n + 1))
-    return Gathered(s[index.cols] - s[index.rows], index.ends, cols.tolist(), s[cols] - s[rows],
+        return Gathered(rel_neighbours, index.ends, [], np.empty((0, s.shape[1])), [0] * (n + 1))
+    return Gathered(rel_neighbours, index.ends, cols.tolist(), s[cols] - s[rows],
                     [0, *np.searchsorted(rows, np.arange(1, n + 1)).tolist()])
 
 

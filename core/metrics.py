@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from core.geometry import coordinate_norms
+
 
 def pairwise_distances(s: np.ndarray) -> np.ndarray:
     """||s_i - s_j|| for all pairs, (n, n), with +inf on the diagonal."""
@@ -87,16 +89,8 @@ def pair_distances(S: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """||s_a - s_b|| for every pair a < b of every state of S (k, n, m): (k, P), and the
     pairs' rows a and b, (P,) each, in `np.triu_indices` order."""
     ia, ib = np.triu_indices(S.shape[1], 1)
-    # Coordinate by coordinate, summed in the order numpy sums a row's squares in
-    # `min_distance` (the same values): (m, k, P) arrays are several times faster than
-    # (k, P, m) ones, whose last axis is too short for numpy's loops.
-    X = np.ascontiguousarray(np.moveaxis(S, 2, 0))
-    diff = X[:, :, ia] - X[:, :, ib]
-    sq = diff * diff
-    d2 = sq[0]
-    for c in range(1, len(sq)):
-        d2 = d2 + sq[c]
-    return np.sqrt(d2), ia, ib
+    X = np.ascontiguousarray(np.moveaxis(S, 2, 0))  # (m, k, n): coordinates first
+    return coordinate_norms(X[:, :, ia] - X[:, :, ib]), ia, ib
 
 
 def diverged(errors: np.ndarray, delta: np.ndarray, edges: np.ndarray, factor: float = 10.0) -> tuple[bool, float]:
