@@ -299,12 +299,24 @@ def encode(msg: Message) -> bytes:
 
 # The world's hot path: every agent's Sensing of a step at once (`encode_sensings`).
 
-_KEYS = {name: msgpack.packb(name) for name in ("schema", "type", "sender", "seq", "t", *Sensing.SPEC)}
+_KEYS = {name: msgpack.packb(name)
+         for name in ("schema", "type", "sender", "seq", "t", *Sensing.SPEC, *Command.SPEC)}
 _HEADS: dict[tuple[int, int], bytes] = {}  # (rows, cols) -> what msgpack writes before the array's bytes
 _IDS: dict[tuple[int, ...], bytes] = {}  # an id tuple, packed
 _AROUND = tuple(Sensing.SPEC.items())[5:]  # rel_obstacles ... passages: what an agent senses of the world
-_MAP15 = b"\x8f"  # msgpack's map of 15 entries, as many as a Sensing has
-assert 5 + len(Sensing.SPEC) == 15
+_STARTS: dict[type[Message], dict[str, bytes]] = {cls: {} for cls in (Sensing, Command)}  # class -> sender -> start
+assert all(5 + len(cls.SPEC) <= 15 for cls in (Sensing, Command))  # a msgpack fixmap each
+
+
+def _start(cls: type[Message], sender: str) -> bytes:
+    """What `encode` writes of a `cls` message from `sender` up to the key "seq": the map's
+    size, then schema, type and sender, in `encode`'s order."""
+    got = _STARTS[cls].get(sender)
+    if got is None:
+        got = _STARTS[cls][sender] = b"".join((
+            bytes((0x80 | (5 + len(cls.SPEC)),)), _KEYS["schema"], msgpack.packb(SCHEMA_VERSION),
+            _KEYS["type"], msgpack.packb(cls.TYPE), _KEYS["sender"], msgpack.packb(sender), _KEYS["seq"]))
+    return got
 
 
 def _array_head(rows: int, cols: int) -> bytes:
@@ -336,8 +348,7 @@ def encode_sensings(sender: str, seq: int, t: float, step: int, neighbours: list
     agent before's is not packed again. A few microseconds less per agent and step."""
     m = rel_neighbours.shape[1]
     row = 8 * m
-    head = b"".join((_MAP15, _KEYS["schema"], msgpack.packb(SCHEMA_VERSION),
-                     _KEYS["type"], msgpack.packb(Sensing.TYPE), _KEYS["sender"], msgpack.packb(sender), _KEYS["seq"]))
+    head = _start(Sensing, sender)
     when = b"".join((_KEYS["t"], msgpack.packb(t), _KEYS["step"], msgpack.packb(step), _KEYS["neighbours"]))
     nb = _pack_array("rows", rel_neighbours)[2]
     near = _pack_array("rows", rel_proximity)[2]
@@ -358,8 +369,6 @@ def encode_sensings(sender: str, seq: int, t: float, step: int, neighbours: list
     return out
 
 
-_CMD_KEYS = {name: msgpack.packb(name) for name in ("schema", "type", "sender", "seq", "t", *Command.SPEC)}
-_CMD_HEADS: dict[str, bytes] = {}  # sender -> the map's start, up to the key "seq"
 _DOUBLE = struct.Struct(">d").pack
 
 
@@ -371,16 +380,10 @@ def encode_command(sender: str, seq: int, t: float, step: int, v: np.ndarray, si
                    theta: float = 0.0, evading: int = 0) -> bytes:
     """The bytes of `encode(Command(sender, seq, t, step, v, sigma, theta, evading))`,
     without building the message: an agent's hot path, once a step."""
-    head = _CMD_HEADS.get(sender)
-    if head is None:
-        head = _CMD_HEADS[sender] = b"".join((bytes((0x80 | (5 + len(Command.SPEC)),)), _CMD_KEYS["schema"],
-                                              msgpack.packb(SCHEMA_VERSION), _CMD_KEYS["type"],
-                                              msgpack.packb(Command.TYPE), _CMD_KEYS["sender"],
-                                              msgpack.packb(sender), _CMD_KEYS["seq"]))
     rows, cols, data = _pack_array("vec", v)
-    k = _CMD_KEYS
-    return b"".join((head, msgpack.packb(seq), k["t"], _scalar(t), k["step"], msgpack.packb(step), k["v"],
-                     _array_head(rows, cols), data, k["sigma"], _scalar(sigma), k["theta"], _scalar(theta),
+    k = _KEYS
+    return b"".join((_start(Command, sender), msgpack.packb(seq), k["t"], _scalar(t), k["step"], msgpack.packb(step),
+                     k["v"], _array_head(rows, cols), data, k["sigma"], _scalar(sigma), k["theta"], _scalar(theta),
                      k["evading"], msgpack.packb(evading)))
 
 
