@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import socket
 from pathlib import Path
 
@@ -67,7 +68,7 @@ def unix_endpoint(folder: Path, name: str = "router.sock") -> str | None:
     the processes a router serves on its own machine: fewer copies and wake-ups than TCP
     loopback (docs/benchmarks.md). None when the path is too long for a unix socket."""
     path = str(Path(folder).resolve() / name)
-    return f"unixsock-stream/{path}" if len(path.encode()) <= UNIX_PATH_MAX else None
+    return f"unixsock-stream/{path}" if len(os.fsencode(path)) <= UNIX_PATH_MAX else None
 
 
 def client_config(connect: list[str]) -> zenoh.Config:

@@ -30,7 +30,6 @@ import argparse
 import hashlib
 import json
 import logging
-import os
 import queue
 import re
 import shutil
@@ -46,7 +45,7 @@ from pathlib import Path
 import zenoh
 
 from bus import access, keys, wire
-from bus.session import UNIX_PATH_MAX, check_endpoint, free_tcp_endpoint, publisher, router_config
+from bus.session import UNIX_PATH_MAX, check_endpoint, free_tcp_endpoint, publisher, router_config, unix_endpoint
 from bus.access import Credential, authenticate, host_user, private_dir, write_private
 from bus.tls import link_keys, use_tls
 from launcher.spawn import ForkedProc, ForkServer
@@ -70,10 +69,11 @@ LINK_WAIT = 5.0  # s for a run's router to link to the daemon's
 def relay_endpoint(work: Path) -> str:
     """Where the daemon's router listens for its runs' routers: a unix socket in its 0700
     secrets folder (ValueError if `work` makes the path too long for one)."""
-    path = (Path(work) / SECRETS / RELAY_SOCKET).absolute()
-    if len(os.fsencode(path)) > UNIX_PATH_MAX:
-        raise ValueError(f"--work {work}: too long for the unix socket {path} (at most {UNIX_PATH_MAX} bytes)")
-    return f"{access.RELAY_LINK}/{path}"
+    endpoint = unix_endpoint(Path(work) / SECRETS, RELAY_SOCKET)
+    if endpoint is None:
+        raise ValueError(f"--work {work}: too long for the unix socket {Path(work).resolve() / SECRETS / RELAY_SOCKET} "
+                         f"(at most {UNIX_PATH_MAX} bytes)")
+    return endpoint
 
 
 def relay_credential(work: Path) -> Credential:
