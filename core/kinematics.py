@@ -147,11 +147,6 @@ def sense(s: np.ndarray, i: int, neighbours: np.ndarray, d: float,
                   *_sense_world(s[i], s.shape[1], obstacles, sensing_range, passages))
 
 
-def _nothing_around(m: int) -> tuple[np.ndarray, ...]:
-    """`_sense_world` with no obstacle and no passage: five empty arrays."""
-    return np.zeros((0, m)), np.zeros((0, m)), np.zeros(0), np.zeros((0, m)), np.zeros((0, 8))
-
-
 class Gathered(NamedTuple):
     """The agent rows every agent senses, gathered for all agents at once (`gather`):
     agent r's out-neighbours are rows ends[r]:ends[r + 1] of `rel_neighbours`, and the
@@ -204,8 +199,8 @@ def sense_around(s: np.ndarray, obstacles: list[ObstacleNow] = (), sensing_range
     """The obstacle and passage part of `sense` (the last five fields of `Sensed`) for
     every row of s; with nothing of either in the scenario, the same five empty arrays for
     every agent."""
-    if not len(obstacles) and not len(passages):
-        return [_nothing_around(s.shape[1])] * len(s)
+    if not len(obstacles) and not len(passages):  # five empty arrays, whoever asks
+        return [_sense_world(s[0], s.shape[1], (), sensing_range, passages)] * len(s)
     return [_sense_world(p, s.shape[1], obstacles, sensing_range, passages) for p in s]
 
 
