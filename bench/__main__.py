@@ -55,7 +55,9 @@ def machine() -> dict:
                 break
     except OSError:
         pass
-    return {"cores": os.cpu_count(), "cpu": model, "python": platform.python_version(),
+    # The cores this run may use (taskset, a container's cpuset), which can be fewer than the machine's.
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    return {"cores": cores, "machine_cores": os.cpu_count(), "cpu": model, "python": platform.python_version(),
             "date": datetime.now(timezone.utc).strftime("%Y-%m-%d %H:%M UTC"),
             "load_average_1min_at_start": os.getloadavg()[0]}
 
@@ -374,7 +376,8 @@ def _num(v, fmt: str) -> str:
 
 def table(res: dict) -> str:
     mc = res["machine"]
-    rows = [f"{mc['cores']} cores, {mc['cpu']}, Python {mc['python']}, {mc['date']}; load average "
+    of = f" of {mc['machine_cores']}" if mc.get("machine_cores", mc["cores"]) != mc["cores"] else ""
+    rows = [f"{mc['cores']}{of} cores, {mc['cpu']}, Python {mc['python']}, {mc['date']}; load average "
             f"{mc['load_average_1min_at_start']:.1f} at start, {mc.get('load_average_1min_at_end', float('nan')):.1f} "
             "at end", ""]
     fl = res.get("floor")
