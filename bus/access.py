@@ -45,7 +45,7 @@ SECRETS_DIR = "secrets"  # inside the run folder, 0700
 DICTIONARY = "router-users.txt"  # the router's user:password dictionary, 0600
 MAX_SESSIONS_SLACK = 16  # sessions beyond one per process: control clients, hosts, restarts
 RELAY = "relay"  # a host daemon's router, as its routers of each run see it (launcher/host.py)
-RELAY_LINK = "unixsock-stream"  # the only link a relay comes over
+UNIX_LINK = "unixsock-stream"  # zenoh's unix-socket protocol: the only link a relay comes over
 
 
 def agent_user(agent: int) -> str:
@@ -273,7 +273,7 @@ def access_rules(scenario, run: str, hosts: tuple[str, ...] = (), relay: str | N
         carries("hosts", [keys.run_space(run), *(keys.host_space(h) for h in hosts)],
                 [{"id": host_user(h), "usernames": [host_user(h)]} for h in hosts])
     if relay is not None:
-        carries(RELAY, [keys.run_space(run)], [{"id": RELAY, "zids": [relay], "link_protocols": [RELAY_LINK]}])
+        carries(RELAY, [keys.run_space(run)], [{"id": RELAY, "zids": [relay], "link_protocols": [UNIX_LINK]}])
     return {"enabled": True, "default_permission": "deny", "rules": rules, "subjects": subjects, "policies": policies}
 
 

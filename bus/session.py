@@ -19,7 +19,7 @@ from pathlib import Path
 
 import zenoh
 
-from bus.access import authenticate, read_credential
+from bus.access import UNIX_LINK, authenticate, read_credential
 from bus.tls import read_bundle, use_tls
 from bus.wire import MAX_PAYLOAD
 
@@ -68,7 +68,7 @@ def unix_endpoint(folder: Path, name: str = "router.sock") -> str | None:
     the processes a router serves on its own machine: fewer copies and wake-ups than TCP
     loopback (docs/benchmarks.md). None when the path is too long for a unix socket."""
     path = str(Path(folder).resolve() / name)
-    return f"unixsock-stream/{path}" if len(os.fsencode(path)) <= UNIX_PATH_MAX else None
+    return f"{UNIX_LINK}/{path}" if len(os.fsencode(path)) <= UNIX_PATH_MAX else None
 
 
 def client_config(connect: list[str]) -> zenoh.Config:
