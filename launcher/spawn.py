@@ -53,6 +53,17 @@ CLOSE_TIMEOUT = 5.0  # s for it to exit once its socket is closed
 SERVER_ENV = {"OPENBLAS_NUM_THREADS": "1"}  # no BLAS thread pool in the server (nor in its children)
 
 
+def _frame(msg: dict) -> bytes:
+    """One message between the launcher and its fork server: a line of JSON."""
+    return json.dumps(msg).encode() + b"\n"
+
+
+def _unframe(buf: bytes) -> tuple[list[dict], bytes]:
+    """The whole messages in `buf`, and the start of the next one."""
+    *lines, rest = buf.split(b"\n")
+    return [json.loads(line) for line in lines], rest
+
+
 class ForkedProc:
     """One child of the fork server, with the part of `subprocess.Popen` the launcher uses."""
 
@@ -111,7 +122,7 @@ class ForkServer:
     def send(self, msg: dict) -> None:
         with self.send_lock:
             try:
-                self.sock.sendall(json.dumps(msg).encode() + b"\n")
+                self.sock.sendall(_frame(msg))
             except OSError:
                 pass  # the server is gone: the reader reports it
 
@@ -165,10 +176,8 @@ class ForkServer:
                 data = b""
             if not data:
                 break
-            buf += data
-            *lines, buf = buf.split(b"\n")
-            for line in lines:
-                msg = json.loads(line)
+            msgs, buf = _unframe(buf + data)
+            for msg in msgs:
                 if msg["op"] == "ready":
                     self.ready.set()
                 elif msg["op"] == "exit":
@@ -216,7 +225,7 @@ def serve(fd: int, preload: list[str]) -> Job | None:
 
     def send(msg: dict) -> bool:
         try:
-            sock.sendall(json.dumps(msg).encode() + b"\n")
+            sock.sendall(_frame(msg))
             return True
         except OSError:  # the parent closed its end (it is done, or gone): exit quietly
             return False
@@ -243,10 +252,8 @@ def serve(fd: int, preload: list[str]) -> Job | None:
             data = b""
         if not data:
             return None
-        buf += data
-        *lines, buf = buf.split(b"\n")
-        for line in lines:
-            req = json.loads(line)
+        reqs, buf = _unframe(buf + data)
+        for req in reqs:
             if req["op"] == "signal":
                 if req["pid"] in running:  # not yet reaped: the pid is still that child's
                     os.kill(req["pid"], req["sig"])
