@@ -10,6 +10,7 @@ import numpy as np
 import rerun as rr
 
 from core.agreement import rotate
+from core.geometry import coordinate_norms
 from core.trajectory import leader_speed_bound
 import recording
 from core import metrics
@@ -83,7 +84,7 @@ class WorldRecorder:
             self.flush(wait=False)
 
     def _send_batch(self, steps: np.ndarray, pos: np.ndarray, agreed: np.ndarray, v: np.ndarray) -> None:
-        speed = np.sqrt((v * v).sum(axis=2))  # (rows, n): ||v_i|| of each row, as per step
+        speed = coordinate_norms(np.moveaxis(v, 2, 0))  # (rows, n): ||v_i|| of each row, as per step
         fastest_rows = np.argmax(speed, axis=1)
         speeds = speed[np.arange(len(speed)), fastest_rows]
         dist, ia, ib = metrics.pair_distances(pos)
