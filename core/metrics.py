@@ -110,5 +110,5 @@ def formation_errors(S: np.ndarray, delta: np.ndarray, edges: np.ndarray) -> np.
     and the values must equal `formation_error`'s to the last bit."""
     i, j = edges[:, 0], edges[:, 1]
     e = (S[:, i] - S[:, j]) - (delta[i] - delta[j])
-    norms = np.sqrt((e * e).sum(axis=2))
+    norms = coordinate_norms(np.moveaxis(e, 2, 0))  # (k, E)
     return np.array([row.sum() for row in norms])
