@@ -30,13 +30,14 @@ from world.checks import Checks, unsafe_reasons
 from world.faultlog import FaultLog
 from world.health import AgentHealth
 from world.numbers import world_json
-from world.lockstep import Lockstep, lockstep_loop
+from world.lockstep import RESEND_AFTER, Lockstep, lockstep_loop
 from world.realtime import realtime_loop
 from world.recorder import WorldRecorder
 
 log = logging.getLogger("world")
 
 PROGRESS_PERIOD = 0.5  # s of wall time between progress messages
+STOP_RESEND_FOR = 5.0  # s the world keeps sending the stop to agents still up (see_agents_stop)
 
 
 class World(FaultLog, Checks):
@@ -71,6 +72,7 @@ class World(FaultLog, Checks):
         self.senders: dict[str, tuple[int, str]] = {}  # command key -> (agent, sender name)
         self.sent_sensing: dict[int, bytes] = {}  # the step's sensing payload per agent (resend_sensing)
         self.resent = 0  # sensing messages sent again (world.json)
+        self.stop_resent = 0  # stop messages sent again (world.json)
         self.init_checks(scenario)
 
     # --- callbacks (zenoh threads) ---------------------------------------------------
@@ -283,8 +285,9 @@ class World(FaultLog, Checks):
             status, reason = self.ended
         else:
             status, reason = "completed", None
+        stop = wire.encode(wire.Stop("world", 0, done * sc.run.dt, reason or "completed"))
         for i in sc.ids:
-            self.pubs[i].put(wire.encode(wire.Stop("world", 0, done * sc.run.dt, reason or "completed")))
+            self.pubs[i].put(stop)
         if self.started.is_set():
             self.recorder.flush()  # the metrics of the last batch are computed here
         numbers = self.recorder.numbers(done) if self.started.is_set() else {}
@@ -306,8 +309,28 @@ class World(FaultLog, Checks):
                                               f"{json.dumps(f.as_table())}")
         if self.started.is_set() and (self.schedule.faults or any(self.health.counts.values())):
             self.recorder.event(done, f"faults: {json.dumps(self.fault_counts | self.health.counts)}")
+        self.see_agents_stop(stop)
         stats = world_json(self, status, reason, unsafe, numbers)
         (self.run_dir / "world.json").write_text(json.dumps(stats, indent=2))
+
+    def see_agents_stop(self, stop: bytes) -> None:
+        """`stop` again, every RESEND_AFTER, to each agent whose liveliness token is still up,
+        until none is or STOP_RESEND_FOR has passed. It goes out drop-when-congested, as
+        sensing does, and a loaded router can drop it (zenoh waits 1 ms for a free batch);
+        an agent that never got it would run on until the launcher's timeout."""
+        deadline = time.monotonic() + STOP_RESEND_FOR
+        while True:
+            left = sorted(self.alive)
+            if not left or time.monotonic() > deadline:
+                break
+            self.alive_changed.clear()
+            if self.alive_changed.wait(RESEND_AFTER):
+                continue  # a token went: look again before sending
+            for i in set(left) & self.alive:
+                self.stop_resent += 1
+                self.pubs[i].put(stop)
+        if self.alive:
+            log.warning("agent(s) %s still up %g s after the stop", sorted(self.alive), STOP_RESEND_FOR)
 
 
 def run(conf: zenoh.Config, scenario, run_id: str, run_dir: Path, opts: RunOptions) -> int:

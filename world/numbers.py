@@ -25,6 +25,7 @@ def world_json(world, status: str, reason: str | None, unsafe: list[str], number
         "bad_messages": world.bad,
         "stale_commands": world.lockstep.stale,
         "sensing_resent": world.resent,  # lockstep: sensing sent again to an agent that had not answered
+        "stop_resent": world.stop_resent,  # the stop sent again to an agent still up after it
         "step_deadline": world.step_deadline,
         "faults": world.fault_counts | world.health.counts,
         "fault_intervals": world.fault_intervals,

@@ -1,12 +1,15 @@
 """Lockstep sensing lost on the way (it is published drop-when-congested): the world sends
 that step's sensing again to the agents it still waits for, and an agent that already
-answered the step ignores the copy."""
+answered the step ignores the copy. The stop at the end is sent again, too, to each agent
+whose liveliness token is still up."""
 
+import json
 import tempfile
 import threading
 from pathlib import Path
 
 import numpy as np
+import zenoh
 
 from agents.node import Agent
 from agents.record import AgentRecorder
@@ -16,7 +19,7 @@ from core import step as agent_step
 from scenario import load
 from scenario.modes import RunOptions
 from tests.conftest import SCENARIOS
-from world import lockstep
+from world import lockstep, node
 from world.node import World
 
 
@@ -78,3 +81,63 @@ def test_an_agent_ignores_a_copy_of_the_step_it_answered(tmp_path):
     agent.rec.close()
     assert len(sent) == 1 and agent.last_step == 0
     assert agent.bad.counts == {}  # a copy is no bad message
+
+
+class Token:  # a liveliness sample of an agent's token
+    def __init__(self, agent: int, kind):
+        self.key_expr, self.kind = keys.alive_agent("r", agent), kind
+
+
+def _world_with_agents_up(sc, tmp_path) -> World:
+    world = World(sc, "r", tmp_path, RunOptions())
+    for i in sc.ids:
+        world.on_alive(Token(i, zenoh.SampleKind.PUT))
+    return world
+
+
+def test_a_lost_stop_is_sent_again_until_the_agents_token_goes(monkeypatch, tmp_path):
+    monkeypatch.setattr(node, "RESEND_AFTER", 0.05)
+    sc = load(SCENARIOS / "paper-fig4.toml")
+    world = _world_with_agents_up(sc, tmp_path)
+    lost, puts = sc.ids[3], {i: [] for i in sc.ids}
+
+    class Pub:  # an agent that exits on the stop (its token goes); the first one to `lost` never arrives
+        def __init__(self, i):
+            self.i = i
+
+        def put(self, payload):
+            puts[self.i].append(payload)
+            if self.i == lost and len(puts[self.i]) == 1:
+                return
+            assert isinstance(wire.decode(payload, wire.Stop, sc.run.dim, "world"), wire.Stop)
+            threading.Timer(0.01, world.on_alive, [Token(self.i, zenoh.SampleKind.DELETE)]).start()
+
+    world.pubs = {i: Pub(i) for i in sc.ids}
+    world.finish()
+    assert world.alive == set()
+    assert len(puts[lost]) == 2 and puts[lost][0] == puts[lost][1]
+    assert all(len(puts[i]) == 1 for i in sc.ids if i != lost)
+    assert json.loads((tmp_path / "world.json").read_text())["stop_resent"] == 1
+
+
+def test_the_world_stops_sending_the_stop_after_its_bound(monkeypatch, tmp_path):
+    monkeypatch.setattr(node, "RESEND_AFTER", 0.05)
+    monkeypatch.setattr(node, "STOP_RESEND_FOR", 0.3)
+    sc = load(SCENARIOS / "paper-fig4.toml")
+    world = _world_with_agents_up(sc, tmp_path)
+    deaf = sc.ids[0]
+    puts = {i: [] for i in sc.ids}
+
+    class Pub:  # `deaf` never exits; the others do on their first stop
+        def __init__(self, i):
+            self.i = i
+
+        def put(self, payload):
+            puts[self.i].append(payload)
+            if self.i != deaf:
+                world.on_alive(Token(self.i, zenoh.SampleKind.DELETE))
+
+    world.pubs = {i: Pub(i) for i in sc.ids}
+    world.finish()  # returns: the launcher stops what is left
+    assert world.alive == {deaf}
+    assert 3 <= len(puts[deaf]) <= 8 and all(len(puts[i]) == 1 for i in sc.ids if i != deaf)
