@@ -319,16 +319,12 @@ class World(FaultLog, Checks):
         sensing does, and a loaded router can drop it (zenoh waits 1 ms for a free batch);
         an agent that never got it would run on until the launcher's timeout."""
         deadline = time.monotonic() + STOP_RESEND_FOR
-        while True:
-            left = sorted(self.alive)
-            if not left or time.monotonic() > deadline:
-                break
+        while self.alive and time.monotonic() < deadline:
             self.alive_changed.clear()
-            if self.alive_changed.wait(RESEND_AFTER):
-                continue  # a token went: look again before sending
-            for i in set(left) & self.alive:
-                self.stop_resent += 1
-                self.pubs[i].put(stop)
+            if not self.alive_changed.wait(RESEND_AFTER):  # no token went meanwhile
+                for i in set(self.alive):
+                    self.stop_resent += 1
+                    self.pubs[i].put(stop)
         if self.alive:
             log.warning("agent(s) %s still up %g s after the stop", sorted(self.alive), STOP_RESEND_FOR)
 
