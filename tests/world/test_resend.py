@@ -37,25 +37,36 @@ def _sample(key: str, payload: bytes) -> Sample:
     return s
 
 
-def test_a_lost_sensing_message_is_sent_again_and_the_step_completes(monkeypatch):
-    monkeypatch.setattr(lockstep, "RESEND_AFTER", 0.05)
-    sc = load(SCENARIOS / "paper-fig4.toml")
-    world = World(sc, "r", Path(tempfile.mkdtemp()), RunOptions())
-    lost, puts = sc.ids[2], {i: [] for i in sc.ids}
+def _pubs(ids, answer, lose_first_to=None):
+    """A publisher per agent that keeps each payload put (`puts`) and hands it to
+    `answer(agent, payload)`, the agent's side, except the first one to `lose_first_to`,
+    which never arrives. Returns (publishers, puts)."""
+    puts = {i: [] for i in ids}
 
-    class Pub:  # an agent that answers each sensing it gets; the first one to `lost` never arrives
+    class Pub:
         def __init__(self, i):
             self.i = i
 
         def put(self, payload):
             puts[self.i].append(payload)
-            if self.i == lost and len(puts[self.i]) == 1:
-                return
-            msg = wire.decode(payload, wire.Sensing, sc.run.dim, "world")
-            cmd = wire.encode(wire.Command(keys.sender_name(self.i), 1, msg.t, msg.step, np.zeros(sc.run.dim)))
-            threading.Timer(0.01, world.on_command, [_sample(keys.command("r", self.i), cmd)]).start()
+            if not (self.i == lose_first_to and len(puts[self.i]) == 1):
+                answer(self.i, payload)
 
-    world.pubs = {i: Pub(i) for i in sc.ids}
+    return {i: Pub(i) for i in ids}, puts
+
+
+def test_a_lost_sensing_message_is_sent_again_and_the_step_completes(monkeypatch):
+    monkeypatch.setattr(lockstep, "RESEND_AFTER", 0.05)
+    sc = load(SCENARIOS / "paper-fig4.toml")
+    world = World(sc, "r", Path(tempfile.mkdtemp()), RunOptions())
+    lost = sc.ids[2]
+
+    def answer(i, payload):  # each agent answers the sensing it gets
+        msg = wire.decode(payload, wire.Sensing, sc.run.dim, "world")
+        cmd = wire.encode(wire.Command(keys.sender_name(i), 1, msg.t, msg.step, np.zeros(sc.run.dim)))
+        threading.Timer(0.01, world.on_command, [_sample(keys.command("r", i), cmd)]).start()
+
+    world.pubs, puts = _pubs(sc.ids, answer, lose_first_to=lost)
     world.lockstep.begin(0)
     world.publish_sensing(0, sc.start)
     assert lockstep._wait_commands(world, 0)
@@ -99,20 +110,13 @@ def test_a_lost_stop_is_sent_again_until_the_agents_token_goes(monkeypatch, tmp_
     monkeypatch.setattr(node, "RESEND_AFTER", 0.05)
     sc = load(SCENARIOS / "paper-fig4.toml")
     world = _world_with_agents_up(sc, tmp_path)
-    lost, puts = sc.ids[3], {i: [] for i in sc.ids}
+    lost = sc.ids[3]
 
-    class Pub:  # an agent that exits on the stop (its token goes); the first one to `lost` never arrives
-        def __init__(self, i):
-            self.i = i
+    def answer(i, payload):  # each agent exits on the stop: its token goes
+        assert isinstance(wire.decode(payload, wire.Stop, sc.run.dim, "world"), wire.Stop)
+        threading.Timer(0.01, world.on_alive, [Token(i, zenoh.SampleKind.DELETE)]).start()
 
-        def put(self, payload):
-            puts[self.i].append(payload)
-            if self.i == lost and len(puts[self.i]) == 1:
-                return
-            assert isinstance(wire.decode(payload, wire.Stop, sc.run.dim, "world"), wire.Stop)
-            threading.Timer(0.01, world.on_alive, [Token(self.i, zenoh.SampleKind.DELETE)]).start()
-
-    world.pubs = {i: Pub(i) for i in sc.ids}
+    world.pubs, puts = _pubs(sc.ids, answer, lose_first_to=lost)
     world.finish()
     assert world.alive == set()
     assert len(puts[lost]) == 2 and puts[lost][0] == puts[lost][1]
@@ -126,18 +130,12 @@ def test_the_world_stops_sending_the_stop_after_its_bound(monkeypatch, tmp_path)
     sc = load(SCENARIOS / "paper-fig4.toml")
     world = _world_with_agents_up(sc, tmp_path)
     deaf = sc.ids[0]
-    puts = {i: [] for i in sc.ids}
 
-    class Pub:  # `deaf` never exits; the others do on their first stop
-        def __init__(self, i):
-            self.i = i
+    def answer(i, payload):  # `deaf` never exits; the others do on their first stop
+        if i != deaf:
+            world.on_alive(Token(i, zenoh.SampleKind.DELETE))
 
-        def put(self, payload):
-            puts[self.i].append(payload)
-            if self.i != deaf:
-                world.on_alive(Token(self.i, zenoh.SampleKind.DELETE))
-
-    world.pubs = {i: Pub(i) for i in sc.ids}
+    world.pubs, puts = _pubs(sc.ids, answer)
     world.finish()  # returns: the launcher stops what is left
     assert world.alive == {deaf}
     assert 3 <= len(puts[deaf]) <= 8 and all(len(puts[i]) == 1 for i in sc.ids if i != deaf)
