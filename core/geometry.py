@@ -58,16 +58,18 @@ def closest_point_polygon(p: np.ndarray, vertices: np.ndarray) -> np.ndarray:
 def inside_polygon(p: np.ndarray, vertices: np.ndarray) -> bool:
     """Even-odd rule; points on the boundary count as inside."""
     q = closest_point_polygon(p, vertices)
-    return ((q - p) ** 2).sum() <= 1e-24 or _crossings_odd(p, vertices)
+    return bool(((q - p) ** 2).sum() <= 1e-24 or crossings_odd(p[None], vertices)[0])
 
 
-def _crossings_odd(p: np.ndarray, vertices: np.ndarray) -> bool:
-    x, y = p
+def crossings_odd(points: np.ndarray, vertices: np.ndarray) -> np.ndarray:
+    """Of each row of points (N, 2): does a ray towards +x cross the polygon an odd number
+    of times (inside, by the even-odd rule)? (N,) booleans."""
+    x, y = points[:, 0:1], points[:, 1:2]
     a, b = vertices, np.roll(vertices, -1, axis=0)
     crosses = (a[:, 1] > y) != (b[:, 1] > y)
     with np.errstate(divide="ignore", invalid="ignore"):
         x_cross = a[:, 0] + (y - a[:, 1]) * (b[:, 0] - a[:, 0]) / (b[:, 1] - a[:, 1])
-    return bool((crosses & (x < x_cross)).sum() % 2)
+    return (crosses & (x < x_cross)).sum(axis=1) % 2 == 1
 
 
 def _segments_cross(a, b, c, d) -> bool:
@@ -115,11 +117,24 @@ def enclosing_circle(vertices: np.ndarray) -> tuple[np.ndarray, float]:
 def signed_distance(p: np.ndarray, shape: str, center: np.ndarray, radius: float, vertices: np.ndarray) -> float:
     """Distance from p to an obstacle's boundary, negative inside."""
     if shape == "polygon":
-        q = closest_point_polygon(p, vertices)
-        d = float(np.sqrt((q - p) @ (q - p)))
-        return -d if d > 1e-12 and _crossings_odd(p, vertices) else d
-    diff = p - center
+        return float(signed_distances(p[None], shape, center, radius, vertices)[0])
+    diff = p - center  # a circle alone: a third of the cost of the batch of one
     return float(np.sqrt(diff @ diff)) - radius
+
+
+def signed_distances(points: np.ndarray, shape: str, center: np.ndarray, radius: float,
+                     vertices: np.ndarray) -> np.ndarray:
+    """`signed_distance` of every row of points (N, m) at once, (N,): as `closest_point_polygon`
+    and the even-odd rule would give one by one, to the rounding of the last bit."""
+    if shape != "polygon":
+        return coordinate_norms((points - center).T) - radius
+    a, b = vertices, np.roll(vertices, -1, axis=0)
+    ab = b - a
+    length2 = (ab * ab).sum(axis=1)
+    p = points[:, None, :]  # (N, 1, 2) against the k edges
+    t = np.clip(((p - a) * ab).sum(axis=2) / np.where(length2 > 0, length2, 1.0), 0.0, 1.0)
+    d = np.sqrt(((a + t[..., None] * ab - p) ** 2).sum(axis=2).min(axis=1))
+    return np.where((d > 1e-12) & crossings_odd(points, vertices), -d, d)
 
 
 def passage_walls(center: np.ndarray, axis: np.ndarray, length: float, width: float,

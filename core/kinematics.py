@@ -208,6 +208,19 @@ def obstacle_distances(s: np.ndarray, obstacles: list[ObstacleNow]) -> np.ndarra
     """Signed distance of every agent to every obstacle's boundary, (n, o); negative inside."""
     out = np.empty((len(s), len(obstacles)))
     for k, ob in enumerate(obstacles):
-        for r, p in enumerate(s):
-            out[r, k] = geometry.signed_distance(p, ob.shape, ob.center, ob.radius, ob.vertices)
+        out[:, k] = geometry.signed_distances(s, ob.shape, ob.center, ob.radius, ob.vertices)
+    return out
+
+
+def obstacle_distance_rows(s: np.ndarray, obstacles, t: np.ndarray) -> np.ndarray:
+    """`obstacle_distances` of many steps at once: s (rows, n, m) at times t (rows,), the
+    `scenario.Obstacle`s as `obstacles_at` takes them; (rows, n, o). An obstacle moves
+    without turning, so each row's agents are moved back by its shift instead."""
+    rows, n, m = s.shape
+    out = np.empty((rows, n, len(obstacles)))
+    for k, ob in enumerate(obstacles):
+        center, vertices = ob.at(0.0)
+        back = s - (np.asarray(ob.velocity, float) * t[:, None])[:, None, :]
+        out[:, :, k] = geometry.signed_distances(back.reshape(-1, m), ob.shape, center, ob.radius,
+                                                 vertices).reshape(rows, n)
     return out

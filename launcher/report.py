@@ -15,7 +15,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from recording.read import read_scalars, read_trajectories  # noqa: E402
-from core.kinematics import obstacle_distances, obstacles_at  # noqa: E402
+from core.kinematics import obstacle_distance_rows, obstacles_at  # noqa: E402
 
 
 DPI = 110
@@ -125,8 +125,7 @@ def overview(run_dir: Path, scenario) -> Overview:
     if sc.all_obstacles:
         every = max(1, len(tr.t) // 2000)
         t_o = tr.t[::every]
-        gaps = np.array([obstacle_distances(s, obstacles_at(sc.all_obstacles, t)).min(axis=1)
-                         for s, t in zip(tr.s[::every], t_o)])
+        gaps = obstacle_distance_rows(tr.s[::every], sc.all_obstacles, t_o).min(axis=2)
         ax3 = fig.add_subplot(n_rows, 3, panel)
         panel += 1
         mark_faults(ax3, tr.t[-1])

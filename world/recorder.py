@@ -14,7 +14,7 @@ from core.geometry import coordinate_norms
 from core.trajectory import leader_speed_bound
 import recording
 from core import metrics
-from core.kinematics import obstacle_distances, obstacles_at
+from core.kinematics import obstacle_distance_rows, obstacles_at
 
 PATH_EVERY = 10  # keep every 10th position for the drawn paths
 
@@ -110,7 +110,7 @@ class WorldRecorder:
         for name, x in (("min_distance", value), ("formation_error", err)):
             self.rec.send_columns(f"metrics/{name}", indexes=indexes, columns=rr.Scalars.columns(scalars=x[:, None]))
         if self.obstacles:
-            gaps = np.array([obstacle_distances(p, obstacles_at(self.obstacles, k * self.dt)) for p, k in zip(pos, steps)])
+            gaps = obstacle_distance_rows(pos, self.obstacles, steps * self.dt)
             flat = gaps.reshape(len(steps), -1)
             nearest = flat.min(axis=1)
             at = int(np.argmin(nearest))

@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 
 from core import geometry
-from core.kinematics import obstacle_distances, obstacles_at, passage_rows, sense
+from core.kinematics import obstacle_distance_rows, obstacle_distances, obstacles_at, passage_rows, sense
 from scenario import Passage
 
 SQUARE = np.array([[0.0, 0.0], [2.0, 0.0], [2.0, 2.0], [0.0, 2.0]])
@@ -31,6 +31,45 @@ def test_inside_and_signed_distance():
     assert not geometry.inside_polygon(np.array([2.5, 1.0]), SQUARE)
     assert geometry.signed_distance(np.array([1.0, 1.5]), "polygon", None, 0.0, SQUARE) == pytest.approx(-0.5)
     assert geometry.signed_distance(np.array([3.0, 4.0]), "circle", np.zeros(2), 1.0, None) == pytest.approx(4.0)
+
+
+U_SHAPE = np.array([[2.8, 0.8], [3.2, 0.8], [3.2, 1.2], [3.1, 1.2], [3.1, 0.9], [2.9, 0.9], [2.9, 1.2], [2.8, 1.2]])
+
+
+def test_signed_distances_of_many_points_are_each_points_own():
+    """The batch (the recorder's and the report's obstacle distances) against a point's
+    closest boundary point and the even-odd rule, one point at a time: inside the U's
+    arms, in its notch, outside, on the boundary and on a vertex."""
+    rng = np.random.default_rng(3)
+    points = np.vstack([np.array([3.0, 1.0]) + rng.normal(scale=0.3, size=(2000, 2)), U_SHAPE,
+                        [[3.0, 0.8], [2.85, 1.0], [3.0, 1.05], [3.15, 1.1]]])
+    got = geometry.signed_distances(points, "polygon", None, 0.0, U_SHAPE)
+    for p, d in zip(points, got):
+        q = geometry.closest_point_polygon(p, U_SHAPE)
+        gap = np.linalg.norm(q - p)
+        assert abs(d) == pytest.approx(gap, rel=1e-14, abs=1e-15)
+        assert (d < 0) == (gap > 1e-12 and geometry.inside_polygon(p, U_SHAPE))
+    assert (got < 0).sum() > 50 and (got > 0).sum() > 1000  # both sides were tried
+    assert got[2000:2008].tolist() == [0.0] * 8  # the vertices themselves
+    centre = np.array([1.0, -2.0, 0.5])
+    balls = rng.normal(size=(500, 3))
+    np.testing.assert_allclose(geometry.signed_distances(balls, "sphere", centre, 0.5, None),
+                               [geometry.signed_distance(p, "sphere", centre, 0.5, None) for p in balls], rtol=1e-14)
+
+
+def test_obstacle_distance_rows_follow_a_moving_obstacle():
+    """Many steps at once equal each step's own `obstacle_distances` at that step's time,
+    for an obstacle that moves and one that does not."""
+    from scenario import Obstacle
+    obstacles = [Obstacle(shape="polygon", convex=False, vertices=tuple(map(tuple, U_SHAPE)), velocity=(-0.5, 0.25)),
+                 Obstacle(shape="circle", convex=True, velocity=(0.0, 0.0), center=(1.0, 1.0), radius=0.3)]
+    rng = np.random.default_rng(4)
+    s = np.array([2.5, 1.0]) + rng.normal(scale=0.6, size=(300, 4, 2))
+    t = np.arange(300) * 0.01
+    rows = obstacle_distance_rows(s, obstacles, t)
+    each = np.array([obstacle_distances(p, obstacles_at(obstacles, tk)) for p, tk in zip(s, t)])
+    np.testing.assert_allclose(rows, each, rtol=1e-12, atol=1e-14)
+    assert (np.sign(rows) == np.sign(each)).all() and (rows[:, :, 0] < 0).any()
 
 
 def test_convexity_orientation_and_enclosing_circle():
