@@ -46,13 +46,21 @@ def closest_point_segment(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.nda
 def closest_point_polygon(p: np.ndarray, vertices: np.ndarray) -> np.ndarray:
     """The point of a polygon's boundary closest to p (inside or outside); the first edge
     wins a tie."""
+    return closest_points_polygon(p[None], vertices)[0][0]
+
+
+def closest_points_polygon(points: np.ndarray, vertices: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """`closest_point_polygon` of every row of points (N, 2) at once, each to the same bits
+    as alone, and its squared distance: (N, 2), (N,)."""
     a, b = vertices, np.roll(vertices, -1, axis=0)
     ab = b - a
     length2 = (ab * ab).sum(axis=1)
-    t = np.clip(((p - a) * ab).sum(axis=1) / np.where(length2 > 0, length2, 1.0), 0.0, 1.0)
-    q = a + t[:, None] * ab
-    d2 = ((q - p) ** 2).sum(axis=1)
-    return q[int(np.argmin(d2))]
+    p = points[:, None, :]  # (N, 1, 2) against the k edges
+    t = np.clip(((p - a) * ab).sum(axis=2) / np.where(length2 > 0, length2, 1.0), 0.0, 1.0)
+    q = a + t[..., None] * ab
+    d2 = ((q - p) ** 2).sum(axis=2)
+    rows, edge = np.arange(len(points)), np.argmin(d2, axis=1)
+    return q[rows, edge], d2[rows, edge]
 
 
 def inside_polygon(p: np.ndarray, vertices: np.ndarray) -> bool:
@@ -124,16 +132,10 @@ def signed_distance(p: np.ndarray, shape: str, center: np.ndarray, radius: float
 
 def signed_distances(points: np.ndarray, shape: str, center: np.ndarray, radius: float,
                      vertices: np.ndarray) -> np.ndarray:
-    """`signed_distance` of every row of points (N, m) at once, (N,): as `closest_point_polygon`
-    and the even-odd rule would give one by one, to the rounding of the last bit."""
+    """`signed_distance` of every row of points (N, m) at once, (N,)."""
     if shape != "polygon":
         return coordinate_norms((points - center).T) - radius
-    a, b = vertices, np.roll(vertices, -1, axis=0)
-    ab = b - a
-    length2 = (ab * ab).sum(axis=1)
-    p = points[:, None, :]  # (N, 1, 2) against the k edges
-    t = np.clip(((p - a) * ab).sum(axis=2) / np.where(length2 > 0, length2, 1.0), 0.0, 1.0)
-    d = np.sqrt(((a + t[..., None] * ab - p) ** 2).sum(axis=2).min(axis=1))
+    d = np.sqrt(closest_points_polygon(points, vertices)[1])
     return np.where((d > 1e-12) & crossings_odd(points, vertices), -d, d)
 
 

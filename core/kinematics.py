@@ -80,8 +80,9 @@ def passage_rows(passages) -> np.ndarray:
     return np.array(rows, float).reshape(-1, 8)
 
 
-def repulsion_point(p: np.ndarray, ob: ObstacleNow) -> np.ndarray:
-    """The point o_ik of a convex obstacle that eq. (7)-(8) repel agent i at p from.
+def repulsion_points(s: np.ndarray, ob: ObstacleNow) -> np.ndarray:
+    """The point o_ik of a convex obstacle that eq. (7)-(8) repel each agent i (rows of s)
+    from, (n, m).
 
     Outside the obstacle: the closest point of its boundary (eq. 8). Inside it (the agent
     has crossed the boundary, e.g. by a step too large for the repulsion, see
@@ -91,22 +92,22 @@ def repulsion_point(p: np.ndarray, ob: ObstacleNow) -> np.ndarray:
     shortest way out, with the magnitude it has at the same distance outside (and, like
     eq. 8 everywhere, none deeper than d).
     """
-    if ob.shape == "polygon":
-        q = geometry.closest_point_polygon(p, ob.vertices)
+    if ob.shape == "polygon":  # all rows at once: each to the same bits as alone
+        q, d2 = geometry.closest_points_polygon(s, ob.vertices)
+        inside = (np.sqrt(d2) > 1e-12) & geometry.crossings_odd(s, ob.vertices)
     else:
-        q = geometry.closest_point_circle(p, ob.center, ob.radius)
-    if geometry.signed_distance(p, ob.shape, ob.center, ob.radius, ob.vertices) < 0:
-        return 2.0 * p - q
-    return q
+        q = np.array([geometry.closest_point_circle(p, ob.center, ob.radius) for p in s]).reshape(s.shape)
+        inside = np.array([geometry.signed_distance(p, ob.shape, ob.center, ob.radius, None) < 0 for p in s], bool)
+    return np.where(inside[:, None], 2.0 * s - q, q)
 
 
-def _sense_world(p: np.ndarray, m: int, obstacles: list[ObstacleNow], sensing_range: float,
-                 passages: np.ndarray) -> tuple[np.ndarray, ...]:
-    """What an agent at p senses of the obstacles and passages within `sensing_range`."""
+def _sense_world(p: np.ndarray, m: int, obstacles: list[ObstacleNow], repelled: list[np.ndarray | None],
+                 sensing_range: float, passages: np.ndarray) -> tuple[np.ndarray, ...]:
+    """What an agent at p senses of the obstacles and passages within `sensing_range`;
+    `repelled` holds its repulsion point of each convex obstacle (None for the others)."""
     points, circles, radii, velocities = [], [], [], []
-    for ob in obstacles:
+    for ob, q in zip(obstacles, repelled):
         if ob.convex:
-            q = repulsion_point(p, ob)
             if np.sqrt((q - p) @ (q - p)) <= sensing_range:
                 points.append(q - p)
         else:
@@ -144,7 +145,8 @@ def sense(s: np.ndarray, i: int, neighbours: np.ndarray, d: float,
     near = np.flatnonzero(dist <= d)
     near = near[near != i]
     return Sensed(rel[neighbours], tuple(int(j) for j in near), rel[near],
-                  *_sense_world(s[i], s.shape[1], obstacles, sensing_range, passages))
+                  *_sense_world(s[i], s.shape[1], obstacles, _repelled(s[i:i + 1], obstacles)[0], sensing_range,
+                                passages))
 
 
 class Gathered(NamedTuple):
@@ -200,8 +202,15 @@ def sense_around(s: np.ndarray, obstacles: list[ObstacleNow] = (), sensing_range
     every row of s; with nothing of either in the scenario, the same five empty arrays for
     every agent."""
     if not len(obstacles) and not len(passages):  # five empty arrays, whoever asks
-        return [_sense_world(s[0], s.shape[1], (), sensing_range, passages)] * len(s)
-    return [_sense_world(p, s.shape[1], obstacles, sensing_range, passages) for p in s]
+        return [_sense_world(s[0], s.shape[1], (), (), sensing_range, passages)] * len(s)
+    return [_sense_world(p, s.shape[1], obstacles, repelled, sensing_range, passages)
+            for p, repelled in zip(s, _repelled(s, obstacles))]
+
+
+def _repelled(s: np.ndarray, obstacles: list[ObstacleNow]) -> list[list[np.ndarray | None]]:
+    """Per row of s, `repulsion_points` of each convex obstacle (None for a nonconvex one)."""
+    per_obstacle = [repulsion_points(s, ob) if ob.convex else [None] * len(s) for ob in obstacles]
+    return [list(row) for row in zip(*per_obstacle)] if obstacles else [[] for _ in s]
 
 
 def obstacle_distances(s: np.ndarray, obstacles: list[ObstacleNow]) -> np.ndarray:

@@ -1,6 +1,6 @@
 import numpy as np
 
-from core import metrics
+from core import geometry, metrics
 from scenario.model import Obstacle, Passage
 from core import laws
 from core.kinematics import NO_PASSAGES, clip_speed, euler_step, gather, neighbour_index, obstacles_at, passage_rows, sense, sense_around
@@ -47,8 +47,12 @@ def test_gather_and_sense_around_equal_sense_for_every_agent_to_the_last_bit():
     rng = np.random.default_rng(5)
     circle = Obstacle(shape="circle", convex=True, center=(0.3, 0.0), radius=0.2, velocity=(0.1, 0.0))
     polygon = Obstacle(shape="polygon", convex=False, velocity=(0.0, 0.0), vertices=((-1.0, -1.0), (-0.5, -1.0), (-0.5, -0.5), (-0.8, -0.8), (-1.0, -0.5)))
+    square = Obstacle(shape="polygon", convex=True, velocity=(0.0, 0.0), vertices=((-0.2, 0.4), (0.2, 0.4), (0.2, 0.8), (-0.2, 0.8)))
+    ball = Obstacle(shape="sphere", convex=True, center=(0.0, 0.0, 0.3), radius=0.3, velocity=(0.0, 0.0, 0.0))
     passages = passage_rows([Passage(center=(0.5, 0.5), axis=(1.0, 1.0), length=1.0, width=0.6)])
-    worlds = {2: [((), NO_PASSAGES), (obstacles_at([circle, polygon], 0.4), passages)], 3: [((), NO_PASSAGES)]}
+    worlds = {2: [((), NO_PASSAGES), (obstacles_at([circle, polygon, square], 0.4), passages)],
+              3: [((), NO_PASSAGES), (obstacles_at([ball], 0.0), NO_PASSAGES)]}
+    mirrored = 0
     for n, m in ((5, 2), (50, 2), (7, 3)):
         for obstacles, rows in worlds[m]:
             for s in rng.normal(size=(10, n, m)) * 0.6:
@@ -57,12 +61,16 @@ def test_gather_and_sense_around_equal_sense_for_every_agent_to_the_last_bit():
                 g = gather(s, neighbour_index(nb), 0.5)
                 for i, around in enumerate(sense_around(s, obstacles, 0.8, rows)):
                     want = sense(s, i, nb[i], 0.5, obstacles, 0.8, rows)
+                    # inside a convex obstacle the repulsion point is mirrored (away from the centre)
+                    mirrored += sum(geometry.signed_distance(s[i], ob.shape, ob.center, ob.radius, ob.vertices) < 0
+                                    for ob in obstacles if ob.convex)
                     a, b = g.near_ends[i], g.near_ends[i + 1]
                     assert tuple(g.near[a:b]) == want.proximity
                     got = (g.rel_neighbours[g.ends[i]:g.ends[i + 1]], g.rel_near[a:b], *around)
                     for x, y in zip(got, (want.rel_neighbours, *want[2:])):
                         assert x.shape == y.shape
                         np.testing.assert_array_equal(x, y)
+    assert mirrored > 20  # agents inside the circle, the square and the ball were among them
 
 
 def test_batched_metrics_equal_the_per_step_ones_to_the_last_bit():
