@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 from typing import NamedTuple
 
 import numpy as np
@@ -45,16 +46,26 @@ class ObstacleNow(NamedTuple):
 
 
 def obstacles_at(obstacles, t: float) -> list[ObstacleNow]:
-    """Every obstacle at time t; `obstacles` are `scenario.Obstacle`s (constant velocity)."""
-    out = []
-    for ob in obstacles:
-        center, vertices = ob.at(t)
-        if ob.shape == "polygon":
-            c, r = geometry.enclosing_circle(vertices)
-        else:
-            c, r = center, ob.radius
-        out.append(ObstacleNow(ob.shape, ob.convex, center, ob.radius, vertices, np.array(ob.velocity, float), c, r))
-    return out
+    """Every obstacle at time t; `obstacles` are `scenario.Obstacle`s (constant velocity).
+    One that does not move is the same at every t: made once (the world asks every step)."""
+    return [_standing(ob) if not any(ob.velocity) else _obstacle_at(ob, t) for ob in obstacles]
+
+
+def _obstacle_at(ob, t: float) -> ObstacleNow:
+    center, vertices = ob.at(t)
+    if ob.shape == "polygon":
+        c, r = geometry.enclosing_circle(vertices)
+    else:
+        c, r = center, ob.radius
+    return ObstacleNow(ob.shape, ob.convex, center, ob.radius, vertices, np.array(ob.velocity, float), c, r)
+
+
+@functools.lru_cache(maxsize=256)
+def _standing(ob) -> ObstacleNow:
+    now = _obstacle_at(ob, 0.0)
+    for part in (now.center, now.vertices, now.velocity, now.enclosing_center):
+        part.flags.writeable = False  # shared by every step that asks
+    return now
 
 
 class Sensed(NamedTuple):
