@@ -91,9 +91,8 @@ def passage_rows(passages) -> np.ndarray:
     return np.array(rows, float).reshape(-1, 8)
 
 
-def repulsion_points(s: np.ndarray, ob: ObstacleNow) -> np.ndarray:
-    """The point o_ik of a convex obstacle that eq. (7)-(8) repel each agent i (rows of s)
-    from, (n, m).
+def repulsion_point(p: np.ndarray, ob: ObstacleNow) -> np.ndarray:
+    """The point o_ik of a convex obstacle that eq. (7)-(8) repel agent i at p from.
 
     Outside the obstacle: the closest point of its boundary (eq. 8). Inside it (the agent
     has crossed the boundary, e.g. by a step too large for the repulsion, see
@@ -103,22 +102,32 @@ def repulsion_points(s: np.ndarray, ob: ObstacleNow) -> np.ndarray:
     shortest way out, with the magnitude it has at the same distance outside (and, like
     eq. 8 everywhere, none deeper than d).
     """
-    if ob.shape == "polygon":  # all rows at once: each to the same bits as alone
-        q, d2 = geometry.closest_points_polygon(s, ob.vertices)
-        inside = (np.sqrt(d2) > 1e-12) & geometry.crossings_odd(s, ob.vertices)
-    else:
-        q = np.array([geometry.closest_point_circle(p, ob.center, ob.radius) for p in s]).reshape(s.shape)
-        inside = np.array([geometry.signed_distance(p, ob.shape, ob.center, ob.radius, None) < 0 for p in s], bool)
+    if ob.shape == "polygon":
+        return polygon_repulsion_points(p[None], ob)[0]
+    q = geometry.closest_point_circle(p, ob.center, ob.radius)
+    if geometry.signed_distance(p, ob.shape, ob.center, ob.radius, ob.vertices) < 0:
+        return 2.0 * p - q
+    return q
+
+
+def polygon_repulsion_points(s: np.ndarray, ob: ObstacleNow) -> np.ndarray:
+    """`repulsion_point` of a convex polygon for every row of s at once (each row to the same
+    bits as alone), (n, 2). A circle's is cheaper one agent at a time."""
+    q, d2 = geometry.closest_points_polygon(s, ob.vertices)
+    inside = (np.sqrt(d2) > 1e-12) & geometry.crossings_odd(s, ob.vertices)
     return np.where(inside[:, None], 2.0 * s - q, q)
 
 
 def _sense_world(p: np.ndarray, m: int, obstacles: list[ObstacleNow], repelled: list[np.ndarray | None],
                  sensing_range: float, passages: np.ndarray) -> tuple[np.ndarray, ...]:
     """What an agent at p senses of the obstacles and passages within `sensing_range`;
-    `repelled` holds its repulsion point of each convex obstacle (None for the others)."""
+    `repelled` holds its repulsion point of each convex polygon, found for every agent at
+    once (None for the other obstacles)."""
     points, circles, radii, velocities = [], [], [], []
     for ob, q in zip(obstacles, repelled):
         if ob.convex:
+            if q is None:
+                q = repulsion_point(p, ob)
             if np.sqrt((q - p) @ (q - p)) <= sensing_range:
                 points.append(q - p)
         else:
@@ -219,8 +228,9 @@ def sense_around(s: np.ndarray, obstacles: list[ObstacleNow] = (), sensing_range
 
 
 def _repelled(s: np.ndarray, obstacles: list[ObstacleNow]) -> list[list[np.ndarray | None]]:
-    """Per row of s, `repulsion_points` of each convex obstacle (None for a nonconvex one)."""
-    per_obstacle = [repulsion_points(s, ob) if ob.convex else [None] * len(s) for ob in obstacles]
+    """Per row of s, `polygon_repulsion_points` of each convex polygon (None for the others)."""
+    per_obstacle = [polygon_repulsion_points(s, ob) if ob.convex and ob.shape == "polygon" else [None] * len(s)
+                    for ob in obstacles]
     return [list(row) for row in zip(*per_obstacle)] if obstacles else [[] for _ in s]
 
 
