@@ -105,10 +105,11 @@ def diverged(errors: np.ndarray, delta: np.ndarray, edges: np.ndarray, factor: f
 
 
 def formation_errors(S: np.ndarray, delta: np.ndarray, edges: np.ndarray) -> np.ndarray:
-    """`formation_error` for each state of S (k, n, m) at once, (k,). The sum over edges
-    is taken row by row: numpy sums a 2-D array's rows in another order than a 1-D array,
-    and the values must equal `formation_error`'s to the last bit."""
+    """`formation_error` for each state of S (k, n, m) at once, (k,), with the same delta
+    ((n, m) or (E, 2, m)) for all. The sum over edges is taken row by row: numpy sums a 2-D
+    array's rows in another order than a 1-D array, and the values must equal
+    `formation_error`'s to the last bit."""
     i, j = edges[:, 0], edges[:, 1]
-    e = (S[:, i] - S[:, j]) - (delta[i] - delta[j])
+    e = (S[:, i] - S[:, j]) - ((delta[:, 0] - delta[:, 1]) if delta.ndim == 3 else (delta[i] - delta[j]))
     norms = coordinate_norms(np.moveaxis(e, 2, 0))  # (k, E)
     return np.array([row.sum() for row in norms])

@@ -92,8 +92,12 @@ class WorldRecorder:
         self._note_collisions(steps, dist, ia, ib)
         if (agreed[:, :, 0] == 1.0).all() and not agreed[:, :, 1].any():
             err = metrics.formation_errors(pos, self.delta, self.edges)
-        else:  # some agent scales or rotates its offsets (Algorithm 1): per step, as it sees them
-            err = np.array([metrics.formation_error(p, self.edge_offsets(g), self.edges) for p, g in zip(pos, agreed)])
+        else:  # some agent scales or rotates its offsets (Algorithm 1): as each sees them, rows alike together
+            err = np.empty(len(pos))
+            values, which = np.unique(agreed.reshape(len(agreed), -1), axis=0, return_inverse=True)
+            for u, g in enumerate(values):
+                rows = which.ravel() == u
+                err[rows] = metrics.formation_errors(pos[rows], self.edge_offsets(g.reshape(agreed.shape[1:])), self.edges)
         self.errors[steps] = err
         at = int(np.argmin(value))  # the first of the batch's minima, as a per-step scan finds
         if value[at] < self.min_d[0]:

@@ -82,9 +82,12 @@ def test_batched_metrics_equal_the_per_step_ones_to_the_last_bit():
         edges = np.array([[i, (i + 1) % n] for i in range(n)] + [[i, (i + 3) % n] for i in range(n)])
         value, a, b = metrics.min_distances(S)
         errors = metrics.formation_errors(S, delta, edges)
+        seen = rng.normal(size=(len(edges), 2, m))  # each edge's offsets as its agent sees them (eq. 9-10)
+        scaled = metrics.formation_errors(S, seen, edges)
         for k, s in enumerate(S):
             assert (value[k], a[k], b[k]) == metrics.min_distance(s)
             assert errors[k] == metrics.formation_error(s, delta, edges)
+            assert scaled[k] == metrics.formation_error(s, seen, edges)
 
 
 def test_clip_speed_scales_fast_rows_down_to_the_limit_keeping_their_direction():

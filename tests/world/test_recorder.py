@@ -1,0 +1,38 @@
+"""The world recorder's batch metrics equal the per-step ones, also while agents scale and
+rotate their offsets (Algorithm 1), and its obstacle distances those of each step."""
+
+from pathlib import Path
+
+import numpy as np
+
+import recording
+from core import metrics
+from core.kinematics import obstacle_distances, obstacles_at
+from scenario import load
+from world.recorder import WorldRecorder
+
+SCENARIOS = Path(__file__).resolve().parents[2] / "scenarios"
+
+
+def test_a_batch_with_several_agreed_scalings_has_each_steps_own_formation_error(tmp_path):
+    sc = load(SCENARIOS / "paper-fig6.toml")  # two walls and a passage: Algorithm 1 and obstacles
+    rec = recording.open_stream(tmp_path / "world.rrd", "test")
+    try:
+        recorder = WorldRecorder(rec, sc)
+        rng = np.random.default_rng(7)
+        steps = 300
+        s = np.array(sc.start) + rng.normal(scale=0.2, size=(steps, sc.n, 2))
+        agreed = np.tile([1.0, 0.0], (steps, sc.n, 1))
+        agreed[100:, :2] = [0.6, 0.3]  # two agents have agreed already, then all of them
+        agreed[200:] = [0.6, 0.3]
+        agreed[250:, 4] = [0.8, -0.1]
+        for k in range(steps):
+            recorder.record(k, s[k], np.zeros((sc.n, 2)), agreed[k])
+        recorder.flush()
+        for k in (0, 99, 100, 150, 200, 249, 250, 299):
+            want = metrics.formation_error(s[k], recorder._edge_offsets(agreed[k]), recorder.edges)
+            assert recorder.errors[k] == want, k
+        gaps = np.array([obstacle_distances(p, obstacles_at(sc.all_obstacles, k * sc.run.dt)) for k, p in enumerate(s)])
+        assert abs(recorder.min_obstacle[0] - gaps.min()) < 1e-12
+    finally:
+        recording.close_stream(rec)
