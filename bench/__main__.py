@@ -3,7 +3,8 @@ what the bus allows on the same machine, in the same run.
 
 For every size n: the fan-out floor (`bench.rtt`), then `formation run` in lockstep (its
 steps/s as a ratio to that floor, start-up, peak memory per process), then in real time at
-100 Hz. Also the 2-process round trip, the in-process reference and Algorithm 1's rounds.
+100 Hz. Also the 2-process round trip, the in-process reference, Algorithm 1's rounds and
+the shipped scenarios with obstacles.
 Prints a table and the targets met or missed, and writes it all as JSON (default
 `runs/bench/bench.json`). Every process it starts is stopped by its pid, on failure and on
 Ctrl-C too. Takes several minutes on a 2-core machine (the 100-agent runs most of it).
@@ -42,6 +43,10 @@ PSS_GOAL_MB = 40.0  # per agent process
 MISS_GOAL = 0.01  # deadline misses in real time at 100 Hz
 MISS_GOAL_N = 50
 A1_GOAL = 2.0  # 2-process floor round trips per Algorithm 1 round
+
+# Shipped scenarios with obstacles and passages, run whole in lockstep: no target, a
+# record of what sensing and recording obstacles costs (docs/benchmarks.md, items 18-20).
+SHIPPED = ("paper-fig5", "paper-fig6", "paper-fig8", "paper-fig9")
 
 PROGRESS = re.compile(r"step \d+/\d+")  # `formation run`'s progress line (stderr): the world is stepping
 
@@ -260,7 +265,7 @@ def main(argv=None) -> int:
     p.add_argument("--floor-rounds", type=int, default=3000, help="fan-out rounds per n after 200 of warm-up")
     p.add_argument("--floor-seconds", type=float, default=10.0, help="stop a fan-out floor after this long")
     p.add_argument("--skip", nargs="*", default=[],
-                   choices=["floor", "fanout", "inproc", "lockstep", "realtime", "algorithm1"])
+                   choices=["floor", "fanout", "inproc", "lockstep", "realtime", "algorithm1", "shipped"])
     a = p.parse_args(argv)
     out = a.out
     out.mkdir(parents=True, exist_ok=True)
@@ -298,6 +303,10 @@ def main(argv=None) -> int:
                      lambda: algorithm1(write_column(scenarios, 10, comm), out / f"a1-{comm}-10"),
                      lambda r: f"{1e3 * r['round_median_s']:.2f} ms per round, "
                                f"{1e3 * r['agreement_median_s']:.1f} ms per agreement")
+    if "shipped" not in a.skip:
+        for name in SHIPPED:
+            _measure(res, "shipped", name, f"{name} in lockstep", lambda: shipped(name, out / name),
+                     lambda r: f"{r['steps_per_second']:,.0f} steps/s, sensing resent {r['sensing_resent']}")
     res["machine"]["load_average_1min_at_end"] = os.getloadavg()[0]
     derive(res)
     (out / "bench.json").write_text(json.dumps(res, indent=2))
@@ -305,6 +314,15 @@ def main(argv=None) -> int:
     print(table(res))
     print(f"\nwritten: {out / 'bench.json'}")
     return 0
+
+
+def shipped(name: str, run_dir: Path) -> dict:
+    """A shipped scenario run whole: steps/s, and the sensing the world had to send again
+    (a step that waited RESEND_AFTER for a command: a stall, on a quiet machine)."""
+    path = ROOT / "scenarios" / f"{name}.toml"
+    s = swarm(path, run_dir, load(path).n, memory=False)
+    world = json.loads((run_dir / "world.json").read_text())
+    return {"steps": s["steps"], "steps_per_second": s["steps_per_second"], "sensing_resent": world["sensing_resent"]}
 
 
 def lockstep_row(path: Path, run_dir: Path, n: int) -> dict:
@@ -412,6 +430,10 @@ def table(res: dict) -> str:
                         f"agreement, {_num(r.get('floor_round_trips_per_round'), '{:.2f}')} floor round trips per round")
         else:
             rows.append(f"Algorithm 1, {comm} of 10 agents: failed")
+    if res.get("shipped"):
+        rows.append("Shipped scenarios in lockstep: " + ", ".join(
+            f"{name} {r['steps_per_second']:,.0f} steps/s ({r['sensing_resent']} sensing resent)" if _ok(r)
+            else f"{name} failed" for name, r in res["shipped"].items()))
     rows += ["", "| target | this run | met |", "|---|---|---|"]
     for t in res.get("targets", []):
         rows.append(f"| {t['target']} | {t['shown']} | {'–' if t['met'] is None else ('yes' if t['met'] else 'no')} |")

@@ -72,3 +72,12 @@ def test_the_targets_are_judged_from_the_numbers_of_the_run():
     assert met["peak PSS per agent process under 40 MB (goal; largest over the lockstep runs)"] is False
     assert met["real time at 100 Hz, 50 agents"] is True and res["realtime_largest_n_within_goal"] == 50
     assert (met["Algorithm 1, path of 10"], met["Algorithm 1, ring of 10"]) == (True, False)  # 1.5 and 2.5
+
+
+def test_the_shipped_scenarios_it_runs_exist_and_have_obstacles():
+    from bench.__main__ import ROOT, SHIPPED
+    from scenario import load
+
+    for name in SHIPPED:
+        sc = load(ROOT / "scenarios" / f"{name}.toml")
+        assert sc.all_obstacles, name  # what the section is there to measure
