@@ -16,7 +16,9 @@ import recording
 from core import metrics
 from core.kinematics import obstacle_distance_rows, obstacles_at
 
-PATH_EVERY = 10  # keep every 10th position for the drawn paths
+PATH_EVERY = 10  # keep every 10th position for the drawn paths ...
+PATH_POINTS = 2000  # ... and at most this many: each flush logs the whole path again, so a
+# long run's path is thinned (every other point, twice the stride) to keep the file linear in time
 
 
 class WorldRecorder:
@@ -40,6 +42,7 @@ class WorldRecorder:
         self.collisions: dict[tuple[int, int], dict] = {}  # (id a, id b) -> first t, closest, t of it
         self.buffered = 0
         self.path: list[np.ndarray] = []
+        self.path_every = PATH_EVERY
         self.last = sc.start
         self.last_step = 0
         self.errors = np.empty(sc.run.steps + 1)
@@ -78,8 +81,10 @@ class WorldRecorder:
         self.buf_agreed[b] = (1.0, 0.0) if agreed is None else agreed
         self.buffered = b + 1
         self.last, self.last_step = s, step
-        if step % PATH_EVERY == 0:
+        if step % self.path_every == 0:
             self.path.append(s.copy())
+            if len(self.path) > PATH_POINTS:
+                self.path, self.path_every = self.path[::2], 2 * self.path_every
         if self.buffered == recording.FLUSH_EVERY:
             self.flush(wait=False)
 

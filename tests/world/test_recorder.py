@@ -36,3 +36,28 @@ def test_a_batch_with_several_agreed_scalings_has_each_steps_own_formation_error
         assert abs(recorder.min_obstacle[0] - gaps.min()) < 1e-12
     finally:
         recording.close_stream(rec)
+
+
+def test_a_long_runs_drawn_path_is_thinned_not_grown_without_bound(tmp_path, monkeypatch):
+    """Each flush logs the whole path again: past PATH_POINTS it keeps every other point at
+    twice the stride, so the file grows with the run's length, not with its square."""
+    import world.recorder
+    from world.recorder import PATH_EVERY
+
+    points = 100  # PATH_POINTS for this run: a scenario of 10,000 steps thins it twice
+    monkeypatch.setattr(world.recorder, "PATH_POINTS", points)
+    sc = load(SCENARIOS / "paper-fig4.toml")
+    rec = recording.open_stream(tmp_path / "world.rrd", "test")
+    try:
+        recorder = WorldRecorder(rec, sc)
+        steps = 2 * PATH_EVERY * points + 7
+        base = np.array(sc.start)
+        for k in range(steps):
+            recorder.record(k, base + k)  # every coordinate says which step it is
+        kept = [int(round(p[0, 0] - base[0, 0])) for p in recorder.path]
+        assert recorder.path_every == 4 * PATH_EVERY
+        assert kept == list(range(0, steps, 4 * PATH_EVERY))  # evenly spaced from the first step on
+        assert points // 2 < len(kept) <= points
+        recorder.flush()
+    finally:
+        recording.close_stream(rec)
