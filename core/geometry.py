@@ -71,8 +71,8 @@ def closest_points_polygon(points: np.ndarray, vertices: np.ndarray) -> tuple[np
 
 def inside_polygon(p: np.ndarray, vertices: np.ndarray) -> bool:
     """Even-odd rule; points on the boundary count as inside."""
-    q = closest_point_polygon(p, vertices)
-    return bool(((q - p) ** 2).sum() <= 1e-24 or crossings_odd(p[None], vertices)[0])
+    d2 = closest_points_polygon(p[None], vertices)[1][0]
+    return bool(d2 <= 1e-24 or crossings_odd(p[None], vertices)[0])
 
 
 def crossings_odd(points: np.ndarray, vertices: np.ndarray) -> np.ndarray:
@@ -141,8 +141,15 @@ def signed_distances(points: np.ndarray, shape: str, center: np.ndarray, radius:
     """`signed_distance` of every row of points (N, m) at once, (N,)."""
     if shape != "polygon":
         return coordinate_norms((points - center).T) - radius
-    d = np.sqrt(closest_points_polygon(points, vertices)[1])
-    return np.where((d > 1e-12) & crossings_odd(points, vertices), -d, d)
+    return polygon_closest_and_signed(points, vertices)[1]
+
+
+def polygon_closest_and_signed(points: np.ndarray, vertices: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """`closest_points_polygon` of every row of points (N, 2) and its signed distance (N,),
+    negative inside: for eq. (8), which needs both."""
+    q, d2 = closest_points_polygon(points, vertices)
+    d = np.sqrt(d2)
+    return q, np.where((d > 1e-12) & crossings_odd(points, vertices), -d, d)
 
 
 def passage_walls(center: np.ndarray, axis: np.ndarray, length: float, width: float,

@@ -113,9 +113,8 @@ def repulsion_point(p: np.ndarray, ob: ObstacleNow) -> np.ndarray:
 def polygon_repulsion_points(s: np.ndarray, ob: ObstacleNow) -> np.ndarray:
     """`repulsion_point` of a convex polygon for every row of s at once (each row to the same
     bits as alone), (n, 2). A circle's is cheaper one agent at a time."""
-    q, d2 = geometry.closest_points_polygon(s, ob.vertices)
-    inside = (np.sqrt(d2) > 1e-12) & geometry.crossings_odd(s, ob.vertices)
-    return np.where(inside[:, None], 2.0 * s - q, q)
+    q, gap = geometry.polygon_closest_and_signed(s, ob.vertices)
+    return np.where((gap < 0)[:, None], 2.0 * s - q, q)
 
 
 def _sense_world(p: np.ndarray, m: int, obstacles: list[ObstacleNow], repelled: list[np.ndarray | None],
