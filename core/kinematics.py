@@ -48,7 +48,7 @@ class ObstacleNow(NamedTuple):
 def obstacles_at(obstacles, t: float) -> list[ObstacleNow]:
     """Every obstacle at time t; `obstacles` are `scenario.Obstacle`s (constant velocity).
     One that does not move is the same at every t: made once (the world asks every step)."""
-    return [_standing(ob) if not any(ob.velocity) else _obstacle_at(ob, t) for ob in obstacles]
+    return [_obstacle_at(ob, t) if ob.moving else _standing(ob) for ob in obstacles]
 
 
 def _obstacle_at(ob, t: float) -> ObstacleNow:
@@ -117,16 +117,14 @@ def polygon_repulsion_points(s: np.ndarray, ob: ObstacleNow) -> np.ndarray:
     return np.where((gap < 0)[:, None], 2.0 * s - q, q)
 
 
-def _sense_world(p: np.ndarray, m: int, obstacles: list[ObstacleNow], repelled: list[np.ndarray | None],
+def _sense_world(p: np.ndarray, m: int, obstacles: list[ObstacleNow], polygons: list[np.ndarray | None], row: int,
                  sensing_range: float, passages: np.ndarray) -> tuple[np.ndarray, ...]:
-    """What an agent at p senses of the obstacles and passages within `sensing_range`;
-    `repelled` holds its repulsion point of each convex polygon, found for every agent at
-    once (None for the other obstacles)."""
+    """What an agent at p senses of the obstacles and passages within `sensing_range`; its
+    repulsion point of each convex polygon is row `row` of `polygons` (`_polygon_points`)."""
     points, circles, radii, velocities = [], [], [], []
-    for ob, q in zip(obstacles, repelled):
+    for ob, found in zip(obstacles, polygons):
         if ob.convex:
-            if q is None:
-                q = repulsion_point(p, ob)
+            q = repulsion_point(p, ob) if found is None else found[row]
             if np.sqrt((q - p) @ (q - p)) <= sensing_range:
                 points.append(q - p)
         else:
@@ -164,8 +162,8 @@ def sense(s: np.ndarray, i: int, neighbours: np.ndarray, d: float,
     near = np.flatnonzero(dist <= d)
     near = near[near != i]
     return Sensed(rel[neighbours], tuple(int(j) for j in near), rel[near],
-                  *_sense_world(s[i], s.shape[1], obstacles, _repelled(s[i:i + 1], obstacles)[0], sensing_range,
-                                passages))
+                  *_sense_world(s[i], s.shape[1], obstacles, _polygon_points(s[i:i + 1], obstacles), 0,
+                                sensing_range, passages))
 
 
 class Gathered(NamedTuple):
@@ -221,16 +219,15 @@ def sense_around(s: np.ndarray, obstacles: list[ObstacleNow] = (), sensing_range
     every row of s; with nothing of either in the scenario, the same five empty arrays for
     every agent."""
     if not len(obstacles) and not len(passages):  # five empty arrays, whoever asks
-        return [_sense_world(s[0], s.shape[1], (), (), sensing_range, passages)] * len(s)
-    return [_sense_world(p, s.shape[1], obstacles, repelled, sensing_range, passages)
-            for p, repelled in zip(s, _repelled(s, obstacles))]
+        return [_sense_world(s[0], s.shape[1], (), (), 0, sensing_range, passages)] * len(s)
+    polygons = _polygon_points(s, obstacles)
+    return [_sense_world(p, s.shape[1], obstacles, polygons, r, sensing_range, passages) for r, p in enumerate(s)]
 
 
-def _repelled(s: np.ndarray, obstacles: list[ObstacleNow]) -> list[list[np.ndarray | None]]:
-    """Per row of s, `polygon_repulsion_points` of each convex polygon (None for the others)."""
-    per_obstacle = [polygon_repulsion_points(s, ob) if ob.convex and ob.shape == "polygon" else [None] * len(s)
-                    for ob in obstacles]
-    return [list(row) for row in zip(*per_obstacle)] if obstacles else [[] for _ in s]
+def _polygon_points(s: np.ndarray, obstacles: list[ObstacleNow]) -> list[np.ndarray | None]:
+    """`polygon_repulsion_points` of each convex polygon for every row of s (None for the
+    other obstacles)."""
+    return [polygon_repulsion_points(s, ob) if ob.convex and ob.shape == "polygon" else None for ob in obstacles]
 
 
 def obstacle_distances(s: np.ndarray, obstacles: list[ObstacleNow]) -> np.ndarray:

@@ -95,7 +95,7 @@ def test_sense_reports_obstacles_in_range_only():
     class Ob:  # the fields sense() reads from scenario.Obstacle
         def __init__(self, shape, convex, center=(), radius=0.0, vertices=(), velocity=(0.0, 0.0)):
             self.shape, self.convex, self.center, self.radius = shape, convex, center, radius
-            self.vertices, self.velocity = vertices, velocity
+            self.vertices, self.velocity, self.moving = vertices, velocity, any(velocity)
 
         def at(self, t):
             shift = np.array(self.velocity) * t

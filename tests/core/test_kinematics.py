@@ -110,7 +110,7 @@ class _Ob:
 
     def __init__(self, shape, center=(), radius=0.0, vertices=()):
         self.shape, self.convex, self.radius = shape, True, radius
-        self.center, self.vertices, self.velocity = center, vertices, (0.0, 0.0)
+        self.center, self.vertices, self.velocity, self.moving = center, vertices, (0.0, 0.0), False
 
     def at(self, t):
         return np.array(self.center, float), np.array(self.vertices, float).reshape(-1, 2)
