@@ -100,8 +100,9 @@ class WorldRecorder:
         else:  # some agent scales or rotates its offsets (Algorithm 1): as each sees them, rows alike together
             err = np.empty(len(pos))
             values, which = np.unique(agreed.reshape(len(agreed), -1), axis=0, return_inverse=True)
+            which = which.reshape(-1)  # (rows,) whatever shape this numpy gives it
             for u, g in enumerate(values):
-                rows = which.ravel() == u
+                rows = which == u
                 err[rows] = metrics.formation_errors(pos[rows], self.edge_offsets(g.reshape(agreed.shape[1:])), self.edges)
         self.errors[steps] = err
         at = int(np.argmin(value))  # the first of the batch's minima, as a per-step scan finds
