@@ -44,9 +44,15 @@ def closest_point_segment(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.nda
 
 
 def _following(vertices: np.ndarray) -> np.ndarray:
-    """Each vertex's successor, the last one's the first: `np.roll(vertices, -1, axis=0)`
-    at a sixth of its cost for a few vertices (the world asks every step)."""
-    return np.concatenate((vertices[1:], vertices[:1]))
+    """Each vertex's successor, the last one's the first, for vertices (..., k, 2):
+    `np.roll(vertices, -1, axis=-2)` at a sixth of its cost for a few vertices (the world
+    asks every step)."""
+    return np.concatenate((vertices[..., 1:, :], vertices[..., :1, :]), axis=-2)
+
+
+def _against(points: np.ndarray, vertices: np.ndarray) -> np.ndarray:
+    """points (N, c) shaped (N, 1, ..., c) to broadcast against vertices (..., k, c)."""
+    return points.reshape((len(points),) + (1,) * (vertices.ndim - 1) + points.shape[1:])
 
 
 def closest_point_polygon(p: np.ndarray, vertices: np.ndarray) -> np.ndarray:
@@ -57,16 +63,19 @@ def closest_point_polygon(p: np.ndarray, vertices: np.ndarray) -> np.ndarray:
 
 def closest_points_polygon(points: np.ndarray, vertices: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """`closest_point_polygon` of every row of points (N, 2) at once, each to the same bits
-    as alone, and its squared distance: (N, 2), (N,)."""
+    as alone, and its squared distance: (N, 2), (N,). Vertices (W, k, 2) are W polygons
+    of k vertices each, at once: (N, W, 2), (N, W)."""
     a, b = vertices, _following(vertices)
     ab = b - a
-    length2 = (ab * ab).sum(axis=1)
-    p = points[:, None, :]  # (N, 1, 2) against the k edges
-    t = np.clip(((p - a) * ab).sum(axis=2) / np.where(length2 > 0, length2, 1.0), 0.0, 1.0)
+    length2 = (ab * ab).sum(axis=-1)
+    p = _against(points, vertices)  # (N, 1, 2) against the k edges
+    t = np.minimum(np.maximum(((p - a) * ab).sum(axis=-1) / np.where(length2 > 0, length2, 1.0), 0.0), 1.0)
     q = a + t[..., None] * ab
-    d2 = ((q - p) ** 2).sum(axis=2)
-    rows, edge = np.arange(len(points)), np.argmin(d2, axis=1)
-    return q[rows, edge], d2[rows, edge]
+    d2 = ((q - p) ** 2).sum(axis=-1)
+    # Each (point, polygon)'s closest edge, picked from the flattened pairs (np.take_along_axis costs 4 times more).
+    k, shape = d2.shape[-1], d2.shape[:-1]
+    pairs, edge = np.arange(d2.size // k), np.argmin(d2, axis=-1).ravel()
+    return q.reshape(-1, k, 2)[pairs, edge].reshape(shape + (2,)), d2.reshape(-1, k)[pairs, edge].reshape(shape)
 
 
 def inside_polygon(p: np.ndarray, vertices: np.ndarray) -> bool:
@@ -77,13 +86,13 @@ def inside_polygon(p: np.ndarray, vertices: np.ndarray) -> bool:
 
 def crossings_odd(points: np.ndarray, vertices: np.ndarray) -> np.ndarray:
     """Of each row of points (N, 2): does a ray towards +x cross the polygon an odd number
-    of times (inside, by the even-odd rule)? (N,) booleans."""
-    x, y = points[:, 0:1], points[:, 1:2]
+    of times (inside, by the even-odd rule)? (N,) booleans; (N, W) for W polygons."""
+    x, y = _against(points[:, 0], vertices), _against(points[:, 1], vertices)
     a, b = vertices, _following(vertices)
-    crosses = (a[:, 1] > y) != (b[:, 1] > y)
+    crosses = (a[..., 1] > y) != (b[..., 1] > y)
     with np.errstate(divide="ignore", invalid="ignore"):
-        x_cross = a[:, 0] + (y - a[:, 1]) * (b[:, 0] - a[:, 0]) / (b[:, 1] - a[:, 1])
-    return (crosses & (x < x_cross)).sum(axis=1) % 2 == 1
+        x_cross = a[..., 0] + (y - a[..., 1]) * (b[..., 0] - a[..., 0]) / (b[..., 1] - a[..., 1])
+    return (crosses & (x < x_cross)).sum(axis=-1) % 2 == 1
 
 
 def _segments_cross(a, b, c, d) -> bool:
@@ -146,7 +155,7 @@ def signed_distances(points: np.ndarray, shape: str, center: np.ndarray, radius:
 
 def polygon_closest_and_signed(points: np.ndarray, vertices: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """`closest_points_polygon` of every row of points (N, 2) and its signed distance (N,),
-    negative inside: for eq. (8), which needs both."""
+    negative inside: for eq. (8), which needs both. Several polygons at once as there."""
     q, d2 = closest_points_polygon(points, vertices)
     d = np.sqrt(d2)
     return q, np.where((d > 1e-12) & crossings_odd(points, vertices), -d, d)

@@ -75,7 +75,7 @@ class Sensed(NamedTuple):
     proximity: tuple[int, ...]  # indices (rows of s) of the agents within range d
     rel_proximity: np.ndarray  # (p, m)
     rel_obstacles: np.ndarray  # (q, m): o_ik - s_i, closest point of each convex obstacle in range
-    # (mirrored through s_i when the agent is inside it: `repulsion_point`)
+    # (mirrored through s_i when the agent is inside it: `repulsion_points`)
     rel_circles: np.ndarray  # (c, m): c_oj - s_i, centre of each nonconvex obstacle's circle in range
     circle_radii: np.ndarray  # (c,): r_oj
     circle_velocities: np.ndarray  # (c, m): v_oj (zero for stationary: µ_j = 0)
@@ -91,8 +91,11 @@ def passage_rows(passages) -> np.ndarray:
     return np.array(rows, float).reshape(-1, 8)
 
 
-def repulsion_point(p: np.ndarray, ob: ObstacleNow) -> np.ndarray:
-    """The point o_ik of a convex obstacle that eq. (7)-(8) repel agent i at p from.
+def repulsion_points(s: np.ndarray, convex: list[ObstacleNow]) -> np.ndarray:
+    """The point o_ik of each convex obstacle k that eq. (7)-(8) repel each agent i, a row
+    of s (n, m), from: (n, k, m), each to the same bits as one agent and one obstacle at a
+    time (`np.vecdot` is `@` row by row; the circles and the polygons with the same number
+    of vertices, a passage's two walls, go in one batch each).
 
     Outside the obstacle: the closest point of its boundary (eq. 8). Inside it (the agent
     has crossed the boundary, e.g. by a step too large for the repulsion, see
@@ -102,48 +105,31 @@ def repulsion_point(p: np.ndarray, ob: ObstacleNow) -> np.ndarray:
     shortest way out, with the magnitude it has at the same distance outside (and, like
     eq. 8 everywhere, none deeper than d).
     """
-    if ob.shape == "polygon":
-        return polygon_repulsion_points(p[None], ob)[0]
-    q = geometry.closest_point_circle(p, ob.center, ob.radius)
-    if geometry.signed_distance(p, ob.shape, ob.center, ob.radius, ob.vertices) < 0:
-        return 2.0 * p - q
-    return q
-
-
-def polygon_repulsion_points(s: np.ndarray, ob: ObstacleNow) -> np.ndarray:
-    """`repulsion_point` of a convex polygon for every row of s at once (each row to the same
-    bits as alone), (n, 2). A circle's is cheaper one agent at a time."""
-    q, gap = geometry.polygon_closest_and_signed(s, ob.vertices)
-    return np.where((gap < 0)[:, None], 2.0 * s - q, q)
-
-
-def _sense_world(p: np.ndarray, m: int, obstacles: list[ObstacleNow], polygons: list[np.ndarray | None], row: int,
-                 sensing_range: float, passages: np.ndarray) -> tuple[np.ndarray, ...]:
-    """What an agent at p senses of the obstacles and passages within `sensing_range`; its
-    repulsion point of each convex polygon is row `row` of `polygons` (`_polygon_points`)."""
-    points, circles, radii, velocities = [], [], [], []
-    for ob, found in zip(obstacles, polygons):
-        if ob.convex:
-            q = repulsion_point(p, ob) if found is None else found[row]
-            if np.sqrt((q - p) @ (q - p)) <= sensing_range:
-                points.append(q - p)
+    out = np.empty((len(s), len(convex), s.shape[1]))
+    groups: dict[object, list[int]] = {}  # "round", or a polygon's number of vertices
+    for k, ob in enumerate(convex):
+        groups.setdefault(len(ob.vertices) if ob.shape == "polygon" else "round", []).append(k)
+    for key, ks in groups.items():
+        if key == "round":
+            q, gap = _closest_points_circles(s, np.array([convex[k].center for k in ks]),
+                                             np.array([convex[k].radius for k in ks]))
         else:
-            gap = np.sqrt((ob.enclosing_center - p) @ (ob.enclosing_center - p)) - ob.enclosing_radius
-            if gap <= sensing_range:
-                circles.append(ob.enclosing_center - p)
-                radii.append(ob.enclosing_radius)
-                velocities.append(ob.velocity)
-    seen = []
-    for row in passages:
-        rel_c = row[1:3] - p
-        along = float(rel_c @ row[3:5])
-        across = float(rel_c @ np.array([-row[4], row[3]]))
-        gap_along = max(0.0, abs(along) - 0.5 * row[5])
-        gap_across = max(0.0, abs(across) - 0.5 * row[6])
-        if np.hypot(gap_along, gap_across) <= sensing_range:
-            seen.append([row[0], *rel_c, *row[3:]])
-    return (np.array(points, float).reshape(-1, m), np.array(circles, float).reshape(-1, m),
-            np.array(radii, float), np.array(velocities, float).reshape(-1, m), np.array(seen, float).reshape(-1, 8))
+            q, gap = geometry.polygon_closest_and_signed(s, np.stack([convex[k].vertices for k in ks]))
+        out[:, ks] = np.where((gap < 0)[..., None], 2.0 * s[:, None] - q, q)
+    return out
+
+
+def _closest_points_circles(s: np.ndarray, centers: np.ndarray, radii: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """`geometry.closest_point_circle` and `geometry.signed_distance` of every row of s
+    (n, m) to every circle (sphere) of `centers` (c, m), `radii` (c,): (n, c, m), (n, c)."""
+    diff = s[:, None] - centers
+    r = np.sqrt(np.vecdot(diff, diff))
+    q = centers + radii[:, None] * diff / np.where(r == 0.0, 1.0, r)[..., None]
+    if not r.all():  # at the centre every boundary point is closest: the one along +x
+        e = np.zeros(s.shape[1])
+        e[0] = 1.0
+        q = np.where((r == 0.0)[..., None], centers + radii[:, None] * e, q)
+    return q, r - radii
 
 
 NO_PASSAGES = np.zeros((0, 8))
@@ -162,8 +148,7 @@ def sense(s: np.ndarray, i: int, neighbours: np.ndarray, d: float,
     near = np.flatnonzero(dist <= d)
     near = near[near != i]
     return Sensed(rel[neighbours], tuple(int(j) for j in near), rel[near],
-                  *_sense_world(s[i], s.shape[1], obstacles, _polygon_points(s[i:i + 1], obstacles), 0,
-                                sensing_range, passages))
+                  *sense_around(s[i:i + 1], obstacles, sensing_range, passages)[0])
 
 
 class Gathered(NamedTuple):
@@ -216,18 +201,42 @@ def gather(s: np.ndarray, index: NeighbourIndex, d: float) -> Gathered:
 def sense_around(s: np.ndarray, obstacles: list[ObstacleNow] = (), sensing_range: float = np.inf,
                  passages: np.ndarray = NO_PASSAGES) -> list[tuple[np.ndarray, ...]]:
     """The obstacle and passage part of `sense` (the last five fields of `Sensed`) for
-    every row of s; with nothing of either in the scenario, the same five empty arrays for
-    every agent."""
-    if not len(obstacles) and not len(passages):  # five empty arrays, whoever asks
-        return [_sense_world(s[0], s.shape[1], (), (), 0, sensing_range, passages)] * len(s)
-    polygons = _polygon_points(s, obstacles)
-    return [_sense_world(p, s.shape[1], obstacles, polygons, r, sensing_range, passages) for r, p in enumerate(s)]
+    every row of s, all rows at once: the repulsion point of each convex obstacle within
+    `sensing_range` (`repulsion_points`), the enclosing circle and velocity of each
+    nonconvex one, the passages whose corridor is within range; each agent's rows in the
+    order of `obstacles` and `passages`. An agent that senses none of a kind gets the
+    same empty array as every other."""
+    n, m = s.shape
+    points, circles, velocities = ([np.zeros((0, m))] * n,) * 3
+    radii, rows = [np.zeros(0)] * n, [np.zeros((0, 8))] * n
+    convex = [ob for ob in obstacles if ob.convex]
+    other = [ob for ob in obstacles if not ob.convex]
+    if convex:
+        rel = repulsion_points(s, convex) - s[:, None]
+        points = _seen(rel, np.sqrt(np.vecdot(rel, rel)) <= sensing_range)
+    if other:
+        rel = np.array([ob.enclosing_center for ob in other]) - s[:, None]
+        r = np.array([ob.enclosing_radius for ob in other])
+        seen = np.sqrt(np.vecdot(rel, rel)) - r <= sensing_range
+        circles, radii = _seen(rel, seen), _seen(np.broadcast_to(r, seen.shape), seen)
+        velocities = _seen(np.broadcast_to(np.array([ob.velocity for ob in other]), rel.shape), seen)
+    if len(passages):
+        rel = passages[:, 1:3] - s[:, None]
+        along = np.vecdot(rel, passages[:, 3:5])
+        across = np.vecdot(rel, np.stack([-passages[:, 4], passages[:, 3]], axis=1))
+        gap_along = np.maximum(0.0, np.abs(along) - 0.5 * passages[:, 5])
+        gap_across = np.maximum(0.0, np.abs(across) - 0.5 * passages[:, 6])
+        out = np.empty((n, len(passages), 8))
+        out[..., 0], out[..., 1:3], out[..., 3:] = passages[:, 0], rel, passages[:, 3:]
+        rows = _seen(out, np.hypot(gap_along, gap_across) <= sensing_range)
+    return list(zip(points, circles, radii, velocities, rows))
 
 
-def _polygon_points(s: np.ndarray, obstacles: list[ObstacleNow]) -> list[np.ndarray | None]:
-    """`polygon_repulsion_points` of each convex polygon for every row of s (None for the
-    other obstacles)."""
-    return [polygon_repulsion_points(s, ob) if ob.convex and ob.shape == "polygon" else None for ob in obstacles]
+def _seen(values: np.ndarray, seen: np.ndarray) -> list[np.ndarray]:
+    """Each agent's rows of values (n, q, ...): those of the q it senses (seen (n, q))."""
+    every, none = seen.all(axis=1).tolist(), (~seen.any(axis=1)).tolist()
+    empty = np.zeros((0,) + values.shape[2:])
+    return [values[r] if every[r] else empty if none[r] else values[r][seen[r]] for r in range(len(values))]
 
 
 def obstacle_distances(s: np.ndarray, obstacles: list[ObstacleNow]) -> np.ndarray:

@@ -73,6 +73,72 @@ def test_gather_and_sense_around_equal_sense_for_every_agent_to_the_last_bit():
     assert mirrored > 20  # agents inside the circle, the square and the ball were among them
 
 
+def _one_at_a_time(p, obstacles, sensing_range, passages):
+    """What an agent at p senses of obstacles and passages, one obstacle at a time from
+    geometry's functions for one point (the definition `sense_around` batches)."""
+    m = len(p)
+    points, circles, radii, velocities, seen = [], [], [], [], []
+    for ob in obstacles:
+        if ob.convex:
+            if ob.shape == "polygon":
+                q = geometry.closest_point_polygon(p, ob.vertices)
+            else:
+                q = geometry.closest_point_circle(p, ob.center, ob.radius)
+            if geometry.signed_distance(p, ob.shape, ob.center, ob.radius, ob.vertices) < 0:
+                q = 2.0 * p - q
+            if np.sqrt((q - p) @ (q - p)) <= sensing_range:
+                points.append(q - p)
+        elif np.sqrt((ob.enclosing_center - p) @ (ob.enclosing_center - p)) - ob.enclosing_radius <= sensing_range:
+            circles.append(ob.enclosing_center - p)
+            radii.append(ob.enclosing_radius)
+            velocities.append(ob.velocity)
+    for row in passages:
+        rel = row[1:3] - p
+        along = max(0.0, abs(float(rel @ row[3:5])) - 0.5 * row[5])
+        across = max(0.0, abs(float(rel @ np.array([-row[4], row[3]]))) - 0.5 * row[6])
+        if np.hypot(along, across) <= sensing_range:
+            seen.append([row[0], *rel, *row[3:]])
+    return (np.array(points, float).reshape(-1, m), np.array(circles, float).reshape(-1, m), np.array(radii, float),
+            np.array(velocities, float).reshape(-1, m), np.array(seen, float).reshape(-1, 8))
+
+
+def test_sense_around_equals_one_agent_and_one_obstacle_at_a_time_to_the_last_bit():
+    rng = np.random.default_rng(8)
+    wall = ((0.5, -1.0), (1.5, -1.0), (1.5, -0.8), (0.5, -0.8))
+    obstacles = {
+        2: [Obstacle(shape="circle", convex=True, center=(0.3, 0.0), radius=0.2, velocity=(0.1, 0.0)),
+            Obstacle(shape="polygon", convex=True, velocity=(0.0, 0.0), vertices=wall),
+            Obstacle(shape="circle", convex=False, center=(-0.4, 0.6), radius=0.3, velocity=(0.0, -0.2)),
+            Obstacle(shape="circle", convex=True, center=(-0.6, -0.3), radius=0.25, velocity=(0.0, 0.0)),
+            Obstacle(shape="polygon", convex=True, velocity=(0.0, 0.0),
+                     vertices=tuple((x, y + 1.9) for x, y in wall)),  # a passage's other wall: batched with the first
+            Obstacle(shape="polygon", convex=True, velocity=(0.05, 0.0),
+                     vertices=((-1.2, 0.9), (-0.9, 0.9), (-1.05, 1.2))),  # three vertices: a batch of its own
+            Obstacle(shape="polygon", convex=False, velocity=(0.0, 0.0),
+                     vertices=((-1.0, -1.0), (-0.5, -1.0), (-0.5, -0.5), (-0.8, -0.8), (-1.0, -0.5)))],
+        3: [Obstacle(shape="sphere", convex=True, center=(0.0, 0.0, 0.3), radius=0.3, velocity=(0.0, 0.0, 0.0)),
+            Obstacle(shape="sphere", convex=True, center=(0.5, -0.2, 0.0), radius=0.2, velocity=(0.0, 0.1, 0.0)),
+            Obstacle(shape="sphere", convex=False, center=(-0.5, 0.2, 0.1), radius=0.3, velocity=(0.0, 0.0, 0.0))]}
+    passages = {2: passage_rows([Passage(center=(0.5, 0.5), axis=(1.0, 1.0), length=1.0, width=0.6),
+                                 Passage(center=(-0.5, 0.0), axis=(0.0, 1.0), length=0.8, width=0.4)]),
+                3: NO_PASSAGES}
+    kinds = {"mirrored": 0, "at a centre": 0, "partly seen": 0}
+    for n, m in ((1, 2), (5, 2), (50, 2), (7, 3)):
+        obs = obstacles_at(obstacles[m], 0.7)
+        for s in rng.normal(size=(10, n, m)) * 0.7:
+            s[0] = obs[0].center  # exactly at a circle's (sphere's) centre: its point along +x
+            for i, got in enumerate(sense_around(s, obs, 0.8, passages[m])):
+                want = _one_at_a_time(s[i], obs, 0.8, passages[m])
+                for x, y in zip(got, want):
+                    assert x.shape == y.shape
+                    np.testing.assert_array_equal(x, y)
+                inside = [geometry.signed_distance(s[i], o.shape, o.center, o.radius, o.vertices) < 0 for o in obs if o.convex]
+                kinds["mirrored"] += sum(inside)
+                kinds["at a centre"] += i == 0
+                kinds["partly seen"] += 0 < len(got[0]) < sum(o.convex for o in obs)
+    assert kinds["mirrored"] > 20 and kinds["partly seen"] > 100 and kinds["at a centre"] == 40
+
+
 def test_batched_metrics_equal_the_per_step_ones_to_the_last_bit():
     rng = np.random.default_rng(6)
     for n, m in ((5, 2), (50, 2), (7, 3)):
