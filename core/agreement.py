@@ -41,13 +41,13 @@ def enclosing_diameter(offsets: np.ndarray) -> float:
     return 2.0 * float(np.sqrt((offsets * offsets).sum(axis=1)).max()) if len(offsets) else 0.0
 
 
-def passage_proposal(passages: np.ndarray, offsets: np.ndarray, d: float,
+def passage_proposal(passages: np.ndarray, D: float, d: float,
                      memory: dict[int, tuple[float, float, float]]) -> tuple[tuple[float, float], dict]:
     """(σ_i, θ_i) agent i proposes, and its updated memory of the passages it has seen.
 
     passages: (p, 8) rows [id, centre - s_i (2), unit axis (2), length, width, rotation],
     the passages sensed now. For a passage still to be passed, the formation's diameter D
-    must fit in the free width less d on each side (beyond d the walls exert no repulsion,
+    (`enclosing_diameter` of the offsets the agent knows) must fit in the free width less d on each side (beyond d the walls exert no repulsion,
     eq. 8): σ = max(1, D / (width - 2d)); θ is the passage's rotation. Of the passages
     still to be passed, the one whose (σ, θ) ranks highest (`rank`) is proposed, so the
     proposal is always one passage's pair (or `NO_PASSAGE`).
@@ -59,7 +59,6 @@ def passage_proposal(passages: np.ndarray, offsets: np.ndarray, d: float,
     to its centre, σ needed, θ) and is returned updated: the same inputs give the same
     outputs, so the reference and the processes agree.
     """
-    D = enclosing_diameter(offsets)
     memory = dict(memory)
     seen = set()
     for row in passages:

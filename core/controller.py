@@ -9,7 +9,7 @@ from typing import NamedTuple
 import numpy as np
 
 from core import avoidance, laws, trajectory
-from core.agreement import rotate
+from core.agreement import enclosing_diameter, rotate
 
 
 @dataclass(frozen=True)
@@ -68,6 +68,7 @@ class AgentModel:
     sigma: float = 1.0  # the agreed scaling (eq. 9)
     theta: float = 0.0  # the agreed rotation (eq. 10)
     muted: frozenset = frozenset()  # neighbours j with A_ij = 0 while they evade (Algorithm 2)
+    diameter: float = 0.0  # D of Sec. 3.2 from its own offset and its neighbours', unscaled (Algorithm 1's estimate)
 
     @property
     def neighbours(self) -> tuple[int, ...]:
@@ -77,10 +78,6 @@ class AgentModel:
     def dim(self) -> int:
         return self.u_i.shape[0]
 
-    @property
-    def known_offsets(self) -> np.ndarray:
-        """(k+1, m): its own offset and its neighbours', unscaled (Algorithm 1's estimate)."""
-        return np.vstack([self.params.offset[None, :], self.delta_N])
 
 
 def build_model(params: AgentParams, neighbour_offsets: dict[int, np.ndarray],
@@ -103,6 +100,7 @@ def build_model(params: AgentParams, neighbour_offsets: dict[int, np.ndarray],
         sigma=sigma,
         theta=theta,
         muted=frozenset(muted),
+        diameter=enclosing_diameter(np.vstack([params.offset[None, :], delta_N])),
     )
 
 

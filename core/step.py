@@ -86,7 +86,7 @@ def step(params: AgentParams, s: AgentState, x: Percept) -> tuple[AgentState, St
     terms = command(s.model, x.t, rel, x.rel_proximity, x.rel_obstacles, x.rel_circles, x.circle_radii,
                     x.circle_velocities, s.v_est, s.hold, ids)
     if len(x.passages) or s.memory:
-        proposal, memory = passage_proposal(x.passages, s.model.known_offsets, params.d, s.memory)
+        proposal, memory = passage_proposal(x.passages, s.model.diameter, params.d, s.memory)
     else:  # what passage_proposal gives for no passage, seen now or before
         proposal, memory = NO_PASSAGE, s.memory
     # A proposal equal to the agreed pair ranks neither above nor below it: no agreement.
