@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import functools
+import operator
 from typing import NamedTuple
 
 import numpy as np
@@ -229,7 +230,13 @@ def sense_around(s: np.ndarray, obstacles: list[ObstacleNow] = (), sensing_range
         out = np.empty((n, len(passages), 8))
         out[..., 0], out[..., 1:3], out[..., 3:] = passages[:, 0], rel, passages[:, 3:]
         rows = _seen(out, np.hypot(gap_along, gap_across) <= sensing_range)
-    return list(zip(points, circles, radii, velocities, rows))
+    # An agent whose five arrays are the one before's gets the same tuple: the world's
+    # encoder packs it once (`bus.wire.encode_sensings`).
+    around, last = [], None
+    for seen in zip(points, circles, radii, velocities, rows):
+        last = last if last is not None and all(map(operator.is_, seen, last)) else seen
+        around.append(last)
+    return around
 
 
 def _seen(values: np.ndarray, seen: np.ndarray) -> list[np.ndarray]:
