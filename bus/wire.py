@@ -328,6 +328,12 @@ def _array_head(rows: int, cols: int) -> bytes:
     return head
 
 
+def _packed_array(kind: str, value) -> bytes:
+    """`msgpack.packb(_pack_array(kind, value))`, its head from `_array_head`."""
+    rows, cols, data = _pack_array(kind, value)
+    return _array_head(rows, cols) + data
+
+
 def _ids_packed(ids: tuple[int, ...]) -> bytes:
     got = _IDS.get(ids)
     if got is None:
@@ -357,9 +363,7 @@ def encode_sensings(sender: str, seq: int, t: float, step: int, neighbours: list
     out, last, last_packed = [], None, b""
     for r, seen in enumerate(around):
         if seen is not last:
-            last, last_packed = seen, b"".join(
-                _KEYS[name] + msgpack.packb(_pack_array(kind, a), use_bin_type=True)
-                for (name, kind), a in zip(_AROUND, seen))
+            last, last_packed = seen, b"".join(_KEYS[name] + _packed_array(kind, a) for (name, kind), a in zip(_AROUND, seen))
         a0, a1 = ends[r], ends[r + 1]
         p0, p1 = near_ends[r], near_ends[r + 1]
         close = no_one_near if p0 == p1 else b"".join((
