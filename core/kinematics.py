@@ -219,8 +219,8 @@ def sense_around(s: np.ndarray, obstacles: list[ObstacleNow] = (), sensing_range
         rel = np.array([ob.enclosing_center for ob in other]) - s[:, None]
         r = np.array([ob.enclosing_radius for ob in other])
         seen = np.sqrt(np.vecdot(rel, rel)) - r <= sensing_range
-        circles, radii = _seen(rel, seen), _seen(np.broadcast_to(r, seen.shape), seen)
-        velocities = _seen(np.broadcast_to(np.array([ob.velocity for ob in other]), rel.shape), seen)
+        circles, radii = _seen(rel, seen), _seen(r, seen, shared=True)
+        velocities = _seen(np.array([ob.velocity for ob in other]), seen, shared=True)
     if len(passages):
         rel = passages[:, 1:3] - s[:, None]
         along = np.vecdot(rel, passages[:, 3:5])
@@ -239,11 +239,16 @@ def sense_around(s: np.ndarray, obstacles: list[ObstacleNow] = (), sensing_range
     return around
 
 
-def _seen(values: np.ndarray, seen: np.ndarray) -> list[np.ndarray]:
-    """Each agent's rows of values (n, q, ...): those of the q it senses (seen (n, q))."""
-    every, none = seen.all(axis=1).tolist(), (~seen.any(axis=1)).tolist()
-    empty = np.zeros((0,) + values.shape[2:])
-    return [values[r] if every[r] else empty if none[r] else values[r][seen[r]] for r in range(len(values))]
+def _seen(values: np.ndarray, seen: np.ndarray, shared: bool = False) -> list[np.ndarray]:
+    """Each agent's rows of values (n, q, ...), or of values (q, ...) the same for every
+    agent when `shared`: those of the q it senses (seen (n, q))."""
+    q = seen.shape[1]
+    empty = np.zeros((0,) + values.shape[1 if shared else 2:])
+    out = []
+    for r, count in enumerate(seen.sum(axis=1).tolist()):
+        row = values if shared else values[r]
+        out.append(row if count == q else empty if count == 0 else row[seen[r]])
+    return out
 
 
 def obstacle_distances(s: np.ndarray, obstacles: list[ObstacleNow]) -> np.ndarray:
