@@ -208,8 +208,8 @@ def sense_around(s: np.ndarray, obstacles: list[ObstacleNow] = (), sensing_range
     order of `obstacles` and `passages`. An agent that senses none of a kind gets the
     same empty array as every other."""
     n, m = s.shape
-    points, circles, velocities = ([np.zeros((0, m))] * n,) * 3
-    radii, rows = [np.zeros(0)] * n, [np.zeros((0, 8))] * n
+    nothing = [np.zeros((0, m))] * n
+    points, circles, velocities, radii, rows = nothing, nothing, nothing, [np.zeros(0)] * n, [np.zeros((0, 8))] * n
     convex = [ob for ob in obstacles if ob.convex]
     other = [ob for ob in obstacles if not ob.convex]
     if convex:
@@ -233,8 +233,8 @@ def sense_around(s: np.ndarray, obstacles: list[ObstacleNow] = (), sensing_range
     # An agent whose five arrays are the one before's gets the same tuple: the world's
     # encoder packs it once (`bus.wire.encode_sensings`).
     around, last = [], None
-    for seen in zip(points, circles, radii, velocities, rows):
-        last = last if last is not None and all(map(operator.is_, seen, last)) else seen
+    for agent in zip(points, circles, radii, velocities, rows):
+        last = last if last is not None and all(map(operator.is_, agent, last)) else agent
         around.append(last)
     return around
 

@@ -192,7 +192,9 @@ def test_a_sigkilled_host_daemon_leaves_a_run_that_ends_on_its_own(tmp_path, hos
     out = lz.wait(120)
     assert out.returncode == 0, out.stderr[-3000:]
     assert "warning: host b is gone; lost agent-4, agent-5" in out.stderr
-    assert not hosts.pids(hosts.ns["b"])  # its agents went with it
+    # Its fork server and agents go with it (SIGTERM from the kernel, bus.lifecycle); an
+    # agent may still be flushing its recording when the launcher is done.
+    wait_until(lambda: not hosts.pids(hosts.ns["b"]), 30, "host b's processes to go with its daemon")
     assert not _only_daemons_left(hosts)
     summary = json.loads((run_dir / "summary.json").read_text())
     assert summary["status"] == "completed"
