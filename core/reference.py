@@ -21,7 +21,7 @@ import numpy as np
 from core import step as agent_step
 from core.agreement import algorithm1
 from core.faults import FaultSchedule, sensed
-from core.kinematics import clip_speed, euler_step, obstacles_at, passage_rows, sense
+from core.kinematics import clip_speed, euler_step, obstacles_at, passage_rows, sense, sense_around
 
 
 class Trajectories(NamedTuple):
@@ -56,6 +56,7 @@ def run_reference(scenario, steps: int | None = None, faults=None) -> Trajectori
         obstacles = obstacles_at(sc.all_obstacles, t)
         cut, killed = schedule.sensing_cut(k), schedule.killed(k)
         proposals, evasions, start = {}, [], False
+        around = sense_around(s, obstacles, sc.sensing_range, passages)  # all agents at once, as the world senses
         for r, p in enumerate(params):
             if p.id in killed:
                 v[r] = 0.0
@@ -64,10 +65,9 @@ def run_reference(scenario, steps: int | None = None, faults=None) -> Trajectori
             keep = sensed(p.id, p.neighbours, cut)
             rows = sc.neighbour_rows[r] if len(keep) == len(p.neighbours) else np.array(
                 [sc.index(j) for j in keep], dtype=int)
-            seen = sense(s, r, rows, sc.control.d, obstacles, sc.sensing_range, passages)
+            seen = sense(s, r, rows, sc.control.d)  # its neighbours and the agents within d
             states[r], o = agent_step.step(p, states[r], agent_step.Percept(
-                k, t, keep, seen.rel_neighbours, seen.rel_proximity, seen.rel_obstacles, seen.rel_circles,
-                seen.circle_radii, seen.circle_velocities, seen.passages))
+                k, t, keep, seen.rel_neighbours, seen.rel_proximity, *around[r]))
             v[r] = o.terms.v
             proposals[p.id] = o.proposal
             start |= o.start_agreement
