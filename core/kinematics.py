@@ -208,6 +208,8 @@ def sense_around(s: np.ndarray, obstacles: list[ObstacleNow] = (), sensing_range
     order of `obstacles` and `passages`. An agent that senses none of a kind gets the
     same empty array as every other."""
     n, m = s.shape
+    if not obstacles and not len(passages):  # one tuple of five empty arrays for all
+        return [(np.zeros((0, m)), np.zeros((0, m)), np.zeros(0), np.zeros((0, m)), np.zeros((0, 8)))] * n
     nothing = [np.zeros((0, m))] * n
     points, circles, velocities, radii, rows = nothing, nothing, nothing, [np.zeros(0)] * n, [np.zeros((0, 8))] * n
     convex = [ob for ob in obstacles if ob.convex]
