@@ -14,6 +14,7 @@ import json
 import logging
 import signal
 import threading
+import time
 from pathlib import Path
 
 import zenoh
@@ -34,6 +35,7 @@ from scenario.modes import RunOptions
 log = logging.getLogger("agent")
 
 RESTART_FETCH = 3.0  # s a restarted agent waits for its neighbours' offsets
+ASK_EVERY = 0.2  # s between asks for the offsets of neighbours it could not reach
 
 
 class Agent(Protocol):
@@ -117,6 +119,8 @@ class Agent(Protocol):
 
     def _take(self, msg: wire.Sensing) -> None:
         if self.consensus.busy:
+            if self.latest is not None:  # real time: only the newest is worth acting on, as in the mailbox
+                self.deferred.clear()
             self.deferred.append(msg)  # acted on when the agreement ends
         else:
             self.act(msg)
@@ -274,19 +278,11 @@ class Agent(Protocol):
         self.rec.text(0, f"{self.name} ready: senses {list(p.neighbours)}, u_i = {self.state.model.u_i.tolist()}")
         token = session.liveliness().declare_token(keys.alive_agent(rid, self.id))
         log.info("%s: ready", self.name)
+        ask_at = 0.0
         while not self.stop.is_set():
-            if self.latest is None:
-                self.stop.wait(0.05 if self.consensus.busy else 0.2)
-            else:  # real time: act on the newest sensing only
-                payload = self.latest.take(0.2)
-                if payload is not None:
-                    if self.latest.waited > self.max_age:
-                        self._guarded(lambda: self.act_stale(payload))
-                    else:
-                        self.handle_sensing(payload)
-                    continue
-            self._guarded(self._expire_round)
-            if self.state.unknown:  # keep asking the neighbours a restart could not reach
+            self._turn()
+            if self.state.unknown and time.monotonic() >= ask_at:  # keep asking the neighbours a restart could not reach
+                ask_at = time.monotonic() + ASK_EVERY
                 for j, offset in fetch_offsets(session, rid, tuple(sorted(self.state.unknown)), self.dim, 0.0,
                                                self.stop, partial=True).items():
                     self._guarded(lambda: self.apply_status(j, wire.Status(keys.sender_name(j), 0, 0.0, offset)))
@@ -294,6 +290,22 @@ class Agent(Protocol):
         token.undeclare()
         del declared
         return 0
+
+    def _turn(self) -> None:
+        """One pass of the main loop: wait (in real time: for the newest sensing, and act on
+        it), then end an Algorithm 1 round that has waited ROUND_TIMEOUT. The round's
+        timeout is looked at after every sensing too: in real time sensing comes every
+        step, and a round whose neighbour never answers must still end."""
+        if self.latest is None:
+            self.stop.wait(0.05 if self.consensus.busy else 0.2)
+        else:
+            payload = self.latest.take(0.2)
+            if payload is not None:
+                if self.latest.waited > self.max_age:
+                    self._guarded(lambda: self.act_stale(payload))
+                else:
+                    self.handle_sensing(payload)
+        self._guarded(self._expire_round)
 
     def _finish(self) -> None:
         step = max(self.last_step, 0)

@@ -113,9 +113,11 @@ class Protocol:
     # --- Algorithm 1 as message rounds --------------------------------------------------
 
     def _join(self, instance: int) -> None:
+        """Take part in `instance` with the proposal of its step, or (real time, where an
+        agent can be past that step when it hears of it) of the newest step it answered."""
         self.state = agent_step.joined(self.state, instance)
         step, proposal = self.proposal
-        done = self.consensus.start(instance, proposal if step == instance else self.state.agreed)
+        done = self.consensus.start(instance, proposal if step >= instance else self.state.agreed)
         if done is not None:
             self._agreed(instance, done)
 
@@ -123,8 +125,13 @@ class Protocol:
         done = self.consensus.receive(msg.instance, msg.round, sender, (msg.sigma, msg.theta))
         if done is not None:
             self._agreed(msg.instance, done)
-        elif not self.consensus.busy and msg.instance == self.last_step and msg.instance in self.consensus.heard_of():
-            self._join(msg.instance)  # we answered that step already: join with what we proposed then
+        elif not self.consensus.busy and msg.instance in self.consensus.heard_of() and (
+                msg.instance == self.last_step
+                or (self.latest is not None and self.state.last_instance < msg.instance < self.last_step)):
+            # We answered that step already: join with what we proposed then. In real time the
+            # agents are not in step, and one that is past it joins too: else its neighbours'
+            # rounds would wait ROUND_TIMEOUT each for a value that never comes.
+            self._join(msg.instance)
 
     def _send_round(self, instance: int, round_: int, value: tuple[float, float]) -> None:
         self.round_began = time.monotonic()

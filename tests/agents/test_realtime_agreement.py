@@ -1,0 +1,109 @@
+"""Algorithm 1 in real time, where the agents are not in step: an agent that hears of an
+instance after it has answered that step still takes part, and a round whose neighbour
+never answers ends after ROUND_TIMEOUT even while sensing comes every step. (In a
+500 Hz run of paper-fig6 three agents once held their commands for the last 4.5 s: a
+neighbour already past the instance's step never joined, and the round's timeout was
+only looked at when no sensing was waiting.)"""
+
+import numpy as np
+import pytest
+
+from agents import protocol
+from agents.node import Agent
+from agents.record import AgentRecorder
+from bus import keys, wire
+from bus.faults import DelayLine
+from core import step as agent_step
+from scenario import load
+from tests.conftest import SCENARIOS
+
+SC = load(SCENARIOS / "algorithm1-path6.toml")  # communication graph: the path 1-2-...-6
+ME, LEFT, RIGHT = 3, 2, 4
+
+
+class _Sample:
+    def __init__(self, key: str, payload: bytes):
+        self.key_expr, self.payload, self.kind = key, self, None
+        self._bytes = payload
+
+    def to_bytes(self):
+        return self._bytes
+
+
+class _Pub:
+    def __init__(self):
+        self.sent = []
+
+    def put(self, payload):
+        self.sent.append(wire.decode(payload, wire.Round, SC.run.dim, keys.sender_name(ME)))
+
+
+@pytest.fixture
+def agent(request, tmp_path):
+    a = Agent(SC, ME, "r", tmp_path, 5.0, mode=request.param)
+    a.rec = AgentRecorder(tmp_path / "a.rrd", "r", ME, SC.run.dim, a.params.neighbours, SC.run.dt)
+    a.state = agent_step.initial_state(a.params, {j: SC.agent(j).offset for j in a.params.neighbours})
+    a.commands = []
+    a.cmd_line = DelayLine(a.commands.append)
+    a.round_pub = _Pub()
+    yield a
+    a.rec.close()
+
+
+def _sensing(step: int) -> bytes:
+    none = np.zeros((0, SC.run.dim))
+    nb = SC.agent_params(ME).neighbours
+    return wire.encode(wire.Sensing("world", step + 1, step * SC.run.dt, step, nb, np.ones((len(nb), SC.run.dim)),
+                                    (), none, none, none, np.zeros(0), none, np.zeros((0, 8))))
+
+
+def _round(sender: int, instance: int, round_: int, value=(2.0, 0.0)) -> _Sample:
+    msg = wire.Round(keys.sender_name(sender), 1, instance * SC.run.dt, instance, round_, *value)
+    return _Sample(keys.round_("r", sender), wire.encode(msg))
+
+
+def _step_commands(agent) -> list[int]:
+    return [wire.decode(c, wire.Command, SC.run.dim, agent.name).step for c in agent.commands]
+
+
+@pytest.mark.parametrize("agent", ["realtime"], indirect=True)
+def test_in_real_time_an_agent_past_the_step_joins_and_the_instance_completes(agent):
+    for k in range(6):
+        agent.handle_sensing(_sensing(k))
+    assert agent.last_step == 5 and not agent.consensus.busy
+    agent.on_round(_round(LEFT, 3, 1))  # instance 3 started by a neighbour, heard at step 5
+    assert agent.consensus.busy and agent.round_pub.sent[0].instance == 3
+    for r in range(1, SC.agreement_rounds + 1):
+        agent.on_round(_round(RIGHT, 3, r))
+        if r > 1:
+            agent.on_round(_round(LEFT, 3, r))
+    assert not agent.consensus.busy and agent.disagreements == 0  # no round waited out
+    assert agent.state.agreed == (2.0, 0.0)
+    assert [m.round for m in agent.round_pub.sent] == list(range(1, SC.agreement_rounds + 1))
+
+
+@pytest.mark.parametrize("agent", ["lockstep"], indirect=True)
+def test_in_lockstep_only_the_step_it_answered_last_is_joined(agent):
+    for k in range(6):
+        agent.handle_sensing(_sensing(k))
+    agent.on_round(_round(LEFT, 3, 1))  # lockstep never gets here: the world waits for step 3's agreement
+    assert not agent.consensus.busy and agent.round_pub.sent == []
+    agent.on_round(_round(LEFT, 5, 1))
+    assert agent.consensus.busy and agent.round_pub.sent[0].instance == 5
+
+
+@pytest.mark.parametrize("agent", ["realtime"], indirect=True)
+def test_in_real_time_a_round_ends_after_its_timeout_while_sensing_keeps_coming(agent, monkeypatch):
+    monkeypatch.setattr(protocol, "ROUND_TIMEOUT", 0.0)  # every round has waited long enough
+    agent.handle_sensing(_sensing(0))
+    agent.on_round(_round(LEFT, 0, 1))  # joined; its neighbours will never answer
+    assert agent.consensus.busy
+    k = 0
+    while agent.consensus.busy and k < 100:
+        k += 1
+        agent.latest.offer(_sensing(k))  # sensing of every step, as in real time
+        agent._turn()
+    assert not agent.consensus.busy and k == SC.agreement_rounds
+    assert agent.disagreements == 1  # said so: the neighbours' values never came
+    # Held while the instance ran; then only the newest sensing is acted on, not every step missed.
+    assert _step_commands(agent) == [0, k] and agent.last_step == k
