@@ -62,6 +62,7 @@ class Agent(Protocol):
         self.consensus = MaxConsensus(agent_id, p.comm, p.rounds, self._send_round)
         self.round_began = 0.0  # wall time the current round started (for ROUND_TIMEOUT)
         self.proposal: tuple[int, tuple[float, float]] = (-1, (1.0, 0.0))  # (step, (σ_i, θ_i))
+        self.agreed_at = -1  # the step it had answered when its last instance ended
         self.deferred: list[wire.Sensing] = []  # sensing that waits for an agreement to end
         self.withheld: tuple[bytes, int] | None = None  # a command (and its step) held back so the world waits ...
         self.holds: set[str] = set()  # ... for an agreement ("agreement") or for acks ("evasion")

@@ -122,15 +122,26 @@ class Protocol:
             self._agreed(instance, done)
 
     def _on_round(self, sender: int, msg: wire.Round) -> None:
-        done = self.consensus.receive(msg.instance, msg.round, sender, (msg.sigma, msg.theta))
+        cur, c = self.consensus.current, self.consensus
+        if (self.latest is not None and cur is not None and msg.instance < cur.id
+                and msg.instance not in c.finished and msg.instance not in c.dropped):
+            # Real time: two agents started an instance at once, at different steps. The older
+            # one supersedes the other at every agent that hears of both, so all end in it
+            # rather than each waiting out the rounds of its own.
+            log.info("%s: Algorithm 1 instance %d gives way to instance %d", self.name, cur.id, msg.instance)
+            c.abandon()
+            self.round_clock.pop(cur.id, None)
+            self._join(msg.instance)
+        done = c.receive(msg.instance, msg.round, sender, (msg.sigma, msg.theta))
         if done is not None:
             self._agreed(msg.instance, done)
-        elif not self.consensus.busy and msg.instance in self.consensus.heard_of() and (
+        elif not c.busy and msg.instance in c.heard_of() and (
                 msg.instance == self.last_step
-                or (self.latest is not None and self.state.last_instance < msg.instance < self.last_step)):
+                or (self.latest is not None and self.agreed_at < msg.instance < self.last_step)):
             # We answered that step already: join with what we proposed then. In real time the
-            # agents are not in step, and one that is past it joins too: else its neighbours'
-            # rounds would wait ROUND_TIMEOUT each for a value that never comes.
+            # agents are not in step, and one that is past it joins too (else its neighbours'
+            # rounds would wait ROUND_TIMEOUT each for a value that never comes), unless it
+            # began before this agent's last agreement ended: that one superseded it.
             self._join(msg.instance)
 
     def _send_round(self, instance: int, round_: int, value: tuple[float, float]) -> None:
@@ -170,6 +181,7 @@ class Protocol:
         if value != self.state.agreed:
             log.info("%s: agreed (sigma, theta) = %s at step %d", self.name, value, instance)
         self.state = agent_step.agree(self.params, self.state, value)
+        self.agreed_at = self.last_step
         self._release("agreement")
         while self.deferred and not self.consensus.busy:
             self.act(self.deferred.pop(0))

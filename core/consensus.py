@@ -43,6 +43,7 @@ class MaxConsensus:
         self.current: Instance | None = None
         self.inbox: dict[tuple[int, int], dict[int, Value]] = {}  # (instance, round) -> sender -> value
         self.finished: dict[int, Instance] = {}
+        self.dropped: set[int] = set()  # instances left unfinished (`abandon`)
 
     @property
     def busy(self) -> bool:
@@ -50,7 +51,7 @@ class MaxConsensus:
 
     def heard_of(self) -> list[int]:
         """Instances neighbours have started that this agent has not joined yet."""
-        return sorted({inst for inst, _ in self.inbox if inst not in self.finished
+        return sorted({inst for inst, _ in self.inbox if inst not in self.finished and inst not in self.dropped
                        and (self.current is None or inst != self.current.id)})
 
     def start(self, instance: int, value: Value) -> Value | None:
@@ -66,10 +67,18 @@ class MaxConsensus:
 
     def receive(self, instance: int, round_: int, sender: int, value: Value) -> Value | None:
         """A neighbour's round value; returns the agreed value when this completes the instance."""
-        if sender not in self.neighbours or instance in self.finished:
+        if sender not in self.neighbours or instance in self.finished or instance in self.dropped:
             return None
         self.inbox.setdefault((instance, round_), {})[sender] = value
         return self._advance()
+
+    def abandon(self) -> None:
+        """Leave the current instance unfinished, for good: its values are dropped and no
+        longer heard (real time: an older instance every agent joins supersedes it)."""
+        cur, self.current = self.current, None
+        if cur is not None:
+            self.dropped.add(cur.id)
+            self.inbox = {key: got for key, got in self.inbox.items() if key[0] != cur.id}
 
     def expire(self) -> Value | None:
         """Give up waiting in the current round: keep the max of what did arrive, note who

@@ -107,3 +107,41 @@ def test_in_real_time_a_round_ends_after_its_timeout_while_sensing_keeps_coming(
     assert agent.disagreements == 1  # said so: the neighbours' values never came
     # Held while the instance ran; then only the newest sensing is acted on, not every step missed.
     assert _step_commands(agent) == [0, k] and agent.last_step == k
+
+
+@pytest.mark.parametrize("agent", ["realtime"], indirect=True)
+def test_in_real_time_of_two_instances_started_at_once_the_older_supersedes_the_newer(agent):
+    for k in range(6):
+        agent.handle_sensing(_sensing(k))
+    agent.on_round(_round(RIGHT, 5, 1))  # the right neighbour's instance, at step 5
+    assert agent.consensus.current.id == 5
+    agent.on_round(_round(LEFT, 4, 1, value=(3.0, 0.0)))  # the left one had started its own at step 4
+    assert agent.consensus.current.id == 4 and agent.round_pub.sent[-1].instance == 4
+    agent.on_round(_round(RIGHT, 5, 2))  # the newer instance is no longer heard
+    for r in range(1, SC.agreement_rounds + 1):
+        if r > 1:
+            agent.on_round(_round(LEFT, 4, r, value=(3.0, 0.0)))
+        agent.on_round(_round(RIGHT, 4, r, value=(3.0, 0.0)))
+    assert not agent.consensus.busy and agent.disagreements == 0 and agent.state.agreed == (3.0, 0.0)
+    agent.on_round(_round(RIGHT, 5, 3))  # a straggler of the superseded one: not joined again
+    assert not agent.consensus.busy and 5 not in agent.consensus.heard_of()
+    assert [m.instance for m in agent.round_pub.sent] == [5] + [4] * SC.agreement_rounds
+
+
+@pytest.mark.parametrize("agent", ["realtime"], indirect=True)
+def test_in_real_time_an_instance_begun_before_the_last_agreement_ended_is_not_joined_after_it(agent):
+    for k in range(8):
+        agent.handle_sensing(_sensing(k))
+    agent.on_round(_round(LEFT, 6, 1))  # heard at step 7: joined late
+    for r in range(1, SC.agreement_rounds + 1):
+        if r > 1:
+            agent.on_round(_round(LEFT, 6, r))
+        agent.on_round(_round(RIGHT, 6, r))
+    assert not agent.consensus.busy and agent.agreed_at == 7
+    for k in (8, 9):
+        agent.handle_sensing(_sensing(k))
+    # Instance 7 began while 6 ran (its agents gave way to 6 when they heard of it): not joined now.
+    agent.on_round(_round(RIGHT, 7, 1))
+    assert not agent.consensus.busy and {m.instance for m in agent.round_pub.sent} == {6}
+    agent.on_round(_round(RIGHT, 8, 1))  # one begun after it ended is
+    assert agent.consensus.current.id == 8
