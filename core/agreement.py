@@ -67,7 +67,7 @@ def passage_proposal(passages: np.ndarray, D: float, d: float,
         along = float(row[1:3] @ row[3:5])  # > 0: the passage centre is ahead
         length, width, rotation = row[5], row[6], row[7]
         passed = memory.get(pid, (False,))[0] or along < -(0.5 * length + 0.5 * D + d)
-        memory[pid] = (passed, along, D / (width - 2.0 * d), float(rotation))
+        memory[pid] = (passed, along, float(D / (width - 2.0 * d)), float(rotation))
     needed = []
     for pid, (passed, along, need, rotation) in sorted(memory.items()):
         if not passed and pid not in seen and along < 0:
