@@ -47,8 +47,9 @@ def passage_proposal(passages: np.ndarray, D: float, d: float,
 
     passages: (p, 8) rows [id, centre - s_i (2), unit axis (2), length, width, rotation],
     the passages sensed now. For a passage still to be passed, the formation's diameter D
-    (`enclosing_diameter` of the offsets the agent knows) must fit in the free width less d on each side (beyond d the walls exert no repulsion,
-    eq. 8): σ = max(1, D / (width - 2d)); θ is the passage's rotation. Of the passages
+    (`enclosing_diameter` of the offsets the agent knows) must fit in the free width less
+    d on each side (beyond d the walls exert no repulsion, eq. 8): σ = max(1, D / (width -
+    2d)); θ is the passage's rotation. Of the passages
     still to be passed, the one whose (σ, θ) ranks highest (`rank`) is proposed, so the
     proposal is always one passage's pair (or `NO_PASSAGE`).
 

@@ -34,6 +34,20 @@ def closest_point_circle(p: np.ndarray, center: np.ndarray, radius: float) -> np
     return center + radius * diff / r
 
 
+def closest_points_circles(points: np.ndarray, centers: np.ndarray, radii: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """`closest_point_circle` and `signed_distance` of every row of points (N, m) to every
+    circle (sphere) of `centers` (c, m), `radii` (c,), each to the same bits as alone
+    (`np.vecdot` is `@` row by row): (N, c, m), (N, c)."""
+    diff = points[:, None] - centers
+    r = np.sqrt(np.vecdot(diff, diff))
+    q = centers + radii[:, None] * diff / np.where(r == 0.0, 1.0, r)[..., None]
+    if not r.all():  # at the centre every boundary point is closest: the one along +x
+        e = np.zeros(points.shape[1])
+        e[0] = 1.0
+        q = np.where((r == 0.0)[..., None], centers + radii[:, None] * e, q)
+    return q, r - radii
+
+
 def closest_point_segment(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
     ab = b - a
     length2 = float(ab @ ab)

@@ -95,8 +95,8 @@ def passage_rows(passages) -> np.ndarray:
 def repulsion_points(s: np.ndarray, convex: list[ObstacleNow]) -> np.ndarray:
     """The point o_ik of each convex obstacle k that eq. (7)-(8) repel each agent i, a row
     of s (n, m), from: (n, k, m), each to the same bits as one agent and one obstacle at a
-    time (`np.vecdot` is `@` row by row; the circles and the polygons with the same number
-    of vertices, a passage's two walls, go in one batch each).
+    time (the circles, and the polygons with the same number of vertices, a passage's two
+    walls, go in one batch each: `geometry.closest_points_circles`, `closest_points_polygon`).
 
     Outside the obstacle: the closest point of its boundary (eq. 8). Inside it (the agent
     has crossed the boundary, e.g. by a step too large for the repulsion, see
@@ -112,25 +112,12 @@ def repulsion_points(s: np.ndarray, convex: list[ObstacleNow]) -> np.ndarray:
         groups.setdefault(len(ob.vertices) if ob.shape == "polygon" else "round", []).append(k)
     for key, ks in groups.items():
         if key == "round":
-            q, gap = _closest_points_circles(s, np.array([convex[k].center for k in ks]),
-                                             np.array([convex[k].radius for k in ks]))
+            q, gap = geometry.closest_points_circles(s, np.array([convex[k].center for k in ks]),
+                                                     np.array([convex[k].radius for k in ks]))
         else:
             q, gap = geometry.polygon_closest_and_signed(s, np.stack([convex[k].vertices for k in ks]))
         out[:, ks] = np.where((gap < 0)[..., None], 2.0 * s[:, None] - q, q)
     return out
-
-
-def _closest_points_circles(s: np.ndarray, centers: np.ndarray, radii: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """`geometry.closest_point_circle` and `geometry.signed_distance` of every row of s
-    (n, m) to every circle (sphere) of `centers` (c, m), `radii` (c,): (n, c, m), (n, c)."""
-    diff = s[:, None] - centers
-    r = np.sqrt(np.vecdot(diff, diff))
-    q = centers + radii[:, None] * diff / np.where(r == 0.0, 1.0, r)[..., None]
-    if not r.all():  # at the centre every boundary point is closest: the one along +x
-        e = np.zeros(s.shape[1])
-        e[0] = 1.0
-        q = np.where((r == 0.0)[..., None], centers + radii[:, None] * e, q)
-    return q, r - radii
 
 
 NO_PASSAGES = np.zeros((0, 8))
