@@ -224,7 +224,11 @@ class Agent(Protocol):
             self._send_command(cmd, msg.step)
         self.rec.step(msg, out.terms)  # after the command: the world waits for that, not for this
         self._apply_notices()
-        if out.start_agreement or msg.step in self.consensus.heard_of():
+        # Real time: an agent can skip the step of an instance it heard of while behind.
+        older = self.oldest_heard(msg.step) if self.latest is not None else None
+        if older is not None:
+            self._join(older)
+        elif out.start_agreement or msg.step in self.consensus.heard_of():
             self._join(msg.step)
 
     def run(self, conf: zenoh.Config) -> int:

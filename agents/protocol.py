@@ -121,9 +121,17 @@ class Protocol:
         if done is not None:
             self._agreed(instance, done)
 
+    def oldest_heard(self, up_to: int) -> int | None:
+        """Real time: the oldest instance a neighbour started at a step up to `up_to` that
+        this agent has not joined and that began after its last agreement ended, or None.
+        Of instances begun at once the oldest supersedes the others (`_on_round`), so that
+        is the one to join, also in place of one this agent would start itself."""
+        heard = [i for i in self.consensus.heard_of() if self.agreed_at < i <= up_to]
+        return min(heard) if heard else None
+
     def _on_round(self, sender: int, msg: wire.Round) -> None:
         cur, c = self.consensus.current, self.consensus
-        if (self.latest is not None and cur is not None and msg.instance < cur.id
+        if (self.latest is not None and cur is not None and self.agreed_at < msg.instance < cur.id
                 and msg.instance not in c.finished and msg.instance not in c.dropped):
             # Real time: two agents started an instance at once, at different steps. The older
             # one supersedes the other at every agent that hears of both, so all end in it

@@ -69,6 +69,13 @@ class MaxConsensus:
         """A neighbour's round value; returns the agreed value when this completes the instance."""
         if sender not in self.neighbours or instance in self.finished or instance in self.dropped:
             return None
+        # A neighbour goes on to an older instance only by abandoning the newer one it was in
+        # (real time): what it sent of that one will never be followed up, so it is void.
+        cur = None if self.current is None else self.current.id
+        for key in [k for k, got in self.inbox.items() if k[0] > instance and k[0] != cur and sender in got]:
+            del self.inbox[key][sender]
+            if not self.inbox[key]:
+                del self.inbox[key]
         self.inbox.setdefault((instance, round_), {})[sender] = value
         return self._advance()
 

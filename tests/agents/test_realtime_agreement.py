@@ -50,11 +50,14 @@ def agent(request, tmp_path):
     a.rec.close()
 
 
-def _sensing(step: int) -> bytes:
+def _sensing(step: int, passage: bool = False) -> bytes:
+    """Sensing of `step`; with `passage`, a narrow passage 1 m ahead (the agent would
+    start an agreement of its own)."""
     none = np.zeros((0, SC.run.dim))
     nb = SC.agent_params(ME).neighbours
+    passages = np.array([[0, 1.0, 0.0, 1.0, 0.0, 1.0, 1.0, 0.0]]) if passage else np.zeros((0, 8))
     return wire.encode(wire.Sensing("world", step + 1, step * SC.run.dt, step, nb, np.ones((len(nb), SC.run.dim)),
-                                    (), none, none, none, np.zeros(0), none, np.zeros((0, 8))))
+                                    (), none, none, none, np.zeros(0), none, passages))
 
 
 def _round(sender: int, instance: int, round_: int, value=(2.0, 0.0)) -> _Sample:
@@ -145,3 +148,40 @@ def test_in_real_time_an_instance_begun_before_the_last_agreement_ended_is_not_j
     assert not agent.consensus.busy and {m.instance for m in agent.round_pub.sent} == {6}
     agent.on_round(_round(RIGHT, 8, 1))  # one begun after it ended is
     assert agent.consensus.current.id == 8
+
+
+@pytest.mark.parametrize("agent", ["realtime"], indirect=True)
+def test_in_real_time_an_agent_that_skipped_an_instances_step_joins_it_rather_than_start_its_own(agent):
+    for k in range(4):
+        agent.handle_sensing(_sensing(k))
+    agent.on_round(_round(LEFT, 5, 1))  # heard while behind: joined when it reaches step 5 ...
+    assert not agent.consensus.busy
+    agent.handle_sensing(_sensing(8, passage=True))  # ... which it skips, sensing a passage itself
+    assert agent.consensus.current.id == 5 and agent.round_pub.sent[0].instance == 5
+    own = agent.proposal[1]
+    assert own[0] > 2.0  # its own need, carried into instance 5
+    for r in range(1, SC.agreement_rounds + 1):
+        agent.on_round(_round(RIGHT, 5, r, value=own))
+        if r > 1:
+            agent.on_round(_round(LEFT, 5, r, value=own))
+    assert not agent.consensus.busy and agent.disagreements == 0 and agent.state.agreed == own
+    assert {m.instance for m in agent.round_pub.sent} == {5}
+    assert _step_commands(agent) == [0, 1, 2, 3, 8]  # step 8's command waited for the agreement
+
+
+@pytest.mark.parametrize("agent", ["realtime"], indirect=True)
+def test_in_real_time_a_straggler_of_a_superseded_instance_does_not_stop_the_current_one(agent):
+    for k in range(8):
+        agent.handle_sensing(_sensing(k))
+    agent.on_round(_round(LEFT, 6, 1))
+    for r in range(1, SC.agreement_rounds + 1):
+        if r > 1:
+            agent.on_round(_round(LEFT, 6, r))
+        agent.on_round(_round(RIGHT, 6, r))
+    assert agent.agreed_at == 7
+    for k in (8, 9):
+        agent.handle_sensing(_sensing(k))
+    agent.on_round(_round(RIGHT, 9, 1))
+    assert agent.consensus.current.id == 9
+    agent.on_round(_round(LEFT, 7, 1))  # begun while 6 ran, so 6 superseded it: older, but not joined
+    assert agent.consensus.current.id == 9 and {m.instance for m in agent.round_pub.sent} == {6, 9}

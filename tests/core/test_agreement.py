@@ -150,3 +150,16 @@ def test_an_expired_round_goes_on_without_the_missing_value_and_says_who_was_mis
     node.receive(7, 2, 1, (3.0, 0.0))
     assert node.expire() == (3.0, 0.0)
     assert node.finished[7].missing == {1: (3,), 2: (3,)}
+
+
+def test_what_a_neighbour_sent_of_an_instance_it_gave_up_for_an_older_one_is_not_heard_of():
+    node = MaxConsensus(2, (1, 3), 2, lambda *a: None)
+    node.receive(8, 1, 1, (2.0, 0.0))  # agent 1 started instance 8 ...
+    node.receive(9, 1, 3, (2.0, 0.0))  # (agent 3 one of its own)
+    assert node.heard_of() == [8, 9]
+    node.receive(7, 1, 1, (3.0, 0.0))  # ... then gave it up for instance 7
+    assert node.heard_of() == [7, 9]  # 8 will never go on; 9 may
+    node.receive(7, 1, 3, (3.0, 0.0))
+    assert node.heard_of() == [7]
+    node.receive(10, 1, 1, (2.0, 0.0))  # a newer one after an older is a new instance
+    assert node.heard_of() == [7, 10]
