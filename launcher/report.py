@@ -174,6 +174,8 @@ def _metrics_table(out: Path, sc, tr, dist: np.ndarray, err: np.ndarray, summary
     if summary.get("min_obstacle_distance"):
         mo = summary["min_obstacle_distance"]
         rows.append(("min agent-obstacle distance [m]", f"{mo['value']:.4f} at t = {mo['t']:.3f} s (agent {mo['agent']})"))
+    if summary.get("inside_obstacle"):
+        rows.append(("steps with an agent inside an obstacle", f"{summary['inside_obstacle']['steps']}"))
     width = max(len(a) for a, _ in rows)
     txt = out / "metrics.txt"
     txt.write_text("".join(f"{a:<{width}}  {b}\n" for a, b in rows))

@@ -37,7 +37,7 @@ from scenario.modes import AGENT_OPTIONS, WORLD_OPTIONS, RunOptions, option_flag
 
 GRACE = 10.0  # s a process gets to exit after SIGTERM before SIGKILL
 AGENT_EXIT = 15.0  # s the agents get to exit after the world is done
-UNSAFE_EXIT = 3  # exit code of a run that ran to its end but collided or diverged
+UNSAFE_EXIT = 3  # exit code of a run that ran to its end but collided, entered an obstacle or diverged
 
 
 @dataclass
@@ -360,6 +360,7 @@ def _summary(sc, run_dir: Path, run_id: str, children: list[Child], t_launch: fl
         "remark2_bound": world.get("remark2_bound"),
         "max_step_displacement": world.get("max_step_displacement"),
         "min_obstacle_distance": world.get("min_obstacle_distance"),
+        "inside_obstacle": world.get("inside_obstacle"),
         "unsafe": world.get("unsafe", []),
         "collisions": world.get("collisions"),
         "max_speed": world.get("max_speed"),
@@ -459,6 +460,11 @@ def _print_summary(s: dict, run_dir: Path, stream: TextIO) -> None:
               f"{first['pair'][1]} at t = {first['t']:.3f} s (closest {first['closest']:.4f} m)\n")
         else:
             w(f"  collisions: none (no pair closer than {c['distance']:g} m)\n")
+    inside = s.get("inside_obstacle")
+    if inside and inside["steps"]:
+        first = inside["first"]
+        w(f"  INSIDE AN OBSTACLE: agent {first['agent']} in obstacle {first['obstacle']} at t = {first['t']:.3f} s; "
+          f"an agent inside one at {inside['steps']} step(s), deepest {-s['min_obstacle_distance']['value']:.4f} m\n")
     if top is not None:
         w(f"  largest speed {top['value']:.3f} m/s (agent {top['agent']}, t = {top['t']:.3f} s)")
         if lim.get("max_speed") is not None:

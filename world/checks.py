@@ -80,14 +80,20 @@ class Checks:
 
 
 def unsafe_reasons(numbers: dict) -> list[str]:
-    """Why the run was unsafe, from the recorder's numbers: collisions, a formation that
-    flew apart. Empty when it was safe (or never started)."""
+    """Why the run was unsafe, from the recorder's numbers: collisions, an agent inside an
+    obstacle, a formation that flew apart. Empty when it was safe (or never started)."""
     out = []
     c = numbers.get("collisions")
     if c and c["pairs"]:
         first = c["first"][0]
         out.append(f"collision: {c['pairs']} pair(s) closer than {c['distance']:g} m, the first agents "
                    f"{first['pair'][0]} and {first['pair'][1]} at t = {first['t']:.3f} s")
+    inside = numbers.get("inside_obstacle")
+    if inside and inside["steps"]:
+        first, deepest = inside["first"], numbers["min_obstacle_distance"]
+        out.append(f"obstacle: agent {first['agent']} inside obstacle {first['obstacle']} at t = {first['t']:.3f} s "
+                   f"(an agent inside one at {inside['steps']} step(s); deepest {-deepest['value']:.3g} m, "
+                   f"agent {deepest['agent']} at t = {deepest['t']:.3f} s)")
     if numbers.get("diverged"):
         out.append(f"diverged: final formation error {numbers['final_formation_error']:.4g} m "
                    f"> {numbers['divergence_limit']:.4g} m")

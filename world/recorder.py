@@ -33,6 +33,8 @@ class WorldRecorder:
         self.obstacles = sc.all_obstacles
         self.buf_agreed = np.tile([1.0, 0.0], (recording.FLUSH_EVERY, n, 1))  # (σ, θ) per agent
         self.min_obstacle = (np.inf, 0.0, 0, 0)
+        self.inside_steps = 0  # steps at which some agent was inside an obstacle (signed distance < 0) ...
+        self.first_inside: dict | None = None  # ... and the first of them
         self._edge_cache: dict = {}
         self.buf_steps = np.empty(recording.FLUSH_EVERY, dtype=np.int64)
         self.buf_pos = np.empty((recording.FLUSH_EVERY, n, m))
@@ -127,6 +129,13 @@ class WorldRecorder:
             if nearest[at] < self.min_obstacle[0]:
                 r, o = np.unravel_index(int(np.argmin(gaps[at])), gaps[at].shape)
                 self.min_obstacle = (float(nearest[at]), int(steps[at]) * self.dt, self.ids[r], int(o))
+            inside = nearest < 0.0
+            if inside.any():
+                self.inside_steps += int(inside.sum())
+                if self.first_inside is None:
+                    k = int(np.argmax(inside))
+                    r, o = np.unravel_index(int(np.argmin(gaps[k])), gaps[k].shape)
+                    self.first_inside = {"t": int(steps[k]) * self.dt, "agent": self.ids[r], "obstacle": int(o)}
             self.rec.send_columns("metrics/obstacle_distance", indexes=indexes,
                                   columns=rr.Scalars.columns(scalars=nearest[:, None]))
         if self.sc.passages:
@@ -233,6 +242,7 @@ class WorldRecorder:
             "min_obstacle_distance": (
                 {"value": self.min_obstacle[0], "t": self.min_obstacle[1], "agent": self.min_obstacle[2],
                  "obstacle": self.min_obstacle[3]} if self.obstacles else None),
+            "inside_obstacle": ({"steps": self.inside_steps, "first": self.first_inside} if self.obstacles else None),
         }
 
     def _colours(self) -> list[list[int]]:

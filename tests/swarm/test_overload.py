@@ -17,6 +17,7 @@ import numpy as np
 import pytest
 
 from core import metrics
+from core.kinematics import obstacle_distances, obstacles_at
 from core.reference import run_reference
 from launcher.run import UNSAFE_EXIT
 from recording.read import read_scalars, read_trajectories
@@ -178,3 +179,24 @@ def test_fig3_collision_makes_the_run_unsafe_not_completed(tmp_path):
     s = json.loads((tmp_path / "run" / "summary.json").read_text())
     assert s["status"] == "unsafe" and s["failure"].startswith("collision: ")
     assert f"COLLISIONS: {s['collisions']['pairs']} pair(s) closer than 0.03 m" in out.stderr
+
+
+def test_an_agent_inside_an_obstacle_makes_the_run_unsafe(tmp_path):
+    # Fig. 5 under law (6), which has no repulsion: agents drive into an obstacle from t = 1.9 s.
+    path = variant(SCENARIOS / "paper-fig5.toml", tmp_path / "fig5.toml", duration="2.2", dt="0.002")
+    path.write_text(path.read_text().replace('law = "eq7"', 'law = "eq6"'))
+    sc = load(path)
+    tr = run_reference(sc)
+    gaps = np.array([obstacle_distances(p, obstacles_at(sc.all_obstacles, t)) for p, t in zip(tr.s, tr.t)])
+    inside = (gaps < 0).any(axis=(1, 2))
+    assert inside.any()
+    out = run_scenario(path, tmp_path / "run")
+    assert out.returncode == UNSAFE_EXIT, out.stderr
+    s = json.loads((tmp_path / "run" / "summary.json").read_text())
+    first = int(np.argmax(inside))
+    agent, obstacle = np.unravel_index(int(np.argmin(gaps[first])), gaps[first].shape)
+    assert s["status"] == "unsafe" and s["collisions"]["pairs"] == 0
+    assert s["inside_obstacle"] == {"steps": int(inside.sum()), "first": {
+        "t": pytest.approx(tr.t[first]), "agent": sc.ids[agent], "obstacle": int(obstacle)}}
+    assert s["failure"].startswith(f"obstacle: agent {sc.ids[agent]} inside obstacle {obstacle} at t = {tr.t[first]:.3f} s")
+    assert "INSIDE AN OBSTACLE" in out.stderr
