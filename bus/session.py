@@ -6,7 +6,8 @@ Multicast scouting is always off: endpoints are explicit. The admin space is off
 would tell any client every key and session of the run). A message larger than
 `MAX_MESSAGE` is dropped by the receiving link instead of being reassembled (zenoh's
 default is 1 GiB), and shared memory is off so that no message goes around that bound;
-the access control of a run is added by `bus.access`.
+the access control of a run is added by `bus.access`. Every process runs zenoh's
+receiving side on one thread (`RUNTIME`).
 """
 
 from __future__ import annotations
@@ -49,7 +50,24 @@ def check_endpoint(endpoint: str, name: str = "endpoint") -> str:
     return endpoint
 
 
+# Zenoh's runtimes (its ZENOH_RUNTIME variable, RON): receiving, accepting, the network
+# tasks and the callbacks on one thread, and transmitting on its own, as zenoh has it. A
+# message then crosses fewer threads: the router used 21 µs of CPU per message forwarded
+# instead of 26-30, and formations ran 5-20 % faster (docs/benchmarks.md). Transmitting
+# stays apart: a put that waits for room in a queue must not wait on the thread that
+# empties it (with it handed over too, a burst of large messages stalled a router 5 s).
+RUNTIME = "(rx: (handover: app), acc: (handover: app), net: (handover: app), app: (worker_threads: 1))"
+
+
+def _use_runtime() -> None:
+    """Zenoh reads ZENOH_RUNTIME when the process opens its first session; one the user set
+    is kept."""
+    if not os.environ.get("ZENOH_RUNTIME"):
+        os.environ["ZENOH_RUNTIME"] = RUNTIME
+
+
 def _base(mode: str) -> zenoh.Config:
+    _use_runtime()
     conf = zenoh.Config()
     conf.insert_json5("mode", json.dumps(mode))
     conf.insert_json5("scouting/multicast/enabled", "false")

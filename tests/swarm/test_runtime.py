@@ -1,0 +1,43 @@
+"""Every process of a run receives on one zenoh thread (`bus.session.RUNTIME`): read from
+the threads of the live processes, which zenoh names after its runtimes."""
+
+import os
+from pathlib import Path
+
+from bus import session
+from tests.conftest import SCENARIOS, run_pids, variant
+
+
+def _runtimes(pid: int) -> set[str]:
+    """The zenoh runtimes that have threads in process `pid` ("app", "rx", "tx", ...)."""
+    names = set()
+    for task in Path(f"/proc/{pid}/task").iterdir():
+        try:
+            names.add((task / "comm").read_text().strip())
+        except OSError:  # the thread ended
+            pass
+    return {n.rsplit("-", 1)[0] for n in names if n.rsplit("-", 1)[-1].isdigit()}
+
+
+def test_a_config_asks_for_the_runtime_unless_the_user_chose_one(monkeypatch):
+    monkeypatch.delenv("ZENOH_RUNTIME", raising=False)
+    session.client_config(["tcp/127.0.0.1:7447"])
+    assert os.environ["ZENOH_RUNTIME"] == session.RUNTIME
+    mine = "(app: (worker_threads: 2))"
+    monkeypatch.setenv("ZENOH_RUNTIME", mine)
+    session.router_config(["tcp/127.0.0.1:7447"])
+    assert os.environ["ZENOH_RUNTIME"] == mine
+
+
+def test_the_router_world_and_agents_receive_on_one_thread(tmp_path, launcher, monkeypatch):
+    monkeypatch.delenv("ZENOH_RUNTIME", raising=False)  # as on a user's machine
+    path = variant(SCENARIOS / "paper-fig4.toml", tmp_path / "fig4.toml", duration="30.0")
+    run_dir = tmp_path / "run"
+    lz = launcher(["run", str(path), "--out", str(run_dir)], run_dir)
+    lz.wait_for(lambda: (run_dir / "world.rrd").exists() and (run_dir / "world.rrd").stat().st_size > 50_000,
+                90, "the first recorded steps")
+    pids = {"launcher (router)": lz.proc.pid} | run_pids(run_dir)
+    assert set(pids) == {"launcher (router)", "world", *(f"agent-{i}" for i in range(1, 6))}
+    for role, pid in pids.items():
+        got = _runtimes(pid)
+        assert {"app", "tx"} <= got and not got & {"rx", "acc", "net"}, (role, got)
