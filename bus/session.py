@@ -51,11 +51,11 @@ def check_endpoint(endpoint: str, name: str = "endpoint") -> str:
 
 
 # Zenoh's runtimes (its ZENOH_RUNTIME variable, RON): receiving, accepting, the network
-# tasks and the callbacks on one thread, and transmitting on its own, as zenoh has it. A
-# message then crosses fewer threads: the router used 21 µs of CPU per message forwarded
-# instead of 26-30, and formations ran 5-20 % faster (docs/benchmarks.md). Transmitting
-# stays apart: a put that waits for room in a queue must not wait on the thread that
-# empties it (with it handed over too, a burst of large messages stalled a router 5 s).
+# tasks and the callbacks on one thread; transmitting on its own, as zenoh has it. A
+# message crosses fewer threads: a router used 21 µs of CPU per message forwarded instead
+# of 26-30, and formations of 5 to 50 agents ran 5-20 % faster (docs/benchmarks.md, item
+# 23). Transmitting stays apart: a put that waits for room in a queue must not wait on
+# the thread that empties it (handed over too, a burst of bad messages stalled a run 5 s).
 RUNTIME = "(rx: (handover: app), acc: (handover: app), net: (handover: app), app: (worker_threads: 1))"
 
 
