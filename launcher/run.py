@@ -460,7 +460,10 @@ def _print_summary(s: dict, run_dir: Path, stream: TextIO) -> None:
               f"{first['pair'][1]} at t = {first['t']:.3f} s (closest {first['closest']:.4f} m)\n")
         else:
             w(f"  collisions: none (no pair closer than {c['distance']:g} m)\n")
-    inside = s.get("inside_obstacle")
+    mo, inside = s.get("min_obstacle_distance"), s.get("inside_obstacle")
+    if mo:
+        w(f"  minimum agent-obstacle distance {mo['value']:.4f} m at t = {mo['t']:.3f} s "
+          f"(agent {mo['agent']}, obstacle {mo['obstacle']})\n")
     if inside and inside["steps"]:
         first = inside["first"]
         w(f"  INSIDE AN OBSTACLE: agent {first['agent']} in obstacle {first['obstacle']} at t = {first['t']:.3f} s; "

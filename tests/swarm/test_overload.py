@@ -200,3 +200,4 @@ def test_an_agent_inside_an_obstacle_makes_the_run_unsafe(tmp_path):
         "t": pytest.approx(tr.t[first]), "agent": sc.ids[agent], "obstacle": int(obstacle)}}
     assert s["failure"].startswith(f"obstacle: agent {sc.ids[agent]} inside obstacle {obstacle} at t = {tr.t[first]:.3f} s")
     assert "INSIDE AN OBSTACLE" in out.stderr
+    assert f"minimum agent-obstacle distance {s['min_obstacle_distance']['value']:.4f} m" in out.stderr
