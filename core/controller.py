@@ -79,7 +79,6 @@ class AgentModel:
         return self.u_i.shape[0]
 
 
-
 def build_model(params: AgentParams, neighbour_offsets: dict[int, np.ndarray],
                 sigma: float = 1.0, theta: float = 0.0, muted: frozenset = frozenset()) -> AgentModel:
     """The model from the offsets δ_j its neighbours told it, the agreed scaling σ and

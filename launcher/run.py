@@ -467,7 +467,7 @@ def _print_summary(s: dict, run_dir: Path, stream: TextIO) -> None:
     if inside and inside["steps"]:
         first = inside["first"]
         w(f"  INSIDE AN OBSTACLE: agent {first['agent']} in obstacle {first['obstacle']} at t = {first['t']:.3f} s; "
-          f"an agent inside one at {inside['steps']} step(s), deepest {-s['min_obstacle_distance']['value']:.4f} m\n")
+          f"an agent inside one at {inside['steps']} step(s)\n")
     if top is not None:
         w(f"  largest speed {top['value']:.3f} m/s (agent {top['agent']}, t = {top['t']:.3f} s)")
         if lim.get("max_speed") is not None:
