@@ -11,19 +11,19 @@ def test_rotate_is_R_theta_delta_eq10_without_the_mirror():
 
 
 def test_proposal_fits_the_diameter_in_the_width_less_d_each_side():
-    offsets = np.array([[0.0, 0.0], [1.0, 1.0], [-1.0, 1.0]])  # D = 2 sqrt 2
+    D = agreement.enclosing_diameter(np.array([[0.0, 0.0], [1.0, 1.0], [-1.0, 1.0]]))  # 2 sqrt 2
     ahead = np.array([[0, 3.0, 0.0, 1.0, 0.0, 2.0, 0.2 * 2 + np.sqrt(2) / 2, 0.3]])
-    (sigma, theta), memory = agreement.passage_proposal(ahead, agreement.enclosing_diameter(offsets), 0.2, {})
+    (sigma, theta), memory = agreement.passage_proposal(ahead, D, 0.2, {})
     assert sigma == pytest.approx(4.0) and theta == 0.3
     # out of range again after being seen ahead: still needed
-    assert agreement.passage_proposal(np.zeros((0, 8)), agreement.enclosing_diameter(offsets), 0.2, memory)[0][0] == pytest.approx(4.0)
+    assert agreement.passage_proposal(np.zeros((0, 8)), D, 0.2, memory)[0][0] == pytest.approx(4.0)
     # seen behind, then out of range: passed for good
     behind = ahead.copy()
     behind[0, 1] = -1.0
-    _, memory = agreement.passage_proposal(behind, agreement.enclosing_diameter(offsets), 0.2, memory)
-    value, memory = agreement.passage_proposal(np.zeros((0, 8)), agreement.enclosing_diameter(offsets), 0.2, memory)
+    _, memory = agreement.passage_proposal(behind, D, 0.2, memory)
+    value, memory = agreement.passage_proposal(np.zeros((0, 8)), D, 0.2, memory)
     assert value == (1.0, 0.0) and agreement.passed_any(memory)
-    assert agreement.passage_proposal(behind, agreement.enclosing_diameter(offsets), 0.2, memory)[0] == (1.0, 0.0)
+    assert agreement.passage_proposal(behind, D, 0.2, memory)[0] == (1.0, 0.0)
 
 
 def _passage(pid, along, width, rotation):
@@ -32,17 +32,18 @@ def _passage(pid, along, width, rotation):
 
 
 OFFSETS = np.array([[0.0, 0.0], [1.0, 1.0], [-1.0, 1.0]])  # D = 2 sqrt 2
+D_OFFSETS = agreement.enclosing_diameter(OFFSETS)
 
 
 @pytest.mark.parametrize("rotation", [-0.5, 0.5])
 def test_a_passage_rotation_of_either_sign_is_proposed(rotation):
-    (sigma, theta), _ = agreement.passage_proposal(np.array([_passage(0, 3.0, 3.0, rotation)]), agreement.enclosing_diameter(OFFSETS), 0.2, {})
+    (sigma, theta), _ = agreement.passage_proposal(np.array([_passage(0, 3.0, 3.0, rotation)]), D_OFFSETS, 0.2, {})
     assert theta == rotation and sigma == pytest.approx(2 * np.sqrt(2) / 2.6)
 
 
 def test_a_wide_passage_with_a_negative_rotation_still_turns_the_formation():
     # No scaling needed (sigma = 1): only the turn; a max over theta alone would keep 0.
-    (sigma, theta), _ = agreement.passage_proposal(np.array([_passage(0, 3.0, 10.0, -0.5)]), agreement.enclosing_diameter(OFFSETS), 0.2, {})
+    (sigma, theta), _ = agreement.passage_proposal(np.array([_passage(0, 3.0, 10.0, -0.5)]), D_OFFSETS, 0.2, {})
     assert (sigma, theta) == (1.0, -0.5)
     assert agreement.should_start((1.0, -0.5), (1.0, 0.0), 1, 250, False)
 
@@ -51,9 +52,9 @@ def test_of_two_passages_the_one_needing_the_larger_sigma_is_proposed_with_its_o
     # Passage 0 needs sigma 4 and turns by -0.5; passage 1 needs about 1.33 and turns by +0.3.
     narrow, wide = 0.4 + np.sqrt(2) / 2, 0.4 + 3 * np.sqrt(2) / 2
     rows = np.array([_passage(0, 3.0, narrow, -0.5), _passage(1, 2.0, wide, 0.3)])
-    (sigma, theta), _ = agreement.passage_proposal(rows, agreement.enclosing_diameter(OFFSETS), 0.2, {})
+    (sigma, theta), _ = agreement.passage_proposal(rows, D_OFFSETS, 0.2, {})
     assert sigma == pytest.approx(4.0) and theta == -0.5  # never (4, 0.3): no mix of the two
-    (sigma, theta), _ = agreement.passage_proposal(rows[::-1].copy(), agreement.enclosing_diameter(OFFSETS), 0.2, {})
+    (sigma, theta), _ = agreement.passage_proposal(rows[::-1].copy(), D_OFFSETS, 0.2, {})
     assert sigma == pytest.approx(4.0) and theta == -0.5  # the order of sensing does not matter
 
 
