@@ -90,9 +90,11 @@ class Memory(threading.Thread):
     """Peak memory of a run's processes (pids from its run.json), by role.
 
     RSS: `VmHWM`, the kernel's own peak. PSS: `Pss` of /proc/PID/smaps_rollup, the max over
-    polls taken while `stepping` is set and every process of the run is alive. PSS divides
-    each shared page among the processes that map it, so it is an agent's share only once
-    all have mapped their libraries and before any has exited. A PSS read walks the page
+    polls taken while every process of the run is alive, from `stepping` to the world's last
+    step (`numbers`' window). PSS divides each shared page among the processes that map it,
+    so it is an agent's share only once all have mapped their libraries and before any has
+    begun to exit: in the tens of ms after the last step, with its RSS unchanged, an
+    agent's PSS doubles as the others unmap theirs. A PSS read walks the page
     tables (about 1-2 ms for an agent), so PSS polls are spaced to take at most
     `PSS_SHARE` of one core."""
 
@@ -104,8 +106,7 @@ class Memory(threading.Thread):
         self.run_dir, self.stepping, self.done = run_dir, stepping, threading.Event()
         self.launched = launched  # time.time() before the launch: an older run.json is a previous run's
         self.hwm: dict[str, int] = {}
-        self.pss: dict[str, int] = {}
-        self.pss_polls = 0
+        self.pss_polls: list[tuple[float, dict[str, int]]] = []  # (time.time() once read, kB by role)
 
     def run(self) -> None:
         pids: dict[str, int] = {}
@@ -131,18 +132,23 @@ class Memory(threading.Thread):
                 t0 = time.monotonic()
                 got = {role: _proc_kb(pid, "smaps_rollup", "Pss:") for role, pid in pids.items()}
                 if all(kb is not None for kb in got.values()):
-                    self.pss_polls += 1
-                    for role, kb in got.items():
-                        self.pss[role] = max(self.pss.get(role, 0), kb)
+                    self.pss_polls.append((time.time(), got))
                 next_pss = time.monotonic() + max(1.0, (time.monotonic() - t0) / self.PSS_SHARE)
 
-    def numbers(self) -> dict:
+    def numbers(self, until: float) -> dict:
+        """Peaks by role; PSS from the polls read by `until` (the world's last step, time.time())."""
+        polls = [got for at, got in self.pss_polls if at <= until]
+        pss: dict[str, int] = {}
+        for got in polls:
+            for role, kb in got.items():
+                pss[role] = max(pss.get(role, 0), kb)
+
         def by_role(peak: dict[str, int]) -> dict:
             agents = [kb / 1024 for role, kb in peak.items() if role.startswith("agent")]
             return {"world": peak["world"] / 1024 if "world" in peak else None,
                     "agent_mean": float(np.mean(agents)) if agents else None,
                     "agent_max": max(agents) if agents else None}
-        return {"pss_mb": {**by_role(self.pss), "polls": self.pss_polls}, "peak_rss_mb": by_role(self.hwm)}
+        return {"pss_mb": {**by_role(pss), "polls": len(polls)}, "peak_rss_mb": by_role(self.hwm)}
 
 
 def _drain(stream, keep: list[str], on_line=None) -> threading.Thread:
@@ -198,7 +204,7 @@ def swarm(path: Path, run_dir: Path, n: int, *extra: str, memory: bool = True) -
     if summary["status"] != "completed":
         raise RuntimeError(f"{path.name}: {summary['status']}: {summary['failure']}\n{tail}")
     summary["startup_from_command"] = world["wall_first_step"] - t0
-    summary["memory"] = mem.numbers() if memory else None
+    summary["memory"] = mem.numbers(world["wall_last_step"]) if memory else None
     return summary
 
 

@@ -74,6 +74,23 @@ def test_the_targets_are_judged_from_the_numbers_of_the_run():
     assert (met["Algorithm 1, path of 10"], met["Algorithm 1, ring of 10"]) == (True, False)  # 1.5 and 2.5
 
 
+def test_pss_counts_the_polls_up_to_the_last_step_only(tmp_path):
+    """After the last step the agents exit one by one and a survivor's PSS doubles with its
+    RSS unchanged (the others' shares of the libraries become its own): not its peak."""
+    import threading
+
+    from bench.__main__ import Memory
+
+    mem = Memory(tmp_path, threading.Event(), 0.0)
+    mem.hwm = {"world": 120 * 1024, "agent-1": 116 * 1024, "agent-2": 114 * 1024}
+    mem.pss_polls = [(10.0, {"world": 29 * 1024, "agent-1": 21 * 1024, "agent-2": 22 * 1024}),
+                     (11.0, {"world": 30 * 1024, "agent-1": 21 * 1024, "agent-2": 21 * 1024}),
+                     (11.02, {"world": 31 * 1024, "agent-1": 55 * 1024, "agent-2": 48 * 1024})]
+    got = mem.numbers(until=11.01)
+    assert got["pss_mb"] == {"world": 30.0, "agent_mean": 21.5, "agent_max": 22.0, "polls": 2}
+    assert got["peak_rss_mb"]["agent_max"] == 116.0  # the kernel's peak, whenever it was
+
+
 def test_the_shipped_scenarios_it_runs_exist_and_have_obstacles():
     from bench.__main__ import ROOT, SHIPPED
     from scenario import load
