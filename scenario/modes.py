@@ -65,7 +65,8 @@ _HELP = {
     "command_timeout": f"seconds with no agent answering at all before the world fails the run "
                        f"(default {_DEFAULTS.command_timeout:g})",
     "step_deadline": f"seconds the world waits for an agent's command of a step; a late agent stops in place "
-                     f"until it answers again (default {_DEFAULTS.step_deadline:g})",
+                     f"until it answers again; in real time, for step 0 before the clock starts "
+                     f"(default {_DEFAULTS.step_deadline:g})",
     "log_level": f"level of the process's log (default {_DEFAULTS.log_level})",
     "stream": "also stream the recording, live, to this Rerun gRPC URL (the .rrd file is written as well)",
     "command_max_age": f"realtime only: the world applies a command only while the sensing it answers is at most S "

@@ -1,7 +1,9 @@
 """The world's real-time loop: it steps on the wall clock, whatever the agents do.
 
-Tick k is due at t0 + k dt. At tick k the world integrates s(k) = s(k-1) + dt v̄, records
-s(k), then sends every agent its sensing of s(k). A command applies from the moment it
+Tick k is due at t0 + k dt, t0 being when every agent that is up has answered the sensing
+of step 0 (sent before the clock starts; at most the step deadline). At tick k the world
+integrates s(k) = s(k-1) + dt v̄, records s(k), then sends every agent its sensing of
+s(k). A command applies from the moment it
 arrives: v̄ is each agent's velocity averaged over the wall-clock interval between ticks
 k-1 and k, the command held at tick k-1 up to the arrival of the next one, that one up
 to the next arrival or the tick (zero before the first command). For the step, a command
@@ -123,6 +125,16 @@ def _stats(x: np.ndarray, scale: float = 1.0) -> dict:
             "max": float(x.max()) * scale, "count": int(x.size)}
 
 
+def _first_answers(world, latest: Latest) -> None:
+    """Wait until every agent that is up has answered step 0, at most the step deadline."""
+    rows = [latest.row[i] for i in world.health.up()]
+    deadline = time.monotonic() + world.step_deadline
+    while time.monotonic() < deadline and not world.stop.wait(0.001):
+        with latest.lock:
+            if (latest.step[rows] >= 0).all():
+                return
+
+
 def realtime_loop(world) -> dict:
     """Step `world` (a `world.node.World` whose agents are ready) on the wall clock.
 
@@ -146,10 +158,17 @@ def realtime_loop(world) -> dict:
     overload = Overload(dt, world.on_overload)
     s = world.begin_run(f"all {n} agents ready; {K} steps of {dt:g} s in real time ({1 / dt:g} Hz); "
                         f"command watchdog {max_age:g} s; on overload: {world.on_overload}")
-    t0 = time.monotonic() + 0.01
+    # Step 0 is answered before the clock starts: the first message on each route is slow
+    # (zenoh resolves it and the router checks it against the access rules, 15-30 ms at
+    # 50 agents), and on the clock it made every agent miss the first steps.
+    world.begin_step(0)
+    latest.sent[0] = time.monotonic()
+    world.publish_sensing(0, s)
+    _first_answers(world, latest)
+    t0 = time.monotonic()
     t_tick = t0
     t_base, k_base = t0, 0  # the period changes only when the swarm is slowed down
-    k = 0
+    k = 1
     while True:
         target = t_base + (k - k_base) * overload.period
         wait = target - time.monotonic()

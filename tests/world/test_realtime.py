@@ -146,6 +146,20 @@ def test_realtime_trajectories_differ_from_lockstep_by_the_measured_misses(runs)
     assert np.abs(rt.s - lock.s).max() > 0  # commands apply from their arrival, not from the tick
 
 
+def test_the_clock_starts_once_every_agent_has_answered_step_0(tmp_path):
+    """The first message on each route is slow (zenoh resolves it, the router checks it
+    against the access rules): at 1,000 Hz every agent missed the first deadlines. Step 0
+    is now answered before tick 0, so its command is fresh at tick 1 however fast the rate."""
+    path = variant(SCENARIOS / "paper-fig3.toml", tmp_path / "fast.toml", duration="0.05")
+    out = run_scenario(path, tmp_path / "run", "--mode", "realtime", "--rate", "1000", "--on-overload", "warn")
+    assert out.returncode in (0, UNSAFE_EXIT), out.stderr
+    cols = read_scalars(tmp_path / "run" / "recording.rrd", "world/realtime")
+    first = {i: int(cols[f"/world/realtime/agent_{i}/status"][1][0, 0]) for i in range(1, 6)}
+    assert first == {i: FRESH for i in range(1, 6)}
+    rt = json.loads((tmp_path / "run" / "summary.json").read_text())["realtime"]
+    assert rt["steps"] == 50 and rt["command_latency_ms"]["count"] >= 5  # step 0's latencies are kept
+
+
 def test_rate_applies_to_realtime_only():
     with pytest.raises(ValueError, match="only the realtime mode"):
         RunOptions(mode="lockstep", rate=100.0)
