@@ -6,8 +6,9 @@ Multicast scouting is always off: endpoints are explicit. The admin space is off
 would tell any client every key and session of the run). A message larger than
 `MAX_MESSAGE` is dropped by the receiving link instead of being reassembled (zenoh's
 default is 1 GiB), and shared memory is off so that no message goes around that bound;
-the access control of a run is added by `bus.access`. Every process runs zenoh's
-receiving side on one thread (`RUNTIME`).
+the access control of a run is added by `bus.access`. The clients (the world, the
+agents, the commands) run zenoh's receiving side on one thread (`RUNTIME`); routers keep
+zenoh's own runtimes.
 """
 
 from __future__ import annotations
@@ -50,24 +51,28 @@ def check_endpoint(endpoint: str, name: str = "endpoint") -> str:
     return endpoint
 
 
-# Zenoh's runtimes (its ZENOH_RUNTIME variable, RON): receiving, accepting, the network
-# tasks and the callbacks on one thread; transmitting on its own, as zenoh has it. A
-# message crosses fewer threads: a router used 21 µs of CPU per message forwarded instead
-# of 26-30, and formations of 5 to 50 agents ran 5-20 % faster (docs/benchmarks.md, item
-# 23). Transmitting stays apart: a put that waits for room in a queue must not wait on
-# the thread that empties it (handed over too, a burst of bad messages stalled a run 5 s).
+# A client's zenoh runtimes (its ZENOH_RUNTIME variable, RON): receiving, accepting, the
+# network tasks and the callbacks on one thread; transmitting on its own, as zenoh has it.
+# A message crosses fewer threads: formations of 5 to 50 agents ran 5-20 % faster with it
+# in the router too, a few % less without (docs/benchmarks.md, items 23 and 25).
+# Transmitting stays apart: a put that waits for room in a
+# queue must not wait on the thread that empties it (handed over too, a burst of bad
+# messages stalled a run 5 s). Not in a router: there the one thread that reads every link
+# also waits when a link's queue is full, and an overloaded 100-agent run in real time
+# stalled until zenoh closed the world's link (item 25).
 RUNTIME = "(rx: (handover: app), acc: (handover: app), net: (handover: app), app: (worker_threads: 1))"
 
 
 def _use_runtime() -> None:
     """Zenoh reads ZENOH_RUNTIME when the process opens its first session; one the user set
-    is kept."""
+    is kept. For clients only (`RUNTIME`)."""
     if not os.environ.get("ZENOH_RUNTIME"):
         os.environ["ZENOH_RUNTIME"] = RUNTIME
 
 
 def _base(mode: str) -> zenoh.Config:
-    _use_runtime()
+    if mode == "client":
+        _use_runtime()
     conf = zenoh.Config()
     conf.insert_json5("mode", json.dumps(mode))
     conf.insert_json5("scouting/multicast/enabled", "false")

@@ -1,5 +1,6 @@
-"""Every process of a run receives on one zenoh thread (`bus.session.RUNTIME`): read from
-the threads of the live processes, which zenoh names after its runtimes."""
+"""The world and the agents receive on one zenoh thread (`bus.session.RUNTIME`), the router
+on zenoh's own: read from the threads of the live processes, which zenoh names after its
+runtimes."""
 
 import os
 from pathlib import Path
@@ -19,17 +20,19 @@ def _runtimes(pid: int) -> set[str]:
     return {n.rsplit("-", 1)[0] for n in names if n.rsplit("-", 1)[-1].isdigit()}
 
 
-def test_a_config_asks_for_the_runtime_unless_the_user_chose_one(monkeypatch):
+def test_a_client_config_asks_for_the_runtime_unless_the_user_chose_one(monkeypatch):
     monkeypatch.delenv("ZENOH_RUNTIME", raising=False)
+    session.router_config(["tcp/127.0.0.1:7447"])
+    assert "ZENOH_RUNTIME" not in os.environ  # a router keeps zenoh's runtimes
     session.client_config(["tcp/127.0.0.1:7447"])
     assert os.environ["ZENOH_RUNTIME"] == session.RUNTIME
     mine = "(app: (worker_threads: 2))"
     monkeypatch.setenv("ZENOH_RUNTIME", mine)
-    session.router_config(["tcp/127.0.0.1:7447"])
+    session.client_config(["tcp/127.0.0.1:7447"])
     assert os.environ["ZENOH_RUNTIME"] == mine
 
 
-def test_the_router_world_and_agents_receive_on_one_thread(tmp_path, launcher, monkeypatch):
+def test_the_world_and_agents_receive_on_one_thread_and_the_router_on_zenohs(tmp_path, launcher, monkeypatch):
     monkeypatch.delenv("ZENOH_RUNTIME", raising=False)  # as on a user's machine
     path = variant(SCENARIOS / "paper-fig4.toml", tmp_path / "fig4.toml", duration="30.0")
     run_dir = tmp_path / "run"
@@ -40,4 +43,9 @@ def test_the_router_world_and_agents_receive_on_one_thread(tmp_path, launcher, m
     assert set(pids) == {"launcher (router)", "world", *(f"agent-{i}" for i in range(1, 6))}
     for role, pid in pids.items():
         got = _runtimes(pid)
-        assert {"app", "tx"} <= got and not got & {"rx", "acc", "net"}, (role, got)
+        if role.startswith("launcher"):
+            # One thread that reads every link and also waits for a full queue of one of
+            # them would stall them all (docs/benchmarks.md, item 25).
+            assert {"rx", "tx", "app"} <= got, (role, got)
+        else:
+            assert {"app", "tx"} <= got and not got & {"rx", "acc", "net"}, (role, got)
