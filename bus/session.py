@@ -55,11 +55,11 @@ def check_endpoint(endpoint: str, name: str = "endpoint") -> str:
 # network tasks and the callbacks on one thread; transmitting on its own, as zenoh has it.
 # A message crosses fewer threads: formations of 5 to 50 agents ran 5-20 % faster with it
 # in the router too, a few % less without (docs/benchmarks.md, items 23 and 25).
-# Transmitting stays apart: a put that waits for room in a
-# queue must not wait on the thread that empties it (handed over too, a burst of bad
-# messages stalled a run 5 s). Not in a router: there the one thread that reads every link
-# also waits when a link's queue is full, and an overloaded 100-agent run in real time
-# stalled until zenoh closed the world's link (item 25).
+# Transmitting stays apart: a put that waits for room in a queue must not wait on the
+# thread that empties it (handed over too, a burst of bad messages stalled a run 5 s).
+# Not in a router: there the one thread that reads every link also waits when a link's
+# queue is full, and an overloaded 100-agent run in real time stalled until zenoh closed
+# the world's link (item 25).
 RUNTIME = "(rx: (handover: app), acc: (handover: app), net: (handover: app), app: (worker_threads: 1))"
 
 

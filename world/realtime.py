@@ -3,9 +3,8 @@
 Tick k is due at t0 + k dt, t0 being when every agent that is up has answered the sensing
 of step 0 (sent before the clock starts; at most the step deadline). At tick k the world
 integrates s(k) = s(k-1) + dt v̄, records s(k), then sends every agent its sensing of
-s(k). A command applies from the moment it
-arrives: v̄ is each agent's velocity averaged over the wall-clock interval between ticks
-k-1 and k, the command held at tick k-1 up to the arrival of the next one, that one up
+s(k). A command applies from the moment it arrives: v̄ is each agent's velocity averaged
+over the wall-clock interval between ticks k-1 and k, the command held at tick k-1 up to the arrival of the next one, that one up
 to the next arrival or the tick (zero before the first command). For the step, a command
 counts as
 
@@ -42,6 +41,7 @@ import numpy as np
 
 import recording
 from bus import wire
+from world.lockstep import RESEND_AFTER
 from world.overload import Overload
 
 FRESH, LATE, MISSING = 0, 1, 2
@@ -126,13 +126,21 @@ def _stats(x: np.ndarray, scale: float = 1.0) -> dict:
 
 
 def _first_answers(world, latest: Latest) -> None:
-    """Wait until every agent that is up has answered step 0, at most the step deadline."""
-    rows = [latest.row[i] for i in world.health.up()]
-    deadline = time.monotonic() + world.step_deadline
+    """Wait until every agent that is up has answered step 0, at most the step deadline;
+    sensing goes out drop-when-congested, so a missing agent gets it again every
+    RESEND_AFTER, as in lockstep."""
+    up = world.health.up()
+    rows = [latest.row[i] for i in up]
+    now = time.monotonic()
+    deadline, resend_at = now + world.step_deadline, now + RESEND_AFTER
     while time.monotonic() < deadline and not world.stop.wait(0.001):
         with latest.lock:
-            if (latest.step[rows] >= 0).all():
-                return
+            missing = [i for i, r in zip(up, rows) if latest.step[r] < 0]
+        if not missing:
+            return
+        if time.monotonic() >= resend_at:
+            world.resend_sensing(missing)
+            resend_at += RESEND_AFTER
 
 
 def realtime_loop(world) -> dict:

@@ -75,6 +75,28 @@ def test_a_lost_sensing_message_is_sent_again_and_the_step_completes(monkeypatch
     assert world.resent == 1 and world.lockstep.got.all()
 
 
+def test_real_time_sends_a_lost_step_0_again_before_the_clock_starts(monkeypatch):
+    from world import realtime
+
+    monkeypatch.setattr(realtime, "RESEND_AFTER", 0.05)
+    sc = load(SCENARIOS / "paper-fig4.toml")
+    world = World(sc, "r", Path(tempfile.mkdtemp()), RunOptions(mode="realtime"))
+    world.lockstep = latest = realtime.Latest(sc.ids, sc.run.dim, sc.run.steps)
+    lost = sc.ids[2]
+
+    def answer(i, payload):
+        msg = wire.decode(payload, wire.Sensing, sc.run.dim, "world")
+        cmd = wire.encode(wire.Command(keys.sender_name(i), 1, msg.t, msg.step, np.zeros(sc.run.dim)))
+        threading.Timer(0.01, world.on_command, [_sample(keys.command("r", i), cmd)]).start()
+
+    world.pubs, puts = _pubs(sc.ids, answer, lose_first_to=lost)
+    latest.sent[0] = 0.0
+    world.publish_sensing(0, sc.start)
+    realtime._first_answers(world, latest)
+    assert (latest.step == 0).all()  # every agent answered step 0, the lost one from the copy
+    assert len(puts[lost]) == 2 and puts[lost][0] == puts[lost][1] and world.resent == 1
+
+
 def test_an_agent_ignores_a_copy_of_the_step_it_answered(tmp_path):
     sc = load(SCENARIOS / "paper-fig4.toml")
     i = sc.ids[1]
