@@ -16,6 +16,8 @@ import recording
 from core import metrics
 from core.kinematics import obstacle_distance_rows, obstacles_at
 
+PAIR_BLOCK = 250_000  # pair distances per block of a batch's rows: 1,000 rows of 100 agents
+# at once took 230 MB for a moment and 200-330 ms, by blocks 14 MB and 100 ms
 PATH_EVERY = 10  # keep every 10th position for the drawn paths ...
 PATH_POINTS = 2000  # ... and at most this many: each flush logs the whole path again, so a
 # long run's path is thinned (every other point, twice the stride) to keep the file linear in time
@@ -94,9 +96,7 @@ class WorldRecorder:
         speed = coordinate_norms(np.moveaxis(v, 2, 0))  # (rows, n): ||v_i|| of each row, as per step
         fastest_rows = np.argmax(speed, axis=1)
         speeds = speed[np.arange(len(speed)), fastest_rows]
-        dist, ia, ib = metrics.pair_distances(pos)
-        value, a, b = metrics.closest_pairs(dist, ia, ib)  # metrics.min_distances, from the one matrix
-        self._note_collisions(steps, dist, ia, ib)
+        value, a, b = self._closest_pairs(steps, pos)
         if (agreed[:, :, 0] == 1.0).all() and not agreed[:, :, 1].any():
             err = metrics.formation_errors(pos, self.delta, self.edges)
         else:  # some agent scales or rotates its offsets (Algorithm 1): as each sees them, rows alike together
@@ -143,6 +143,18 @@ class WorldRecorder:
                 for c, name in enumerate(("sigma", "theta")):
                     self.rec.send_columns(f"metrics/{name}/agent_{i}", indexes=indexes,
                                           columns=rr.Scalars.columns(scalars=agreed[:, r, c].copy()[:, None]))
+
+    def _closest_pairs(self, steps: np.ndarray, pos: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """`metrics.min_distances` of the batch, and its collisions noted, block by block of
+        rows: every row's distances are its own, so the blocks give the batch's numbers."""
+        k, n = pos.shape[:2]
+        value, a, b = np.empty(k), np.empty(k, dtype=np.intp), np.empty(k, dtype=np.intp)
+        rows = max(1, PAIR_BLOCK // max(1, n * (n - 1) // 2))
+        for c in range(0, k, rows):
+            dist, ia, ib = metrics.pair_distances(pos[c:c + rows])
+            value[c:c + rows], a[c:c + rows], b[c:c + rows] = metrics.closest_pairs(dist, ia, ib)
+            self._note_collisions(steps[c:c + rows], dist, ia, ib)
+        return value, a, b
 
     def _note_collisions(self, steps: np.ndarray, dist: np.ndarray, ia: np.ndarray, ib: np.ndarray) -> None:
         """Every pair closer than the collision distance: when it first was, and its closest."""

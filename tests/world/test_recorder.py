@@ -38,6 +38,36 @@ def test_a_batch_with_several_agreed_scalings_has_each_steps_own_formation_error
         recording.close_stream(rec)
 
 
+def test_the_batch_distances_block_by_block_are_those_of_each_step(tmp_path, monkeypatch):
+    """A batch's pair distances are taken a block of rows at a time (`PAIR_BLOCK`: 1,000
+    rows of 100 agents at once took 230 MB): the minimum distances, their pairs and the
+    collisions are those of each step, whatever the block."""
+    import world.recorder
+
+    sc = load(SCENARIOS / "paper-fig4.toml")
+    rng = np.random.default_rng(3)
+    steps = 250
+    s = np.array(sc.start) + rng.normal(scale=0.6, size=(steps, sc.n, 2))  # some pairs collide
+    seen = []
+    for block in (world.recorder.PAIR_BLOCK, 25, 1):  # one block; 2 rows of 10 pairs each; 1 row
+        monkeypatch.setattr(world.recorder, "PAIR_BLOCK", block)
+        rec = recording.open_stream(tmp_path / f"world-{block}.rrd", "test")
+        try:
+            recorder = WorldRecorder(rec, sc)
+            for k in range(steps):
+                recorder.record(k, s[k])
+            recorder.flush()
+        finally:
+            recording.close_stream(rec)
+        seen.append((recorder.min_d, recorder.collisions))
+    assert seen[0] == seen[1] == seen[2]
+    d = [metrics.min_distance(p) for p in s]
+    at = int(np.argmin([v for v, _, _ in d]))  # the first step of the smallest
+    value, a, b = d[at]
+    assert seen[0][0] == (value, at * sc.run.dt, (sc.ids[a], sc.ids[b]))
+    assert seen[0][1]  # the case has collisions to compare
+
+
 def test_a_long_runs_drawn_path_is_thinned_not_grown_without_bound(tmp_path, monkeypatch):
     """Each flush logs the whole path again: past PATH_POINTS it keeps every other point at
     twice the stride, so the file grows with the run's length, not with its square."""
