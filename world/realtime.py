@@ -129,13 +129,12 @@ def _first_answers(world, latest: Latest) -> None:
     """Wait until every agent that is up has answered step 0, at most the step deadline;
     sensing goes out drop-when-congested, so a missing agent gets it again every
     RESEND_AFTER, as in lockstep."""
-    up = world.health.up()
-    rows = [latest.row[i] for i in up]
     now = time.monotonic()
     deadline, resend_at = now + world.step_deadline, now + RESEND_AFTER
     while time.monotonic() < deadline and not world.stop.wait(0.001):
+        up = world.health.up()  # one that dies meanwhile is not waited for
         with latest.lock:
-            missing = [i for i, r in zip(up, rows) if latest.step[r] < 0]
+            missing = [i for i in up if latest.step[latest.row[i]] < 0]
         if not missing:
             return
         if time.monotonic() >= resend_at:

@@ -97,6 +97,32 @@ def test_real_time_sends_a_lost_step_0_again_before_the_clock_starts(monkeypatch
     assert len(puts[lost]) == 2 and puts[lost][0] == puts[lost][1] and world.resent == 1
 
 
+def test_real_time_does_not_wait_for_an_agent_that_dies_before_it_answers_step_0():
+    from world import realtime
+
+    sc = load(SCENARIOS / "paper-fig4.toml")
+    world = World(sc, "r", Path(tempfile.mkdtemp()), RunOptions(mode="realtime", step_deadline=600.0))
+    world.lockstep = latest = realtime.Latest(sc.ids, sc.run.dim, sc.run.steps)
+    dead = sc.ids[1]
+
+    def answer(i, payload):  # all answer but `dead`, whose token then goes
+        if i == dead:
+            threading.Timer(0.05, world.health.token_gone, [dead, 0]).start()
+            return
+        msg = wire.decode(payload, wire.Sensing, sc.run.dim, "world")
+        cmd = wire.encode(wire.Command(keys.sender_name(i), 1, msg.t, msg.step, np.zeros(sc.run.dim)))
+        threading.Timer(0.01, world.on_command, [_sample(keys.command("r", i), cmd)]).start()
+
+    world.pubs, _ = _pubs(sc.ids, answer)
+    latest.sent[0] = 0.0
+    world.publish_sensing(0, sc.start)
+    waiter = threading.Thread(target=realtime._first_answers, args=(world, latest), daemon=True)
+    waiter.start()
+    waiter.join(30.0)  # not the 600 s step deadline
+    assert not waiter.is_alive()
+    assert [i for i in sc.ids if latest.step[latest.row[i]] < 0] == [dead]
+
+
 def test_an_agent_ignores_a_copy_of_the_step_it_answered(tmp_path):
     sc = load(SCENARIOS / "paper-fig4.toml")
     i = sc.ids[1]
