@@ -4,9 +4,9 @@ Tick k is due at t0 + k dt, t0 being when every agent that is up has answered th
 of step 0 (sent before the clock starts; at most the step deadline). At tick k the world
 integrates s(k) = s(k-1) + dt v̄, records s(k), then sends every agent its sensing of
 s(k). A command applies from the moment it arrives: v̄ is each agent's velocity averaged
-over the wall-clock interval between ticks k-1 and k, the command held at tick k-1 up to the arrival of the next one, that one up
-to the next arrival or the tick (zero before the first command). For the step, a command
-counts as
+over the wall-clock interval between ticks k-1 and k, the command held at tick k-1 up to
+the arrival of the next one, that one up to the next arrival or the tick (zero before the
+first command). For the step, a command counts as
 
 - fresh: it answers the sensing of step k-1, the one sent at the previous tick;
 - late: the latest command answers an older step (the agent missed the deadline and its
@@ -132,9 +132,8 @@ def _first_answers(world, latest: Latest) -> None:
     now = time.monotonic()
     deadline, resend_at = now + world.step_deadline, now + RESEND_AFTER
     while time.monotonic() < deadline and not world.stop.wait(0.001):
-        up = world.health.up()  # one that dies meanwhile is not waited for
-        with latest.lock:
-            missing = [i for i in up if latest.step[latest.row[i]] < 0]
+        up = set(world.health.up())  # one that dies meanwhile is not waited for
+        missing = [i for i in latest.missing() if i in up]  # before the clock, no command yet
         if not missing:
             return
         if time.monotonic() >= resend_at:
