@@ -55,18 +55,21 @@ def _pubs(ids, answer, lose_first_to=None):
     return {i: Pub(i) for i in ids}, puts
 
 
+def _answer(world: World, i: int, payload: bytes) -> None:
+    """Agent i's side: a command for the sensing it got, to the world's callback 10 ms later."""
+    dim = world.sc.run.dim
+    msg = wire.decode(payload, wire.Sensing, dim, "world")
+    cmd = wire.encode(wire.Command(keys.sender_name(i), 1, msg.t, msg.step, np.zeros(dim)))
+    threading.Timer(0.01, world.on_command, [_sample(keys.command("r", i), cmd)]).start()
+
+
 def test_a_lost_sensing_message_is_sent_again_and_the_step_completes(monkeypatch):
     monkeypatch.setattr(lockstep, "RESEND_AFTER", 0.05)
     sc = load(SCENARIOS / "paper-fig4.toml")
     world = World(sc, "r", Path(tempfile.mkdtemp()), RunOptions())
     lost = sc.ids[2]
 
-    def answer(i, payload):  # each agent answers the sensing it gets
-        msg = wire.decode(payload, wire.Sensing, sc.run.dim, "world")
-        cmd = wire.encode(wire.Command(keys.sender_name(i), 1, msg.t, msg.step, np.zeros(sc.run.dim)))
-        threading.Timer(0.01, world.on_command, [_sample(keys.command("r", i), cmd)]).start()
-
-    world.pubs, puts = _pubs(sc.ids, answer, lose_first_to=lost)
+    world.pubs, puts = _pubs(sc.ids, lambda i, payload: _answer(world, i, payload), lose_first_to=lost)
     world.lockstep.begin(0)
     world.publish_sensing(0, sc.start)
     assert lockstep._wait_commands(world, 0)
@@ -84,12 +87,7 @@ def test_real_time_sends_a_lost_step_0_again_before_the_clock_starts(monkeypatch
     world.lockstep = latest = realtime.Latest(sc.ids, sc.run.dim, sc.run.steps)
     lost = sc.ids[2]
 
-    def answer(i, payload):
-        msg = wire.decode(payload, wire.Sensing, sc.run.dim, "world")
-        cmd = wire.encode(wire.Command(keys.sender_name(i), 1, msg.t, msg.step, np.zeros(sc.run.dim)))
-        threading.Timer(0.01, world.on_command, [_sample(keys.command("r", i), cmd)]).start()
-
-    world.pubs, puts = _pubs(sc.ids, answer, lose_first_to=lost)
+    world.pubs, puts = _pubs(sc.ids, lambda i, payload: _answer(world, i, payload), lose_first_to=lost)
     latest.sent[0] = 0.0
     world.publish_sensing(0, sc.start)
     realtime._first_answers(world, latest)
@@ -108,10 +106,8 @@ def test_real_time_does_not_wait_for_an_agent_that_dies_before_it_answers_step_0
     def answer(i, payload):  # all answer but `dead`, whose token then goes
         if i == dead:
             threading.Timer(0.05, world.health.token_gone, [dead, 0]).start()
-            return
-        msg = wire.decode(payload, wire.Sensing, sc.run.dim, "world")
-        cmd = wire.encode(wire.Command(keys.sender_name(i), 1, msg.t, msg.step, np.zeros(sc.run.dim)))
-        threading.Timer(0.01, world.on_command, [_sample(keys.command("r", i), cmd)]).start()
+        else:
+            _answer(world, i, payload)
 
     world.pubs, _ = _pubs(sc.ids, answer)
     latest.sent[0] = 0.0
