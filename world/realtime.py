@@ -185,36 +185,35 @@ def realtime_loop(world) -> dict:
         if world.stop.is_set():
             break
         world.begin_step(k)
-        if k > 0:
-            v, held = latest.advance(t_tick, now)
-            st = np.where(held < 0, MISSING, np.where(held == k - 1, FRESH, LATE))
-            status[k - 1] = st
-            age[k - 1] = np.where(held < 0, -1, (k - 1) - held)
-            # The watchdog: a command computed from sensing older than max_age is not applied.
-            present = set(world.health.present())
-            live = [r for r, i in enumerate(sc.ids) if i in present]
-            too_old = [r for r in live if held[r] >= 0 and age[k - 1, r] * dt > max_age * (1 + 1e-9)]
-            world.health.watchdog({sc.ids[r]: float(age[k - 1, r] * dt) for r in too_old},
-                                  [sc.ids[r] for r in live if held[r] >= 0 and r not in too_old], k - 1, max_age)
-            if too_old:
-                latest.halt(too_old)
-            down = [r for r, i in enumerate(sc.ids) if i not in world.health.up()]
-            v[down] = 0.0  # a dead, killed or stale agent stops where it is (docs/faults.md)
-            action = overload.step(k - 1, int((st[live] != FRESH).sum()), len(live))
-            for level, text in overload.take_events():
-                world.note(k, text, level)
-            if action == "slowed":
-                t_base, k_base = target, k
-            elif action == "stop" and not world.stop.is_set():
-                iv = overload.intervals[-1]
-                world.end_early("overloaded", f"overloaded: {100 * iv['peak_miss_rate']:.0f} % of the commands missed "
-                                              f"their deadline over {overload.window} steps at t = {iv['start']:.3f} s; "
-                                              f"--on-overload stop ended the run")
-            row = cols.row(k - 1)  # agent by agent: status, sensing age
-            row[0::2], row[1::2] = st, age[k - 1]
-            with latest.lock:
-                evading = latest.evading.copy()
-            s = world.end_step(k, s, v, evading)
+        v, held = latest.advance(t_tick, now)
+        st = np.where(held < 0, MISSING, np.where(held == k - 1, FRESH, LATE))
+        status[k - 1] = st
+        age[k - 1] = np.where(held < 0, -1, (k - 1) - held)
+        # The watchdog: a command computed from sensing older than max_age is not applied.
+        present = set(world.health.present())
+        live = [r for r, i in enumerate(sc.ids) if i in present]
+        too_old = [r for r in live if held[r] >= 0 and age[k - 1, r] * dt > max_age * (1 + 1e-9)]
+        world.health.watchdog({sc.ids[r]: float(age[k - 1, r] * dt) for r in too_old},
+                              [sc.ids[r] for r in live if held[r] >= 0 and r not in too_old], k - 1, max_age)
+        if too_old:
+            latest.halt(too_old)
+        down = [r for r, i in enumerate(sc.ids) if i not in world.health.up()]
+        v[down] = 0.0  # a dead, killed or stale agent stops where it is (docs/faults.md)
+        action = overload.step(k - 1, int((st[live] != FRESH).sum()), len(live))
+        for level, text in overload.take_events():
+            world.note(k, text, level)
+        if action == "slowed":
+            t_base, k_base = target, k
+        elif action == "stop" and not world.stop.is_set():
+            iv = overload.intervals[-1]
+            world.end_early("overloaded", f"overloaded: {100 * iv['peak_miss_rate']:.0f} % of the commands missed "
+                                          f"their deadline over {overload.window} steps at t = {iv['start']:.3f} s; "
+                                          f"--on-overload stop ended the run")
+        row = cols.row(k - 1)  # agent by agent: status, sensing age
+        row[0::2], row[1::2] = st, age[k - 1]
+        with latest.lock:
+            evading = latest.evading.copy()
+        s = world.end_step(k, s, v, evading)
         silent = latest.silent_since(now - world.command_timeout) if now - t0 > world.command_timeout else []
         if len(silent) == sc.n and not world.abort:  # as in lockstep: only when no agent answers
             world.fail(f"no command from any agent within {world.command_timeout:g} s (step {k})")
