@@ -30,6 +30,7 @@ from launcher.progress import progress_line
 from launcher.rundir import (RUN_JSON_TMP, SCENARIO_FILE, STOP_SENDER, UserError, launcher_identity, prepare_out,
                              run_files)
 from launcher.secure import RunAccess
+from launcher.verdict import DEGRADED_EXIT, judge
 from launcher.spawn import ForkServer
 from launcher.placement import Hosts, PlacementError
 from scenario import dumps
@@ -265,13 +266,14 @@ def launch(scenario, run_dir: Path, opts: RunOptions = RunOptions(), listen: lis
     summary["faults"] = _fault_summary(run_dir, children, lost)
     if hosts is not None:
         hosts.annotate(summary)
+    judge(summary)
     (run_dir / "summary.json").write_text(json.dumps(summary, indent=2))
     _print_summary(summary, run_dir, stream)
     if interrupted:
         return 130
-    if failure or summary["status"] not in ("completed", "unsafe"):
+    if failure or summary["status"] not in ("completed", "unsafe", "degraded"):
         return 1
-    return UNSAFE_EXIT if summary["status"] == "unsafe" else 0
+    return {"unsafe": UNSAFE_EXIT, "degraded": DEGRADED_EXIT}.get(summary["status"], 0)
 
 
 def _write_run_json(run_dir: Path, sc, run_id: str, listen: list[str], children: list[Child], t_launch: float,
@@ -421,6 +423,8 @@ def _fault_summary(run_dir: Path, children: list[Child], lost: set[str]) -> dict
 def _print_summary(s: dict, run_dir: Path, stream: TextIO) -> None:
     w = stream.write
     w(f"{s['scenario']}: {s['status']}" + (f" ({s['failure']})" if s["failure"] else "") + "\n")
+    for reason in s.get("degraded", []):
+        w(f"  DEGRADED: {reason}\n")
     w(f"  steps {s['steps']}, simulated {s['sim_time']:.3f} s, wall {s['wall_time']:.1f} s")
     if s["steps_per_second"]:
         w(f", {s['steps_per_second']:,.0f} steps/s")

@@ -1,0 +1,26 @@
+"""How a run that ran to its end is judged beyond safe / unsafe: `degraded` names a run
+that was safe but not clean (the summary's `degraded` lists why), so that a script or a
+sweep never reads such a run as a plain `completed`.
+
+Each reason is one check of the finished summary (summary.json as written), one line.
+"""
+
+from __future__ import annotations
+
+DEGRADED_EXIT = 4  # exit code of a run that ended safely but degraded (README's table)
+
+
+def degraded_reasons(summary: dict) -> list[str]:
+    """Why a safe run that ran to its end was not clean; empty when it was."""
+    reasons: list[str] = []
+    return reasons
+
+
+def judge(summary: dict) -> None:
+    """Turn a `completed` summary into `degraded` (with its reasons) where it was not clean."""
+    if summary.get("status") != "completed":
+        return
+    reasons = degraded_reasons(summary)
+    if reasons:
+        summary["status"] = "degraded"
+        summary["degraded"] = reasons
