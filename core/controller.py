@@ -3,13 +3,15 @@ and the in-process reference call, so that the two compute bit-identical command
 
 from __future__ import annotations
 
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import NamedTuple
 
 import numpy as np
 
-from core import avoidance, laws, trajectory
+from core import laws, trajectory
 from core.agreement import enclosing_diameter, rotate
+from core.laws import Terms
 
 
 @dataclass(frozen=True)
@@ -27,17 +29,13 @@ class LeaderPath:
 
 @dataclass(frozen=True)
 class AgentParams:
-    """What agent `id` is told before it starts, fixed for the run: its law and gains, its
+    """What agent `id` is told before it starts, fixed for the run: its law and parameters, its
     offset δ_i, its neighbours in the three graphs, and (the leader only) its path."""
 
     id: int
-    law: str  # "eq6" or "eq7"
-    alpha: float
-    beta: float
-    d: float  # the repulsion distance of eq. (7)-(8), m
-    eps: float  # ε of eq. (11), m
-    eps1: float  # ε_1 of u^o (Sec. 3.3), m
-    lookahead: float  # how far ahead eq. (11) looks, m
+    law: Callable  # law(x, c) -> v (docs/laws.md), resolved by scenario/laws.py
+    law_params: Mapping  # its c.params, read-only
+    d: float  # the range of the proximity sensing, the repulsion distance of eq. (7)-(8), m
     dt: float  # s
     offset: np.ndarray  # (m,) δ_i
     neighbours: tuple[int, ...]  # N_i, the agents it senses, sorted by id
@@ -46,6 +44,7 @@ class AgentParams:
     rounds: int  # rounds per Algorithm 1 instance
     retry_steps: int  # steps between attempts to regrow after a passage
     path: LeaderPath | None = None  # the leader's only
+    law_name: str = "?"  # its entry-point name, for the failure's reason
 
     @property
     def is_leader(self) -> bool:
@@ -69,6 +68,8 @@ class AgentModel:
     theta: float = 0.0  # the agreed rotation (eq. 10)
     muted: frozenset = frozenset()  # neighbours j with A_ij = 0 while they evade (Algorithm 2)
     diameter: float = 0.0  # D of Sec. 3.2 from its own offset and its neighbours', unscaled (Algorithm 1's estimate)
+    offset_s: np.ndarray = None  # (m,) R(θ) δ_i / σ: the offset the law sees
+    delta_s: np.ndarray = None  # (k, m) R(θ) δ_j / σ, rows as `neighbours`
 
     @property
     def neighbours(self) -> tuple[int, ...]:
@@ -100,141 +101,107 @@ def build_model(params: AgentParams, neighbour_offsets: dict[int, np.ndarray],
         theta=theta,
         muted=frozenset(muted),
         diameter=enclosing_diameter(np.vstack([params.offset[None, :], delta_N])),
+        offset_s=rotate(params.offset, theta) / sigma,
+        delta_s=rotate(delta_N, theta) / sigma,
     )
 
 
-class Terms(NamedTuple):
-    """The terms of an agent's command at one step, each (m,), and Ω_i of eq. (11)."""
+class Percept(NamedTuple):
+    """What agent i senses at step k, relative to itself; `bus.wire.Sensing` has the same
+    fields. Rows of `rel_neighbours` follow `neighbours`, the part of N_i sensed now (a law
+    gets only those it follows: a neighbour muted by Algorithm 2 is left out)."""
 
-    F_s: np.ndarray
-    f_a: np.ndarray
-    f_o: np.ndarray
-    u_o: np.ndarray
-    v: np.ndarray
-    omega: bool
-    hold: np.ndarray | None = None  # (2, m): u^o_i and the course at τ_i, while Ω_i = 1
+    step: int
+    t: float
+    neighbours: tuple[int, ...]
+    rel_neighbours: np.ndarray  # (k, m)
+    rel_proximity: np.ndarray  # (p, m) every agent within d
+    rel_obstacles: np.ndarray  # (q, m) closest points of convex obstacles within d
+    rel_circles: np.ndarray  # (c, m) enclosing circles of nonconvex obstacles in range
+    circle_radii: np.ndarray  # (c,)
+    circle_velocities: np.ndarray  # (c, m)
+    passages: np.ndarray  # (p, 8), see `agreement.passage_proposal`
 
 
-def command(
-    model: AgentModel,
-    t: float,
-    rel_neighbours: np.ndarray,
-    rel_proximity: np.ndarray,
-    rel_obstacles: np.ndarray,
-    rel_circles: np.ndarray = None,
-    circle_radii: np.ndarray = None,
-    circle_velocities: np.ndarray = None,
-    v_est: np.ndarray = None,
-    hold: np.ndarray = None,
-    sensed: tuple[int, ...] = None,
-) -> Terms:
-    """The velocity command at time t and the terms that made it.
+class Context(NamedTuple):
+    """What a law knows besides its percept (docs/laws.md): the last three fields are the
+    project's per-step state, which the built-ins use and a plugin may ignore."""
+
+    id: int
+    dim: int
+    dt: float  # s
+    t: float  # s
+    offset: np.ndarray  # (m,) δ_i after the agreed (σ, θ): R(θ) δ_i / σ
+    neighbour_offsets: np.ndarray  # (k, m) δ_j the same way, rows following x.neighbours
+    params: Mapping  # the law's parameters ([control.params]; a built-in's [control] fields)
+    d: float  # m, the range of the proximity sensing
+    u: np.ndarray  # (m,) u_i of eq. (5) over x.neighbours, scaled as eq. (9)
+    v_est: np.ndarray | None  # (m,) its smoothed velocity (`velocity_estimate`)
+    hold: np.ndarray | None  # the previous step's `Terms.hold`
+
+
+class LawFailure(Exception):
+    """The law raised, or returned no finite (dim,) velocity; the message is one line."""
+
+
+def _one_line(exc: BaseException) -> str:
+    text = str(exc).strip().splitlines()
+    return f"{type(exc).__name__}: {text[0]}" if text else type(exc).__name__
+
+
+def command(model: AgentModel, x: Percept, v_est: np.ndarray = None, hold: np.ndarray = None) -> Terms:
+    """The velocity command for percept `x` and the terms that made it.
 
     The leader commands v_1 = f(t) (eq. 3) and applies no repulsion (Assumption 2). A
-    follower applies eq. (6) or eq. (7), over the neighbours it senses this step
-    (`sensed`, default all of N_i); when it is on a collision course with a nonconvex
-    obstacle (Ω_i = 1) it applies eq. (12) instead, with u^o_i from Sec. 3.3 for stationary
-    obstacles and from Sec. 3.4 for moving ones (µ_j = 1).
-
-    u^o_i and the course are fixed when Ω_i rises, at τ_i, and held while Ω_i = 1 (`hold`:
-    the previous step's `Terms.hold`). The formation target then moves by u^o_i, which
-    puts the course r_oj + ε_1 from the centre, inside the ε band of eq. (11); Ω_i stays 1
-    while the line of the held course passes within that band of a centre that is not yet
-    r_oj + ε behind: so neither the sideways move of the evasion nor coming abeam of the
-    centre ends it before the circle is passed. A larger u^o_i replaces
-    the held one: Ω_i can rise while the course only grazes the band, where u^o_i ≈ 0.
-
-    Ω_i is evaluated on `v_est`, the agent's smoothed velocity (`velocity_estimate`), not
-    on its last command: under β sign(·) each command points along a diagonal that flips
-    every step, while the agent's course is their average.
+    follower applies its law (`params.law`) to `x` over the neighbours it follows: those
+    sensed this step (`x.neighbours`, a subset of N_i in its order, e.g. with a sensing
+    link down) that it does not mute (Algorithm 2); u_i of eq. (5) has A_ij = 0 for the
+    others. `v_est` and `hold` are the agent's state the built-ins need (`Context`).
+    LawFailure when the law raises or returns no finite (m,) velocity.
     """
-    zero = np.zeros(model.dim)
     p = model.params
     if p.is_leader:
+        zero = np.zeros(model.dim)
         path = p.path
         if path.kind == "sine":
-            v = trajectory.sine_velocity(t, path.velocity, path.amplitude, path.omega)
+            v = trajectory.sine_velocity(x.t, path.velocity, path.amplitude, path.omega)
         else:
-            v = trajectory.waypoint_velocity(t, path.leg_end, path.leg_velocity)
+            v = trajectory.waypoint_velocity(x.t, path.leg_end, path.leg_velocity)
         return Terms(zero, zero, zero, zero, v, False)
-    A_i, u_i, rel = model.A_i, model.u_i, rel_neighbours
-    if sensed is not None and tuple(sensed) != model.neighbours:
-        # Only `sensed` (a subset of N_i, in its order) measured this step, e.g. a sensing
-        # link down: A_ij = 0 for the others, in eq. (4) and in u_i of eq. (5). With every
-        # neighbour sensed this is the branch above, bit for bit.
-        mask = np.array([j in sensed for j in model.neighbours], dtype=bool)
+    m, ids = model.dim, tuple(x.neighbours)
+    u_i, delta = model.u_i, model.delta_s
+    if ids != model.neighbours:
+        # A_ij = 0 for the neighbours not sensed now, in u_i of eq. (5) (muted ones have
+        # theirs at 0 already). With every neighbour sensed this is model.u_i, bit for bit.
+        mask = np.array([j in ids for j in model.neighbours], dtype=bool)
         A_i = np.where(mask, model.A_i, 0.0)
-        rel = np.zeros((len(model.neighbours), model.dim))
-        rel[mask] = rel_neighbours
         u_i = laws.u(A_i, rotate(p.offset, model.theta), rotate(model.delta_N, model.theta), model.sigma)
-    nominal = laws.follower_velocity(
-        p.law, p.alpha, p.beta, p.d, A_i, rel, u_i, rel_proximity, rel_obstacles,
-    )
-    if rel_circles is None or len(rel_circles) == 0:
-        return Terms(nominal.F_s, nominal.f_a, nominal.f_o, zero, nominal.v, False)
-    v_i = nominal.v if v_est is None else v_est
-    moving = np.abs(circle_velocities).sum(axis=1) > 0
-    u_o, omega = zero.copy(), False
-    still = np.flatnonzero(~moving)
-    course = avoidance.collision_course(v_i, rel_circles[still], circle_radii[still], p.eps, p.lookahead)
-    if course.omega_flag:
-        j = still[course.j]
-        u_o = u_o + avoidance.u_o(v_i, rel_circles[j], circle_radii[j], p.eps1)
-        omega = True
-    elif hold is not None and len(still):
-        # Held until the circle is behind by its radius: the line of the held course still
-        # passes within r + ε of a centre that is not yet r + ε behind the agent.
-        h = hold[1] / np.linalg.norm(hold[1])
-        w = rel_circles[still]
-        rho = w @ h
-        lateral = np.sqrt(np.maximum(0.0, (w * w).sum(axis=1) - rho * rho))
-        band = circle_radii[still] + p.eps
-        omega = bool(((lateral <= band) & (rho > -band)).any())
-    # Sec. 3.4: a threat is predicted on the agent's course. Once evading, Ω_i holds while
-    # the obstacle can still cross the held course line ahead of the agent, or between it
-    # and the formation position it falls back to (`avoidance.crossing_ahead`): ending case 1 when "no collision is possible", or case 2
-    # when the distance grows, lets the formation pull the agent back into the obstacle's
-    # path while it is still there; a circle crossing the line behind the agent ends it.
-    v_ref = v_i if hold is None else hold[1]
-    for j in np.flatnonzero(moving):
-        c, v_o, r = rel_circles[j], circle_velocities[j], circle_radii[j]
-        if hold is not None:
-            back = float(hold[0] @ hold[1]) / float(np.linalg.norm(hold[1]))  # u^o_i·ĥ
-            omega |= avoidance.crossing_ahead(c, v_o, hold[1], r + p.eps, max(0.0, back))
-            continue
-        if avoidance.threat_passed(c, v_o, v_i):
-            continue
-        pred = avoidance.crossing_prediction(c, v_o, v_ref, r, p.eps)
-        if pred.case:
-            u_o = u_o + avoidance.u_o_moving(v_ref, pred.case, pred.miss, r, p.eps) / _sin_crossing(v_ref, v_o)
-            omega = True
-    new_hold = None
-    if omega:
-        if hold is not None and (hold[0] @ hold[0]) >= (u_o @ u_o):
-            new_hold = hold
-        else:
-            new_hold = np.vstack([u_o, v_i])
-        u_o = new_hold[0]
-    if not omega:
-        return Terms(nominal.F_s, nominal.f_a, nominal.f_o, zero, nominal.v, False)
-    v = avoidance.evasive_velocity(nominal.F_s, A_i.sum(), u_o, p.alpha, p.beta)
-    return Terms(nominal.F_s, nominal.f_a, nominal.f_o, u_o, v, True, new_hold)
-
-
-def _sin_crossing(v_i: np.ndarray, v_o: np.ndarray) -> float:
-    """sin φ, φ the angle between the agent's course and its motion relative to the obstacle.
-
-    A shift of the agent by u along its course moves the relative path by |u| sin φ
-    sideways, so the paper's magnitude r + ε - miss (Sec. 3.4) leaves the miss at
-    (r + ε) sin φ: at a perpendicular crossing at equal speeds, 0.71 (r + ε), inside the
-    obstacle. We divide u^o by sin φ (at least 0.2) so that the predicted miss is r + ε.
-    """
-    rel = v_i - v_o
-    n_v, n_rel = np.linalg.norm(v_i), np.linalg.norm(rel)
-    if n_v == 0 or n_rel == 0:
-        return 1.0
-    cos = float(v_i @ rel) / (n_v * n_rel)
-    return max(0.2, float(np.sqrt(max(0.0, 1.0 - cos * cos))))
+    if ids != model.neighbours or model.muted:
+        keep = [r for r, j in enumerate(ids) if j not in model.muted]
+        rows = [model.neighbours.index(ids[r]) for r in keep]
+        x = x._replace(neighbours=tuple(ids[r] for r in keep), rel_neighbours=x.rel_neighbours[keep])
+        delta = delta[rows]
+    c = Context(p.id, m, p.dt, x.t, model.offset_s, delta, p.law_params, p.d, u_i, v_est, hold)
+    try:
+        out = p.law(x, c)
+    except Exception as exc:  # whatever a law raises stops this agent, not the process
+        raise LawFailure(f"law {p.law_name} raised {_one_line(exc)}") from None
+    if isinstance(out, Terms):
+        terms, v = out, out.v
+    else:
+        terms, v = None, out
+    try:
+        v = np.asarray(v, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise LawFailure(f"law {p.law_name} returned {type(out).__name__}, not a velocity ({_one_line(exc)})") from None
+    if v.shape != (m,):
+        raise LawFailure(f"law {p.law_name} returned shape {v.shape}, expected ({m},)")
+    if not np.isfinite(v).all():
+        raise LawFailure(f"law {p.law_name} returned a velocity that is not finite: {v.tolist()}")
+    if terms is None:
+        zero = np.zeros(m)
+        return Terms(zero, zero, zero, zero, v, False)
+    return terms if terms.v is v else terms._replace(v=v)
 
 
 VELOCITY_TAU = 0.1  # s, the time constant of the velocity estimate

@@ -1,4 +1,8 @@
-"""The paper's follower control laws, eq. (4)-(8), as pure functions of numpy arrays.
+"""The paper's follower control laws, eq. (4)-(8), as pure functions of numpy arrays, and
+the two built-in laws `eq6` and `eq7` with the contract of every law (docs/laws.md):
+`law(x, c) -> v`, x the agent's `Percept`, c its `controller.Context`. The project's
+pyproject.toml registers them in the entry-point group `formation_swarm.laws`, as a
+user's package registers its own; they are reached by the same code.
 
 Conventions: m is the dimension (2 or 3); an agent sees its neighbours as relative
 positions `rel[j] = s_j - s_i`, shape (k, m); sign() acts per coordinate.
@@ -13,6 +17,8 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import numpy as np
+
+from core import avoidance
 
 
 def u(A_i: np.ndarray, delta_i: np.ndarray, delta_N: np.ndarray, sigma: float = 1.0) -> np.ndarray:
@@ -64,34 +70,138 @@ def finite_time(F: np.ndarray, alpha: float, beta: float) -> np.ndarray:
     return alpha * F + beta * np.sign(F)
 
 
-class FollowerTerms(NamedTuple):
-    """The terms of a follower's law at one step, each shape (m,)."""
+class Terms(NamedTuple):
+    """The terms of an agent's command at one step, each (m,), and Ω_i of eq. (11). A law
+    may return one instead of a bare v: the built-ins do, to record their terms and to
+    carry Algorithm 2's held u^o_i and course to the next step (`hold`)."""
 
     F_s: np.ndarray
     f_a: np.ndarray
     f_o: np.ndarray
+    u_o: np.ndarray
     v: np.ndarray
+    omega: bool
+    hold: np.ndarray | None = None  # (2, m): u^o_i and the course at τ_i, while Ω_i = 1
 
 
-def follower_velocity(
-    law: str,
-    alpha: float,
-    beta: float,
-    d: float,
-    A_i: np.ndarray,
-    rel_neighbours: np.ndarray,
-    u_i: np.ndarray,
-    rel_proximity: np.ndarray,
-    rel_obstacles: np.ndarray,
-) -> FollowerTerms:
-    """A follower's command: eq. (6) for law "eq6", eq. (7) for law "eq7"."""
-    fs = F_s(A_i, rel_neighbours, u_i)
-    m = fs.shape[0]
-    if law == "eq6":
-        zero = np.zeros(m)
-        return FollowerTerms(fs, zero, zero, finite_time(fs, alpha, beta))
-    if law == "eq7":
-        fa = f_a(rel_proximity, d)
-        fo = f_o(rel_obstacles, d) if len(rel_obstacles) else np.zeros(m)
-        return FollowerTerms(fs, fa, fo, finite_time(fs + fa + fo, alpha, beta))
-    raise ValueError(f"law: expected 'eq6' or 'eq7', got {law!r}")
+# The [control] fields a built-in's c.params holds (scenario/laws.py reads `control_fields`).
+CONTROL_FIELDS = ("alpha", "beta", "eps", "eps1", "lookahead")
+
+
+def _F_s(x, c) -> np.ndarray:
+    """F_s,i of eq. (4) over the neighbours it follows now (x.neighbours), u_i as c.u."""
+    return np.asarray(x.rel_neighbours, float).sum(axis=0) + c.u
+
+
+def eq6(x, c) -> Terms:
+    """The paper's eq. (6): v = alpha F_s + beta sign(F_s), and eq. (12) around nonconvex obstacles."""
+    fs = _F_s(x, c)
+    zero = np.zeros(c.dim)
+    return _avoiding(x, c, fs, zero, zero, finite_time(fs, c.params["alpha"], c.params["beta"]))
+
+
+def eq7(x, c) -> Terms:
+    """The paper's eq. (7): eq. (6) with the repulsion of eq. (8) from agents and obstacles within d."""
+    fs = _F_s(x, c)
+    fa = f_a(x.rel_proximity, c.d)
+    fo = f_o(x.rel_obstacles, c.d) if len(x.rel_obstacles) else np.zeros(c.dim)
+    return _avoiding(x, c, fs, fa, fo, finite_time(fs + fa + fo, c.params["alpha"], c.params["beta"]))
+
+
+def validate_builtin(params, dim: int) -> None:
+    """A built-in takes its parameters from [control], not from [control.params]."""
+    for k in params:
+        if k not in CONTROL_FIELDS:
+            raise ValueError(f"{k}: the built-in laws take no [control.params]; their parameters are the "
+                             f"[control] fields {', '.join(CONTROL_FIELDS)}")
+
+
+for _law in (eq6, eq7):
+    _law.validate = validate_builtin
+    _law.control_fields = CONTROL_FIELDS
+
+
+def _avoiding(x, c, fs: np.ndarray, fa: np.ndarray, fo: np.ndarray, v_nominal: np.ndarray) -> Terms:
+    """The command with Sec. 3.3-3.4 around nonconvex obstacles: eq. (12) while Ω_i = 1.
+
+    u^o_i and the course are fixed when Ω_i rises, at τ_i, and held while Ω_i = 1 (`c.hold`:
+    the previous step's `Terms.hold`). The formation target then moves by u^o_i, which
+    puts the course r_oj + ε_1 from the centre, inside the ε band of eq. (11); Ω_i stays 1
+    while the line of the held course passes within that band of a centre that is not yet
+    r_oj + ε behind: so neither the sideways move of the evasion nor coming abeam of the
+    centre ends it before the circle is passed. A larger u^o_i replaces
+    the held one: Ω_i can rise while the course only grazes the band, where u^o_i ≈ 0.
+
+    Ω_i is evaluated on `c.v_est`, the agent's smoothed velocity (`velocity_estimate`), not
+    on its last command: under β sign(·) each command points along a diagonal that flips
+    every step, while the agent's course is their average.
+    """
+    zero = np.zeros(c.dim)
+    rel_circles, hold = x.rel_circles, c.hold
+    if rel_circles is None or len(rel_circles) == 0:
+        return Terms(fs, fa, fo, zero, v_nominal, False)
+    P = c.params
+    eps = P["eps"]
+    circle_radii, circle_velocities = x.circle_radii, x.circle_velocities
+    v_i = v_nominal if c.v_est is None else c.v_est
+    moving = np.abs(circle_velocities).sum(axis=1) > 0
+    u_o, omega = zero.copy(), False
+    still = np.flatnonzero(~moving)
+    course = avoidance.collision_course(v_i, rel_circles[still], circle_radii[still], eps, P["lookahead"])
+    if course.omega_flag:
+        j = still[course.j]
+        u_o = u_o + avoidance.u_o(v_i, rel_circles[j], circle_radii[j], P["eps1"])
+        omega = True
+    elif hold is not None and len(still):
+        # Held until the circle is behind by its radius: the line of the held course still
+        # passes within r + ε of a centre that is not yet r + ε behind the agent.
+        h = hold[1] / np.linalg.norm(hold[1])
+        w = rel_circles[still]
+        rho = w @ h
+        lateral = np.sqrt(np.maximum(0.0, (w * w).sum(axis=1) - rho * rho))
+        band = circle_radii[still] + eps
+        omega = bool(((lateral <= band) & (rho > -band)).any())
+    # Sec. 3.4: a threat is predicted on the agent's course. Once evading, Ω_i holds while
+    # the obstacle can still cross the held course line ahead of the agent, or between it
+    # and the formation position it falls back to (`avoidance.crossing_ahead`): ending case 1 when "no collision is possible", or case 2
+    # when the distance grows, lets the formation pull the agent back into the obstacle's
+    # path while it is still there; a circle crossing the line behind the agent ends it.
+    v_ref = v_i if hold is None else hold[1]
+    for j in np.flatnonzero(moving):
+        cj, v_o, r = rel_circles[j], circle_velocities[j], circle_radii[j]
+        if hold is not None:
+            back = float(hold[0] @ hold[1]) / float(np.linalg.norm(hold[1]))  # u^o_i·ĥ
+            omega |= avoidance.crossing_ahead(cj, v_o, hold[1], r + eps, max(0.0, back))
+            continue
+        if avoidance.threat_passed(cj, v_o, v_i):
+            continue
+        pred = avoidance.crossing_prediction(cj, v_o, v_ref, r, eps)
+        if pred.case:
+            u_o = u_o + avoidance.u_o_moving(v_ref, pred.case, pred.miss, r, eps) / _sin_crossing(v_ref, v_o)
+            omega = True
+    if not omega:
+        return Terms(fs, fa, fo, zero, v_nominal, False)
+    if hold is not None and (hold[0] @ hold[0]) >= (u_o @ u_o):
+        new_hold = hold
+    else:
+        new_hold = np.vstack([u_o, v_i])
+    u_o = new_hold[0]
+    # Δ_ii = Σ_j A_ij: the neighbours it follows now.
+    v = avoidance.evasive_velocity(fs, float(len(x.neighbours)), u_o, P["alpha"], P["beta"])
+    return Terms(fs, fa, fo, u_o, v, True, new_hold)
+
+
+def _sin_crossing(v_i: np.ndarray, v_o: np.ndarray) -> float:
+    """sin φ, φ the angle between the agent's course and its motion relative to the obstacle.
+
+    A shift of the agent by u along its course moves the relative path by |u| sin φ
+    sideways, so the paper's magnitude r + ε - miss (Sec. 3.4) leaves the miss at
+    (r + ε) sin φ: at a perpendicular crossing at equal speeds, 0.71 (r + ε), inside the
+    obstacle. We divide u^o by sin φ (at least 0.2) so that the predicted miss is r + ε.
+    """
+    rel = v_i - v_o
+    n_v, n_rel = np.linalg.norm(v_i), np.linalg.norm(rel)
+    if n_v == 0 or n_rel == 0:
+        return 1.0
+    cos = float(v_i @ rel) / (n_v * n_rel)
+    return max(0.2, float(np.sqrt(max(0.0, 1.0 - cos * cos))))

@@ -19,25 +19,10 @@ from typing import NamedTuple
 import numpy as np
 
 from core.agreement import NO_PASSAGE, passage_proposal, passed_any, should_start
-from core.controller import AgentModel, AgentParams, Terms, build_model, command, velocity_estimate
+from core.controller import (AgentModel, AgentParams, LawFailure, Percept, Terms, build_model, command,  # noqa: F401
+                             velocity_estimate)
 
 NEVER_AGREED = -(10**9)  # the step of the last Algorithm 1 instance before any
-
-
-class Percept(NamedTuple):
-    """What agent i senses at step k, relative to itself; `bus.wire.Sensing` has the same
-    fields. Rows of `rel_neighbours` follow `neighbours`, the part of N_i sensed now."""
-
-    step: int
-    t: float
-    neighbours: tuple[int, ...]
-    rel_neighbours: np.ndarray  # (k, m)
-    rel_proximity: np.ndarray  # (p, m) every agent within d
-    rel_obstacles: np.ndarray  # (q, m) closest points of convex obstacles within d
-    rel_circles: np.ndarray  # (c, m) enclosing circles of nonconvex obstacles in range
-    circle_radii: np.ndarray  # (c,)
-    circle_velocities: np.ndarray  # (c, m)
-    passages: np.ndarray  # (p, 8), see `agreement.passage_proposal`
 
 
 @dataclass(frozen=True)
@@ -78,13 +63,15 @@ def _rebuilt(params: AgentParams, s: AgentState, **changes) -> AgentState:
 
 
 def step(params: AgentParams, s: AgentState, x: Percept) -> tuple[AgentState, StepOut]:
-    """One step: the command for percept `x`, the proposal and the Algorithm 2 flag."""
+    """One step: the command for percept `x` (a `Percept`, or a `bus.wire.Sensing`, which has
+    its fields), the proposal and the Algorithm 2 flag. LawFailure when its law fails."""
     ids, rel = tuple(x.neighbours), x.rel_neighbours
     if s.unknown:
         keep = [r for r, j in enumerate(ids) if j not in s.unknown]
         ids, rel = tuple(ids[r] for r in keep), rel[keep]
-    terms = command(s.model, x.t, rel, x.rel_proximity, x.rel_obstacles, x.rel_circles, x.circle_radii,
-                    x.circle_velocities, s.v_est, s.hold, ids)
+    x = Percept(x.step, x.t, ids, rel, x.rel_proximity, x.rel_obstacles, x.rel_circles, x.circle_radii,
+                x.circle_velocities, x.passages)
+    terms = command(s.model, x, s.v_est, s.hold)
     if len(x.passages) or s.memory:
         proposal, memory = passage_proposal(x.passages, s.model.diameter, params.d, s.memory)
     else:  # what passage_proposal gives for no passage, seen now or before

@@ -77,14 +77,15 @@ def _parse(raw: dict) -> Scenario:
     )
     dim = run.dim
 
-    c = check_keys(raw["control"], "control", {"law", "alpha", "beta"},
-                   {"d", "eps", "eps1", "lookahead", "max_speed", "collision_distance"})
+    c = check_keys(raw["control"], "control", {"law"},
+                   {"alpha", "beta", "d", "eps", "eps1", "lookahead", "max_speed", "collision_distance", "params"})
+    if not isinstance(c["law"], str):
+        fail("control.law", f"expected the name of an installed law, got {c['law']!r}")
     control = Control(
-        law=as_choice(c["law"], "control.law", ("eq6", "eq7")),
-        alpha=as_positive(c["alpha"], "control.alpha"),
-        beta=as_positive(c["beta"], "control.beta"),
-        **_given(c, "control", dict.fromkeys(("d", "eps", "eps1", "lookahead", "max_speed", "collision_distance"),
-                                             as_positive)),
+        law=c["law"],
+        **_given(c, "control", dict.fromkeys(("alpha", "beta", "d", "eps", "eps1", "lookahead", "max_speed",
+                                              "collision_distance"), as_positive)),
+        params=c.get("params", {}),
     )
 
     lt = raw["leader"]
@@ -186,7 +187,7 @@ def _toml_value(v) -> str:
 
 
 def _table_lines(header: str, table: dict) -> list[str]:
-    return [header] + [f"{k} = {_toml_value(v)}" for k, v in table.items()] + [""]
+    return [header] + [f"{_toml_key(k)} = {_toml_value(v)}" for k, v in table.items()] + [""]
 
 
 def to_tables(sc: Scenario) -> dict:
@@ -204,9 +205,12 @@ def to_tables(sc: Scenario) -> dict:
         obstacles.append(t)
     return {
         "scenario": {"name": r.name, "dim": r.dim, "dt": r.dt, "duration": r.duration, "seed": r.seed},
-        "control": {"law": c.law, "alpha": c.alpha, "beta": c.beta, "d": c.d, "eps": c.eps, "eps1": c.eps1,
-                    "lookahead": c.lookahead, "collision_distance": c.collision_distance}
-                   | ({"max_speed": c.max_speed} if c.max_speed is not None else {}),  # TOML has no null
+        "control": {"law": c.law}
+                   | {k: v for k, v in (("alpha", c.alpha), ("beta", c.beta)) if v is not None}  # TOML has no null
+                   | {"d": c.d, "eps": c.eps, "eps1": c.eps1, "lookahead": c.lookahead,
+                      "collision_distance": c.collision_distance}
+                   | ({"max_speed": c.max_speed} if c.max_speed is not None else {})
+                   | ({"params": dict(c.params)} if c.params else {}),  # written as [control.params]
         "leader": leader,
         "sensing": {"range": sc.sensing_range},
         "graph": {"sensing": sc.graph.sensing, "communication": sc.graph.communication},
@@ -226,5 +230,12 @@ def dumps(sc: Scenario) -> str:
             for t in value:
                 lines += _table_lines(f"[[{name}]]", t)
         else:
-            lines += _table_lines(f"[{name}]", value)
+            subs = {k: v for k, v in value.items() if isinstance(v, dict)}  # e.g. [control.params]
+            lines += _table_lines(f"[{name}]", {k: v for k, v in value.items() if k not in subs})
+            for k, sub in subs.items():
+                lines += _table_lines(f"[{name}.{_toml_key(k)}]", sub)
     return "\n".join(lines)
+
+
+def _toml_key(k: str) -> str:
+    return k if k and all(ch.isalnum() or ch in "-_" for ch in k) else _toml_value(k)

@@ -7,6 +7,7 @@ process starts. Positions are rows of `(n, m)` arrays ordered by agent id (`Scen
 from __future__ import annotations
 
 from collections import deque
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from functools import cached_property
 
@@ -18,6 +19,7 @@ from core.agreement import retry_steps
 from core.controller import AgentParams, LeaderPath
 from core.stiffness import Stiffness, repulsion_stiffness
 from core.trajectory import leader_speed_bound, leader_speed_norm_bound
+from scenario import laws
 from scenario.faults import Fault, check_fault
 from scenario.fields import as_choice, fail
 
@@ -53,26 +55,41 @@ class RunSettings:
 
 @dataclass(frozen=True)
 class Control:
-    law: str
-    alpha: float
-    beta: float
-    d: float = 0.5  # the repulsion distance of eq. (7)-(8), m
+    law: str  # an installed law's entry-point name (scenario/laws.py)
+    alpha: float | None = None  # eq. (6)-(8)'s gains: the built-ins need them, a plugin law does not
+    beta: float | None = None
+    d: float = 0.5  # the range of the proximity sensing, the repulsion distance of eq. (7)-(8), m
     eps: float = 0.05  # ε of eq. (11) and Assumption 2, m
     eps1: float = 0.02  # ε_1 < ε of u^o (Sec. 3.3), m
     lookahead: float = 1.0  # the d of eq. (11): how far ahead a nonconvex obstacle counts, m
     max_speed: float | None = None  # m/s, each agent's actuator limit (2-norm), applied by the world; None: none
     collision_distance: float = 0.03  # m: two agents closer than this are a collision in the summary
+    params: Mapping = field(default_factory=dict)  # [control.params], read-only after __post_init__
 
     def __post_init__(self) -> None:
-        as_choice(self.law, "control.law", ("eq6", "eq7"))
+        law = laws.get(self.law)  # ScenarioError naming control.law
+        object.__setattr__(self, "params", laws.freeze_params(self.params))
+        for name in law.control_fields:
+            if getattr(self, name) is None:
+                fail(f"control.{name}", f"law {self.law} needs it")
         for name in ("alpha", "beta", "d", "eps", "eps1", "lookahead", "collision_distance"):
-            if not getattr(self, name) > 0:
-                fail(f"control.{name}", f"must be positive, got {getattr(self, name)}")
+            value = getattr(self, name)
+            if value is not None and not value > 0:
+                fail(f"control.{name}", f"must be positive, got {value}")
         if self.max_speed is not None and not self.max_speed > 0:
             fail("control.max_speed", f"must be positive, got {self.max_speed}")
         if not self.eps1 < self.eps:
             fail("control.eps1", f"Sec. 3.3 needs eps1 < eps, got {self.eps1} >= {self.eps}")
 
+    @property
+    def resolved(self) -> laws.Law:
+        return laws.get(self.law)
+
+    @property
+    def law_params(self) -> Mapping:
+        """The law's c.params: a built-in's [control] fields, then [control.params]."""
+        own = {name: getattr(self, name) for name in self.resolved.control_fields}
+        return laws.law_view(own | dict(self.params))
 
 
 @dataclass(frozen=True)
@@ -218,8 +235,10 @@ class Scenario:
         self._check_obstacles()
         for k, f in enumerate(self.faults):
             check_fault(f, f"fault[{k}]", seen)
+        law = self.control.resolved
+        laws.check_params(law, self.control.law_params, dim)
         bound = leader_speed_bound(self.leader, self.agent(self.leader.id).start)
-        if not bound < self.control.beta:
+        if law.builtin and not bound < self.control.beta:
             fail(
                 "control.beta",
                 f"Theorem 1 needs |f(t)| < beta in every coordinate: the leader's "
@@ -457,6 +476,7 @@ class Scenario:
     @cached_property
     def _params(self) -> dict[int, AgentParams]:
         c, dim = self.control, self.run.dim
+        law, law_params = c.resolved, c.law_params  # one read-only mapping shared by every agent
         out = {}
         for i in self.ids:
             me = self.agent(i)
@@ -469,8 +489,7 @@ class Scenario:
                     leg_end, leg_velocity = trajectory.waypoint_legs(np.array(me.start), np.array(L.waypoints), L.speed)
                     path = LeaderPath("waypoints", leg_end=leg_end, leg_velocity=leg_velocity)
             out[i] = AgentParams(
-                id=i, law=c.law, alpha=c.alpha, beta=c.beta, d=c.d, eps=c.eps, eps1=c.eps1, lookahead=c.lookahead,
-                dt=self.run.dt, offset=np.array(me.offset, float).reshape(dim), neighbours=self.out_neighbours(i),
+                id=i, law=law.fn, law_params=law_params, law_name=law.name, d=c.d, dt=self.run.dt, offset=np.array(me.offset, float).reshape(dim), neighbours=self.out_neighbours(i),
                 senses_me=self.in_neighbours(i), comm=self.comm_neighbours(i), rounds=self.agreement_rounds,
                 retry_steps=retry_steps(self.run.dt), path=path)
         return out
@@ -478,9 +497,9 @@ class Scenario:
     @property
     def stiffness(self) -> Stiffness | None:
         """How stiff eq. (7)-(8) is for Euler at this dt, α and d (`core.stiffness`); None
-        under law (6), which has no repulsion."""
-        c = self.control
-        return None if c.law == "eq6" else repulsion_stiffness(c.alpha, c.d, self.run.dt)
+        but under the built-in eq7 (eq. 6 has no repulsion; a plugin law has its own)."""
+        c, law = self.control, self.control.resolved
+        return repulsion_stiffness(c.alpha, c.d, self.run.dt) if law.builtin and law.name == "eq7" else None
 
     def agent_params(self, agent_id: int) -> AgentParams:
         """What agent `agent_id` is told before it starts (`core.step`)."""
