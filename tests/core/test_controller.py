@@ -7,14 +7,17 @@ import numpy as np
 import pytest
 
 from core import avoidance
-from core.controller import AgentParams, build_model, command, velocity_estimate
+from core import laws
+from core.controller import AgentParams, build_model, velocity_estimate
+from tests.core.percepts import command_at as command
 
 R, EPS, EPS1 = 0.25, 0.125, 0.02
 ALPHA, BETA, DT = 1.0, 1.0, 1e-3
 
 
 def params(neighbours=(1,), offset=(0.0, 0.0), law="eq6", beta=BETA) -> AgentParams:
-    return AgentParams(id=9, law=law, alpha=ALPHA, beta=beta, d=0.5, eps=EPS, eps1=EPS1, lookahead=1.0,
+    law_params = {"alpha": ALPHA, "beta": beta, "eps": EPS, "eps1": EPS1, "lookahead": 1.0}
+    return AgentParams(id=9, law=getattr(laws, law), law_params=law_params, law_name=law, d=0.5,
                        dt=DT, offset=np.array(offset, float), neighbours=tuple(neighbours), senses_me=(),
                        comm=(), rounds=1, retry_steps=1)
 

@@ -2,7 +2,8 @@
 
 import numpy as np
 
-from core.controller import build_model, command
+from core.controller import build_model
+from tests.core.percepts import command_at as command
 from scenario import Fault, load
 from tests.conftest import SCENARIOS
 from core.faults import NEVER, FaultSchedule, sensed, window

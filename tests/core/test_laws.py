@@ -2,7 +2,10 @@ import numpy as np
 import pytest
 
 from core import laws, trajectory
-from core.controller import build_model, command
+from dataclasses import replace
+
+from core.controller import AgentParams, build_model
+from tests.core.percepts import command_at as command
 from scenario import load
 from tests.conftest import SCENARIOS
 from core.reference import run_reference
@@ -58,15 +61,15 @@ def test_f_o_repels_from_the_closest_obstacle_point_like_f_a():
 
 
 def test_eq6_ignores_repulsion_and_eq7_adds_it():
-    args = dict(alpha=1.0, beta=3.0, d=0.5, A_i=np.ones(1), rel_neighbours=np.array([[1.0, 0.0]]),
-                u_i=np.zeros(2), rel_proximity=np.array([[0.2, 0.0]]), rel_obstacles=np.zeros((0, 2)))
-    six = laws.follower_velocity("eq6", **args)
-    seven = laws.follower_velocity("eq7", **args)
+    p = AgentParams(id=2, law=laws.eq6, law_params={"alpha": 1.0, "beta": 3.0, "eps": 0.05, "eps1": 0.02,
+                                                    "lookahead": 1.0}, d=0.5, dt=0.01, offset=np.zeros(2),
+                    neighbours=(1,), senses_me=(), comm=(), rounds=1, retry_steps=1)
+    rel, near = np.array([[1.0, 0.0]]), np.array([[0.2, 0.0]])
+    six = command(build_model(p, {1: np.zeros(2)}), 0.0, rel, near, np.zeros((0, 2)))
+    seven = command(build_model(replace(p, law=laws.eq7), {1: np.zeros(2)}), 0.0, rel, near, np.zeros((0, 2)))
     np.testing.assert_array_equal(six.v, [1.0 + 3.0, 0.0])
     assert seven.f_a[0] < 0 and seven.v[0] < 0  # the near agent at +x wins over F_s
     np.testing.assert_array_equal(seven.v, laws.finite_time(seven.F_s + seven.f_a, 1.0, 3.0))
-    with pytest.raises(ValueError, match="law"):
-        laws.follower_velocity("eq5", **args)
 
 
 def test_closed_loop_is_translation_invariant(tmp_path):
