@@ -55,6 +55,7 @@ class Agent(Protocol):
         self.stale_sensing = 0  # ... counted here; each got a stop (v = 0) instead
         self.stop = threading.Event()
         self.failure: list[str] = []
+        self.law_failure = ""  # why its law failed, once it did
         self.bad = BadMessages(self.name)
         self.seq = 0
         self.lock = threading.RLock()  # guards everything below (zenoh callbacks run on their threads)
@@ -201,7 +202,11 @@ class Agent(Protocol):
             return
         for j, late in self.links.release(msg.step):
             (self._on_round if isinstance(late, wire.Round) else self.apply_status)(j, late)
-        self.state, out = agent_step.step(self.params, self.state, msg)
+        try:
+            self.state, out = agent_step.step(self.params, self.state, msg)
+        except agent_step.LawFailure as exc:
+            self._law_failed(msg, str(exc))
+            return
         self.seq += 1
         cmd = wire.encode_command(self.name, self.seq, msg.t, msg.step, out.terms.v, *self.state.agreed,
                                   int(out.terms.omega))
@@ -230,6 +235,16 @@ class Agent(Protocol):
             self._join(older)
         elif out.start_agreement or msg.step in self.consensus.heard_of():
             self._join(msg.step)
+
+    def _law_failed(self, msg: wire.Sensing, reason: str) -> None:
+        """Its law failed: the world learns why (instead of this step's command) and stops it
+        in place; the process ends as after a stop, exit 0, with the reason in its log."""
+        self.law_failure = reason
+        log.error("%s: %s at step %d; it stops", self.name, reason, msg.step)
+        self.rec.text(msg.step, f"{self.name}: {reason} at step {msg.step}; it stops", level="ERROR")
+        self.seq += 1
+        self.cmd_pub.put(wire.encode(wire.LawFailure(self.name, self.seq, msg.t, msg.step, reason)))
+        self._halt()
 
     def run(self, conf: zenoh.Config) -> int:
         signal.signal(signal.SIGTERM, self.on_signal)
@@ -323,7 +338,7 @@ class Agent(Protocol):
         (self.run_dir / f"{self.stem}.json").write_text(json.dumps(
             {"bad_messages": self.bad.counts, "links": self.links.counts, "last_step": self.last_step,
              "agreement_warnings": self.disagreements, "algorithm1": self.a1_timing,
-             "stale_sensing": self.stale_sensing}))
+             "stale_sensing": self.stale_sensing, "law_failure": self.law_failure}))
 
 
 def run(conf: zenoh.Config, scenario, agent_id: int, run_id: str, run_dir: Path, startup_timeout: float,

@@ -81,6 +81,18 @@ class Command(Message):
 
 
 @dataclass(frozen=True)
+class LawFailure(Message):
+    """Agent i -> world, on its command key instead of the command for step k: its control
+    law failed (raised, or returned no finite (dim,) velocity); it stops in place for the
+    rest of the run. `reason` is one line."""
+
+    TYPE: ClassVar[str] = "law-failure"
+    SPEC: ClassVar[dict[str, str]] = {"step": "int", "reason": "str"}
+    step: int
+    reason: str
+
+
+@dataclass(frozen=True)
 class Round(Message):
     """Agent i -> its communication neighbours: its value in round k of an Algorithm 1
     agreement instance (max-consensus on σ and θ)."""
@@ -255,7 +267,7 @@ class FileChunk(Message):
 
 
 TYPES: dict[str, type[Message]] = {
-    cls.TYPE: cls for cls in (Sensing, Command, Round, Evasion, Ack, Status, Progress, Stop, StopRequest,
+    cls.TYPE: cls for cls in (Sensing, Command, LawFailure, Round, Evasion, Ack, Status, Progress, Stop, StopRequest,
                               FaultRequest, FaultNotice, HostStart, HostSignal, HostCollect, ProcessState, FileChunk)
 }
 

@@ -28,6 +28,7 @@ class Trajectories(NamedTuple):
     t: np.ndarray  # (K+1,)
     s: np.ndarray  # (K+1, n, m), rows by agent id
     ids: tuple[int, ...]
+    law_failures: dict | None = None  # agent -> why its law failed (it stood still from then on)
 
 
 def run_reference(scenario, steps: int | None = None, faults=None) -> Trajectories:
@@ -39,6 +40,8 @@ def run_reference(scenario, steps: int | None = None, faults=None) -> Trajectori
     change nothing here. A killed agent that restarts is taken to rejoin at once, with its
     old state, when its window ends; a real restart rejoins later, with a fresh one.
     `[control] max_speed` clips each agent's velocity as the world does (`clip_speed`).
+    An agent whose law fails (`core.step.LawFailure`) stands still from that step on, as
+    the world stops it, and takes part in no agreement; the reasons are in `law_failures`.
     """
     sc = scenario
     K = sc.run.steps if steps is None else steps
@@ -51,10 +54,13 @@ def run_reference(scenario, steps: int | None = None, faults=None) -> Trajectori
     out = np.empty((K + 1,) + s.shape)
     out[0] = s
     v = np.empty_like(s)
+    failed: dict[int, str] = {}
     for k in range(K):
         t = k * sc.run.dt
         obstacles = obstacles_at(sc.all_obstacles, t)
         cut, killed = schedule.sensing_cut(k), schedule.killed(k)
+        if failed:
+            killed = killed | set(failed)
         proposals, evasions, start = {}, [], False
         around = sense_around(s, obstacles, sc.sensing_range, passages)  # all agents at once, as the world senses
         for r, p in enumerate(params):
@@ -66,8 +72,14 @@ def run_reference(scenario, steps: int | None = None, faults=None) -> Trajectori
             rows = sc.neighbour_rows[r] if len(keep) == len(p.neighbours) else np.array(
                 [sc.index(j) for j in keep], dtype=int)
             seen = sense(s, r, rows, sc.control.d)  # its neighbours and the agents within d
-            states[r], o = agent_step.step(p, states[r], agent_step.Percept(
-                k, t, keep, seen.rel_neighbours, seen.rel_proximity, *around[r]))
+            try:
+                states[r], o = agent_step.step(p, states[r], agent_step.Percept(
+                    k, t, keep, seen.rel_neighbours, seen.rel_proximity, *around[r]))
+            except agent_step.LawFailure as exc:
+                failed[p.id] = str(exc)
+                v[r] = 0.0
+                proposals[p.id] = states[r].agreed
+                continue
             v[r] = o.terms.v
             proposals[p.id] = o.proposal
             start |= o.start_agreement
@@ -79,10 +91,10 @@ def run_reference(scenario, steps: int | None = None, faults=None) -> Trajectori
                 states[r] = agent_step.follow(params[r], states[r], i, evading)
         if start:
             ccut = schedule.comm_cut(k)
-            heard = {p.id: tuple(j for j in p.comm if (p.id, j) not in ccut and j not in killed) for p in params}
+            heard = {p.id: tuple(j for j in p.comm if (p.id, j) not in ccut and j not in killed and j not in failed) for p in params}
             result = algorithm1(proposals, heard, sc.agreement_rounds)[-1]
             for r, p in enumerate(params):
                 states[r] = agent_step.agree(p, agent_step.joined(states[r], k), result[p.id])
         s = euler_step(s, clip_speed(v, sc.control.max_speed)[0], sc.run.dt)  # the world's actuator limit
         out[k + 1] = s
-    return Trajectories(np.arange(K + 1) * sc.run.dt, out, sc.ids)
+    return Trajectories(np.arange(K + 1) * sc.run.dt, out, sc.ids, failed)

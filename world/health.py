@@ -5,7 +5,8 @@ An agent is *up* (the world waits for its command each step, up to the step dead
 live `kill` fault started), "late" (it missed a step deadline; a SIGSTOPped process
 keeps its token for the lease, about 10 s), "back" (a fresh token came during a step: up
 from the next one), or, in real time, "stale" (the command
-watchdog: its newest command answers sensing older than `--command-max-age`). A down agent commands zero velocity: it stops
+watchdog: its newest command answers sensing older than `--command-max-age`), or "failed" (its
+control law failed: for the rest of the run). A down agent commands zero velocity: it stops
 where it is. A late agent is up again as soon as a command of the current step arrives
 from it, a stale one as soon as a command young enough does; a dead or killed one when it declares a fresh token (a restart).
 
@@ -30,6 +31,7 @@ class AgentHealth:
                        "resumed": 0, "kills": 0, "watchdog_stops": 0, "watchdog_resumes": 0, "watchdog_steps": 0}
         self.pending: list[tuple[str, str]] = []  # (level, text) for the recording
         self.watchdog_logged = 0  # watchdog events logged; beyond WATCHDOG_LOG they are only counted
+        self.law_failures: dict[int, str] = {}  # agent -> why its law failed (summary.json faults.law_failures)
 
     def _note(self, level: str, text: str) -> None:
         self.pending.append((level, text))
@@ -46,7 +48,7 @@ class AgentHealth:
     def present(self) -> list[int]:
         """The agents that are neither dead nor killed (up, late or stale)."""
         with self.lock:
-            return [i for i in self.ids if self.down[i] not in ("dead", "killed")]
+            return [i for i in self.ids if self.down[i] not in ("dead", "killed", "failed")]
 
     def late(self) -> list[int]:
         with self.lock:
@@ -54,8 +56,22 @@ class AgentHealth:
 
     # --- transitions ------------------------------------------------------------------
 
+    def law_failed(self, agent: int, step: int, reason: str) -> bool:
+        """Its law failed at `step` (`reason`, one line): it stops where it is for the rest
+        of the run. False if that was known already."""
+        with self.lock:
+            if agent in self.law_failures:
+                return False
+            self.law_failures[agent] = reason
+            if self.down[agent] not in ("dead", "killed"):
+                self.down[agent] = "failed"
+            self._note("WARN", f"agent {agent}: its law failed at step {step}: {reason}; it stops where it is")
+            return True
+
     def token_gone(self, agent: int, step: int) -> None:
         with self.lock:
+            if self.down[agent] == "failed":  # it ends after its law failed: no death
+                return
             self.counts["deaths"] += 1
             was = self.down[agent]
             self.down[agent] = "dead" if was != "killed" else "killed"

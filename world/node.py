@@ -37,6 +37,7 @@ from world.recorder import WorldRecorder
 log = logging.getLogger("world")
 
 PROGRESS_PERIOD = 0.5  # s of wall time between progress messages
+COMMAND_KEY = (wire.Command, wire.LawFailure)  # what an agent puts on its command key
 STOP_RESEND_FOR = 5.0  # s the world keeps sending the stop to agents still up (see_agents_stop)
 
 
@@ -101,12 +102,17 @@ class World(FaultLog, Checks):
         key = str(sample.key_expr)
         try:
             agent, name = self.senders.get(key) or self._sender(key)
-            msg = wire.decode(sample.payload.to_bytes(), wire.Command, self.sc.run.dim, name)
+            msg = wire.decode(sample.payload.to_bytes(), COMMAND_KEY, self.sc.run.dim, name)
         except (wire.WireError, ValueError) as err:
             kind = getattr(err, "kind", "key")
             self.bad[kind] = self.bad.get(kind, 0) + 1
             if self.bad[kind] == 1:
                 log.warning("dropped a bad command on %s (%s); further ones are only counted", key, err)
+            return
+        if type(msg) is wire.LawFailure:
+            # Stopped in place as a dead agent is, from this step (its command of it never comes).
+            if self.health.law_failed(agent, msg.step, msg.reason):
+                self.lockstep.drop(agent)
             return
         self.lockstep.offer(agent, msg)
 

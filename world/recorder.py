@@ -235,7 +235,8 @@ class WorldRecorder:
     def numbers(self, steps_done: int) -> dict:
         """The run's metrics for world.json / summary.json."""
         sc, dt = self.sc, self.dt
-        band = metrics.chattering_band(len(sc.graph.sensing), sc.run.dim, sc.control.beta, self.f_max, dt)
+        beta = sc.control.beta if "beta" in sc.control.resolved.control_fields else None  # a built-in's
+        band = metrics.chattering_band(len(sc.graph.sensing), sc.run.dim, beta or 0.0, self.f_max, dt)
         errors = self.errors[: steps_done + 1]
         flew_apart, limit = metrics.diverged(errors, self.delta, self.edges)
         collisions = sorted(self.collisions.values(), key=lambda c: c["t"])
@@ -249,7 +250,8 @@ class WorldRecorder:
             "final_formation_error": float(errors[-1]),
             "convergence_time": metrics.convergence_time(np.arange(steps_done + 1) * dt, errors, band),
             "formation_error_band": band,
-            "remark2_bound": metrics.remark2_bound(sc.start, sc.delta, sc.index(sc.leader.id), sc.control.beta, self.f_max),
+            "remark2_bound": (metrics.remark2_bound(sc.start, sc.delta, sc.index(sc.leader.id), beta, self.f_max)
+                              if beta is not None else None),  # Remark 2 is about eq. (6)-(7)
             "max_step_displacement": self.max_disp,
             "min_obstacle_distance": (
                 {"value": self.min_obstacle[0], "t": self.min_obstacle[1], "agent": self.min_obstacle[2],
