@@ -135,6 +135,14 @@ def _cmd_check(a: argparse.Namespace) -> int:
     return 2 if bad else 0
 
 
+def _cmd_laws(a: argparse.Namespace) -> int:
+    from launcher import laws
+
+    if a.laws_command == "check":
+        return laws.run_check(a.name, a.scenario, sys.stdout)
+    return laws.print_listing(sys.stdout)
+
+
 def _cmd_export(a: argparse.Namespace) -> int:
     from launcher.export import export_csv
 
@@ -237,6 +245,15 @@ def parser() -> argparse.ArgumentParser:
     c = add("check", help="validate scenario files without running them")
     c.add_argument("scenarios", type=Path, nargs="+")
     c.set_defaults(func=_cmd_check)
+
+    lw = add("laws", help="the installed control laws (docs/laws.md); `laws check NAME`: a law's conformance check")
+    lw.set_defaults(func=_cmd_laws, laws_command=None)
+    lsub = lw.add_subparsers(dest="laws_command")
+    lc = lsub.add_parser("check", help="check law NAME: finite, deterministic, validated, and a short distributed "
+                                       "run equal to the in-process reference")
+    lc.add_argument("name", metavar="NAME", help="the law's entry-point name, as [control] law gives it")
+    lc.add_argument("--scenario", type=Path, metavar="FILE",
+                    help="run this scenario with law NAME (default: a standard 5-agent scenario, 100 steps)")
 
     e = add("export", help="write a run's trajectories, read back from its recording")
     e.add_argument("run_dir", type=Path)

@@ -224,8 +224,14 @@ def to_tables(sc: Scenario) -> dict:
 
 def dumps(sc: Scenario) -> str:
     """TOML text that `loads` reads back into an equal scenario (floats bit for bit)."""
-    lines = [f"# resolved from {sc.source}", ""]
-    for name, value in to_tables(sc).items():
+    return tables_to_toml(to_tables(sc), f"# resolved from {sc.source}")
+
+
+def tables_to_toml(tables: dict, comment: str = "") -> str:
+    """The TOML text of `to_tables`' tables (edited or not): a sub-table such as
+    [control.params] is written after its table."""
+    lines = [comment, ""] if comment else []
+    for name, value in tables.items():
         if isinstance(value, list):
             for t in value:
                 lines += _table_lines(f"[[{name}]]", t)
