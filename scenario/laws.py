@@ -91,8 +91,11 @@ def freeze_params(table, where: str = "control.params") -> Mapping:
         if isinstance(v, (int, float)) and not isinstance(v, bool):
             out[k] = float(v)
             continue
-        arr = np.array(v, dtype=float) if _numbers_only(v) else None
-        if arr is None or arr.ndim == 0 or arr.dtype == object:
+        try:
+            arr = np.array(v, dtype=float) if _numbers_only(v) else None
+        except ValueError:  # ragged
+            arr = None
+        if arr is None or arr.ndim == 0:
             fail(f"{where}.{k}", f"expected a number or an array of numbers (rectangular), got {v!r}")
         out[k] = _tuples(arr.tolist())
     return MappingProxyType(out)

@@ -135,3 +135,33 @@ def variant(src: Path, dst: Path, **replace: str) -> Path:
 def not_warnings(stderr: str) -> list[str]:
     """The lines of a command's stderr that are not `warning: …` lines (e.g. stiff repulsion)."""
     return [line for line in stderr.splitlines() if not line.startswith("warning: ")]
+
+
+PLUGINS = Path(__file__).resolve().parent / "plugins"
+
+
+@pytest.fixture
+def law_plugins(tmp_path, monkeypatch):
+    """tests/plugins/brokenlaws.py as an installed distribution `formation-test-laws`
+    (a dist-info folder on sys.path and PYTHONPATH, for this test and the processes it
+    starts): entry points `broken` and `wrong_shape` of group formation_swarm.laws."""
+    import shutil
+
+    from scenario import laws
+
+    site = tmp_path / "site"
+    site.mkdir()
+    shutil.copy(PLUGINS / "brokenlaws.py", site)
+    info = site / "formation_test_laws-0.0.1.dist-info"
+    info.mkdir()
+    (info / "METADATA").write_text("Metadata-Version: 2.1\nName: formation-test-laws\nVersion: 0.0.1\n")
+    (info / "entry_points.txt").write_text("[formation_swarm.laws]\nbroken = brokenlaws:broken\n"
+                                           "wrong_shape = brokenlaws:wrong_shape\n")
+    monkeypatch.syspath_prepend(str(site))
+    monkeypatch.setenv("PYTHONPATH", os.pathsep.join(filter(None, [str(site), os.environ.get("PYTHONPATH")])))
+    laws.installed.cache_clear()
+    laws.get.cache_clear()
+    yield site
+    monkeypatch.undo()
+    laws.installed.cache_clear()
+    laws.get.cache_clear()
