@@ -197,7 +197,8 @@ class HostStart(Message):
     TYPE: ClassVar[str] = "host-start"
     SPEC: ClassVar[dict[str, str]] = {"run": "str", "scenario": "str", "sha256": "str", "agents": "ids",
                                       "restart": "int", "mode": "str", "startup_timeout": "float",
-                                      "log_level": "str", "command_max_age": "float", "stream": "str"}
+                                      "log_level": "str", "command_max_age": "float", "stream": "str",
+                                      "law": "str", "law_dist": "str", "law_version": "str"}
     MAX_PAYLOAD: ClassVar[int] = 1 << 20
     run: str
     scenario: str
@@ -209,6 +210,23 @@ class HostStart(Message):
     log_level: str  # the run's options, as the launcher's own agents get them (scenario.modes)
     command_max_age: float
     stream: str  # a live view's gRPC URL, "" for none
+    law: str = ""  # the scenario's control law, and the distribution and version that provide it
+    law_dist: str = ""
+    law_version: str = ""
+
+
+@dataclass(frozen=True)
+class HostCheck(Message):
+    """Launcher -> host, before anything of run `run` starts: has it law `law` from
+    distribution `law_dist` at `law_version`? Answered with a HostCheck of its own, or an
+    error that names the law."""
+
+    TYPE: ClassVar[str] = "host-check"
+    SPEC: ClassVar[dict[str, str]] = {"run": "str", "law": "str", "law_dist": "str", "law_version": "str"}
+    run: str
+    law: str
+    law_dist: str
+    law_version: str
 
 
 @dataclass(frozen=True)
@@ -268,7 +286,8 @@ class FileChunk(Message):
 
 TYPES: dict[str, type[Message]] = {
     cls.TYPE: cls for cls in (Sensing, Command, LawFailure, Round, Evasion, Ack, Status, Progress, Stop, StopRequest,
-                              FaultRequest, FaultNotice, HostStart, HostSignal, HostCollect, ProcessState, FileChunk)
+                              FaultRequest, FaultNotice, HostStart, HostCheck, HostSignal, HostCollect, ProcessState,
+                              FileChunk)
 }
 
 

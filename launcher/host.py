@@ -7,6 +7,8 @@ through `--connect`), announces itself with a liveliness token
 - `HostStart`: checks the scenario text against its hash, writes it into the run's folder
   under `--work`, opens the run's own router (below) and starts the agents as its
   clients, by pid;
+- `HostCheck` (and every `HostStart`): whether it has the run's control law, from the same
+  distribution at the same version; it refuses, naming the law, if not;
 - `HostSignal`: SIGTERM or SIGKILL to one of them (a stop, a `kill` fault);
 - `HostCollect`: the run's `.rrd`, `.json` and `.log` files in `FileChunk`s, then (with
   `release`) deletes them.
@@ -49,7 +51,7 @@ from bus.session import UNIX_PATH_MAX, check_endpoint, free_tcp_endpoint, publis
 from bus.access import Credential, authenticate, host_user, private_dir, write_private
 from bus.tls import link_keys, use_tls
 from launcher.spawn import ForkedProc, ForkServer
-from scenario import ScenarioError, loads
+from scenario import ScenarioError, laws, loads
 from scenario.modes import AGENT_OPTIONS, RunOptions, option_flags
 
 log = logging.getLogger("formation.host")
@@ -139,13 +141,16 @@ class Host:
     def handle(self, session: zenoh.Session, query: zenoh.Query) -> None:
         try:
             payload = query.payload.to_bytes() if query.payload is not None else b""
-            msg = wire.decode(payload, (wire.HostStart, wire.HostSignal, wire.HostCollect), 0, "launcher")
+            msg = wire.decode(payload, (wire.HostStart, wire.HostCheck, wire.HostSignal, wire.HostCollect), 0,
+                              "launcher")
         except wire.WireError as exc:
             query.reply_err(f"bad request: {exc}")
             return
         try:
             if isinstance(msg, wire.HostStart):
                 replies = self.start(session, msg)
+            elif isinstance(msg, wire.HostCheck):
+                replies = [self.check_law(msg)]
             elif isinstance(msg, wire.HostSignal):
                 replies = self.send_signal(msg)
             else:
@@ -156,6 +161,19 @@ class Host:
             log.warning("%s: refused: %s", self.name, exc)
             query.reply_err(str(exc))
 
+    def check_law(self, msg: wire.HostCheck | wire.HostStart) -> bytes:
+        """ValueError naming the law unless this host has it from the same distribution at
+        the same version; else its own HostCheck."""
+        want = f"{msg.law_dist} {msg.law_version}".strip()
+        try:
+            law = laws.get(msg.law)
+        except ScenarioError as exc:
+            raise ValueError(f"run {msg.run}: law {msg.law} ({want}) is not usable here: "
+                             f"{str(exc).partition(': ')[2]}") from None
+        if (law.dist, law.version) != (msg.law_dist, msg.law_version):
+            raise ValueError(f"run {msg.run}: law {msg.law} is {law.dist} {law.version} here, the run's is {want}")
+        return self._msg(wire.HostCheck, run=msg.run, law=law.name, law_dist=law.dist, law_version=law.version)
+
     def start(self, session: zenoh.Session, msg: wire.HostStart) -> list[bytes]:
         if hashlib.sha256(msg.scenario.encode()).hexdigest() != msg.sha256:
             raise ValueError(f"run {msg.run}: the scenario does not match its hash")
@@ -164,10 +182,13 @@ class Host:
         run_options(msg)  # ValueError naming the field
         if msg.restart < 0:
             raise ValueError(f"restart: must be 0 or more, got {msg.restart}")
+        self.check_law(msg)  # before the scenario, which names the law, is read
         try:
             sc = loads(msg.scenario, f"run {msg.run}: scenario")
         except ScenarioError as exc:
             raise ValueError(str(exc)) from None
+        if sc.control.law != msg.law:
+            raise ValueError(f"run {msg.run}: the scenario's law is {sc.control.law}, the request's {msg.law}")
         unknown = sorted(set(msg.agents) - set(sc.ids))
         if unknown:
             raise ValueError(f"run {msg.run}: no agent(s) {unknown} in the scenario")

@@ -4,7 +4,9 @@
 `parse_places` checks the flags before anything starts. `Hosts` is the launcher's side of
 the protocol (a host stops a run's agents when the launcher's token goes; `launch`
 declares it): it waits a bounded time for each host's token,
-starts agents there (`HostStart`: the resolved scenario's text and its SHA-256), follows
+checks that each has the run's law from the same distribution at the same version
+(`HostCheck`), starts agents there (`HostStart`: the resolved scenario's text and its
+SHA-256, and the law again), follows
 their exits (`formation/host/<name>/exit`) and, at the end, brings their files back
 (`HostCollect`). A `RemoteProc` stands for one remote process where the launcher expects a
 `subprocess.Popen`: pid, poll, wait, send_signal, kill.
@@ -108,8 +110,10 @@ class Hosts:
     """The launcher's side of the hosts of one run (on the launcher's router session)."""
 
     def __init__(self, session: zenoh.Session, run_id: str, places: dict[str, tuple[int, ...]],
-                 scenario_text: str, opts, stream: TextIO):
+                 scenario_text: str, opts, stream: TextIO, law=None):
         self.session, self.run_id, self.places, self.opts, self.stream = session, run_id, places, opts, stream
+        # The run's control law (scenario.laws.Law): each host must have it, same distribution and version.
+        self.law = {"law": law.name, "law_dist": law.dist, "law_version": law.version} if law is not None else None
         self.scenario_text = scenario_text
         self.sha256 = hashlib.sha256(scenario_text.encode()).hexdigest()
         self.where = {i: name for name, ids in places.items() for i in ids}
@@ -217,6 +221,14 @@ class Hosts:
             time.sleep(0.05)
         for host in self.places:
             self._one_daemon(host, max(REQUEST_TIMEOUT, deadline - time.monotonic()))
+        if self.law is not None:
+            for host in self.places:
+                self.check_law(host)
+
+    def check_law(self, host: str) -> None:
+        """PlacementError naming the host and the law unless `host` has the run's law from
+        the same distribution at the same version (before any process of the run starts)."""
+        self._ask(host, self._msg(wire.HostCheck, run=self.run_id, **self.law), REQUEST_TIMEOUT, wire.HostCheck)
 
     def _one_daemon(self, host: str, timeout: float) -> None:
         """Ask `host` about this run (it has none yet, so every daemon answers with an
@@ -243,7 +255,7 @@ class Hosts:
         req = self._msg(wire.HostStart, run=self.run_id, scenario=self.scenario_text, sha256=self.sha256,
                         agents=(agent,), restart=restart, mode=self.opts.mode,
                         startup_timeout=self.opts.startup_timeout, log_level=self.opts.log_level,
-                        command_max_age=self.opts.command_max_age, stream=self.opts.stream or "")
+                        command_max_age=self.opts.command_max_age, stream=self.opts.stream or "", **(self.law or {}))
         (state,) = self._ask(host, req, REQUEST_TIMEOUT, wire.ProcessState)[:1]
         p = RemoteProc(self, host, state.role, state.pid)
         with self.lock:

@@ -170,7 +170,7 @@ def launch(scenario, run_dir: Path, opts: RunOptions = RunOptions(), listen: lis
             token = router.liveliness().declare_token(keys.alive_launcher(run_id))
             stop_sub = router.declare_subscriber(keys.control_stop(run_id), lambda s: on_stop_request(s, sc.run.dim))
             if places:
-                hosts = Hosts(router, run_id, places, scenario_path.read_text(), opts, stream)
+                hosts = Hosts(router, run_id, places, scenario_path.read_text(), opts, stream, sc.control.resolved)
                 try:
                     hosts.wait(opts.startup_timeout, stop=lambda: bool(interrupted))
                 except PlacementError as exc:

@@ -6,8 +6,11 @@ from bus import keys, wire
 
 
 def test_host_messages_roundtrip():
-    start = wire.HostStart("launcher", 1, 0.0, "r1", "[run]\n", "ab" * 32, (2, 3), 0, "lockstep", 60.0, "INFO", 0.05, "")
+    start = wire.HostStart("launcher", 1, 0.0, "r1", "[run]\n", "ab" * 32, (2, 3), 0, "lockstep", 60.0, "INFO", 0.05, "",
+                           "linear", "formation-linear-law", "0.1.0")
     assert wire.decode(wire.encode(start), (wire.HostStart, wire.HostSignal, wire.HostCollect), 0, "launcher") == start
+    check = wire.HostCheck("launcher", 2, 0.0, "r1", "linear", "formation-linear-law", "0.1.0")
+    assert wire.decode(wire.encode(check), (wire.HostStart, wire.HostCheck), 0, "launcher") == check
     state = wire.ProcessState("host-a", 2, 0.0, "r1", "agent-2.r1", 4242, 0, -9, "SIGKILL")
     assert wire.decode(wire.encode(state), wire.ProcessState, 0, "host-a") == state
 

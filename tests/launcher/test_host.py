@@ -7,13 +7,15 @@ import pytest
 
 from bus import wire
 from launcher.host import UNIX_PATH_MAX, Host, agent_args, relay_endpoint
-from scenario import dumps, load
+from scenario import dumps, laws, load
 from tests.conftest import SCENARIOS
 
 
 def _start(text: str, sha256: str | None = None, agents=(2,), run: str = "r1") -> wire.HostStart:
     digest = sha256 or hashlib.sha256(text.encode()).hexdigest()
-    return wire.HostStart("launcher", 1, 0.0, run, text, digest, tuple(agents), 0, "lockstep", 5.0, "WARNING", 0.05, "")
+    law = laws.get("eq7")  # paper-fig4's
+    return wire.HostStart("launcher", 1, 0.0, run, text, digest, tuple(agents), 0, "lockstep", 5.0, "WARNING", 0.05, "",
+                          law.name, law.dist, law.version)
 
 
 @pytest.fixture
@@ -81,3 +83,15 @@ def test_a_hosted_agent_gets_the_runs_options_as_a_local_one_does(tmp_path):
     assert parsed.launcher_pid == 4242  # it dies with the daemon that started it
     opts = options_from_args(parsed)
     assert (opts.log_level, opts.command_max_age, opts.stream) == ("WARNING", 0.2, "rerun+http://h:9876/proxy")
+
+
+def test_a_start_for_another_version_of_the_law_or_one_not_installed_is_refused_naming_it(host, tmp_path):
+    good = _start(dumps(load(SCENARIOS / "paper-fig4.toml")))
+    own = laws.get("eq7").version
+    with pytest.raises(ValueError, match=rf"law eq7 is formation-swarm {own} here, the run's is formation-swarm 9\.9"):
+        host.start(None, dataclasses.replace(good, law_version="9.9"))
+    with pytest.raises(ValueError, match=r"law mine \(formation-mine 1\.0\) is not usable here: no installed law"):
+        host.check_law(wire.HostCheck("launcher", 1, 0.0, "r1", "mine", "formation-mine", "1.0"))
+    with pytest.raises(ValueError, match="the scenario's law is eq7, the request's eq6"):
+        host.start(None, dataclasses.replace(good, law="eq6"))
+    assert not (tmp_path / "work").exists() and host.runs == {}

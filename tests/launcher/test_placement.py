@@ -2,6 +2,7 @@
 before anything starts, and a host that does not answer fails the run in one line that
 names it, with exit 1 and nothing left running."""
 
+import dataclasses
 import io
 import signal
 import subprocess
@@ -138,3 +139,48 @@ def test_ctrl_c_while_waiting_for_hosts_ends_the_wait(tmp_path):
             proc.wait()
     assert proc.returncode == 130, err
     assert not_warnings(err) == ["error: interrupted while waiting for host(s) ghost"], err
+
+
+class _Bridge(_FakeSession):
+    """A session whose requests a real `formation host` (`launcher.host.Host`) answers in-process."""
+
+    def __init__(self, host):
+        self.host = host
+
+    def get(self, key, payload, timeout, consolidation):
+        replies = []
+
+        def ok(_key, data):
+            replies.append(types.SimpleNamespace(replier_id="zid-1", err=None,
+                                                 ok=types.SimpleNamespace(payload=types.SimpleNamespace(
+                                                     to_bytes=lambda: data))))
+
+        def err(text):
+            replies.append(types.SimpleNamespace(replier_id="zid-1", ok=None,
+                                                 err=types.SimpleNamespace(payload=types.SimpleNamespace(
+                                                     to_string=lambda: text))))
+
+        self.host.handle(None, types.SimpleNamespace(payload=types.SimpleNamespace(to_bytes=lambda: payload),
+                                                     key_expr=key, reply=ok, reply_err=err))
+        return replies
+
+
+def test_a_host_without_the_runs_law_or_with_another_version_fails_the_run_naming_both(tmp_path):
+    from launcher.host import Host
+    from scenario import laws
+
+    host = Host("b", tmp_path / "work", "tcp/127.0.0.1:7447")
+    eq7 = laws.get("eq7")
+    for law, reason in ((dataclasses.replace(eq7, version="9.9"),
+                         rf"^host b: run r1: law eq7 is formation-swarm {eq7.version} here, the run's is "
+                         r"formation-swarm 9\.9$"),
+                        (dataclasses.replace(eq7, name="mine", dist="formation-mine"),
+                         r"^host b: run r1: law mine \(formation-mine .*\) is not usable here: no installed law 'mine'")):
+        hosts = Hosts(_Bridge(host), "r1", {"b": (2,)}, "[run]\n", RunOptions(), io.StringIO(), law)
+        hosts.present.add("b")
+        with pytest.raises(PlacementError, match=reason):
+            hosts.wait(1.0)  # what `formation run --place` does before it starts the world or any agent
+    same = Hosts(_Bridge(host), "r1", {"b": (2,)}, "[run]\n", RunOptions(), io.StringIO(), eq7)
+    same.present.add("b")
+    same.wait(1.0)
+    assert host.runs == {} and not (tmp_path / "work" / "r1").exists()
