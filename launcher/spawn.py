@@ -42,6 +42,7 @@ import setproctitle
 
 import recording
 from bus.lifecycle import die_with_launcher
+from scenario import laws
 
 # What the children import (not their __main__ modules: runpy runs those afresh, and warns
 # about one already imported).
@@ -214,6 +215,7 @@ def serve(fd: int, preload: list[str]) -> Job | None:
     for name in preload:
         importlib.import_module(name)
     recording.warm_up()
+    laws.installed()  # the entry-point scan (15 ms) once, not in each child that loads a scenario
     gc.collect()
     gc.freeze()  # the preloaded objects go to a generation the collector never touches: fewer pages copied
     sock = socket.socket(fileno=fd)
