@@ -91,7 +91,8 @@ def run_reference(scenario, steps: int | None = None, faults=None) -> Trajectori
                 states[r] = agent_step.follow(params[r], states[r], i, evading)
         if start:
             ccut = schedule.comm_cut(k)
-            heard = {p.id: tuple(j for j in p.comm if (p.id, j) not in ccut and j not in killed and j not in failed) for p in params}
+            gone = killed | set(failed)
+            heard = {p.id: tuple(j for j in p.comm if (p.id, j) not in ccut and j not in gone) for p in params}
             result = algorithm1(proposals, heard, sc.agreement_rounds)[-1]
             for r, p in enumerate(params):
                 states[r] = agent_step.agree(p, agent_step.joined(states[r], k), result[p.id])

@@ -425,6 +425,8 @@ def _print_summary(s: dict, run_dir: Path, stream: TextIO) -> None:
     w(f"{s['scenario']}: {s['status']}" + (f" ({s['failure']})" if s["failure"] else "") + "\n")
     for reason in s.get("degraded", []):
         w(f"  DEGRADED: {reason}\n")
+    for agent, reason in ((s.get("faults") or {}).get("law_failures") or {}).items():
+        w(f"  law failure: agent {agent}: {reason}\n")
     w(f"  steps {s['steps']}, simulated {s['sim_time']:.3f} s, wall {s['wall_time']:.1f} s")
     if s["steps_per_second"]:
         w(f", {s['steps_per_second']:,.0f} steps/s")

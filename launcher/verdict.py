@@ -13,6 +13,10 @@ DEGRADED_EXIT = 4  # exit code of a run that ended safely but degraded (README's
 def degraded_reasons(summary: dict) -> list[str]:
     """Why a safe run that ran to its end was not clean; empty when it was."""
     reasons: list[str] = []
+    failed = (summary.get("faults") or {}).get("law_failures") or {}
+    if failed:  # docs/laws.md: each stopped in place from the step its law failed
+        reasons.append(f"the control law failed in agent(s) {', '.join(sorted(failed, key=int))}, "
+                       f"which stopped in place: {next(iter(failed.values()))}")
     return reasons
 
 

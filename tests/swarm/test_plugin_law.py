@@ -35,12 +35,14 @@ def test_the_linear_law_runs_as_a_swarm_equal_to_the_reference(tmp_path):
 def test_a_failing_law_stops_its_agent_with_the_reason_and_the_run_goes_on(tmp_path, law_plugins):
     path = _scenario(tmp_path, "broken")
     got = run_scenario(path, tmp_path / "run")
-    assert got.returncode == 0, got.stderr
+    assert got.returncode == 4, got.stderr  # degraded: safe, but two agents stopped
     assert "Traceback" not in got.stdout + got.stderr
     summary = json.loads((tmp_path / "run" / "summary.json").read_text())
     reason = "law broken raised ZeroDivisionError: the test law divides by zero"
     assert summary["faults"]["law_failures"] == {"2": reason, "4": reason}  # they follow two agents each
-    assert summary["steps"] == 100 and summary["faults"]["deaths"] == 0
+    assert summary["steps"] == 100 and summary["faults"]["deaths"] == 0 and summary["status"] == "degraded"
+    assert summary["degraded"][0].startswith("the control law failed in agent(s) 2, 4, which stopped in place")
+    assert f"law failure: agent 2: {reason}" in got.stdout + got.stderr
     tr = read_trajectories(tmp_path / "run")
     ref = run_reference(load(path))
     assert ref.law_failures == {2: reason, 4: reason}
