@@ -138,6 +138,8 @@ class Agent(Protocol):
 
     def _guarded(self, work, *args) -> None:
         with self.lock:
+            if self.law_failure:  # stopped in place: it neither steps nor takes part in Algorithm 1
+                return
             try:
                 work(*args)
             except Exception as exc:  # a bug here must end the process, not hang the world
@@ -238,13 +240,14 @@ class Agent(Protocol):
 
     def _law_failed(self, msg: wire.Sensing, reason: str) -> None:
         """Its law failed: the world learns why (instead of this step's command) and stops it
-        in place; the process ends as after a stop, exit 0, with the reason in its log."""
+        in place. The process does nothing more but stays until the run's stop (exit 0, the
+        reason in its log): its liveliness token going before the world has read the reason
+        would be counted as a death."""
         self.law_failure = reason
         log.error("%s: %s at step %d; it stops", self.name, reason, msg.step)
         self.rec.text(msg.step, f"{self.name}: {reason} at step {msg.step}; it stops", level="ERROR")
         self.seq += 1
         self.cmd_pub.put(wire.encode(wire.LawFailure(self.name, self.seq, msg.t, msg.step, reason)))
-        self._halt()
 
     def run(self, conf: zenoh.Config) -> int:
         signal.signal(signal.SIGTERM, self.on_signal)
