@@ -81,6 +81,18 @@ class Command(Message):
 
 
 @dataclass(frozen=True)
+class LawFailure(Message):
+    """Agent i -> world, on its command key instead of the command for step k: its control
+    law failed (raised, or returned no finite (dim,) velocity); it stops in place for the
+    rest of the run. `reason` is one line."""
+
+    TYPE: ClassVar[str] = "law-failure"
+    SPEC: ClassVar[dict[str, str]] = {"step": "int", "reason": "str"}
+    step: int
+    reason: str
+
+
+@dataclass(frozen=True)
 class Round(Message):
     """Agent i -> its communication neighbours: its value in round k of an Algorithm 1
     agreement instance (max-consensus on σ and θ)."""
@@ -185,7 +197,8 @@ class HostStart(Message):
     TYPE: ClassVar[str] = "host-start"
     SPEC: ClassVar[dict[str, str]] = {"run": "str", "scenario": "str", "sha256": "str", "agents": "ids",
                                       "restart": "int", "mode": "str", "startup_timeout": "float",
-                                      "log_level": "str", "command_max_age": "float", "stream": "str"}
+                                      "log_level": "str", "command_max_age": "float", "stream": "str",
+                                      "law": "str", "law_dist": "str", "law_version": "str"}
     MAX_PAYLOAD: ClassVar[int] = 1 << 20
     run: str
     scenario: str
@@ -197,6 +210,23 @@ class HostStart(Message):
     log_level: str  # the run's options, as the launcher's own agents get them (scenario.modes)
     command_max_age: float
     stream: str  # a live view's gRPC URL, "" for none
+    law: str = ""  # the scenario's control law, and the distribution and version that provide it
+    law_dist: str = ""
+    law_version: str = ""
+
+
+@dataclass(frozen=True)
+class HostCheck(Message):
+    """Launcher -> host, before anything of run `run` starts: has it law `law` from
+    distribution `law_dist` at `law_version`? Answered with a HostCheck of its own, or an
+    error that names the law."""
+
+    TYPE: ClassVar[str] = "host-check"
+    SPEC: ClassVar[dict[str, str]] = {"run": "str", "law": "str", "law_dist": "str", "law_version": "str"}
+    run: str
+    law: str
+    law_dist: str
+    law_version: str
 
 
 @dataclass(frozen=True)
@@ -255,8 +285,9 @@ class FileChunk(Message):
 
 
 TYPES: dict[str, type[Message]] = {
-    cls.TYPE: cls for cls in (Sensing, Command, Round, Evasion, Ack, Status, Progress, Stop, StopRequest,
-                              FaultRequest, FaultNotice, HostStart, HostSignal, HostCollect, ProcessState, FileChunk)
+    cls.TYPE: cls for cls in (Sensing, Command, LawFailure, Round, Evasion, Ack, Status, Progress, Stop, StopRequest,
+                              FaultRequest, FaultNotice, HostStart, HostCheck, HostSignal, HostCollect, ProcessState,
+                              FileChunk)
 }
 
 

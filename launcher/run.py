@@ -170,7 +170,7 @@ def launch(scenario, run_dir: Path, opts: RunOptions = RunOptions(), listen: lis
             token = router.liveliness().declare_token(keys.alive_launcher(run_id))
             stop_sub = router.declare_subscriber(keys.control_stop(run_id), lambda s: on_stop_request(s, sc.run.dim))
             if places:
-                hosts = Hosts(router, run_id, places, scenario_path.read_text(), opts, stream)
+                hosts = Hosts(router, run_id, places, scenario_path.read_text(), opts, stream, sc.control.resolved)
                 try:
                     hosts.wait(opts.startup_timeout, stop=lambda: bool(interrupted))
                 except PlacementError as exc:
@@ -425,6 +425,8 @@ def _print_summary(s: dict, run_dir: Path, stream: TextIO) -> None:
     w(f"{s['scenario']}: {s['status']}" + (f" ({s['failure']})" if s["failure"] else "") + "\n")
     for reason in s.get("degraded", []):
         w(f"  DEGRADED: {reason}\n")
+    for agent, reason in ((s.get("faults") or {}).get("law_failures") or {}).items():
+        w(f"  law failure: agent {agent}: {reason}\n")
     w(f"  steps {s['steps']}, simulated {s['sim_time']:.3f} s, wall {s['wall_time']:.1f} s")
     if s["steps_per_second"]:
         w(f", {s['steps_per_second']:,.0f} steps/s")
