@@ -70,6 +70,12 @@ class Agent(Protocol):
         self.round_clock: dict[int, list[float]] = {}  # instance -> wall time each round began
         self.a1_timing: list[dict] = []  # per instance: seconds per round and in all (the benchmark's)
         self.unrecorded: list[tuple[int, list]] = []  # (instance, round log) not recorded yet
+        # No agent left behind: the latest result is announced to the communication
+        # neighbours every retry period (and after it changed); theirs are adopted at the next step.
+        self.heard: list[tuple[int, wire.Agreed]] = []
+        self.announce_now = False
+        self.agreed_pub = None  # the publisher of the announcements, once the session is open
+        self.instances: dict[int, dict] = {}  # what this agent did in each instance (agent_<i>.json)
         # Algorithm 2's notices: those of neighbours not yet due, and the acks this agent waits for.
         self.notices: list[wire.Evasion] = []
         self.acks_pending: set[int] = set()
@@ -148,8 +154,15 @@ class Agent(Protocol):
         got = self._from_neighbour(sample, wire.Round)
         if got is not None and self.state is not None:
             # Comm faults act on Algorithm 1's rounds too: a lost round value is waited for
-            # ROUND_TIMEOUT, then the round goes on without it.
-            self._guarded(lambda: [self._on_round(*item) for item in self.links.offer(got[0], self.last_step, got)])
+            # ROUND_TIMEOUT, then the round goes on without it; a delayed one is held in wall
+            # time (lockstep holds the steps while an instance runs) and waited for.
+            self._guarded(lambda: [self._on_round(*item)
+                                   for item in self.links.offer(got[0], self.last_step, got, time.monotonic())])
+
+    def on_agreed(self, sample: zenoh.Sample) -> None:
+        got = self._from_neighbour(sample, wire.Agreed)
+        if got is not None and self.state is not None:
+            self._guarded(lambda: self.heard.extend(self.links.offer(got[0], self.last_step, got)))
 
     def on_status(self, sample: zenoh.Sample) -> None:
         got = self._from_neighbour(sample, wire.Status)
@@ -199,8 +212,12 @@ class Agent(Protocol):
         if err is not None:
             self.bad.drop(keys.sensing(self.run_id, self.id), err)
             return
-        for j, late in self.links.release(msg.step):
-            (self._on_round if isinstance(late, wire.Round) else self.apply_status)(j, late)
+        for j, late in self.links.release(msg.step) + self.links.release_timed(time.monotonic()):
+            if isinstance(late, wire.Agreed):
+                self.heard.append((j, late))
+            else:
+                (self._on_round if isinstance(late, wire.Round) else self.apply_status)(j, late)
+        self._take_announcements(msg.step)
         self.state, out = agent_step.step(self.params, self.state, msg)
         self.seq += 1
         cmd = wire.encode_command(self.name, self.seq, msg.t, msg.step, out.terms.v, *self.state.agreed,
@@ -208,6 +225,8 @@ class Agent(Protocol):
         self.proposal = (msg.step, out.proposal)
         if out.start_agreement:
             self.holds.add("agreement")
+            self.instances.setdefault(msg.step, {"instance": msg.step})["started"] = True
+        self._announce(msg)  # before the command: in lockstep it is there before the next step
         if out.evasion is not None:
             # Algorithm 2: the agents that sense i stop (or resume) following it from the
             # next step; i holds its command until each has said it has.
@@ -253,6 +272,7 @@ class Agent(Protocol):
         self.cmd_line = DelayLine(self.cmd_pub.put)
         status_pub = publisher(session, keys.status(rid, self.id))
         self.round_pub = publisher(session, keys.round_(rid, self.id))
+        self.agreed_pub = publisher(session, keys.agreed(rid, self.id))
         self.evasion_pub = publisher(session, keys.evasion(rid, self.id))
         self.ack_pub = publisher(session, keys.ack(rid, self.id))
         # Keep every declaration referenced for the life of the session.
@@ -260,6 +280,7 @@ class Agent(Protocol):
                     session.declare_subscriber(keys.sensing(rid, self.id), self.on_sensing)]
         declared += [session.declare_subscriber(keys.status(rid, j), self.on_status) for j in p.neighbours]
         declared += [session.declare_subscriber(keys.round_(rid, j), self.on_round) for j in p.comm]
+        declared += [session.declare_subscriber(keys.agreed(rid, j), self.on_agreed) for j in p.comm]
         declared += [session.declare_subscriber(keys.evasion(rid, j), self.on_evasion) for j in p.neighbours]
         declared += [session.declare_subscriber(keys.ack(rid, j), self.on_ack) for j in p.senses_me]
         declared.append(session.declare_subscriber(keys.faults(rid), self.on_fault))
@@ -302,7 +323,8 @@ class Agent(Protocol):
         timeout is looked at after every sensing too: in real time sensing comes every
         step, and a round whose neighbour never answers must still end."""
         if self.latest is None:
-            self.stop.wait(0.05 if self.consensus.busy else 0.2)
+            wait, due = (0.05 if self.consensus.busy else 0.2), self.links.next_timed()
+            self.stop.wait(wait if due is None else max(0.0, min(wait, due - time.monotonic())))
         else:
             payload = self.latest.take(0.2)
             if payload is not None:
@@ -310,6 +332,7 @@ class Agent(Protocol):
                     self._guarded(lambda: self.act_stale(payload))
                 else:
                     self.handle_sensing(payload)
+        self._guarded(self._release_timed)
         self._guarded(self._expire_round)
 
     def _finish(self) -> None:
@@ -323,6 +346,7 @@ class Agent(Protocol):
         (self.run_dir / f"{self.stem}.json").write_text(json.dumps(
             {"bad_messages": self.bad.counts, "links": self.links.counts, "last_step": self.last_step,
              "agreement_warnings": self.disagreements, "algorithm1": self.a1_timing,
+             "algorithm1_instances": [self.instances[k] for k in sorted(self.instances)],
              "stale_sensing": self.stale_sensing}))
 
 

@@ -112,14 +112,64 @@ class Protocol:
 
     # --- Algorithm 1 as message rounds --------------------------------------------------
 
-    def _join(self, instance: int) -> None:
+    def _join(self, instance: int, value: tuple[float, float] | None = None) -> None:
         """Take part in `instance` with the proposal of its step, or (real time, where an
-        agent can be past that step when it hears of it) of the newest step it answered."""
+        agent can be past that step when it hears of it) of the newest step it answered.
+        While an older instance runs here, a newer one waits until that ends (`_agreed`)."""
         self.state = agent_step.joined(self.state, instance)
-        step, proposal = self.proposal
-        done = self.consensus.start(instance, proposal if step >= instance else self.state.agreed)
+        if value is None:
+            step, proposal = self.proposal
+            value = proposal if step >= instance else self.state.agreed
+        c = self.consensus
+        done = c.start(instance, value)
+        if (c.current is not None and c.current.id == instance) or done is not None:
+            self.instances.setdefault(instance, {"instance": instance})["joined"] = self.last_step
         if done is not None:
             self._agreed(instance, done)
+
+    # --- no agent left behind: announcing and adopting the latest result --------------
+
+    def _announce(self, msg) -> None:
+        """Every retry period, and at the step after it changed, tell the communication
+        neighbours the latest result held (a neighbour that missed it adopts it)."""
+        latest = self.consensus.latest
+        if latest is None or self.agreed_pub is None or not (
+                self.announce_now or msg.step % self.params.retry_steps == 0):
+            return
+        self.announce_now = False
+        self.seq += 1
+        self.agreed_pub.put(wire.encode(wire.Agreed(self.name, self.seq, msg.t, msg.step, latest[0], *latest[1])))
+
+    def _take_announcements(self, step: int) -> None:
+        """Before step `step`: the neighbours' announcements of earlier steps (so that in
+        lockstep the step they apply from does not depend on when they arrived)."""
+        if not self.heard:
+            return
+        due = [(j, m) for j, m in self.heard if m.step < step]
+        self.heard = [(j, m) for j, m in self.heard if m.step >= step]
+        for j, m in due:
+            value = self.consensus.learn(m.instance, (m.sigma, m.theta))
+            if value is not None:
+                self._adopt(m.instance, value, step, j)
+
+    def _adopt(self, instance: int, value: tuple[float, float], step: int, sender: int | None) -> None:
+        """A neighbour holds a newer result (a later instance, or this one's larger max):
+        apply it from `step`, as if agreed in the rounds, and pass it on."""
+        before = self.state.agreed
+        self.state = agent_step.agree(self.params, agent_step.joined(self.state, instance), value)
+        self.agreed_at = self.last_step
+        self.announce_now = True
+        self.instances.setdefault(instance, {"instance": instance})["adopted"] = {
+            "step": step, "value": list(value), "from": sender}
+        text = (f"{self.name}: adopted (sigma, theta) = {value} of Algorithm 1 instance {instance} from step {step}"
+                + (f" (announced by agent {sender})" if sender is not None else "") + f"; it held {before}")
+        log.info("%s", text)
+        self.rec.text(max(step, 0), text)
+
+    def _release_timed(self) -> None:
+        """Round values a delay held in wall time that are due now."""
+        for j, late in self.links.release_timed(time.monotonic()):
+            self._on_round(j, late)
 
     def oldest_heard(self, up_to: int) -> int | None:
         """Real time: the oldest instance a neighbour started at a step up to `up_to` that
@@ -162,7 +212,8 @@ class Protocol:
     def _expire_round(self) -> None:
         """Bounded wait: a round that waited ROUND_TIMEOUT goes on without the values that
         did not come."""
-        if self.consensus.busy and time.monotonic() - self.round_began > ROUND_TIMEOUT:
+        if self.consensus.busy and time.monotonic() - self.round_began > ROUND_TIMEOUT + self.links.delay_seconds(
+                self.last_step):  # a delay is not a loss: a delayed value is waited for
             instance = self.consensus.current.id
             done = self.consensus.expire()
             if done is not None:
@@ -190,6 +241,17 @@ class Protocol:
             log.info("%s: agreed (sigma, theta) = %s at step %d", self.name, value, instance)
         self.state = agent_step.agree(self.params, self.state, value)
         self.agreed_at = self.last_step
+        self.instances.setdefault(instance, {"instance": instance}).update(
+            ended=self.last_step, value=list(value), missing=bool(finished.missing))
+        self.announce_now = True
+        pending = self.consensus.take_pending()  # a newer result announced meanwhile
+        if pending is not None:
+            self._adopt(*pending, self.last_step + 1, None)
+        queued = self.consensus.take_queued()  # an instance this agent started while this one ran
+        if queued is not None:
+            self._join(*queued)
+            if self.consensus.busy:
+                return  # its command still waits, for that one
         self._release("agreement")
         while self.deferred and not self.consensus.busy:
             self.act(self.deferred.pop(0))

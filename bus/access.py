@@ -8,10 +8,10 @@ access control (`access_control`, default deny) then lets each user do only what
 of the algorithm needs; the rules are built here from the scenario's graphs, with the key
 strings of `bus.keys`:
 
-- agent i puts only on its own keys (command, status, round, evasion, ack), declares only
-  its own liveliness token and its own status queryable, subscribes only to its own
+- agent i puts only on its own keys (command, status, round, agreed, evasion, ack), declares
+  only its own liveliness token and its own status queryable, subscribes only to its own
   sensing, its sensed neighbours' status and evasion notices, its communication
-  neighbours' rounds, the acks of the agents that sense it and the world's fault notices,
+  neighbours' rounds and results (agreed), the acks of the agents that sense it and the world's fault notices,
   and queries only its sensed neighbours' status;
 - the world puts sensing, progress and fault notices, reads every agent's command and
   liveness, and reads the control keys;
@@ -198,7 +198,7 @@ def grants(scenario, run: str) -> dict[str, dict[tuple[str, str], tuple[str, ...
     for i in scenario.ids:
         u = agent_user(i)
         sensed, sensing_me, comm = scenario.out_neighbours(i), scenario.in_neighbours(i), scenario.comm_neighbours(i)
-        publishes(u, [keys.command(run, i), keys.status(run, i), keys.round_(run, i),
+        publishes(u, [keys.command(run, i), keys.status(run, i), keys.round_(run, i), keys.agreed(run, i),
                       keys.evasion(run, i), keys.ack(run, i)])
         # The world reads every command with one wildcard subscriber; the router tells each
         # agent about it under that key (else agent i's publisher sees no subscriber).
@@ -207,6 +207,7 @@ def grants(scenario, run: str) -> dict[str, dict[tuple[str, str], tuple[str, ...
                    + [keys.status(run, j) for j in sensed]
                    + [keys.evasion(run, j) for j in sensed]
                    + [keys.round_(run, j) for j in comm]
+                   + [keys.agreed(run, j) for j in comm]
                    + [keys.ack(run, j) for j in sensing_me])
         # Its own status queryable: declared by it, queried through the router, answered by it.
         allow(u, "ingress", "declare_queryable", [keys.status(run, i)])

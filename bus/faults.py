@@ -10,7 +10,9 @@ Faults (scenario.Fault) on the comm layer, for the receiving agent `me`:
 - `loss`: on the chosen links (none: all), each message is lost with `probability`, drawn
   from a generator seeded by (scenario seed, me): a run is reproducible.
 - `delay`: on the chosen links, a message is held for ceil(seconds / dt) steps of the
-  receiver. With `commands = true` the agents' commands to the world are also held, on
+  receiver; one offered with the wall time `now` (Algorithm 1's round values, which an
+  agent waits for within one step in lockstep) for those steps' nominal time,
+  ceil(seconds / dt) dt seconds (`release_timed`). With `commands = true` the agents' commands to the world are also held, on
   the sending side, for `seconds` of wall time (`command_delay`, `DelayLine`): a slow
   link between the agents and the world.
 """
@@ -37,6 +39,7 @@ class LinkFilter:
         self.rng = np.random.default_rng(np.random.SeedSequence([int(seed) & 0xFFFFFFFF, int(me)]))
         self.faults: list = []
         self.held: list[tuple[int, int, object]] = []  # (release step, order, item)
+        self.timed: list[tuple[float, int, object]] = []  # (release wall time, order, item)
         self.counts = {"lost": 0, "delayed": 0}
         self.lock = threading.Lock()
         self._order = 0
@@ -77,8 +80,9 @@ class LinkFilter:
             return max((f.seconds for f, (k0, k1) in self.faults
                         if f.kind == "delay" and f.commands and k0 <= step < k1), default=0.0)
 
-    def offer(self, sender: int, step: int, item) -> list:
-        """`item` came from agent `sender` while the receiver is at `step`: what to deliver now."""
+    def offer(self, sender: int, step: int, item, now: float | None = None) -> list:
+        """`item` came from agent `sender` while the receiver is at `step`: what to deliver now.
+        With `now` (wall time, s) a delayed item is held in wall time (`release_timed`)."""
         with self.lock:
             if not self.faults:
                 return [item]
@@ -90,8 +94,36 @@ class LinkFilter:
                 return [item]
             self.counts["delayed"] += 1
             self._order += 1
-            self.held.append((step + hold, self._order, item))
+            if now is None:
+                self.held.append((step + hold, self._order, item))
+            else:
+                self.timed.append((now + hold * self.dt, self._order, item))
             return []
+
+    def release_timed(self, now: float) -> list:
+        """Items held in wall time that are due at `now`, in the order they arrived."""
+        with self.lock:
+            if not self.timed:
+                return []
+            due = sorted(h for h in self.timed if h[0] <= now)
+            self.timed = [h for h in self.timed if h[0] > now]
+            return [h[2] for h in due]
+
+    def next_timed(self) -> float | None:
+        """The wall time the next item held in wall time is due, or None."""
+        with self.lock:
+            return min((h[0] for h in self.timed), default=None)
+
+    def delay_seconds(self, step: int) -> float:
+        """The longest hold (s, ceil(seconds / dt) dt) a delay active at `step` puts on a
+        message to this agent: how much longer a round waits than with no delay."""
+        if not self.faults:
+            return 0.0
+        with self.lock:
+            holds = [int(math.ceil(f.seconds / self.dt - 1e-9)) for f, (k0, k1) in self.faults
+                     if f.kind == "delay" and k0 <= step < k1
+                     and (not f.links or any(self.me in link for link in f.links))]
+            return max(holds, default=0) * self.dt
 
     def release(self, step: int) -> list:
         """Held items due at `step`, in the order they arrived."""

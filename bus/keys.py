@@ -4,6 +4,7 @@
     formation/<run>/agent/<i>/cmd      agent i -> world: velocity command
     formation/<run>/agent/<i>/status   agent i -> agents that sense it: offset (queryable too)
     formation/<run>/agent/<i>/round    agent i -> its communication neighbours: Algorithm 1
+    formation/<run>/agent/<i>/agreed   agent i -> its communication neighbours: its latest Algorithm 1 result
     formation/<run>/agent/<i>/evasion  agent i -> agents that sense it: Algorithm 2 notices
     formation/<run>/agent/<i>/ack      agent i -> the agents it senses: notice applied
     formation/<run>/world/progress     world -> launcher
@@ -51,6 +52,10 @@ def status(run: str, agent: int) -> str:
 
 def round_(run: str, agent: int) -> str:
     return f"{ROOT}/{_check(run)}/agent/{int(agent)}/round"
+
+
+def agreed(run: str, agent: int) -> str:
+    return f"{ROOT}/{_check(run)}/agent/{int(agent)}/agreed"
 
 
 def evasion(run: str, agent: int) -> str:

@@ -94,6 +94,20 @@ class Round(Message):
 
 
 @dataclass(frozen=True)
+class Agreed(Message):
+    """Agent i -> its communication neighbours: the latest Algorithm 1 result it holds, the
+    instance (its start step) and the (σ, θ) agreed or adopted there; put every retry
+    period and after an adoption, at its step `step` (docs/obstacles-and-agreement.md)."""
+
+    TYPE: ClassVar[str] = "agreed"
+    SPEC: ClassVar[dict[str, str]] = {"step": "int", "instance": "int", "sigma": "float", "theta": "float"}
+    step: int
+    instance: int
+    sigma: float
+    theta: float
+
+
+@dataclass(frozen=True)
 class Evasion(Message):
     """Agent i -> the agents that sense it (Algorithm 2): from step+1 on, stop following me
     (evading = 1) or follow me again (0)."""
@@ -255,7 +269,7 @@ class FileChunk(Message):
 
 
 TYPES: dict[str, type[Message]] = {
-    cls.TYPE: cls for cls in (Sensing, Command, Round, Evasion, Ack, Status, Progress, Stop, StopRequest,
+    cls.TYPE: cls for cls in (Sensing, Command, Round, Agreed, Evasion, Ack, Status, Progress, Stop, StopRequest,
                               FaultRequest, FaultNotice, HostStart, HostSignal, HostCollect, ProcessState, FileChunk)
 }
 

@@ -4,15 +4,30 @@ same under zenoh and in a test; it imports no middleware.
 
 Instances are named by the step at which they started; every agent takes part in every
 instance (max-consensus needs all), joining when it first hears of one.
+
+Under faulty links an agent can miss an instance, or end it without every value. So each
+agent also holds its `latest` result, (instance, (σ, θ)), which its neighbours announce
+to each other (`learn`): a newer instance, or the same one with a higher value, is
+adopted. That is the max of Algorithm 1 carried on over (instance, rank) after the
+rounds, so once the links heal every agent holds the latest instance's max within one
+announcement per hop (docs/obstacles-and-agreement.md, "No agent left behind").
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable
 
-from core.agreement import max_round
+from core.agreement import max_round, rank
 
 Value = tuple[float, float]  # (σ, θ)
+Result = tuple[int, Value]  # (instance, its (σ, θ))
+
+
+def newer(a: Result | None, b: Result | None) -> bool:
+    """Whether result `a` supersedes `b`: a later instance, or the same with a higher value."""
+    if a is None:
+        return False
+    return b is None or (a[0], rank(a[1])) > (b[0], rank(b[1]))
 
 
 class Instance:
@@ -44,30 +59,77 @@ class MaxConsensus:
         self.inbox: dict[tuple[int, int], dict[int, Value]] = {}  # (instance, round) -> sender -> value
         self.finished: dict[int, Instance] = {}
         self.dropped: set[int] = set()  # instances left unfinished (`abandon`)
+        self.latest: Result | None = None  # the newest result held: finished here or adopted (`learn`)
+        self.queued: Result | None = None  # an instance to start once the current one ends (`start`)
+        self.pending: Result | None = None  # the newest announcement heard while busy (`learn`)
 
     @property
     def busy(self) -> bool:
         return self.current is not None
 
+    def _settled(self, instance: int) -> bool:
+        """Whether `instance` is over here: finished, left, or no newer than the latest result."""
+        return (instance in self.finished or instance in self.dropped
+                or (self.latest is not None and instance <= self.latest[0]))
+
     def heard_of(self) -> list[int]:
         """Instances neighbours have started that this agent has not joined yet."""
-        return sorted({inst for inst, _ in self.inbox if inst not in self.finished and inst not in self.dropped
+        return sorted({inst for inst, _ in self.inbox if not self._settled(inst)
                        and (self.current is None or inst != self.current.id)})
 
     def start(self, instance: int, value: Value) -> Value | None:
         """Join (or start) `instance` with this agent's own value; returns the agreed value
-        if that already completes it (neighbours' values may have arrived first)."""
-        if instance in self.finished or (self.current is not None and self.current.id == instance):
+        if that already completes it (neighbours' values may have arrived first).
+
+        While another instance runs, a newer one waits in `queued` until it ends (an agent
+        that joined an older instance late, and starts its own in the same step), and an
+        older one supersedes the current (`abandon`). It never raises."""
+        cur = self.current
+        if self._settled(instance) or (cur is not None and cur.id == instance):
             return None
-        if self.current is not None:
-            raise RuntimeError(f"instance {instance} started while {self.current.id} is still running")
+        if cur is not None and instance > cur.id:
+            if self.queued is None or instance >= self.queued[0]:
+                self.queued = (instance, value)
+            return None
+        if cur is not None:
+            self.abandon()
         self.current = Instance(instance, value)
         self.send(instance, 1, value)
         return self._advance()
 
+    def take_queued(self) -> Result | None:
+        """The instance `start` queued, once nothing runs and it is still to be run, or None."""
+        if self.current is not None or self.queued is None:
+            return None
+        queued, self.queued = self.queued, None
+        return None if self._settled(queued[0]) else queued
+
+    def learn(self, instance: int, value: Value) -> Value | None:
+        """A neighbour's latest result: returns the value to adopt when it supersedes this
+        agent's own (`newer`), else None. While an instance runs it is kept in `pending`
+        and weighed when that ends (`take_pending`)."""
+        got = (int(instance), (float(value[0]), float(value[1])))
+        if self.current is not None:
+            if newer(got, self.pending):
+                self.pending = got
+            return None
+        if not newer(got, self.latest):
+            return None
+        self.latest = got
+        return got[1]
+
+    def take_pending(self) -> Result | None:
+        """The announcement heard while busy, if it supersedes the result now held (adopted
+        here: `latest` is set), else None."""
+        if self.current is not None or self.pending is None:
+            return None
+        pending, self.pending = self.pending, None
+        return pending if self.learn(*pending) is not None else None
+
     def receive(self, instance: int, round_: int, sender: int, value: Value) -> Value | None:
         """A neighbour's round value; returns the agreed value when this completes the instance."""
-        if sender not in self.neighbours or instance in self.finished or instance in self.dropped:
+        if sender not in self.neighbours or (self._settled(instance)
+                                             and (self.current is None or instance != self.current.id)):
             return None
         # A neighbour goes on to an older instance only by abandoning the newer one it was in
         # (real time): what it sent of that one will never be followed up, so it is void.
@@ -107,6 +169,8 @@ class MaxConsensus:
             if cur.round == self.rounds:
                 self.finished[cur.id] = cur
                 self.current = None
+                if newer((cur.id, cur.value), self.latest):
+                    self.latest = (cur.id, cur.value)
                 return cur.value
             cur.round += 1
             self.send(cur.id, cur.round, cur.value)

@@ -67,7 +67,7 @@ def test_an_agent_that_joins_an_older_instance_late_and_starts_its_own_in_that_s
     # A delay of one step on the link from the left neighbour: its round value of instance
     # 4 (begun at step 4) reaches this agent only with the sensing of step 5, in which the
     # agent senses a passage and starts instance 5 itself.
-    delay = Fault(kind="delay", at=0.0, duration=1.0, seconds=SC.run.dt, links=((ME, LEFT),))
+    delay = Fault(kind="delay", at=0.0, duration=5 * SC.run.dt, seconds=SC.run.dt, links=((ME, LEFT),))  # steps 0-4
     agent = _agent(tmp_path, faults=[delay])
     try:
         for k in range(5):
@@ -78,14 +78,17 @@ def test_an_agent_that_joins_an_older_instance_late_and_starts_its_own_in_that_s
         agent.handle_sensing(_sensing(5, passage=True))
         assert agent.failure == [] and not agent.stop.is_set(), agent.failure
         assert agent.consensus.busy
-        # Both instances are taken part in, the older first; the command of step 5 waits.
-        for inst in (4, 5):
+        # Both instances are taken part in, the older first; the command of step 5 waits
+        # for the one it started.
+        for inst, value in ((4, (5.0, 0.0)), (5, (20.0, 0.0))):
+            assert agent.consensus.current.id == inst and agent.withheld is not None
             for r in range(1, SC.agreement_rounds + 1):
-                agent.on_round(_round(LEFT, inst, r, value=(5.0, 0.0)))
-                agent.on_round(_round(RIGHT, inst, r, value=(5.0, 0.0)))
-        assert agent.failure == [] and not agent.consensus.busy
+                agent.on_round(_round(LEFT, inst, r, value=value))
+                agent.on_round(_round(RIGHT, inst, r, value=value))
+            assert agent.failure == []
+        assert not agent.consensus.busy and agent.withheld is None
         assert [m.instance for m in agent.round_pub.sent if m.round == 1] == [4, 5]
-        assert agent.state.agreed == (5.0, 0.0)
+        assert agent.state.agreed == (20.0, 0.0)
         assert [wire.decode(c, wire.Command, SC.run.dim, agent.name).step for c in agent.commands] == [0, 1, 2, 3, 4, 5]
     finally:
         agent.rec.close()

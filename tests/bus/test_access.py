@@ -60,7 +60,7 @@ def agent_keys(sc):
     """key -> the only user that may put on it."""
     out = {}
     for i in sc.ids:
-        for k in (keys.command, keys.status, keys.round_, keys.evasion, keys.ack):
+        for k in (keys.command, keys.status, keys.round_, keys.agreed, keys.evasion, keys.ack):
             out[k(RUN, i)] = access.agent_user(i)
         out[keys.sensing(RUN, i)] = access.WORLD
     out[keys.progress(RUN)] = out[keys.faults(RUN)] = access.WORLD
@@ -79,6 +79,7 @@ def receivable(sc, user: str) -> set[str]:
             | {keys.status(RUN, j) for j in sc.out_neighbours(i)}
             | {keys.evasion(RUN, j) for j in sc.out_neighbours(i)}
             | {keys.round_(RUN, j) for j in sc.comm_neighbours(i)}
+            | {keys.agreed(RUN, j) for j in sc.comm_neighbours(i)}
             | {keys.ack(RUN, j) for j in sc.in_neighbours(i)})
 
 
