@@ -24,6 +24,7 @@ import zenoh
 import recording
 from bus import access, keys, wire
 from bus.session import free_tcp_endpoint, router_config, unix_endpoint
+from core.disagreement import summarize as agreement_summary
 from launcher.fault import FaultActions
 from launcher.live import LiveView
 from launcher.progress import progress_line
@@ -264,6 +265,7 @@ def launch(scenario, run_dir: Path, opts: RunOptions = RunOptions(), listen: lis
     merged = _merge(run_dir, stream)
     summary = _summary(sc, run_dir, run_id, children, t_launch, interrupted, failure, merged)
     summary["faults"] = _fault_summary(run_dir, children, lost)
+    summary["agreement"] = _agreement(sc, run_dir)
     if hosts is not None:
         hosts.annotate(summary)
     judge(summary)
@@ -390,6 +392,28 @@ def _summary(sc, run_dir: Path, run_id: str, children: list[Child], t_launch: fl
     return summary
 
 
+def _agreement(sc, run_dir: Path) -> dict | None:
+    """Algorithm 1 in this run, one entry per instance (core.disagreement.summarize): from
+    the world's intervals of disagreement and what each agent process wrote of each
+    instance; None for a scenario without passages (nothing starts an instance)."""
+    try:
+        world = json.loads((run_dir / "world.json").read_text()).get("agreement")
+    except (OSError, ValueError):
+        world = None
+    if world is None:
+        return None
+    records: dict[int, list[dict]] = {i: [] for i in sc.ids}
+    # agent_<i>.json, then its restarts' agent_<i>.r<n>.json in order
+    files = sorted(run_dir.glob("agent_*.json"), key=lambda f: (f.stem.split(".")[0], len(f.stem), f.stem))
+    for f in files:
+        try:
+            i = int(f.stem.split(".")[0].split("_")[1])
+            records.setdefault(i, []).extend(json.loads(f.read_text()).get("algorithm1_instances", []))
+        except (OSError, ValueError, IndexError):
+            continue
+    return agreement_summary(sc.ids, records, world["intervals"], world["bound_steps"], sc.run.dt)
+
+
 def _fault_summary(run_dir: Path, children: list[Child], lost: set[str]) -> dict:
     """The world's fault counters, the agents' lost/delayed messages, and the agents that
     died with no fault to kill them."""
@@ -488,6 +512,14 @@ def _print_summary(s: dict, run_dir: Path, stream: TextIO) -> None:
         w(f"  faults: {f.get('scheduled', 0)} scheduled, {f.get('live', 0)} live; agents died {f.get('deaths', 0)}, "
           f"rejoined {f.get('rejoins', 0)}, late {f.get('deadline_misses', 0)}; messages lost "
           f"{f['messages']['lost']}, delayed {f['messages']['delayed']}\n")
+    a = s.get("agreement")
+    if a is not None:
+        worst = a["longest"]
+        w(f"  agreement: {len(a['instances'])} instance(s); agents held different (sigma, theta) for "
+          f"{a['disagreement_steps']} step(s)"
+          + (f", the longest {worst['steps']} from t = {worst['t']:.3f} s (agents {worst['agents']}"
+             + (", to the end" if worst["to"] is None else "") + ")" if worst else "")
+          + f"; bound {a['bound_steps']} steps\n")
     if s["recording"]:
         w(f"  recording: {run_dir / s['recording']}   (view: rerun {run_dir / s['recording']})\n")
     else:

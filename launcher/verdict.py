@@ -13,6 +13,11 @@ DEGRADED_EXIT = 4  # exit code of a run that ended safely but degraded (README's
 def degraded_reasons(summary: dict) -> list[str]:
     """Why a safe run that ran to its end was not clean; empty when it was."""
     reasons: list[str] = []
+    a = summary.get("agreement") or {}
+    worst = a.get("longest")
+    if worst and worst["steps"] > a["bound_steps"]:  # Algorithm 1 left agents behind (issue 30)
+        reasons.append(f"agents held different (sigma, theta) for {worst['steps']} steps from t = {worst['t']:.3f} s "
+                       f"(agents {worst['agents']} behind), longer than the bound of {a['bound_steps']} steps")
     return reasons
 
 

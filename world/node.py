@@ -23,6 +23,8 @@ import recording
 from bus import keys, wire
 from bus.lifecycle import watch_launcher
 from bus.session import publisher
+from core.agreement import retry_steps
+from core.disagreement import Disagreement, agreement_bound
 from core.faults import FaultSchedule, sensed
 from core.kinematics import clip_speed, euler_step, gather, neighbour_index, obstacles_at, passage_rows, sense_around
 from scenario.modes import RunOptions
@@ -73,6 +75,9 @@ class World(FaultLog, Checks):
         self.sent_sensing: dict[int, bytes] = {}  # the step's sensing payload per agent (resend_sensing)
         self.resent = 0  # sensing messages sent again (world.json)
         self.stop_resent = 0  # stop messages sent again (world.json)
+        # Steps at which the agents held different (σ, θ) pairs (summary.json `agreement`).
+        self.split = Disagreement(scenario.ids) if scenario.passages else None
+        self.last_agreed: tuple | None = None  # (pairs, present) last observed
         self.init_checks(scenario)
 
     # --- callbacks (zenoh threads) ---------------------------------------------------
@@ -232,6 +237,11 @@ class World(FaultLog, Checks):
             self.note_clips(k, over)
         s = euler_step(s, v, self.sc.run.dt)
         self.recorder.record(k, s, v, agreed)
+        if self.split is not None and agreed is not None:  # the pairs applied at step k-1, by the agents not dead
+            present = set(self.health.present())
+            mask = np.array([i in present for i in self.sc.ids])
+            self.split.observe(k - 1, agreed, mask)
+            self.last_agreed = (agreed, mask)
         self.steps_done = k
         self.t_last = time.time()
         now = time.monotonic()
@@ -242,6 +252,14 @@ class World(FaultLog, Checks):
             self.t_flush = now
             self.recorder.flush(wait=False)  # on the recorder's thread: the loop goes on
         return s
+
+    def agreement_numbers(self) -> dict | None:
+        """world.json `agreement`: the bound (steps) and the intervals of disagreement."""
+        if self.split is None:
+            return None
+        sc = self.sc
+        return {"bound_steps": agreement_bound(retry_steps(sc.run.dt), sc.agreement_rounds),
+                "intervals": self.split.finish(max(self.steps_done - 1, 0), *(self.last_agreed or ()))}
 
     def publish_sensing(self, k: int, s: np.ndarray) -> None:
         sc = self.sc

@@ -37,6 +37,7 @@ def world_json(world, status: str, reason: str | None, unsafe: list[str], number
             "first": world.first_clip,
         },
         "assumptions": world.assumptions,
+        "agreement": world.agreement_numbers(),
     }
     if world.realtime is not None:
         stats["realtime"] = world.realtime

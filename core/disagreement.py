@@ -1,0 +1,132 @@
+"""What Algorithm 1 did in a run, for summary.json's `agreement` section. Pure: steps in,
+numbers out.
+
+- `Disagreement`: the steps at which the agents that are up held different (σ, θ) pairs,
+  as intervals, fed each step with the pair each agent applied (the world, from the
+  commands).
+- `agreement_bound`: how many steps an agent may stay on an older pair after the links
+  heal (docs/obstacles-and-agreement.md, "No agent left behind").
+- `summarize`: one entry per instance, from what each agent wrote of it (agent_<i>.json)
+  and the world's intervals.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from core.agreement import rank
+
+
+def agreement_bound(retry_steps: int, rounds: int) -> int:
+    """Steps within which, once the links heal, every agent holds the latest instance's
+    pair: the next announcement comes within one retry period, each hop takes a step (an
+    announcement is applied at the receiver's next step) and at most `rounds` hops lie
+    between any two agents; a second retry period covers late messages in real time."""
+    return 2 * int(retry_steps) + int(rounds)
+
+
+class Disagreement:
+    """Intervals [from, to) of steps at which the agents that are up held more than one
+    (σ, θ) pair. `behind` of an interval: the agents whose pair changed within (from, to],
+    i.e. those that were not on the pair all of them held at its end."""
+
+    def __init__(self, ids: tuple[int, ...]):
+        self.ids = tuple(ids)
+        self.intervals: list[dict] = []
+        self._open: dict | None = None
+        self._prev: np.ndarray | None = None
+        self._prev_up: np.ndarray | None = None
+
+    def observe(self, step: int, agreed: np.ndarray, up: np.ndarray) -> None:
+        """Step `step`: agreed (n, 2) the pair each agent applied, up (n,) bool who counts."""
+        prev, prev_up = self._prev, self._prev_up
+        if (prev is not None and self._open is None and np.array_equal(prev, agreed)
+                and np.array_equal(prev_up, up)):
+            return  # nothing changed: the common case, every step
+        changed = np.zeros(len(self.ids), dtype=bool) if prev is None else (prev != agreed).any(axis=1)
+        self._prev, self._prev_up = agreed.copy(), up.copy()
+        rows = agreed[up]
+        split = len(rows) > 1 and bool((rows != rows[0]).any())
+        if self._open is not None:
+            self._open["behind"] |= {i for i, c, u in zip(self.ids, changed, up) if c and u}
+            if not split:
+                self._close(step)
+        elif split:
+            self._open = {"from": int(step), "behind": set()}
+
+    def _close(self, step: int | None) -> None:
+        iv, self._open = self._open, None
+        self.intervals.append({"from": iv["from"], "to": step, "steps": None if step is None else step - iv["from"],
+                               "behind": sorted(iv["behind"])})
+
+    def finish(self, steps_done: int, agreed: np.ndarray | None = None, up: np.ndarray | None = None) -> list[dict]:
+        """The intervals; one still open ends at `steps_done` (`to` None, `held`: each up
+        agent's pair at the end)."""
+        if self._open is not None:
+            iv, self._open = self._open, None
+            held = {}
+            if agreed is not None and up is not None:
+                held = {str(i): [float(a[0]), float(a[1])] for i, a, u in zip(self.ids, agreed, up) if u}
+            self.intervals.append({"from": iv["from"], "to": None, "steps": int(steps_done) - iv["from"],
+                                   "behind": sorted(iv["behind"]), "held": held})
+        return self.intervals
+
+
+def summarize(ids: tuple[int, ...], records: dict[int, list[dict]], intervals: list[dict], bound: int,
+              dt: float) -> dict:
+    """summary.json's `agreement`: `records` maps each agent to the instance records of its
+    processes (agent_<i>.json `algorithm1_instances`, a restart's after the first's)."""
+    by_instance: dict[int, dict[int, list[dict]]] = {}
+    for i, recs in records.items():
+        for r in recs:
+            by_instance.setdefault(int(r["instance"]), {}).setdefault(i, []).append(r)
+    starts = sorted(by_instance)
+    out = []
+    for n, k in enumerate(starts):
+        per = by_instance[k]
+        final = {}  # agent -> its last pair for this instance (adopted after ended)
+        for i, recs in per.items():
+            for r in recs:
+                if "ended" in r:
+                    final[i] = tuple(r["value"])
+                if "adopted" in r:
+                    final[i] = tuple(r["adopted"]["value"])
+        agreed = max(final.values(), key=rank) if final else None
+        in_time = sorted(i for i, recs in per.items()
+                         if any("ended" in r and tuple(r["value"]) == agreed for r in recs))
+        caught_up = {str(i): min(r["adopted"]["step"] for r in recs
+                                 if "adopted" in r and tuple(r["adopted"]["value"]) == agreed)
+                     for i, recs in per.items()
+                     if any("adopted" in r and tuple(r["adopted"]["value"]) == agreed for r in recs)}
+        never = sorted(i for i in ids if i not in in_time and str(i) not in caught_up)
+        end = starts[n + 1] if n + 1 < len(starts) else None
+        mine = [iv for iv in intervals if iv["from"] >= k and (end is None or iv["from"] < end)]
+        out.append({
+            "start_step": k, "t": k * dt,
+            "started_by": sorted(i for i, recs in per.items() if any(r.get("started") for r in recs)),
+            "agreed": None if agreed is None else list(agreed),
+            "in_time": in_time, "caught_up": caught_up, "never": never,
+            "abandoned": agreed is None,  # left by every agent for an older one (real time)
+            "disagreement": [[iv["from"], iv["to"]] for iv in mine],
+            "disagreement_steps": sum(iv["steps"] for iv in mine),
+        })
+    before = [iv for iv in intervals if not starts or iv["from"] < starts[0]]
+    longest = max(intervals, key=lambda iv: iv["steps"], default=None)
+    return {
+        "bound_steps": bound, "bound_seconds": bound * dt,
+        "instances": out,
+        "disagreement_steps": sum(iv["steps"] for iv in intervals),
+        "disagreement_before_any_instance": [[iv["from"], iv["to"]] for iv in before],
+        "longest": None if longest is None else {
+            "from": longest["from"], "to": longest["to"], "steps": longest["steps"], "t": longest["from"] * dt,
+            "agents": longest["behind"] if longest["to"] is not None else sorted(
+                int(i) for i, pair in longest.get("held", {}).items()
+                if agreed_at_end(longest) is not None and tuple(pair) != agreed_at_end(longest))},
+    }
+
+
+def agreed_at_end(interval: dict) -> tuple[float, float] | None:
+    """Of an interval still open at the end: the highest-ranking pair held then (the one
+    the announcements carry on), or None."""
+    held = [tuple(p) for p in interval.get("held", {}).values()]
+    return max(held, key=rank) if held else None
