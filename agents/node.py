@@ -162,7 +162,9 @@ class Agent(Protocol):
     def on_agreed(self, sample: zenoh.Sample) -> None:
         got = self._from_neighbour(sample, wire.Agreed)
         if got is not None and self.state is not None:
-            self._guarded(lambda: self.heard.extend(self.links.offer(got[0], self.last_step, got)))
+            # Judged by the faults of the step it was sent at: in lockstep the receiver may
+            # not have begun that step yet, and where it stands must not decide.
+            self._guarded(lambda: self.heard.extend(self.links.offer(got[0], got[1].step, got)))
 
     def on_status(self, sample: zenoh.Sample) -> None:
         got = self._from_neighbour(sample, wire.Status)

@@ -82,7 +82,7 @@ def summarize(ids: tuple[int, ...], records: dict[int, list[dict]], intervals: l
             by_instance.setdefault(int(r["instance"]), {}).setdefault(i, []).append(r)
     starts = sorted(by_instance)
     out = []
-    for n, k in enumerate(starts):
+    for k in starts:
         per = by_instance[k]
         final = {}  # agent -> its last pair for this instance (adopted after ended)
         for i, recs in per.items():
@@ -99,17 +99,22 @@ def summarize(ids: tuple[int, ...], records: dict[int, list[dict]], intervals: l
                      for i, recs in per.items()
                      if any("adopted" in r and tuple(r["adopted"]["value"]) == agreed for r in recs)}
         never = sorted(i for i in ids if i not in in_time and str(i) not in caught_up)
-        end = starts[n + 1] if n + 1 < len(starts) else None
-        mine = [iv for iv in intervals if iv["from"] >= k and (end is None or iv["from"] < end)]
         out.append({
             "start_step": k, "t": k * dt,
             "started_by": sorted(i for i, recs in per.items() if any(r.get("started") for r in recs)),
             "agreed": None if agreed is None else list(agreed),
             "in_time": in_time, "caught_up": caught_up, "never": never,
             "abandoned": agreed is None,  # left by every agent for an older one (real time)
-            "disagreement": [[iv["from"], iv["to"]] for iv in mine],
-            "disagreement_steps": sum(iv["steps"] for iv in mine),
         })
+    # An interval belongs to the newest instance begun before it that some agent ended or
+    # adopted (one every agent left for an older one, in real time, decided nothing).
+    kept = [e["start_step"] for e in out if not e["abandoned"]]
+    for e in out:
+        later = [k for k in kept if k > e["start_step"]]
+        mine = [] if e["abandoned"] else [iv for iv in intervals
+                                          if iv["from"] >= e["start_step"] and (not later or iv["from"] < later[0])]
+        e["disagreement"] = [[iv["from"], iv["to"]] for iv in mine]
+        e["disagreement_steps"] = sum(iv["steps"] for iv in mine)
     before = [iv for iv in intervals if not starts or iv["from"] < starts[0]]
     longest = max(intervals, key=lambda iv: iv["steps"], default=None)
     return {
