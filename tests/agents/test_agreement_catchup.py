@@ -92,3 +92,59 @@ def test_an_agent_that_joins_an_older_instance_late_and_starts_its_own_in_that_s
         assert [wire.decode(c, wire.Command, SC.run.dim, agent.name).step for c in agent.commands] == [0, 1, 2, 3, 4, 5]
     finally:
         agent.rec.close()
+
+
+def _agreed_msg(sender: int, step: int, instance: int, value) -> _Sample:
+    msg = wire.Agreed(keys.sender_name(sender), 1, step * SC.run.dt, step, instance, *value)
+    return _Sample(keys.agreed("r", sender), wire.encode(msg))
+
+
+def test_an_agent_that_missed_an_instance_adopts_a_neighbours_result_from_its_next_step(tmp_path):
+    agent = _agent(tmp_path)
+    try:
+        for k in range(4):
+            agent.handle_sensing(_sensing(k))
+        agent.on_agreed(_agreed_msg(LEFT, 3, 2, (4.0, 0.0)))  # instance 2, which this agent never heard of
+        assert agent.state.agreed == (1.0, 0.0)  # not before its next step
+        agent.handle_sensing(_sensing(4))
+        assert agent.state.agreed == (4.0, 0.0) and not agent.consensus.busy
+        cmd = wire.decode(agent.commands[-1], wire.Command, SC.run.dim, agent.name)
+        assert (cmd.step, cmd.sigma) == (4, 4.0)
+        # ... and passes it on at once, then every retry period.
+        (said,) = agent.agreed_pub.sent
+        assert (said.step, said.instance, said.sigma, said.theta) == (4, 2, 4.0, 0.0)
+        assert agent.instances[2] == {"instance": 2, "adopted": {"step": 4, "value": [4.0, 0.0], "from": LEFT}}
+        agent.on_agreed(_agreed_msg(RIGHT, 4, 1, (8.0, 0.0)))  # an older instance: not adopted
+        agent.on_round(_round(RIGHT, 2, 1))  # a straggler of the adopted instance: not joined
+        for k in range(5, agent.params.retry_steps + 1):
+            agent.handle_sensing(_sensing(k))
+        assert agent.state.agreed == (4.0, 0.0) and not agent.consensus.busy
+        assert [m.step for m in agent.agreed_pub.sent] == [4, agent.params.retry_steps]
+    finally:
+        agent.rec.close()
+
+
+def test_in_lockstep_a_delayed_round_value_is_waited_for_not_lost(tmp_path, monkeypatch):
+    from agents import protocol
+    monkeypatch.setattr(protocol, "ROUND_TIMEOUT", 0.0)  # only the delay's own hold is waited for
+    delay = Fault(kind="delay", at=0.0, duration=1.0, seconds=0.01, links=((ME, LEFT),))
+    agent = _agent(tmp_path, faults=[delay])
+    try:
+        for k in range(6):
+            agent.handle_sensing(_sensing(k))
+        for r in range(1, SC.agreement_rounds + 1):
+            agent.on_round(_round(RIGHT, 5, r))
+            agent.on_round(_round(LEFT, 5, r))  # each held 10 ms
+        assert agent.consensus.busy
+        deadline = time.monotonic() + 5.0
+        while agent.consensus.busy and time.monotonic() < deadline:
+            agent._turn()
+        assert not agent.consensus.busy and agent.disagreements == 0, agent.consensus.finished[5].missing
+        assert agent.state.agreed == (2.0, 0.0) and agent.links.counts["delayed"] == SC.agreement_rounds
+    finally:
+        agent.rec.close()
+
+
+def test_the_announcement_crosses_the_wire_bit_exact():
+    msg = wire.Agreed("agent-2", 7, 0.5, 500, 312, np.nextafter(4.0, 5.0), -0.25)
+    assert wire.decode(wire.encode(msg), wire.Agreed, 2, "agent-2") == msg

@@ -69,12 +69,12 @@ def test_after_a_comm_fault_every_agent_holds_the_agreed_pair_within_the_bound(r
     a = summary["agreement"]
     bound = a["bound_steps"]
     assert bound == 2 * 50 + sc.agreement_rounds  # two retry periods of 0.25 s and a hop per round
-    healed = 0 if name == "none" else round(UNTIL / DT)
+    first = a["instances"][0]
+    healed = first["start_step"] if name == "none" else round(UNTIL / DT)
     steps, sigma, theta = _pairs(run_dir)
     after = steps > healed + bound
     assert (sigma[after] == 4.0).all() and (theta[after] == 0.0).all(), sigma[after][:3]
     # Every instance is accounted for; the first (near t = 1.57 s) names every agent.
-    first = a["instances"][0]
     assert 1.4 < first["t"] < 1.7 and first["agreed"] == [4.0, 0.0] and first["started_by"], first
     assert first["never"] == [] and set(first["in_time"]) | {int(i) for i in first["caught_up"]} == set(sc.ids)
     assert all(k <= healed + bound for k in first["caught_up"].values()), first
