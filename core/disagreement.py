@@ -98,12 +98,17 @@ def summarize(ids: tuple[int, ...], records: dict[int, list[dict]], intervals: l
                                  if "adopted" in r and tuple(r["adopted"]["value"]) == agreed)
                      for i, recs in per.items()
                      if any("adopted" in r and tuple(r["adopted"]["value"]) == agreed for r in recs)}
-        never = sorted(i for i in ids if i not in in_time and str(i) not in caught_up)
+        # One that missed it but took part in a newer instance is not left behind: the
+        # newer instance's entry accounts for it.
+        superseded = {str(i): min(k2 for k2 in starts if k2 > k and i in by_instance[k2])
+                      for i in ids if i not in in_time and str(i) not in caught_up
+                      and any(k2 > k and i in by_instance[k2] for k2 in starts)}
+        never = sorted(i for i in ids if i not in in_time and str(i) not in caught_up and str(i) not in superseded)
         out.append({
             "start_step": k, "t": k * dt,
             "started_by": sorted(i for i, recs in per.items() if any(r.get("started") for r in recs)),
             "agreed": None if agreed is None else list(agreed),
-            "in_time": in_time, "caught_up": caught_up, "never": never,
+            "in_time": in_time, "caught_up": caught_up, "superseded": superseded, "never": never,
             "abandoned": agreed is None,  # left by every agent for an older one (real time)
         })
     # An interval belongs to the newest instance begun before it that some agent ended or

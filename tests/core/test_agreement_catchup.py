@@ -101,3 +101,14 @@ def test_the_summary_accounts_for_every_instance_and_a_long_disagreement_degrade
     (reason,) = degraded_reasons(summary)
     assert "34 steps" in reason and "bound of 20 steps" in reason
     assert degraded_reasons({"agreement": summarize((1, 2, 3), records, intervals, 40, 0.01)}) == []
+
+
+def test_an_agent_that_missed_an_instance_for_a_newer_one_is_accounted_for_by_the_newer():
+    """Under loss two agents may start an instance a few steps apart; one that never heard
+    of the first took part in the second: superseded there, not left behind."""
+    records = {1: [{"instance": 5, "started": True, "joined": 5, "ended": 5, "value": [4.0, 0.0], "missing": True}],
+               2: [{"instance": 8, "started": True, "joined": 8, "ended": 8, "value": [4.0, 0.0], "missing": True}],
+               3: [{"instance": 8, "joined": 8, "ended": 8, "value": [4.0, 0.0], "missing": False}]}
+    first, second = summarize((1, 2, 3), records, [], 20, 0.01)["instances"]
+    assert first["in_time"] == [1] and first["superseded"] == {"2": 8, "3": 8} and first["never"] == []
+    assert second["in_time"] == [2, 3] and second["superseded"] == {} and second["never"] == [1]

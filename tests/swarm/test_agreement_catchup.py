@@ -76,7 +76,11 @@ def test_after_a_comm_fault_every_agent_holds_the_agreed_pair_within_the_bound(r
     assert (sigma[after] == 4.0).all() and (theta[after] == 0.0).all(), sigma[after][:3]
     # Every instance is accounted for; the first (near t = 1.57 s) names every agent.
     assert 1.4 < first["t"] < 1.7 and first["agreed"] == [4.0, 0.0] and first["started_by"], first
-    assert first["never"] == [] and set(first["in_time"]) | {int(i) for i in first["caught_up"]} == set(sc.ids)
+    # (Under loss two agents may start an instance each, a few steps apart: who missed the
+    # first but took part in the second is accounted for by the second.)
+    assert first["never"] == [] and set(first["in_time"]) | {int(i) for i in first["caught_up"]} | {
+        int(i) for i in first["superseded"]} == set(sc.ids)
+    assert [iv for iv in a["instances"] if not iv["abandoned"]][-1]["never"] == []
     assert all(k <= healed + bound for k in first["caught_up"].values()), first
     assert all(to is not None and to <= healed + bound + 1 for iv in a["instances"] for _, to in iv["disagreement"])
     assert a["disagreement_steps"] == sum(iv["disagreement_steps"] for iv in a["instances"])
