@@ -17,6 +17,11 @@ def degraded_reasons(summary: dict) -> list[str]:
     if failed:  # docs/laws.md: each stopped in place from the step its law failed
         reasons.append(f"the control law failed in agent(s) {', '.join(sorted(failed, key=int))}, "
                        f"which stopped in place: {next(iter(failed.values()))}")
+    a = summary.get("agreement") or {}
+    worst = a.get("longest")
+    if worst and worst["steps"] > a["bound_steps"]:  # Algorithm 1 left agents behind (issue 30)
+        reasons.append(f"agents held different (sigma, theta) for {worst['steps']} steps from t = {worst['t']:.3f} s "
+                       f"(agents {worst['agents']} behind), longer than the bound of {a['bound_steps']} steps")
     return reasons
 
 

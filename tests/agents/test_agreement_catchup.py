@@ -1,0 +1,150 @@
+"""Algorithm 1 at one agent under faulty links (issue 30), without processes: an agent that
+joins an older instance late and starts its own in the same step, a delayed round value in
+lockstep, and the announcements that let an agent left behind catch up."""
+
+import dataclasses
+import time
+
+import numpy as np
+import pytest
+
+from agents.node import Agent
+from agents.record import AgentRecorder
+from bus import keys, wire
+from bus.faults import DelayLine
+from core import step as agent_step
+from scenario import Fault, load
+from tests.conftest import SCENARIOS
+
+SC = load(SCENARIOS / "algorithm1-path6.toml")  # communication graph: the path 1-2-...-6
+ME, LEFT, RIGHT = 3, 2, 4
+
+
+class _Sample:
+    def __init__(self, key: str, payload: bytes):
+        self.key_expr, self.payload, self.kind = key, self, None
+        self._bytes = payload
+
+    def to_bytes(self):
+        return self._bytes
+
+
+class _Pub:
+    def __init__(self, cls):
+        self.cls, self.sent = cls, []
+
+    def put(self, payload):
+        self.sent.append(wire.decode(payload, self.cls, SC.run.dim, keys.sender_name(ME)))
+
+
+def _agent(tmp_path, mode="lockstep", faults=()):
+    sc = dataclasses.replace(SC, faults=tuple(faults))
+    a = Agent(sc, ME, "r", tmp_path, 5.0, mode=mode)
+    a.rec = AgentRecorder(tmp_path / "a.rrd", "r", ME, SC.run.dim, a.params.neighbours, SC.run.dt)
+    a.state = agent_step.initial_state(a.params, {j: SC.agent(j).offset for j in a.params.neighbours})
+    a.commands = []
+    a.cmd_line = DelayLine(a.commands.append)
+    a.round_pub = _Pub(wire.Round)
+    if hasattr(wire, "Agreed"):
+        a.agreed_pub = _Pub(wire.Agreed)
+    return a
+
+
+def _sensing(step: int, passage: bool = False) -> bytes:
+    none = np.zeros((0, SC.run.dim))
+    nb = SC.agent_params(ME).neighbours
+    passages = np.array([[0, 1.0, 0.0, 1.0, 0.0, 1.0, 1.0, 0.0]]) if passage else np.zeros((0, 8))
+    return wire.encode(wire.Sensing("world", step + 1, step * SC.run.dt, step, nb, np.ones((len(nb), SC.run.dim)),
+                                    (), none, none, none, np.zeros(0), none, passages))
+
+
+def _round(sender: int, instance: int, round_: int, value=(2.0, 0.0)) -> _Sample:
+    msg = wire.Round(keys.sender_name(sender), 1, instance * SC.run.dt, instance, round_, *value)
+    return _Sample(keys.round_("r", sender), wire.encode(msg))
+
+
+def test_an_agent_that_joins_an_older_instance_late_and_starts_its_own_in_that_step_goes_on(tmp_path):
+    # A delay of one step on the link from the left neighbour: its round value of instance
+    # 4 (begun at step 4) reaches this agent only with the sensing of step 5, in which the
+    # agent senses a passage and starts instance 5 itself.
+    delay = Fault(kind="delay", at=0.0, duration=5 * SC.run.dt, seconds=SC.run.dt, links=((ME, LEFT),))  # steps 0-4
+    agent = _agent(tmp_path, faults=[delay])
+    try:
+        for k in range(5):
+            agent.handle_sensing(_sensing(k))
+        agent.on_round(_round(LEFT, 4, 1))  # held by the delay
+        assert not agent.consensus.busy
+        time.sleep(3 * SC.run.dt)
+        agent.handle_sensing(_sensing(5, passage=True))
+        assert agent.failure == [] and not agent.stop.is_set(), agent.failure
+        assert agent.consensus.busy
+        # Both instances are taken part in, the older first; the command of step 5 waits
+        # for the one it started.
+        for inst, value in ((4, (5.0, 0.0)), (5, (20.0, 0.0))):
+            assert agent.consensus.current.id == inst and agent.withheld is not None
+            for r in range(1, SC.agreement_rounds + 1):
+                agent.on_round(_round(LEFT, inst, r, value=value))
+                agent.on_round(_round(RIGHT, inst, r, value=value))
+            assert agent.failure == []
+        assert not agent.consensus.busy and agent.withheld is None
+        assert [m.instance for m in agent.round_pub.sent if m.round == 1] == [4, 5]
+        assert agent.state.agreed == (20.0, 0.0)
+        assert [wire.decode(c, wire.Command, SC.run.dim, agent.name).step for c in agent.commands] == [0, 1, 2, 3, 4, 5]
+    finally:
+        agent.rec.close()
+
+
+def _agreed_msg(sender: int, step: int, instance: int, value) -> _Sample:
+    msg = wire.Agreed(keys.sender_name(sender), 1, step * SC.run.dt, step, instance, *value)
+    return _Sample(keys.agreed("r", sender), wire.encode(msg))
+
+
+def test_an_agent_that_missed_an_instance_adopts_a_neighbours_result_from_its_next_step(tmp_path):
+    agent = _agent(tmp_path)
+    try:
+        for k in range(4):
+            agent.handle_sensing(_sensing(k))
+        agent.on_agreed(_agreed_msg(LEFT, 3, 2, (4.0, 0.0)))  # instance 2, which this agent never heard of
+        assert agent.state.agreed == (1.0, 0.0)  # not before its next step
+        agent.handle_sensing(_sensing(4))
+        assert agent.state.agreed == (4.0, 0.0) and not agent.consensus.busy
+        cmd = wire.decode(agent.commands[-1], wire.Command, SC.run.dim, agent.name)
+        assert (cmd.step, cmd.sigma) == (4, 4.0)
+        # ... and passes it on at once, then every retry period.
+        (said,) = agent.agreed_pub.sent
+        assert (said.step, said.instance, said.sigma, said.theta) == (4, 2, 4.0, 0.0)
+        assert agent.instances[2] == {"instance": 2, "adopted": {"step": 4, "value": [4.0, 0.0], "from": LEFT}}
+        agent.on_agreed(_agreed_msg(RIGHT, 4, 1, (8.0, 0.0)))  # an older instance: not adopted
+        agent.on_round(_round(RIGHT, 2, 1))  # a straggler of the adopted instance: not joined
+        for k in range(5, agent.params.retry_steps + 1):
+            agent.handle_sensing(_sensing(k))
+        assert agent.state.agreed == (4.0, 0.0) and not agent.consensus.busy
+        assert [m.step for m in agent.agreed_pub.sent] == [4, agent.params.retry_steps]
+    finally:
+        agent.rec.close()
+
+
+def test_in_lockstep_a_delayed_round_value_is_waited_for_not_lost(tmp_path, monkeypatch):
+    from agents import protocol
+    monkeypatch.setattr(protocol, "ROUND_TIMEOUT", 0.0)  # only the delay's own hold is waited for
+    delay = Fault(kind="delay", at=0.0, duration=1.0, seconds=0.01, links=((ME, LEFT),))
+    agent = _agent(tmp_path, faults=[delay])
+    try:
+        for k in range(6):
+            agent.handle_sensing(_sensing(k))
+        for r in range(1, SC.agreement_rounds + 1):
+            agent.on_round(_round(RIGHT, 5, r))
+            agent.on_round(_round(LEFT, 5, r))  # each held 10 ms
+        assert agent.consensus.busy
+        deadline = time.monotonic() + 5.0
+        while agent.consensus.busy and time.monotonic() < deadline:
+            agent._turn()
+        assert not agent.consensus.busy and agent.disagreements == 0, agent.consensus.finished[5].missing
+        assert agent.state.agreed == (2.0, 0.0) and agent.links.counts["delayed"] == SC.agreement_rounds
+    finally:
+        agent.rec.close()
+
+
+def test_the_announcement_crosses_the_wire_bit_exact():
+    msg = wire.Agreed("agent-2", 7, 0.5, 500, 312, np.nextafter(4.0, 5.0), -0.25)
+    assert wire.decode(wire.encode(msg), wire.Agreed, 2, "agent-2") == msg
