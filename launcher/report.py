@@ -162,7 +162,8 @@ def _metrics_table(out: Path, sc, tr, dist: np.ndarray, err: np.ndarray, summary
         ("final formation error [m]", f"{err[-1]:.4f}"),
         ("formation error band [m]", f"{summary['formation_error_band']:.4f}"),
         ("convergence time [s]", f"{summary['convergence_time']:.3f}" if summary["convergence_time"] is not None else "never"),
-        ("Remark 2 bound [s]", f"{summary['remark2_bound']:.3f}"),
+        # Remark 2 is the built-in laws' (eq. 6-7); a plugin law has none
+        ("Remark 2 bound [s]", f"{summary['remark2_bound']:.3f}" if summary["remark2_bound"] is not None else "-"),
         ("largest step displacement [m]", f"{summary['max_step_displacement']:.5f}"),
     ]
     if summary.get("collisions") is not None:

@@ -2,6 +2,8 @@
 and a law that fails stops its agent with the reason in summary.json."""
 
 import json
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -11,7 +13,7 @@ from launcher.laws import check_scenario
 from recording.read import read_text_log, read_trajectories
 from scenario import laws, load
 from scenario.load import dumps
-from tests.conftest import run_scenario
+from tests.conftest import ROOT, run_scenario
 
 
 def _scenario(tmp_path, name):
@@ -30,6 +32,13 @@ def test_the_linear_law_runs_as_a_swarm_equal_to_the_reference(tmp_path):
     ref = run_reference(load(path))
     assert np.abs(tr.s - ref.s).max() <= 1e-9
     assert np.linalg.norm(tr.s[-1] - tr.s[0]) > 0.1  # the law moved them
+    # report and export take the run as any other
+    for args in (["report", str(tmp_path / "run")], ["export", str(tmp_path / "run"), "--csv", str(tmp_path / "t.csv")]):
+        done = subprocess.run([sys.executable, "-m", "launcher", *args], cwd=ROOT, capture_output=True, text=True,
+                              timeout=120)
+        assert done.returncode == 0, done.stderr
+    rows = np.loadtxt(tmp_path / "t.csv", delimiter=",", skiprows=1)
+    assert np.abs(rows[rows[:, 1] == 2][:, 2:] - tr.s[:, list(tr.ids).index(2)]).max() <= 1e-9
 
 
 def test_a_failing_law_stops_its_agent_with_the_reason_and_the_run_goes_on(tmp_path, law_plugins):
