@@ -13,7 +13,7 @@ from core import geometry
 from scenario.faults import parse_faults
 from scenario.fields import (ScenarioError, check_keys, fail, as_integer, as_number, as_positive, as_choice,
                              as_vector, as_edges)
-from scenario.model import AgentSpec, Control, Graph, Leader, Obstacle, Passage, RunSettings, Scenario
+from scenario.model import AgentSpec, Control, Graph, Leader, Obstacle, Passage, RunSettings, Scenario, WorldSettings
 
 
 
@@ -62,9 +62,34 @@ def _parse_passage(t: Any, where: str, dim: int) -> Passage:
                    **_given(t, where, {"thickness": as_positive, "rotation": as_number}))
 
 
+def _parse_world(t: Any) -> WorldSettings:
+    """`[world]`: the simulated world when absent (docs/ros2.md, robots in the loop)."""
+    check_keys(t, "world", set(), {"kind", "pose_topic", "cmd_topic", "pose_timeout", "pose_topics"})
+    for name in ("kind", "pose_topic", "cmd_topic"):
+        if name in t and not isinstance(t[name], str):
+            fail(f"world.{name}", f"expected a string, got {t[name]!r}")
+    overrides = t.get("pose_topics", {})
+    if not isinstance(overrides, dict):
+        fail("world.pose_topics", f"expected a table of agent id = topic, got {overrides!r}")
+    pose_topics = []
+    for key, topic in overrides.items():
+        if not key.isdigit():
+            fail(f"world.pose_topics.{key}", "keys are agent ids, as in 3 = \"/mocap/robot_3/pose\"")
+        if not isinstance(topic, str):
+            fail(f"world.pose_topics.{key}", f"expected a topic name, got {topic!r}")
+        pose_topics.append((int(key), topic))
+    return WorldSettings(**{k: t[k] for k in ("kind", "pose_topic", "cmd_topic") if k in t},
+                         **_given(t, "world", {"pose_timeout": as_positive}), pose_topics=tuple(sorted(pose_topics)))
+
+
+def _world_table(w: WorldSettings) -> dict:
+    return {"kind": w.kind, "pose_topic": w.pose_topic, "cmd_topic": w.cmd_topic, "pose_timeout": w.pose_timeout,
+            "pose_topics": {str(i): topic for i, topic in w.pose_topics}}
+
+
 def _parse(raw: dict) -> Scenario:
     check_keys(raw, "<top>", {"scenario", "control", "leader", "agent", "graph"},
-                {"obstacle", "passage", "sensing", "fault"})
+                {"obstacle", "passage", "sensing", "fault", "world"})
     s = check_keys(raw["scenario"], "scenario", {"name", "dim", "dt", "duration"}, {"seed"})
     if not isinstance(s["name"], str):
         fail("scenario.name", f"expected a string, got {s['name']!r}")
@@ -144,7 +169,7 @@ def _parse(raw: dict) -> Scenario:
     return Scenario(run=run, control=control, leader=leader, agents=tuple(agents), graph=graph,
                     obstacles=obstacles, passages=passages,
                     **{f"sensing_{k}": v for k, v in _given(sensing, "sensing", {"range": as_positive}).items()},
-                    faults=parse_faults(raw.get("fault", [])))
+                    faults=parse_faults(raw.get("fault", [])), world=_parse_world(raw.get("world", {})))
 
 
 def loads(text: str, source: str = "<string>") -> Scenario:
@@ -182,6 +207,8 @@ def _toml_value(v) -> str:
         return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
     if isinstance(v, (list, tuple)):
         return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    if isinstance(v, dict):  # an inline table; its keys are bare (agent ids)
+        return "{" + ", ".join(f"{k} = {_toml_value(x)}" for k, x in v.items()) + "}"
     raise TypeError(f"cannot write {v!r} as TOML")
 
 
@@ -215,6 +242,7 @@ def to_tables(sc: Scenario) -> dict:
         "passage": [{"center": p.center, "axis": p.axis, "length": p.length, "width": p.width,
                      "thickness": p.thickness, "rotation": p.rotation} for p in sc.passages],
         "fault": [f.as_table() for f in sc.faults],
+        "world": _world_table(sc.world),
     }
 
 

@@ -6,6 +6,7 @@ process starts. Positions are rows of `(n, m)` arrays ordered by agent id (`Scen
 
 from __future__ import annotations
 
+import re
 from collections import deque
 from dataclasses import dataclass, field
 from functools import cached_property
@@ -155,6 +156,62 @@ class Passage:
         return geometry.passage_walls(np.array(self.center), np.array(self.axis), self.length, self.width, self.thickness)
 
 
+WORLD_KINDS = ("sim", "ros2")  # the simulated world (default), or robots over ROS 2 (world/ros2.py)
+_ROS_NAME = re.compile(r"/?[A-Za-z_][A-Za-z0-9_]*(/[A-Za-z_][A-Za-z0-9_]*)*")  # a ROS 2 topic name
+
+
+@dataclass(frozen=True)
+class WorldSettings:
+    """`[world]`: what plays the world. `sim` simulates eq. (1); `ros2` reads each agent's
+    position from its robot's pose topic (geometry_msgs/msg/PoseStamped) and sends its
+    command to the robot's cmd topic (geometry_msgs/msg/Twist). `{id}` in a topic is the
+    agent's id; `pose_topics` overrides the pose topic of single agents (e.g. a motion
+    capture's names). A robot whose pose has not arrived for `pose_timeout` s gets a zero
+    Twist and stops, as its agent does, until its poses come back."""
+
+    kind: str = "sim"
+    pose_topic: str = "/agent_{id}/pose"
+    cmd_topic: str = "/agent_{id}/cmd_vel"
+    pose_timeout: float = 0.25  # s
+    pose_topics: tuple[tuple[int, str], ...] = ()  # (agent id, topic), the per-agent overrides
+
+    def __post_init__(self) -> None:
+        as_choice(self.kind, "world.kind", WORLD_KINDS)
+        if not self.pose_timeout > 0:
+            fail("world.pose_timeout", f"must be positive, got {self.pose_timeout}")
+        for name in ("pose_topic", "cmd_topic"):
+            template = getattr(self, name)
+            if "{id}" not in template:
+                fail(f"world.{name}", f"must hold {{id}}, one topic per agent, got {template!r}")
+            _check_topic(template.replace("{id}", "1"), f"world.{name}", template)
+        for i, topic in self.pose_topics:
+            _check_topic(topic, f"world.pose_topics.{i}", topic)
+
+    def check_agents(self, ids: set[int]) -> None:
+        """The per-agent overrides name agents of the scenario, and no two robots share a topic."""
+        for i, _ in self.pose_topics:
+            if i not in ids:
+                fail(f"world.pose_topics.{i}", f"no [[agent]] has id {i}")
+        for name, of in (("pose_topic", self.pose_topic_of), ("cmd_topic", self.cmd_topic_of)):
+            seen: dict[str, int] = {}
+            for i in sorted(ids):
+                if of(i) in seen:
+                    fail(f"world.{name}", f"agents {seen[of(i)]} and {i} share the topic {of(i)!r}")
+                seen[of(i)] = i
+
+    def pose_topic_of(self, agent_id: int) -> str:
+        return dict(self.pose_topics).get(agent_id, self.pose_topic.replace("{id}", str(agent_id)))
+
+    def cmd_topic_of(self, agent_id: int) -> str:
+        return self.cmd_topic.replace("{id}", str(agent_id))
+
+
+def _check_topic(topic: str, where: str, given: str) -> None:
+    if not _ROS_NAME.fullmatch(topic):
+        fail(where, f"not a ROS 2 topic name (letters, digits, '_' and '/', no token starting with a digit), "
+                    f"got {given!r}")
+
+
 @dataclass(frozen=True)
 class Graph:
     sensing: tuple[tuple[int, int], ...]
@@ -172,6 +229,7 @@ class Scenario:
     passages: tuple[Passage, ...] = ()
     sensing_range: float = 1.5
     faults: tuple[Fault, ...] = ()
+    world: WorldSettings = WorldSettings()
     source: str = field(default="<memory>", compare=False)
 
     def __post_init__(self) -> None:
@@ -218,6 +276,7 @@ class Scenario:
         self._check_obstacles()
         for k, f in enumerate(self.faults):
             check_fault(f, f"fault[{k}]", seen)
+        self.world.check_agents(seen)
         bound = leader_speed_bound(self.leader, self.agent(self.leader.id).start)
         if not bound < self.control.beta:
             fail(
