@@ -108,6 +108,10 @@ class World(FaultLog, Checks):
             if self.bad[kind] == 1:
                 log.warning("dropped a bad command on %s (%s); further ones are only counted", key, err)
             return
+        self.offer(agent, msg)
+
+    def offer(self, agent: int, msg: wire.Command) -> None:
+        """A valid command, to the loop (the ROS 2 world also forwards it to the robot)."""
         self.lockstep.offer(agent, msg)
 
     def _sender(self, key: str) -> tuple[int, str]:
@@ -199,11 +203,15 @@ class World(FaultLog, Checks):
         """Record s(0) and the start; returns s(0)."""
         log.info("%s", event)
         self.recorder.event(0, event)
-        s = self.sc.start
+        s = self.positions_at_start()
         self.recorder.record(0, s)
         self.t_first = time.time()
         self.t_progress = self.t_flush = time.monotonic()
         return s
+
+    def positions_at_start(self) -> np.ndarray:
+        """s(0): the scenario's starts (the ROS 2 world measures its robots' instead)."""
+        return self.sc.start
 
     def begin_step(self, k: int) -> None:
         """Before step k: faults due (live and scheduled) and what changed in health."""
@@ -230,7 +238,7 @@ class World(FaultLog, Checks):
         v, over = clip_speed(v, self.sc.control.max_speed)
         if over.any():
             self.note_clips(k, over)
-        s = euler_step(s, v, self.sc.run.dt)
+        s, v = self.actuate(k, s, v)
         self.recorder.record(k, s, v, agreed)
         self.steps_done = k
         self.t_last = time.time()
@@ -242,6 +250,11 @@ class World(FaultLog, Checks):
             self.t_flush = now
             self.recorder.flush(wait=False)  # on the recorder's thread: the loop goes on
         return s
+
+    def actuate(self, k: int, s: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """s(k) from s(k-1) and the velocities v(k-1): eq. (1); and the velocities that led
+        there. The ROS 2 world (world/ros2.py) sends them to robots and measures s(k) instead."""
+        return euler_step(s, v, self.sc.run.dt), v
 
     def publish_sensing(self, k: int, s: np.ndarray) -> None:
         sc = self.sc
