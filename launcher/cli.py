@@ -70,6 +70,8 @@ def _cmd_run(a: argparse.Namespace) -> int:
     if warning:
         sys.stderr.write(warning)
     sc = at_rate(load(a.scenario), opts.rate)
+    if sc.world.kind == "ros2" and opts.mode != "realtime":  # robots cannot wait for a lockstep
+        raise UserError(f"{a.scenario}: [world] kind = \"ros2\" runs in real time only: add --mode realtime")
     _warn(sc)
     try:
         places = parse_places(a.place or [], sc.ids)

@@ -105,3 +105,15 @@ def test_the_checker_sees_a_violation(tmp_path, monkeypatch):
     g = _graph()
     assert "world" in g["core"] and "agents" in g["world"] and "launcher" in g["agents"] and "world" in g["bus"]
     assert _imports(tmp_path / "core" / "__init__.py") - set(sys.stdlib_module_names) >= {"rerun"}
+
+
+ROS2_USERS_BELOW_THE_LAUNCHER = {"world/ros2.py"}  # the ROS 2 world; the bridge is a process of the launcher's
+
+
+def test_rclpy_is_imported_only_where_it_is_used():
+    """No module the fork server preloads, nor the simulated world or the agents, imports
+    rclpy (its import costs a quarter of a second of CPU and its threads must start in the
+    child): below the launcher, only the ROS 2 world's module does."""
+    users = {str(f.relative_to(ROOT)) for pkg in _packages() if LAYER[pkg] < LAYER["launcher"]
+             for f in (ROOT / pkg).rglob("*.py") if "rclpy" in _imports(f)}
+    assert users <= ROS2_USERS_BELOW_THE_LAUNCHER, users

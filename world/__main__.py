@@ -33,10 +33,20 @@ def main(argv=None) -> int:
         logging.basicConfig(level=opts.log_level, format="%(asctime)s world %(levelname)s %(message)s")
         sc = load(a.scenario)
         conf = client_config_from_args(a)
-    except (ScenarioError, ValueError, OSError) as exc:
+        world_run = run if sc.world.kind == "sim" else _ros2_run()
+    except (ScenarioError, ValueError, OSError, ImportError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    return run(conf, sc, a.run_id, a.run_dir, opts)
+    return world_run(conf, sc, a.run_id, a.run_dir, opts)
+
+
+def _ros2_run():
+    """The ROS 2 world's `run`: its module is the only one that imports rclpy."""
+    try:
+        from world.ros2 import run as ros2_run
+    except ImportError as exc:
+        raise ImportError(f"[world] kind = \"ros2\" needs the ros2 extra (pip install -e '.[ros2]'): {exc}") from None
+    return ros2_run
 
 
 if __name__ == "__main__":
