@@ -5,8 +5,8 @@ It is `world.node.World` in real time with two things changed. s(k) is measured:
 newest pose of each robot (geometry_msgs/msg/PoseStamped on its `[world]` pose topic, e.g.
 from motion capture). And each agent's command goes to its robot as
 geometry_msgs/msg/Twist on its cmd topic, clipped to `[control] max_speed`, when it
-arrives (as it applies from its arrival in the simulated world) and again at every tick
-(the robots' heartbeat: the newest command, or zero). The sensing
+arrives (as it applies from its arrival in the simulated world), and at a tick to each
+robot that got none since the last (a heartbeat: the newest command, or zero). The sensing
 (graph, ranges, obstacles), the command watchdog, health, the overload policy, the
 recording and the checks are the simulated world's, unchanged. A robot gets a zero Twist
 
@@ -141,6 +141,7 @@ class Ros2World(World):
         # meanwhile goes straight to its robot only then. The lock orders that against the
         # zero Twists of a tick and of the end.
         self.moving = np.zeros(scenario.n, dtype=bool)
+        self.forwarded = np.zeros(scenario.n, dtype=bool)  # a command went to the robot since the last tick
         self.moving_lock = threading.Lock()
 
     def run(self, conf: zenoh.Config) -> int:
@@ -200,12 +201,14 @@ class Ros2World(World):
         with self.moving_lock:
             if self.moving[r]:
                 self.robots.send_one(r, v[0])
+                self.forwarded[r] = True
 
     def actuate(self, k: int, s: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Measure s(k); clear the robots to move whose agent is up and whose pose is fresh,
-        and send each its agent's newest command (a zero Twist to the others): a heartbeat
-        at every tick. The velocities that led to s(k) are the loop's, zero for a robot
-        that was not cleared."""
+        and send a zero Twist to the others and its agent's newest command to each robot
+        that got none since the last tick (a heartbeat: every robot hears from the world
+        every tick). The velocities that led to s(k) are the loop's, zero for a robot that
+        was not cleared."""
         pos, arrived = self.robots.latest()
         now = time.time()
         applied = np.where(self.moving[:, None], v, 0.0)
@@ -218,8 +221,9 @@ class Ros2World(World):
         cmd[~moving] = 0.0
         cmd, _ = clip_speed(cmd, self.sc.control.max_speed)
         with self.moving_lock:
-            self.moving = moving
-            self.robots.send(cmd)
+            for r in np.flatnonzero(~moving | ~self.forwarded):  # each robot hears from us once a tick at least
+                self.robots.send_one(r, cmd[r])
+            self.moving, self.forwarded[:] = moving, False
         return pos, applied
 
     def _watch_poses(self, k: int, age: np.ndarray) -> None:
