@@ -145,7 +145,11 @@ class Ros2World(World):
         self.moving_lock = threading.Lock()
 
     def run(self, conf: zenoh.Config) -> int:
-        self.robots = Robots(self.sc)
+        try:
+            self.robots = Robots(self.sc)
+        except Exception as exc:  # rclpy's errors (RCLError, e.g. no writable ROS_LOG_DIR) are bare Exceptions
+            log.error("cannot start ROS 2: %s", exc)
+            return 1
         try:
             self.stop_robots()  # hold still until the run starts
             return super().run(conf)

@@ -116,7 +116,9 @@ def test_a_robot_whose_pose_stops_gets_a_zero_twist_within_the_bound(fig4_on_rob
     t_pause = next(x["t"] for x in lines if x.get("event") == "pause")
     t_resume = next(x["t"] for x in lines if x.get("event") == "resume")
     during = [x for x in lines if "v" in x and t_pause < x["t"] < t_resume]
-    first_zero = next(k for k, x in enumerate(during) if not any(x["v"]))
+    zeros = [k for k, x in enumerate(during) if not any(x["v"])]
+    assert zeros, "no zero Twist while the pose was lost"
+    first_zero = zeros[0]
     # The bound: pose_timeout after the last pose, plus the world's tick that sees it (10 ms)
     # and the way back; 0.15 s of room for a loaded machine, under the pause's 0.6 s.
     assert during[first_zero]["t"] - t_pause < POSE_TIMEOUT + 0.15
