@@ -136,11 +136,15 @@ def _cmd_check(a: argparse.Namespace) -> int:
 
 
 def _cmd_export(a: argparse.Namespace) -> int:
-    from launcher.export import export_csv
+    from launcher.export import export_csv, export_mcap
 
     read_run(a.run_dir)  # UserError: not a run folder
-    rows = export_csv(a.run_dir, a.csv)
-    print(f"{a.csv}: {rows} rows from {a.run_dir / 'recording.rrd'}")
+    if a.csv is not None:
+        rows = export_csv(a.run_dir, a.csv)
+        print(f"{a.csv}: {rows} rows from {a.run_dir / 'recording.rrd'}")
+    if a.mcap is not None:
+        counts = export_mcap(a.run_dir, a.mcap)
+        print(f"{a.mcap}: {sum(counts.values())} ROS 2 messages on {len(counts)} topics from {a.run_dir / 'recording.rrd'}")
     return 0
 
 
@@ -240,7 +244,9 @@ def parser() -> argparse.ArgumentParser:
 
     e = add("export", help="write a run's trajectories, read back from its recording")
     e.add_argument("run_dir", type=Path)
-    e.add_argument("--csv", type=Path, required=True, help="output file: t,agent,x,y[,z] per step")
+    e.add_argument("--csv", type=Path, help="output file: t,agent,x,y[,z] per step")
+    e.add_argument("--mcap", type=Path, help="output file: ROS 2 messages (CDR) in MCAP, for Foxglove and ros2 bag "
+                                             "(the ros2 extra; docs/ros2.md)")
     e.set_defaults(func=_cmd_export)
 
     rp = add("report", help="figures and a metrics table from a run's recording")
@@ -251,7 +257,10 @@ def parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    a = parser().parse_args(argv)
+    p = parser()
+    a = p.parse_args(argv)
+    if a.command == "export" and a.csv is None and a.mcap is None:
+        p.error("export: give --csv FILE, --mcap FILE or both")
     a.verbose, a.quiet = a.verbose + a.sub_verbose, a.quiet + a.sub_quiet
     try:
         return a.func(a)

@@ -17,17 +17,18 @@ import rerun as rr
 from core.reference import Trajectories
 
 
-def read_scalars(rrd: Path, entity_prefix: str, index: str = "step") -> dict[str, tuple[np.ndarray, np.ndarray]]:
+def read_scalars(rrd: Path, entity_prefix: str | tuple[str, ...], index: str = "step") -> dict[str, tuple[np.ndarray, np.ndarray]]:
     """entity path -> (index values (N,) int64, values (N, k) float64), on a sequence
-    timeline (`step`, or `a1_row` for Algorithm 1's rounds).
+    timeline (`step`, or `a1_row` for Algorithm 1's rounds), of the entities under one
+    prefix or several (one read).
 
     Values come back bit-exact: rerun stores Scalars as float64.
     """
-    prefix = "/" + entity_prefix.strip("/")
+    prefixes = ["/" + p.strip("/") for p in ((entity_prefix,) if isinstance(entity_prefix, str) else entity_prefix)]
     # The server runs in this process; keep it open until the table is materialised.
     with rr.server.Server(host="127.0.0.1", datasets={"run": [str(rrd)]}) as server:
         dataset = server.client().get_dataset("run")
-        table = dataset.filter_contents([prefix, f"{prefix}/**"]).reader(index=index).to_arrow_table()
+        table = dataset.filter_contents([q for p in prefixes for q in (p, f"{p}/**")]).reader(index=index).to_arrow_table()
     out = {}
     for f in table.schema:
         meta = f.metadata or {}
