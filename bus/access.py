@@ -15,7 +15,9 @@ strings of `bus.keys`:
   and queries only its sensed neighbours' status;
 - the world puts sensing, progress and fault notices, reads every agent's command and
   liveness, and reads the control keys;
-- the control user (`formation fault`, `formation stop`) alone puts on the control keys.
+- the control user (`formation fault`, `formation stop`) alone puts on the control keys;
+- the bridge user (`formation bridge ros2`) only reads: the world's state and the
+  launcher's liveliness token; it may put nothing.
 
 A denied message is dropped by the router without a word to the sender. The launcher's own
 session inside the router is no transport and is not filtered. A host daemon gives each run
@@ -41,6 +43,7 @@ from bus import keys
 
 WORLD = "world"
 CONTROL = "control"  # the launcher's control client: `formation fault`, `formation stop`
+BRIDGE = "bridge"  # `formation bridge ros2`: reads what it republishes, puts nothing
 SECRETS_DIR = "secrets"  # inside the run folder, 0700
 DICTIONARY = "router-users.txt"  # the router's user:password dictionary, 0600
 MAX_SESSIONS_SLACK = 16  # sessions beyond one per process: control clients, hosts, restarts
@@ -73,8 +76,8 @@ class Credential:
 
 
 def users(scenario, hosts: tuple[str, ...] = ()) -> tuple[str, ...]:
-    """Every user of a run: the world, each agent, the control client, each host."""
-    return (WORLD, *(agent_user(i) for i in scenario.ids), CONTROL, *(host_user(h) for h in hosts))
+    """Every user of a run: the world, each agent, the control client, the bridge, each host."""
+    return (WORLD, *(agent_user(i) for i in scenario.ids), CONTROL, BRIDGE, *(host_user(h) for h in hosts))
 
 
 def new_credential(user: str) -> Credential:
@@ -223,7 +226,8 @@ def grants(scenario, run: str) -> dict[str, dict[tuple[str, str], tuple[str, ...
         allow(u, "ingress", "declare_liveliness_subscriber", [keys.alive_launcher(run)])
         allow(u, "egress", "liveliness_token", [keys.alive_launcher(run)])
 
-    publishes(WORLD, [keys.sensing(run, i) for i in scenario.ids] + [keys.progress(run), keys.faults(run)])
+    publishes(WORLD, [keys.sensing(run, i) for i in scenario.ids]
+              + [keys.progress(run), keys.faults(run), keys.state(run)])
     subscribes(WORLD, [keys.all_commands(run), keys.control_fault(run)])
     allow(WORLD, "ingress", "liveliness_token", [keys.alive_world(run)])
     allow(WORLD, "ingress", "declare_liveliness_subscriber", [keys.alive_agents(run)])
@@ -237,6 +241,13 @@ def grants(scenario, run: str) -> dict[str, dict[tuple[str, str], tuple[str, ...
     allow(CONTROL, "egress", "liveliness_token", [keys.alive_all(run)])
     allow(CONTROL, "egress", "reply", [keys.alive_all(run)])
     allow(CONTROL, "ingress", "declare_liveliness_subscriber", [keys.alive_launcher(run)])
+
+    # The bridge: subscribe-only. It finds the launcher's token at start and stops when it goes.
+    subscribes(BRIDGE, [keys.state(run)])
+    allow(BRIDGE, "ingress", "liveliness_query", [keys.alive_launcher(run)])
+    allow(BRIDGE, "egress", "reply", [keys.alive_launcher(run)])
+    allow(BRIDGE, "ingress", "declare_liveliness_subscriber", [keys.alive_launcher(run)])
+    allow(BRIDGE, "egress", "liveliness_token", [keys.alive_launcher(run)])
     return out
 
 

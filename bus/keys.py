@@ -7,6 +7,7 @@
     formation/<run>/agent/<i>/evasion  agent i -> agents that sense it: Algorithm 2 notices
     formation/<run>/agent/<i>/ack      agent i -> the agents it senses: notice applied
     formation/<run>/world/progress     world -> launcher
+    formation/<run>/world/state        world -> a ROS 2 bridge: every agent's position, throttled, only when one listens
     formation/<run>/alive/agent/<i>    liveliness token of agent i (declared when ready)
     formation/<run>/alive/world        liveliness token of the world
     formation/<run>/alive/launcher     liveliness token of the launcher: status/stop find it, children and hosts stop when it goes
@@ -63,6 +64,10 @@ def ack(run: str, agent: int) -> str:
 
 def progress(run: str) -> str:
     return f"{ROOT}/{_check(run)}/world/progress"
+
+
+def state(run: str) -> str:
+    return f"{ROOT}/{_check(run)}/world/state"
 
 
 def alive_agent(run: str, agent: int) -> str:

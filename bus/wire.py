@@ -135,6 +135,20 @@ class Progress(Message):
 
 
 @dataclass(frozen=True)
+class State(Message):
+    """World -> a bridge (`formation bridge ros2`): the ground truth s(step) of every agent, in
+    the scenario's order, the velocities v(step-1) applied to reach it (after `max_speed`) and
+    each agent's (σ, θ). Sent only while a bridge listens, at most every STATE_PERIOD."""
+
+    TYPE: ClassVar[str] = "state"
+    SPEC: ClassVar[dict[str, str]] = {"step": "int", "s": "rows", "v": "rows", "agreed": "table"}
+    step: int
+    s: np.ndarray
+    v: np.ndarray
+    agreed: np.ndarray  # (n, 2): σ, θ
+
+
+@dataclass(frozen=True)
 class Stop(Message):
     """World -> agent: the run is over (or aborted, with the reason)."""
 
@@ -255,7 +269,7 @@ class FileChunk(Message):
 
 
 TYPES: dict[str, type[Message]] = {
-    cls.TYPE: cls for cls in (Sensing, Command, Round, Evasion, Ack, Status, Progress, Stop, StopRequest,
+    cls.TYPE: cls for cls in (Sensing, Command, Round, Evasion, Ack, Status, Progress, State, Stop, StopRequest,
                               FaultRequest, FaultNotice, HostStart, HostSignal, HostCollect, ProcessState, FileChunk)
 }
 

@@ -148,6 +148,29 @@ def _cmd_export(a: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_bridge(a: argparse.Namespace) -> int:
+    """Become `python -P -m bridge ros2 …` (exec: the same pid, Ctrl-C reaches it) with the
+    run's bridge credential, after checking the run is running and the extra is there."""
+    import importlib.util
+    import os
+
+    from launcher.rundir import SCENARIO_FILE, require_running
+    from launcher.secure import bridge_args
+
+    info = read_run(a.run_dir)  # UserError: not a run folder
+    require_running(info)
+    if importlib.util.find_spec("rclpy") is None:
+        raise UserError("the ROS 2 bridge needs the ros2 extra: pip install -e '.[ros2]' (docs/ros2.md)")
+    args = [sys.executable, "-P", "-m", "bridge", a.kind, "--scenario", str(info.run_dir / SCENARIO_FILE),
+            "--run-id", info.run_id, "--log-level", log_level(a.verbose, a.quiet)]
+    for endpoint in info.router:
+        args += ["--connect", endpoint]
+    args += bridge_args(info.run_dir)
+    sys.stdout.flush()
+    os.execv(sys.executable, args)
+    return 1  # not reached
+
+
 def _cmd_report(a: argparse.Namespace) -> int:
     from launcher.report import report
     from launcher.rundir import SCENARIO_FILE
@@ -248,6 +271,12 @@ def parser() -> argparse.ArgumentParser:
     e.add_argument("--mcap", type=Path, help="output file: ROS 2 messages (CDR) in MCAP, for Foxglove and ros2 bag "
                                              "(the ros2 extra; docs/ros2.md)")
     e.set_defaults(func=_cmd_export)
+
+    b = add("bridge", help="republish a running swarm live: `formation bridge ros2 DIR` (ROS 2 topics for rviz2, "
+                           "Foxglove, ros2 topic echo; the ros2 extra; docs/ros2.md)")
+    b.add_argument("kind", choices=["ros2"])
+    b.add_argument("run_dir", type=Path)
+    b.set_defaults(func=_cmd_bridge)
 
     rp = add("report", help="figures and a metrics table from a run's recording")
     rp.add_argument("run_dir", type=Path)

@@ -82,6 +82,20 @@ class RunAccess:
         access.remove_credentials(self.run_dir)
 
 
+def bridge_args(run_dir: Path) -> list[str]:
+    """`--credentials FILE` (the run's `bridge` user) and `--keys FILE` for a bridge process
+    (`formation bridge ros2`); FileNotFoundError if the run has no credentials (ended)."""
+    secrets = access.credentials_dir(run_dir)
+    path = access.credential_path(run_dir, access.BRIDGE)
+    if (secrets / OPEN_FILE).exists():  # a run that enforces nothing
+        args = []
+    elif not path.exists():
+        raise FileNotFoundError(f"{path}: no bridge credentials (has the run ended?)")
+    else:
+        args = ["--credentials", str(path)]
+    return args + (["--keys", str(tls_path(run_dir))] if tls_path(run_dir).exists() else [])
+
+
 def control_config(run_dir: Path, endpoints: list[str]) -> zenoh.Config:
     """A client session with the launcher's control credentials, read from the run folder
     (`formation fault`, `formation stop`). FileNotFoundError if the run has none (ended)."""

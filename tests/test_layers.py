@@ -18,8 +18,9 @@ import pytest
 
 from tests.conftest import ROOT
 
-LAYER = {"core": 0, "scenario": 1, "recording": 1, "bus": 2, "agents": 3, "world": 3, "launcher": 4, "bench": 4}
-SIBLINGS_APART = {("agents", "world"), ("world", "agents"), ("scenario", "recording")}
+LAYER = {"core": 0, "scenario": 1, "recording": 1, "bus": 2, "agents": 3, "world": 3, "bridge": 3, "launcher": 4, "bench": 4}
+SIBLINGS_APART = {("agents", "world"), ("world", "agents"), ("scenario", "recording"),
+                  ("bridge", "agents"), ("bridge", "world"), ("agents", "bridge"), ("world", "bridge")}
 PURE_EXTRA_FORBIDDEN = {"time", "logging", "threading", "zenoh", "rerun", "msgpack"}
 
 

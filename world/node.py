@@ -37,6 +37,7 @@ from world.recorder import WorldRecorder
 log = logging.getLogger("world")
 
 PROGRESS_PERIOD = 0.5  # s of wall time between progress messages
+STATE_PERIOD = 0.02  # s of wall time between state messages, while a bridge listens (50 Hz: a viewer's rate)
 STOP_RESEND_FOR = 5.0  # s the world keeps sending the stop to agents still up (see_agents_stop)
 
 
@@ -156,6 +157,8 @@ class World(FaultLog, Checks):
         with zenoh.open(conf) as session:
             self.pubs = {i: publisher(session, keys.sensing(self.run_id, i), drop_when_congested=True) for i in sc.ids}
             self.progress = session.declare_publisher(keys.progress(self.run_id))
+            # For a bridge; DROP: a slow bridge never holds the run up.
+            self.state_pub = publisher(session, keys.state(self.run_id), drop_when_congested=True)
             declared = [
                 session.declare_subscriber(keys.all_commands(self.run_id), self.on_command),
                 session.liveliness().declare_subscriber(keys.alive_agents(self.run_id), self.on_alive, history=True),
@@ -202,7 +205,7 @@ class World(FaultLog, Checks):
         s = self.sc.start
         self.recorder.record(0, s)
         self.t_first = time.time()
-        self.t_progress = self.t_flush = time.monotonic()
+        self.t_progress = self.t_flush = self.t_state = time.monotonic()
         return s
 
     def begin_step(self, k: int) -> None:
@@ -238,6 +241,9 @@ class World(FaultLog, Checks):
         if now - self.t_progress > PROGRESS_PERIOD:
             self.t_progress = now
             self.publish_progress()
+        if now - self.t_state > STATE_PERIOD:
+            self.t_state = now
+            self.publish_state(k, s, v, agreed)
         if now - self.t_flush > recording.FLUSH_PERIOD:
             self.t_flush = now
             self.recorder.flush(wait=False)  # on the recorder's thread: the loop goes on
@@ -274,6 +280,15 @@ class World(FaultLog, Checks):
         elapsed = self.t_last - self.t_first
         rate = k / elapsed if elapsed > 0 else 0.0
         self.progress.put(wire.encode(wire.Progress("world", k, k * self.sc.run.dt, k - 1, K, rate)))
+
+    def publish_state(self, k: int, s: np.ndarray, v: np.ndarray, agreed: np.ndarray | None) -> None:
+        """The state of step k for a bridge, if one listens (the router tells the publisher):
+        nothing is encoded or sent otherwise, and nothing the run computes depends on it."""
+        if not self.state_pub.matching_status.matching:
+            return
+        if agreed is None:
+            agreed = np.tile([1.0, 0.0], (self.sc.n, 1))
+        self.state_pub.put(wire.encode(wire.State("world", 0, k * self.sc.run.dt, k, s, v, agreed)))
 
     def finish(self) -> None:
         """Tell the agents to stop, flush the recording, write world.json."""

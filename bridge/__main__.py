@@ -1,0 +1,36 @@
+"""`python -m bridge ros2 --scenario FILE --run-id R --connect ENDPOINT --credentials FILE`
+
+Started by `formation bridge ros2 DIR` (launcher/cli.py), which reads the run folder. The
+credentials file (0600) is the run's `bridge` credential (docs/security.md)."""
+
+import argparse
+import logging
+import sys
+from pathlib import Path
+
+from bus.session import add_connect_arg, client_config_from_args
+from scenario import ScenarioError, load
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(prog="python -m bridge", description="Republish a running swarm over ROS 2.")
+    p.add_argument("kind", choices=["ros2"])
+    p.add_argument("--scenario", required=True, type=Path)
+    p.add_argument("--run-id", required=True)
+    p.add_argument("--log-level", default="INFO")
+    add_connect_arg(p)
+    a = p.parse_args(argv)
+    logging.basicConfig(level=a.log_level, format="%(asctime)s bridge %(levelname)s %(message)s")
+    try:
+        sc = load(a.scenario)
+        conf = client_config_from_args(a)
+    except (ScenarioError, ValueError, OSError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    from bridge.ros2 import run  # rclpy: imported here only
+
+    return run(conf, sc, a.run_id)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
