@@ -40,15 +40,13 @@ def export_mcap(run_dir: Path, out: Path) -> dict[str, int]:
         raise UserError(f"--mcap needs the ros2 extra: pip install -e '.[ros2]' ({exc})") from None
     from recording import dt_nanoseconds
     from recording import rosview as rv
-    from recording.read import read_scalars
+    from recording.read import read_run_series
     from scenario import load
 
     run_dir = Path(run_dir)
     sc = load(run_dir / SCENARIO_FILE)
-    tr = read_trajectories(run_dir)
-    rrd = run_dir / "recording.rrd"
-    series = read_scalars(rrd, ("metrics/min_distance", "metrics/formation_error",
-                                *(f"agents/{i}/law/v" for i in tr.ids)))
+    tr, series = read_run_series(run_dir, ("metrics/min_distance", "metrics/formation_error",
+                                           *(f"agents/{i}/law/v" for i in sc.ids)))
     dt_ns = dt_nanoseconds(sc.run.dt)
     steps = np.rint(tr.t / sc.run.dt).astype(np.int64)
     ts = get_typestore(Stores(ROS_STORE))

@@ -52,12 +52,28 @@ def read_scalars(rrd: Path, entity_prefix: str | tuple[str, ...], index: str = "
 
 def read_trajectories(run_dir: Path) -> Trajectories:
     """Ground-truth positions of every agent at every recorded step, from recording.rrd."""
+    rrd, dt = _merged(run_dir)
+    return trajectories(rrd, read_scalars(rrd, "world/truth"), dt)
+
+
+def _merged(run_dir: Path) -> tuple[Path, float]:
+    """The run's merged recording and its dt (FileNotFoundError if the run has none)."""
     run_dir = Path(run_dir)
     rrd = run_dir / "recording.rrd"
     if not rrd.is_file():
         raise FileNotFoundError(f"{rrd}: no merged recording (did the run finish?)")
-    world = json.loads((run_dir / "world.json").read_text())
-    series = read_scalars(rrd, "world/truth")
+    return rrd, json.loads((run_dir / "world.json").read_text())["dt"]
+
+
+def read_run_series(run_dir: Path, entity_prefixes: tuple[str, ...]) -> tuple[Trajectories, dict]:
+    """`read_trajectories` and `read_scalars` of more entities, in one read of the recording."""
+    rrd, dt = _merged(run_dir)
+    series = read_scalars(rrd, ("world/truth", *entity_prefixes))
+    return trajectories(rrd, {e: v for e, v in series.items() if e.startswith("/world/truth/")}, dt), series
+
+
+def trajectories(rrd: Path, series: dict, dt: float) -> Trajectories:
+    """The positions in the `world/truth/agent_<i>` series of `read_scalars`."""
     by_id = {int(e.rsplit("_", 1)[1]): v for e, v in series.items()}
     if not by_id:
         raise ValueError(f"{rrd}: holds no world/truth positions")
@@ -67,8 +83,7 @@ def read_trajectories(run_dir: Path) -> Trajectories:
         if not np.array_equal(by_id[i][0], steps):
             raise ValueError(f"{rrd}: agent {i} was recorded at other steps than agent {ids[0]}")
     s = np.stack([by_id[i][1] for i in ids], axis=1)
-    return Trajectories(steps * world["dt"], s, ids)
-
+    return Trajectories(steps * dt, s, ids)
 
 
 def read_text_log(rrd: Path, entity: str) -> list[str]:

@@ -104,12 +104,19 @@ def _forge(run_dir, rid, sc, forged: list, stop: threading.Event):
     return session, sub
 
 
+WANT = 20  # poses per agent over ROS 2, and states the forger acted on, before the run is stopped
+
+
 @pytest.fixture(scope="module")
 def bridged(tmp_path_factory, ros_env):
-    """Fig. 5's set-up for 2 s in lockstep; once it steps, `formation bridge ros2` joins and a
-    forger holding the bridge's credential acts on every state it gets."""
+    """Fig. 5's set-up in lockstep; once it steps, `formation bridge ros2` joins and a forger
+    holding the bridge's credential acts on every state it gets. When the test's subscriber
+    has WANT poses of every agent, `formation stop` ends the run (however loaded the machine,
+    the bridge joins a run under way)."""
+    from launcher.control import stop as stop_run
+
     tmp = tmp_path_factory.mktemp("ros2")
-    path = variant(SCENARIOS / "paper-fig5.toml", tmp / "fig5.toml", duration="2.0")
+    path = variant(SCENARIOS / "paper-fig5.toml", tmp / "fig5.toml", duration="30.0")
     sc = load(path)
     run_dir = tmp / "run"
     listener = Poses(sc.ids)
@@ -123,11 +130,15 @@ def bridged(tmp_path_factory, ros_env):
         bridge = subprocess.Popen([sys.executable, "-m", "launcher", "bridge", "ros2", str(run_dir)], cwd=ROOT,
                                   stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         forger = _forge(run_dir, rid, sc, forged, stop)
-        out = lz.wait(120)
+        lz.wait_for(lambda: min(map(len, listener.got.values())) >= WANT and len(forged) >= WANT
+                    or bridge.poll() is not None, 120, "poses over ROS 2")
+        assert stop_run(run_dir) == 0
+        out = lz.wait(60)
         stop.set()
         b_out, b_err = bridge.communicate(timeout=30)
         time.sleep(0.3)  # the last DDS samples on their way
-        yield sc, run_dir, out, listener, (bridge.returncode, b_out, b_err), forged
+        tr = read_trajectories(run_dir)
+        yield sc, run_dir, out, listener, (bridge.returncode, b_out, b_err), forged, tr
     finally:
         stop.set()
         if forger is not None:
@@ -140,11 +151,9 @@ def bridged(tmp_path_factory, ros_env):
 
 
 def test_the_bridge_republishes_the_recorded_poses_live(bridged):
-    sc, run_dir, out, listener, (code, b_out, b_err), _ = bridged
-    assert out.returncode == 0, out.stderr
+    sc, run_dir, out, listener, (code, b_out, b_err), _, tr = bridged
     assert code == 0, b_err
     assert "/tf is not published: tf2_msgs does not import" in b_out or ", /tf" in b_out.splitlines()[0]
-    tr = read_trajectories(run_dir)
     dt_ns = dt_nanoseconds(sc.run.dt)
     last = len(tr.t) - 1
     for r, i in enumerate(sc.ids):
@@ -165,13 +174,15 @@ def test_the_bridge_republishes_the_recorded_poses_live(bridged):
 
 
 def test_the_bridge_credential_cannot_act_on_the_run_and_the_run_equals_the_reference(bridged):
-    sc, run_dir, out, _, _, forged = bridged
-    assert len(forged) >= 10, "the forger got too few states to try anything"
+    sc, run_dir, out, _, _, forged, tr = bridged
+    assert len(forged) >= WANT, "the forger got too few states to try anything"
+    # Stopped by the test's `formation stop` only: the forged stop request never reached the launcher.
+    said = out.stdout + out.stderr
+    assert out.returncode == 130 and "stopping: formation stop" in said and "forged" not in said
     summary = json.loads((run_dir / "summary.json").read_text())
-    assert summary["status"] == "completed" and not summary["bad_messages"]
+    assert summary["status"] == "interrupted" and not summary["bad_messages"]
     assert not summary["faults"]["kills"] and not summary["faults"]["killed_by_fault"]
-    ref = run_reference(sc)
-    tr = read_trajectories(run_dir)
+    ref = run_reference(sc, steps=len(tr.t) - 1)
     assert np.array_equal(tr.s, ref.s), "a bridge (and its forger) changed the run"
     rules = json.loads((run_dir / "access.json").read_text())
     mine = [r for r in rules["rules"] if r["id"].startswith(f"{access.BRIDGE} ")]
@@ -186,12 +197,11 @@ def test_export_mcap_reads_back_as_the_recording(bridged, tmp_path):
 
     from launcher.cli import main
 
-    sc, run_dir, *_ = bridged
+    sc, run_dir, *_, tr = bridged
     out = tmp_path / "run.mcap"
     assert main(["export", str(run_dir), "--mcap", str(out)]) == 0
-    tr = read_trajectories(run_dir)
-    law = read_scalars(run_dir / "recording.rrd", tuple(f"agents/{i}/law/v" for i in sc.ids))
-    metric = read_scalars(run_dir / "recording.rrd", ("metrics/min_distance", "metrics/formation_error"))
+    law = metric = read_scalars(run_dir / "recording.rrd", ("metrics/min_distance",
+                                                            *(f"agents/{i}/law/v" for i in sc.ids)))
     dt_ns = dt_nanoseconds(sc.run.dt)
     with open(out, "rb") as f:
         reader = make_reader(f, decoder_factories=[DecoderFactory()])
