@@ -63,7 +63,7 @@ def agent_keys(sc):
         for k in (keys.command, keys.status, keys.round_, keys.evasion, keys.ack):
             out[k(RUN, i)] = access.agent_user(i)
         out[keys.sensing(RUN, i)] = access.WORLD
-    out[keys.progress(RUN)] = out[keys.faults(RUN)] = access.WORLD
+    out[keys.progress(RUN)] = out[keys.faults(RUN)] = out[keys.state(RUN)] = access.WORLD
     out[keys.control_fault(RUN)] = access.CONTROL
     return out
 
@@ -74,6 +74,8 @@ def receivable(sc, user: str) -> set[str]:
         return {keys.command(RUN, i) for i in sc.ids} | {keys.control_fault(RUN)}
     if user == access.CONTROL:
         return {keys.faults(RUN), keys.progress(RUN)}
+    if user == access.BRIDGE:  # what it republishes, nothing else
+        return {keys.state(RUN)}
     i = int(user.split("-")[1])
     return ({keys.sensing(RUN, i), keys.faults(RUN)}
             | {keys.status(RUN, j) for j in sc.out_neighbours(i)}
