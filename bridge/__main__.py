@@ -8,6 +8,7 @@ import logging
 import sys
 from pathlib import Path
 
+from bus.lifecycle import add_launcher_arg, die_with_launcher
 from bus.session import add_connect_arg, client_config_from_args
 from scenario import ScenarioError, load
 
@@ -18,8 +19,11 @@ def main(argv=None) -> int:
     p.add_argument("--scenario", required=True, type=Path)
     p.add_argument("--run-id", required=True)
     p.add_argument("--log-level", default="INFO")
+    add_launcher_arg(p)
     add_connect_arg(p)
     a = p.parse_args(argv)
+    if a.launcher_pid is not None:  # started by `formation run --ros2`
+        die_with_launcher(a.launcher_pid)
     logging.basicConfig(level=a.log_level, format="%(asctime)s bridge %(levelname)s %(message)s")
     try:
         sc = load(a.scenario)

@@ -42,7 +42,7 @@ else:
 
 log = logging.getLogger("bridge")
 
-NOT_RUNNING = 3  # as `formation status`
+NOT_RUNNING = 2  # as `formation stop` or `fault` for a run that is not running
 IDENTITY = Quaternion(x=0.0, y=0.0, z=0.0, w=1.0)
 
 

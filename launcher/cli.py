@@ -78,9 +78,18 @@ def _cmd_run(a: argparse.Namespace) -> int:
     except ValueError as exc:
         raise UserError(str(exc)) from None
     out = a.out if a.out is not None else Path("runs") / sc.run.name
+    if a.ros2:
+        _need_rclpy()
     live = LiveView(view=a.view, serve=a.serve) if a.view or a.serve is not None else None
     return launch(sc, out, opts, listen=a.listen, connect=a.connect or [], live=live, tls_keys=a.keys,
-                  places=places)
+                  places=places, ros2=a.ros2)
+
+
+def _need_rclpy() -> None:
+    import importlib.util
+
+    if importlib.util.find_spec("rclpy") is None:
+        raise UserError("the ROS 2 bridge needs the ros2 extra: pip install -e '.[ros2]' (docs/ros2.md)")
 
 
 def _cmd_keys(a: argparse.Namespace) -> int:
@@ -151,7 +160,6 @@ def _cmd_export(a: argparse.Namespace) -> int:
 def _cmd_bridge(a: argparse.Namespace) -> int:
     """Become `python -P -m bridge ros2 …` (exec: the same pid, Ctrl-C reaches it) with the
     run's bridge credential, after checking the run is running and the extra is there."""
-    import importlib.util
     import os
 
     from launcher.rundir import SCENARIO_FILE, require_running
@@ -159,8 +167,7 @@ def _cmd_bridge(a: argparse.Namespace) -> int:
 
     info = read_run(a.run_dir)  # UserError: not a run folder
     require_running(info)
-    if importlib.util.find_spec("rclpy") is None:
-        raise UserError("the ROS 2 bridge needs the ros2 extra: pip install -e '.[ros2]' (docs/ros2.md)")
+    _need_rclpy()
     args = [sys.executable, "-P", "-m", "bridge", a.kind, "--scenario", str(info.run_dir / SCENARIO_FILE),
             "--run-id", info.run_id, "--log-level", log_level(a.verbose, a.quiet)]
     for endpoint in info.router:
@@ -219,6 +226,9 @@ def parser() -> argparse.ArgumentParser:
                         f"(default {DEFAULT_PORT}); prints the URLs to open")
     # The log level comes from -v/-q, the stream from --view/--serve.
     add_option_args(r, tuple(f.name for f in dataclasses.fields(RunOptions) if f.name not in ("log_level", "stream")))
+    r.add_argument("--ros2", action="store_true",
+                   help="start a ROS 2 bridge too: the run's poses, commands and metrics live on ROS 2 topics "
+                        "(formation bridge ros2; the ros2 extra; docs/ros2.md)")
     r.add_argument("--place", action="append", metavar="NAME=ID,ID,...",
                    help="start these agents on the `formation host --name NAME` daemon (repeatable)")
     r.add_argument("--keys", type=Path, metavar="FILE",

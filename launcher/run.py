@@ -108,10 +108,12 @@ class Progress:
 
 def launch(scenario, run_dir: Path, opts: RunOptions = RunOptions(), listen: list[str] | None = None,
            connect: list[str] = (), stream: TextIO = sys.stderr, live: LiveView | None = None,
-           tls_keys: Path | None = None, places: dict[str, tuple[int, ...]] | None = None) -> int:
+           tls_keys: Path | None = None, places: dict[str, tuple[int, ...]] | None = None, ros2: bool = False) -> int:
     """Run the scenario (already at `opts.rate`) as a distributed swarm; returns the exit
     code for the CLI. With `live`, every process also streams to a live view. `places`
-    ({host: agent ids}, launcher/placement.py) puts agents on `formation host` daemons."""
+    ({host: agent ids}, launcher/placement.py) puts agents on `formation host` daemons. With
+    `ros2`, a ROS 2 bridge (`formation bridge ros2`) joins the run too, forked as a child of its
+    own that no step waits for (DIR/bridge.log)."""
     sc = scenario
     run_dir = Path(run_dir)
     prepare_out(run_dir)  # UserError (exit 2) for a folder that is not an earlier run's
@@ -206,6 +208,14 @@ def launch(scenario, run_dir: Path, opts: RunOptions = RunOptions(), listen: lis
                     spawn_agent(i)
             except PlacementError as exc:
                 failure = str(exc)
+            bridge = None
+            if ros2 and not failure:
+                log_path = run_dir / "bridge.log"
+                bridge = Child("bridge", spawner.start("bridge", [
+                    "ros2", "--scenario", str(scenario_path), "--run-id", run_id, "--connect", endpoint,
+                    "--launcher-pid", str(spawner.pid), "--log-level", opts.log_level,
+                    *run_access.child_args("bridge")], log_path), log_path)
+                live_info["bridge"] = bridge.proc.pid
             _write_run_json(run_dir, sc, run_id, listen, children, t_launch, live_info)
             actions = FaultActions(sc, children, spawn_agent, stream)
             world = children[0]
@@ -248,6 +258,8 @@ def launch(scenario, run_dir: Path, opts: RunOptions = RunOptions(), listen: lis
             fault_sub.undeclare()
             stop_sub.undeclare()
             token.undeclare()
+            if bridge is not None:  # it stops when the token goes; SIGTERM if it has not yet
+                _stop_all([bridge])
     finally:
         _stop_all(children)
         spawner.close()

@@ -57,7 +57,8 @@ def role_files(role: str) -> list[str]:
 
 def run_files(roles: list[str]) -> list[str]:
     """Every file a run with these processes writes into its folder."""
-    names = {RUN_FILE, RUN_JSON_TMP, SCENARIO_FILE, ACCESS_FILE, "recording.rrd", "summary.json", "live.log"}
+    names = {RUN_FILE, RUN_JSON_TMP, SCENARIO_FILE, ACCESS_FILE, "recording.rrd", "summary.json", "live.log",
+             "bridge.log"}
     for role in roles:
         names.update(role_files(role))
     return sorted(names)
