@@ -156,9 +156,14 @@ class Bridge:
 
 
 def run(conf: zenoh.Config, scenario, run_id: str) -> int:
-    stop = threading.Event()
+    stop, why = threading.Event(), []
+
+    def stop_for(reason: str) -> None:
+        why.append(reason)
+        stop.set()
+
     for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: stop.set())
+        signal.signal(sig, lambda signum, _: stop_for(f"stopped by signal {signum}"))
     rclpy.init(signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
     node = rclpy.create_node("formation_bridge")
     try:
@@ -169,7 +174,7 @@ def run(conf: zenoh.Config, scenario, run_id: str) -> int:
             bridge = Bridge(node, scenario)
             slot = Slot()
             declared = [session.declare_subscriber(keys.state(run_id), lambda s: slot.offer(s.payload.to_bytes())),
-                        watch_launcher(session, run_id, stop.set)]
+                        watch_launcher(session, run_id, lambda: stop_for("the run has ended"))]
             print(f"bridge: run {run_id}, {scenario.n} agents on ROS 2 (ROS_DOMAIN_ID={os.environ.get('ROS_DOMAIN_ID', '0')}): "
                   f"/formation/agent_<i>/pose, …/cmd_vel, /formation/metrics/*, /clock"
                   + (", /formation/obstacles" if scenario.all_obstacles else "") + (", /tf" if NO_TF is None else ""),
@@ -182,7 +187,7 @@ def run(conf: zenoh.Config, scenario, run_id: str) -> int:
                     bridge.take(payload)
             del declared
         span = f", steps {bridge.steps[0]}-{bridge.steps[1]}" if bridge.steps else ""
-        print(f"bridge: the run has ended; {bridge.states} states republished{span}", flush=True)
+        print(f"bridge: {why[0]}; {bridge.states} states republished{span}", flush=True)
         return 0
     finally:
         node.destroy_node()
