@@ -80,9 +80,18 @@ def _cmd_run(a: argparse.Namespace) -> int:
     except ValueError as exc:
         raise UserError(str(exc)) from None
     out = a.out if a.out is not None else Path("runs") / sc.run.name
+    if a.ros2:
+        _need_rclpy()
     live = LiveView(view=a.view, serve=a.serve) if a.view or a.serve is not None else None
     return launch(sc, out, opts, listen=a.listen, connect=a.connect or [], live=live, tls_keys=a.keys,
-                  places=places)
+                  places=places, ros2=a.ros2)
+
+
+def _need_rclpy() -> None:
+    import importlib.util
+
+    if importlib.util.find_spec("rclpy") is None:
+        raise UserError("the ROS 2 bridge needs the ros2 extra: pip install -e '.[ros2]' (docs/ros2.md)")
 
 
 def _cmd_keys(a: argparse.Namespace) -> int:
@@ -138,12 +147,37 @@ def _cmd_check(a: argparse.Namespace) -> int:
 
 
 def _cmd_export(a: argparse.Namespace) -> int:
-    from launcher.export import export_csv
+    from launcher.export import export_csv, export_mcap
 
     read_run(a.run_dir)  # UserError: not a run folder
-    rows = export_csv(a.run_dir, a.csv)
-    print(f"{a.csv}: {rows} rows from {a.run_dir / 'recording.rrd'}")
+    if a.csv is not None:
+        rows = export_csv(a.run_dir, a.csv)
+        print(f"{a.csv}: {rows} rows from {a.run_dir / 'recording.rrd'}")
+    if a.mcap is not None:
+        counts = export_mcap(a.run_dir, a.mcap)
+        print(f"{a.mcap}: {sum(counts.values())} ROS 2 messages on {len(counts)} topics from {a.run_dir / 'recording.rrd'}")
     return 0
+
+
+def _cmd_bridge(a: argparse.Namespace) -> int:
+    """Become `python -P -m bridge ros2 …` (exec: the same pid, Ctrl-C reaches it) with the
+    run's bridge credential, after checking the run is running and the extra is there."""
+    import os
+
+    from launcher.rundir import SCENARIO_FILE, require_running
+    from launcher.secure import bridge_args
+
+    info = read_run(a.run_dir)  # UserError: not a run folder
+    require_running(info)
+    _need_rclpy()
+    args = [sys.executable, "-P", "-m", "bridge", a.kind, "--scenario", str(info.run_dir / SCENARIO_FILE),
+            "--run-id", info.run_id, "--log-level", log_level(a.verbose, a.quiet)]
+    for endpoint in info.router:
+        args += ["--connect", endpoint]
+    args += bridge_args(info.run_dir)
+    sys.stdout.flush()
+    os.execv(sys.executable, args)
+    return 1  # not reached
 
 
 def _cmd_report(a: argparse.Namespace) -> int:
@@ -194,6 +228,9 @@ def parser() -> argparse.ArgumentParser:
                         f"(default {DEFAULT_PORT}); prints the URLs to open")
     # The log level comes from -v/-q, the stream from --view/--serve.
     add_option_args(r, tuple(f.name for f in dataclasses.fields(RunOptions) if f.name not in ("log_level", "stream")))
+    r.add_argument("--ros2", action="store_true",
+                   help="start a ROS 2 bridge too: the run's poses, commands and metrics live on ROS 2 topics "
+                        "(formation bridge ros2; the ros2 extra; docs/ros2.md)")
     r.add_argument("--place", action="append", metavar="NAME=ID,ID,...",
                    help="start these agents on the `formation host --name NAME` daemon (repeatable)")
     r.add_argument("--keys", type=Path, metavar="FILE",
@@ -242,8 +279,16 @@ def parser() -> argparse.ArgumentParser:
 
     e = add("export", help="write a run's trajectories, read back from its recording")
     e.add_argument("run_dir", type=Path)
-    e.add_argument("--csv", type=Path, required=True, help="output file: t,agent,x,y[,z] per step")
+    e.add_argument("--csv", type=Path, help="output file: t,agent,x,y[,z] per step")
+    e.add_argument("--mcap", type=Path, help="output file: ROS 2 messages (CDR) in MCAP, for Foxglove and ros2 bag "
+                                             "(the ros2 extra; docs/ros2.md)")
     e.set_defaults(func=_cmd_export)
+
+    b = add("bridge", help="republish a running swarm live: `formation bridge ros2 DIR` (ROS 2 topics for rviz2, "
+                           "Foxglove, ros2 topic echo; the ros2 extra; docs/ros2.md)")
+    b.add_argument("kind", choices=["ros2"])
+    b.add_argument("run_dir", type=Path)
+    b.set_defaults(func=_cmd_bridge)
 
     rp = add("report", help="figures and a metrics table from a run's recording")
     rp.add_argument("run_dir", type=Path)
@@ -253,7 +298,10 @@ def parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    a = parser().parse_args(argv)
+    p = parser()
+    a = p.parse_args(argv)
+    if a.command == "export" and a.csv is None and a.mcap is None:
+        p.error("export: give --csv FILE, --mcap FILE or both")
     a.verbose, a.quiet = a.verbose + a.sub_verbose, a.quiet + a.sub_quiet
     try:
         return a.func(a)

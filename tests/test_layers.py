@@ -18,8 +18,9 @@ import pytest
 
 from tests.conftest import ROOT
 
-LAYER = {"core": 0, "scenario": 1, "recording": 1, "bus": 2, "agents": 3, "world": 3, "launcher": 4, "bench": 4}
-SIBLINGS_APART = {("agents", "world"), ("world", "agents"), ("scenario", "recording")}
+LAYER = {"core": 0, "scenario": 1, "recording": 1, "bus": 2, "agents": 3, "world": 3, "bridge": 3, "launcher": 4, "bench": 4}
+SIBLINGS_APART = {("agents", "world"), ("world", "agents"), ("scenario", "recording"),
+                  ("bridge", "agents"), ("bridge", "world"), ("agents", "bridge"), ("world", "bridge")}
 PURE_EXTRA_FORBIDDEN = {"time", "logging", "threading", "zenoh", "rerun", "msgpack"}
 
 
@@ -107,13 +108,13 @@ def test_the_checker_sees_a_violation(tmp_path, monkeypatch):
     assert _imports(tmp_path / "core" / "__init__.py") - set(sys.stdlib_module_names) >= {"rerun"}
 
 
-ROS2_USERS_BELOW_THE_LAUNCHER = {"world/ros2.py"}  # the ROS 2 world; the bridge is a process of the launcher's
+ROS2_USERS_BELOW_THE_LAUNCHER = {"world/ros2.py", "bridge/ros2.py"}  # the ROS 2 world and the live bridge
 
 
 def test_rclpy_is_imported_only_where_it_is_used():
     """No module the fork server preloads, nor the simulated world or the agents, imports
     rclpy (its import costs a quarter of a second of CPU and its threads must start in the
-    child): below the launcher, only the ROS 2 world's module does."""
+    child): below the launcher, only the ROS 2 world's module and the bridge's do."""
     users = {str(f.relative_to(ROOT)) for pkg in _packages() if LAYER[pkg] < LAYER["launcher"]
              for f in (ROOT / pkg).rglob("*.py") if "rclpy" in _imports(f)}
     assert users <= ROS2_USERS_BELOW_THE_LAUNCHER, users

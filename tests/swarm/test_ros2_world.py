@@ -14,6 +14,7 @@ from __future__ import annotations
 import importlib.util
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -75,7 +76,8 @@ class FakeRobots:
 
 @pytest.fixture(scope="module")
 def fig4_on_robots(tmp_path_factory):
-    """One 3 s run of Fig. 4 on fake robots; agent 5's robot loses its pose for a while."""
+    """One 3 s run of Fig. 4 on fake robots, with the live bridge (`--ros2`); agent 5's robot
+    loses its pose for a while."""
     folder = tmp_path_factory.mktemp("ros2")
     path = _scenario(folder, 3.0)
     with pytest.MonkeyPatch.context() as mp:
@@ -83,7 +85,8 @@ def fig4_on_robots(tmp_path_factory):
             mp.setenv(k, v)
         robots = FakeRobots(path, folder / "robots", "--pause", f"{PAUSED}:{PAUSE_AFTER}:{PAUSE_FOR}")
         try:
-            out = run_scenario(path, folder / "run", "--mode", "realtime", "--rate", f"{RATE:g}", timeout=120)
+            out = run_scenario(path, folder / "run", "--mode", "realtime", "--rate", f"{RATE:g}", "--ros2",
+                               timeout=120)
         finally:
             robots.stop()
     return path, folder / "run", out, robots
@@ -102,12 +105,12 @@ def test_the_swarm_reaches_the_formation_on_fake_robots(fig4_on_robots):
     assert recording.verify(run_dir / "recording.rrd").returncode == 0
     # What the world recorded is what it measured: the robots' poses. Each started exactly
     # at its scenario start, and ended where it was when the run's zero Twist reached it.
-    steps, traj = read_trajectories(run_dir / "recording.rrd")
-    for r, agent in enumerate(json.loads((run_dir / "run.json").read_text())["agents"]):
+    tr = read_trajectories(run_dir)
+    for r, agent in enumerate(tr.ids):
         got = robots.twists(agent)
-        assert np.array_equal(traj[0, r], np.array(_start(path, agent)))
+        assert np.array_equal(tr.s[0, r], np.array(_start(path, agent)))
         assert np.allclose(got[-1]["v"], 0.0), agent
-        assert np.linalg.norm(traj[-1, r] - np.array(got[-1]["x"][:2])) < 3.0 * 0.05  # max_speed x a few ticks
+        assert np.linalg.norm(tr.s[-1, r] - np.array(got[-1]["x"][:2])) < 3.0 * 0.05  # max_speed x a few ticks
 
 
 def test_a_robot_whose_pose_stops_gets_a_zero_twist_within_the_bound(fig4_on_robots):
@@ -127,6 +130,19 @@ def test_a_robot_whose_pose_stops_gets_a_zero_twist_within_the_bound(fig4_on_rob
     numbers = json.loads((run_dir / "summary.json").read_text())["realtime"]["robots"]
     assert numbers["pose_timeouts_by_agent"].get(str(PAUSED), 0) >= 1
     assert numbers["poses_back"] >= 1
+
+
+def test_the_bridge_shows_the_robots_live(fig4_on_robots):
+    """The ROS 2 world serves its state to the bridge as the simulated one does: the bridge
+    of `--ros2` republished the robots' states while they moved, and ended with the run."""
+    _, run_dir, _, _ = fig4_on_robots
+    log = (run_dir / "bridge.log").read_text()
+    last = re.search(r"bridge: the run has ended; (\d+) states republished, steps (\d+)-(\d+)", log)
+    assert last, log
+    states, first, final = map(int, last.groups())
+    steps = json.loads((run_dir / "summary.json").read_text())["steps"]
+    # 3 s of wall time at most one state per 20 ms (STATE_PERIOD): about 150; a loaded machine sends fewer.
+    assert states >= 20 and first < final <= steps, (states, first, final, steps)
 
 
 def _start(path: Path, agent: int) -> tuple[float, ...]:
