@@ -59,7 +59,7 @@ def export_mcap(run_dir: Path, out: Path) -> dict[str, int]:
         sec, nanosec = rv.stamp(ns)
         return Header(stamp=Time(sec=sec, nanosec=nanosec), frame_id=frame)
 
-    topics = rv.topics(tr.ids)
+    topics = rv.topics(tr.ids, bool(sc.all_obstacles))
     counts = dict.fromkeys(topics, 0)
     with open(out, "wb") as f:
         w = Writer(f, compression=CompressionType.ZSTD)

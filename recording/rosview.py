@@ -45,13 +45,15 @@ def cmd_vel_topic(agent: int) -> str:
     return f"/formation/agent_{int(agent)}/cmd_vel"
 
 
-def topics(ids) -> dict[str, str]:
-    """topic -> message type, of everything a run publishes."""
+def topics(ids, obstacles: bool) -> dict[str, str]:
+    """topic -> message type, of everything a run publishes (the markers only if it has
+    obstacles or passages: a bag then holds no empty channel)."""
     out = {}
     for i in ids:
         out[pose_topic(i)] = POSE
         out[cmd_vel_topic(i)] = TWIST
-    out |= {TF: TF_MESSAGE, OBSTACLES: MARKER_ARRAY, MIN_DISTANCE: FLOAT64, FORMATION_ERROR: FLOAT64}
+    out |= {TF: TF_MESSAGE, **({OBSTACLES: MARKER_ARRAY} if obstacles else {}),
+            MIN_DISTANCE: FLOAT64, FORMATION_ERROR: FLOAT64}
     return out
 
 

@@ -208,7 +208,7 @@ def test_export_mcap_reads_back_as_the_recording(bridged, tmp_path):
         summary = reader.get_summary()
         channels = {c.topic: (summary.schemas[c.schema_id].name, summary.schemas[c.schema_id].encoding,
                               c.message_encoding) for c in summary.channels.values()}
-        assert channels == {t: (name, "ros2msg", "cdr") for t, name in rv.topics(sc.ids).items()}
+        assert channels == {t: (name, "ros2msg", "cdr") for t, name in rv.topics(sc.ids, True).items()}
         poses = {i: [] for i in sc.ids}
         cmds = {i: [] for i in sc.ids}
         tfs, mins, markers = [], [], []
