@@ -6,6 +6,7 @@ own CDR decoder, not the rosbags serializer that wrote them) reads back bit for 
 
 import json
 import os
+import signal
 import subprocess
 import sys
 import threading
@@ -111,8 +112,9 @@ WANT = 20  # poses per agent over ROS 2, and states the forger acted on, before 
 def bridged(tmp_path_factory, ros_env):
     """Fig. 5's set-up in lockstep; once it steps, `formation bridge ros2` joins and a forger
     holding the bridge's credential acts on every state it gets. When the test's subscriber
-    has WANT poses of every agent, `formation stop` ends the run (however loaded the machine,
-    the bridge joins a run under way)."""
+    has WANT poses of every agent, the bridge is closed (SIGTERM), the run goes on for 100
+    steps more, and `formation stop` ends it (however loaded the machine, the bridge joins a
+    run under way)."""
     from launcher.control import stop as stop_run
 
     tmp = tmp_path_factory.mktemp("ros2")
@@ -132,11 +134,14 @@ def bridged(tmp_path_factory, ros_env):
         forger = _forge(run_dir, rid, sc, forged, stop)
         lz.wait_for(lambda: min(map(len, listener.got.values())) >= WANT and len(forged) >= WANT
                     or bridge.poll() is not None, 120, "poses over ROS 2")
+        time.sleep(0.3)  # the last DDS samples on their way
+        bridge.send_signal(signal.SIGTERM)  # closed by hand, mid-run: the run must not notice
+        b_out, b_err = bridge.communicate(timeout=30)
+        at_close = forged[-1] if forged else 0
+        lz.wait_for(lambda: forged and forged[-1] > at_close + 100, 60, "the run to go on after the bridge closed")
         assert stop_run(run_dir) == 0
         out = lz.wait(60)
         stop.set()
-        b_out, b_err = bridge.communicate(timeout=30)
-        time.sleep(0.3)  # the last DDS samples on their way
         tr = read_trajectories(run_dir)
         yield sc, run_dir, out, listener, (bridge.returncode, b_out, b_err), forged, tr
     finally:
@@ -153,6 +158,7 @@ def bridged(tmp_path_factory, ros_env):
 def test_the_bridge_republishes_the_recorded_poses_live(bridged):
     sc, run_dir, out, listener, (code, b_out, b_err), _, tr = bridged
     assert code == 0, b_err
+    assert b_out.splitlines()[-1].startswith(f"bridge: stopped by signal {signal.SIGTERM.value}; "), b_out
     assert "/tf is not published: tf2_msgs does not import" in b_out or ", /tf" in b_out.splitlines()[0]
     dt_ns = dt_nanoseconds(sc.run.dt)
     last = len(tr.t) - 1
@@ -176,6 +182,8 @@ def test_the_bridge_republishes_the_recorded_poses_live(bridged):
 def test_the_bridge_credential_cannot_act_on_the_run_and_the_run_equals_the_reference(bridged):
     sc, run_dir, out, _, _, forged, tr = bridged
     assert len(forged) >= WANT, "the forger got too few states to try anything"
+    # The run went on after the bridge was closed (the forger still heard states), and the
+    # comparison below covers those steps too: closing the bridge changed nothing.
     # Stopped by the test's `formation stop` only: the forged stop request never reached the launcher.
     said = out.stdout + out.stderr
     assert out.returncode == 130 and "stopping: formation stop" in said and "forged" not in said
