@@ -145,6 +145,23 @@ def test_the_bridge_shows_the_robots_live(fig4_on_robots):
     assert states >= 20 and first < final <= steps, (states, first, final, steps)
 
 
+def test_a_run_on_robots_exports_as_a_bag(fig4_on_robots, tmp_path):
+    """`formation export --mcap` takes a run on robots as any run: one measured pose per
+    agent and recorded step."""
+    pytest.importorskip("mcap", reason="the ros2 extra is not installed (pip install -e '.[ros2]')")
+    from mcap.reader import make_reader
+
+    from launcher.cli import main
+
+    _, run_dir, _, _ = fig4_on_robots
+    assert main(["export", str(run_dir), "--mcap", str(tmp_path / "robots.mcap")]) == 0
+    tr = read_trajectories(run_dir)
+    with open(tmp_path / "robots.mcap", "rb") as f:
+        summary = make_reader(f).get_summary()
+    counts = {summary.channels[c].topic: n for c, n in summary.statistics.channel_message_counts.items()}
+    assert {i: counts[f"/formation/agent_{i}/pose"] for i in tr.ids} == {i: len(tr.t) for i in tr.ids}
+
+
 def _start(path: Path, agent: int) -> tuple[float, ...]:
     from scenario import load
     return load(path).agent(agent).start
