@@ -13,7 +13,7 @@ from tests.conftest import SCENARIOS
 def test_each_run_makes_fresh_secrets_for_every_process():
     sc = load(SCENARIOS / "paper-fig4.toml")
     a, b = access.make_credentials(sc), access.make_credentials(sc)
-    assert set(a) == {"world", "control", *(f"agent-{i}" for i in sc.ids)}
+    assert set(a) == {"world", "control", "bridge", *(f"agent-{i}" for i in sc.ids)}
     assert all(a[u].password != b[u].password for u in a)
     assert len({c.password for c in a.values()}) == len(a)
     assert a["world"].password not in repr(a["world"])
