@@ -81,17 +81,19 @@ def _cmd_run(a: argparse.Namespace) -> int:
         raise UserError(str(exc)) from None
     out = a.out if a.out is not None else Path("runs") / sc.run.name
     if a.ros2:
-        _need_rclpy()
+        _need_rclpy("the ROS 2 bridge")
+    if sc.world.kind == "ros2":  # before any process starts, not as a world that exits 2
+        _need_rclpy(f"{a.scenario}: [world] kind = \"ros2\"")
     live = LiveView(view=a.view, serve=a.serve) if a.view or a.serve is not None else None
     return launch(sc, out, opts, listen=a.listen, connect=a.connect or [], live=live, tls_keys=a.keys,
                   places=places, ros2=a.ros2)
 
 
-def _need_rclpy() -> None:
+def _need_rclpy(what: str) -> None:
     import importlib.util
 
     if importlib.util.find_spec("rclpy") is None:
-        raise UserError("the ROS 2 bridge needs the ros2 extra: pip install -e '.[ros2]' (docs/ros2.md)")
+        raise UserError(f"{what} needs the ros2 extra: pip install -e '.[ros2]' (docs/ros2.md)")
 
 
 def _cmd_keys(a: argparse.Namespace) -> int:

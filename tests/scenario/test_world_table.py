@@ -51,3 +51,15 @@ def test_the_ros2_world_is_refused_in_lockstep_before_anything_starts(tmp_path, 
     assert main(["run", str(path), "--out", str(tmp_path / "run")]) == 2
     assert "runs in real time only: add --mode realtime" in capsys.readouterr().err
     assert not (tmp_path / "run").exists()
+
+
+def test_the_ros2_world_without_the_extra_is_refused_before_anything_starts(tmp_path, capsys, monkeypatch):
+    import importlib.util
+
+    find_spec = importlib.util.find_spec
+    monkeypatch.setattr(importlib.util, "find_spec", lambda name, *a: None if name == "rclpy" else find_spec(name, *a))
+    path = tmp_path / "ros2.toml"
+    path.write_text(GOOD + '\n[world]\nkind = "ros2"\n')
+    assert main(["run", str(path), "--mode", "realtime", "--out", str(tmp_path / "run")]) == 2
+    assert f'{path}: [world] kind = "ros2" needs the ros2 extra: pip install -e' in capsys.readouterr().err
+    assert not (tmp_path / "run").exists()
