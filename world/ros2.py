@@ -189,8 +189,8 @@ class Ros2World(World):
 
     def offer(self, agent: int, msg: wire.Command) -> None:
         """A command goes to its robot as it arrives, as a command applies from its arrival
-        in the simulated world; only to a robot cleared to move at the last tick, and only
-        while the watchdog would apply it."""
+        in the simulated world; only to a robot cleared to move at the last tick whose newest
+        pose is still within pose_timeout, and only while the watchdog would apply it."""
         latest = self.lockstep
         latest.offer(agent, msg)
         if not isinstance(latest, Latest):  # before the real-time loop
@@ -203,9 +203,16 @@ class Ros2World(World):
             return
         v, _ = clip_speed(msg.v[None], self.sc.control.max_speed)
         with self.moving_lock:
-            if self.moving[r]:
-                self.robots.send_one(r, v[0])
-                self.forwarded[r] = True
+            if not self.moving[r]:
+                return
+            if time.time() - self.robots.arrived[r] > self.pose_timeout:
+                # The loop is late (a loaded machine): the tick that cleared this robot is older
+                # than its pose may be. Stop it now rather than move it on a stale clearance.
+                self.moving[r] = False
+                self.robots.send_one(r, np.zeros(self.sc.run.dim))
+                return
+            self.robots.send_one(r, v[0])
+            self.forwarded[r] = True
 
     def actuate(self, k: int, s: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Measure s(k); clear the robots to move whose agent is up and whose pose is fresh,
