@@ -37,6 +37,7 @@ from scenario import dumps
 from scenario.modes import AGENT_OPTIONS, WORLD_OPTIONS, RunOptions, option_flags
 
 GRACE = 10.0  # s a process gets to exit after SIGTERM before SIGKILL
+BRIDGE_LEAVE = 2.0  # s a bridge gets to see the launcher's token go (it looks every 0.2 s) before SIGTERM
 AGENT_EXIT = 15.0  # s the agents get to exit after the world is done
 UNSAFE_EXIT = 3  # exit code of a run that ran to its end but collided, entered an obstacle or diverged
 
@@ -259,6 +260,10 @@ def launch(scenario, run_dir: Path, opts: RunOptions = RunOptions(), listen: lis
             stop_sub.undeclare()
             token.undeclare()
             if bridge is not None:  # it stops when the token goes; SIGTERM if it has not yet
+                try:
+                    bridge.proc.wait(timeout=BRIDGE_LEAVE)
+                except subprocess.TimeoutExpired:
+                    pass
                 _stop_all([bridge])
     finally:
         _stop_all(children)
