@@ -171,7 +171,7 @@ def _cmd_bridge(a: argparse.Namespace) -> int:
 
     info = read_run(a.run_dir)  # UserError: not a run folder
     require_running(info)
-    _need_rclpy()
+    _need_rclpy("the ROS 2 bridge")
     args = [sys.executable, "-P", "-m", "bridge", a.kind, "--scenario", str(info.run_dir / SCENARIO_FILE),
             "--run-id", info.run_id, "--log-level", log_level(a.verbose, a.quiet)]
     for endpoint in info.router:
