@@ -17,17 +17,18 @@ import rerun as rr
 from core.reference import Trajectories
 
 
-def read_scalars(rrd: Path, entity_prefix: str, index: str = "step") -> dict[str, tuple[np.ndarray, np.ndarray]]:
+def read_scalars(rrd: Path, entity_prefix: str | tuple[str, ...], index: str = "step") -> dict[str, tuple[np.ndarray, np.ndarray]]:
     """entity path -> (index values (N,) int64, values (N, k) float64), on a sequence
-    timeline (`step`, or `a1_row` for Algorithm 1's rounds).
+    timeline (`step`, or `a1_row` for Algorithm 1's rounds), of the entities under one
+    prefix or several (one read).
 
     Values come back bit-exact: rerun stores Scalars as float64.
     """
-    prefix = "/" + entity_prefix.strip("/")
+    prefixes = ["/" + p.strip("/") for p in ((entity_prefix,) if isinstance(entity_prefix, str) else entity_prefix)]
     # The server runs in this process; keep it open until the table is materialised.
     with rr.server.Server(host="127.0.0.1", datasets={"run": [str(rrd)]}) as server:
         dataset = server.client().get_dataset("run")
-        table = dataset.filter_contents([prefix, f"{prefix}/**"]).reader(index=index).to_arrow_table()
+        table = dataset.filter_contents([q for p in prefixes for q in (p, f"{p}/**")]).reader(index=index).to_arrow_table()
     out = {}
     for f in table.schema:
         meta = f.metadata or {}
@@ -51,12 +52,28 @@ def read_scalars(rrd: Path, entity_prefix: str, index: str = "step") -> dict[str
 
 def read_trajectories(run_dir: Path) -> Trajectories:
     """Ground-truth positions of every agent at every recorded step, from recording.rrd."""
+    rrd, dt = _merged(run_dir)
+    return trajectories(rrd, read_scalars(rrd, "world/truth"), dt)
+
+
+def _merged(run_dir: Path) -> tuple[Path, float]:
+    """The run's merged recording and its dt (FileNotFoundError if the run has none)."""
     run_dir = Path(run_dir)
     rrd = run_dir / "recording.rrd"
     if not rrd.is_file():
         raise FileNotFoundError(f"{rrd}: no merged recording (did the run finish?)")
-    world = json.loads((run_dir / "world.json").read_text())
-    series = read_scalars(rrd, "world/truth")
+    return rrd, json.loads((run_dir / "world.json").read_text())["dt"]
+
+
+def read_run_series(run_dir: Path, entity_prefixes: tuple[str, ...]) -> tuple[Trajectories, dict]:
+    """`read_trajectories` and `read_scalars` of more entities, in one read of the recording."""
+    rrd, dt = _merged(run_dir)
+    series = read_scalars(rrd, ("world/truth", *entity_prefixes))
+    return trajectories(rrd, {e: v for e, v in series.items() if e.startswith("/world/truth/")}, dt), series
+
+
+def trajectories(rrd: Path, series: dict, dt: float) -> Trajectories:
+    """The positions in the `world/truth/agent_<i>` series of `read_scalars`."""
     by_id = {int(e.rsplit("_", 1)[1]): v for e, v in series.items()}
     if not by_id:
         raise ValueError(f"{rrd}: holds no world/truth positions")
@@ -66,8 +83,7 @@ def read_trajectories(run_dir: Path) -> Trajectories:
         if not np.array_equal(by_id[i][0], steps):
             raise ValueError(f"{rrd}: agent {i} was recorded at other steps than agent {ids[0]}")
     s = np.stack([by_id[i][1] for i in ids], axis=1)
-    return Trajectories(steps * world["dt"], s, ids)
-
+    return Trajectories(steps * dt, s, ids)
 
 
 def read_text_log(rrd: Path, entity: str) -> list[str]:

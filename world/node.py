@@ -40,6 +40,7 @@ log = logging.getLogger("world")
 
 PROGRESS_PERIOD = 0.5  # s of wall time between progress messages
 COMMAND_KEY = (wire.Command, wire.LawFailure)  # what an agent puts on its command key
+STATE_PERIOD = 0.02  # s of wall time between state messages, while a bridge listens (50 Hz: a viewer's rate)
 STOP_RESEND_FOR = 5.0  # s the world keeps sending the stop to agents still up (see_agents_stop)
 
 
@@ -119,6 +120,10 @@ class World(FaultLog, Checks):
             if self.health.law_failed(agent, msg.step, msg.reason):
                 self.lockstep.drop(agent)
             return
+        self.offer(agent, msg)
+
+    def offer(self, agent: int, msg: wire.Command) -> None:
+        """A valid command, to the loop (the ROS 2 world also forwards it to the robot)."""
         self.lockstep.offer(agent, msg)
 
     def _sender(self, key: str) -> tuple[int, str]:
@@ -167,6 +172,8 @@ class World(FaultLog, Checks):
         with zenoh.open(conf) as session:
             self.pubs = {i: publisher(session, keys.sensing(self.run_id, i), drop_when_congested=True) for i in sc.ids}
             self.progress = session.declare_publisher(keys.progress(self.run_id))
+            # For a bridge; DROP: a slow bridge never holds the run up.
+            self.state_pub = publisher(session, keys.state(self.run_id), drop_when_congested=True)
             declared = [
                 session.declare_subscriber(keys.all_commands(self.run_id), self.on_command),
                 session.liveliness().declare_subscriber(keys.alive_agents(self.run_id), self.on_alive, history=True),
@@ -210,11 +217,15 @@ class World(FaultLog, Checks):
         """Record s(0) and the start; returns s(0)."""
         log.info("%s", event)
         self.recorder.event(0, event)
-        s = self.sc.start
+        s = self.positions_at_start()
         self.recorder.record(0, s)
         self.t_first = time.time()
-        self.t_progress = self.t_flush = time.monotonic()
+        self.t_progress = self.t_flush = self.t_state = time.monotonic()
         return s
+
+    def positions_at_start(self) -> np.ndarray:
+        """s(0): the scenario's starts (the ROS 2 world measures its robots' instead)."""
+        return self.sc.start
 
     def begin_step(self, k: int) -> None:
         """Before step k: faults due (live and scheduled) and what changed in health."""
@@ -241,7 +252,7 @@ class World(FaultLog, Checks):
         v, over = clip_speed(v, self.sc.control.max_speed)
         if over.any():
             self.note_clips(k, over)
-        s = euler_step(s, v, self.sc.run.dt)
+        s, v = self.actuate(k, s, v)
         self.recorder.record(k, s, v, agreed)
         if self.split is not None and agreed is not None:  # the pairs applied at step k-1, by the agents not dead
             present = set(self.health.present())
@@ -254,6 +265,9 @@ class World(FaultLog, Checks):
         if now - self.t_progress > PROGRESS_PERIOD:
             self.t_progress = now
             self.publish_progress()
+        if now - self.t_state > STATE_PERIOD:
+            self.t_state = now
+            self.publish_state(k, s, v, agreed)
         if now - self.t_flush > recording.FLUSH_PERIOD:
             self.t_flush = now
             self.recorder.flush(wait=False)  # on the recorder's thread: the loop goes on
@@ -266,6 +280,11 @@ class World(FaultLog, Checks):
         sc = self.sc
         return {"bound_steps": agreement_bound(retry_steps(sc.run.dt), sc.agreement_rounds),
                 "intervals": self.split.finish(max(self.steps_done - 1, 0), *(self.last_agreed or ()))}
+
+    def actuate(self, k: int, s: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """s(k) from s(k-1) and the velocities v(k-1): eq. (1); and the velocities that led
+        there. The ROS 2 world (world/ros2.py) sends them to robots and measures s(k) instead."""
+        return euler_step(s, v, self.sc.run.dt), v
 
     def publish_sensing(self, k: int, s: np.ndarray) -> None:
         sc = self.sc
@@ -298,6 +317,15 @@ class World(FaultLog, Checks):
         elapsed = self.t_last - self.t_first
         rate = k / elapsed if elapsed > 0 else 0.0
         self.progress.put(wire.encode(wire.Progress("world", k, k * self.sc.run.dt, k - 1, K, rate)))
+
+    def publish_state(self, k: int, s: np.ndarray, v: np.ndarray, agreed: np.ndarray | None) -> None:
+        """The state of step k for a bridge, if one listens (the router tells the publisher):
+        nothing is encoded or sent otherwise, and nothing the run computes depends on it."""
+        if not self.state_pub.matching_status.matching:
+            return
+        if agreed is None:
+            agreed = np.tile([1.0, 0.0], (self.sc.n, 1))
+        self.state_pub.put(wire.encode(wire.State("world", 0, k * self.sc.run.dt, k, s, v, agreed)))
 
     def finish(self) -> None:
         """Tell the agents to stop, flush the recording, write world.json."""
