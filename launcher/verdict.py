@@ -10,9 +10,49 @@ from __future__ import annotations
 DEGRADED_EXIT = 4  # exit code of a run that ended safely but degraded (README's table)
 
 
+def _never_converged(s: dict) -> str | None:
+    """The formation error never settled into its band, in a run long enough to: at least
+    Remark 2's bound on the convergence time (a shorter run is not expected to converge)."""
+    bound, t = s.get("remark2_bound"), s.get("sim_time") or 0.0
+    if s.get("final_formation_error") is None or s.get("convergence_time") is not None or bound is None:
+        return None
+    if t < bound:
+        return None
+    return (f"the formation never converged: final error {s['final_formation_error']:.4g} m, outside the band "
+            f"{s.get('formation_error_band', 0):.4g} m after {t:g} s (Remark 2 bounds convergence by {bound:.4g} s)")
+
+
+def _missed_deadlines(s: dict) -> str | None:
+    """Lockstep: an agent missed the step deadline. Real time: a window of steps with more
+    misses than the overload rate (world/overload.py), whatever `--on-overload` did."""
+    misses = (s.get("faults") or {}).get("deadline_misses", 0)
+    if misses:
+        return f"agents missed {misses} step deadline(s) (stopped in place until they answered)"
+    intervals = ((s.get("realtime") or {}).get("overload") or {}).get("intervals") or []
+    if intervals:
+        peak = max(i.get("peak_miss_rate", 0.0) for i in intervals)
+        return (f"real-time deadlines: {len(intervals)} overloaded interval(s), up to {100 * peak:.0f} % misses "
+                f"(overall {100 * s['realtime'].get('deadline_miss_rate', 0.0):.1f} %)")
+    return None
+
+
+def _not_readmitted(s: dict) -> str | None:
+    """An agent died with no fault to kill it, or a restarted agent never rejoined."""
+    f = s.get("faults") or {}
+    lost = f.get("unexpected_exits") or {}
+    if lost:
+        return "agent(s) died with no fault to kill them and were never readmitted: " + ", ".join(
+            f"{role} (exit {code})" for role, code in sorted(lost.items()))
+    restarted, rejoins = len(f.get("restarted") or []), f.get("rejoins", 0)
+    if rejoins < restarted:
+        return f"{restarted - rejoins} of {restarted} restarted agent process(es) never rejoined the swarm"
+    return None
+
+
 def degraded_reasons(summary: dict) -> list[str]:
     """Why a safe run that ran to its end was not clean; empty when it was."""
     reasons: list[str] = []
+    reasons += [r for r in (_never_converged(summary), _missed_deadlines(summary), _not_readmitted(summary)) if r]
     return reasons
 
 
