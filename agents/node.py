@@ -25,6 +25,7 @@ from agents.offsets import fetch_offsets
 from agents.protocol import Protocol
 from agents.record import AgentRecorder
 from bus import keys, wire
+from bus.access import write_file
 from bus.faults import DelayLine, LinkFilter
 from bus.lifecycle import watch_launcher
 from bus.session import publisher
@@ -281,7 +282,9 @@ class Agent(Protocol):
             self.state = agent_step.initial_state(p, offsets, unknown)
         status_pub.put(wire.encode(wire.Status(self.name, 0, 0.0, p.offset)))
         self.rec.text(0, f"{self.name} ready: senses {list(p.neighbours)}, u_i = {self.state.model.u_i.tolist()}")
-        token = session.liveliness().declare_token(keys.alive_agent(rid, self.id))
+        # One token per process (its session's zid): the world tells this process's end
+        # from the end of any other token under agent i's key (world/health.py: Presence).
+        token = session.liveliness().declare_token(keys.alive_agent(rid, self.id, str(session.info.zid())))
         log.info("%s: ready", self.name)
         ask_at = 0.0
         while not self.stop.is_set():
@@ -320,7 +323,7 @@ class Agent(Protocol):
         if any(self.links.counts.values()):
             self.rec.text(step, f"{self.name} link faults: {self.links.counts}", level="WARN")
         self.rec.close()
-        (self.run_dir / f"{self.stem}.json").write_text(json.dumps(
+        write_file(self.run_dir / f"{self.stem}.json", json.dumps(
             {"bad_messages": self.bad.counts, "links": self.links.counts, "last_step": self.last_step,
              "agreement_warnings": self.disagreements, "algorithm1": self.a1_timing,
              "stale_sensing": self.stale_sensing}))

@@ -27,6 +27,8 @@ run (`credentials_dir`), named by `--credentials FILE`.
 
 from __future__ import annotations
 
+import hashlib
+import hmac
 import json
 import os
 import secrets
@@ -43,7 +45,11 @@ WORLD = "world"
 CONTROL = "control"  # the launcher's control client: `formation fault`, `formation stop`
 SECRETS_DIR = "secrets"  # inside the run folder, 0700
 DICTIONARY = "router-users.txt"  # the router's user:password dictionary, 0600
-MAX_SESSIONS_SLACK = 16  # sessions beyond one per process: control clients, hosts, restarts
+MAX_SESSIONS_SLACK = 64  # sessions beyond the quotas: ones the launcher's guard is about to close
+# Sessions each user may hold at once on the launcher's router (launcher/sessions.py), by
+# the kind of user (its name up to the first '-'): what its part needs. A restarted agent
+# needs one while its old session may still be open. Add a row for a new kind of user.
+SESSION_QUOTA = {"world": 1, "agent": 2, "control": 4, "host": 2}
 RELAY = "relay"  # a host daemon's router, as its routers of each run see it (launcher/host.py)
 UNIX_LINK = "unixsock-stream"  # zenoh's unix-socket protocol: the only link a relay comes over
 
@@ -102,12 +108,31 @@ def private_dir(path: Path) -> Path:
     return path
 
 
+FILE_MODE = 0o640  # a run's files that are no secret (logs, numbers, the scenario): the owner and its group read
+
+
+def open_file(path: Path, mode: int = FILE_MODE, flags: int = os.O_WRONLY | os.O_TRUNC) -> int:
+    """A descriptor of `path` for writing, created if missing, with `mode` whatever the
+    umask, never through a symlink (O_NOFOLLOW: a symlink planted there is refused with
+    ELOOP instead of writing into its target)."""
+    fd = os.open(path, flags | os.O_CREAT | os.O_NOFOLLOW | os.O_CLOEXEC, mode)
+    try:
+        os.fchmod(fd, mode)
+    except OSError:
+        os.close(fd)
+        raise
+    return fd
+
+
+def write_file(path: Path, text: str, mode: int = FILE_MODE) -> None:
+    """Write `text` to `path` (see `open_file`)."""
+    with os.fdopen(open_file(path, mode), "w") as f:
+        f.write(text)
+
+
 def write_private(path: Path, text: str) -> None:
     """Write `text` to a new file only its owner can read."""
-    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC | os.O_NOFOLLOW, 0o600)
-    with os.fdopen(fd, "w") as f:
-        os.fchmod(f.fileno(), 0o600)
-        f.write(text)
+    write_file(path, text, 0o600)
 
 
 def write_credentials(run_dir: Path, creds: dict[str, Credential]) -> Path:
@@ -154,10 +179,32 @@ def read_credential(path: Path) -> Credential:
 # --- zenoh configuration pieces ----------------------------------------------------------
 
 
-def authenticate(conf: zenoh.Config, cred: Credential) -> zenoh.Config:
-    """A client's (or a linking router's) user and password."""
+def session_quota(user: str) -> int:
+    """Sessions `user` may hold at once on a launcher's router (`SESSION_QUOTA`)."""
+    return SESSION_QUOTA.get(user.split("-", 1)[0], 1)
+
+
+def session_zid(cred: Credential, slot: int) -> str:
+    """The zid of `cred`'s session number `slot` (below its quota) over the network: an HMAC
+    of the slot under its password, so that only a holder of the credential can claim one
+    of its user's zids (zenoh zids: 128 bits in hex, no leading zero)."""
+    h = hmac.new(cred.password.encode(), f"zid {cred.user} {int(slot)}".encode(), hashlib.sha256).hexdigest()[:32]
+    return "1" + h[1:] if h[0] == "0" else h
+
+
+def session_zids(creds: dict[str, Credential]) -> dict[str, str]:
+    """zid -> user: every zid the run's users may claim on the launcher's router."""
+    return {session_zid(c, k): c.user for c in creds.values() for k in range(session_quota(c.user))}
+
+
+def authenticate(conf: zenoh.Config, cred: Credential, slot: int | None = None) -> zenoh.Config:
+    """A client's (or a linking router's) user and password; with `slot`, the zid of that
+    session slot of the user (`session_zid`), which a launcher's router over TCP or TLS
+    requires (launcher/sessions.py)."""
     conf.insert_json5("transport/auth/usrpwd/user", json.dumps(cred.user))
     conf.insert_json5("transport/auth/usrpwd/password", json.dumps(cred.password))
+    if slot is not None:
+        conf.insert_json5("id", json.dumps(session_zid(cred, slot)))
     return conf
 
 
@@ -216,7 +263,7 @@ def grants(scenario, run: str) -> dict[str, dict[tuple[str, str], tuple[str, ...
         asked = [keys.status(run, j) for j in sensed]
         allow(u, "ingress", "query", asked)
         allow(u, "egress", "reply", asked)
-        allow(u, "ingress", "liveliness_token", [keys.alive_agent(run, i)])
+        allow(u, "ingress", "liveliness_token", [keys.alive_agent_processes(run, i)])
 
     # Every child stops when the launcher's liveliness token goes (bus.lifecycle).
     for u in (WORLD, *(agent_user(i) for i in scenario.ids)):
@@ -278,5 +325,5 @@ def access_rules(scenario, run: str, hosts: tuple[str, ...] = (), relay: str | N
 
 
 def max_sessions(scenario, hosts: tuple[str, ...] = ()) -> int:
-    """Sessions the router admits at once: one per process and some slack."""
-    return len(users(scenario, hosts)) + MAX_SESSIONS_SLACK
+    """Sessions the router admits at once: every user's quota and some slack."""
+    return sum(map(session_quota, users(scenario, hosts))) + MAX_SESSIONS_SLACK

@@ -7,7 +7,7 @@
     formation/<run>/agent/<i>/evasion  agent i -> agents that sense it: Algorithm 2 notices
     formation/<run>/agent/<i>/ack      agent i -> the agents it senses: notice applied
     formation/<run>/world/progress     world -> launcher
-    formation/<run>/alive/agent/<i>    liveliness token of agent i (declared when ready)
+    formation/<run>/alive/agent/<i>/<zid>  liveliness token of agent i's process (session zid), declared when ready
     formation/<run>/alive/world        liveliness token of the world
     formation/<run>/alive/launcher     liveliness token of the launcher: status/stop find it, children and hosts stop when it goes
     formation/<run>/control/fault      `formation fault` -> world: inject a fault now
@@ -65,12 +65,26 @@ def progress(run: str) -> str:
     return f"{ROOT}/{_check(run)}/world/progress"
 
 
-def alive_agent(run: str, agent: int) -> str:
-    return f"{ROOT}/{_check(run)}/alive/agent/{int(agent)}"
+def alive_agent(run: str, agent: int, process: str = "0") -> str:
+    """The token of one process of agent i: `process` is its session's zid, so that two
+    processes (a restart, or anyone else holding i's credentials) never share a token."""
+    if not process or any(c in process for c in "/*$?#"):
+        raise ValueError(f"process: not a valid key chunk: {process!r}")
+    return f"{ROOT}/{_check(run)}/alive/agent/{int(agent)}/{process}"
+
+
+def alive_agent_processes(run: str, agent: int) -> str:
+    """Every process token of agent i (what agent i may declare)."""
+    return f"{ROOT}/{_check(run)}/alive/agent/{int(agent)}/*"
 
 
 def alive_agents(run: str) -> str:
-    return f"{ROOT}/{_check(run)}/alive/agent/*"
+    return f"{ROOT}/{_check(run)}/alive/agent/*/*"
+
+
+def process_of(key: str) -> str:
+    """The process chunk of an `.../alive/agent/<i>/<process>` key."""
+    return str(key).rsplit("/", 1)[-1]
 
 
 def alive_world(run: str) -> str:

@@ -17,7 +17,7 @@ from typing import Iterator, TextIO
 
 import zenoh
 
-from bus import keys, wire
+from bus import access, keys, wire
 from launcher.secure import control_config
 from launcher.rundir import STOP_SENDER, NotRunning, RunInfo, read_run, require_running
 from launcher.progress import progress_line
@@ -34,14 +34,21 @@ def _short(exc: Exception) -> str:
 def join(info: RunInfo) -> Iterator[zenoh.Session]:
     """A client session on the run's router, or UserError if the run is not running."""
     require_running(info)
-    try:
-        conf = control_config(info.run_dir, info.router)  # the launcher's credentials, from the run folder
-    except (FileNotFoundError, OSError, ValueError) as exc:
-        raise NotRunning(info.run_dir, str(exc)) from None
-    try:
-        session = zenoh.open(conf)
-    except zenoh.ZError as exc:
-        raise NotRunning(info.run_dir, f"no router answers at {', '.join(info.router)} ({_short(exc)})") from None
+    session = None
+    # The control user's session slots, in turn: zenoh refuses a zid in use (another
+    # `formation status` or `fault` at the same time holds it).
+    for slot in range(access.session_quota(access.CONTROL)):
+        try:
+            conf = control_config(info.run_dir, info.router, slot)  # the launcher's credentials, from the run folder
+        except (FileNotFoundError, OSError, ValueError) as exc:
+            raise NotRunning(info.run_dir, str(exc)) from None
+        try:
+            session = zenoh.open(conf)
+            break
+        except zenoh.ZError as exc:
+            error = exc
+    if session is None:
+        raise NotRunning(info.run_dir, f"no router answers at {', '.join(info.router)} ({_short(error)})") from None
     with session:
         if not _tokens(session, keys.alive_launcher(info.run_id)):
             raise NotRunning(info.run_dir, f"its launcher does not answer at {', '.join(info.router)}")
@@ -112,7 +119,7 @@ def status(run_dir: Path, stream: TextIO | None = None, wait: float = 2.0) -> in
 
             sub = session.declare_subscriber(keys.progress(info.run_id), on_progress)
             world = _tokens(session, keys.alive_world(info.run_id))
-            agents = sorted(keys.agent_of(k) for k in _tokens(session, keys.alive_agents(info.run_id)))
+            agents = sorted({keys.agent_of(k) for k in _tokens(session, keys.alive_agents(info.run_id))})
             where = hosts(info, ({"world"} if world else set()) | {f"agent {i}" for i in agents})
             deadline = time.monotonic() + wait  # the world reports about twice a second
             while not latest and time.monotonic() < deadline:

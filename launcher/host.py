@@ -29,6 +29,7 @@ from __future__ import annotations
 import argparse
 import hashlib
 import json
+import os
 import logging
 import queue
 import re
@@ -48,6 +49,7 @@ from bus import access, keys, wire
 from bus.session import UNIX_PATH_MAX, check_endpoint, free_tcp_endpoint, publisher, router_config, unix_endpoint
 from bus.access import Credential, authenticate, host_user, private_dir, write_private
 from bus.tls import link_keys, use_tls
+from launcher.rundir import RUN_UMASK
 from launcher.spawn import ForkedProc, ForkServer
 from scenario import ScenarioError, loads
 from scenario.modes import AGENT_OPTIONS, RunOptions, option_flags
@@ -174,8 +176,8 @@ class Host:
         hosted = self.runs.get(msg.run)
         if hosted is None:
             folder = self.work / msg.run
-            folder.mkdir(parents=True, exist_ok=True)
-            (folder / SCENARIO_FILE).write_text(msg.scenario)
+            access.private_dir(folder)  # the daemon's own: 0700, as a launcher's run folder
+            access.write_file(folder / SCENARIO_FILE, msg.scenario)
             hosted = HostedRun(msg.run, folder, msg.sha256)
             self._open_router(session, hosted, sc)
             run = msg.run
@@ -383,6 +385,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def main(a: argparse.Namespace) -> int:
+    os.umask(RUN_UMASK)  # its runs' files, as a launcher's: 0640 at most, whatever the user's umask
     endpoints = [*a.connect, *(a.listen or [])]
     try:
         name = keys.check_host_name(a.name)
@@ -414,7 +417,8 @@ def main(a: argparse.Namespace) -> int:
         if bundle is not None:
             use_tls(conf, bundle)
             if bundle.password:  # its link to each run's router (bus.access: the hosts' rule) ...
-                authenticate(conf, Credential(host_user(name), bundle.password))
+                # slot 0's zid: the launcher's router admits a host's session by it (launcher/sessions.py)
+                authenticate(conf, Credential(host_user(name), bundle.password), slot=0)
                 # ... and then its own router asks for a credential too (zenoh's user/password
                 # handshake is all or nothing on a router): the relay's, of its runs' routers.
                 credentials = relay_credential(work)
@@ -438,7 +442,7 @@ def agent_args(msg: wire.HostStart, agent: int, folder: Path, endpoint: str, par
     launcher's own agents get them, a client of this host's router, and SIGTERM when its
     `parent` (this daemon's fork server) dies, as a local agent when its launcher dies
     (bus.lifecycle)."""
-    args = ["--scenario", str(folder / SCENARIO_FILE), "--id", str(agent),
+    args = ["--scenario", str(folder / SCENARIO_FILE), "--scenario-sha256", msg.sha256, "--id", str(agent),
             "--run-id", msg.run, "--run-dir", str(folder), "--connect", endpoint, "--launcher-pid", str(parent),
             *option_flags(run_options(msg), AGENT_OPTIONS)]
     if credentials is not None:

@@ -5,6 +5,7 @@ progress, stop everything cleanly, merge the recordings and write `summary.json`
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import json
 import os
 import queue
@@ -27,9 +28,10 @@ from bus.session import free_tcp_endpoint, router_config, unix_endpoint
 from launcher.fault import FaultActions
 from launcher.live import LiveView
 from launcher.progress import progress_line
-from launcher.rundir import (RUN_JSON_TMP, SCENARIO_FILE, STOP_SENDER, UserError, launcher_identity, prepare_out,
+from launcher.rundir import (RUN_JSON_TMP, RUN_UMASK, SCENARIO_FILE, STOP_SENDER, UserError, launcher_identity, prepare_out,
                              run_files)
 from launcher.secure import RunAccess
+from launcher.sessions import SessionGuard
 from launcher.verdict import DEGRADED_EXIT, judge
 from launcher.spawn import ForkServer
 from launcher.placement import Hosts, PlacementError
@@ -112,11 +114,23 @@ def launch(scenario, run_dir: Path, opts: RunOptions = RunOptions(), listen: lis
     """Run the scenario (already at `opts.rate`) as a distributed swarm; returns the exit
     code for the CLI. With `live`, every process also streams to a live view. `places`
     ({host: agent ids}, launcher/placement.py) puts agents on `formation host` daemons."""
-    sc = scenario
-    run_dir = Path(run_dir)
-    prepare_out(run_dir)  # UserError (exit 2) for a folder that is not an earlier run's
+    # Every file of the run (the children's and rerun's too) is 0640 at most, whatever
+    # the user's umask; the folder itself is 0700 (prepare_out).
+    umask = os.umask(RUN_UMASK)
+    try:
+        return _launch(scenario, Path(run_dir), opts, listen, connect, stream, live, tls_keys, places)
+    finally:
+        os.umask(umask)
+
+
+def _launch(sc, run_dir: Path, opts: RunOptions, listen: list[str] | None, connect, stream: TextIO,
+            live: LiveView | None, tls_keys: Path | None, places: dict[str, tuple[int, ...]] | None) -> int:
+    prepare_out(run_dir)  # UserError (exit 2) for a folder that is not the user's own, or not an earlier run's
     scenario_path = run_dir / SCENARIO_FILE
-    scenario_path.write_text(dumps(sc))
+    text = dumps(sc)
+    access.write_file(scenario_path, text)
+    # Each child gets the hash beside the path and refuses a file that does not match.
+    scenario_sha256 = hashlib.sha256(text.encode()).hexdigest()
     listen = list(listen) if listen else [free_tcp_endpoint()]
     run_id = uuid.uuid4().hex
     t_launch = time.time()
@@ -157,6 +171,7 @@ def launch(scenario, run_dir: Path, opts: RunOptions = RunOptions(), listen: lis
         local = unix_endpoint(socket_dir)
     endpoint = local or listen[0]
     spawner = ForkServer()  # it imports while the router opens and the hosts answer
+    sessions_closed: dict[str, int] = {}
     live_info["fork_server"] = spawner.pid  # the children's parent
     try:
         try:
@@ -165,12 +180,15 @@ def launch(scenario, run_dir: Path, opts: RunOptions = RunOptions(), listen: lis
         except zenoh.ZError as exc:  # e.g. the port is taken: zenoh's message ends in a source location
             raise UserError(f"cannot host the router on {', '.join(listen)}: {str(exc).split(' at /')[0]}") from None
         with router_session as router:
+            # Each user holds at most the sessions its part needs (launcher/sessions.py).
+            guard = SessionGuard(router, local.split("/", 1)[1] if local else None, spawner.pid,
+                                 access.session_zids(run_access.creds)) if run_access.enforce else None
             # The launcher's token: `formation status`/`stop` look for it, and a child on
             # another host stops when it goes (bus.lifecycle).
             token = router.liveliness().declare_token(keys.alive_launcher(run_id))
             stop_sub = router.declare_subscriber(keys.control_stop(run_id), lambda s: on_stop_request(s, sc.run.dim))
             if places:
-                hosts = Hosts(router, run_id, places, scenario_path.read_text(), opts, stream)
+                hosts = Hosts(router, run_id, places, text, opts, stream)
                 try:
                     hosts.wait(opts.startup_timeout, stop=lambda: bool(interrupted))
                 except PlacementError as exc:
@@ -179,7 +197,7 @@ def launch(scenario, run_dir: Path, opts: RunOptions = RunOptions(), listen: lis
             sub = router.declare_subscriber(keys.progress(run_id), lambda s: progress.on_sample(s, sc.run.dim))
             notices: queue.Queue = queue.Queue()
             fault_sub = router.declare_subscriber(keys.faults(run_id), lambda s: notices.put(s.payload.to_bytes()))
-            common = ["--scenario", str(scenario_path), "--run-id", run_id, "--run-dir", str(run_dir),
+            common = ["--scenario", str(scenario_path), "--scenario-sha256", scenario_sha256, "--run-id", run_id, "--run-dir", str(run_dir),
                       "--connect", endpoint, "--launcher-pid", str(spawner.pid)]  # their parent
 
             def spawn(role: str, module: str, args: list[str]) -> Child:
@@ -248,6 +266,9 @@ def launch(scenario, run_dir: Path, opts: RunOptions = RunOptions(), listen: lis
             fault_sub.undeclare()
             stop_sub.undeclare()
             token.undeclare()
+            if guard is not None:
+                guard.close()
+                sessions_closed = guard.closed
     finally:
         _stop_all(children)
         spawner.close()
@@ -264,10 +285,11 @@ def launch(scenario, run_dir: Path, opts: RunOptions = RunOptions(), listen: lis
     merged = _merge(run_dir, stream)
     summary = _summary(sc, run_dir, run_id, children, t_launch, interrupted, failure, merged)
     summary["faults"] = _fault_summary(run_dir, children, lost)
+    summary["sessions_closed"] = sessions_closed  # by the session guard: beyond a user's quota, or no user's
     if hosts is not None:
         hosts.annotate(summary)
     judge(summary)
-    (run_dir / "summary.json").write_text(json.dumps(summary, indent=2))
+    access.write_file(run_dir / "summary.json", json.dumps(summary, indent=2))
     _print_summary(summary, run_dir, stream)
     if interrupted:
         return 130
@@ -293,7 +315,7 @@ def _write_run_json(run_dir: Path, sc, run_id: str, listen: list[str], children:
     }
     # Whole or not at all: other commands read it while the run goes on.
     tmp = run_dir / RUN_JSON_TMP
-    tmp.write_text(json.dumps(info, indent=2))
+    access.write_file(tmp, json.dumps(info, indent=2))
     os.replace(tmp, run_dir / "run.json")
 
 

@@ -11,6 +11,7 @@ from __future__ import annotations
 import json
 import os
 import socket
+import stat
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -21,6 +22,7 @@ RUN_JSON_TMP = ".run.json.tmp"  # run.json is written here first, then renamed
 STOP_SENDER = "formation-stop"  # the only sender of a StopRequest the launcher takes
 SCENARIO_FILE = "scenario.toml"  # the resolved scenario in the run folder, which every process loads
 PROGRAM = "formation-swarm"
+RUN_UMASK = 0o027  # a run's files (its children's and rerun's too): only the user writes, only its group reads
 
 
 class UserError(Exception):
@@ -147,18 +149,65 @@ def require_running(info: RunInfo) -> None:
         raise NotRunning(info.run_dir, f"it has finished ({status})" if status else "its launcher is gone")
 
 
+def _check_owned(path: Path, what: str, st: os.stat_result) -> None:
+    """UserError unless `path` (lstat `st`) is a folder of this user that nobody else can write."""
+    if stat.S_ISLNK(st.st_mode):
+        raise UserError(f"--out {path}: {what} is a symlink; choose a folder of your own")
+    if not stat.S_ISDIR(st.st_mode):
+        raise UserError(f"--out {path}: exists and is not a folder")
+    if st.st_uid != os.getuid():
+        raise UserError(f"--out {path}: {what} is owned by uid {st.st_uid}, not by you (uid {os.getuid()}); "
+                        f"choose a folder of your own")
+    if st.st_mode & (stat.S_IWGRP | stat.S_IWOTH):
+        raise UserError(f"--out {path}: {what} is writable by others (mode {stat.filemode(st.st_mode)}); "
+                        f"choose a folder only you can write")
+
+
+def _check_parent(run_dir: Path) -> None:
+    """Whoever can write the folder above the run's can swap the run's folder: it must be
+    this user's or root's, and if others may write it, sticky (as /tmp), so that they cannot
+    rename what is not theirs."""
+    parent = run_dir.absolute().parent
+    st = os.stat(parent)
+    if st.st_uid not in (os.getuid(), 0):
+        raise UserError(f"--out {run_dir}: its folder {parent} is owned by uid {st.st_uid}; choose one of your own")
+    if st.st_mode & (stat.S_IWGRP | stat.S_IWOTH) and not st.st_mode & stat.S_ISVTX:
+        raise UserError(f"--out {run_dir}: its folder {parent} is writable by others and not sticky "
+                        f"(mode {stat.filemode(st.st_mode)}); choose one only you can write")
+
+
 def prepare_out(run_dir: Path) -> None:
     """Make `run_dir` ready for a new run, deleting only what an earlier run wrote there.
 
-    A missing or empty folder is used as it is. A folder of an earlier run loses the files
-    that run's run.json lists, and nothing else. Any other folder is refused: --out never
-    deletes the user's own files.
+    The run folder is the launcher's own: a missing one is made, 0700 whatever the umask;
+    an existing one must be this user's, writable by nobody else and hold no symlink (it
+    is then set to 0700), else UserError. An empty one is used as it is; a folder of an
+    earlier run loses the files that run's run.json lists, and nothing else. Any other
+    folder is refused: --out never deletes the user's own files.
     """
     run_dir = Path(run_dir)
-    if run_dir.exists() and not run_dir.is_dir():
-        raise UserError(f"--out {run_dir}: exists and is not a folder")
-    if not run_dir.exists() or not any(run_dir.iterdir()):
-        run_dir.mkdir(parents=True, exist_ok=True)
+    try:
+        st = os.lstat(run_dir)
+    except FileNotFoundError:
+        st = None
+    if st is None:
+        run_dir.absolute().parent.mkdir(parents=True, exist_ok=True)
+        _check_parent(run_dir)
+        try:
+            os.mkdir(run_dir, 0o700)
+            os.chmod(run_dir, 0o700)
+            return
+        except FileExistsError:  # made meanwhile, by someone: checked as any existing folder
+            st = os.lstat(run_dir)
+    _check_owned(run_dir, "the folder", st)
+    _check_parent(run_dir)
+    entries = list(run_dir.iterdir())
+    links = [e.name for e in entries if e.is_symlink()]
+    if links:
+        raise UserError(f"--out {run_dir}: the folder holds symlinks ({', '.join(sorted(links)[:3])}); "
+                        f"choose a new or empty folder")
+    os.chmod(run_dir, 0o700)
+    if not entries:
         return
     if not (run_dir / RUN_FILE).exists():
         raise UserError(f"--out {run_dir}: the folder holds files and no earlier run ({RUN_FILE}); "
@@ -174,7 +223,7 @@ def prepare_out(run_dir: Path) -> None:
     names = info.files if info.files is not None else run_files(list(info.processes))
     for name in names:
         f = run_dir / name
-        if name == f.name and name not in (".", "..") and (f.is_file() or f.is_symlink()):
+        if name == f.name and name not in (".", "..") and f.is_file():
             f.unlink()
 
 

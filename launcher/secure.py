@@ -47,7 +47,7 @@ class RunAccess:
             access.write_private(tls_path(self.run_dir), self.bundle.as_json())
         self.rules = access.access_rules(scenario, run_id, tuple(hosts))
         self.max_sessions = access.max_sessions(scenario, tuple(hosts))
-        (self.run_dir / ACCESS_FILE).write_text(json.dumps(self.rules, indent=1))
+        access.write_file(self.run_dir / ACCESS_FILE, json.dumps(self.rules, indent=1))
 
     @classmethod
     def for_run(cls, run_dir: Path, scenario, run_id: str, hosts: tuple[str, ...], keys: Path | None,
@@ -82,16 +82,18 @@ class RunAccess:
         access.remove_credentials(self.run_dir)
 
 
-def control_config(run_dir: Path, endpoints: list[str]) -> zenoh.Config:
+def control_config(run_dir: Path, endpoints: list[str], slot: int = 0) -> zenoh.Config:
     """A client session with the launcher's control credentials, read from the run folder
-    (`formation fault`, `formation stop`). FileNotFoundError if the run has none (ended)."""
+    (`formation fault`, `formation stop`), in session slot `slot` of the control user (below
+    `access.session_quota(access.CONTROL)`: a launcher's router closes a session of any
+    other zid, launcher/sessions.py). FileNotFoundError if the run has none (ended)."""
     path = access.credential_path(run_dir, access.CONTROL)
     if (access.credentials_dir(run_dir) / OPEN_FILE).exists():  # a run that enforces nothing
         conf = client_config(endpoints)
     elif not path.exists():
         raise FileNotFoundError(f"{path}: no control credentials (has the run ended?)")
     else:
-        conf = access.authenticate(client_config(endpoints), access.read_credential(path))
+        conf = access.authenticate(client_config(endpoints), access.read_credential(path), slot)
     if tls_path(run_dir).exists():
         use_tls(conf, read_bundle(tls_path(run_dir)))
     return conf

@@ -41,6 +41,7 @@ from pathlib import Path
 import setproctitle
 
 import recording
+from bus.access import open_file
 from bus.lifecycle import die_with_launcher
 
 # What the children import (not their __main__ modules: runpy runs those afresh, and warns
@@ -259,7 +260,7 @@ def serve(fd: int, preload: list[str]) -> Job | None:
                     os.kill(req["pid"], req["sig"])
                 continue
             try:
-                log_fd = os.open(req["log"], os.O_WRONLY | os.O_CREAT | os.O_TRUNC | os.O_CLOEXEC, 0o666)
+                log_fd = open_file(req["log"])  # 0640, never through a symlink
             except OSError as exc:
                 if not send({"op": "error", "error": f"cannot open {req['log']}: {exc.strerror}"}):
                     return None

@@ -3,6 +3,7 @@ as TOML (`dumps`), so that a run folder holds exactly what its processes ran."""
 
 from __future__ import annotations
 
+import hashlib
 import tomllib
 from pathlib import Path
 from typing import Any
@@ -161,12 +162,21 @@ def loads(text: str, source: str = "<string>") -> Scenario:
     return sc
 
 
-def load(path: str | Path) -> Scenario:
+def load(path: str | Path, sha256: str | None = None) -> Scenario:
+    """The scenario in `path`. With `sha256` (a run's child: the hash of the scenario its
+    launcher wrote), a file whose bytes hash otherwise is refused: it was changed."""
     path = Path(path)
     try:
-        text = path.read_text(encoding="utf-8")
+        data = path.read_bytes()
     except OSError as exc:
         raise ScenarioError(f"{path}: cannot read: {exc.strerror}") from None
+    if sha256 is not None and hashlib.sha256(data).hexdigest() != sha256.lower():
+        raise ScenarioError(f"{path}: not the run's scenario (its SHA-256 is {hashlib.sha256(data).hexdigest()[:16]}…, "
+                            f"the launcher wrote {sha256[:16]}…): refused")
+    try:
+        text = data.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise ScenarioError(f"{path}: not UTF-8 text: {exc}") from None
     return loads(text, str(path))
 
 

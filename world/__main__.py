@@ -1,9 +1,10 @@
 """`python -m world --scenario FILE --run-id R --run-dir DIR --connect ENDPOINT
---credentials FILE`
+--credentials FILE --scenario-sha256 HEX`
 
 The scenario is the resolved one the launcher wrote into the run folder (`--rate` already
-applied). The credentials file (0600) is the one the launcher wrote for this process
-into the run folder (docs/security.md); `--keys FILE` adds this host's TLS bundle."""
+applied); a file whose SHA-256 is not the one the launcher gave is refused (exit 2).
+The credentials file (0600) is the one the launcher wrote for this process into the run
+folder (docs/security.md); `--keys FILE` adds this host's TLS bundle."""
 
 import argparse
 import logging
@@ -20,6 +21,8 @@ from world.node import run
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="python -m world", description="Run the world of a formation.")
     p.add_argument("--scenario", required=True, type=Path)
+    p.add_argument("--scenario-sha256", metavar="HEX",
+                   help="the SHA-256 of the scenario file its launcher wrote: any other file is refused")
     p.add_argument("--run-id", required=True)
     p.add_argument("--run-dir", required=True, type=Path)
     add_option_args(p, WORLD_OPTIONS)
@@ -31,7 +34,7 @@ def main(argv=None) -> int:
     try:
         opts = options_from_args(a)
         logging.basicConfig(level=opts.log_level, format="%(asctime)s world %(levelname)s %(message)s")
-        sc = load(a.scenario)
+        sc = load(a.scenario, a.scenario_sha256)
         conf = client_config_from_args(a)
     except (ScenarioError, ValueError, OSError) as exc:
         print(f"error: {exc}", file=sys.stderr)

@@ -131,3 +131,49 @@ class AgentHealth:
             self._note(level, text)
         elif self.watchdog_logged == WATCHDOG_LOG + 1:
             self._note("WARN", f"more than {WATCHDOG_LOG} watchdog stops and resumes: further ones are only counted")
+
+
+class Presence:
+    """Which tokens stand for each agent: one per process (`alive/agent/<i>/<zid>`), so a
+    second token under agent i's key (anyone else holding i's credentials) neither hides
+    the death of i's process nor blocks its restart.
+
+    A token stands for agent i if it was declared before the run started, or while i was
+    dead (the restart's; the first after a death). A token declared while i is present is
+    a second token: counted, never standing for i. Agent i dies when the last token that
+    stands for it goes, whatever other tokens remain. Thread-safe."""
+
+    def __init__(self, ids: tuple[int, ...]):
+        self.standing: dict[int, set[str]] = {i: set() for i in ids}
+        self.started = False
+        self.second_tokens = 0
+        self.lock = threading.Lock()
+
+    def start(self) -> None:
+        with self.lock:
+            self.started = True
+
+    def present(self) -> set[int]:
+        with self.lock:
+            return {i for i, s in self.standing.items() if s}
+
+    def put(self, agent: int, process: str) -> bool:
+        """A token came; True when it brings a dead agent back (a restart)."""
+        with self.lock:
+            mine = self.standing[agent]
+            if not self.started or not mine:
+                back = self.started and not mine
+                mine.add(process)
+                return back
+            if process not in mine:
+                self.second_tokens += 1
+            return False
+
+    def delete(self, agent: int, process: str) -> bool:
+        """A token went; True when it was the last that stood for the agent (its death)."""
+        with self.lock:
+            mine = self.standing[agent]
+            if process not in mine:
+                return False
+            mine.discard(process)
+            return not mine

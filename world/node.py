@@ -21,6 +21,7 @@ import zenoh
 
 import recording
 from bus import keys, wire
+from bus.access import write_file
 from bus.lifecycle import watch_launcher
 from bus.session import publisher
 from core.faults import FaultSchedule, sensed
@@ -28,7 +29,7 @@ from core.kinematics import clip_speed, euler_step, gather, neighbour_index, obs
 from scenario.modes import RunOptions
 from world.checks import Checks, unsafe_reasons
 from world.faultlog import FaultLog
-from world.health import AgentHealth
+from world.health import AgentHealth, Presence
 from world.numbers import world_json
 from world.lockstep import RESEND_AFTER, Lockstep, lockstep_loop
 from world.realtime import realtime_loop
@@ -50,6 +51,7 @@ class World(FaultLog, Checks):
         self.command_max_age, self.on_overload = opts.command_max_age, opts.on_overload
         self.schedule = FaultSchedule(scenario.faults, scenario.run.dt, scenario.ids)
         self.health = AgentHealth(scenario.ids)
+        self.presence = Presence(scenario.ids)  # which liveliness token is which agent's process
         self.requests: queue.Queue = queue.Queue()
         self.fault_counts = {"scheduled": len(scenario.faults), "live": 0, "refused": 0, "started": {}, "ended": {}}
         self.fault_intervals: list[dict] = []  # [start, end) of each fault in simulated s (formation report)
@@ -119,14 +121,15 @@ class World(FaultLog, Checks):
         return got
 
     def on_alive(self, sample: zenoh.Sample) -> None:
-        agent = keys.agent_of(str(sample.key_expr))
+        agent, process = keys.agent_of(str(sample.key_expr)), keys.process_of(str(sample.key_expr))
         if agent not in self.lockstep.row:
             return
         if sample.kind == zenoh.SampleKind.PUT:
+            back = self.presence.put(agent, process)
             self.alive.add(agent)
-            if self.started.is_set():
+            if back:
                 self.health.token_back(agent)
-        else:
+        elif self.presence.delete(agent, process):  # the agent's own process token: it is gone
             self.alive.discard(agent)
             if self.started.is_set() and not self.stop.is_set():
                 # Not a failure: the agent stops where it is, the others go on (docs/faults.md).
@@ -190,6 +193,7 @@ class World(FaultLog, Checks):
                 return False
             self.alive_changed.wait(0.1)
             self.alive_changed.clear()
+        self.presence.start()
         self.started.set()
         return True
 
@@ -311,7 +315,7 @@ class World(FaultLog, Checks):
             self.recorder.event(done, f"faults: {json.dumps(self.fault_counts | self.health.counts)}")
         self.see_agents_stop(stop)
         stats = world_json(self, status, reason, unsafe, numbers)
-        (self.run_dir / "world.json").write_text(json.dumps(stats, indent=2))
+        write_file(self.run_dir / "world.json", json.dumps(stats, indent=2))
 
     def see_agents_stop(self, stop: bytes) -> None:
         """`stop` again, every RESEND_AFTER, to each agent whose liveliness token is still up,

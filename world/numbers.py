@@ -27,7 +27,7 @@ def world_json(world, status: str, reason: str | None, unsafe: list[str], number
         "sensing_resent": world.resent,  # lockstep: sensing sent again to an agent that had not answered
         "stop_resent": world.stop_resent,  # the stop sent again to an agent still up after it
         "step_deadline": world.step_deadline,
-        "faults": world.fault_counts | world.health.counts,
+        "faults": world.fault_counts | world.health.counts | {"second_tokens": world.presence.second_tokens},
         "fault_intervals": world.fault_intervals,
         "mode": world.mode,
         "speed_limit": {

@@ -302,7 +302,7 @@ def test_garbage_on_every_key_is_dropped_counted_and_changes_nothing(tmp_path, l
         sessions = {}
         for user in {_owner(k) for k in templates}:
             conf = access.authenticate(client_config(info["router"]),
-                                       access.read_credential(access.credential_path(run_dir, user)))
+                                       access.read_credential(access.credential_path(run_dir, user)), slot=0)
             sessions[user] = stack.enter_context(zenoh.open(conf))
         pubs = {k: sessions[_owner(k)].declare_publisher(k) for k in templates}
         for _ in range(3):

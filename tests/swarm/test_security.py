@@ -88,8 +88,9 @@ def test_a_swarm_under_forged_commands_and_strangers_equals_the_reference(tmp_pa
     cred = access.read_credential(access.credential_path(run_dir, "agent-2"))
     try:
         # Two sessions: one's own puts would reach its own wildcard subscriber locally.
-        with zenoh.open(access.authenticate(client_config(router), cred)) as session, \
-                zenoh.open(access.authenticate(client_config(router), cred)) as listener:
+        # Agent 2's two session slots over TCP (launcher/sessions.py closes any other zid).
+        with zenoh.open(access.authenticate(client_config(router), cred, slot=0)) as session, \
+                zenoh.open(access.authenticate(client_config(router), cred, slot=1)) as listener:
             declared = _forger(session, rid, sc, forged, stop)
             declared.append(listener.declare_subscriber(keys.run_space(rid), lambda s: heard.append(str(s.key_expr))))
             out = lz.wait(180)
