@@ -7,32 +7,40 @@ Each reason is one check of the finished summary (summary.json as written), one 
 
 from __future__ import annotations
 
+from world.overload import OVERLOAD_MISS_RATE
+
 DEGRADED_EXIT = 4  # exit code of a run that ended safely but degraded (README's table)
 
 
 def _never_converged(s: dict) -> str | None:
-    """The formation error never settled into its band, in a run long enough to: at least
-    Remark 2's bound on the convergence time (a shorter run is not expected to converge)."""
+    """The formation started out of its shape and its error was outside its band at the end,
+    in a run at least as long as Remark 2's bound on the convergence time: a shorter run is
+    not expected to have converged, and one that starts in its shape (bound 0) and is then
+    moved out of it by obstacles or faults is judged by the other checks."""
     bound, t = s.get("remark2_bound"), s.get("sim_time") or 0.0
-    if s.get("final_formation_error") is None or s.get("convergence_time") is not None or bound is None:
+    if s.get("final_formation_error") is None or s.get("convergence_time") is not None:
         return None
-    if t < bound:
+    if bound is None or bound <= 0 or t < bound:
         return None
     return (f"the formation never converged: final error {s['final_formation_error']:.4g} m, outside the band "
-            f"{s.get('formation_error_band', 0):.4g} m after {t:g} s (Remark 2 bounds convergence by {bound:.4g} s)")
+            f"{s.get('formation_error_band') or 0:.4g} m after {t:g} s (Remark 2 bounds convergence by {bound:.4g} s)")
 
 
 def _missed_deadlines(s: dict) -> str | None:
-    """Lockstep: an agent missed the step deadline. Real time: a window of steps with more
-    misses than the overload rate (world/overload.py), whatever `--on-overload` did."""
+    """Lockstep: an agent missed the step deadline. Real time: more misses than the overload
+    rate (world/overload.py), over the whole run, or since the last slowdown when
+    `--on-overload slow` slowed the run down (a slower simulation is still a correct one)."""
     misses = (s.get("faults") or {}).get("deadline_misses", 0)
     if misses:
         return f"agents missed {misses} step deadline(s) (stopped in place until they answered)"
-    intervals = ((s.get("realtime") or {}).get("overload") or {}).get("intervals") or []
-    if intervals:
-        peak = max(i.get("peak_miss_rate", 0.0) for i in intervals)
-        return (f"real-time deadlines: {len(intervals)} overloaded interval(s), up to {100 * peak:.0f} % misses "
-                f"(overall {100 * s['realtime'].get('deadline_miss_rate', 0.0):.1f} %)")
+    rt = s.get("realtime") or {}
+    ov = rt.get("overload") or {}
+    settled = ov.get("settled_miss_rate") if ov.get("slowdowns") else None
+    rate = settled if settled is not None else rt.get("deadline_miss_rate")
+    if rate is not None and rate > OVERLOAD_MISS_RATE:
+        when = "since the last slowdown" if settled is not None else "of the run's commands"
+        return (f"real-time deadlines: {100 * rate:.1f} % missed {when}, above the overload rate "
+                f"{100 * OVERLOAD_MISS_RATE:g} %")
     return None
 
 

@@ -145,8 +145,10 @@ def test_random_swarms_under_random_faults_finish_and_equal_the_reference(text):
     path = tmp / "random.toml"
     path.write_text(text.replace("duration = 1.5", "duration = 0.6", 1))
     out = run_scenario(path, tmp / "run", timeout=180)
-    assert out.returncode == 0, out.stderr
-    assert json.loads((tmp / "run" / "summary.json").read_text())["status"] == "completed"
+    s = json.loads((tmp / "run" / "summary.json").read_text())
+    # A random formation under random kills need not converge: `degraded` for that reason only.
+    assert (out.returncode, s["status"]) in ((0, "completed"), (4, "degraded")), out.stderr
+    assert all(r.startswith("the formation never converged") for r in s.get("degraded", [])), s["degraded"]
     assert not [r for r, pid in run_pids(tmp / "run").items() if pid_alive(pid)]
     tr = read_trajectories(tmp / "run")
     assert _closest(tr) > COLLISION

@@ -23,6 +23,7 @@ from scenario import Fault, load
 from tests.conftest import ROOT, SCENARIOS, pid_alive, run_pids, run_scenario, variant
 from core import metrics
 from core.reference import run_reference
+from launcher.verdict import DEGRADED_EXIT
 
 FAULTS = """
 [[fault]]
@@ -90,7 +91,8 @@ def scheduled(tmp_path_factory):
 
 def test_scheduled_faults_run_to_the_end_and_equal_the_reference(scheduled):
     path, run_dir, out = scheduled
-    assert out.returncode == 0, out.stderr
+    # Agent 3 is killed for good at t = 2 s: the formation cannot converge, and the run says so.
+    assert out.returncode == DEGRADED_EXIT, out.stderr
     sc = load(path)
     tr = read_trajectories(run_dir)
     ref = run_reference(sc)  # applies the sensing cuts and the kill window as the world does
@@ -106,7 +108,8 @@ def test_every_fault_start_end_and_death_is_in_the_recording_and_the_summary(sch
     _, run_dir, _ = scheduled
     s = json.loads((run_dir / "summary.json").read_text())
     f = s["faults"]
-    assert s["status"] == "completed" and s["steps"] == 3000
+    assert s["status"] == "degraded" and s["steps"] == 3000
+    assert [r.split(":")[0] for r in s["degraded"]] == ["the formation never converged"]
     assert f["scheduled"] == 6 and f["started"] == {"drop-link": 2, "partition": 1, "loss": 1, "delay": 1, "kill": 1}
     assert f["ended"] == {"drop-link": 2, "partition": 1, "loss": 1, "delay": 1}
     assert f["kills"] == 1 and f["deaths"] == 1 and f["killed_by_fault"] == ["agent-3"]
@@ -191,10 +194,11 @@ def test_a_frozen_agent_is_caught_by_the_step_deadline_and_resumes(tmp_path, lau
     finally:
         os.kill(pid, signal.SIGCONT)
     out = lz.wait(180)
-    assert out.returncode == 0, out.stderr
+    assert out.returncode == DEGRADED_EXIT, out.stderr  # missed deadlines: not a plain `completed`
     s = json.loads((run_dir / "summary.json").read_text())
     f = s["faults"]
-    assert s["status"] == "completed" and s["steps"] == 6000
+    assert s["status"] == "degraded" and s["steps"] == 6000
+    assert any(r.startswith(f"agents missed {f['deadline_misses']} step deadline(s)") for r in s["degraded"])
     assert f["deadline_misses"] >= 1 and f["missed_commands"] >= 1 and f["resumed"] >= 1
     events = read_text_log(run_dir / "recording.rrd", "log/world")
     assert any(e.startswith("agent 4: no command for step") for e in events)
@@ -220,11 +224,12 @@ def test_live_faults_are_injected_without_a_restart(tmp_path, launcher):
     kill = _fault_cli(run_dir, "kill", "--agent", "5", "--in", "0.5")
     assert kill.returncode == 0, kill.stderr
     out = lz.wait(180)
-    assert out.returncode == 0, out.stderr
+    assert out.returncode == DEGRADED_EXIT, out.stderr  # agent 5 is gone for good: the formation is not whole
     s = json.loads((run_dir / "summary.json").read_text())
     f = s["faults"]
     assert f["live"] == 2 and f["started"] == {"drop-link": 1, "kill": 1} and f["ended"] == {"drop-link": 1}
     assert f["killed_by_fault"] == ["agent-5"] and f["deaths"] == 1 and f["unexpected_exits"] == {}
+    assert s["status"] == "degraded" and [r.split(":")[0] for r in s["degraded"]] == ["the formation never converged"]
     events = read_text_log(run_dir / "recording.rrd", "log/world")
     added = next(e for e in events if e.startswith("live fault #0 added"))
     k0 = int(round(json.loads(added.split(": ", 1)[1])["at"] / 0.001))

@@ -17,6 +17,7 @@ import pytest
 
 import recording
 from core.reference import run_reference
+from launcher.verdict import DEGRADED_EXIT
 from recording.read import read_text_log, read_trajectories
 from scenario import load
 from tests.conftest import ROOT, SCENARIOS, pid_alive, run_pids, variant
@@ -169,9 +170,11 @@ def test_a_link_cut_and_a_kill_fault_on_other_hosts_are_survived(tmp_path, hosts
     finally:
         hosts.link("b", up=True)
     out = lz.wait(120)
-    assert out.returncode == 0, out.stderr[-3000:]
+    # Survived, and not a plain `completed`: deadlines were missed and agent 3 is gone for good.
+    assert out.returncode == DEGRADED_EXIT, out.stderr[-3000:]
     summary = json.loads((run_dir / "summary.json").read_text())
-    assert summary["status"] == "completed", summary["failure"]
+    assert summary["status"] == "degraded", summary["failure"]
+    assert any(r.startswith("agents missed ") for r in summary["degraded"]), summary["degraded"]
     faults = summary["faults"]
     assert faults["deadline_misses"] >= 1 and faults["resumed"] >= 1, faults
     events = read_text_log(run_dir / "recording.rrd", "log/world")  # the world's recording says so
@@ -190,14 +193,14 @@ def test_a_sigkilled_host_daemon_leaves_a_run_that_ends_on_its_own(tmp_path, hos
     hosts.daemons["b"].proc.kill()
     hosts.daemons["b"].proc.wait()
     out = lz.wait(120)
-    assert out.returncode == 0, out.stderr[-3000:]
+    assert out.returncode == DEGRADED_EXIT, out.stderr[-3000:]  # it ends on its own, without agents 4 and 5
     assert "warning: host b is gone; lost agent-4, agent-5" in out.stderr
     # Its fork server and agents go with it (SIGTERM from the kernel, bus.lifecycle); an
     # agent may still be flushing its recording when the launcher is done.
     wait_until(lambda: not hosts.pids(hosts.ns["b"]), 30, "host b's processes to go with its daemon")
     assert not _only_daemons_left(hosts)
     summary = json.loads((run_dir / "summary.json").read_text())
-    assert summary["status"] == "completed"
+    assert summary["status"] == "degraded" and "never readmitted: agent-4" in " ".join(summary["degraded"])
     assert summary["hosts"]["b"] == {"agents": [4, 5], "status": "lost", "lost": ["agent-4", "agent-5"], "files": []}
     assert summary["hosts"]["a"]["status"] == "ok" and "agent_2.rrd" in summary["hosts"]["a"]["files"]
     assert "lost with host b" in summary["processes"]["agent-4"]["lost"]

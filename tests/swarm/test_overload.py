@@ -20,6 +20,7 @@ from core import metrics
 from core.kinematics import obstacle_distances, obstacles_at
 from core.reference import run_reference
 from launcher.run import UNSAFE_EXIT
+from launcher.verdict import DEGRADED_EXIT
 from recording.read import read_scalars, read_trajectories
 from scenario import load
 from tests.conftest import SCENARIOS, run_scenario, variant
@@ -87,9 +88,9 @@ def _is_safe(run_dir, summary, settled=True):
 
 def test_a_slow_link_stops_the_swarm_in_place_and_the_summary_says_so(warned):
     _, run_dir, out = warned
-    assert out.returncode == 0, out.stderr
+    assert out.returncode == DEGRADED_EXIT, out.stderr  # safe, but a third of the deadlines missed
     s = json.loads((run_dir / "summary.json").read_text())
-    assert s["status"] == "completed"
+    assert s["status"] == "degraded" and s["degraded"][0].startswith("real-time deadlines: ")
     sc, tr = _is_safe(run_dir, s)
     rt = s["realtime"]
     # Every agent (the leader too) was stopped by the watchdog and moved again after the fault.

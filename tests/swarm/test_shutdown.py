@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 import recording
+from launcher.verdict import DEGRADED_EXIT
 from recording.read import read_text_log, read_trajectories
 from tests.conftest import SCENARIOS, pid_alive, run_pids, variant
 
@@ -45,11 +46,12 @@ def test_a_sigkilled_agent_stops_in_place_and_the_run_completes(tmp_path, launch
     pids = run_pids(run_dir)
     os.kill(pids["agent-3"], signal.SIGKILL)
     out = lz.wait(120)
-    assert out.returncode == 0, out.stderr
+    assert out.returncode == DEGRADED_EXIT, out.stderr  # it completes, degraded: agent 3 is lost for good
     assert "warning: agent-3 was killed by SIGKILL; the swarm goes on without it" in out.stderr
     assert not [role for role, pid in pids.items() if pid_alive(pid)]
     s = json.loads((run_dir / "summary.json").read_text())
-    assert s["status"] == "completed" and s["steps"] == 6000
+    assert s["status"] == "degraded" and s["steps"] == 6000
+    assert "never readmitted: agent-3 (exit -9)" in " ".join(s["degraded"])
     assert s["processes"]["agent-3"]["exit_code"] == -signal.SIGKILL
     assert s["faults"]["deaths"] == 1 and s["faults"]["unexpected_exits"] == {"agent-3": -signal.SIGKILL}
     assert s["recording"] == "recording.rrd"

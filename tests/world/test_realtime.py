@@ -19,6 +19,13 @@ from tests.conftest import SCENARIOS, run_scenario, variant
 from world.realtime import FRESH, LATE, MISSING, Latest
 from bus import wire
 from launcher.run import UNSAFE_EXIT
+from launcher.verdict import DEGRADED_EXIT
+
+
+def _load_only(run_dir) -> bool:
+    """A degraded real-time run is fine here only for missed deadlines (a loaded machine)."""
+    s = json.loads((run_dir / "summary.json").read_text())
+    return all(r.startswith("real-time deadlines") for r in s.get("degraded", []))
 
 RATE = 50.0  # Hz; a deadline of 20 ms against command latencies of 1-3 ms
 
@@ -33,14 +40,15 @@ def runs(tmp_path_factory):
     out = run_scenario(lock_file, lock_dir)
     assert out.returncode == 0, out.stderr
     out = run_scenario(rt_file, rt_dir, "--mode", "realtime", "--rate", f"{RATE:g}")
-    assert out.returncode in (0, UNSAFE_EXIT), out.stderr  # law (6) has no repulsion: a collision may be seen
+    assert out.returncode in (0, UNSAFE_EXIT, DEGRADED_EXIT), out.stderr  # law (6) has no repulsion: a collision may be seen
+    assert _load_only(rt_dir)
     return lock_dir, rt_dir, out
 
 
 def test_realtime_summary_counts_every_command(runs):
     _, rt_dir, out = runs
     s = json.loads((rt_dir / "summary.json").read_text())
-    assert s["status"] in ("completed", "unsafe") and s["mode"] == "realtime" and s["steps"] == 100
+    assert s["status"] in ("completed", "unsafe", "degraded") and s["mode"] == "realtime" and s["steps"] == 100
     assert not s["diverged"] and all(u.startswith("collision") for u in s["unsafe"])
     rt = s["realtime"]
     assert rt["rate_hz"] == RATE and rt["commands"] == 5 * 100
@@ -152,7 +160,8 @@ def test_the_clock_starts_once_every_agent_has_answered_step_0(tmp_path):
     is now answered before tick 0, so its command is fresh at tick 1 however fast the rate."""
     path = variant(SCENARIOS / "paper-fig3.toml", tmp_path / "fast.toml", duration="0.05")
     out = run_scenario(path, tmp_path / "run", "--mode", "realtime", "--rate", "1000", "--on-overload", "warn")
-    assert out.returncode in (0, UNSAFE_EXIT), out.stderr
+    assert out.returncode in (0, UNSAFE_EXIT, DEGRADED_EXIT), out.stderr
+    assert _load_only(tmp_path / "run")
     cols = read_scalars(tmp_path / "run" / "recording.rrd", "world/realtime")
     first = {i: int(cols[f"/world/realtime/agent_{i}/status"][1][0, 0]) for i in range(1, 6)}
     assert first == {i: FRESH for i in range(1, 6)}
@@ -211,8 +220,10 @@ def test_a_killed_agent_stops_in_place_in_real_time_too(tmp_path):
     path = variant(SCENARIOS / "paper-fig3.toml", tmp_path / "kill.toml", duration="3.0")
     path.write_text(path.read_text() + '\n[[fault]]\nat = 1.0\nduration = 1.0\nkind = "kill"\nagent = 3\n')
     out = run_scenario(path, tmp_path / "run", "--mode", "realtime", "--rate", f"{RATE:g}")
-    assert out.returncode in (0, UNSAFE_EXIT), out.stderr  # law (6): agents 1 and 2 may touch near t = 0.1 s
+    # law (6): agents 1 and 2 may touch near t = 0.1 s; degraded if agent 3's loss kept the shape off
+    assert out.returncode in (0, UNSAFE_EXIT, DEGRADED_EXIT), out.stderr
     summary = json.loads((tmp_path / "run" / "summary.json").read_text())
+    assert all(r.startswith(("the formation never converged", "real-time deadlines")) for r in summary.get("degraded", []))
     assert all(u.startswith("collision") for u in summary["unsafe"]) and summary["faults"]["kills"] == 1
     tr = read_trajectories(tmp_path / "run")
     k = int(round(1.0 * RATE)) + 1  # killed at the tick of t = 1 s: from the next step it stands still
