@@ -191,7 +191,9 @@ def prepare_out(run_dir: Path) -> None:
     except FileNotFoundError:
         st = None
     if st is None:
-        run_dir.absolute().parent.mkdir(parents=True, exist_ok=True)
+        missing = [p for p in run_dir.absolute().parents if not p.exists()]
+        for p in reversed(missing):  # the folders above it that it makes: 0700 too, whatever the umask
+            p.mkdir(mode=0o700, exist_ok=True)
         _check_parent(run_dir)
         try:
             os.mkdir(run_dir, 0o700)

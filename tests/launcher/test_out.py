@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import os
+import stat
 import subprocess
 
 import pytest
@@ -101,3 +102,68 @@ def test_a_new_or_empty_folder_is_used(tmp_path):
     assert (tmp_path / "a" / "b").is_dir()
     (tmp_path / "empty").mkdir()
     prepare_out(tmp_path / "empty")
+
+
+# --- the run folder is the launcher's own (issue 29) -----------------------------------
+
+NOBODY = 65534
+
+
+def _refused(capsys, out) -> str:
+    """`formation run --out OUT` exits 2 with one line (besides warnings); that line."""
+    assert main(["run", str(SCENARIOS / "paper-fig4.toml"), "--out", str(out)]) == 2
+    lines = [line for line in capsys.readouterr().err.splitlines() if not line.startswith("warning: ")]
+    assert len(lines) == 1, lines
+    return lines[0]
+
+
+def test_a_pre_created_folder_with_symlinks_to_the_users_files_is_refused(tmp_path, capsys):
+    """Another user's trap: an "earlier run" whose log and summary are symlinks to files of
+    the victim's. Nothing is written through them."""
+    victim = {name: tmp_path / f"victim-{name}" for name in ("world.log", "summary.json")}
+    for f in victim.values():
+        f.write_text("the victim's own")
+    trap = tmp_path / "trap"
+    trap.mkdir(mode=0o700)
+    (trap / "run.json").write_text(json.dumps({"run_id": "r", "router": ["tcp/127.0.0.1:1"], "scenario_path": "x",
+                                               "launcher_pid": None, "files": []}))
+    for name, target in victim.items():
+        (trap / name).symlink_to(target)
+    assert "the folder holds symlinks (summary.json, world.log)" in _refused(capsys, trap)
+    assert all(f.read_text() == "the victim's own" for f in victim.values())
+    # A symlink as the folder itself, too.
+    (tmp_path / "link").symlink_to(tmp_path / "elsewhere")
+    assert "the folder is a symlink" in _refused(capsys, tmp_path / "link")
+
+
+def test_a_folder_another_user_owns_or_others_may_write_is_refused(tmp_path, capsys):
+    theirs = tmp_path / "theirs"
+    theirs.mkdir(mode=0o700)
+    if os.getuid() == 0:  # as root, "another user" is nobody's folder
+        os.chown(theirs, NOBODY, NOBODY)
+        assert f"the folder is owned by uid {NOBODY}, not by you" in _refused(capsys, theirs)
+    shared = tmp_path / "shared"
+    shared.mkdir()
+    os.chmod(shared, 0o777)  # e.g. made at umask 000, or on purpose
+    assert "the folder is writable by others (mode drwxrwxrwx)" in _refused(capsys, shared)
+    assert not any(shared.iterdir())
+    # A new folder under one that others may write and that is not sticky: they could swap it.
+    open_dir = tmp_path / "open"
+    open_dir.mkdir()
+    os.chmod(open_dir, 0o777)
+    assert "is writable by others and not sticky" in _refused(capsys, open_dir / "run")
+    assert not (open_dir / "run").exists()
+
+
+def test_a_new_folder_is_0700_whatever_the_umask_and_an_owned_one_becomes_0700(tmp_path):
+    old = os.umask(0)
+    try:
+        prepare_out(tmp_path / "new" / "runs" / "one")  # as `formation sweep` asks: a path not yet made
+    finally:
+        os.umask(old)
+    assert stat.S_IMODE((tmp_path / "new" / "runs" / "one").stat().st_mode) == 0o700
+    mine = tmp_path / "mine"
+    mine.mkdir(mode=0o755)
+    os.chmod(mine, 0o755)
+    prepare_out(mine)
+    assert stat.S_IMODE(mine.stat().st_mode) == 0o700
