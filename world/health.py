@@ -138,10 +138,10 @@ class Presence:
     second token under agent i's key (anyone else holding i's credentials) neither hides
     the death of i's process nor blocks its restart.
 
-    A token stands for agent i if it was declared before the run started, or while i was
-    dead (the restart's; the first after a death). A token declared while i is present is
-    a second token: counted, never standing for i. Agent i dies when the last token that
-    stands for it goes, whatever other tokens remain. Thread-safe."""
+    One token at a time stands for agent i: the first declared while none does (its
+    process's, before the run starts; a restart's, after a death). Any other is a second
+    token: counted, never standing for i, so agent i dies when its own token goes, whatever
+    other tokens remain. Thread-safe."""
 
     def __init__(self, ids: tuple[int, ...]):
         self.standing: dict[int, set[str]] = {i: set() for i in ids}
@@ -161,10 +161,9 @@ class Presence:
         """A token came; True when it brings a dead agent back (a restart)."""
         with self.lock:
             mine = self.standing[agent]
-            if not self.started or not mine:
-                back = self.started and not mine
+            if not mine:
                 mine.add(process)
-                return back
+                return self.started
             if process not in mine:
                 self.second_tokens += 1
             return False
