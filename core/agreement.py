@@ -14,6 +14,8 @@ only on σ and says θ is agreed "the same way"; this is our reading.
 
 from __future__ import annotations
 
+from bisect import bisect_left
+
 import numpy as np
 
 
@@ -129,3 +131,58 @@ def algorithm1(values: dict[int, tuple[float, float]], neighbours: dict[int, tup
         prev = history[-1]
         history.append({i: max_round(prev[i], [prev[j] for j in neighbours[i]]) for i in prev})
     return history
+
+
+PAIR_TOLERANCE = 1e-9  # relative, on σ: see `Pairs`
+
+
+def passage_pairs(passages: list[tuple[float, float]], diameters: list[float], d: float) -> dict[tuple[float, float], int | None]:
+    """Every (σ, θ) an agent can hold in a run, each with the passage it comes from.
+
+    passages: (width, rotation) of each passage, in the scenario's order; diameters: every
+    D an agent may compute (`enclosing_diameter` of the offsets it knows is 2 ||δ_j|| of
+    one of them, so 2 ||δ_j|| of each agent j covers every subset). A proposal is
+    `NO_PASSAGE` or, for one passage, max(1, D / (width - 2d)) with its rotation, computed
+    as `passage_proposal` does; every round's value is the max of proposals, so one of them.
+    Maps each pair to the first passage that implies it (None for `NO_PASSAGE`)."""
+    out: dict[tuple[float, float], int | None] = {NO_PASSAGE: None}
+    for p, (width, rotation) in enumerate(passages):
+        for D in diameters:
+            out.setdefault((max(1.0, float(D / (width - 2.0 * d))), float(rotation)), p)
+    return out
+
+
+class Pairs:
+    """The (σ, θ) of `passage_pairs` as a lookup: `passage(value)` is the passage a pair
+    comes from (None for `NO_PASSAGE`), or raises KeyError for a pair no passage implies.
+
+    θ must match exactly (it is the scenario's number, copied); σ within `PAIR_TOLERANCE`
+    relative: it is the same expression of the same numbers, so it matches to the bit, but
+    a sum of squares in another order (another numpy, another machine) may differ in the
+    last bits. Far below any shape that matters (1e-9 of a formation's size is nanometres),
+    far above rounding (1e-16). A lookup costs a dict hit, else a bisection on σ."""
+
+    def __init__(self, pairs: dict[tuple[float, float], int | None]):
+        self.pairs = dict(pairs)
+        self.sorted = sorted(self.pairs)  # by σ, then θ
+
+    def passage(self, value: tuple[float, float]) -> int | None:
+        value = (float(value[0]), float(value[1]))
+        if value in self.pairs:
+            return self.pairs[value]
+        sigma, theta = value
+        if not (sigma == sigma and theta == theta):  # NaN
+            raise KeyError(value)
+        at = bisect_left(self.sorted, (sigma * (1.0 - PAIR_TOLERANCE), -float("inf")))
+        while at < len(self.sorted) and self.sorted[at][0] <= sigma * (1.0 + PAIR_TOLERANCE):
+            if self.sorted[at][1] == theta:
+                return self.pairs[self.sorted[at]]
+            at += 1
+        raise KeyError(value)
+
+    def allows(self, value: tuple[float, float]) -> bool:
+        try:
+            self.passage(value)
+            return True
+        except KeyError:
+            return False

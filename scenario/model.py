@@ -14,7 +14,7 @@ import numpy as np
 
 from core import geometry, trajectory
 from core.assumptions import without_leader_path
-from core.agreement import retry_steps
+from core.agreement import Pairs, enclosing_diameter, passage_pairs, retry_steps
 from core.controller import AgentParams, LeaderPath
 from core.stiffness import Stiffness, repulsion_stiffness
 from core.trajectory import leader_speed_bound, leader_speed_norm_bound
@@ -453,6 +453,15 @@ class Scenario:
         n - 1, the diameter's upper bound, so that agreement holds whenever the graph that
         survives the cut links is connected (docs/faults.md)."""
         return self.n - 1 if self.faults else self.communication_diameter
+
+    @cached_property
+    def agreement_pairs(self) -> Pairs:
+        """Every (σ, θ) Algorithm 1 can agree on in this scenario, with the passage each
+        comes from (`core.agreement.passage_pairs`): (1, 0), and for each passage what any
+        agent's D implies. Agents refuse a round value outside it; the world measures the
+        formation error against it (docs/security.md)."""
+        diameters = sorted({enclosing_diameter(np.array(a.offset, float).reshape(1, -1)) for a in self.agents})
+        return Pairs(passage_pairs([(p.width, p.rotation) for p in self.passages], diameters, self.control.d))
 
     @cached_property
     def _params(self) -> dict[int, AgentParams]:
