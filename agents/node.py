@@ -22,7 +22,7 @@ import zenoh
 from agents.inbox import BadMessages
 from agents.latest import LatestSample
 from agents.offsets import fetch_offsets
-from agents.protocol import Protocol
+from agents.protocol import Protocol, window
 from agents.record import AgentRecorder
 from bus import keys, wire
 from bus.faults import DelayLine, LinkFilter
@@ -30,6 +30,7 @@ from bus.lifecycle import watch_launcher
 from bus.session import publisher
 from core import step as agent_step
 from core.consensus import MaxConsensus
+from core.inbox import NoticeBox
 from scenario.modes import RunOptions
 
 log = logging.getLogger("agent")
@@ -58,8 +59,12 @@ class Agent(Protocol):
         self.bad = BadMessages(self.name)
         self.seq = 0
         self.lock = threading.RLock()  # guards everything below (zenoh callbacks run on their threads)
-        # Algorithm 1 as message rounds.
-        self.consensus = MaxConsensus(agent_id, p.comm, p.rounds, self._send_round)
+        # Algorithm 1 as message rounds; what neighbours send is kept within a window of
+        # this agent's step (`protocol.window`), and a pair no passage implies is refused.
+        self.window = window(mode, p.dt, p.rounds, max_age)
+        self.horizon = -1  # the newest step of the world's sensing heard
+        self.consensus = MaxConsensus(agent_id, p.comm, p.rounds, self._send_round, window=self.window,
+                                      allowed=scenario.agreement_pairs.allows, on_drop=self._refused)
         self.round_began = 0.0  # wall time the current round started (for ROUND_TIMEOUT)
         self.proposal: tuple[int, tuple[float, float]] = (-1, (1.0, 0.0))  # (step, (σ_i, θ_i))
         self.agreed_at = -1  # the step it had answered when its last instance ended
@@ -71,7 +76,7 @@ class Agent(Protocol):
         self.a1_timing: list[dict] = []  # per instance: seconds per round and in all (the benchmark's)
         self.unrecorded: list[tuple[int, list]] = []  # (instance, round log) not recorded yet
         # Algorithm 2's notices: those of neighbours not yet due, and the acks this agent waits for.
-        self.notices: list[wire.Evasion] = []
+        self.notices = NoticeBox()  # sender -> step -> wire.Evasion
         self.acks_pending: set[int] = set()
         self.ack_step = -1
         # Comm faults act here, on receipt, for every message from another agent.
@@ -119,6 +124,7 @@ class Agent(Protocol):
         self._guarded(self._take, msg)
 
     def _take(self, msg: wire.Sensing) -> None:
+        self._sensed(msg.step)
         if self.consensus.busy:
             if self.latest is not None:  # real time: only the newest is worth acting on, as in the mailbox
                 self.deferred.clear()
@@ -132,8 +138,12 @@ class Agent(Protocol):
         try:
             return j, wire.decode(sample.payload.to_bytes(), cls, self.dim, keys.sender_name(j))
         except wire.WireError as err:
-            self.bad.drop(str(sample.key_expr), err)
+            self.bad.drop(str(sample.key_expr), err, keys.sender_name(j))
             return None
+
+    def _refused(self, j: int, kind: str, why: str) -> None:
+        """A round value Algorithm 1 would not keep (`MaxConsensus.receive`): counted."""
+        self.bad.drop(keys.round_(self.run_id, j), wire.WireError(kind, why), keys.sender_name(j))
 
     def _guarded(self, work, *args) -> None:
         with self.lock:
@@ -202,6 +212,7 @@ class Agent(Protocol):
         for j, late in self.links.release(msg.step):
             (self._on_round if isinstance(late, wire.Round) else self.apply_status)(j, late)
         self.state, out = agent_step.step(self.params, self.state, msg)
+        self.consensus.at_step(self.last_step, self.horizon)
         self.seq += 1
         cmd = wire.encode_command(self.name, self.seq, msg.t, msg.step, out.terms.v, *self.state.agreed,
                                   int(out.terms.omega))
@@ -228,7 +239,7 @@ class Agent(Protocol):
         older = self.oldest_heard(msg.step) if self.latest is not None else None
         if older is not None:
             self._join(older)
-        elif out.start_agreement or msg.step in self.consensus.heard_of():
+        elif out.start_agreement or self.consensus.heard(msg.step):
             self._join(msg.step)
 
     def run(self, conf: zenoh.Config) -> int:
@@ -321,7 +332,7 @@ class Agent(Protocol):
             self.rec.text(step, f"{self.name} link faults: {self.links.counts}", level="WARN")
         self.rec.close()
         (self.run_dir / f"{self.stem}.json").write_text(json.dumps(
-            {"bad_messages": self.bad.counts, "links": self.links.counts, "last_step": self.last_step,
+            {"bad_messages": self.bad.counts, "bad_senders": self.bad.senders, "links": self.links.counts, "last_step": self.last_step,
              "agreement_warnings": self.disagreements, "algorithm1": self.a1_timing,
              "stale_sensing": self.stale_sensing}))
 

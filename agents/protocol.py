@@ -9,6 +9,7 @@ of Algorithm 2 (notices to the agents that sense it, and their acks).
 from __future__ import annotations
 
 import logging
+import math
 import time
 
 import numpy as np
@@ -16,10 +17,27 @@ import zenoh
 
 from bus import keys, wire
 from core import step as agent_step
+from core.inbox import FULL, WINDOW, Window
 
 log = logging.getLogger("agent")
 
 ROUND_TIMEOUT = 0.2  # s of wall time an Algorithm 1 round waits for a neighbour's value
+LOCKSTEP_WINDOW = 2  # steps: see `window`
+
+
+def window(mode: str, dt: float, rounds: int, max_age: float) -> Window:
+    """How far from its own step an agent keeps a neighbour's notices and rounds (the rest
+    is dropped and counted, docs/security.md). Lockstep: the world waits for every command
+    of a step, so a neighbour is at most a step ahead (it answered k+1, or started an
+    instance there) or behind (still in its last rounds), one more for the world's and the
+    neighbour's messages crossing. Real time: a neighbour acts on sensing at most
+    `max_age` old, and an instance ends within `rounds` x ROUND_TIMEOUT of its start,
+    while the agents hold their steps; that many steps of dt either way, and the lockstep
+    slack. Ahead counts from the newest sensing heard, behind from the last step answered."""
+    if mode != "realtime":
+        return Window(LOCKSTEP_WINDOW, LOCKSTEP_WINDOW)
+    w = math.ceil((max_age + rounds * ROUND_TIMEOUT) / dt) + LOCKSTEP_WINDOW
+    return Window(w, w)
 
 
 class Protocol:
@@ -57,6 +75,7 @@ class Protocol:
         if isinstance(msg, wire.Stop) or self.state is None or self.stop.is_set():
             self.handle_sensing(payload)
             return
+        self._sensed(msg.step)
         if msg.step <= self.last_step or self.consensus.busy or self.holds:
             return  # an agreement or evasion under way decides when it answers
         self.stale_sensing += 1
@@ -71,10 +90,30 @@ class Protocol:
 
     # --- Algorithm 2: notices and acks ---------------------------------------------------
 
+    def _sensed(self, step: int) -> None:
+        """The world has reached `step` (sensing heard, acted on or not): the windows move."""
+        if step > self.horizon:
+            self.horizon = step
+            self.consensus.at_step(self.last_step, step)
+
     def on_evasion(self, sample: zenoh.Sample) -> None:
         got = self._from_neighbour(sample, wire.Evasion)
         if got is not None:
-            self._guarded(lambda: (self.notices.append(got[1]), self._apply_notices()))
+            self._guarded(self._hold_notice, *got)
+
+    def _hold_notice(self, j: int, msg: wire.Evasion) -> None:
+        """Keep a notice until its step is answered: only within the window, a few per sender."""
+        if not self.window.holds(msg.step, self.last_step, self.horizon):
+            why = (f"notice of step {msg.step} at step {self.last_step}: outside the window "
+                   f"-{self.window.behind}..+{self.window.ahead}")
+            self.bad.drop(keys.evasion(self.run_id, j), wire.WireError(WINDOW, why), keys.sender_name(j))
+            return
+        if self.notices.full(j, msg.step):
+            why = f"notice of step {msg.step}: {self.notices.per_sender} of its notices wait already"
+            self.bad.drop(keys.evasion(self.run_id, j), wire.WireError(FULL, why), keys.sender_name(j))
+            return
+        self.notices.put(j, msg.step, msg)
+        self._apply_notices()
 
     def on_ack(self, sample: zenoh.Sample) -> None:
         got = self._from_neighbour(sample, wire.Ack)
@@ -96,14 +135,13 @@ class Protocol:
             self.withheld = None
 
     def _apply_notices(self) -> None:
-        """Apply the evasion notices of steps this agent has answered; ack each."""
-        due = [n for n in self.notices if n.step <= self.last_step]
+        """Apply the evasion notices of steps this agent has answered; ack each sender's
+        latest (its earlier ones are superseded, and it waits for the acks of its latest)."""
+        due = self.notices.due(self.last_step)
         if not due:
             return
-        self.notices = [n for n in self.notices if n.step > self.last_step]
         before = self.state.muted
-        for n in due:
-            j = int(n.sender.split("-")[1])
+        for j, n in due.items():
             self.state = agent_step.follow(self.params, self.state, j, bool(n.evading))
             self.seq += 1
             self.ack_pub.put(wire.encode(wire.Ack(self.name, self.seq, n.t, n.step, j)))
@@ -126,8 +164,7 @@ class Protocol:
         this agent has not joined and that began after its last agreement ended, or None.
         Of instances begun at once the oldest supersedes the others (`_on_round`), so that
         is the one to join, also in place of one this agent would start itself."""
-        heard = [i for i in self.consensus.heard_of() if self.agreed_at < i <= up_to]
-        return min(heard) if heard else None
+        return self.consensus.oldest_heard(self.agreed_at, up_to)
 
     def _on_round(self, sender: int, msg: wire.Round) -> None:
         cur, c = self.consensus.current, self.consensus
@@ -143,7 +180,7 @@ class Protocol:
         done = c.receive(msg.instance, msg.round, sender, (msg.sigma, msg.theta))
         if done is not None:
             self._agreed(msg.instance, done)
-        elif not c.busy and msg.instance in c.heard_of() and (
+        elif not c.busy and c.heard(msg.instance) and (
                 msg.instance == self.last_step
                 or (self.latest is not None and self.agreed_at < msg.instance < self.last_step)):
             # We answered that step already: join with what we proposed then. In real time the

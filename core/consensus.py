@@ -11,6 +11,7 @@ from __future__ import annotations
 from collections.abc import Callable
 
 from core.agreement import max_round
+from core.inbox import FULL, WINDOW, RoundInbox, Window
 
 Value = tuple[float, float]  # (σ, θ)
 
@@ -33,15 +34,23 @@ class MaxConsensus:
     """One agent's side of Algorithm 1.
 
     `send(instance, round, value)` publishes this agent's round value to its neighbours.
-    Values that arrive for rounds or instances not reached yet are kept until they are.
+    Values that arrive for rounds or instances not reached yet are kept until they are, in
+    a bounded inbox (`core.inbox.RoundInbox`): only instances within `window` of this
+    agent's step (`at_step`), rounds 1 to `rounds`, values `allowed` accepts (the pairs a
+    passage of the scenario implies) and a few instances per sender. What is refused goes
+    to `on_drop(sender, kind, why)`.
     """
 
-    def __init__(self, me: int, neighbours: tuple[int, ...], rounds: int, send: Callable[[int, int, Value], None]):
+    def __init__(self, me: int, neighbours: tuple[int, ...], rounds: int, send: Callable[[int, int, Value], None], *,
+                 window: Window | None = None, allowed: Callable[[Value], bool] | None = None,
+                 on_drop: Callable[[int, str, str], None] | None = None):
         if rounds < 1:
             raise ValueError(f"rounds: Algorithm 1 needs at least one round, got {rounds}")
         self.me, self.neighbours, self.rounds, self.send = me, tuple(neighbours), rounds, send
+        self.window, self.allowed, self.on_drop = window, allowed, on_drop
+        self.step = self.newest = -1  # the last step this agent answered, the newest it heard of (`at_step`)
         self.current: Instance | None = None
-        self.inbox: dict[tuple[int, int], dict[int, Value]] = {}  # (instance, round) -> sender -> value
+        self.inbox = RoundInbox()  # (instance, round) -> sender -> value
         self.finished: dict[int, Instance] = {}
         self.dropped: set[int] = set()  # instances left unfinished (`abandon`)
 
@@ -51,8 +60,28 @@ class MaxConsensus:
 
     def heard_of(self) -> list[int]:
         """Instances neighbours have started that this agent has not joined yet."""
-        return sorted({inst for inst, _ in self.inbox if inst not in self.finished and inst not in self.dropped
-                       and (self.current is None or inst != self.current.id)})
+        cur = None if self.current is None else self.current.id
+        return [inst for inst in self.inbox.instances() if inst != cur]
+
+    def heard(self, instance: int) -> bool:
+        """`instance in heard_of()`, in O(1)."""
+        return self.inbox.has(instance) and (self.current is None or instance != self.current.id)
+
+    def oldest_heard(self, after: int, up_to: int) -> int | None:
+        """The oldest of `heard_of()` in (`after`, `up_to`], or None; O(log n)."""
+        return self.inbox.oldest(after, up_to, skip=None if self.current is None else self.current.id)
+
+    def at_step(self, step: int, newest: int | None = None) -> None:
+        """This agent has answered `step`, and knows the world reached `newest` (default
+        `step`): the window moves with them (`Window.holds`), and instances that fall
+        behind it, never joined, are dropped."""
+        self.step, self.newest = step, step if newest is None else max(step, newest)
+        if self.window is not None:
+            self.inbox.drop_before(step - self.window.behind, keep=None if self.current is None else self.current.id)
+
+    def _refuse(self, sender: int, kind: str, why: str) -> None:
+        if self.on_drop is not None:
+            self.on_drop(sender, kind, why)
 
     def start(self, instance: int, value: Value) -> Value | None:
         """Join (or start) `instance` with this agent's own value; returns the agreed value
@@ -69,14 +98,24 @@ class MaxConsensus:
         """A neighbour's round value; returns the agreed value when this completes the instance."""
         if sender not in self.neighbours or instance in self.finished or instance in self.dropped:
             return None
+        cur = None if self.current is None else self.current.id
+        if not 1 <= round_ <= self.rounds:
+            self._refuse(sender, WINDOW, f"round {round_} of instance {instance}: an instance has rounds 1 to {self.rounds}")
+            return None
+        if instance != cur and self.window is not None and not self.window.holds(instance, self.step, self.newest):
+            self._refuse(sender, WINDOW, f"instance {instance} at step {self.step}: outside the window "
+                                         f"{-self.window.behind}..+{self.window.ahead}")
+            return None
+        if self.allowed is not None and not self.allowed(value):
+            self._refuse(sender, "agreement", f"(sigma, theta) = {value} in instance {instance}: no passage implies it")
+            return None
         # A neighbour goes on to an older instance only by abandoning the newer one it was in
         # (real time): what it sent of that one will never be followed up, so it is void.
-        cur = None if self.current is None else self.current.id
-        for key in [k for k, got in self.inbox.items() if k[0] > instance and k[0] != cur and sender in got]:
-            del self.inbox[key][sender]
-            if not self.inbox[key]:
-                del self.inbox[key]
-        self.inbox.setdefault((instance, round_), {})[sender] = value
+        self.inbox.void_newer(sender, instance, keep=cur)
+        if self.inbox.full(sender, instance):
+            self._refuse(sender, FULL, f"instance {instance}: it has values in {self.inbox.per_sender} others already")
+            return None
+        self.inbox.put(instance, round_, sender, value)
         return self._advance()
 
     def abandon(self) -> None:
@@ -85,7 +124,7 @@ class MaxConsensus:
         cur, self.current = self.current, None
         if cur is not None:
             self.dropped.add(cur.id)
-            self.inbox = {key: got for key, got in self.inbox.items() if key[0] != cur.id}
+            self.inbox.drop_instance(cur.id)
 
     def expire(self) -> Value | None:
         """Give up waiting in the current round: keep the max of what did arrive, note who
@@ -103,8 +142,9 @@ class MaxConsensus:
             sent = cur.value
             cur.value = max_round(cur.value, [got[j] for j in self.neighbours if j in got])
             cur.log.append((cur.round, sent, dict(got), cur.value, tuple(j for j in self.neighbours if j not in got)))
-            self.inbox.pop((cur.id, cur.round), None)
+            self.inbox.pop((cur.id, cur.round))
             if cur.round == self.rounds:
+                self.inbox.drop_instance(cur.id)  # values that came after their round ended
                 self.finished[cur.id] = cur
                 self.current = None
                 return cur.value

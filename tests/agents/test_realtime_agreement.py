@@ -55,12 +55,14 @@ def _sensing(step: int, passage: bool = False) -> bytes:
     start an agreement of its own)."""
     none = np.zeros((0, SC.run.dim))
     nb = SC.agent_params(ME).neighbours
-    passages = np.array([[0, 1.0, 0.0, 1.0, 0.0, 1.0, 1.0, 0.0]]) if passage else np.zeros((0, 8))
+    passages = np.array([[0, 1.0, 0.0, 1.0, 0.0, 1.0, SC.passages[0].width, 0.0]]) if passage else np.zeros((0, 8))
     return wire.encode(wire.Sensing("world", step + 1, step * SC.run.dt, step, nb, np.ones((len(nb), SC.run.dim)),
                                     (), none, none, none, np.zeros(0), none, passages))
 
 
-def _round(sender: int, instance: int, round_: int, value=(2.0, 0.0)) -> _Sample:
+def _round(sender: int, instance: int, round_: int, value=(2.4, 0.0)) -> _Sample:
+    """A neighbour's round value: one the scenario's passage implies (σ = 2 ||δ_j|| / (2.9 - 2d)),
+    as any other is refused (`Scenario.agreement_pairs`)."""
     msg = wire.Round(keys.sender_name(sender), 1, instance * SC.run.dt, instance, round_, *value)
     return _Sample(keys.round_("r", sender), wire.encode(msg))
 
@@ -81,7 +83,7 @@ def test_in_real_time_an_agent_past_the_step_joins_and_the_instance_completes(ag
         if r > 1:
             agent.on_round(_round(LEFT, 3, r))
     assert not agent.consensus.busy and agent.disagreements == 0  # no round waited out
-    assert agent.state.agreed == (2.0, 0.0)
+    assert agent.state.agreed == (2.4, 0.0)
     assert [m.round for m in agent.round_pub.sent] == list(range(1, SC.agreement_rounds + 1))
 
 
@@ -118,14 +120,14 @@ def test_in_real_time_of_two_instances_started_at_once_the_older_supersedes_the_
         agent.handle_sensing(_sensing(k))
     agent.on_round(_round(RIGHT, 5, 1))  # the right neighbour's instance, at step 5
     assert agent.consensus.current.id == 5
-    agent.on_round(_round(LEFT, 4, 1, value=(3.0, 0.0)))  # the left one had started its own at step 4
+    agent.on_round(_round(LEFT, 4, 1, value=(3.2, 0.0)))  # the left one had started its own at step 4
     assert agent.consensus.current.id == 4 and agent.round_pub.sent[-1].instance == 4
     agent.on_round(_round(RIGHT, 5, 2))  # the newer instance is no longer heard
     for r in range(1, SC.agreement_rounds + 1):
         if r > 1:
-            agent.on_round(_round(LEFT, 4, r, value=(3.0, 0.0)))
-        agent.on_round(_round(RIGHT, 4, r, value=(3.0, 0.0)))
-    assert not agent.consensus.busy and agent.disagreements == 0 and agent.state.agreed == (3.0, 0.0)
+            agent.on_round(_round(LEFT, 4, r, value=(3.2, 0.0)))
+        agent.on_round(_round(RIGHT, 4, r, value=(3.2, 0.0)))
+    assert not agent.consensus.busy and agent.disagreements == 0 and agent.state.agreed == (3.2, 0.0)
     agent.on_round(_round(RIGHT, 5, 3))  # a straggler of the superseded one: not joined again
     assert not agent.consensus.busy and 5 not in agent.consensus.heard_of()
     assert [m.instance for m in agent.round_pub.sent] == [5] + [4] * SC.agreement_rounds
@@ -154,12 +156,12 @@ def test_in_real_time_an_instance_begun_before_the_last_agreement_ended_is_not_j
 def test_in_real_time_an_agent_that_skipped_an_instances_step_joins_it_rather_than_start_its_own(agent):
     for k in range(4):
         agent.handle_sensing(_sensing(k))
-    agent.on_round(_round(LEFT, 5, 1))  # heard while behind: joined when it reaches step 5 ...
+    agent.on_round(_round(LEFT, 5, 1, value=(1.0, 0.0)))  # heard while behind: joined when it reaches step 5 ...
     assert not agent.consensus.busy
     agent.handle_sensing(_sensing(8, passage=True))  # ... which it skips, sensing a passage itself
     assert agent.consensus.current.id == 5 and agent.round_pub.sent[0].instance == 5
     own = agent.proposal[1]
-    assert own[0] > 2.0  # its own need, carried into instance 5
+    assert own[0] > 1.0  # its own need (above its neighbour's), carried into instance 5
     for r in range(1, SC.agreement_rounds + 1):
         agent.on_round(_round(RIGHT, 5, r, value=own))
         if r > 1:

@@ -105,7 +105,7 @@ def test_message_rounds_match_the_synchronous_algorithm_in_any_arrival_order():
             sender, inst, r, v = wire.pop(int(rng.integers(len(wire))))
             for j in _path(n)[sender]:
                 if j not in order[: order.index(i) + 1]:
-                    nodes[j].inbox.setdefault((inst, r), {})[sender] = v  # not joined yet: kept
+                    nodes[j].receive(inst, r, sender, v)  # not joined yet: kept
                     continue
                 done = nodes[j].receive(inst, r, sender, v)
                 if done:
