@@ -371,6 +371,7 @@ def _summary(sc, run_dir: Path, run_id: str, children: list[Child], t_launch: fl
         "divergence_limit": world.get("divergence_limit"),
         "bad_messages": world.get("bad_messages", {}),
         "assumptions": world.get("assumptions"),
+        "agreed_pairs": world.get("agreed_pairs"),
         "recording": "recording.rrd" if merged.get("ok") else None,
         "merge": merged,
         "processes": {
@@ -399,6 +400,7 @@ def _fault_summary(run_dir: Path, children: list[Child], lost: set[str]) -> dict
         out = {}
     links = {"lost": 0, "delayed": 0}
     agent_bad: dict[str, int] = {}
+    by_sender: dict[str, dict[str, int]] = {}  # whose messages the agents dropped, by kind
     unsure: dict[str, int] = {}
     for f in sorted(run_dir.glob("agent_*.json")):
         try:
@@ -409,11 +411,15 @@ def _fault_summary(run_dir: Path, children: list[Child], lost: set[str]) -> dict
             links[k] = links.get(k, 0) + v
         for k, v in data.get("bad_messages", {}).items():
             agent_bad[k] = agent_bad.get(k, 0) + v
+        for sender, kinds in data.get("bad_senders", {}).items():
+            mine = by_sender.setdefault(sender, {})
+            for k, v in kinds.items():
+                mine[k] = mine.get(k, 0) + v
         if data.get("agreement_warnings"):
             unsure[f.stem] = data["agreement_warnings"]
     out["messages"] = links
     out["agreement_warnings"] = unsure  # agent -> Algorithm 1 instances it could not be sure of
-    out["agent_bad_messages"] = agent_bad
+    out["agent_bad_messages"] = agent_bad | ({"by_sender": by_sender} if by_sender else {})
     out["killed_by_fault"] = sorted(c.role for c in children if c.killed_by_fault)
     out["restarted"] = sorted(c.role for c in children if ".r" in c.role)
     out["unexpected_exits"] = {c.role: c.returncode for c in children if c.role in lost}

@@ -62,6 +62,7 @@ class Latest:
         self.step = np.full(len(ids), -1, dtype=np.int64)  # step the newest command answers
         self.arrived = np.full(len(ids), -np.inf)  # monotonic time of its arrival
         self.evading = np.zeros(len(ids), dtype=bool)  # Ω_i of each agent's newest command
+        self.agreed = np.tile([1.0, 0.0], (len(ids), 1))  # (σ, θ) of each agent's newest command
         self.sent = np.full(steps + 1, np.nan)  # monotonic send time of each step's sensing
         self.latency = np.full((steps + 1, len(ids)), np.nan)  # s, per step answered
         self.lock = threading.Lock()
@@ -77,6 +78,7 @@ class Latest:
                 return
             self.pending[r].append((now, msg.v))
             self.evading[r] = bool(msg.evading)
+            self.agreed[r, 0], self.agreed[r, 1] = msg.sigma, msg.theta
             self.step[r] = msg.step
             self.arrived[r] = now
             self.latency[msg.step, r] = now - self.sent[msg.step]
@@ -212,8 +214,8 @@ def realtime_loop(world) -> dict:
         row = cols.row(k - 1)  # agent by agent: status, sensing age
         row[0::2], row[1::2] = st, age[k - 1]
         with latest.lock:
-            evading = latest.evading.copy()
-        s = world.end_step(k, s, v, evading)
+            evading, agreed = latest.evading.copy(), latest.agreed.copy()
+        s = world.end_step(k, s, v, evading, agreed)
         silent = latest.silent_since(now - world.command_timeout) if now - t0 > world.command_timeout else []
         if len(silent) == sc.n and not world.abort:  # as in lockstep: only when no agent answers
             world.fail(f"no command from any agent within {world.command_timeout:g} s (step {k})")

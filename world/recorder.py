@@ -33,7 +33,14 @@ class WorldRecorder:
         self.edges = np.array([[sc.index(i), sc.index(j)] for i, j in sc.graph.sensing], dtype=int)
         self.f_max = leader_speed_bound(sc.leader, sc.agent(sc.leader.id).start)
         self.obstacles = sc.all_obstacles
-        self.buf_agreed = np.tile([1.0, 0.0], (recording.FLUSH_EVERY, n, 1))  # (σ, θ) per agent
+        self.buf_agreed = np.tile([1.0, 0.0], (recording.FLUSH_EVERY, n, 1))  # (σ, θ) per agent, as measured against
+        self.pairs = sc.agreement_pairs
+        self.held = np.tile([1.0, 0.0], (n, 1))  # each agent's last reported pair that a passage implies
+        self.reported: bytes | None = None  # the agents' reported pairs of the last step, as bytes ...
+        self.refused: list[int] = []  # ... the rows of those that reported a pair no passage implies
+        self.agreed_pairs: dict[tuple[float, float], dict] = {}  # every pair reported: where it came from
+        self.holding: list[tuple[tuple[float, float], int]] = [((1.0, 0.0), 0)] * n  # (pair, since step) per agent
+        self._note_pair(0, 0, (1.0, 0.0), None, True)
         self.min_obstacle = (np.inf, 0.0, 0, 0)
         self.inside_steps = 0  # steps at which some agent was inside an obstacle (signed distance < 0) ...
         self.first_inside: dict | None = None  # ... and the first of them
@@ -72,6 +79,41 @@ class WorldRecorder:
             out[e] = rotate(self.delta[[a, b]], theta) / sigma
         return out
 
+    def reference(self, step: int, agreed: np.ndarray) -> np.ndarray:
+        """The (σ, θ) each agent's offsets are measured against at `step`: the pair it
+        reports when a passage of the scenario implies it (`Scenario.agreement_pairs`), else
+        the last such pair it reported (a pair no passage implies was forged: the shape
+        must not follow it). Notes every pair reported, with its passage. Work only on a
+        change of the reported pairs."""
+        key = agreed.tobytes()
+        if key != self.reported:
+            self.reported, self.refused = key, []
+            for r, (sigma, theta) in enumerate(agreed):
+                pair = (float(sigma), float(theta))
+                try:
+                    passage, legit = self.pairs.passage(pair), True
+                    self.held[r] = pair
+                except KeyError:
+                    passage, legit = None, False
+                    self.refused.append(r)
+                if pair != self.holding[r][0]:
+                    self._note_pair(r, step, pair, passage, legit)
+        for r in self.refused:
+            self.agreed_pairs[self.holding[r][0]]["refused_steps"] += 1
+        return self.held.copy() if self.refused else agreed
+
+    def _note_pair(self, r: int, step: int, pair: tuple[float, float], passage: int | None, legit: bool) -> None:
+        old, since = self.holding[r]
+        if old in self.agreed_pairs:
+            self.agreed_pairs[old]["agent_steps"] += step - since
+        entry = self.agreed_pairs.setdefault(pair, {
+            "sigma": pair[0], "theta": pair[1], "passage": passage, "legitimate": legit, "first_step": step,
+            "t": step * self.dt, "agents": list(self.ids) if pair == (1.0, 0.0) else [], "agent_steps": 0,
+            "refused_steps": 0})
+        if self.ids[r] not in entry["agents"]:
+            entry["agents"] = sorted(entry["agents"] + [self.ids[r]])
+        self.holding[r] = (pair, step)
+
     def record(self, step: int, s: np.ndarray, v: np.ndarray | None = None, agreed: np.ndarray | None = None) -> None:
         """Positions s(step), the velocities v(step-1) that led there and the (σ, θ) of each agent.
 
@@ -82,7 +124,7 @@ class WorldRecorder:
         self.buf_steps[b] = step
         self.buf_pos[b] = s
         self.buf_v[b] = 0.0 if v is None else v
-        self.buf_agreed[b] = (1.0, 0.0) if agreed is None else agreed
+        self.buf_agreed[b] = (1.0, 0.0) if agreed is None else self.reference(step, agreed)
         self.buffered = b + 1
         self.last, self.last_step = s, step
         if step % self.path_every == 0:
@@ -255,7 +297,18 @@ class WorldRecorder:
                 {"value": self.min_obstacle[0], "t": self.min_obstacle[1], "agent": self.min_obstacle[2],
                  "obstacle": self.min_obstacle[3]} if self.obstacles else None),
             "inside_obstacle": ({"steps": self.inside_steps, "first": self.first_inside} if self.obstacles else None),
+            "agreed_pairs": self.pair_list(steps_done),
         }
+
+    def pair_list(self, steps_done: int) -> list[dict]:
+        """Every (σ, θ) an agent reported, in the order they came, (1, 0) first: the passage
+        it comes from (None for (1, 0), and for a pair no passage implies, whose
+        `legitimate` is false), when it came first, the agents that held it and for how
+        many agent-steps, and the agent-steps it was reported but not measured against."""
+        out = {pair: dict(entry) for pair, entry in self.agreed_pairs.items()}
+        for pair, since in self.holding:
+            out[pair]["agent_steps"] += steps_done + 1 - since
+        return sorted(out.values(), key=lambda e: (e["first_step"], e["sigma"], e["theta"]))
 
     def _colours(self) -> list[list[int]]:
         return [[230, 60, 60] if i == self.sc.leader.id else [60, 120, 230] for i in self.ids]

@@ -6,7 +6,7 @@ from pathlib import Path
 import numpy as np
 
 import recording
-from core import metrics
+from core import agreement, metrics
 from core.kinematics import obstacle_distances, obstacles_at
 from scenario import load
 from world.recorder import WorldRecorder
@@ -19,6 +19,8 @@ def test_a_batch_with_several_agreed_scalings_has_each_steps_own_formation_error
     rec = recording.open_stream(tmp_path / "world.rrd", "test")
     try:
         recorder = WorldRecorder(rec, sc)
+        # Pairs of passages the scenario does not have: said to be implied, so measured against.
+        recorder.pairs = agreement.Pairs({(1.0, 0.0): None, (0.6, 0.3): 0, (0.8, -0.1): 1})
         rng = np.random.default_rng(7)
         steps = 300
         s = np.array(sc.start) + rng.normal(scale=0.2, size=(steps, sc.n, 2))
@@ -89,5 +91,49 @@ def test_a_long_runs_drawn_path_is_thinned_not_grown_without_bound(tmp_path, mon
         assert kept == list(range(0, steps, 4 * PATH_EVERY))  # evenly spaced from the first step on
         assert points // 2 < len(kept) <= points
         recorder.flush()
+    finally:
+        recording.close_stream(rec)
+
+
+def test_the_formation_error_is_measured_against_a_pair_a_passage_implies_not_a_forged_one(tmp_path):
+    """Issue 29, attack 4: agents that agreed on (1, π/2) in a scenario with no passage and
+    turned the formation by 90° report that pair; the world measures them against (1, 0),
+    the only shape the scenario allows, so the turn shows, and the summary names the pair
+    as implied by no passage. A pair a passage implies is measured against as reported."""
+    sc = load(SCENARIOS / "paper-fig4.toml")  # no passage: (1, 0) only
+    leader = sc.index(sc.leader.id)
+    turned = agreement.rotate(sc.delta, np.pi / 2)
+    s = turned - turned[leader] + np.array(sc.start)[leader]
+    rec = recording.open_stream(tmp_path / "world.rrd", "test")
+    try:
+        recorder = WorldRecorder(rec, sc)
+        forged = np.tile([1.0, np.pi / 2], (sc.n, 1))
+        for k in range(10):
+            recorder.record(k, s, np.zeros((sc.n, 2)), forged if k >= 4 else None)
+        recorder.flush()
+        plain = metrics.formation_error(s, recorder._edge_offsets(np.tile([1.0, 0.0], (sc.n, 1))), recorder.edges)
+        assert plain > 1.0 and recorder.errors[9] == plain  # the turn is not hidden
+        assert metrics.formation_error(s, recorder._edge_offsets(forged), recorder.edges) < 1e-9  # as reported: hidden
+        pairs = recorder.numbers(9)["agreed_pairs"]
+        assert [(p["sigma"], p["theta"], p["passage"], p["legitimate"]) for p in pairs] == [
+            (1.0, 0.0, None, True), (1.0, np.pi / 2, None, False)]
+        assert pairs[1]["first_step"] == 4 and pairs[1]["agents"] == list(sc.ids)
+        assert pairs[1]["refused_steps"] == 6 * sc.n and pairs[0]["agent_steps"] == 4 * sc.n
+    finally:
+        recording.close_stream(rec)
+
+    sc = load(SCENARIOS / "paper-fig6.toml")  # its passage asks for σ = 4
+    (pair, passage), = [(p, k) for p, k in sc.agreement_pairs.pairs.items() if k is not None]
+    rec = recording.open_stream(tmp_path / "world6.rrd", "test")
+    try:
+        recorder = WorldRecorder(rec, sc)
+        s = np.array(sc.start)
+        shrunk = np.tile(pair, (sc.n, 1))
+        for k in range(5):
+            recorder.record(k, s, np.zeros((sc.n, 2)), shrunk)
+        recorder.flush()
+        assert recorder.errors[4] == metrics.formation_error(s, recorder._edge_offsets(shrunk), recorder.edges)
+        assert [(p["sigma"], p["passage"], p["legitimate"]) for p in recorder.numbers(4)["agreed_pairs"]] == [
+            (1.0, None, True), (pair[0], passage, True)]
     finally:
         recording.close_stream(rec)
