@@ -1,0 +1,130 @@
+"""Well-formed lies on an agent's own keys (issue 29, attacks 2 and 4), sent with that
+agent's credentials while paper-fig4 runs in lockstep:
+
+- a flood: 30,000 Algorithm 2 notices for step 10^15 on agent 1's evasion key and 30,000
+  Algorithm 1 rounds, each of a new far-future instance, on agent 3's round key. Before,
+  the receivers kept every one and rescanned them per message and per step: every agent
+  missed its deadlines and the formation never converged (final error 4.97 m, 5.76 m);
+- a made-up agreement: rounds 1 to L_G of an instance with (σ, θ) = (1, π/2), in a
+  scenario with no passage, on agent 3's round key. Before, all five agents turned the
+  formation by 90° and the world, measuring against what they reported, did not see it.
+
+Now the run equals the in-process reference (nothing of either reached the algorithm),
+and the summary counts what each receiver dropped, by sender."""
+
+import json
+import threading
+
+import numpy as np
+import zenoh
+
+from bus import access, keys, wire
+from bus.session import client_config
+from core.reference import run_reference
+from recording.read import read_trajectories
+from scenario import load
+from tests.conftest import SCENARIOS, variant
+
+FLOOD = 30_000
+
+
+def _session(run_dir, router, agent: int):
+    cred = access.read_credential(access.credential_path(run_dir, f"agent-{agent}"))
+    return zenoh.open(access.authenticate(client_config(router), cred))
+
+
+def _publisher(session, key):
+    return session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK)
+
+
+def _run_attacked(tmp_path, launcher, liar: tuple[int, ...], attack):
+    """paper-fig4 for 2 s in lockstep; `attack(sessions, rid, sc, step)` is called with each
+    step agent 1's sensing tells, `sessions` holding one session per agent of `liar`, each
+    with that agent's credentials. Checks that the run equals the unattacked one."""
+    path = variant(SCENARIOS / "paper-fig4.toml", tmp_path / "attacked.toml", duration="2.0")
+    sc = load(path)
+    run_dir = tmp_path / "run"
+    lz = launcher(["run", str(path), "--out", str(run_dir)], run_dir)
+    lz.wait_for(lambda: (run_dir / "run.json").exists(), 60, "run.json")
+    info = json.loads((run_dir / "run.json").read_text())
+    rid, router = info["run_id"], info["router"]
+    steps: list[int] = []
+    sessions = {i: _session(run_dir, router, i) for i in set(liar) | {1}}
+    try:
+        def on_sensing(sample):
+            msg = wire.decode(sample.payload.to_bytes(), (wire.Sensing, wire.Stop), sc.run.dim, "world")
+            if isinstance(msg, wire.Sensing):
+                steps.append(msg.step)
+                attack(sessions, rid, sc, msg.step)
+
+        sub = sessions[1].declare_subscriber(keys.sensing(rid, 1), on_sensing)
+        out = lz.wait(180)
+        del sub
+    finally:
+        for s in sessions.values():
+            s.close()
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert len(steps) > 100, "the attacker heard too few steps to attack them"
+    summary = json.loads((run_dir / "summary.json").read_text())
+    assert summary["status"] == "completed", summary.get("degraded") or summary.get("failure")
+    # Nothing reached the algorithm: the run is the unattacked one, to the bit (lockstep),
+    # converged, and no agent missed a deadline.
+    np.testing.assert_allclose(read_trajectories(run_dir).s, run_reference(sc).s, rtol=0, atol=1e-9)
+    assert summary["final_formation_error"] <= summary["formation_error_band"]
+    assert summary["convergence_time"] is not None
+    assert summary["faults"]["deadline_misses"] == 0 and summary["faults"]["missed_commands"] == 0
+    return sc, summary
+
+
+def test_a_flood_of_well_formed_notices_and_rounds_is_dropped_and_counted_per_sender(tmp_path, launcher):
+    sent = {"notices": 0, "rounds": 0}
+    started = threading.Event()
+    done = threading.Event()
+
+    def attack(sessions, rid, sc, step):
+        if step < 50 or started.is_set():
+            return
+        started.set()
+
+        def send():  # off the callback's thread: the watcher keeps hearing steps
+            notices, rounds = _publisher(sessions[1], keys.evasion(rid, 1)), _publisher(sessions[3], keys.round_(rid, 3))
+            for n in range(FLOOD):
+                notices.put(wire.encode(wire.Evasion("agent-1", 10**6 + n, 0.0, 10**15, 1)))
+                sent["notices"] += 1
+                rounds.put(wire.encode(wire.Round("agent-3", 10**6 + n, 0.0, 10**12 + n, 1, 1.0, 0.0)))
+                sent["rounds"] += 1
+            done.set()
+
+        threading.Thread(target=send, daemon=True).start()
+
+    sc, summary = _run_attacked(tmp_path, launcher, (1, 3), attack)
+    assert done.is_set() and sent == {"notices": FLOOD, "rounds": FLOOD}
+    by_sender = summary["faults"]["agent_bad_messages"]["by_sender"]
+    # Every agent that senses agent 1 dropped every notice, each communication neighbour of 3 every round.
+    assert by_sender == {"agent-1": {"window": FLOOD * len(sc.in_neighbours(1))},
+                         "agent-3": {"window": FLOOD * len(sc.comm_neighbours(3))}}
+    assert [p["sigma"] for p in summary["agreed_pairs"]] == [1.0]
+
+
+def test_an_agreement_no_passage_implies_is_refused_and_counted(tmp_path, launcher):
+    forged: list[int] = []
+    pubs: dict = {}
+
+    def attack(sessions, rid, sc, step):
+        if not pubs:
+            pubs[3] = _publisher(sessions[3], keys.round_(rid, 3))
+        if step % 100 == 50:  # a made-up instance, named by the next step (within every window)
+            for r in range(1, sc.agreement_rounds + 1):
+                pubs[3].put(wire.encode(wire.Round("agent-3", 10**6 + step * 10 + r, (step + 1) * sc.run.dt,
+                                                   step + 1, r, 1.0, np.pi / 2)))
+            forged.append(step)
+
+    sc, summary = _run_attacked(tmp_path, launcher, (3,), attack)
+    pubs.clear()
+    assert len(forged) >= 10
+    # Each communication neighbour of 3 refused every forged round: a pair no passage implies.
+    by_sender = summary["faults"]["agent_bad_messages"]["by_sender"]
+    assert by_sender == {"agent-3": {"agreement": len(forged) * sc.agreement_rounds * len(sc.comm_neighbours(3))}}
+    # No agent ever held the turn: the only pair reported is (1, 0), of no passage.
+    assert [(p["sigma"], p["theta"], p["passage"], p["legitimate"]) for p in summary["agreed_pairs"]] == [
+        (1.0, 0.0, None, True)]
