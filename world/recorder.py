@@ -33,10 +33,11 @@ class WorldRecorder:
         self.edges = np.array([[sc.index(i), sc.index(j)] for i, j in sc.graph.sensing], dtype=int)
         self.f_max = leader_speed_bound(sc.leader, sc.agent(sc.leader.id).start)
         self.obstacles = sc.all_obstacles
-        self.buf_agreed = np.tile([1.0, 0.0], (recording.FLUSH_EVERY, n, 1))  # (σ, θ) per agent, as measured against
+        self.buf_agreed = np.tile([1.0, 0.0], (recording.FLUSH_EVERY, n, 1))  # (σ, θ) per agent, as measured against ...
+        self.buf_reported = self.buf_agreed.copy()  # ... and as each reported it
         self.pairs = sc.agreement_pairs
         self.held = np.tile([1.0, 0.0], (n, 1))  # each agent's last reported pair that a passage implies
-        self.reported: bytes | None = None  # the agents' reported pairs of the last step, as bytes ...
+        self._reported_key: bytes | None = None  # the agents' reported pairs of the last step, as bytes ...
         self.refused: list[int] = []  # ... the rows of those that reported a pair no passage implies
         self.agreed_pairs: dict[tuple[float, float], dict] = {}  # every pair reported: where it came from
         self.holding: list[tuple[tuple[float, float], int]] = [((1.0, 0.0), 0)] * n  # (pair, since step) per agent
@@ -86,8 +87,8 @@ class WorldRecorder:
         must not follow it). Notes every pair reported, with its passage. Work only on a
         change of the reported pairs."""
         key = agreed.tobytes()
-        if key != self.reported:
-            self.reported, self.refused = key, []
+        if key != self._reported_key:
+            self._reported_key, self.refused = key, []
             for r, (sigma, theta) in enumerate(agreed):
                 pair = (float(sigma), float(theta))
                 try:
@@ -124,6 +125,7 @@ class WorldRecorder:
         self.buf_steps[b] = step
         self.buf_pos[b] = s
         self.buf_v[b] = 0.0 if v is None else v
+        self.buf_reported[b] = (1.0, 0.0) if agreed is None else agreed
         self.buf_agreed[b] = (1.0, 0.0) if agreed is None else self.reference(step, agreed)
         self.buffered = b + 1
         self.last, self.last_step = s, step
@@ -134,7 +136,10 @@ class WorldRecorder:
         if self.buffered == recording.FLUSH_EVERY:
             self.flush(wait=False)
 
-    def _send_batch(self, steps: np.ndarray, pos: np.ndarray, agreed: np.ndarray, v: np.ndarray) -> None:
+    def _send_batch(self, steps: np.ndarray, pos: np.ndarray, agreed: np.ndarray, v: np.ndarray,
+                    reported: np.ndarray | None = None) -> None:
+        """`agreed`: the (σ, θ) each agent is measured against; `reported`: as it said (default the same)."""
+        reported = agreed if reported is None else reported
         speed = coordinate_norms(np.moveaxis(v, 2, 0))  # (rows, n): ||v_i|| of each row, as per step
         fastest_rows = np.argmax(speed, axis=1)
         speeds = speed[np.arange(len(speed)), fastest_rows]
@@ -184,7 +189,7 @@ class WorldRecorder:
             for r, i in enumerate(self.ids):
                 for c, name in enumerate(("sigma", "theta")):
                     self.rec.send_columns(f"metrics/{name}/agent_{i}", indexes=indexes,
-                                          columns=rr.Scalars.columns(scalars=agreed[:, r, c].copy()[:, None]))
+                                          columns=rr.Scalars.columns(scalars=reported[:, r, c].copy()[:, None]))
 
     def _closest_pairs(self, steps: np.ndarray, pos: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """`metrics.min_distances` of the batch, and its collisions noted, block by block of
@@ -228,7 +233,7 @@ class WorldRecorder:
         batch = None
         if k:
             batch = (self.buf_steps[:k].copy(), self.buf_pos[:k].copy(), self.buf_agreed[:k].copy(),
-                     self.buf_v[:k].copy())
+                     self.buf_v[:k].copy(), self.buf_reported[:k].copy())
             self.buffered = 0
         job = (batch, self.last_step, self.path + [self.last], wait)
         if wait:
@@ -243,8 +248,8 @@ class WorldRecorder:
     def _send(self, batch, last_step: int, path: list[np.ndarray], wait_file: bool = True) -> None:
         rec = self.rec
         if batch is not None:
-            steps, pos, agreed, v = batch
-            self._send_batch(steps, pos, agreed, v)
+            steps, pos, agreed, v, reported = batch
+            self._send_batch(steps, pos, agreed, v, reported)
             recording.send_points(rec, "world/agents", steps, self.dt_ns, pos.astype(np.float32))
             self._send_graph(steps, pos)
         recording.set_time(rec, last_step, self.dt_ns)  # per thread in rerun: this one's own
