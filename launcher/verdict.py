@@ -13,6 +13,10 @@ DEGRADED_EXIT = 4  # exit code of a run that ended safely but degraded (README's
 def degraded_reasons(summary: dict) -> list[str]:
     """Why a safe run that ran to its end was not clean; empty when it was."""
     reasons: list[str] = []
+    forged = [p for p in summary.get("agreed_pairs") or [] if not p["legitimate"]]
+    if forged:  # agents applied an agreement the scenario cannot give (issue 29, attack 4)
+        reasons.append("agents held a (sigma, theta) no passage implies: " + "; ".join(
+            f"({p['sigma']:g}, {p['theta']:g}) by agent(s) {p['agents']} from step {p['first_step']}" for p in forged))
     return reasons
 
 

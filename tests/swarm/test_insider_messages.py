@@ -23,7 +23,7 @@ from bus.session import client_config
 from core.reference import run_reference
 from recording.read import read_trajectories
 from scenario import load
-from tests.conftest import SCENARIOS, variant
+from tests.conftest import SCENARIOS, run_pids, variant
 
 FLOOD = 30_000
 
@@ -45,7 +45,7 @@ def _run_attacked(tmp_path, launcher, liar: tuple[int, ...], attack):
     sc = load(path)
     run_dir = tmp_path / "run"
     lz = launcher(["run", str(path), "--out", str(run_dir)], run_dir)
-    lz.wait_for(lambda: (run_dir / "run.json").exists(), 60, "run.json")
+    lz.wait_for(lambda: "world" in run_pids(run_dir), 60, "the run's processes")  # its router is up
     info = json.loads((run_dir / "run.json").read_text())
     rid, router = info["run_id"], info["router"]
     steps: list[int] = []

@@ -137,3 +137,4 @@ def test_the_formation_error_is_measured_against_a_pair_a_passage_implies_not_a_
             (1.0, None, True), (pair[0], passage, True)]
     finally:
         recording.close_stream(rec)
+
