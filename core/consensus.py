@@ -102,12 +102,12 @@ class MaxConsensus:
         if not 1 <= round_ <= self.rounds:
             self._refuse(sender, WINDOW, f"round {round_} of instance {instance}: an instance has rounds 1 to {self.rounds}")
             return None
+        if self.allowed is not None and not self.allowed(value):
+            self._refuse(sender, "agreement", f"(sigma, theta) = {value} in instance {instance}: no passage implies it")
+            return None
         if instance != cur and self.window is not None and not self.window.holds(instance, self.step, self.newest):
             self._refuse(sender, WINDOW, f"instance {instance} at step {self.step}: outside the window "
                                          f"{-self.window.behind}..+{self.window.ahead}")
-            return None
-        if self.allowed is not None and not self.allowed(value):
-            self._refuse(sender, "agreement", f"(sigma, theta) = {value} in instance {instance}: no passage implies it")
             return None
         # A neighbour goes on to an older instance only by abandoning the newer one it was in
         # (real time): what it sent of that one will never be followed up, so it is void.

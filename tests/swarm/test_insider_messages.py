@@ -77,21 +77,24 @@ def _run_attacked(tmp_path, launcher, liar: tuple[int, ...], attack):
 
 
 def test_a_flood_of_well_formed_notices_and_rounds_is_dropped_and_counted_per_sender(tmp_path, launcher):
+    # Encoded before the run, so that the flood goes out in a fraction of it (the took 0.4 s).
+    notices = [wire.encode(wire.Evasion("agent-1", 10**6 + n, 0.0, 10**15, 1)) for n in range(FLOOD)]
+    rounds = [wire.encode(wire.Round("agent-3", 10**6 + n, 0.0, 10**12 + n, 1, 1.0, 0.0)) for n in range(FLOOD)]
     sent = {"notices": 0, "rounds": 0}
     started = threading.Event()
     done = threading.Event()
 
     def attack(sessions, rid, sc, step):
-        if step < 50 or started.is_set():
+        if step < 20 or started.is_set():
             return
         started.set()
 
         def send():  # off the callback's thread: the watcher keeps hearing steps
-            notices, rounds = _publisher(sessions[1], keys.evasion(rid, 1)), _publisher(sessions[3], keys.round_(rid, 3))
-            for n in range(FLOOD):
-                notices.put(wire.encode(wire.Evasion("agent-1", 10**6 + n, 0.0, 10**15, 1)))
+            on_1, on_3 = _publisher(sessions[1], keys.evasion(rid, 1)), _publisher(sessions[3], keys.round_(rid, 3))
+            for notice, round_ in zip(notices, rounds):
+                on_1.put(notice)
                 sent["notices"] += 1
-                rounds.put(wire.encode(wire.Round("agent-3", 10**6 + n, 0.0, 10**12 + n, 1, 1.0, 0.0)))
+                on_3.put(round_)
                 sent["rounds"] += 1
             done.set()
 
