@@ -57,11 +57,19 @@ def _not_readmitted(s: dict) -> str | None:
     return None
 
 
+def _forged_pair(s: dict) -> str | None:
+    """Agents applied an agreement the scenario cannot give (issue 29, attack 4)."""
+    forged = [p for p in s.get("agreed_pairs") or [] if not p["legitimate"]]
+    if not forged:
+        return None
+    return "agents held a (sigma, theta) no passage implies: " + "; ".join(
+        f"({p['sigma']:g}, {p['theta']:g}) by agent(s) {p['agents']} from step {p['first_step']}" for p in forged)
+
+
 def degraded_reasons(summary: dict) -> list[str]:
     """Why a safe run that ran to its end was not clean; empty when it was."""
-    reasons: list[str] = []
-    reasons += [r for r in (_never_converged(summary), _missed_deadlines(summary), _not_readmitted(summary)) if r]
-    return reasons
+    checks = (_never_converged, _missed_deadlines, _not_readmitted, _forged_pair)
+    return [r for r in (check(summary) for check in checks) if r]
 
 
 def judge(summary: dict) -> None:
