@@ -13,6 +13,7 @@ their exits (`formation/host/<name>/exit`) and, at the end, brings their files b
 from __future__ import annotations
 
 import hashlib
+import os
 import re
 import signal
 import subprocess
@@ -24,6 +25,7 @@ from typing import TextIO
 import zenoh
 
 from bus import keys, wire
+from bus.access import open_file
 
 REQUEST_TIMEOUT = 10.0  # s for a host to answer a start or a signal
 COLLECT_TIMEOUT = 120.0  # s for a host to send a run's files
@@ -286,7 +288,8 @@ class Hosts:
                 if got[name] != len(data):
                     self.stream.write(f"warning: host {host}: {name} arrived incomplete; not kept\n")
                     continue
-                (Path(run_dir) / name).write_bytes(bytes(data))
+                with os.fdopen(open_file(Path(run_dir) / name), "wb") as f:  # 0640, never through a symlink
+                    f.write(bytes(data))
                 self.files[host].append(name)
 
     def annotate(self, summary: dict) -> None:

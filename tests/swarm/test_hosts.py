@@ -147,6 +147,7 @@ def test_three_namespaces_give_the_single_host_trajectories(tmp_path, hosts, sta
         r: ("local" if k == "L" else k) for r, k in placed.items()}
     assert summary["status"] == "completed" and summary["merge"]["ok"]
     assert summary["hosts"]["b"]["status"] == "ok" and "agent_4.rrd" in summary["hosts"]["b"]["files"]
+    assert (run_dir / "agent_4.rrd").stat().st_mode & 0o777 == 0o640  # a host's file, as the launcher's own
     tr = read_trajectories(run_dir)
     np.testing.assert_allclose(tr.s, run_reference(load(scenario)).s, rtol=0, atol=1e-9)
     assert not _only_daemons_left(hosts)
