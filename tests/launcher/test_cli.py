@@ -220,7 +220,11 @@ def test_the_readme_lists_every_subcommand_and_every_exit_code():
         assert flag in table, flag
     codes = {line.split("|")[1].strip() for line in table.splitlines() if line.startswith("| ") and
              line.split("|")[1].strip().isdigit()}
-    assert codes == {"0", "1", "2", "3", "130"}
+    from launcher.verdict import DEGRADED_EXIT
+
+    assert codes == {"0", "1", "2", "3", str(DEGRADED_EXIT), "130"}
+    row = next(line for line in table.splitlines() if line.startswith(f"| {DEGRADED_EXIT} |"))
+    assert "`degraded`" in row, row
 
 
 def test_view_opens_the_stream_of_a_running_run_and_the_files_of_a_finished_one(tmp_path, capsys):
