@@ -22,14 +22,16 @@ import zenoh
 from agents.inbox import BadMessages
 from agents.latest import LatestSample
 from agents.offsets import fetch_offsets
-from agents.protocol import Protocol
+from agents.protocol import Protocol, window
 from agents.record import AgentRecorder
 from bus import keys, wire
+from bus.access import write_file
 from bus.faults import DelayLine, LinkFilter
 from bus.lifecycle import watch_launcher
 from bus.session import publisher
 from core import step as agent_step
 from core.consensus import MaxConsensus
+from core.inbox import NoticeBox
 from scenario.modes import RunOptions
 
 log = logging.getLogger("agent")
@@ -59,8 +61,12 @@ class Agent(Protocol):
         self.bad = BadMessages(self.name)
         self.seq = 0
         self.lock = threading.RLock()  # guards everything below (zenoh callbacks run on their threads)
-        # Algorithm 1 as message rounds.
-        self.consensus = MaxConsensus(agent_id, p.comm, p.rounds, self._send_round)
+        # Algorithm 1 as message rounds; what neighbours send is kept within a window of
+        # this agent's step (`protocol.window`), and a pair no passage implies is refused.
+        self.window = window(mode, p.dt, p.rounds, max_age)
+        self.horizon = -1  # the newest step of the world's sensing heard
+        self.consensus = MaxConsensus(agent_id, p.comm, p.rounds, self._send_round, window=self.window,
+                                      allowed=scenario.agreement_pairs.allows, on_drop=self._refused)
         self.round_began = 0.0  # wall time the current round started (for ROUND_TIMEOUT)
         self.proposal: tuple[int, tuple[float, float]] = (-1, (1.0, 0.0))  # (step, (σ_i, θ_i))
         self.agreed_at = -1  # the step it had answered when its last instance ended
@@ -78,7 +84,7 @@ class Agent(Protocol):
         self.agreed_pub = None  # the publisher of the announcements, once the session is open
         self.instances: dict[int, dict] = {}  # what this agent did in each instance (agent_<i>.json)
         # Algorithm 2's notices: those of neighbours not yet due, and the acks this agent waits for.
-        self.notices: list[wire.Evasion] = []
+        self.notices = NoticeBox()  # sender -> step -> wire.Evasion
         self.acks_pending: set[int] = set()
         self.ack_step = -1
         # Comm faults act here, on receipt, for every message from another agent.
@@ -126,6 +132,7 @@ class Agent(Protocol):
         self._guarded(self._take, msg)
 
     def _take(self, msg: wire.Sensing) -> None:
+        self._sensed(msg.step)
         if self.consensus.busy:
             if self.latest is not None:  # real time: only the newest is worth acting on, as in the mailbox
                 self.deferred.clear()
@@ -139,8 +146,12 @@ class Agent(Protocol):
         try:
             return j, wire.decode(sample.payload.to_bytes(), cls, self.dim, keys.sender_name(j))
         except wire.WireError as err:
-            self.bad.drop(str(sample.key_expr), err)
+            self.bad.drop(str(sample.key_expr), err, keys.sender_name(j))
             return None
+
+    def _refused(self, j: int, kind: str, why: str) -> None:
+        """A round value Algorithm 1 would not keep (`MaxConsensus.receive`): counted."""
+        self.bad.drop(keys.round_(self.run_id, j), wire.WireError(kind, why), keys.sender_name(j))
 
     def _guarded(self, work, *args) -> None:
         with self.lock:
@@ -165,9 +176,7 @@ class Agent(Protocol):
     def on_agreed(self, sample: zenoh.Sample) -> None:
         got = self._from_neighbour(sample, wire.Agreed)
         if got is not None and self.state is not None:
-            # Judged by the faults of the step it was sent at: in lockstep the receiver may
-            # not have begun that step yet, and where it stands must not decide.
-            self._guarded(lambda: self.heard.extend(self.links.offer(got[0], got[1].step, got)))
+            self._guarded(self._hold_announcement, *got)
 
     def on_status(self, sample: zenoh.Sample) -> None:
         got = self._from_neighbour(sample, wire.Status)
@@ -228,6 +237,7 @@ class Agent(Protocol):
         except agent_step.LawFailure as exc:
             self._law_failed(msg, str(exc))
             return
+        self.consensus.at_step(self.last_step, self.horizon)
         self.seq += 1
         cmd = wire.encode_command(self.name, self.seq, msg.t, msg.step, out.terms.v, *self.state.agreed,
                                   int(out.terms.omega))
@@ -256,7 +266,7 @@ class Agent(Protocol):
         older = self.oldest_heard(msg.step) if self.latest is not None else None
         if older is not None:
             self._join(older)
-        elif out.start_agreement or msg.step in self.consensus.heard_of():
+        elif out.start_agreement or self.consensus.heard(msg.step):
             self._join(msg.step)
 
     def _law_failed(self, msg: wire.Sensing, reason: str) -> None:
@@ -322,7 +332,9 @@ class Agent(Protocol):
             self.state = agent_step.initial_state(p, offsets, unknown)
         status_pub.put(wire.encode(wire.Status(self.name, 0, 0.0, p.offset)))
         self.rec.text(0, f"{self.name} ready: senses {list(p.neighbours)}, u_i = {self.state.model.u_i.tolist()}")
-        token = session.liveliness().declare_token(keys.alive_agent(rid, self.id))
+        # One token per process (its session's zid): the world tells this process's end
+        # from the end of any other token under agent i's key (world/health.py: Presence).
+        token = session.liveliness().declare_token(keys.alive_agent(rid, self.id, str(session.info.zid())))
         log.info("%s: ready", self.name)
         ask_at = 0.0
         while not self.stop.is_set():
@@ -363,8 +375,9 @@ class Agent(Protocol):
         if any(self.links.counts.values()):
             self.rec.text(step, f"{self.name} link faults: {self.links.counts}", level="WARN")
         self.rec.close()
-        (self.run_dir / f"{self.stem}.json").write_text(json.dumps(
-            {"bad_messages": self.bad.counts, "links": self.links.counts, "last_step": self.last_step,
+        write_file(self.run_dir / f"{self.stem}.json", json.dumps(
+            {"bad_messages": self.bad.counts, "bad_senders": self.bad.senders, "links": self.links.counts,
+             "last_step": self.last_step,
              "agreement_warnings": self.disagreements, "algorithm1": self.a1_timing,
              "algorithm1_instances": [self.instances[k] for k in sorted(self.instances)],
              "stale_sensing": self.stale_sensing, "law_failure": self.law_failure}))

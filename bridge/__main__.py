@@ -8,6 +8,7 @@ import logging
 import sys
 from pathlib import Path
 
+from bus.access import authenticate, read_credential
 from bus.lifecycle import add_launcher_arg, die_with_launcher
 from bus.session import add_connect_arg, client_config_from_args
 from scenario import ScenarioError, load
@@ -28,6 +29,10 @@ def main(argv=None) -> int:
     try:
         sc = load(a.scenario)
         conf = client_config_from_args(a)
+        if a.credentials is not None:
+            # slot 0's zid: over TCP or TLS the launcher's router admits a session by it
+            # (launcher/sessions.py), one bridge per run
+            authenticate(conf, read_credential(a.credentials), slot=0)
     except (ScenarioError, ValueError, OSError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

@@ -5,6 +5,7 @@ progress, stop everything cleanly, merge the recordings and write `summary.json`
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import json
 import os
 import queue
@@ -28,9 +29,10 @@ from core.disagreement import summarize as agreement_summary
 from launcher.fault import FaultActions
 from launcher.live import LiveView
 from launcher.progress import progress_line
-from launcher.rundir import (RUN_JSON_TMP, SCENARIO_FILE, STOP_SENDER, UserError, launcher_identity, prepare_out,
+from launcher.rundir import (RUN_JSON_TMP, RUN_UMASK, SCENARIO_FILE, STOP_SENDER, UserError, launcher_identity, prepare_out,
                              run_files)
 from launcher.secure import RunAccess
+from launcher.sessions import SessionGuard
 from launcher.verdict import DEGRADED_EXIT, judge
 from launcher.spawn import ForkServer
 from launcher.placement import Hosts, PlacementError
@@ -116,11 +118,24 @@ def launch(scenario, run_dir: Path, opts: RunOptions = RunOptions(), listen: lis
     ({host: agent ids}, launcher/placement.py) puts agents on `formation host` daemons. With
     `ros2`, a ROS 2 bridge (`formation bridge ros2`) joins the run too, forked as a child of its
     own that no step waits for (DIR/bridge.log)."""
-    sc = scenario
-    run_dir = Path(run_dir)
-    prepare_out(run_dir)  # UserError (exit 2) for a folder that is not an earlier run's
+    # Every file of the run (the children's and rerun's too) is 0640 at most, whatever
+    # the user's umask; the folder itself is 0700 (prepare_out).
+    umask = os.umask(RUN_UMASK)
+    try:
+        return _launch(scenario, Path(run_dir), opts, listen, connect, stream, live, tls_keys, places, ros2)
+    finally:
+        os.umask(umask)
+
+
+def _launch(sc, run_dir: Path, opts: RunOptions, listen: list[str] | None, connect, stream: TextIO,
+            live: LiveView | None, tls_keys: Path | None, places: dict[str, tuple[int, ...]] | None,
+            ros2: bool) -> int:
+    prepare_out(run_dir)  # UserError (exit 2) for a folder that is not the user's own, or not an earlier run's
     scenario_path = run_dir / SCENARIO_FILE
-    scenario_path.write_text(dumps(sc))
+    text = dumps(sc)
+    access.write_file(scenario_path, text)
+    # Each child gets the hash beside the path and refuses a file that does not match.
+    scenario_sha256 = hashlib.sha256(text.encode()).hexdigest()
     listen = list(listen) if listen else [free_tcp_endpoint()]
     run_id = uuid.uuid4().hex
     t_launch = time.time()
@@ -161,6 +176,7 @@ def launch(scenario, run_dir: Path, opts: RunOptions = RunOptions(), listen: lis
         local = unix_endpoint(socket_dir)
     endpoint = local or listen[0]
     spawner = ForkServer()  # it imports while the router opens and the hosts answer
+    sessions_closed: dict[str, int] = {}
     live_info["fork_server"] = spawner.pid  # the children's parent
     try:
         try:
@@ -169,12 +185,15 @@ def launch(scenario, run_dir: Path, opts: RunOptions = RunOptions(), listen: lis
         except zenoh.ZError as exc:  # e.g. the port is taken: zenoh's message ends in a source location
             raise UserError(f"cannot host the router on {', '.join(listen)}: {str(exc).split(' at /')[0]}") from None
         with router_session as router:
+            # Each user holds at most the sessions its part needs (launcher/sessions.py).
+            guard = SessionGuard(router, local.split("/", 1)[1] if local else None, spawner.pid,
+                                 access.session_zids(run_access.creds)) if run_access.enforce else None
             # The launcher's token: `formation status`/`stop` look for it, and a child on
             # another host stops when it goes (bus.lifecycle).
             token = router.liveliness().declare_token(keys.alive_launcher(run_id))
             stop_sub = router.declare_subscriber(keys.control_stop(run_id), lambda s: on_stop_request(s, sc.run.dim))
             if places:
-                hosts = Hosts(router, run_id, places, scenario_path.read_text(), opts, stream, sc.control.resolved)
+                hosts = Hosts(router, run_id, places, text, opts, stream, sc.control.resolved)
                 try:
                     hosts.wait(opts.startup_timeout, stop=lambda: bool(interrupted))
                 except PlacementError as exc:
@@ -183,7 +202,7 @@ def launch(scenario, run_dir: Path, opts: RunOptions = RunOptions(), listen: lis
             sub = router.declare_subscriber(keys.progress(run_id), lambda s: progress.on_sample(s, sc.run.dim))
             notices: queue.Queue = queue.Queue()
             fault_sub = router.declare_subscriber(keys.faults(run_id), lambda s: notices.put(s.payload.to_bytes()))
-            common = ["--scenario", str(scenario_path), "--run-id", run_id, "--run-dir", str(run_dir),
+            common = ["--scenario", str(scenario_path), "--scenario-sha256", scenario_sha256, "--run-id", run_id, "--run-dir", str(run_dir),
                       "--connect", endpoint, "--launcher-pid", str(spawner.pid)]  # their parent
 
             def spawn(role: str, module: str, args: list[str]) -> Child:
@@ -260,6 +279,9 @@ def launch(scenario, run_dir: Path, opts: RunOptions = RunOptions(), listen: lis
             fault_sub.undeclare()
             stop_sub.undeclare()
             token.undeclare()
+            if guard is not None:
+                guard.close()
+                sessions_closed = guard.closed
             if bridge is not None:  # it stops when the token goes; SIGTERM if it has not yet
                 try:
                     bridge.proc.wait(timeout=BRIDGE_LEAVE)
@@ -283,10 +305,11 @@ def launch(scenario, run_dir: Path, opts: RunOptions = RunOptions(), listen: lis
     summary = _summary(sc, run_dir, run_id, children, t_launch, interrupted, failure, merged)
     summary["faults"] = _fault_summary(run_dir, children, lost)
     summary["agreement"] = _agreement(sc, run_dir)
+    summary["sessions_closed"] = sessions_closed  # by the session guard: beyond a user's quota, or no user's
     if hosts is not None:
         hosts.annotate(summary)
     judge(summary)
-    (run_dir / "summary.json").write_text(json.dumps(summary, indent=2))
+    access.write_file(run_dir / "summary.json", json.dumps(summary, indent=2))
     _print_summary(summary, run_dir, stream)
     if interrupted:
         return 130
@@ -312,7 +335,7 @@ def _write_run_json(run_dir: Path, sc, run_id: str, listen: list[str], children:
     }
     # Whole or not at all: other commands read it while the run goes on.
     tmp = run_dir / RUN_JSON_TMP
-    tmp.write_text(json.dumps(info, indent=2))
+    access.write_file(tmp, json.dumps(info, indent=2))
     os.replace(tmp, run_dir / "run.json")
 
 
@@ -390,6 +413,7 @@ def _summary(sc, run_dir: Path, run_id: str, children: list[Child], t_launch: fl
         "divergence_limit": world.get("divergence_limit"),
         "bad_messages": world.get("bad_messages", {}),
         "assumptions": world.get("assumptions"),
+        "agreed_pairs": world.get("agreed_pairs"),
         "recording": "recording.rrd" if merged.get("ok") else None,
         "merge": merged,
         "processes": {
@@ -440,6 +464,7 @@ def _fault_summary(run_dir: Path, children: list[Child], lost: set[str]) -> dict
         out = {}
     links = {"lost": 0, "delayed": 0}
     agent_bad: dict[str, int] = {}
+    by_sender: dict[str, dict[str, int]] = {}  # whose messages the agents dropped, by kind
     unsure: dict[str, int] = {}
     for f in sorted(run_dir.glob("agent_*.json")):
         try:
@@ -450,11 +475,15 @@ def _fault_summary(run_dir: Path, children: list[Child], lost: set[str]) -> dict
             links[k] = links.get(k, 0) + v
         for k, v in data.get("bad_messages", {}).items():
             agent_bad[k] = agent_bad.get(k, 0) + v
+        for sender, kinds in data.get("bad_senders", {}).items():
+            mine = by_sender.setdefault(sender, {})
+            for k, v in kinds.items():
+                mine[k] = mine.get(k, 0) + v
         if data.get("agreement_warnings"):
             unsure[f.stem] = data["agreement_warnings"]
     out["messages"] = links
     out["agreement_warnings"] = unsure  # agent -> Algorithm 1 instances it could not be sure of
-    out["agent_bad_messages"] = agent_bad
+    out["agent_bad_messages"] = agent_bad | ({"by_sender": by_sender} if by_sender else {})
     out["killed_by_fault"] = sorted(c.role for c in children if c.killed_by_fault)
     out["restarted"] = sorted(c.role for c in children if ".r" in c.role)
     out["unexpected_exits"] = {c.role: c.returncode for c in children if c.role in lost}

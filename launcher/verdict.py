@@ -7,22 +7,88 @@ Each reason is one check of the finished summary (summary.json as written), one 
 
 from __future__ import annotations
 
+from world.overload import OVERLOAD_MISS_RATE
+
 DEGRADED_EXIT = 4  # exit code of a run that ended safely but degraded (README's table)
+
+
+def _never_converged(s: dict) -> str | None:
+    """The formation started out of its shape and its error was outside its band at the end,
+    in a run at least as long as Remark 2's bound on the convergence time: a shorter run is
+    not expected to have converged, and one that starts in its shape (bound 0) and is then
+    moved out of it by obstacles or faults is judged by the other checks."""
+    bound, t = s.get("remark2_bound"), s.get("sim_time") or 0.0
+    if s.get("final_formation_error") is None or s.get("convergence_time") is not None:
+        return None
+    if bound is None or bound <= 0 or t < bound:
+        return None
+    return (f"the formation never converged: final error {s['final_formation_error']:.4g} m, outside the band "
+            f"{s.get('formation_error_band') or 0:.4g} m after {t:g} s (Remark 2 bounds convergence by {bound:.4g} s)")
+
+
+def _missed_deadlines(s: dict) -> str | None:
+    """Lockstep: an agent missed the step deadline. Real time: more misses than the overload
+    rate (world/overload.py), over the whole run, or since the last slowdown when
+    `--on-overload slow` slowed the run down (a slower simulation is still a correct one)."""
+    misses = (s.get("faults") or {}).get("deadline_misses", 0)
+    if misses:
+        return f"agents missed {misses} step deadline(s) (stopped in place until they answered)"
+    rt = s.get("realtime") or {}
+    ov = rt.get("overload") or {}
+    settled = ov.get("settled_miss_rate") if ov.get("slowdowns") else None
+    rate = settled if settled is not None else rt.get("deadline_miss_rate")
+    if rate is not None and rate > OVERLOAD_MISS_RATE:
+        when = "since the last slowdown" if settled is not None else "of the run's commands"
+        return (f"real-time deadlines: {100 * rate:.1f} % missed {when}, above the overload rate "
+                f"{100 * OVERLOAD_MISS_RATE:g} %")
+    return None
+
+
+def _not_readmitted(s: dict) -> str | None:
+    """An agent died with no fault to kill it, or a restarted agent never rejoined."""
+    f = s.get("faults") or {}
+    lost = f.get("unexpected_exits") or {}
+    if lost:
+        return "agent(s) died with no fault to kill them and were never readmitted: " + ", ".join(
+            f"{role} (exit {code})" for role, code in sorted(lost.items()))
+    restarted, rejoins = len(f.get("restarted") or []), f.get("rejoins", 0)
+    if rejoins < restarted:
+        return f"{restarted - rejoins} of {restarted} restarted agent process(es) never rejoined the swarm"
+    return None
+
+
+def _forged_pair(s: dict) -> str | None:
+    """Agents applied an agreement the scenario cannot give (issue 29, attack 4)."""
+    forged = [p for p in s.get("agreed_pairs") or [] if not p["legitimate"]]
+    if not forged:
+        return None
+    return "agents held a (sigma, theta) no passage implies: " + "; ".join(
+        f"({p['sigma']:g}, {p['theta']:g}) by agent(s) {p['agents']} from step {p['first_step']}" for p in forged)
+
+
+def _law_failed(s: dict) -> str | None:
+    """A control law failed (docs/laws.md): each such agent stopped in place from then."""
+    failed = (s.get("faults") or {}).get("law_failures") or {}
+    if not failed:
+        return None
+    return (f"the control law failed in agent(s) {', '.join(sorted(failed, key=int))}, "
+            f"which stopped in place: {next(iter(failed.values()))}")
+
+
+def _left_behind(s: dict) -> str | None:
+    """Algorithm 1 left agents on another (sigma, theta) for longer than its bound (issue 30)."""
+    a = s.get("agreement") or {}
+    worst = a.get("longest")
+    if not worst or worst["steps"] <= a["bound_steps"]:
+        return None
+    return (f"agents held different (sigma, theta) for {worst['steps']} steps from t = {worst['t']:.3f} s "
+            f"(agents {worst['agents']} behind), longer than the bound of {a['bound_steps']} steps")
 
 
 def degraded_reasons(summary: dict) -> list[str]:
     """Why a safe run that ran to its end was not clean; empty when it was."""
-    reasons: list[str] = []
-    failed = (summary.get("faults") or {}).get("law_failures") or {}
-    if failed:  # docs/laws.md: each stopped in place from the step its law failed
-        reasons.append(f"the control law failed in agent(s) {', '.join(sorted(failed, key=int))}, "
-                       f"which stopped in place: {next(iter(failed.values()))}")
-    a = summary.get("agreement") or {}
-    worst = a.get("longest")
-    if worst and worst["steps"] > a["bound_steps"]:  # Algorithm 1 left agents behind (issue 30)
-        reasons.append(f"agents held different (sigma, theta) for {worst['steps']} steps from t = {worst['t']:.3f} s "
-                       f"(agents {worst['agents']} behind), longer than the bound of {a['bound_steps']} steps")
-    return reasons
+    checks = (_law_failed, _never_converged, _missed_deadlines, _not_readmitted, _forged_pair, _left_behind)
+    return [r for r in (check(summary) for check in checks) if r]
 
 
 def judge(summary: dict) -> None:

@@ -147,3 +147,48 @@ class AgentHealth:
             self._note(level, text)
         elif self.watchdog_logged == WATCHDOG_LOG + 1:
             self._note("WARN", f"more than {WATCHDOG_LOG} watchdog stops and resumes: further ones are only counted")
+
+
+class Presence:
+    """Which tokens stand for each agent: one per process (`alive/agent/<i>/<zid>`), so a
+    second token under agent i's key (anyone else holding i's credentials) neither hides
+    the death of i's process nor blocks its restart.
+
+    One token at a time stands for agent i: the first declared while none does (its
+    process's, before the run starts; a restart's, after a death). Any other is a second
+    token: counted, never standing for i, so agent i dies when its own token goes, whatever
+    other tokens remain. Thread-safe."""
+
+    def __init__(self, ids: tuple[int, ...]):
+        self.standing: dict[int, set[str]] = {i: set() for i in ids}
+        self.started = False
+        self.second_tokens = 0
+        self.lock = threading.Lock()
+
+    def start(self) -> None:
+        with self.lock:
+            self.started = True
+
+    def present(self) -> set[int]:
+        with self.lock:
+            return {i for i, s in self.standing.items() if s}
+
+    def put(self, agent: int, process: str) -> bool:
+        """A token came; True when it brings a dead agent back (a restart)."""
+        with self.lock:
+            mine = self.standing[agent]
+            if not mine:
+                mine.add(process)
+                return self.started
+            if process not in mine:
+                self.second_tokens += 1
+            return False
+
+    def delete(self, agent: int, process: str) -> bool:
+        """A token went; True when it was the last that stood for the agent (its death)."""
+        with self.lock:
+            mine = self.standing[agent]
+            if process not in mine:
+                return False
+            mine.discard(process)
+            return not mine
