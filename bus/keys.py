@@ -72,6 +72,9 @@ def progress(run: str) -> str:
 
 
 def state(run: str) -> str:
+    return f"{ROOT}/{_check(run)}/world/state"
+
+
 def alive_agent(run: str, agent: int, process: str = "0") -> str:
     """The token of one process of agent i: `process` is its session's zid, so that two
     processes (a restart, or anyone else holding i's credentials) never share a token."""
