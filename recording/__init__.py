@@ -42,6 +42,11 @@ def open_stream(path: Path, run_id: str, blueprint: rrb.Blueprint | None = None,
     rec = rr.RecordingStream(APP_ID, recording_id=run_id)
     if live is not None:
         rec.set_sinks(rr.FileSink(str(path)), rr.GrpcSink(live), default_blueprint=blueprint)
+        if blueprint is not None:
+            # Made active too: the agents' data reaches a live viewer before the world's
+            # blueprint (six processes, one proxy), the viewer has made up a layout of its
+            # own by then, and a default alone would not replace it.
+            rec.send_blueprint(blueprint, make_active=True, make_default=True)
     elif blueprint is not None:
         rec.save(str(path), default_blueprint=blueprint)
     else:
