@@ -102,8 +102,15 @@ def _cmd_stop(a: argparse.Namespace) -> int:
 
 
 def _cmd_view(a: argparse.Namespace) -> int:
-    from launcher.view import view
+    from launcher.view import screenshot, view
 
+    if a.screenshot is not None:
+        if a.viewer_args:
+            raise UserError("view --screenshot takes no viewer arguments")
+        print(screenshot(a.run_dir, a.screenshot, a.time))
+        return 0
+    if a.time is not None:
+        raise UserError("view --time: only with --screenshot FILE")
     return view(a.run_dir, a.viewer_args)
 
 
@@ -224,8 +231,12 @@ def parser() -> argparse.ArgumentParser:
     v = add("view", help="open a run in the Rerun viewer: a finished run's recording, or a running run's "
                          "live stream from its start")
     v.add_argument("run_dir", type=Path)
-    v.add_argument("viewer_args", nargs=argparse.REMAINDER, metavar="-- VIEWER_ARGS",
-                   help="passed to the viewer, e.g. -- --headless --screenshot-to shot.png")
+    v.add_argument("--screenshot", type=Path, metavar="FILE",
+                   help="render the run to this PNG with no display, once its recording has loaded")
+    v.add_argument("--time", type=float, metavar="T",
+                   help="with --screenshot: the simulated time to show, in s (default: the run's last)")
+    v.add_argument("viewer_args", nargs="*", metavar="-- VIEWER_ARGS",
+                   help="passed to the viewer, e.g. -- --window-size 1600x900")
     v.set_defaults(func=_cmd_view)
 
     f = add("fault", help="inject a fault into a running swarm (no restart)")

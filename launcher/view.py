@@ -1,15 +1,32 @@
 """`formation view RUN_DIR`: the Rerun viewer on a run. A running run with a live stream
 (`--view`/`--serve`) is joined through its proxy, which replays the run from its start; a
-finished run opens its merged recording."""
+finished run opens its merged recording.
+
+`formation view RUN_DIR --screenshot FILE [--time T]` renders the run to a PNG with no
+display: a headless viewer (the rerun binary's `--headless`) is driven through rerun's
+ViewerClient, which says when the recording has loaded; only then is the time cursor set
+and the picture taken. (`--headless --screenshot-to` takes its picture after the first
+frames, before a recording of some MB has loaded.)
+"""
 
 from __future__ import annotations
 
 import os
+import subprocess
 import sys
+import tempfile
+import time
 from pathlib import Path
 
 import recording
+from bus.session import free_port
 from launcher.rundir import UserError, read_run
+
+WINDOW = "1600x900"  # Mesa's lavapipe failed at 1920x1080 with texture validation errors
+LOAD_TIMEOUT = 120.0  # s for the headless viewer to start and load the recording
+NO_DISPLAY = ("no display to open the viewer on (DISPLAY and WAYLAND_DISPLAY are unset): "
+              "run with `formation run … --serve` and open the web viewer URL it prints in a browser, "
+              "or render a picture with `formation view DIR --screenshot FILE [--time T]`")
 
 
 def viewer_targets(run_dir: Path) -> list[str]:
@@ -32,6 +49,10 @@ def viewer_targets(run_dir: Path) -> list[str]:
     return parts
 
 
+def has_display(env=os.environ) -> bool:
+    return sys.platform != "linux" or any(env.get(k) for k in ("DISPLAY", "WAYLAND_DISPLAY", "WAYLAND_SOCKET"))
+
+
 def view(run_dir: Path, viewer_args: list[str] = ()) -> int:
     """Become the viewer (exec): a signal to this process reaches the viewer itself, and no
     viewer is left behind when this process is stopped."""
@@ -39,8 +60,90 @@ def view(run_dir: Path, viewer_args: list[str] = ()) -> int:
     if args[:1] == ["--"]:
         args = args[1:]
     targets = viewer_targets(run_dir)
+    if "--headless" not in args and not has_display():
+        raise UserError(NO_DISPLAY)
     binary = recording.rerun_binary()
     sys.stdout.flush()
     sys.stderr.flush()
     os.execv(binary, [binary, *targets, *args])
     return 1  # not reached
+
+
+def screenshot(run_dir: Path, out: Path, at: float | None = None, timeout: float = LOAD_TIMEOUT,
+               window: str = WINDOW) -> Path:
+    """Render the run at simulated time `at` (s; default: its last recorded time) to the PNG
+    `out`, in a headless viewer, once the recording has loaded. Returns `out`."""
+    targets = viewer_targets(run_dir)
+    if at is None and targets[0].startswith("rerun+"):
+        raise UserError(f"{run_dir}: the run is running: say at which simulated time with --time T")
+    out = Path(out).resolve()
+    out.parent.mkdir(parents=True, exist_ok=True)
+    port = free_port()
+    env = dict(os.environ)
+    with tempfile.TemporaryDirectory(prefix="formation-view-") as xdg:
+        env.setdefault("XDG_RUNTIME_DIR", xdg)  # the viewer wants one; a headless session may have none
+        args = [recording.rerun_binary(), "--headless", "--window-size", window, "--port", str(port),
+                "--hide-welcome-screen"]
+        if sys.platform == "linux":
+            args += ["--renderer", "vulkan"]  # Mesa's lavapipe where there is no GPU
+        log = tempfile.TemporaryFile()
+        viewer = subprocess.Popen(args, env=env, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+                                  start_new_session=True)
+        try:
+            client = _connect(f"rerun+http://127.0.0.1:{port}/proxy", viewer, log, time.monotonic() + timeout)
+            client.open(targets)
+            end = _loaded(client, at, viewer, log, time.monotonic() + timeout)
+            t = end if at is None else at
+            client.set_time("sim_time", duration=float(t), play_state="paused")
+            client.save_screenshot(str(out))
+        finally:
+            viewer.terminate()
+            try:
+                viewer.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                viewer.kill()
+                viewer.wait()
+            log.close()
+    return out
+
+
+def _viewer_failed(viewer: subprocess.Popen, log, what: str) -> UserError:
+    log.seek(0)
+    tail = log.read().decode(errors="replace").strip().splitlines()[-1:] or ["no output"]
+    return UserError(f"the headless viewer {what}: {tail[0][-300:]}")
+
+
+def _connect(url: str, viewer: subprocess.Popen, log, deadline: float):
+    from rerun.experimental import ViewerClient
+
+    while True:
+        if viewer.poll() is not None:
+            raise _viewer_failed(viewer, log, f"exited with code {viewer.returncode}")
+        try:
+            client = ViewerClient.connect(url)
+            client.get_state()
+            return client
+        except Exception:  # not listening yet
+            if time.monotonic() > deadline:
+                raise _viewer_failed(viewer, log, "did not answer") from None
+            time.sleep(0.2)
+
+
+def _loaded(client, at: float | None, viewer: subprocess.Popen, log, deadline: float) -> float:
+    """Wait until the viewer has loaded the recording (up to `at` for a live stream);
+    returns the last time on its `sim_time` timeline, in s."""
+    while True:
+        if viewer.poll() is not None:
+            raise _viewer_failed(viewer, log, f"exited with code {viewer.returncode}")
+        state = client.get_state()
+        ends = [tl.end for r in state.recordings if r.store_id.startswith("Recording")
+                for tl in r.timelines if tl.name == "sim_time" and tl.end is not None]
+        end = max(ends) / 1e9 if ends else None
+        # A file is loaded when nothing is loading; a live stream loads for as long as it
+        # runs, so there the data up to `at` is enough.
+        if end is not None and (at <= end if at is not None else not state.loading):
+            return end
+        if time.monotonic() > deadline:
+            raise UserError(f"the headless viewer did not load the recording within {LOAD_TIMEOUT:g} s"
+                            + (f" (up to t = {at:g} s)" if at is not None else ""))
+        time.sleep(0.2)
