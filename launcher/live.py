@@ -10,7 +10,10 @@ never to the processes.
 - `--view`: a proxy on 127.0.0.1 and a native viewer connected to it. The viewer is the
   user's window: it stays open when the run ends (as `rr.spawn()`'s does).
 - `--serve [PORT]`: a proxy on every interface (gRPC on PORT, default 9876) plus Rerun's
-  web viewer over HTTP; the URLs to open are printed.
+  web viewer over HTTP; the URLs to open are printed. The proxy lets the web viewer's page
+  in by rerun's own `--cors-allow-origin http://*:WEB_PORT` (by default it answers CORS
+  only for localhost, 127.0.0.1 and rerun.io origins, so the printed URL failed from any
+  other machine).
 
 The proxy dies with the launcher (it is started through `bus.lifecycle`, which asks for
 the parent-death signal and then runs the binary).
@@ -59,7 +62,10 @@ class LiveView:
         args = [rerun, "--port", str(port)]
         if self.serve is not None:
             web_port = free_port("0.0.0.0")
-            args += ["--serve-web", "--bind", "0.0.0.0", "--web-viewer-port", str(web_port)]
+            # The proxy answers CORS only for a localhost, 127.0.0.1 or rerun.io origin: the
+            # web viewer's own page, reached by any name or address, is let in by its port.
+            args += ["--serve-web", "--bind", "0.0.0.0", "--web-viewer-port", str(web_port),
+                     "--cors-allow-origin", f"http://*:{web_port}"]
         else:
             args += ["--serve-grpc", "--bind", "127.0.0.1"]
         with open(run_dir / LOG_FILE, "ab") as log:
