@@ -31,17 +31,9 @@ def log_level(verbose: int, quiet: int) -> str:
 
 def warnings(sc) -> list[str]:
     """What a user should know about a scenario that is valid but may not run as meant."""
-    out = []
-    st = sc.stiffness
-    if st is not None:
-        c = sc.control
-        where = ("everywhere in the repulsion band" if st.overshoot >= c.d
-                 else f"below {st.overshoot:.3g} m (unstable below {st.unstable:.3g} m)")
-        out.append(f"stiff repulsion: with dt = {sc.run.dt:g} s, alpha = {c.alpha:g}, d = {c.d:g} m one Euler "
-                   f"step overshoots {where}: dt*alpha*|df/dr| = {st.edge:.3g} at r = d, and {st.probe * 100:g} cm "
-                   f"inside the band one step kicks {st.kick:.3g} m; keep distances above it or lower dt "
-                   f"(docs/architecture.md, 'Step size')")
-    return out
+    from launcher.verdict import stiffness_warning
+
+    return [w for w in (stiffness_warning(sc),) if w]
 
 
 def _warn(sc) -> None:
@@ -69,8 +61,7 @@ def _cmd_run(a: argparse.Namespace) -> int:
         raise UserError(str(exc)) from None
     if warning:
         sys.stderr.write(warning)
-    sc = at_rate(load(a.scenario), opts.rate)
-    _warn(sc)
+    sc = at_rate(load(a.scenario), opts.rate)  # the stiffness check: in the summary, printed if the run met it
     try:
         places = parse_places(a.place or [], sc.ids)
         if places and not a.listen:

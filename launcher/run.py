@@ -30,7 +30,7 @@ from launcher.progress import progress_line
 from launcher.rundir import (RUN_JSON_TMP, SCENARIO_FILE, STOP_SENDER, UserError, launcher_identity, prepare_out,
                              run_files)
 from launcher.secure import RunAccess
-from launcher.verdict import DEGRADED_EXIT, judge
+from launcher.verdict import DEGRADED_EXIT, entered_band, judge, stiffness_summary
 from launcher.spawn import ForkServer
 from launcher.placement import Hosts, PlacementError
 from scenario import dumps
@@ -363,6 +363,7 @@ def _summary(sc, run_dir: Path, run_id: str, children: list[Child], t_launch: fl
         "max_step_displacement": world.get("max_step_displacement"),
         "min_obstacle_distance": world.get("min_obstacle_distance"),
         "inside_obstacle": world.get("inside_obstacle"),
+        "stiffness": stiffness_summary(sc, world.get("overshoot_band")),
         "unsafe": world.get("unsafe", []),
         "collisions": world.get("collisions"),
         "max_speed": world.get("max_speed"),
@@ -464,6 +465,9 @@ def _print_summary(s: dict, run_dir: Path, stream: TextIO) -> None:
               f"{first['pair'][1]} at t = {first['t']:.3f} s (closest {first['closest']:.4f} m)\n")
         else:
             w(f"  collisions: none (no pair closer than {c['distance']:g} m)\n")
+    band = entered_band(s)
+    if band:
+        w(f"  warning: {band}\n")
     mo, inside = s.get("min_obstacle_distance"), s.get("inside_obstacle")
     if mo:
         w(f"  minimum agent-obstacle distance {mo['value']:.4f} m at t = {mo['t']:.3f} s "

@@ -44,6 +44,9 @@ class WorldRecorder:
         self.top_speed = (0.0, 0.0, sc.ids[0])  # (m/s, t of the step it applied over, agent)
         self.collision_distance = sc.control.collision_distance
         self.collisions: dict[tuple[int, int], dict] = {}  # (id a, id b) -> first t, closest, t of it
+        st = sc.stiffness  # the distance below which one Euler step of eq. (8) overshoots (core.stiffness)
+        self.overshoot = st.overshoot if st is not None else None
+        self.band = {"steps": 0, "first": None, "deepest": None}  # rows with a pair inside it
         self.buffered = 0
         self.path: list[np.ndarray] = []
         self.path_every = PATH_EVERY
@@ -107,6 +110,7 @@ class WorldRecorder:
                 rows = which == u
                 err[rows] = metrics.formation_errors(pos[rows], self.edge_offsets(g.reshape(agreed.shape[1:])), self.edges)
         self.errors[steps] = err
+        self._note_band(steps, value, a, b)
         at = int(np.argmin(value))  # the first of the batch's minima, as a per-step scan finds
         if value[at] < self.min_d[0]:
             self.min_d = (float(value[at]), int(steps[at]) * self.dt, (self.ids[a[at]], self.ids[b[at]]))
@@ -155,6 +159,24 @@ class WorldRecorder:
             value[c:c + rows], a[c:c + rows], b[c:c + rows] = metrics.closest_pairs(dist, ia, ib)
             self._note_collisions(steps[c:c + rows], dist, ia, ib)
         return value, a, b
+
+    def _note_band(self, steps: np.ndarray, value: np.ndarray, a: np.ndarray, b: np.ndarray) -> None:
+        """Rows whose closest pair is inside the overshoot band: how many, the first, the deepest."""
+        if self.overshoot is None:
+            return
+        inside = value < self.overshoot
+        if not inside.any():
+            return
+        self.band["steps"] += int(inside.sum())
+
+        def at(k: int) -> dict:
+            return {"t": int(steps[k]) * self.dt, "pair": [self.ids[a[k]], self.ids[b[k]]], "distance": float(value[k])}
+
+        if self.band["first"] is None:
+            self.band["first"] = at(int(np.argmax(inside)))
+        k = int(np.argmin(value))
+        if self.band["deepest"] is None or value[k] < self.band["deepest"]["distance"]:
+            self.band["deepest"] = at(k)
 
     def _note_collisions(self, steps: np.ndarray, dist: np.ndarray, ia: np.ndarray, ib: np.ndarray) -> None:
         """Every pair closer than the collision distance: when it first was, and its closest."""
@@ -255,6 +277,7 @@ class WorldRecorder:
                 {"value": self.min_obstacle[0], "t": self.min_obstacle[1], "agent": self.min_obstacle[2],
                  "obstacle": self.min_obstacle[3]} if self.obstacles else None),
             "inside_obstacle": ({"steps": self.inside_steps, "first": self.first_inside} if self.obstacles else None),
+            "overshoot_band": ({"below": self.overshoot, **self.band} if self.overshoot is not None else None),
         }
 
     def _colours(self) -> list[list[int]]:

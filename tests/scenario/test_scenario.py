@@ -157,15 +157,6 @@ def test_check_warns_of_stiff_repulsion_naming_the_distance():
     assert not any("paper-fig3.toml" in line and "stiff" in line for line in lines)  # law (6): no repulsion
 
 
-def test_run_warns_of_stiff_repulsion_before_it_starts(tmp_path, monkeypatch, capsys):
-    import launcher.run
-    from launcher.cli import main
-
-    monkeypatch.setattr(launcher.run, "launch", lambda *a, **k: 0)  # no processes: only the warning
-    assert main(["run", str(SCENARIOS / "paper-fig6.toml"), "--out", str(tmp_path / "run")]) == 0
-    assert "stiff repulsion" in capsys.readouterr().err
-
-
 def test_algorithm1_runs_exactly_L_G_rounds_and_that_is_enough_proposition1():
     from core import agreement
 

@@ -10,10 +10,11 @@ import pytest
 import recording
 from recording.read import read_scalars, read_trajectories
 from scenario import load
-from tests.conftest import SCENARIOS, pid_alive, run_scenario
+from tests.conftest import SCENARIOS, pid_alive, run_scenario, variant
 from core import metrics
 from core.reference import run_reference
 from launcher.run import UNSAFE_EXIT
+from launcher.verdict import DEGRADED_EXIT
 
 
 def _run(tmp_path_factory, name, code=0):
@@ -155,6 +156,35 @@ def test_summary_reports_the_run(fig4):
     assert s["speed_limit"]["max_speed"] is None and s["speed_limit"]["clipped"] == 0
     assert "collisions: none" in out.stderr and "largest speed" in out.stderr
     assert "recording: " in out.stderr and "recording.rrd" in out.stderr
+
+
+def test_the_readmes_first_command_prints_no_warning_and_its_summary_keeps_the_stiffness_check(fig4):
+    """`formation run scenarios/paper-fig4.toml`: its agents stay above 0.47 m, outside the
+    band below 0.384 m where one Euler step overshoots, so nothing is said of it; the check
+    itself is in summary.json (and `formation check` prints it)."""
+    run_dir, out = fig4
+    assert "warning" not in out.stdout + out.stderr, out.stderr
+    st = json.loads((run_dir / "summary.json").read_text())["stiffness"]
+    assert st["overshoot"] == pytest.approx(0.3844, abs=1e-4) and "overshoots below 0.384 m" in st["check"]
+    assert st["band"] == {"below": st["overshoot"], "steps": 0, "first": None, "deepest": None}
+
+
+def test_run_says_when_which_pair_came_how_deep_into_the_overshoot_band_at_the_end(tmp_path):
+    scenario = variant(SCENARIOS / "paper-fig4.toml", tmp_path / "stiff.toml", dt="0.01", duration="0.5")
+    out = run_scenario(scenario, tmp_path / "run")
+    assert out.returncode in (0, DEGRADED_EXIT), out.stderr
+    band = json.loads((tmp_path / "run" / "summary.json").read_text())["stiffness"]["band"]
+    assert band["below"] == 0.5 and band["steps"] > 0  # dt = 10 ms: the whole band overshoots
+    tr = read_trajectories(tmp_path / "run")
+    dist = _min_distance_series(tr)
+    assert band["steps"] == int((dist < 0.5).sum())
+    assert band["first"]["t"] == pytest.approx(tr.t[int(np.argmax(dist < 0.5))])
+    assert band["deepest"]["distance"] == dist.min()
+    lines = out.stderr.splitlines()
+    warned = [k for k, line in enumerate(lines) if "warning: stiff repulsion" in line]
+    assert len(warned) == 1 and warned[0] > next(k for k, line in enumerate(lines) if "collisions:" in line)
+    assert (f"at t = {band['first']['t']:.3f} s" in lines[warned[0]]
+            and f"deepest {band['deepest']['distance']:.4g} m" in lines[warned[0]])
 
 
 def test_recording_verifies_and_holds_each_agents_view(fig4):
