@@ -332,8 +332,18 @@ def _merge(run_dir: Path, stream: TextIO) -> dict:
     return {"ok": True, "parts": [p.name for p in parts]}
 
 
+def interruption(cause: int | str) -> str:
+    """summary.json's `failure` of an interrupted run: a signal to the launcher, or the
+    reason a stop request gave (`formation stop`)."""
+    if cause == signal.SIGINT:
+        return "interrupted by Ctrl-C (SIGINT to the launcher)"
+    if isinstance(cause, int):
+        return f"interrupted by {signal.Signals(cause).name} to the launcher"
+    return f"interrupted by a stop request: {cause}"
+
+
 def _summary(sc, run_dir: Path, run_id: str, children: list[Child], t_launch: float,
-             interrupted: list[int], failure: str | None, merged: dict) -> dict:
+             interrupted: list[int | str], failure: str | None, merged: dict) -> dict:
     try:
         world = json.loads((run_dir / "world.json").read_text())
     except (OSError, ValueError):
@@ -348,7 +358,8 @@ def _summary(sc, run_dir: Path, run_id: str, children: list[Child], t_launch: fl
         "scenario": sc.run.name,
         "run_id": run_id,
         "status": status,
-        "failure": failure or world.get("reason"),
+        # The launcher's own reason first: the world only saw the SIGTERM it was stopped with.
+        "failure": interruption(interrupted[0]) if interrupted else failure or world.get("reason"),
         "steps": world.get("steps_done", 0),
         "sim_time": world.get("sim_time", 0.0),
         "wall_time": time.time() - t_launch,

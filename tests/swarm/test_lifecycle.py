@@ -116,6 +116,7 @@ def test_status_and_stop_from_another_terminal_keep_the_users_files(tmp_path, la
     assert _survivors(pids, within=10) == []
     s = json.loads((run_dir / "summary.json").read_text())
     assert s["status"] == "interrupted" and 0 < s["steps"] < 60000
+    assert s["failure"] == "interrupted by a stop request: formation stop"
     assert recording.verify(run_dir / "recording.rrd").returncode == 0
 
     for name, text in mine.items():

@@ -34,6 +34,8 @@ def test_signal_to_launcher_stops_everything_and_keeps_the_recording(tmp_path, l
     assert not [role for role, pid in pids.items() if pid_alive(pid)]
     s = json.loads((run_dir / "summary.json").read_text())
     assert s["status"] == "interrupted" and 0 < s["steps"] < 60000
+    assert s["failure"] == {signal.SIGINT: "interrupted by Ctrl-C (SIGINT to the launcher)",
+                            signal.SIGTERM: "interrupted by SIGTERM to the launcher"}[sig]
     assert all(p["exit_code"] is not None for p in s["processes"].values())
     assert recording.verify(run_dir / "recording.rrd").returncode == 0
     tr = read_trajectories(run_dir)
