@@ -54,6 +54,7 @@ class LiveView:
     proxy: subprocess.Popen | None = field(default=None, init=False)
     viewer: subprocess.Popen | None = field(default=None, init=False)
     url: str | None = field(default=None, init=False)  # what the run's processes stream to
+    web: str | None = field(default=None, init=False)  # --serve: the web viewer's URL, as printed
 
     def start(self, run_dir: Path, stream: TextIO) -> str:
         """Start the proxy (and the viewer); returns the URL the processes stream to."""
@@ -84,8 +85,8 @@ class LiveView:
         if self.serve is not None:
             host = socket.gethostname()
             public = grpc_url(host, port)
-            stream.write(f"live view: rerun {public}\n"
-                         f"       or: http://{host}:{web_port}/?url={urllib.parse.quote(public, safe='')}\n")
+            self.web = f"http://{host}:{web_port}/?url={urllib.parse.quote(public, safe='')}"
+            stream.write(f"live view: rerun {public}\n       or: {self.web}\n")
         if self.view:
             # Its own session: a Ctrl-C on the run's terminal stops the run, not the window.
             with open(run_dir / LOG_FILE, "ab") as log:

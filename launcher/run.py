@@ -123,7 +123,8 @@ def launch(scenario, run_dir: Path, opts: RunOptions = RunOptions(), listen: lis
     _write_run_json(run_dir, sc, run_id, listen, [], t_launch)  # the folder is a run's from here on
     if live is not None:
         opts = dataclasses.replace(opts, stream=live.start(run_dir, stream))
-        live_info = {"stream": opts.stream, "live_processes": live.pids()}
+        live_info = {"stream": opts.stream, "live_processes": live.pids(),
+                     **({"web_viewer": live.web} if live.web else {})}
         _write_run_json(run_dir, sc, run_id, listen, [], t_launch, live_info)
     else:
         live_info = {}

@@ -14,8 +14,11 @@ from __future__ import annotations
 import glob
 import json
 import os
+import signal
 import subprocess
 import sys
+import time
+import urllib.parse
 
 import matplotlib.image
 import numpy as np
@@ -24,7 +27,9 @@ import pytest
 import recording
 from bus.session import free_tcp_endpoint
 from recording.read import read_scalars, read_text_log
+from tests import browser
 from tests.conftest import ROOT, SCENARIOS, kill_run, pid_alive, run_pids, run_scenario, variant
+from tests.netns import PORT, Net, NsLauncher, can_make_namespaces, wait_until
 from tests.swarm.test_lifecycle import _formation, _stepping, _survivors
 
 needs_vulkan = pytest.mark.skipif(not glob.glob("/usr/share/vulkan/icd.d/lvp_icd*.json"),
@@ -44,6 +49,16 @@ def _agent_pixels(png) -> tuple[int, int]:
     return int(blue.sum()), int(red.sum())
 
 
+def _plot_pixels(png) -> int:
+    """Pixels of the formation-error plot's line (rerun's yellow), right of the World view:
+    the run's own layout, not one the viewer made up."""
+    rgb = matplotlib.image.imread(png)[..., :3]
+    h, w = rgb.shape[:2]
+    plot = rgb[int(0.33 * h):int(0.55 * h), int(0.6 * w):]
+    r, g, b = plot[..., 0], plot[..., 1], plot[..., 2]
+    return int(((r > 0.6) & (g > 0.5) & (b < 0.45)).sum())
+
+
 @needs_vulkan
 def test_a_headless_viewer_joins_mid_run_and_shows_the_agents(tmp_path, launcher):
     xdg = tmp_path / "xdg"
@@ -58,18 +73,14 @@ def test_a_headless_viewer_joins_mid_run_and_shows_the_agents(tmp_path, launcher
     assert info["stream"].startswith("rerun+http://127.0.0.1:") and pid_alive(info["live_processes"]["rerun-proxy"])
     pids = run_pids(run_dir)
 
-    # The viewer may take its screenshot before the proxy's replay has reached it: a few
-    # tries while the run goes on (each is a viewer that joins and closes).
-    for attempt in range(3):
-        shot = tmp_path / f"shot{attempt}.png"
-        view = subprocess.run([sys.executable, "-m", "launcher", "view", str(run_dir), "--", *VIEWER,
-                               "--screenshot-to", str(shot)], cwd=ROOT, env=env, capture_output=True, text=True,
-                              timeout=180)
-        assert view.returncode == 0, view.stderr[-2000:]
-        blue, red = _agent_pixels(shot)
-        if blue > 1000 and red > 100:
-            break
+    # `formation view --screenshot` waits until the viewer has the stream up to --time.
+    shot = tmp_path / "shot.png"
+    view = subprocess.run([sys.executable, "-m", "launcher", "view", str(run_dir), "--screenshot", str(shot),
+                           "--time", "0.2"], cwd=ROOT, env=env, capture_output=True, text=True, timeout=240)
+    assert view.returncode == 0, view.stderr[-2000:]
+    blue, red = _agent_pixels(shot)
     assert blue > 1000 and red > 100, f"no agents in the screenshot ({blue} blue, {red} red pixels)"
+    assert _plot_pixels(shot) > 200, "no formation-error line: the run's own layout is not shown"
 
     # The viewer has gone; the run has not noticed.
     status = _formation("status", str(run_dir))
@@ -94,15 +105,45 @@ def _content(rrd):
     return series, read_text_log(rrd, "log/world")
 
 
-def test_the_merged_recording_is_the_same_with_and_without_the_live_stream(tmp_path):
+def test_the_live_stream_is_the_recording_and_the_recording_the_same_without_it(tmp_path, launcher):
+    """What a viewer of the live stream receives (`rerun download`, rerun's own gRPC client
+    of the proxy, from the run's start to its end) equals the merged recording series by
+    series, step by step; and the merged recording equals a run's without the stream."""
     scenario = variant(SCENARIOS / "paper-fig4.toml", tmp_path / "short.toml", duration="1.0")
     plain = run_scenario(scenario, tmp_path / "plain", "--listen", free_tcp_endpoint())
-    live = run_scenario(scenario, tmp_path / "live", "--listen", free_tcp_endpoint(), "--serve", "0")
+    lz = launcher(["run", str(scenario), "--out", str(tmp_path / "live"), "--listen", free_tcp_endpoint(),
+                   "--serve", "0"], tmp_path / "live")
+
+    def streaming() -> bool:
+        try:
+            return "stream" in json.loads((tmp_path / "live" / "run.json").read_text())
+        except (OSError, ValueError):
+            return False
+
+    lz.wait_for(streaming, 120, "the live stream")
+    url = json.loads((tmp_path / "live" / "run.json").read_text())["stream"]
+    viewer = subprocess.Popen([recording.rerun_binary(), "download", "-o", str(tmp_path / "seen"), url],
+                              stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    try:
+        live = lz.wait(240)
+        _, err = viewer.communicate(timeout=60)  # it ends when the proxy does, at the run's end
+    finally:
+        if viewer.poll() is None:
+            viewer.kill()
+            viewer.wait()
     assert plain.returncode == 0, plain.stderr
     assert live.returncode == 0, live.stderr
+    assert viewer.returncode == 0, err[-2000:]
+    (seen, log_seen), (rec, log_rec) = _content(tmp_path / "seen" / "output.rrd"), \
+        _content(tmp_path / "live" / "recording.rrd")
+    assert sorted(seen) == sorted(rec)
+    for entity, (steps, values) in rec.items():
+        np.testing.assert_array_equal(seen[entity][0], steps, err_msg=entity)
+        np.testing.assert_array_equal(seen[entity][1], values, err_msg=entity)
+    assert log_seen == log_rec
     assert "stream" not in json.loads((tmp_path / "plain" / "run.json").read_text())
     assert json.loads((tmp_path / "live" / "run.json").read_text())["stream"].startswith("rerun+http://")
-    (a, log_a), (b, log_b) = _content(tmp_path / "plain" / "recording.rrd"), _content(tmp_path / "live" / "recording.rrd")
+    (a, log_a), (b, log_b) = _content(tmp_path / "plain" / "recording.rrd"), (rec, log_rec)
     assert sorted(a) == sorted(b) and len(a) > 40
     for entity in a:
         for x, y in zip(a[entity], b[entity]):
@@ -127,8 +168,96 @@ def test_a_viewer_that_cannot_open_changes_nothing_for_the_run(tmp_path):
         assert _survivors(live, within=20) == []
         assert json.loads((run_dir / "summary.json").read_text())["status"] == "completed"
         assert recording.verify(run_dir / "recording.rrd").returncode == 0
+        view = subprocess.run([sys.executable, "-m", "launcher", "view", str(run_dir)], cwd=ROOT, env=env,
+                              capture_output=True, text=True, timeout=60)
+        assert view.returncode == 2 and len(view.stderr.strip().splitlines()) == 1, view.stderr
+        assert "--serve" in view.stderr and "--screenshot" in view.stderr
     finally:
         if proc.poll() is None:
             proc.kill()
             proc.wait()
         kill_run(run_dir)  # the viewer and the proxy too
+
+
+@needs_vulkan
+def test_a_finished_runs_screenshot_is_made_once_its_recording_has_loaded(tmp_path):
+    """`formation view DIR --screenshot FILE --time T` (what made docs/img/viewer-*.png)."""
+    scenario = variant(SCENARIOS / "paper-fig4.toml", tmp_path / "short.toml", duration="0.5")
+    run = run_scenario(scenario, tmp_path / "run", "--listen", free_tcp_endpoint())
+    assert run.returncode == 0, run.stderr
+    shot = tmp_path / "shot.png"
+    xdg = tmp_path / "xdg"
+    xdg.mkdir(mode=0o700)
+    env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY", "WAYLAND_SOCKET")}
+    view = subprocess.run([sys.executable, "-m", "launcher", "view", str(tmp_path / "run"), "--screenshot", str(shot),
+                           "--time", "0.4"], cwd=ROOT, env={**env, "XDG_RUNTIME_DIR": str(xdg)},
+                          capture_output=True, text=True, timeout=240)
+    assert view.returncode == 0, view.stderr[-2000:]
+    assert matplotlib.image.imread(shot).shape[:2] == (900, 1600)
+    blue, red = _agent_pixels(shot)
+    assert blue > 1000 and red > 100, f"no agents in the screenshot ({blue} blue, {red} red pixels)"
+    assert _plot_pixels(shot) > 200, "no formation-error line in the screenshot"
+
+
+needs_chromium = pytest.mark.skipif(browser.chromium() is None,
+                                    reason="no chromium: apt-get install chromium (.ci/run does)")
+
+
+@needs_chromium
+@pytest.mark.skipif(can_make_namespaces() is not None, reason=str(can_make_namespaces()))
+def test_the_printed_web_viewer_url_shows_the_live_run_in_a_browser_on_another_host(tmp_path):
+    """The run (`--serve`) in a network namespace of its own, headless Chromium in another,
+    linked by a veth pair: the browser opens the printed web viewer URL with the run's host
+    name replaced by its address on that link (what the name resolves to on another
+    machine). It passes when the page's viewer reads the run's stream (the proxy answered
+    its CORS preflight), shows the agents, and its console has no CORS or data-source error."""
+    net = Net(["browser"], tag="w")
+    run_dir = tmp_path / "run"
+    scenario = variant(SCENARIOS / "paper-fig4.toml", tmp_path / "long.toml", duration="300.0")
+    lz = NsLauncher(net, ["run", str(scenario), "--out", str(run_dir), "--listen", f"tcp/127.0.0.1:{PORT}",
+                          "--serve", "0"], run_dir)
+    page = None
+    try:
+        def serving() -> bool:
+            assert lz.proc.poll() is None, "the launcher exited"
+            return "web_viewer" in _run_json(run_dir) and _stepping(run_dir)()
+
+        wait_until(serving, 120, "the live stream and the first steps")
+        printed = _run_json(run_dir)["web_viewer"]
+        host, address = urllib.parse.urlsplit(printed).hostname, f"10.77.{net.subnet['browser']}.1"  # the run's end
+        url = printed.replace(f"//{host}:", f"//{address}:").replace(f"%2F%2F{host}%3A", f"%2F%2F{address}%3A")
+        assert urllib.parse.unquote(url.split("?url=")[1]).startswith(f"rerun+http://{address}:")
+        page = browser.Browser(tmp_path / "chromium", net.exec_prefix(net.ns["browser"]))
+        page.call("Page.navigate", url=url)
+
+        def stream_bytes() -> int:
+            return sum(n for u, n in page.received.items() if u.endswith("/ReadMessages"))
+
+        def failed() -> list[str]:  # (not the welcome screen's examples: rerun.io is not on the link)
+            return [c for c in page.console if "CORS" in c or "Data source failed" in c]
+
+        deadline = time.monotonic() + 240
+        blue = red = 0
+        while time.monotonic() < deadline and not failed():
+            page.pump(2.0)
+            if stream_bytes() > 500_000:
+                blue, red = _agent_pixels(page.screenshot(tmp_path / "page.png"))
+                if blue > 1000 and red > 100:
+                    break
+        assert not failed(), failed()[:3]
+        assert stream_bytes() > 500_000, f"the viewer received {stream_bytes()} bytes of the stream; {page.received}"
+        assert blue > 1000 and red > 100, f"no agents on the page ({blue} blue, {red} red pixels): {page.console}"
+        lz.proc.send_signal(signal.SIGINT)  # Ctrl-C: the proxy goes with the run
+        assert lz.wait(60).returncode == 130
+    finally:
+        if page is not None:
+            page.close()
+        lz.cleanup()
+        net.close()
+
+
+def _run_json(run_dir) -> dict:
+    try:
+        return json.loads((run_dir / "run.json").read_text())
+    except (OSError, ValueError):
+        return {}
