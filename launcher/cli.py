@@ -19,6 +19,7 @@ from pathlib import Path
 from bus.session import check_endpoint
 from launcher.live import DEFAULT_PORT, LiveView
 from launcher.rundir import UserError, read_run
+from launcher.verdict import stiffness_warning
 from scenario import ScenarioError, load
 from scenario.modes import LOG_LEVELS, RunOptions, add_option_args, at_rate, options_from_args
 
@@ -31,8 +32,6 @@ def log_level(verbose: int, quiet: int) -> str:
 
 def warnings(sc) -> list[str]:
     """What a user should know about a scenario that is valid but may not run as meant."""
-    from launcher.verdict import stiffness_warning
-
     return [w for w in (stiffness_warning(sc),) if w]
 
 

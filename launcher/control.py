@@ -19,7 +19,7 @@ import zenoh
 
 from bus import keys, wire
 from launcher.secure import control_config
-from launcher.rundir import STOP_SENDER, NotRunning, RunInfo, read_run, require_running
+from launcher.rundir import PROGRESS_FILE, STOP_SENDER, NotRunning, RunInfo, read_run, require_running
 from launcher.progress import progress_line
 
 NOT_RUNNING = 3  # `formation status` of a run that is not running (as `systemctl status`)
@@ -97,6 +97,19 @@ def stop(run_dir: Path, timeout: float = 60.0, stream: TextIO | None = None) -> 
     return 0
 
 
+def _kept_progress(info: RunInfo, fresh: float = 2.0) -> wire.Progress | None:
+    """The world's latest Progress as this run's launcher kept it (`PROGRESS_FILE`), if
+    it is recent: the world sends one about twice a second, and waiting for the next one
+    was most of what `status` took."""
+    path = info.run_dir / PROGRESS_FILE
+    try:
+        if time.time() - path.stat().st_mtime > fresh:
+            return None
+        return wire.decode(path.read_bytes(), wire.Progress, 2, "world")
+    except (OSError, wire.WireError):
+        return None
+
+
 def status(run_dir: Path, stream: TextIO | None = None, wait: float = 2.0) -> int:
     """Print whether the run is running and, if it is, its step, steps/s and the processes
     alive. Exit 0 running, 3 not running."""
@@ -114,6 +127,9 @@ def status(run_dir: Path, stream: TextIO | None = None, wait: float = 2.0) -> in
             world = _tokens(session, keys.alive_world(info.run_id))
             agents = sorted(keys.agent_of(k) for k in _tokens(session, keys.alive_agents(info.run_id)))
             where = hosts(info, ({"world"} if world else set()) | {f"agent {i}" for i in agents})
+            kept = _kept_progress(info)
+            if kept is not None:
+                latest.append(kept)
             deadline = time.monotonic() + wait  # the world reports about twice a second
             while not latest and time.monotonic() < deadline:
                 time.sleep(0.05)

@@ -32,7 +32,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TextIO
 
-import recording
 from bus.session import free_port
 from launcher.rundir import UserError
 
@@ -58,6 +57,8 @@ class LiveView:
 
     def start(self, run_dir: Path, stream: TextIO) -> str:
         """Start the proxy (and the viewer); returns the URL the processes stream to."""
+        import recording  # rerun-sdk: a second of imports that `formation status` (same CLI) need not pay
+
         rerun = recording.rerun_binary()
         port = self.serve or free_port()
         args = [rerun, "--port", str(port)]

@@ -27,7 +27,7 @@ from bus.session import free_tcp_endpoint, router_config, unix_endpoint
 from launcher.fault import FaultActions
 from launcher.live import LiveView
 from launcher.progress import progress_line
-from launcher.rundir import (RUN_JSON_TMP, SCENARIO_FILE, STOP_SENDER, UserError, launcher_identity, prepare_out,
+from launcher.rundir import (PROGRESS_FILE, RUN_JSON_TMP, SCENARIO_FILE, STOP_SENDER, UserError, launcher_identity, prepare_out,
                              run_files)
 from launcher.secure import RunAccess
 from launcher.verdict import DEGRADED_EXIT, entered_band, judge, stiffness_summary
@@ -80,15 +80,21 @@ class Progress:
     tty: bool = field(init=False)
     last_line: float = 0.0
     latest: wire.Progress | None = None
+    keep: Path | None = None  # where the latest message's bytes go: `formation status` reads them, not waits
 
     def __post_init__(self) -> None:
         self.tty = self.stream.isatty()
 
     def on_sample(self, sample: zenoh.Sample, dim: int) -> None:
+        payload = sample.payload.to_bytes()
         try:
-            self.latest = wire.decode(sample.payload.to_bytes(), wire.Progress, dim, "world")
+            self.latest = wire.decode(payload, wire.Progress, dim, "world")
         except wire.WireError:
-            pass
+            return
+        if self.keep is not None:
+            tmp = self.keep.with_name(self.keep.name + ".tmp")
+            tmp.write_bytes(payload)
+            os.replace(tmp, self.keep)
 
     def show(self, final: bool = False) -> None:
         p = self.latest
@@ -144,7 +150,7 @@ def launch(scenario, run_dir: Path, opts: RunOptions = RunOptions(), listen: lis
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     children: list[Child] = []
     lost: set[str] = set()  # agents that died with no fault to kill them
-    progress = Progress(stream, sc.run.name)
+    progress = Progress(stream, sc.run.name, keep=run_dir / PROGRESS_FILE)
     failure: str | None = None
     run_access = RunAccess.for_run(run_dir, sc, run_id, tuple(places or ()), tls_keys, stream)
     hosts: Hosts | None = None

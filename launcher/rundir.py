@@ -19,6 +19,7 @@ from launcher.secure import ACCESS_FILE
 RUN_FILE = "run.json"
 RUN_JSON_TMP = ".run.json.tmp"  # run.json is written here first, then renamed
 STOP_SENDER = "formation-stop"  # the only sender of a StopRequest the launcher takes
+PROGRESS_FILE = ".progress"  # the world's latest Progress message as received, for `formation status`
 SCENARIO_FILE = "scenario.toml"  # the resolved scenario in the run folder, which every process loads
 PROGRAM = "formation-swarm"
 
@@ -57,7 +58,7 @@ def role_files(role: str) -> list[str]:
 
 def run_files(roles: list[str]) -> list[str]:
     """Every file a run with these processes writes into its folder."""
-    names = {RUN_FILE, RUN_JSON_TMP, SCENARIO_FILE, ACCESS_FILE, "recording.rrd", "summary.json", "live.log"}
+    names = {RUN_FILE, RUN_JSON_TMP, PROGRESS_FILE, f"{PROGRESS_FILE}.tmp", SCENARIO_FILE, ACCESS_FILE, "recording.rrd", "summary.json", "live.log"}
     for role in roles:
         names.update(role_files(role))
     return sorted(names)

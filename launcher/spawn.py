@@ -40,7 +40,6 @@ from pathlib import Path
 
 import setproctitle
 
-import recording
 from bus.lifecycle import die_with_launcher
 
 # What the children import (not their __main__ modules: runpy runs those afresh, and warns
@@ -211,6 +210,8 @@ def serve(fd: int, preload: list[str]) -> Job | None:
     """The server's loop; returns None in the server when its parent closes the socket,
     and the child's Job in a forked child (which then runs it at the top of the stack,
     with no frame of the server's beneath it but `main`)."""
+    import recording  # here, in the server: not in every CLI command that imports this module (`status`)
+
     for name in preload:
         importlib.import_module(name)
     recording.warm_up()
