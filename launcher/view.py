@@ -4,9 +4,10 @@ finished run opens its merged recording.
 
 `formation view RUN_DIR --screenshot FILE [--time T]` renders the run to a PNG with no
 display: a headless viewer (the rerun binary's `--headless`) is driven through rerun's
-ViewerClient, which says when the recording has loaded; only then is the time cursor set
-and the picture taken. (`--headless --screenshot-to` takes its picture after the first
-frames, before a recording of some MB has loaded.)
+ViewerClient, which says when the recording has loaded; only then is the time cursor set,
+and the picture is taken once it has stopped changing (the views draw "Loading…" for some
+frames after the cursor moves). (`--headless --screenshot-to` takes its picture after the
+first frames, before a recording of some MB has loaded.)
 """
 
 from __future__ import annotations
@@ -95,7 +96,7 @@ def screenshot(run_dir: Path, out: Path, at: float | None = None, timeout: float
             end = _loaded(client, at, viewer, log, time.monotonic() + timeout)
             t = end if at is None else at
             client.set_time("sim_time", duration=float(t), play_state="paused")
-            client.save_screenshot(str(out))
+            out.write_bytes(_settled(client, viewer, log, time.monotonic() + timeout))
         finally:
             viewer.terminate()
             try:
@@ -127,6 +128,24 @@ def _connect(url: str, viewer: subprocess.Popen, log, deadline: float):
             if time.monotonic() > deadline:
                 raise _viewer_failed(viewer, log, "did not answer") from None
             time.sleep(0.2)
+
+
+def _settled(client, viewer: subprocess.Popen, log, deadline: float, pause: float = 0.5) -> bytes:
+    """The viewer's picture once it has stopped changing. Loaded is not yet drawn: the
+    first frames after the time cursor moves show "Loading…" in the views (their queries
+    run over several frames, with an animated indicator), so the picture is taken again
+    until two in a row are the same."""
+    last = None
+    while True:
+        if viewer.poll() is not None:
+            raise _viewer_failed(viewer, log, f"exited with code {viewer.returncode}")
+        png = client.take_screenshot()
+        if png == last:
+            return png
+        if time.monotonic() > deadline:
+            raise UserError(f"the headless viewer's picture did not settle within {LOAD_TIMEOUT:g} s")
+        last = png
+        time.sleep(pause)
 
 
 def _loaded(client, at: float | None, viewer: subprocess.Popen, log, deadline: float) -> float:

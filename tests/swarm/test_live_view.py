@@ -181,16 +181,17 @@ def test_a_viewer_that_cannot_open_changes_nothing_for_the_run(tmp_path):
 
 @needs_vulkan
 def test_a_finished_runs_screenshot_is_made_once_its_recording_has_loaded(tmp_path):
-    """`formation view DIR --screenshot FILE --time T` (what made docs/img/viewer-*.png)."""
-    scenario = variant(SCENARIOS / "paper-fig4.toml", tmp_path / "short.toml", duration="0.5")
-    run = run_scenario(scenario, tmp_path / "run", "--listen", free_tcp_endpoint())
+    """`formation view DIR --screenshot FILE --time T` as it made docs/img/viewer-fig4.png,
+    on the README's run: 10 MB, whose views draw "Loading…" for a while after the cursor
+    moves; on a 2 s run's recording a picture taken too early showed the agents all the same."""
+    run = run_scenario(SCENARIOS / "paper-fig4.toml", tmp_path / "run", "--listen", free_tcp_endpoint())
     assert run.returncode == 0, run.stderr
     shot = tmp_path / "shot.png"
     xdg = tmp_path / "xdg"
     xdg.mkdir(mode=0o700)
     env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY", "WAYLAND_SOCKET")}
     view = subprocess.run([sys.executable, "-m", "launcher", "view", str(tmp_path / "run"), "--screenshot", str(shot),
-                           "--time", "0.4"], cwd=ROOT, env={**env, "XDG_RUNTIME_DIR": str(xdg)},
+                           "--time", "10"], cwd=ROOT, env={**env, "XDG_RUNTIME_DIR": str(xdg)},
                           capture_output=True, text=True, timeout=240)
     assert view.returncode == 0, view.stderr[-2000:]
     assert matplotlib.image.imread(shot).shape[:2] == (900, 1600)
