@@ -14,6 +14,7 @@ from __future__ import annotations
 import glob
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -105,10 +106,20 @@ def _content(rrd):
     return series, read_text_log(rrd, "log/world")
 
 
+def _chunks(rrd) -> list[str]:
+    """The recording's chunks as `rerun rrd print` lists them (id, rows, entity, columns;
+    not their encoded size), but the per-process `/__properties`: the merge keeps fewer."""
+    out = subprocess.run([recording.rerun_binary(), "rrd", "print", str(rrd)], capture_output=True, text=True,
+                         timeout=120, check=True).stdout
+    return sorted(re.sub(r" \([0-9.]+ [KMG]?i?B\)", "", line) for line in out.splitlines()
+                  if line.startswith("Chunk(") and " - /__properties - " not in line)
+
+
 def test_the_live_stream_is_the_recording_and_the_recording_the_same_without_it(tmp_path, launcher):
     """What a viewer of the live stream receives (`rerun download`, rerun's own gRPC client
-    of the proxy, from the run's start to its end) equals the merged recording series by
-    series, step by step; and the merged recording equals a run's without the stream."""
+    of the proxy, from the run's start to its end) is the merged recording: the same chunks
+    (so no second source and no duplicate rows), and series by series, step by step, the
+    same values; and the merged recording equals a run's without the stream."""
     scenario = variant(SCENARIOS / "paper-fig4.toml", tmp_path / "short.toml", duration="1.0")
     plain = run_scenario(scenario, tmp_path / "plain", "--listen", free_tcp_endpoint())
     lz = launcher(["run", str(scenario), "--out", str(tmp_path / "live"), "--listen", free_tcp_endpoint(),
@@ -136,6 +147,8 @@ def test_the_live_stream_is_the_recording_and_the_recording_the_same_without_it(
     assert viewer.returncode == 0, err[-2000:]
     (seen, log_seen), (rec, log_rec) = _content(tmp_path / "seen" / "output.rrd"), \
         _content(tmp_path / "live" / "recording.rrd")
+    chunks = _chunks(tmp_path / "live" / "recording.rrd")
+    assert len(chunks) > 100 and _chunks(tmp_path / "seen" / "output.rrd") == chunks
     assert sorted(seen) == sorted(rec)
     for entity, (steps, values) in rec.items():
         np.testing.assert_array_equal(seen[entity][0], steps, err_msg=entity)
