@@ -96,7 +96,12 @@ def screenshot(run_dir: Path, out: Path, at: float | None = None, timeout: float
             end = _loaded(client, at, viewer, log, time.monotonic() + timeout)
             t = end if at is None else at
             client.set_time("sim_time", duration=float(t), play_state="paused")
-            out.write_bytes(_settled(client, viewer, log, time.monotonic() + timeout))
+            live = targets[0].startswith("rerun+")
+            # A live run's plots and time panel grow with every batch that arrives: there
+            # the World view (paused at t) is what has to settle.
+            world = next((v.view_id for v in client.get_state().views if v.name == "World"), None) if live else None
+            png = _settled(client, viewer, log, time.monotonic() + timeout, world)
+            out.write_bytes(client.take_screenshot() if live else png)
         finally:
             viewer.terminate()
             try:
@@ -130,16 +135,17 @@ def _connect(url: str, viewer: subprocess.Popen, log, deadline: float):
             time.sleep(0.2)
 
 
-def _settled(client, viewer: subprocess.Popen, log, deadline: float, pause: float = 0.5) -> bytes:
-    """The viewer's picture once it has stopped changing. Loaded is not yet drawn: the
-    first frames after the time cursor moves show "Loading…" in the views (their queries
-    run over several frames, with an animated indicator), so the picture is taken again
-    until two in a row are the same."""
+def _settled(client, viewer: subprocess.Popen, log, deadline: float, view_id: str | None = None,
+             pause: float = 0.5) -> bytes:
+    """The viewer's picture (or one view's) once it has stopped changing. Loaded is not yet
+    drawn: the first frames after the time cursor moves show "Loading…" in the views
+    (their queries run over several frames, with an animated indicator), so the picture is
+    taken again until two in a row are the same."""
     last = None
     while True:
         if viewer.poll() is not None:
             raise _viewer_failed(viewer, log, f"exited with code {viewer.returncode}")
-        png = client.take_screenshot()
+        png = client.take_screenshot(view_id)
         if png == last:
             return png
         if time.monotonic() > deadline:
