@@ -19,6 +19,7 @@ from pathlib import Path
 from bus.session import check_endpoint
 from launcher.live import DEFAULT_PORT, LiveView
 from launcher.rundir import UserError, read_run
+from launcher.verdict import stiffness_warning
 from scenario import ScenarioError, load
 from scenario.modes import LOG_LEVELS, RunOptions, add_option_args, at_rate, options_from_args
 
@@ -31,17 +32,7 @@ def log_level(verbose: int, quiet: int) -> str:
 
 def warnings(sc) -> list[str]:
     """What a user should know about a scenario that is valid but may not run as meant."""
-    out = []
-    st = sc.stiffness
-    if st is not None:
-        c = sc.control
-        where = ("everywhere in the repulsion band" if st.overshoot >= c.d
-                 else f"below {st.overshoot:.3g} m (unstable below {st.unstable:.3g} m)")
-        out.append(f"stiff repulsion: with dt = {sc.run.dt:g} s, alpha = {c.alpha:g}, d = {c.d:g} m one Euler "
-                   f"step overshoots {where}: dt*alpha*|df/dr| = {st.edge:.3g} at r = d, and {st.probe * 100:g} cm "
-                   f"inside the band one step kicks {st.kick:.3g} m; keep distances above it or lower dt "
-                   f"(docs/architecture.md, 'Step size')")
-    return out
+    return [w for w in (stiffness_warning(sc),) if w]
 
 
 def _warn(sc) -> None:
@@ -69,10 +60,9 @@ def _cmd_run(a: argparse.Namespace) -> int:
         raise UserError(str(exc)) from None
     if warning:
         sys.stderr.write(warning)
-    sc = at_rate(load(a.scenario), opts.rate)
+    sc = at_rate(load(a.scenario), opts.rate)  # the stiffness check: in the summary, printed if the run met it
     if sc.world.kind == "ros2" and opts.mode != "realtime":  # robots cannot wait for a lockstep
         raise UserError(f"{a.scenario}: [world] kind = \"ros2\" runs in real time only: add --mode realtime")
-    _warn(sc)
     try:
         places = parse_places(a.place or [], sc.ids)
         if places and not a.listen:
@@ -115,8 +105,15 @@ def _cmd_stop(a: argparse.Namespace) -> int:
 
 
 def _cmd_view(a: argparse.Namespace) -> int:
-    from launcher.view import view
+    from launcher.view import screenshot, view
 
+    if a.screenshot is not None:
+        if a.viewer_args:
+            raise UserError("view --screenshot takes no viewer arguments")
+        print(screenshot(a.run_dir, a.screenshot, a.time))
+        return 0
+    if a.time is not None:
+        raise UserError("view --time: only with --screenshot FILE")
     return view(a.run_dir, a.viewer_args)
 
 
@@ -273,8 +270,12 @@ def parser() -> argparse.ArgumentParser:
     v = add("view", help="open a run in the Rerun viewer: a finished run's recording, or a running run's "
                          "live stream from its start")
     v.add_argument("run_dir", type=Path)
-    v.add_argument("viewer_args", nargs=argparse.REMAINDER, metavar="-- VIEWER_ARGS",
-                   help="passed to the viewer, e.g. -- --headless --screenshot-to shot.png")
+    v.add_argument("--screenshot", type=Path, metavar="FILE",
+                   help="render the run to this PNG with no display, once its recording has loaded")
+    v.add_argument("--time", type=float, metavar="T",
+                   help="with --screenshot: the simulated time to show, in s (default: the run's last)")
+    v.add_argument("viewer_args", nargs="*", metavar="-- VIEWER_ARGS",
+                   help="passed to the viewer, e.g. -- --window-size 1600x900")
     v.set_defaults(func=_cmd_view)
 
     f = add("fault", help="inject a fault into a running swarm (no restart)")

@@ -10,7 +10,10 @@ never to the processes.
 - `--view`: a proxy on 127.0.0.1 and a native viewer connected to it. The viewer is the
   user's window: it stays open when the run ends (as `rr.spawn()`'s does).
 - `--serve [PORT]`: a proxy on every interface (gRPC on PORT, default 9876) plus Rerun's
-  web viewer over HTTP; the URLs to open are printed.
+  web viewer over HTTP; the URLs to open are printed. The proxy lets the web viewer's page
+  in by rerun's own `--cors-allow-origin http://*:WEB_PORT` (by default it answers CORS
+  only for localhost, 127.0.0.1 and rerun.io origins, so the printed URL failed from any
+  other machine).
 
 The proxy dies with the launcher (it is started through `bus.lifecycle`, which asks for
 the parent-death signal and then runs the binary).
@@ -29,7 +32,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TextIO
 
-import recording
 from bus.session import free_port
 from launcher.rundir import UserError
 
@@ -51,15 +53,21 @@ class LiveView:
     proxy: subprocess.Popen | None = field(default=None, init=False)
     viewer: subprocess.Popen | None = field(default=None, init=False)
     url: str | None = field(default=None, init=False)  # what the run's processes stream to
+    web: str | None = field(default=None, init=False)  # --serve: the web viewer's URL, as printed
 
     def start(self, run_dir: Path, stream: TextIO) -> str:
         """Start the proxy (and the viewer); returns the URL the processes stream to."""
+        import recording  # rerun-sdk: a second of imports that `formation status` (same CLI) need not pay
+
         rerun = recording.rerun_binary()
         port = self.serve or free_port()
         args = [rerun, "--port", str(port)]
         if self.serve is not None:
             web_port = free_port("0.0.0.0")
-            args += ["--serve-web", "--bind", "0.0.0.0", "--web-viewer-port", str(web_port)]
+            # The proxy answers CORS only for a localhost, 127.0.0.1 or rerun.io origin: the
+            # web viewer's own page, reached by any name or address, is let in by its port.
+            args += ["--serve-web", "--bind", "0.0.0.0", "--web-viewer-port", str(web_port),
+                     "--cors-allow-origin", f"http://*:{web_port}"]
         else:
             args += ["--serve-grpc", "--bind", "127.0.0.1"]
         with open(run_dir / LOG_FILE, "ab") as log:
@@ -78,8 +86,8 @@ class LiveView:
         if self.serve is not None:
             host = socket.gethostname()
             public = grpc_url(host, port)
-            stream.write(f"live view: rerun {public}\n"
-                         f"       or: http://{host}:{web_port}/?url={urllib.parse.quote(public, safe='')}\n")
+            self.web = f"http://{host}:{web_port}/?url={urllib.parse.quote(public, safe='')}"
+            stream.write(f"live view: rerun {public}\n       or: {self.web}\n")
         if self.view:
             # Its own session: a Ctrl-C on the run's terminal stops the run, not the window.
             with open(run_dir / LOG_FILE, "ab") as log:

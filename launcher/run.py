@@ -29,11 +29,11 @@ from core.disagreement import summarize as agreement_summary
 from launcher.fault import FaultActions
 from launcher.live import LiveView
 from launcher.progress import progress_line
-from launcher.rundir import (RUN_JSON_TMP, RUN_UMASK, SCENARIO_FILE, STOP_SENDER, UserError, launcher_identity, prepare_out,
-                             run_files)
+from launcher.rundir import (PROGRESS_FILE, RUN_JSON_TMP, RUN_UMASK, SCENARIO_FILE, STOP_SENDER, UserError,
+                             launcher_identity, prepare_out, run_files)
 from launcher.secure import RunAccess
 from launcher.sessions import SessionGuard
-from launcher.verdict import DEGRADED_EXIT, judge
+from launcher.verdict import DEGRADED_EXIT, entered_band, judge, stiffness_summary
 from launcher.spawn import ForkServer
 from launcher.placement import Hosts, PlacementError
 from scenario import dumps
@@ -84,15 +84,21 @@ class Progress:
     tty: bool = field(init=False)
     last_line: float = 0.0
     latest: wire.Progress | None = None
+    keep: Path | None = None  # where the latest message's bytes go: `formation status` reads them, not waits
 
     def __post_init__(self) -> None:
         self.tty = self.stream.isatty()
 
     def on_sample(self, sample: zenoh.Sample, dim: int) -> None:
+        payload = sample.payload.to_bytes()
         try:
-            self.latest = wire.decode(sample.payload.to_bytes(), wire.Progress, dim, "world")
+            self.latest = wire.decode(payload, wire.Progress, dim, "world")
         except wire.WireError:
-            pass
+            return
+        if self.keep is not None:
+            tmp = self.keep.with_name(self.keep.name + ".tmp")
+            tmp.write_bytes(payload)
+            os.replace(tmp, self.keep)
 
     def show(self, final: bool = False) -> None:
         p = self.latest
@@ -142,7 +148,8 @@ def _launch(sc, run_dir: Path, opts: RunOptions, listen: list[str] | None, conne
     _write_run_json(run_dir, sc, run_id, listen, [], t_launch)  # the folder is a run's from here on
     if live is not None:
         opts = dataclasses.replace(opts, stream=live.start(run_dir, stream))
-        live_info = {"stream": opts.stream, "live_processes": live.pids()}
+        live_info = {"stream": opts.stream, "live_processes": live.pids(),
+                     **({"web_viewer": live.web} if live.web else {})}
         _write_run_json(run_dir, sc, run_id, listen, [], t_launch, live_info)
     else:
         live_info = {}
@@ -162,7 +169,7 @@ def _launch(sc, run_dir: Path, opts: RunOptions, listen: list[str] | None, conne
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     children: list[Child] = []
     lost: set[str] = set()  # agents that died with no fault to kill them
-    progress = Progress(stream, sc.run.name)
+    progress = Progress(stream, sc.run.name, keep=run_dir / PROGRESS_FILE)
     failure: str | None = None
     run_access = RunAccess.for_run(run_dir, sc, run_id, tuple(places or ()), tls_keys, stream)
     hosts: Hosts | None = None
@@ -374,8 +381,18 @@ def _merge(run_dir: Path, stream: TextIO) -> dict:
     return {"ok": True, "parts": [p.name for p in parts]}
 
 
+def interruption(cause: int | str) -> str:
+    """summary.json's `failure` of an interrupted run: a signal to the launcher, or the
+    reason a stop request gave (`formation stop`)."""
+    if cause == signal.SIGINT:
+        return "interrupted by Ctrl-C (SIGINT to the launcher)"
+    if isinstance(cause, int):
+        return f"interrupted by {signal.Signals(cause).name} to the launcher"
+    return f"interrupted by a stop request: {cause}"
+
+
 def _summary(sc, run_dir: Path, run_id: str, children: list[Child], t_launch: float,
-             interrupted: list[int], failure: str | None, merged: dict) -> dict:
+             interrupted: list[int | str], failure: str | None, merged: dict) -> dict:
     try:
         world = json.loads((run_dir / "world.json").read_text())
     except (OSError, ValueError):
@@ -390,7 +407,8 @@ def _summary(sc, run_dir: Path, run_id: str, children: list[Child], t_launch: fl
         "scenario": sc.run.name,
         "run_id": run_id,
         "status": status,
-        "failure": failure or world.get("reason"),
+        # The launcher's own reason first: the world only saw the SIGTERM it was stopped with.
+        "failure": interruption(interrupted[0]) if interrupted else failure or world.get("reason"),
         "steps": world.get("steps_done", 0),
         "sim_time": world.get("sim_time", 0.0),
         "wall_time": time.time() - t_launch,
@@ -405,6 +423,7 @@ def _summary(sc, run_dir: Path, run_id: str, children: list[Child], t_launch: fl
         "max_step_displacement": world.get("max_step_displacement"),
         "min_obstacle_distance": world.get("min_obstacle_distance"),
         "inside_obstacle": world.get("inside_obstacle"),
+        "stiffness": stiffness_summary(sc, world.get("overshoot_band")),
         "unsafe": world.get("unsafe", []),
         "collisions": world.get("collisions"),
         "max_speed": world.get("max_speed"),
@@ -536,6 +555,9 @@ def _print_summary(s: dict, run_dir: Path, stream: TextIO) -> None:
               f"{first['pair'][1]} at t = {first['t']:.3f} s (closest {first['closest']:.4f} m)\n")
         else:
             w(f"  collisions: none (no pair closer than {c['distance']:g} m)\n")
+    band = entered_band(s)
+    if band:
+        w(f"  warning: {band}\n")
     mo, inside = s.get("min_obstacle_distance"), s.get("inside_obstacle")
     if mo:
         w(f"  minimum agent-obstacle distance {mo['value']:.4f} m at t = {mo['t']:.3f} s "
