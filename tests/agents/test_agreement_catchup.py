@@ -53,12 +53,13 @@ def _agent(tmp_path, mode="lockstep", faults=()):
 def _sensing(step: int, passage: bool = False) -> bytes:
     none = np.zeros((0, SC.run.dim))
     nb = SC.agent_params(ME).neighbours
-    passages = np.array([[0, 1.0, 0.0, 1.0, 0.0, 1.0, 1.0, 0.0]]) if passage else np.zeros((0, 8))
+    passages = np.array([[0, 1.0, 0.0, 1.0, 0.0, 1.0, SC.passages[0].width, 0.0]]) if passage else np.zeros((0, 8))
     return wire.encode(wire.Sensing("world", step + 1, step * SC.run.dt, step, nb, np.ones((len(nb), SC.run.dim)),
                                     (), none, none, none, np.zeros(0), none, passages))
 
 
-def _round(sender: int, instance: int, round_: int, value=(2.0, 0.0)) -> _Sample:
+def _round(sender: int, instance: int, round_: int, value=(2.4, 0.0)) -> _Sample:
+    """A round value the scenario's passage implies: any other is refused (issue 29)."""
     msg = wire.Round(keys.sender_name(sender), 1, instance * SC.run.dt, instance, round_, *value)
     return _Sample(keys.round_("r", sender), wire.encode(msg))
 
@@ -80,7 +81,7 @@ def test_an_agent_that_joins_an_older_instance_late_and_starts_its_own_in_that_s
         assert agent.consensus.busy
         # Both instances are taken part in, the older first; the command of step 5 waits
         # for the one it started.
-        for inst, value in ((4, (5.0, 0.0)), (5, (20.0, 0.0))):
+        for inst, value in ((4, (2.4, 0.0)), (5, (4.0, 0.0))):
             assert agent.consensus.current.id == inst and agent.withheld is not None
             for r in range(1, SC.agreement_rounds + 1):
                 agent.on_round(_round(LEFT, inst, r, value=value))
@@ -88,7 +89,7 @@ def test_an_agent_that_joins_an_older_instance_late_and_starts_its_own_in_that_s
             assert agent.failure == []
         assert not agent.consensus.busy and agent.withheld is None
         assert [m.instance for m in agent.round_pub.sent if m.round == 1] == [4, 5]
-        assert agent.state.agreed == (20.0, 0.0)
+        assert agent.state.agreed == (4.0, 0.0)
         assert [wire.decode(c, wire.Command, SC.run.dim, agent.name).step for c in agent.commands] == [0, 1, 2, 3, 4, 5]
     finally:
         agent.rec.close()
@@ -114,12 +115,25 @@ def test_an_agent_that_missed_an_instance_adopts_a_neighbours_result_from_its_ne
         (said,) = agent.agreed_pub.sent
         assert (said.step, said.instance, said.sigma, said.theta) == (4, 2, 4.0, 0.0)
         assert agent.instances[2] == {"instance": 2, "adopted": {"step": 4, "value": [4.0, 0.0], "from": LEFT}}
-        agent.on_agreed(_agreed_msg(RIGHT, 4, 1, (8.0, 0.0)))  # an older instance: not adopted
+        agent.on_agreed(_agreed_msg(RIGHT, 4, 1, (3.2, 0.0)))  # an older instance: not adopted
         agent.on_round(_round(RIGHT, 2, 1))  # a straggler of the adopted instance: not joined
         for k in range(5, agent.params.retry_steps + 1):
             agent.handle_sensing(_sensing(k))
         assert agent.state.agreed == (4.0, 0.0) and not agent.consensus.busy
         assert [m.step for m in agent.agreed_pub.sent] == [4, agent.params.retry_steps]
+    finally:
+        agent.rec.close()
+
+
+def test_an_announcement_of_a_pair_no_passage_implies_is_refused_and_counted(tmp_path):
+    agent = _agent(tmp_path)
+    try:
+        for k in range(4):
+            agent.handle_sensing(_sensing(k))
+        agent.on_agreed(_agreed_msg(LEFT, 3, 2, (1.0, 1.5707963267948966)))  # a made-up rotation (attack 4)
+        agent.handle_sensing(_sensing(4))
+        assert agent.state.agreed == (1.0, 0.0) and 2 not in agent.instances
+        assert agent.bad.senders[keys.sender_name(LEFT)]["agreement"] == 1
     finally:
         agent.rec.close()
 
@@ -140,7 +154,7 @@ def test_in_lockstep_a_delayed_round_value_is_waited_for_not_lost(tmp_path, monk
         while agent.consensus.busy and time.monotonic() < deadline:
             agent._turn()
         assert not agent.consensus.busy and agent.disagreements == 0, agent.consensus.finished[5].missing
-        assert agent.state.agreed == (2.0, 0.0) and agent.links.counts["delayed"] == SC.agreement_rounds
+        assert agent.state.agreed == (2.4, 0.0) and agent.links.counts["delayed"] == SC.agreement_rounds
     finally:
         agent.rec.close()
 

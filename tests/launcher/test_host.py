@@ -74,7 +74,7 @@ def test_a_hosted_agent_gets_the_runs_options_as_a_local_one_does(tmp_path):
                               restart=2)
     args = agent_args(msg, 3, tmp_path, "tcp/127.0.0.1:7447", 4242)
     p = argparse.ArgumentParser()
-    for flag in ("--scenario", "--id", "--run-id", "--run-dir", "--restart"):
+    for flag in ("--scenario", "--scenario-sha256", "--id", "--run-id", "--run-dir", "--restart"):
         p.add_argument(flag)
     add_option_args(p, AGENT_OPTIONS)
     add_connect_arg(p)
