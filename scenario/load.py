@@ -228,3 +228,32 @@ def dumps(sc: Scenario) -> str:
         else:
             lines += _table_lines(f"[{name}]", value)
     return "\n".join(lines)
+
+
+# --- scenario tables back to text (experiments: a field changed in `to_tables`' output) ---
+
+
+def dumps_tables(tables: dict, comment: str = "") -> str:
+    """TOML text of scenario tables as `to_tables` gives them (a value may be changed):
+    tables, sub-tables (`[control.params]`) and arrays of tables; floats bit for bit."""
+    lines = [f"# {line}" for line in comment.splitlines()] + ([""] if comment else [])
+
+    def table(header: str, t: dict, array: bool) -> None:
+        plain = {k: v for k, v in t.items() if not isinstance(v, dict)}
+        lines.extend(_table_lines(f"[[{header}]]" if array else f"[{header}]", plain))
+        for k, v in t.items():
+            if isinstance(v, dict):
+                table(f"{header}.{k}", v, False)
+
+    for name, value in tables.items():
+        if isinstance(value, list):
+            for t in value:
+                table(name, t, True)
+        else:
+            table(name, value, False)
+    return "\n".join(lines)
+
+
+def from_tables(tables: dict, source: str = "<tables>") -> Scenario:
+    """The scenario of `tables` (as `to_tables` gives them), validated as a file would be."""
+    return loads(dumps_tables(tables), source)
