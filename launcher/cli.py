@@ -1,5 +1,6 @@
 """`formation`: run a scenario as a distributed swarm, watch, stop and inspect a run,
-check scenario files, export a run.
+check scenario files, export a run; `formation sweep` runs many (the experiments package,
+`python -m experiments`, started in this process's place).
 
 Exit codes: 0 done; 1 the run failed (the world failed, an agent did not exit) or a
 command could not finish (`stop`: the launcher did not stop in time); 2 a mistake of the
@@ -13,6 +14,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import importlib.metadata
+import os
 import sys
 from pathlib import Path
 
@@ -154,6 +156,12 @@ def _cmd_report(a: argparse.Namespace) -> int:
     return 0
 
 
+def _sweep(argv: list[str]) -> int:
+    """`formation sweep` is the experiments package, one layer above the launcher, which
+    the launcher never imports: this process becomes `python -m experiments ARGV`."""
+    os.execv(sys.executable, [sys.executable, "-m", "experiments", *argv])
+
+
 def _version() -> str:
     try:
         return importlib.metadata.version("formation-swarm")
@@ -247,10 +255,18 @@ def parser() -> argparse.ArgumentParser:
     rp.add_argument("run_dir", type=Path)
     rp.add_argument("--scenario", type=Path, help="scenario file (default: the run's own, DIR/scenario.toml)")
     rp.set_defaults(func=_cmd_report)
+
+    # Taken by main() before parsing (its flags are the experiments package's own).
+    sub.add_parser("sweep", help="run a sweep spec: many runs of a scenario over a grid or random samples of its "
+                             "fields, here or on a Dask cluster, into one table and figure (python -m experiments; "
+                             "`formation sweep --help`, docs/experiments.md)")
     return p
 
 
 def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    if argv[:1] == ["sweep"]:
+        return _sweep(argv[1:])
     a = parser().parse_args(argv)
     a.verbose, a.quiet = a.verbose + a.sub_verbose, a.quiet + a.sub_quiet
     try:

@@ -1,9 +1,10 @@
 """The layers of the tree, read from the source itself (docs/architecture.md):
 
-    core  <  scenario, recording  <  bus  <  agents, world  <  launcher, bench
+    core  <  scenario, recording  <  bus  <  agents, world  <  launcher, bench  <  experiments
 
 Each package imports only from layers below it (and itself); `agents` and `world` never
-import each other; nothing imports `launcher` or `bench`; the pure core imports nothing
+import each other; nothing imports `launcher`, `bench` or `experiments` (which starts the
+launcher as processes); the pure core imports nothing
 but numpy and the standard library, and no clock, logging or threads.
 """
 
@@ -18,7 +19,7 @@ import pytest
 
 from tests.conftest import ROOT
 
-LAYER = {"core": 0, "scenario": 1, "recording": 1, "bus": 2, "agents": 3, "world": 3, "launcher": 4, "bench": 4}
+LAYER = {"core": 0, "scenario": 1, "recording": 1, "bus": 2, "agents": 3, "world": 3, "launcher": 4, "bench": 4, "experiments": 5}
 SIBLINGS_APART = {("agents", "world"), ("world", "agents"), ("scenario", "recording")}
 PURE_EXTRA_FORBIDDEN = {"time", "logging", "threading", "zenoh", "rerun", "msgpack"}
 
@@ -84,7 +85,7 @@ def test_imports_go_down_the_layers_only(pkg):
 
 def test_nothing_imports_the_launcher_or_the_benchmark():
     graph = _graph()
-    for top in ("launcher", "bench"):
+    for top in ("launcher", "bench", "experiments"):
         users = {p: sorted(files) for p, deps in graph.items() for q, files in deps.items() if q == top}
         assert not users, f"{top} is imported by {users}"
 

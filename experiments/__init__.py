@@ -1,0 +1,102 @@
+"""Experiments above a run: sweeps and Monte Carlo over any scenario field (`formation
+sweep`, docs/experiments.md), and a Python API for notebooks.
+
+    import experiments
+    r = experiments.run("scenarios/paper-fig4.toml")      # or a Scenario object
+    r.summary["min_distance"], r.t.shape, r.s.shape        # (steps,), (steps, n, dim)
+    sw = experiments.sweep("loss.toml", out="runs/loss")   # runs what is missing
+    sw.rows[0]["min_distance"]; sw.dataframe()             # pandas, if installed
+
+Every run is a `formation run` process, never the launcher imported; nothing imports this
+package (tests/test_layers.py).
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from scenario import Scenario, ScenarioError, dumps
+
+__all__ = ["RunResult", "SweepResult", "read_sweep", "run", "sweep"]
+
+
+@dataclass(frozen=True)
+class RunResult:
+    run_dir: Path
+    status: str
+    summary: dict  # summary.json
+    t: np.ndarray  # (steps,) simulated time, s
+    s: np.ndarray  # (steps, n, dim) every agent's position, from the recording
+    ids: tuple[int, ...]  # agent id of each column of s
+
+
+def run(scenario: str | Path | Scenario, out: str | Path | None = None, *flags: str,
+        timeout: float | None = None) -> RunResult:
+    """Run one scenario (a file, or a Scenario built in Python) with `formation run`, and
+    read it back: its summary and its trajectories as numpy arrays. `out` defaults to a
+    new temporary folder; `flags` go to `formation run` (e.g. "--mode", "realtime").
+    ScenarioError for a scenario it refuses; RuntimeError if the run left no summary."""
+    from recording.read import read_trajectories
+
+    out = Path(out) if out is not None else Path(tempfile.mkdtemp(prefix="formation-run-"))
+    with tempfile.TemporaryDirectory(prefix="formation-scenario-") as tmp:
+        if isinstance(scenario, Scenario):
+            path = Path(tmp) / f"{scenario.run.name}.toml"
+            path.write_text(dumps(scenario))
+        else:
+            path = Path(scenario)
+        proc = subprocess.run([sys.executable, "-P", "-m", "launcher", "run", str(path), "--out", str(out), *flags],
+                              capture_output=True, text=True, timeout=timeout)
+    if proc.returncode == 2:
+        raise ScenarioError(proc.stderr.strip().splitlines()[-1].removeprefix("error: "))
+    try:
+        summary = json.loads((out / "summary.json").read_text())
+    except (OSError, ValueError):
+        raise RuntimeError(f"formation run exited with code {proc.returncode} and left no summary in {out}:\n"
+                           f"{proc.stderr[-2000:]}") from None
+    tr = read_trajectories(out)
+    return RunResult(run_dir=out, status=summary["status"], summary=summary, t=np.asarray(tr.t),
+                     s=np.asarray(tr.s), ids=tuple(tr.ids))
+
+
+@dataclass(frozen=True)
+class SweepResult:
+    out: Path
+    rows: list[dict]  # results.csv: one per run
+    points: list[dict]  # points.csv: one per point
+
+    def dataframe(self, table: str = "results"):
+        """The rows (or, `table="points"`, the points) as a pandas DataFrame; pandas is not
+        a dependency of this project: ImportError if it is missing."""
+        try:
+            import pandas as pd
+        except ImportError:
+            raise ImportError("SweepResult.dataframe needs pandas (pip install pandas); .rows are plain dicts") \
+                from None
+        return pd.DataFrame(self.rows if table == "results" else self.points)
+
+
+def sweep(spec: str | Path, out: str | Path, jobs: int | None = None, cluster: str | None = None,
+          fresh: bool = False, progress=sys.stderr) -> SweepResult:
+    """`formation sweep SPEC --out OUT` in this process (the runs are processes, as there):
+    SpecError for a bad spec, KeyboardInterrupt stops the runs in flight."""
+    from experiments.sweep import execute, open_sweep
+
+    sw = open_sweep(Path(spec), Path(out), fresh=fresh)
+    execute(sw, jobs=jobs, cluster=cluster, stream=progress)
+    return read_sweep(out)
+
+
+def read_sweep(out: str | Path) -> SweepResult:
+    """A sweep's tables as written in OUT (values typed back: numbers, lists, None)."""
+    from experiments.results import read_csv
+
+    out = Path(out)
+    return SweepResult(out, read_csv(out / "results.csv"), read_csv(out / "points.csv"))

@@ -1,0 +1,60 @@
+"""`formation sweep SPEC --out DIR`: run every point of a sweep spec (docs/experiments.md),
+resumably, here (`--jobs N` swarms at once) or on a Dask cluster (`--cluster ADDRESS`), and
+write DIR/results.csv (a row per run), DIR/points.csv (a row per point), DIR/report.png and
+DIR/sweep.json.
+
+Running it again with the same spec and --out keeps the finished runs and runs only the
+missing or unfinished ones. Exit codes: 0 every run ended (safe or not: see the tables);
+2 a bad spec or --out, said in one line, nothing run; 130 interrupted (Ctrl-C, SIGTERM:
+the runs in flight are stopped, the finished ones kept).
+"""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import sys
+from pathlib import Path
+
+from experiments.spec import SpecError
+from experiments.sweep import DEFAULT_JOBS, execute, open_sweep
+from scenario import ScenarioError
+
+
+def parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="formation sweep", description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("spec", type=Path, help="sweep spec (TOML: [sweep], [[axis]], [jitter])")
+    p.add_argument("--out", type=Path, required=True, help="the sweep's folder (made, or resumed)")
+    p.add_argument("--jobs", type=int, metavar="N",
+                   help=f"swarms run at once on this machine (default {DEFAULT_JOBS}, measured on 2 cores: "
+                        f"docs/experiments.md)")
+    p.add_argument("--cluster", metavar="ADDRESS",
+                   help="run each run as a task on this Dask scheduler, e.g. tcp://sched:8786 (the dask extra)")
+    p.add_argument("--fresh", action="store_true",
+                   help="--out holds a sweep of another spec: delete its runs and tables and start again")
+    return p
+
+
+def _interrupted(signum, _frame) -> None:
+    raise KeyboardInterrupt  # SIGTERM stops the sweep as Ctrl-C does
+
+
+def main(argv: list[str] | None = None) -> int:
+    a = parser().parse_args(argv)
+    if a.jobs is not None and a.jobs < 1:
+        print("error: --jobs: expected at least 1", file=sys.stderr)
+        return 2
+    signal.signal(signal.SIGTERM, _interrupted)
+    try:
+        sw = open_sweep(a.spec, a.out, fresh=a.fresh)
+        execute(sw, jobs=a.jobs, cluster=a.cluster)
+    except (SpecError, ScenarioError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"\n[sweep] interrupted: the finished runs are kept in {a.out}; run the same command to go on",
+              file=sys.stderr)
+        return 130
+    print(f"{a.out / 'results.csv'}\n{a.out / 'points.csv'}\n{a.out / 'report.png'}")
+    return 0

@@ -1,0 +1,159 @@
+"""What a sweep writes from its run folders: `results.csv` (one row per run) and
+`points.csv` (one row per point), both rebuilt from what is on disk, so a resumed or a
+cluster sweep writes the same tables as one that ran at once on this machine."""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+
+from experiments.spec import PlannedRun, Spec
+
+SAFE = ("completed", "degraded")  # ran to the end, no collision, no obstacle entered, no divergence
+RUN_COLUMNS = ("run", "point", "repeat", "seed")
+METRIC_COLUMNS = ("status", "min_distance", "collisions", "min_obstacle_distance", "final_formation_error",
+                  "convergence_time", "agreements", "wall_time", "steps_per_second", "failure")
+TIMING_COLUMNS = ("wall_time", "steps_per_second")  # differ between machines; every other column does not
+POINT_COLUMNS = ("runs", "safe", "degraded", "unsafe", "failed", "success_rate", "success_rate_low",
+                 "success_rate_high", "min_distance_min", "min_distance_median")
+Z95 = 1.959963984540054  # the normal quantile of a two-sided 95 % interval
+
+
+def wilson(k: int, n: int, z: float = Z95) -> tuple[float, float]:
+    """The Wilson score interval of a success rate k / n."""
+    if n == 0:
+        return (math.nan, math.nan)
+    p = k / n
+    centre = (p + z * z / (2 * n)) / (1 + z * z / n)
+    half = z / (1 + z * z / n) * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n))
+    return (max(0.0, centre - half), min(1.0, centre + half))
+
+
+def agreements(run_dir: Path, summary: dict) -> int:
+    """Algorithm 1 instances of a run: the summary's `agreement` section when it has one,
+    else the distinct instances the agents' files list."""
+    section = summary.get("agreement")
+    if isinstance(section, (list, dict)):
+        return len(section)
+    seen = set()
+    for f in run_dir.glob("agent_*.json"):
+        try:
+            for inst in json.loads(f.read_text()).get("algorithm1", []):
+                seen.add(inst.get("instance"))
+        except (OSError, ValueError, AttributeError):
+            continue
+    return len(seen)
+
+
+def read_summary(run_dir: Path) -> dict | None:
+    try:
+        s = json.loads((run_dir / "summary.json").read_text())
+    except (OSError, ValueError):
+        return None
+    return s if isinstance(s, dict) and "status" in s else None
+
+
+def finished(run_dir: Path) -> bool:
+    """A run that need not run again: it has a summary, and was not interrupted."""
+    s = read_summary(run_dir)
+    return s is not None and s["status"] != "interrupted"
+
+
+def row(spec: Spec, run: PlannedRun, run_dir: Path, record: dict | None) -> dict:
+    """One run's row; a run without a summary (its `formation run` ended without one) is
+    `failed`, with the reason its record in sweep.json gives."""
+    out = {"run": run.name, "point": run.point, "repeat": run.repeat, "seed": run.seed}
+    out |= {a.field: v for a, v in zip(spec.axes, run.values)}
+    s = read_summary(run_dir)
+    if s is None:
+        why = (record or {}).get("failure") or f"no summary.json (exit code {(record or {}).get('exit_code')})"
+        return out | dict.fromkeys(METRIC_COLUMNS) | {"status": "failed", "failure": why}
+    md = s.get("min_distance")
+    return out | {
+        "status": s["status"],
+        "min_distance": md.get("value") if isinstance(md, dict) else md,
+        "collisions": (s.get("collisions") or {}).get("pairs"),
+        "min_obstacle_distance": s.get("min_obstacle_distance"),
+        "final_formation_error": s.get("final_formation_error"),
+        "convergence_time": s.get("convergence_time"),
+        "agreements": agreements(run_dir, s),
+        "wall_time": s.get("wall_time"),
+        "steps_per_second": s.get("steps_per_second"),
+        "failure": s.get("failure"),
+    }
+
+
+def point_rows(spec: Spec, rows: list[dict]) -> list[dict]:
+    """One row per point that has finished runs: counts, success rate with its Wilson
+    interval, and the minimum distance's min and median over the point's runs."""
+    by_point: dict[int, list[dict]] = {}
+    for r in rows:
+        by_point.setdefault(r["point"], []).append(r)
+    out = []
+    for p in sorted(by_point):
+        rs = by_point[p]
+        n, safe = len(rs), sum(r["status"] in SAFE for r in rs)
+        low, high = wilson(safe, n)
+        md = [r["min_distance"] for r in rs if r["min_distance"] is not None]
+        out.append({"point": p} | {a.field: rs[0][a.field] for a in spec.axes} | {
+            "runs": n, "safe": safe, "degraded": sum(r["status"] == "degraded" for r in rs),
+            "unsafe": sum(r["status"] == "unsafe" for r in rs),
+            "failed": sum(r["status"] not in (*SAFE, "unsafe") for r in rs),
+            "success_rate": safe / n, "success_rate_low": low, "success_rate_high": high,
+            "min_distance_min": min(md) if md else None,
+            "min_distance_median": float(np.median(md)) if md else None})
+    return out
+
+
+def _cell(v) -> str:
+    if v is None:
+        return ""
+    if isinstance(v, (list, tuple, dict)):
+        return json.dumps(v)
+    return str(v)  # repr of a float: read back bit for bit
+
+
+def write_csv(path: Path, rows: list[dict], columns: list[str]) -> None:
+    tmp = path.with_name(f".{path.name}.tmp")
+    with open(tmp, "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(columns)
+        for r in rows:
+            w.writerow([_cell(r.get(c)) for c in columns])
+    tmp.replace(path)
+
+
+def run_columns(spec: Spec) -> list[str]:
+    return [*RUN_COLUMNS, *(a.field for a in spec.axes), *METRIC_COLUMNS]
+
+
+def point_columns(spec: Spec) -> list[str]:
+    return ["point", *(a.field for a in spec.axes), *POINT_COLUMNS]
+
+
+def parse_cell(text: str):
+    """A CSV cell back as a value: empty -> None, numbers, JSON lists, else the text."""
+    if text == "":
+        return None
+    for kind in (int, float):
+        try:
+            return kind(text)
+        except ValueError:
+            pass
+    if text[:1] in "[{":
+        try:
+            return json.loads(text)
+        except ValueError:
+            pass
+    if text in ("True", "False"):
+        return text == "True"
+    return text
+
+
+def read_csv(path: Path) -> list[dict]:
+    with open(path, newline="") as f:
+        return [{k: parse_cell(v) for k, v in r.items()} for r in csv.DictReader(f)]

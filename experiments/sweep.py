@@ -1,0 +1,268 @@
+"""Run a sweep: expand and validate the spec, keep the runs already finished in `--out`,
+run the others as `formation run` processes (here, `jobs` at a time, or as tasks on a Dask
+cluster), and write results.csv, points.csv, report.png and sweep.json.
+
+The output folder:
+
+    DIR/sweep.json           the spec's hash, the project version, each run's start and end
+    DIR/scenarios/<run>.toml the expanded scenario that `formation run` was given
+    DIR/runs/<run>/          an ordinary run folder (`formation report`, `export`, `view`)
+    DIR/logs/<run>.log       what that `formation run` printed
+    DIR/results.csv, DIR/points.csv, DIR/report.png
+"""
+
+from __future__ import annotations
+
+import importlib.metadata
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from collections import deque
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable
+
+from experiments import results
+from experiments.spec import PlannedRun, Spec, SpecError, expand, load_spec
+from scenario import loads
+
+SWEEP_FILE = "sweep.json"
+OUR_NAMES = (SWEEP_FILE, "scenarios", "runs", "logs", "results.csv", "points.csv", "report.png")
+# Measured on the 2-core machine (docs/experiments.md, "How many at once"): one swarm at a
+# time is the fastest there.
+DEFAULT_JOBS = 1
+STOP_GRACE = 30.0  # s a `formation run` gets to stop its swarm after SIGTERM before SIGKILL
+
+
+def version() -> str:
+    try:
+        return importlib.metadata.version("formation-swarm")
+    except importlib.metadata.PackageNotFoundError:
+        return "unknown (not installed)"
+
+
+def _clock(seconds: float) -> str:
+    seconds = int(round(seconds))
+    h, rest = divmod(seconds, 3600)
+    return f"{h}:{rest // 60:02d}:{rest % 60:02d}" if h else f"{rest // 60}:{rest % 60:02d}"
+
+
+class Progress:
+    """One line: runs done / total, failed, unsafe, elapsed, ETA (from this invocation's pace)."""
+
+    def __init__(self, total: int, done: int, stream=sys.stderr):
+        self.total, self.done, self.kept = total, done, done
+        self.failed = self.unsafe = 0
+        self.t0 = time.monotonic()
+        self.stream = stream
+        self.tty = hasattr(stream, "isatty") and stream.isatty()
+        self.last = ""
+
+    def count(self, status: str) -> None:
+        self.done += 1
+        self.failed += status not in (*results.SAFE, "unsafe")
+        self.unsafe += status == "unsafe"
+
+    def line(self) -> str:
+        elapsed = time.monotonic() - self.t0
+        s = (f"[sweep] {self.done}/{self.total} done, {self.failed} failed, {self.unsafe} unsafe, "
+             f"elapsed {_clock(elapsed)}")
+        ran = self.done - self.kept
+        if ran and self.done < self.total:
+            s += f", ETA {_clock(elapsed / ran * (self.total - self.done))}"
+        return s
+
+    def show(self, final: bool = False) -> None:
+        if self.stream is None:
+            return
+        line = self.line()
+        if self.tty:
+            self.stream.write("\r\033[K" + line + ("\n" if final else ""))
+        elif line != self.last:  # a log: a line when something changed
+            self.stream.write(line + "\n")
+        self.last = line
+        self.stream.flush()
+
+
+@dataclass
+class Sweep:
+    spec: Spec
+    out: Path
+    runs: list[PlannedRun]
+    record: dict = field(default_factory=dict)  # sweep.json
+
+    def run_dir(self, run: PlannedRun) -> Path:
+        return self.out / "runs" / run.name
+
+    def scenario_file(self, run: PlannedRun) -> Path:
+        return self.out / "scenarios" / f"{run.name}.toml"
+
+    def log_file(self, run: PlannedRun) -> Path:
+        return self.out / "logs" / f"{run.name}.log"
+
+    def save(self) -> None:
+        tmp = self.out / f".{SWEEP_FILE}.tmp"
+        tmp.write_text(json.dumps(self.record, indent=2))
+        tmp.replace(self.out / SWEEP_FILE)
+
+    def todo(self) -> list[PlannedRun]:
+        return [r for r in self.runs if not results.finished(self.run_dir(r))]
+
+    def rows(self) -> list[dict]:
+        """A row per run that has ended (finished, or failed without a summary here)."""
+        out = []
+        for r in self.runs:
+            rec = self.record["runs"].get(r.name)
+            ended_here = rec and rec.get("ended") and (rec.get("failure") or rec.get("exit_code") not in (None, 130))
+            if results.finished(self.run_dir(r)) or ended_here:
+                out.append(results.row(self.spec, r, self.run_dir(r), rec))
+        return out
+
+    def write_tables(self, figure: bool = True) -> tuple[list[dict], list[dict]]:
+        rows = self.rows()
+        pts = results.point_rows(self.spec, rows)
+        results.write_csv(self.out / "results.csv", rows, results.run_columns(self.spec))
+        results.write_csv(self.out / "points.csv", pts, results.point_columns(self.spec))
+        if figure and rows:
+            from experiments import figure as fig
+
+            fig.draw(self.out / "report.png", self.spec, rows, pts,
+                     loads(self.runs[0].text, self.runs[0].name).control.collision_distance)
+        return rows, pts
+
+
+def open_sweep(spec_path: Path, out: Path, fresh: bool = False) -> Sweep:
+    """Expand and validate the whole spec, then make or reuse `out`. Refusals (SpecError)
+    come before any folder is made; a changed spec is refused unless `fresh`."""
+    spec = load_spec(spec_path)
+    runs = expand(spec)
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise SpecError(f"--out {out}: exists and is not a folder")
+    record = None
+    if out.is_dir() and any(out.iterdir()):
+        try:
+            record = json.loads((out / SWEEP_FILE).read_text())
+        except (OSError, ValueError):
+            raise SpecError(f"--out {out}: holds files and no {SWEEP_FILE} of a sweep; choose a new or empty "
+                            f"folder") from None
+        changed = record.get("spec_sha256") != spec.sha256 or record.get("scenario_sha256") != spec.scenario_sha256
+        if changed and not fresh:
+            raise SpecError(f"--out {out}: holds a sweep of another spec (the spec or its scenario changed); "
+                            f"give --fresh to delete its runs and start again, or another --out")
+        if fresh:
+            for name in OUR_NAMES:  # only what a sweep writes there
+                p = out / name
+                if p.is_dir():
+                    shutil.rmtree(p)
+                elif p.exists():
+                    p.unlink()
+            record = None
+    for sub in ("scenarios", "runs", "logs"):
+        (out / sub).mkdir(parents=True, exist_ok=True)
+    if record is None:
+        record = {"spec": str(spec.path), "spec_sha256": spec.sha256, "scenario": str(spec.scenario_path),
+                  "scenario_sha256": spec.scenario_sha256, "created": time.time(), "runs": {}}
+    record["version"] = version()
+    record["axes"] = [a.field for a in spec.axes]
+    record["total"] = len(runs)
+    sw = Sweep(spec, out, runs, record)
+    for r in runs:
+        sw.scenario_file(r).write_text(r.text)
+    sw.save()
+    return sw
+
+
+def _formation_run(scenario_file: Path, run_dir: Path) -> list[str]:
+    """`formation run FILE --out DIR`, through bus.lifecycle so that it gets SIGTERM if this
+    process dies (and stops its swarm as on Ctrl-C)."""
+    py = [sys.executable, "-P"]
+    return [*py, "-m", "bus.lifecycle", str(os.getpid()), sys.executable, "-P", "-m", "launcher", "run",
+            str(scenario_file), "--out", str(run_dir)]
+
+
+def _stop(procs: list[subprocess.Popen]) -> None:
+    """SIGTERM each `formation run` (it stops its swarm and writes an interrupted summary),
+    SIGKILL what is left after STOP_GRACE."""
+    for p in procs:
+        if p.poll() is None:
+            p.send_signal(signal.SIGTERM)
+    deadline = time.monotonic() + STOP_GRACE
+    for p in procs:
+        try:
+            p.wait(max(0.1, deadline - time.monotonic()))
+        except subprocess.TimeoutExpired:
+            p.kill()
+            p.wait()
+
+
+def run_local(sw: Sweep, todo: list[PlannedRun], jobs: int, progress: Progress,
+              on_end: Callable[[PlannedRun], None]) -> None:
+    pending = deque(todo)
+    running: dict[str, tuple[PlannedRun, subprocess.Popen, object]] = {}
+    try:
+        while pending or running:
+            while pending and len(running) < jobs:
+                r = pending.popleft()
+                if sw.run_dir(r).exists():  # an unfinished run: it starts again from nothing
+                    shutil.rmtree(sw.run_dir(r))
+                log = open(sw.log_file(r), "wb")
+                sw.record["runs"][r.name] = {"point": r.point, "repeat": r.repeat, "seed": r.seed,
+                                             "started": time.time(), "ended": None, "where": "local"}
+                proc = subprocess.Popen(_formation_run(sw.scenario_file(r), sw.run_dir(r)), stdout=log,
+                                        stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+                                        start_new_session=True)
+                running[r.name] = (r, proc, log)
+            time.sleep(0.05)
+            for name, (r, proc, log) in list(running.items()):
+                if proc.poll() is None:
+                    continue
+                log.close()
+                del running[name]
+                rec = sw.record["runs"][name]
+                rec["ended"], rec["exit_code"] = time.time(), proc.returncode
+                on_end(r)
+    except BaseException:
+        _stop([p for _, p, _ in running.values()])
+        for r, proc, log in running.values():
+            log.close()
+            rec = sw.record["runs"][r.name]
+            rec["ended"], rec["exit_code"] = time.time(), proc.returncode
+        raise
+
+
+def execute(sw: Sweep, jobs: int | None = None, cluster: str | None = None, stream=sys.stderr) -> list[dict]:
+    """Run what is missing or unfinished; write the tables and the figure; the rows."""
+    todo = sw.todo()
+    progress = Progress(len(sw.runs), len(sw.runs) - len(todo), stream)
+    if stream is not None and len(todo) < len(sw.runs):
+        stream.write(f"[sweep] {sw.out}: {len(sw.runs) - len(todo)} of {len(sw.runs)} runs already finished, "
+                     f"running {len(todo)}\n")
+    progress.show()
+
+    def on_end(r: PlannedRun) -> None:
+        rec = sw.record["runs"][r.name]
+        progress.count(results.row(sw.spec, r, sw.run_dir(r), rec)["status"])
+        sw.save()
+        progress.show()
+
+    try:
+        if cluster:
+            from experiments.cluster import run_cluster
+
+            run_cluster(sw, todo, cluster, on_end)
+        else:
+            run_local(sw, todo, jobs or DEFAULT_JOBS, progress, on_end)
+    except BaseException:
+        sw.save()
+        sw.write_tables(figure=False)  # the finished runs' rows
+        raise
+    progress.show(final=True)
+    sw.record["finished"] = time.time()
+    sw.save()
+    rows, _ = sw.write_tables()
+    return rows
