@@ -31,7 +31,7 @@ STOP_GRACE = 30.0
 def run_task(name: str, text: str, stop_event: str) -> dict:
     """On a worker: run one expanded scenario; its exit code, times, host, output and the
     run folder as a tar (members under `name/`)."""
-    from distributed import Event
+    from distributed import Event, get_worker
 
     work = Path(tempfile.mkdtemp(prefix="formation-sweep-"))
     try:
@@ -69,6 +69,7 @@ def run_task(name: str, text: str, stop_event: str) -> dict:
             if run_dir.is_dir():
                 tar.add(run_dir, arcname=name)
         return {"exit_code": proc.returncode, "started": started, "ended": ended, "host": socket.gethostname(),
+                "worker": get_worker().address,
                 "log": log_path.read_bytes(), "tar": buf.getvalue()}
     finally:
         shutil.rmtree(work, ignore_errors=True)
@@ -115,7 +116,7 @@ def run_cluster(sw, todo: list[PlannedRun], address: str, on_end: Callable[[Plan
                 unpack(res["tar"], r.name, sw.out / "runs")
                 sw.log_file(r).write_bytes(res["log"])
                 rec |= {"started": res["started"], "ended": res["ended"], "exit_code": res["exit_code"],
-                        "where": res["host"]}
+                        "where": res["worker"], "host": res["host"]}
             on_end(r)
     except BaseException:
         stop.set()
