@@ -14,9 +14,11 @@ package (tests/test_layers.py).
 from __future__ import annotations
 
 import json
+import signal
 import subprocess
 import sys
 import tempfile
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -37,12 +39,15 @@ class RunResult:
     ids: tuple[int, ...]  # agent id of each column of s
 
 
-def run(scenario: str | Path | Scenario, out: str | Path | None = None, *flags: str,
+def run(scenario: str | Path | Scenario, out: str | Path | None = None, flags: Sequence[str] = (),
         timeout: float | None = None) -> RunResult:
     """Run one scenario (a file, or a Scenario built in Python) with `formation run`, and
     read it back: its summary and its trajectories as numpy arrays. `out` defaults to a
-    new temporary folder; `flags` go to `formation run` (e.g. "--mode", "realtime").
-    ScenarioError for a scenario it refuses; RuntimeError if the run left no summary."""
+    new temporary folder; `flags` go to `formation run` (e.g. ["--mode", "realtime"]).
+    ScenarioError for a scenario it refuses; RuntimeError if the run left no summary.
+    On an interrupt (a notebook's too) or after `timeout` s the swarm is stopped as Ctrl-C
+    stops it, and the exception raised."""
+    from experiments.sweeping import STOP_GRACE, formation_run
     from recording.read import read_trajectories
 
     out = Path(out) if out is not None else Path(tempfile.mkdtemp(prefix="formation-run-"))
@@ -52,15 +57,27 @@ def run(scenario: str | Path | Scenario, out: str | Path | None = None, *flags: 
             path.write_text(dumps(scenario))
         else:
             path = Path(scenario)
-        proc = subprocess.run([sys.executable, "-P", "-m", "launcher", "run", str(path), "--out", str(out), *flags],
-                              capture_output=True, text=True, timeout=timeout)
+        proc = subprocess.Popen(formation_run(path, out, *flags),
+                                stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, stdin=subprocess.DEVNULL,
+                                text=True, start_new_session=True)
+        try:
+            _, err = proc.communicate(timeout=timeout)
+        except BaseException:
+            proc.send_signal(signal.SIGTERM)
+            try:
+                proc.communicate(timeout=STOP_GRACE)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.communicate()
+            raise
     if proc.returncode == 2:
-        raise ScenarioError(proc.stderr.strip().splitlines()[-1].removeprefix("error: "))
+        lines = err.strip().splitlines()
+        raise ScenarioError(lines[-1].removeprefix("error: ") if lines else f"{path}: refused by formation run")
     try:
         summary = json.loads((out / "summary.json").read_text())
     except (OSError, ValueError):
         raise RuntimeError(f"formation run exited with code {proc.returncode} and left no summary in {out}:\n"
-                           f"{proc.stderr[-2000:]}") from None
+                           f"{err[-2000:]}") from None
     tr = read_trajectories(out)
     return RunResult(run_dir=out, status=summary["status"], summary=summary, t=np.asarray(tr.t),
                      s=np.asarray(tr.s), ids=tuple(tr.ids))
@@ -75,6 +92,8 @@ class SweepResult:
     def dataframe(self, table: str = "results"):
         """The rows (or, `table="points"`, the points) as a pandas DataFrame; pandas is not
         a dependency of this project: ImportError if it is missing."""
+        if table not in ("results", "points"):
+            raise ValueError(f"table: expected 'results' or 'points', got {table!r}")
         try:
             import pandas as pd
         except ImportError:
@@ -87,7 +106,7 @@ def sweep(spec: str | Path, out: str | Path, jobs: int | None = None, cluster: s
           fresh: bool = False, progress=sys.stderr) -> SweepResult:
     """`formation sweep SPEC --out OUT` in this process (the runs are processes, as there):
     SpecError for a bad spec, KeyboardInterrupt stops the runs in flight."""
-    from experiments.sweep import execute, open_sweep
+    from experiments.sweeping import execute, open_sweep
 
     sw = open_sweep(Path(spec), Path(out), fresh=fresh)
     execute(sw, jobs=jobs, cluster=cluster, stream=progress)

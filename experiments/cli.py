@@ -17,7 +17,7 @@ import sys
 from pathlib import Path
 
 from experiments.spec import SpecError
-from experiments.sweep import DEFAULT_JOBS, execute, open_sweep
+from experiments.sweeping import DEFAULT_JOBS, execute, open_sweep
 from scenario import ScenarioError
 
 

@@ -23,9 +23,9 @@ from pathlib import Path
 from typing import Callable
 
 from experiments.spec import PlannedRun
+from experiments.sweeping import STOP_GRACE
 
 POLL = 0.5  # s between a task's looks at the stop event
-STOP_GRACE = 30.0
 
 
 def run_task(name: str, text: str, stop_event: str) -> dict:

@@ -19,7 +19,8 @@ import pytest
 
 from tests.conftest import ROOT
 
-LAYER = {"core": 0, "scenario": 1, "recording": 1, "bus": 2, "agents": 3, "world": 3, "launcher": 4, "bench": 4, "experiments": 5}
+LAYER = {"core": 0, "scenario": 1, "recording": 1, "bus": 2, "agents": 3, "world": 3, "launcher": 4, "bench": 4,
+         "experiments": 5}
 SIBLINGS_APART = {("agents", "world"), ("world", "agents"), ("scenario", "recording")}
 PURE_EXTRA_FORBIDDEN = {"time", "logging", "threading", "zenoh", "rerun", "msgpack"}
 

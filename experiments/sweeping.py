@@ -177,12 +177,11 @@ def open_sweep(spec_path: Path, out: Path, fresh: bool = False) -> Sweep:
     return sw
 
 
-def _formation_run(scenario_file: Path, run_dir: Path) -> list[str]:
-    """`formation run FILE --out DIR`, through bus.lifecycle so that it gets SIGTERM if this
-    process dies (and stops its swarm as on Ctrl-C)."""
-    py = [sys.executable, "-P"]
-    return [*py, "-m", "bus.lifecycle", str(os.getpid()), sys.executable, "-P", "-m", "launcher", "run",
-            str(scenario_file), "--out", str(run_dir)]
+def formation_run(scenario_file: Path, run_dir: Path, *flags: str) -> list[str]:
+    """`formation run FILE --out DIR FLAGS`, through bus.lifecycle so that it gets SIGTERM
+    if this process dies (and stops its swarm as on Ctrl-C)."""
+    return [sys.executable, "-P", "-m", "bus.lifecycle", str(os.getpid()), sys.executable, "-P", "-m", "launcher",
+            "run", str(scenario_file), "--out", str(run_dir), *flags]
 
 
 def _stop(procs: list[subprocess.Popen]) -> None:
@@ -213,7 +212,7 @@ def run_local(sw: Sweep, todo: list[PlannedRun], jobs: int, progress: Progress,
                 log = open(sw.log_file(r), "wb")
                 sw.record["runs"][r.name] = {"point": r.point, "repeat": r.repeat, "seed": r.seed,
                                              "started": time.time(), "ended": None, "where": "local"}
-                proc = subprocess.Popen(_formation_run(sw.scenario_file(r), sw.run_dir(r)), stdout=log,
+                proc = subprocess.Popen(formation_run(sw.scenario_file(r), sw.run_dir(r)), stdout=log,
                                         stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
                                         start_new_session=True)
                 running[r.name] = (r, proc, log)
