@@ -4,7 +4,8 @@ what the bus allows on the same machine, in the same run.
 For every size n: the fan-out floor (`bench.rtt`), then `formation run` in lockstep (its
 steps/s as a ratio to that floor, start-up, peak memory per process), then in real time at
 100 Hz. Also the 2-process round trip, the in-process reference, Algorithm 1's rounds and
-the shipped scenarios with obstacles.
+the shipped scenarios with obstacles, and `formation sweep` against the same runs started one
+after another (bench/sweep.py).
 Prints a table and the targets met or missed, and writes it all as JSON (default
 `runs/bench/bench.json`). Every process it starts is stopped by its pid, on failure and on
 Ctrl-C too. Takes several minutes on a 2-core machine (the 100-agent runs most of it).
@@ -28,6 +29,7 @@ from pathlib import Path
 import numpy as np
 
 from bench import rtt
+from bench import sweep as sweep_bench
 from bench.scenarios import write_circle, write_column
 from core.reference import run_reference
 from scenario import load
@@ -271,7 +273,11 @@ def main(argv=None) -> int:
     p.add_argument("--floor-rounds", type=int, default=3000, help="fan-out rounds per n after 200 of warm-up")
     p.add_argument("--floor-seconds", type=float, default=10.0, help="stop a fan-out floor after this long")
     p.add_argument("--skip", nargs="*", default=[],
-                   choices=["floor", "fanout", "inproc", "lockstep", "realtime", "algorithm1", "shipped"])
+                   choices=["floor", "fanout", "inproc", "lockstep", "realtime", "algorithm1", "shipped", "sweep"])
+    p.add_argument("--sweep-jobs", type=int, nargs="*", default=list(sweep_bench.JOBS),
+                   help="--jobs values the sweep is measured at, besides its default")
+    p.add_argument("--sweep-duration", type=float, default=None,
+                   help="simulated seconds of each paper-fig4 run of the sweep benchmark (default: the file's 10 s)")
     a = p.parse_args(argv)
     out = a.out
     out.mkdir(parents=True, exist_ok=True)
@@ -313,6 +319,11 @@ def main(argv=None) -> int:
         for name in SHIPPED:
             _measure(res, "shipped", name, f"{name} in lockstep", lambda: shipped(name, out / name),
                      lambda r: f"{r['steps_per_second']:,.0f} steps/s, sensing resent {r['sensing_resent']}")
+    if "sweep" not in a.skip:
+        _measure(res, "sweep", None, f"formation sweep of {sweep_bench.RUNS} paper-fig4 runs",
+                 lambda: sweep_bench.measure(out / "sweep", a.sweep_duration, tuple(a.sweep_jobs)),
+                 lambda r: ", ".join(f"--jobs {v['jobs']}: {v['vs_one_after_another']:.2f}" for v in
+                                     r["sweeps"].values()) + " of one after another")
     res["machine"]["load_average_1min_at_end"] = os.getloadavg()[0]
     derive(res)
     (out / "bench.json").write_text(json.dumps(res, indent=2))
@@ -389,6 +400,16 @@ def derive(res: dict) -> None:
         v = r.get("floor_round_trips_per_round")
         target(f"Algorithm 1, {comm} of 10: at most {A1_GOAL:g} floor round trips per round", v,
                None if v is None else v <= A1_GOAL, "not measured" if v is None else f"{v:.2f}")
+    sw = res.get("sweep")
+    if sw is not None:
+        v = sw["sweeps"]["default"]["vs_one_after_another"] if _ok(sw) else None
+        target(f"formation sweep of {sweep_bench.RUNS} paper-fig4 runs at its default --jobs: at most "
+               f"{sweep_bench.RATIO_GOAL:g} x the same runs one after another", v,
+               None if v is None else v <= sweep_bench.RATIO_GOAL, "failed" if v is None else f"{v:.2f}")
+        v = sw.get("overhead_per_run_s") if _ok(sw) else None
+        target(f"the sweep's own overhead per run under {sweep_bench.OVERHEAD_GOAL_S:g} s", v,
+               None if v is None else v < sweep_bench.OVERHEAD_GOAL_S,
+               "not measured" if v is None else f"{v:.2f} s")
     target("trajectories bit-identical to the in-process reference", None, None,
            "checked by the test suite, not here")
     res["targets"] = targets
@@ -440,6 +461,16 @@ def table(res: dict) -> str:
         rows.append("Shipped scenarios in lockstep: " + ", ".join(
             f"{name} {r['steps_per_second']:,.0f} steps/s ({r['sensing_resent']} sensing resent)" if _ok(r)
             else f"{name} failed" for name, r in res["shipped"].items()))
+    sw = res.get("sweep")
+    if _ok(sw):
+        base = sw["one_after_another"]["wall_s"]
+        rows.append(f"formation sweep of {sweep_bench.RUNS} paper-fig4 runs ({_num(sw['duration'], '{:g} s')} each; "
+                    f"one after another {base:.1f} s): " + ", ".join(
+                        f"--jobs {v['jobs']}{' (default)' if k == 'default' else ''} {v['wall_s']:.1f} s = "
+                        f"{v['vs_one_after_another']:.2f}" for k, v in sw["sweeps"].items())
+                    + f"; overhead {_num(sw['overhead_per_run_s'], '{:.2f}')} s per run")
+    elif sw:
+        rows.append("formation sweep: failed")
     rows += ["", "| target | this run | met |", "|---|---|---|"]
     for t in res.get("targets", []):
         rows.append(f"| {t['target']} | {t['shown']} | {'–' if t['met'] is None else ('yes' if t['met'] else 'no')} |")

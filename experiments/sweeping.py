@@ -4,7 +4,8 @@ cluster), and write results.csv, points.csv, report.png and sweep.json.
 
 The output folder:
 
-    DIR/sweep.json           the spec's hash, the project version, each run's start and end
+    DIR/sweep.json           the spec's hash, the project version, --jobs or --cluster, each
+                             run's start and end (and where it ran)
     DIR/scenarios/<run>.toml the expanded scenario that `formation run` was given
     DIR/runs/<run>/          an ordinary run folder (`formation report`, `export`, `view`)
     DIR/logs/<run>.log       what that `formation run` printed
@@ -237,6 +238,8 @@ def run_local(sw: Sweep, todo: list[PlannedRun], jobs: int, progress: Progress,
 def execute(sw: Sweep, jobs: int | None = None, cluster: str | None = None, stream=sys.stderr) -> list[dict]:
     """Run what is missing or unfinished; write the tables and the figure; the rows."""
     todo = sw.todo()
+    jobs = None if cluster else jobs or DEFAULT_JOBS
+    sw.record |= {"jobs": jobs, "cluster": cluster}  # this invocation's
     progress = Progress(len(sw.runs), len(sw.runs) - len(todo), stream)
     if stream is not None and len(todo) < len(sw.runs):
         stream.write(f"[sweep] {sw.out}: {len(sw.runs) - len(todo)} of {len(sw.runs)} runs already finished, "
@@ -255,7 +258,7 @@ def execute(sw: Sweep, jobs: int | None = None, cluster: str | None = None, stre
 
             run_cluster(sw, todo, cluster, on_end)
         else:
-            run_local(sw, todo, jobs or DEFAULT_JOBS, progress, on_end)
+            run_local(sw, todo, jobs, progress, on_end)
     except BaseException:
         sw.save()
         sw.write_tables(figure=False)  # the finished runs' rows

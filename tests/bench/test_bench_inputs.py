@@ -98,3 +98,18 @@ def test_the_shipped_scenarios_it_runs_exist_and_have_obstacles():
     for name in SHIPPED:
         sc = load(ROOT / "scenarios" / f"{name}.toml")
         assert sc.all_obstacles, name  # what the section is there to measure
+
+
+def test_the_sweep_benchmark_sweeps_eight_runs_of_paper_fig4(tmp_path):
+    from bench import sweep as sweep_bench
+    from experiments.spec import expand, load_spec
+    from scenario import load
+
+    fig4 = load(Path(sweep_bench.ROOT) / "scenarios" / "paper-fig4.toml")
+    for duration, want in ((None, fig4.run.duration), (0.5, 0.5)):
+        runs = expand(load_spec(sweep_bench.write_inputs(tmp_path / f"d{duration}", duration)))
+        assert len(runs) == sweep_bench.RUNS and len({r.seed for r in runs}) == sweep_bench.RUNS
+        for r in runs:  # paper-fig4 with its own seed and nothing else changed
+            sc = loads(r.text, r.name)
+            assert sc.run.duration == want and sc.run.seed == r.seed
+            assert sc.agents == fig4.agents and sc.control == fig4.control and sc.faults == ()
