@@ -87,3 +87,14 @@ def test_uniform_axes_are_drawn_samples_times_from_the_base_seed(tmp_path):
     assert betas[:5] == betas[5:] and {r.values[1] for r in runs[:5]} == {0.4}
     with pytest.raises(ValueError, match=r"sweep\.samples: missing"):
         load_spec(_spec(tmp_path, '[[axis]]\nfield = "control.beta"\nuniform = [2.0, 4.0]\n'))
+
+
+@pytest.mark.parametrize("path", sorted(p for p in (ROOT / "sweeps").glob("*.toml") if not p.stem.endswith("-base")),
+                         ids=lambda p: p.name)
+def test_the_shipped_sweep_specs_expand_into_valid_scenarios(path):
+    spec = load_spec(path)
+    runs = expand(spec)
+    assert len(runs) == len(set(r.seed for r in runs)) > 1
+    for r in runs:
+        sc = loads(r.text, r.name)
+        assert sc.run.seed == r.seed
