@@ -468,7 +468,8 @@ def table(res: dict) -> str:
                     f"one after another {base:.1f} s): " + ", ".join(
                         f"--jobs {v['jobs']}{' (default)' if k == 'default' else ''} {v['wall_s']:.1f} s = "
                         f"{v['vs_one_after_another']:.2f}" for k, v in sw["sweeps"].items())
-                    + f"; overhead {_num(sw['overhead_per_run_s'], '{:.2f}')} s per run")
+                    + f"; overhead {_num(sw['overhead_per_run_s'], '{:.2f}')} s per run (the sweep process's CPU "
+                      f"{sw['sweeps']['default']['cpu_per_run_s']:.2f} s per run)")
     elif sw:
         rows.append("formation sweep: failed")
     rows += ["", "| target | this run | met |", "|---|---|---|"]

@@ -56,7 +56,8 @@ def _timed(args: list[str], timeout: float) -> tuple[float, subprocess.Completed
 def sweep(spec: Path, out: Path, jobs: int | None, timeout: float) -> dict:
     """`formation sweep SPEC --out OUT [--jobs N]` from nothing: its wall time, and the sum
     of its runs' own wall times (from sweep.json), whose difference over the runs is the
-    sweep's overhead when they ran one at a time."""
+    sweep's overhead when they ran one at a time; and the sweep process's own CPU time per
+    run, the same overhead on a machine too loaded for wall times to say much."""
     wall, done = _timed(["sweep", str(spec), "--out", str(out), "--fresh",
                          *(["--jobs", str(jobs)] if jobs else [])], timeout)
     if done.returncode != 0:
@@ -68,7 +69,8 @@ def sweep(spec: Path, out: Path, jobs: int | None, timeout: float) -> dict:
         raise RuntimeError(f"the sweep's runs ended {statuses}")
     busy = sum(r["ended"] - r["started"] for r in runs)
     return {"jobs": record["jobs"], "runs": len(statuses), "wall_s": wall, "runs_wall_sum_s": busy,
-            "overhead_per_run_s": (wall - busy) / len(statuses) if record["jobs"] == 1 else None}
+            "overhead_per_run_s": (wall - busy) / len(statuses) if record["jobs"] == 1 else None,
+            "cpu_per_run_s": record["process_cpu_seconds"] / len(statuses)}
 
 
 def one_after_another(scenarios: list[Path], out: Path, timeout: float) -> dict:

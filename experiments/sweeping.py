@@ -264,7 +264,8 @@ def execute(sw: Sweep, jobs: int | None = None, cluster: str | None = None, stre
         sw.write_tables(figure=False)  # the finished runs' rows
         raise
     progress.show(final=True)
-    sw.record["finished"] = time.time()
-    sw.save()
     rows, _ = sw.write_tables()
+    # The CPU of this process (for `formation sweep`: the sweep's own work, not its runs').
+    sw.record |= {"finished": time.time(), "process_cpu_seconds": time.process_time()}
+    sw.save()
     return rows
