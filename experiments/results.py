@@ -16,7 +16,7 @@ from experiments.spec import PlannedRun, Spec
 SAFE = ("completed", "degraded")  # ran to the end, no collision, no obstacle entered, no divergence
 RUN_COLUMNS = ("run", "point", "repeat", "seed")
 METRIC_COLUMNS = ("status", "min_distance", "collisions", "min_obstacle_distance", "final_formation_error",
-                  "convergence_time", "agreements", "wall_time", "steps_per_second", "failure")
+                  "convergence_time", "agreements", "agreement_warnings", "wall_time", "steps_per_second", "failure")
 TIMING_COLUMNS = ("wall_time", "steps_per_second")  # differ between machines; every other column does not
 POINT_COLUMNS = ("runs", "safe", "degraded", "unsafe", "failed", "success_rate", "success_rate_low",
                  "success_rate_high", "min_distance_min", "min_distance_median")
@@ -63,6 +63,11 @@ def finished(run_dir: Path) -> bool:
     return s is not None and s["status"] != "interrupted"
 
 
+def _value(v):
+    """A summary's extreme as a number: {"value": v, "t": ..., ...} -> v (None stays None)."""
+    return v.get("value") if isinstance(v, dict) else v
+
+
 def row(spec: Spec, run: PlannedRun, run_dir: Path, record: dict | None) -> dict:
     """One run's row; a run without a summary (its `formation run` ended without one) is
     `failed`, with the reason its record in sweep.json gives."""
@@ -72,15 +77,16 @@ def row(spec: Spec, run: PlannedRun, run_dir: Path, record: dict | None) -> dict
     if s is None:
         why = (record or {}).get("failure") or f"no summary.json (exit code {(record or {}).get('exit_code')})"
         return out | dict.fromkeys(METRIC_COLUMNS) | {"status": "failed", "failure": why}
-    md = s.get("min_distance")
+    warnings = ((s.get("faults") or {}).get("agreement_warnings") or {}).values()
     return out | {
         "status": s["status"],
-        "min_distance": md.get("value") if isinstance(md, dict) else md,
+        "min_distance": _value(s.get("min_distance")),
         "collisions": (s.get("collisions") or {}).get("pairs"),
-        "min_obstacle_distance": s.get("min_obstacle_distance"),
+        "min_obstacle_distance": _value(s.get("min_obstacle_distance")),
         "final_formation_error": s.get("final_formation_error"),
         "convergence_time": s.get("convergence_time"),
         "agreements": agreements(run_dir, s),
+        "agreement_warnings": sum(warnings),
         "wall_time": s.get("wall_time"),
         "steps_per_second": s.get("steps_per_second"),
         "failure": s.get("failure"),

@@ -27,14 +27,15 @@ def test_a_local_sweep_writes_its_tables_figure_and_record(local_sweep):
     rows = local_sweep.rows
     assert list(rows[0]) == ["run", "point", "repeat", "seed", "control.d", "status", "min_distance", "collisions",
                              "min_obstacle_distance", "final_formation_error", "convergence_time", "agreements",
-                             "wall_time", "steps_per_second", "failure"]
+                             "agreement_warnings", "wall_time", "steps_per_second", "failure"]
     assert [r["run"] for r in rows] == RUNS
     assert [(r["point"], r["repeat"], r["control.d"]) for r in rows] == [(0, 0, 0.45), (0, 1, 0.45), (1, 0, 0.5),
                                                                          (1, 1, 0.5)]
     for r in rows:  # each row is its run folder's summary
         s = json.loads((local_sweep.out / "runs" / r["run"] / "summary.json").read_text())
         assert r["status"] == s["status"] == "completed" and r["min_distance"] == s["min_distance"]["value"]
-        assert r["collisions"] == 0 and r["agreements"] == 0 and r["wall_time"] == s["wall_time"]
+        assert r["collisions"] == 0 and r["agreements"] == 0 and r["agreement_warnings"] == 0
+        assert r["wall_time"] == s["wall_time"] and r["min_obstacle_distance"] is None
         assert load(local_sweep.out / "runs" / r["run"] / "scenario.toml").run.seed == r["seed"]
     assert len({r["seed"] for r in rows}) == 4
     points = read_csv(local_sweep.out / "points.csv")
