@@ -33,9 +33,9 @@ from scenario import loads
 
 SWEEP_FILE = "sweep.json"
 OUR_NAMES = (SWEEP_FILE, "scenarios", "runs", "logs", "results.csv", "points.csv", "report.png")
-# Measured on the 2-core machine (docs/experiments.md, "How many at once"): one swarm at a
-# time is the fastest there.
-DEFAULT_JOBS = 1
+# Measured (`python -m bench`, docs/experiments.md "How many at once"): on 2 cores two
+# swarms at once took 0.34-0.47 of the time of one at a time; four gained 10 % over two.
+DEFAULT_JOBS = 2
 STOP_GRACE = 30.0  # s a `formation run` gets to stop its swarm after SIGTERM before SIGKILL
 
 
