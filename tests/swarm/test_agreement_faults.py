@@ -39,7 +39,8 @@ def runs(tmp_path_factory):
         path = _scenario(tmp, name, fault)
         run_dir = tmp / name
         result = run_scenario(path, run_dir)
-        assert result.returncode == 0, result.stderr
+        # the partition lasts to the run's end: the cut-off side stays on (1, 0), degraded
+        assert result.returncode == (4 if name == "partitioned" else 0), result.stderr
         out[name] = (run_dir, load(path))
     return out
 
@@ -68,5 +69,7 @@ def test_a_partition_is_a_logged_visible_disagreement_and_no_collision(runs):
     # 4 and 6 border the cut (3 and 1 never hear of the instance): they say they are not sure
     assert {"agent_4", "agent_6"} <= set(unsure), unsure
     assert "may not be agreed" in (run_dir / "agent-4.log").read_text()
+    longest = summary["agreement"]["longest"]
+    assert summary["status"] == "degraded" and longest["to"] is None and longest["agents"] == [1, 2, 3], longest
     tr = read_trajectories(run_dir)
     assert min(metrics.min_distance(s)[0] for s in tr.s) > 0.15
