@@ -19,9 +19,12 @@ def _never_converged(s: dict) -> str | None:
     """The formation started out of its shape and its error was outside its band at the end,
     in a run at least as long as Remark 2's bound on the convergence time: a shorter run is
     not expected to have converged, and one that starts in its shape (bound 0) and is then
-    moved out of it by obstacles or faults is judged by the other checks."""
+    moved out of it by obstacles or faults is judged by the other checks. A run whose
+    velocities `max_speed` clipped is not under Remark 2 (its sign term was cut)."""
     bound, t = s.get("remark2_bound"), s.get("sim_time") or 0.0
     if s.get("final_formation_error") is None or s.get("convergence_time") is not None:
+        return None
+    if (s.get("speed_limit") or {}).get("clipped"):
         return None
     if bound is None or bound <= 0 or t < bound:
         return None

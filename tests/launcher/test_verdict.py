@@ -30,6 +30,8 @@ def test_a_run_that_never_converged_is_degraded_once_it_lasted_remark_2s_bound()
     # Shorter than the bound, or starting in its shape (bound 0): not expected to converge.
     assert degraded_reasons(_summary(convergence_time=None, sim_time=0.5)) == []
     assert degraded_reasons(_summary(convergence_time=None, remark2_bound=0.0)) == []
+    # max_speed clipped the law: Remark 2 does not bound it
+    assert degraded_reasons(_summary(convergence_time=None, speed_limit={"max_speed": 3.0, "clipped": 3200})) == []
 
 
 def test_missed_deadlines_are_degraded_in_lockstep_and_beyond_the_overload_rate_in_real_time():

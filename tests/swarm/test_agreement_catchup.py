@@ -80,18 +80,27 @@ def test_after_a_comm_fault_every_agent_holds_the_agreed_pair_within_the_bound(r
     # first but took part in the second is accounted for by the second.)
     assert first["never"] == [] and set(first["in_time"]) | {int(i) for i in first["caught_up"]} | {
         int(i) for i in first["superseded"]} == set(sc.ids)
-    assert [iv for iv in a["instances"] if not iv["abandoned"]][-1]["never"] == []
+    if mode == "lockstep":  # (in real time one that kept the same pair from an older instance may not adopt it)
+        assert [iv for iv in a["instances"] if not iv["abandoned"]][-1]["never"] == []
     assert all(k <= healed + bound for k in first["caught_up"].values()), first
     assert all(to is not None and to <= healed + bound + 1 for iv in a["instances"] for _, to in iv["disagreement"])
     assert a["disagreement_steps"] == sum(iv["disagreement_steps"] for iv in a["instances"])
-    degraded = a["longest"] is not None and a["longest"]["steps"] > bound
-    assert (summary["status"] == "degraded") == degraded, (summary["status"], a["longest"])
+    # Longer than the bound (during the fault, in real time it can be) is a degraded reason;
+    # a loaded machine's missed real-time deadlines are another (issue 29), not this test's.
+    left_behind = a["longest"] is not None and a["longest"]["steps"] > bound
+    said = [r for r in summary.get("degraded", []) if "held different (sigma, theta)" in r]
+    assert bool(said) == left_behind, (summary.get("degraded"), a["longest"])
+    assert summary["status"] == ("degraded" if left_behind else summary["status"])
     assert ("agreement: " in out.stderr) and (f"bound {bound} steps" in out.stderr)
     if name in ("none", "delay"):  # a delay is not a loss: the rounds wait, and all take part in time
         assert first["in_time"] == list(sc.ids) and first["caught_up"] == {}, first
     if name == "partition-5" or name.startswith("drop"):
         cut = {"partition-5": {5}, "drop-2-3": {1, 2}, "drop-1-2": {1}}[name]
-        assert cut <= {int(i) for i in first["caught_up"]}, first  # they missed it, then caught up
+        if mode == "lockstep":
+            assert cut <= {int(i) for i in first["caught_up"]}, first  # they missed it, then caught up
+        else:  # in real time a cut-off agent may also end its own rounds with the same pair, or start a newer one
+            assert cut <= set(first["in_time"]) | {int(i) for i in first["caught_up"]} | {
+                int(i) for i in first["superseded"]}, first
     if mode == "lockstep":
         if name in ("none", "delay"):  # as if nothing happened: the reference, to the bit
             assert a["disagreement_steps"] == 0 and summary["status"] == "completed"

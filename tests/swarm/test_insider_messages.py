@@ -38,14 +38,14 @@ def _publisher(session, key):
     return session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK)
 
 
-def _run_attacked(tmp_path, launcher, liar: tuple[int, ...], attack):
+def _run_attacked(tmp_path, launcher, liar: tuple[int, ...], attack, *extra: str):
     """paper-fig4 for 2 s in lockstep; `attack(sessions, rid, sc, step)` is called with each
     step agent 1's sensing tells, `sessions` holding one session per agent of `liar`, each
     with that agent's credentials. Checks that the run equals the unattacked one."""
     path = variant(SCENARIOS / "paper-fig4.toml", tmp_path / "attacked.toml", duration="2.0")
     sc = load(path)
     run_dir = tmp_path / "run"
-    lz = launcher(["run", str(path), "--out", str(run_dir)], run_dir)
+    lz = launcher(["run", str(path), "--out", str(run_dir), *extra], run_dir)
     lz.wait_for(lambda: "world" in run_pids(run_dir), 60, "the run's processes")  # its router is up
     info = json.loads((run_dir / "run.json").read_text())
     rid, router = info["run_id"], info["router"]
@@ -101,7 +101,10 @@ def test_a_flood_of_well_formed_notices_and_rounds_is_dropped_and_counted_per_se
 
         threading.Thread(target=send, daemon=True).start()
 
-    sc, summary = _run_attacked(tmp_path, launcher, (1, 3), attack)
+    # Every message of the flood is still read and dropped, about 15 µs of Python each
+    # beside zenoh's own: each receiver spends a second or more on the burst, with five
+    # agents on 2 cores. The step deadline is not what this test measures.
+    sc, summary = _run_attacked(tmp_path, launcher, (1, 3), attack, "--step-deadline", "10")
     assert done.is_set() and sent == {"notices": FLOOD, "rounds": FLOOD}
     by_sender = summary["faults"]["agent_bad_messages"]["by_sender"]
     # Every agent that senses agent 1 dropped every notice, each communication neighbour of 3 every round.

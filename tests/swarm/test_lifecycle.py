@@ -156,7 +156,7 @@ def test_a_child_on_another_host_stops_when_the_launchers_token_goes(tmp_path):
 
             # Each declares its own token after it watches the launcher's.
             deadline = time.monotonic() + 120
-            while not (tokens(keys.alive_world(run_id)) and tokens(keys.alive_agent(run_id, 1))):
+            while not (tokens(keys.alive_world(run_id)) and tokens(keys.alive_agent_processes(run_id, 1))):
                 assert time.monotonic() < deadline and all(p.poll() is None for p in procs), "never came up"
                 time.sleep(0.2)
             token.undeclare()

@@ -81,7 +81,8 @@ def test_a_headless_viewer_joins_mid_run_and_shows_the_agents(tmp_path, launcher
     assert view.returncode == 0, view.stderr[-2000:]
     blue, red = _agent_pixels(shot)
     assert blue > 1000 and red > 100, f"no agents in the screenshot ({blue} blue, {red} red pixels)"
-    assert _plot_pixels(shot) > 200, "no formation-error line: the run's own layout is not shown"
+    # (mid-run the line may hold only its first fall: about a hundred pixels; a full run's, several hundred)
+    assert _plot_pixels(shot) > 50, "no formation-error line: the run's own layout is not shown"
 
     # The viewer has gone; the run has not noticed.
     status = _formation("status", str(run_dir))
