@@ -82,22 +82,29 @@ def test_a_flood_of_well_formed_notices_and_rounds_is_dropped_and_counted_per_se
     notices = [wire.encode(wire.Evasion("agent-1", 10**6 + n, 0.0, 10**15, 1)) for n in range(FLOOD)]
     rounds = [wire.encode(wire.Round("agent-3", 10**6 + n, 0.0, 10**12 + n, 1, 1.0, 0.0)) for n in range(FLOOD)]
     sent = {"notices": 0, "rounds": 0}
-    started = threading.Event()
+    started = {"notices": threading.Event(), "rounds": threading.Event()}
     done = threading.Event()
 
     def attack(sessions, rid, sc, step):
-        if step < 20 or started.is_set():
+        # The two attacks, 30,000 each, as two bursts: the notices at step 20, the
+        # rounds at step 600 once the receivers have read the first.
+        kind = "notices" if 20 <= step < 600 else "rounds" if step >= 600 else None
+        if kind is None or started[kind].is_set():
             return
-        started.set()
+        started[kind].set()
 
         def send():  # off the callback's thread: the watcher keeps hearing steps
-            on_1, on_3 = _publisher(sessions[1], keys.evasion(rid, 1)), _publisher(sessions[3], keys.round_(rid, 3))
-            for notice, round_ in zip(notices, rounds):
-                on_1.put(notice)
-                sent["notices"] += 1
-                on_3.put(round_)
-                sent["rounds"] += 1
-            done.set()
+            if kind == "notices":
+                on_1 = _publisher(sessions[1], keys.evasion(rid, 1))
+                for notice in notices:
+                    on_1.put(notice)
+                    sent["notices"] += 1
+            else:
+                on_3 = _publisher(sessions[3], keys.round_(rid, 3))
+                for round_ in rounds:
+                    on_3.put(round_)
+                    sent["rounds"] += 1
+                done.set()
 
         threading.Thread(target=send, daemon=True).start()
 
