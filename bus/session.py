@@ -73,6 +73,10 @@ def _use_runtime() -> None:
 def _base(mode: str) -> zenoh.Config:
     if mode == "client":
         _use_runtime()
+    elif os.environ.get("ZENOH_RUNTIME") == RUNTIME:
+        # Our clients' runtime, inherited from a process that had opened a client (a test, a
+        # notebook running experiments.run): a router under it stalled on a flood of messages.
+        del os.environ["ZENOH_RUNTIME"]
     conf = zenoh.Config()
     conf.insert_json5("mode", json.dumps(mode))
     conf.insert_json5("scouting/multicast/enabled", "false")

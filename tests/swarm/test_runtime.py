@@ -30,6 +30,11 @@ def test_a_client_config_asks_for_the_runtime_unless_the_user_chose_one(monkeypa
     monkeypatch.setenv("ZENOH_RUNTIME", mine)
     session.client_config(["tcp/127.0.0.1:7447"])
     assert os.environ["ZENOH_RUNTIME"] == mine
+    session.router_config(["tcp/127.0.0.1:7447"])
+    assert os.environ["ZENOH_RUNTIME"] == mine  # the user's, kept
+    monkeypatch.setenv("ZENOH_RUNTIME", session.RUNTIME)  # inherited from a process that opened a client
+    session.router_config(["tcp/127.0.0.1:7447"])
+    assert "ZENOH_RUNTIME" not in os.environ
 
 
 def test_the_world_and_agents_receive_on_one_thread_and_the_router_on_zenohs(tmp_path, launcher, monkeypatch):
