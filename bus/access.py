@@ -52,7 +52,7 @@ MAX_SESSIONS_SLACK = 64  # sessions beyond the quotas: ones the launcher's guard
 # Sessions each user may hold at once on the launcher's router (launcher/sessions.py), by
 # the kind of user (its name up to the first '-'): what its part needs. A restarted agent
 # needs one while its old session may still be open. Add a row for a new kind of user.
-SESSION_QUOTA = {"world": 1, "agent": 2, "control": 4, "host": 2}
+SESSION_QUOTA = {"world": 1, "agent": 2, "control": 4, "host": 2, "bridge": 2}  # a bridge: one, and one closing
 RELAY = "relay"  # a host daemon's router, as its routers of each run see it (launcher/host.py)
 UNIX_LINK = "unixsock-stream"  # zenoh's unix-socket protocol: the only link a relay comes over
 

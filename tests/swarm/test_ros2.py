@@ -83,7 +83,8 @@ def _forge(run_dir, rid, sc, forged: list, stop: threading.Event):
     commands for every agent, a stop request, a kill fault, a fault notice."""
     cred = access.read_credential(access.credential_path(run_dir, access.BRIDGE))
     endpoint = json.loads((run_dir / "run.json").read_text())["router"]
-    session = zenoh.open(access.authenticate(client_config(endpoint), cred))
+    # the user's second session slot (the bridge holds the first): any other zid is closed
+    session = zenoh.open(access.authenticate(client_config(endpoint), cred, slot=1))
     kill = parse_fault({"kind": "kill", "at": 0.0, "agent": 1}, "fault")
     pubs = {k: session.declare_publisher(k) for k in
             [keys.command(rid, i) for i in sc.ids] + [keys.control_stop(rid), keys.control_fault(rid), keys.faults(rid)]}
