@@ -33,9 +33,10 @@ from scenario import loads
 
 SWEEP_FILE = "sweep.json"
 OUR_NAMES = (SWEEP_FILE, "scenarios", "runs", "logs", "results.csv", "points.csv", "report.png")
-# Measured (`python -m bench`, docs/experiments.md "How many at once"): on 2 cores two
-# swarms at once took 0.34-0.47 of the time of one at a time; four gained 10 % over two.
-DEFAULT_JOBS = 2
+# Measured (`python -m bench`, docs/experiments.md "How many at once"): on a quiet 2-core
+# machine with full-length runs one swarm at a time was the fastest (0.98 of the runs one
+# after another; two at once 1.06); two won only while other work loaded the machine.
+DEFAULT_JOBS = 1
 STOP_GRACE = 30.0  # s a `formation run` gets to stop its swarm after SIGTERM before SIGKILL
 
 
