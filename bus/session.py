@@ -22,12 +22,8 @@ from pathlib import Path
 import zenoh
 
 from bus.access import UNIX_LINK, authenticate, read_credential
+from bus.limits import MAX_MESSAGE
 from bus.tls import read_bundle, use_tls
-from bus.wire import MAX_PAYLOAD
-
-# Bytes a link reassembles at most: the wire's own bound with room for the key and headers,
-# and for an oversized message to arrive and be counted by `wire.decode` (docs/security.md).
-MAX_MESSAGE = 4 * MAX_PAYLOAD
 
 
 # The link protocols of zenoh 1.10 (`zenoh-link`); those with a host:port address first.

@@ -17,11 +17,11 @@ from typing import ClassVar
 import msgpack
 import numpy as np
 
+from bus.limits import MAX_PAYLOAD
 from scenario.faults import Fault, parse_fault
 from scenario.fields import ScenarioError
 
 SCHEMA_VERSION = 2  # 2: Command carries Ω_i (`evading`)
-MAX_PAYLOAD = 1 << 16  # bytes; a sensing message of 50 agents in 3D is about 4 KiB
 
 
 class WireError(ValueError):

@@ -35,7 +35,7 @@ from typing import Any
 import numpy as np
 
 from scenario import ScenarioError, loads
-from scenario.load import tables_to_toml, to_tables
+from scenario.files import tables_to_toml, to_tables
 
 _STEP = re.compile(r"([A-Za-z_][A-Za-z0-9_]*)((?:\[\d+\])*)")
 SAMPLE_KEY = 0x5A  # spawn key of the generator that draws the `uniform` axes' samples

@@ -13,16 +13,12 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import importlib.metadata
 import os
 import sys
 from pathlib import Path
 
-from bus.session import check_endpoint
-from launcher.live import DEFAULT_PORT, LiveView
 from launcher.rundir import UserError, read_run
-from launcher.verdict import stiffness_warning
-from scenario import ScenarioError, load
+from scenario.fields import ScenarioError
 from scenario.modes import LOG_LEVELS, RunOptions, add_option_args, at_rate, options_from_args
 
 
@@ -34,6 +30,8 @@ def log_level(verbose: int, quiet: int) -> str:
 
 def warnings(sc) -> list[str]:
     """What a user should know about a scenario that is valid but may not run as meant."""
+    from launcher.verdict import stiffness_warning
+
     return [w for w in (stiffness_warning(sc),) if w]
 
 
@@ -43,8 +41,11 @@ def _warn(sc) -> None:
 
 
 def _cmd_run(a: argparse.Namespace) -> int:
+    from bus.session import check_endpoint
+    from launcher.live import LiveView
     from launcher.placement import parse_places
     from launcher.run import launch
+    from scenario import load
 
     try:
         opts = dataclasses.replace(options_from_args(a), log_level=log_level(a.verbose, a.quiet))
@@ -127,6 +128,8 @@ def _cmd_status(a: argparse.Namespace) -> int:
 
 def _cmd_check(a: argparse.Namespace) -> int:
     """Every file is checked and reported; exit 2 if any is bad."""
+    from scenario import load
+
     bad = 0
     for path in a.scenarios:
         try:
@@ -192,6 +195,7 @@ def _cmd_bridge(a: argparse.Namespace) -> int:
 def _cmd_report(a: argparse.Namespace) -> int:
     from launcher.report import report
     from launcher.rundir import SCENARIO_FILE
+    from scenario import load
 
     read_run(a.run_dir)  # UserError: not a run folder
     for path in report(a.run_dir, load(a.scenario or a.run_dir / SCENARIO_FILE)):
@@ -205,30 +209,27 @@ def _sweep(argv: list[str]) -> int:
     os.execv(sys.executable, [sys.executable, "-m", "experiments", *argv])
 
 
-def _version() -> str:
-    try:
-        return importlib.metadata.version("formation-swarm")
-    except importlib.metadata.PackageNotFoundError:
-        return "unknown (not installed)"
+class _Version(argparse.Action):
+    """`--version`: asks the installed metadata only when given (importlib.metadata is a
+    noticeable part of a short command's start-up)."""
+
+    def __init__(self, option_strings, dest=argparse.SUPPRESS, default=argparse.SUPPRESS, help=None):
+        super().__init__(option_strings, dest=dest, default=default, nargs=0, help=help)
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        import importlib.metadata
+
+        try:
+            version = importlib.metadata.version("formation-swarm")
+        except importlib.metadata.PackageNotFoundError:
+            version = "unknown (not installed)"
+        print(f"formation {version}")  # on stdout, as argparse's own version action
+        parser.exit()
 
 
-def parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="formation", description=__doc__,
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--version", action="version", version=f"formation {_version()}")
-    # -v/-q before or after the subcommand (a subcommand's flags land in a namespace of their own).
-    levels = argparse.ArgumentParser(add_help=False)
-    for parser_, prefix in ((p, ""), (levels, "sub_")):
-        parser_.add_argument("-v", "--verbose", action="count", default=0, dest=prefix + "verbose",
-                             help="more log from every process of a run (DEBUG)")
-        parser_.add_argument("-q", "--quiet", action="count", default=0, dest=prefix + "quiet",
-                             help="less log from every process of a run (WARNING; -qq ERROR)")
-    sub = p.add_subparsers(dest="command", required=True)
+def _run_args(r: argparse.ArgumentParser) -> None:
+    from launcher.live import DEFAULT_PORT
 
-    def add(name: str, **kw) -> argparse.ArgumentParser:
-        return sub.add_parser(name, parents=[levels], **kw)
-
-    r = add("run", help="run a scenario: router, world and one process per agent")
     r.add_argument("scenario", type=Path, help="scenario TOML file")
     r.add_argument("--out", type=Path, help="run folder (default: runs/<scenario name>)")
     r.add_argument("--listen", action="append", metavar="ENDPOINT",
@@ -253,30 +254,34 @@ def parser() -> argparse.ArgumentParser:
     r.add_argument("--insecure", action="store_true", help="allow tcp/ endpoints off loopback (unencrypted)")
     r.set_defaults(func=_cmd_run)
 
-    k = add("keys", help="the swarm's certificate authority and the hosts' key bundles")
-    from launcher.keys import add_arguments as add_keys_arguments
 
-    add_keys_arguments(k)
+def _keys_args(k: argparse.ArgumentParser) -> None:
+    from launcher.keys import add_arguments
+
+    add_arguments(k)
     k.set_defaults(func=_cmd_keys)
 
+
+def _host_args(h: argparse.ArgumentParser) -> None:
     from launcher import host
 
-    h = add("host", help="serve `formation run --place` on this machine: a router and its agents")
     host.add_arguments(h)
     h.set_defaults(func=host.main)
 
-    st = add("stop", help="stop a running swarm from any terminal, as Ctrl-C on its `formation run`")
+
+def _stop_args(st: argparse.ArgumentParser) -> None:
     st.add_argument("run_dir", type=Path)
     st.add_argument("--timeout", type=float, default=60.0, metavar="S",
                     help="seconds to wait for the launcher to stop (default 60)")
     st.set_defaults(func=_cmd_stop)
 
-    ss = add("status", help="whether a run is running: its step, steps/s and the processes alive")
+
+def _status_args(ss: argparse.ArgumentParser) -> None:
     ss.add_argument("run_dir", type=Path)
     ss.set_defaults(func=_cmd_status)
 
-    v = add("view", help="open a run in the Rerun viewer: a finished run's recording, or a running run's "
-                         "live stream from its start")
+
+def _view_args(v: argparse.ArgumentParser) -> None:
     v.add_argument("run_dir", type=Path)
     v.add_argument("--screenshot", type=Path, metavar="FILE",
                    help="render the run to this PNG with no display, once its recording has loaded")
@@ -286,17 +291,20 @@ def parser() -> argparse.ArgumentParser:
                    help="passed to the viewer, e.g. -- --window-size 1600x900")
     v.set_defaults(func=_cmd_view)
 
-    f = add("fault", help="inject a fault into a running swarm (no restart)")
+
+def _fault_args(f: argparse.ArgumentParser) -> None:
     from launcher.fault import add_arguments
 
     add_arguments(f)
     f.set_defaults(func=_cmd_fault)
 
-    c = add("check", help="validate scenario files without running them")
+
+def _check_args(c: argparse.ArgumentParser) -> None:
     c.add_argument("scenarios", type=Path, nargs="+")
     c.set_defaults(func=_cmd_check)
 
-    lw = add("laws", help="the installed control laws (docs/laws.md); `laws check NAME`: a law's conformance check")
+
+def _laws_args(lw: argparse.ArgumentParser) -> None:
     lw.set_defaults(func=_cmd_laws, laws_command=None)
     lsub = lw.add_subparsers(dest="laws_command")
     lc = lsub.add_parser("check", help="check law NAME: finite, deterministic, validated, and a short distributed "
@@ -305,28 +313,77 @@ def parser() -> argparse.ArgumentParser:
     lc.add_argument("--scenario", type=Path, metavar="FILE",
                     help="run this scenario with law NAME (default: a standard 5-agent scenario, 100 steps)")
 
-    e = add("export", help="write a run's trajectories, read back from its recording")
+
+def _export_args(e: argparse.ArgumentParser) -> None:
     e.add_argument("run_dir", type=Path)
     e.add_argument("--csv", type=Path, help="output file: t,agent,x,y[,z] per step")
     e.add_argument("--mcap", type=Path, help="output file: ROS 2 messages (CDR) in MCAP, for Foxglove and ros2 bag "
                                              "(the ros2 extra; docs/ros2.md)")
     e.set_defaults(func=_cmd_export)
 
-    b = add("bridge", help="republish a running swarm live: `formation bridge ros2 DIR` (ROS 2 topics for rviz2, "
-                           "Foxglove, ros2 topic echo; the ros2 extra; docs/ros2.md)")
+
+def _bridge_args(b: argparse.ArgumentParser) -> None:
     b.add_argument("kind", choices=["ros2"])
     b.add_argument("run_dir", type=Path)
     b.set_defaults(func=_cmd_bridge)
 
-    rp = add("report", help="figures and a metrics table from a run's recording")
+
+def _report_args(rp: argparse.ArgumentParser) -> None:
     rp.add_argument("run_dir", type=Path)
     rp.add_argument("--scenario", type=Path, help="scenario file (default: the run's own, DIR/scenario.toml)")
     rp.set_defaults(func=_cmd_report)
 
-    # Taken by main() before parsing (its flags are the experiments package's own).
-    sub.add_parser("sweep", help="run a sweep spec: many runs of a scenario over a grid or random samples of its "
-                             "fields, here or on a Dask cluster, into one table and figure (python -m experiments; "
-                             "`formation sweep --help`, docs/experiments.md)")
+
+# name: (help, the function that adds its arguments; None: taken by main() before parsing,
+# its flags are the experiments package's own).
+COMMANDS = {
+    "run": ("run a scenario: router, world and one process per agent", _run_args),
+    "keys": ("the swarm's certificate authority and the hosts' key bundles", _keys_args),
+    "host": ("serve `formation run --place` on this machine: a router and its agents", _host_args),
+    "stop": ("stop a running swarm from any terminal, as Ctrl-C on its `formation run`", _stop_args),
+    "status": ("whether a run is running: its step, steps/s and the processes alive", _status_args),
+    "view": ("open a run in the Rerun viewer: a finished run's recording, or a running run's live stream from its "
+             "start", _view_args),
+    "fault": ("inject a fault into a running swarm (no restart)", _fault_args),
+    "check": ("validate scenario files without running them", _check_args),
+    "laws": ("the installed control laws (docs/laws.md); `laws check NAME`: a law's conformance check", _laws_args),
+    "export": ("write a run's trajectories, read back from its recording", _export_args),
+    "bridge": ("republish a running swarm live: `formation bridge ros2 DIR` (ROS 2 topics for rviz2, Foxglove, "
+               "ros2 topic echo; the ros2 extra; docs/ros2.md)", _bridge_args),
+    "report": ("figures and a metrics table from a run's recording", _report_args),
+    "sweep": ("run a sweep spec: many runs of a scenario over a grid or random samples of its fields, here or on a "
+              "Dask cluster, into one table and figure (python -m experiments; `formation sweep --help`, "
+              "docs/experiments.md)", None),
+}
+
+
+def _command_of(argv: list[str]) -> str | None:
+    """The subcommand argv names: its first word that is not a flag (the top level's flags
+    take no value)."""
+    return next((w for w in argv if not w.startswith("-")), None)
+
+
+def parser(command: str | None = None) -> argparse.ArgumentParser:
+    """The whole command line; with `command`, only that subcommand's arguments are added
+    (each brings its module's imports, and a short command should not pay for all)."""
+    p = argparse.ArgumentParser(prog="formation", description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--version", action=_Version, help="show the installed version and exit")
+    # -v/-q before or after the subcommand (a subcommand's flags land in a namespace of their own).
+    levels = argparse.ArgumentParser(add_help=False)
+    for parser_, prefix in ((p, ""), (levels, "sub_")):
+        parser_.add_argument("-v", "--verbose", action="count", default=0, dest=prefix + "verbose",
+                             help="more log from every process of a run (DEBUG)")
+        parser_.add_argument("-q", "--quiet", action="count", default=0, dest=prefix + "quiet",
+                             help="less log from every process of a run (WARNING; -qq ERROR)")
+    sub = p.add_subparsers(dest="command", required=True)
+    for name, (help_, add_arguments) in COMMANDS.items():
+        if add_arguments is None:
+            sub.add_parser(name, help=help_)
+            continue
+        sp = sub.add_parser(name, parents=[levels], help=help_)
+        if command is None or command == name or command not in COMMANDS:
+            add_arguments(sp)
     return p
 
 
@@ -334,7 +391,7 @@ def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     if argv[:1] == ["sweep"]:
         return _sweep(argv[1:])
-    p = parser()
+    p = parser(_command_of(argv))
     a = p.parse_args(argv)
     if a.command == "export" and a.csv is None and a.mcap is None:
         p.error("export: give --csv FILE, --mcap FILE or both")

@@ -17,10 +17,10 @@ from typing import Iterator, TextIO
 
 import zenoh
 
-from bus import access, keys, wire
+from bus import access, keys
 from launcher.secure import control_config
 from launcher.rundir import PROGRESS_FILE, STOP_SENDER, NotRunning, RunInfo, read_run, require_running
-from launcher.progress import progress_line
+from launcher.progress import kept, progress_line
 
 NOT_RUNNING = 3  # `formation status` of a run that is not running (as `systemctl status`)
 
@@ -80,6 +80,8 @@ def _role_order(role: str) -> tuple[int, int]:
 def stop(run_dir: Path, timeout: float = 60.0, stream: TextIO | None = None) -> int:
     """Ask the run's launcher to stop it; wait until it has (its token goes, then its pid
     when it runs on this host: the recordings are merged by then)."""
+    from bus import wire
+
     stream = stream or sys.stdout
     info = read_run(run_dir)
     gone: list[bool] = []
@@ -104,17 +106,22 @@ def stop(run_dir: Path, timeout: float = 60.0, stream: TextIO | None = None) -> 
     return 0
 
 
-def _kept_progress(info: RunInfo, fresh: float = 2.0) -> wire.Progress | None:
-    """The world's latest Progress as this run's launcher kept it (`PROGRESS_FILE`), if
-    it is recent: the world sends one about twice a second, and waiting for the next one
-    was most of what `status` took."""
-    path = info.run_dir / PROGRESS_FILE
-    try:
-        if time.time() - path.stat().st_mtime > fresh:
-            return None
-        return wire.decode(path.read_bytes(), wire.Progress, 2, "world")
-    except (OSError, wire.WireError):
-        return None
+def _next_progress(session: zenoh.Session, info: RunInfo, wait: float):
+    """The world's next Progress message, or None within `wait` s."""
+    from bus import wire
+
+    latest: list[wire.Progress] = []
+
+    def on_progress(sample: zenoh.Sample) -> None:
+        with contextlib.suppress(wire.WireError):
+            latest.append(wire.decode(sample.payload.to_bytes(), wire.Progress, 2, "world"))
+
+    sub = session.declare_subscriber(keys.progress(info.run_id), on_progress)
+    deadline = time.monotonic() + wait  # the world reports about twice a second
+    while not latest and time.monotonic() < deadline:
+        time.sleep(0.05)
+    sub.undeclare()
+    return latest[-1] if latest else None
 
 
 def status(run_dir: Path, stream: TextIO | None = None, wait: float = 2.0) -> int:
@@ -124,30 +131,19 @@ def status(run_dir: Path, stream: TextIO | None = None, wait: float = 2.0) -> in
     w = (stream or sys.stdout).write
     try:
         with join(info) as session:
-            latest: list[wire.Progress] = []
-
-            def on_progress(sample: zenoh.Sample) -> None:
-                with contextlib.suppress(wire.WireError):
-                    latest.append(wire.decode(sample.payload.to_bytes(), wire.Progress, 2, "world"))
-
-            sub = session.declare_subscriber(keys.progress(info.run_id), on_progress)
             world = _tokens(session, keys.alive_world(info.run_id))
             agents = sorted({keys.agent_of(k) for k in _tokens(session, keys.alive_agents(info.run_id))})
             where = hosts(info, ({"world"} if world else set()) | {f"agent {i}" for i in agents})
-            kept = _kept_progress(info)
-            if kept is not None:
-                latest.append(kept)
-            deadline = time.monotonic() + wait  # the world reports about twice a second
-            while not latest and time.monotonic() < deadline:
-                time.sleep(0.05)
-            sub.undeclare()
+            # What this run's launcher kept; only when it is stale (start-up, a launcher on
+            # another host) the next message, which costs the codec's imports and up to 0.5 s.
+            latest = kept(info.run_dir / PROGRESS_FILE) or _next_progress(session, info, wait)
     except NotRunning as exc:
         w(f"{info.run_dir}: not running: {exc.why}\n")
         return NOT_RUNNING
     expected = sorted(int(r.split("-")[1]) for r in info.processes if r.startswith("agent-") and ".r" not in r)
     w(f"{info.run_dir}: running (run {info.run_id[:8]}, launcher pid {info.launcher_pid}"
       + (f" on {info.launcher_host}" if info.launcher_host else "") + ")\n")
-    w(f"  progress: {progress_line('', latest[-1])}\n" if latest else
+    w(f"  progress: {progress_line('', latest)}\n" if latest else
       "  progress: none yet (the world has not started stepping)\n")
     w(f"  world: {'alive' if world else 'not alive'}; agents alive {len(agents)}/{len(expected) or '?'}: "
       f"{' '.join(map(str, agents)) or '-'}\n")

@@ -19,7 +19,7 @@ import numpy as np
 
 from core.controller import AgentParams, LawFailure, Percept, build_model, command
 from scenario import ScenarioError, laws, loads
-from scenario.load import tables_to_toml, to_tables
+from scenario.files import tables_to_toml, to_tables
 
 TOLERANCE = 1e-9  # m: the distributed run against the reference, as the swarm tests allow
 CHECK_STEPS = 100  # steps of the distributed run at most

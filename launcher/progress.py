@@ -2,7 +2,41 @@
 
 from __future__ import annotations
 
-from bus import wire
+import json
+import os
+import time
+from pathlib import Path
+from typing import TYPE_CHECKING, NamedTuple
+
+if TYPE_CHECKING:  # `formation status` prints the line without importing the codec (and numpy)
+    from bus import wire
+
+
+class Kept(NamedTuple):
+    """What the line shows of the world's latest Progress, as the launcher keeps it in
+    `DIR/.progress` (JSON: `formation status` reads it instead of waiting for the next one)."""
+
+    t: float
+    step: int
+    steps: int
+    steps_per_second: float
+
+
+def keep(path: Path, p: wire.Progress) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(Kept(p.t, p.step, p.steps, p.steps_per_second)._asdict()))
+    os.replace(tmp, path)
+
+
+def kept(path: Path, fresh: float = 2.0) -> Kept | None:
+    """The kept progress if it is at most `fresh` s old (the world sends one about twice a
+    second), else None."""
+    try:
+        if time.time() - path.stat().st_mtime > fresh:
+            return None
+        return Kept(**json.loads(path.read_text()))
+    except (OSError, ValueError, TypeError):
+        return None
 
 
 def _clock(seconds: float) -> str:
@@ -11,7 +45,7 @@ def _clock(seconds: float) -> str:
     return f"{h}:{rest // 60:02d}:{rest % 60:02d}" if h else f"{rest // 60}:{rest % 60:02d}"
 
 
-def progress_line(name: str, p: wire.Progress, final: bool = False) -> str:
+def progress_line(name: str, p: wire.Progress | Kept, final: bool = False) -> str:
     """`[name] t = … s  step k/K  … steps/s  ETA m:ss`: the estimate is the steps left at
     the world's current rate (none once the run is over or before it has a rate)."""
     line = ((f"[{name}] " if name else "")

@@ -28,7 +28,7 @@ from bus.session import free_tcp_endpoint, router_config, unix_endpoint
 from core.disagreement import summarize as agreement_summary
 from launcher.fault import FaultActions
 from launcher.live import LiveView
-from launcher.progress import progress_line
+from launcher.progress import keep, progress_line
 from launcher.rundir import (PROGRESS_FILE, RUN_JSON_TMP, RUN_UMASK, SCENARIO_FILE, STOP_SENDER, UserError,
                              launcher_identity, prepare_out, run_files)
 from launcher.secure import RunAccess
@@ -84,7 +84,7 @@ class Progress:
     tty: bool = field(init=False)
     last_line: float = 0.0
     latest: wire.Progress | None = None
-    keep: Path | None = None  # where the latest message's bytes go: `formation status` reads them, not waits
+    keep: Path | None = None  # where the latest one is kept: `formation status` reads it, not waits
 
     def __post_init__(self) -> None:
         self.tty = self.stream.isatty()
@@ -96,9 +96,7 @@ class Progress:
         except wire.WireError:
             return
         if self.keep is not None:
-            tmp = self.keep.with_name(self.keep.name + ".tmp")
-            tmp.write_bytes(payload)
-            os.replace(tmp, self.keep)
+            keep(self.keep, self.latest)
 
     def show(self, final: bool = False) -> None:
         p = self.latest

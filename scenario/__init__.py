@@ -1,14 +1,29 @@
 """The scenario model: frozen dataclasses loaded once from TOML and validated once.
 
 `model` holds the dataclasses and the checks that need the whole scenario, `faults` the
-fault tables and their codec, `load` the TOML reader and writer, `modes` the lockstep and
+fault tables and their codec, `files` the TOML reader and writer, `modes` the lockstep and
 real-time settings of a run.
 """
 
-from scenario.faults import FAULT_KINDS, LAYERS, Fault, check_fault, parse_fault
-from scenario.fields import ScenarioError
-from scenario.load import dumps, load, loads
-from scenario.model import AgentSpec, Control, Leader, Obstacle, Passage, RunSettings, Scenario
+import importlib
 
-__all__ = ["FAULT_KINDS", "LAYERS", "AgentSpec", "Control", "Fault", "Leader", "Obstacle", "Passage",
-           "RunSettings", "Scenario", "ScenarioError", "check_fault", "dumps", "load", "loads", "parse_fault"]
+# Loaded on first use (PEP 562): the wire format needs only `faults` and `fields`, and a
+# short command (`formation status`) should not pay for the model, numpy and the laws.
+_WHERE = {
+    **dict.fromkeys(("FAULT_KINDS", "LAYERS", "Fault", "check_fault", "parse_fault"), "scenario.faults"),
+    "ScenarioError": "scenario.fields",
+    **dict.fromkeys(("dumps", "load", "loads"), "scenario.files"),
+    **dict.fromkeys(("AgentSpec", "Control", "Leader", "Obstacle", "Passage", "RunSettings", "Scenario"),
+                    "scenario.model"),
+}
+__all__ = sorted(_WHERE)
+
+
+def __getattr__(name: str):
+    if name not in _WHERE:
+        raise AttributeError(f"module 'scenario' has no attribute {name!r}")
+    return getattr(importlib.import_module(_WHERE[name]), name)
+
+
+def __dir__() -> list[str]:
+    return sorted({*globals(), *_WHERE})

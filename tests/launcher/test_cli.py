@@ -149,6 +149,42 @@ def test_status_of_a_run_that_is_not_running_exits_3(tmp_path, capsys):
     assert capsys.readouterr().out == f"{finished}: not running: it has finished (interrupted)\n"
 
 
+def test_status_imports_neither_the_codec_numpy_nor_the_scenario_model(tmp_path):
+    """What keeps `formation status` short (docs/benchmarks.md): its whole path, in a fresh
+    interpreter as the command runs it, loads none of the heavy modules."""
+    finished = _run_folder(tmp_path / "finished", alive=False, summary="completed")
+    heavy = ("numpy", "bus.wire", "scenario.model", "rerun", "importlib.metadata")
+    code = (f"import sys; from launcher.cli import main; code = main(['status', {str(finished)!r}]); "
+            f"print(code, [m for m in {heavy!r} if m in sys.modules])")
+    out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.splitlines()[-1] == "3 []", out.stdout
+
+
+def test_status_shows_the_progress_the_launcher_kept_while_it_is_recent(tmp_path):
+    from launcher.progress import Kept, keep, kept
+
+    path = tmp_path / ".progress"
+    assert kept(path) is None  # none yet
+    keep(path, _progress(999, 10000, 900.0))
+    assert kept(path) == Kept(1.0, 999, 10000, 900.0)
+    assert progress_line("", kept(path)) == progress_line("", _progress(999, 10000, 900.0))
+    os.utime(path, (0, 0))  # a launcher that stopped writing long ago
+    assert kept(path) is None
+    path.write_text("{")  # torn or foreign: as none
+    assert kept(path) is None
+
+
+@pytest.mark.parametrize("argv", [["-v", "run", "x.toml", "--mode", "realtime", "--rate", "200", "-q"],
+                                  ["status", "d"], ["stop", "d", "--timeout", "3"], ["laws", "check", "eq7"],
+                                  ["fault", "d", "kill", "--agent", "2"], ["view", "d", "--screenshot", "p.png"],
+                                  ["keys", "init"], ["export", "d", "--csv", "c.csv"]])
+def test_the_parser_of_one_subcommand_reads_its_arguments_as_the_whole_parser(argv):
+    from launcher.cli import _command_of, parser
+
+    assert vars(parser(_command_of(argv)).parse_args(argv)) == vars(parser().parse_args(argv))
+
+
 def test_a_scenario_path_that_no_longer_exists_is_one_line_and_exit_2(tmp_path, capsys):
     run = _run_folder(tmp_path / "run", alive=True, scenario=tmp_path / "deleted.toml")
     assert main(["fault", str(run), "kill", "--agent", "2"]) == 2

@@ -8,7 +8,7 @@ import core.laws
 from launcher import cli
 from launcher.laws import STANDARD
 from scenario import ScenarioError, dumps, laws, loads
-from scenario.load import tables_to_toml, to_tables
+from scenario.files import tables_to_toml, to_tables
 
 needs_linear = pytest.mark.skipif("linear" not in laws.names(),
                                   reason="examples/linear-law is not installed (pip install -e examples/linear-law)")

@@ -12,7 +12,7 @@ from core.reference import run_reference
 from launcher.laws import check_scenario
 from recording.read import read_text_log, read_trajectories
 from scenario import laws, load
-from scenario.load import dumps
+from scenario.files import dumps
 from tests.conftest import ROOT, run_scenario
 
 
