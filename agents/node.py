@@ -20,7 +20,7 @@ from pathlib import Path
 import zenoh
 
 from agents.inbox import BadMessages
-from agents.latest import LatestSample
+from bus.latest import LatestSample
 from agents.offsets import fetch_offsets
 from agents.protocol import Protocol, window
 from agents.record import AgentRecorder

@@ -27,6 +27,7 @@ from std_msgs.msg import ColorRGBA, Float64, Header
 from visualization_msgs.msg import Marker, MarkerArray
 
 from bus import keys, wire
+from bus.latest import LatestSample
 from bus.lifecycle import watch_launcher
 from core import metrics
 from core.agreement import rotate
@@ -44,26 +45,6 @@ log = logging.getLogger("bridge")
 
 NOT_RUNNING = 2  # as `formation stop` or `fault` for a run that is not running
 IDENTITY = Quaternion(x=0.0, y=0.0, z=0.0, w=1.0)
-
-
-class Slot:
-    """The newest payload only: a bridge that falls behind skips states, it never queues them."""
-
-    def __init__(self) -> None:
-        self._lock, self._ready, self._item = threading.Lock(), threading.Event(), None
-
-    def offer(self, item) -> None:
-        with self._lock:
-            self._item = item
-            self._ready.set()
-
-    def take(self, timeout: float):
-        if not self._ready.wait(timeout):
-            return None
-        with self._lock:
-            item, self._item = self._item, None
-            self._ready.clear()
-        return item
 
 
 def header(ns: int) -> Header:
@@ -172,7 +153,7 @@ def run(conf: zenoh.Config, scenario, run_id: str) -> int:
                 print(f"error: run {run_id} is not running (no launcher token on its router)", file=sys.stderr)
                 return NOT_RUNNING
             bridge = Bridge(node, scenario)
-            slot = Slot()
+            slot = LatestSample()  # a bridge that falls behind skips states
             declared = [session.declare_subscriber(keys.state(run_id), lambda s: slot.offer(s.payload.to_bytes())),
                         watch_launcher(session, run_id, lambda: stop_for("the run has ended"))]
             print(f"bridge: run {run_id}, {scenario.n} agents on ROS 2 (ROS_DOMAIN_ID={os.environ.get('ROS_DOMAIN_ID', '0')}): "

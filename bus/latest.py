@@ -1,8 +1,9 @@
-"""A one-slot mailbox for real-time mode: the newest sample wins, like
-`zenoh.handlers.RingChannel(1)`, but with a bounded wait so the loop still sees a stop.
+"""A one-slot mailbox: the newest sample wins, like `zenoh.handlers.RingChannel(1)`, but
+with a bounded wait so the loop still sees a stop.
 
 The zenoh callback only stores the payload (no decoding on the zenoh thread), so a slow
-agent never works through a queue of stale sensing: it always acts on the latest.
+reader never works through a queue of stale samples: a real-time agent always acts on the
+latest sensing, a bridge that falls behind skips states.
 """
 
 from __future__ import annotations
