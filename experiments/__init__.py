@@ -14,7 +14,6 @@ package (tests/test_layers.py).
 from __future__ import annotations
 
 import json
-import signal
 import subprocess
 import sys
 import tempfile
@@ -24,6 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
+from bus.lifecycle import stop_processes
 from scenario import Scenario, ScenarioError, dumps
 
 __all__ = ["RunResult", "SweepResult", "read_sweep", "run", "sweep"]
@@ -57,19 +57,16 @@ def run(scenario: str | Path | Scenario, out: str | Path | None = None, flags: S
             path.write_text(dumps(scenario))
         else:
             path = Path(scenario)
-        proc = subprocess.Popen(formation_run(path, out, *flags),
-                                stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, stdin=subprocess.DEVNULL,
-                                text=True, start_new_session=True)
-        try:
-            _, err = proc.communicate(timeout=timeout)
-        except BaseException:
-            proc.send_signal(signal.SIGTERM)
+        errors = Path(tmp) / "stderr"  # a file, not a pipe: nothing blocks while the swarm stops
+        with errors.open("w") as err_file:
+            proc = subprocess.Popen(formation_run(path, out, *flags), stdout=subprocess.DEVNULL, stderr=err_file,
+                                    stdin=subprocess.DEVNULL, start_new_session=True)
             try:
-                proc.communicate(timeout=STOP_GRACE)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.communicate()
-            raise
+                proc.wait(timeout=timeout)
+            except BaseException:
+                stop_processes([proc], STOP_GRACE)
+                raise
+        err = errors.read_text(errors="replace")
     if proc.returncode == 2:
         lines = err.strip().splitlines()
         raise ScenarioError(lines[-1].removeprefix("error: ") if lines else f"{path}: refused by formation run")

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import io
 import shutil
-import signal
 import socket
 import subprocess
 import sys
@@ -22,6 +21,7 @@ import uuid
 from pathlib import Path
 from typing import Callable
 
+from bus.lifecycle import stop_processes
 from experiments.spec import PlannedRun
 from experiments.sweeping import STOP_GRACE
 
@@ -52,12 +52,7 @@ def run_task(name: str, text: str, stop_event: str) -> dict:
                         break
                     except subprocess.TimeoutExpired:
                         if stop.is_set():
-                            proc.send_signal(signal.SIGTERM)
-                            try:
-                                proc.wait(STOP_GRACE)
-                            except subprocess.TimeoutExpired:
-                                proc.kill()
-                                proc.wait()
+                            stop_processes([proc], STOP_GRACE)
                             break
             finally:
                 if proc.poll() is None:

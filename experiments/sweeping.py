@@ -18,7 +18,6 @@ import importlib.metadata
 import json
 import os
 import shutil
-import signal
 import subprocess
 import sys
 import time
@@ -27,6 +26,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
 
+from bus.lifecycle import stop_processes
 from experiments import results
 from experiments.spec import PlannedRun, Spec, SpecError, expand, load_spec
 from scenario import loads
@@ -189,16 +189,7 @@ def formation_run(scenario_file: Path, run_dir: Path, *flags: str) -> list[str]:
 def _stop(procs: list[subprocess.Popen]) -> None:
     """SIGTERM each `formation run` (it stops its swarm and writes an interrupted summary),
     SIGKILL what is left after STOP_GRACE."""
-    for p in procs:
-        if p.poll() is None:
-            p.send_signal(signal.SIGTERM)
-    deadline = time.monotonic() + STOP_GRACE
-    for p in procs:
-        try:
-            p.wait(max(0.1, deadline - time.monotonic()))
-        except subprocess.TimeoutExpired:
-            p.kill()
-            p.wait()
+    stop_processes(procs, STOP_GRACE)
 
 
 def run_local(sw: Sweep, todo: list[PlannedRun], jobs: int, progress: Progress,

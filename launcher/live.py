@@ -22,7 +22,6 @@ the parent-death signal and then runs the binary).
 from __future__ import annotations
 
 import os
-import signal
 import socket
 import subprocess
 import sys
@@ -32,6 +31,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TextIO
 
+from bus.lifecycle import stop_processes
 from bus.session import free_port
 from launcher.rundir import UserError
 
@@ -106,14 +106,8 @@ class LiveView:
         if stream is not None and v is not None and v.poll() not in (None, 0):
             where = f" (see {run_dir / LOG_FILE})" if run_dir is not None else ""
             stream.write(f"warning: the viewer exited with code {v.returncode}{where}; the run went on without it\n")
-        p = self.proxy
-        if p is not None and p.poll() is None:
-            p.send_signal(signal.SIGTERM)
-            try:
-                p.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                p.kill()
-                p.wait()
+        if self.proxy is not None:
+            stop_processes([self.proxy], 10.0)
 
 
 def _listening(port: int) -> bool:

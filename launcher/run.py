@@ -24,6 +24,7 @@ import zenoh
 
 import recording
 from bus import access, keys, wire
+from bus.lifecycle import stop_processes
 from bus.session import free_tcp_endpoint, router_config, unix_endpoint
 from core.disagreement import summarize as agreement_summary
 from launcher.fault import FaultActions
@@ -347,20 +348,8 @@ def _write_run_json(run_dir: Path, sc, run_id: str, listen: list[str], children:
 def _stop_all(children: list[Child]) -> None:
     """SIGTERM whatever still runs, wait up to GRACE, then SIGKILL. Never by name: by pid."""
     running = [c for c in children if c.poll() is None]
-    for c in running:
-        try:
-            c.proc.send_signal(signal.SIGTERM)
-            c.stopped_by = "SIGTERM"
-        except ProcessLookupError:
-            pass
-    deadline = time.monotonic() + GRACE
-    for c in running:
-        try:
-            c.proc.wait(timeout=max(0.0, deadline - time.monotonic()))
-        except subprocess.TimeoutExpired:
-            c.proc.kill()
-            c.stopped_by = "SIGKILL"
-            c.proc.wait()
+    for c, how in zip(running, stop_processes([c.proc for c in running], GRACE)):
+        c.stopped_by = how or c.stopped_by
         c.returncode = c.proc.returncode
 
 

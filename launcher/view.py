@@ -20,6 +20,7 @@ import time
 from pathlib import Path
 
 import recording
+from bus.lifecycle import stop_processes
 from bus.session import free_port
 from launcher.rundir import UserError, read_run
 
@@ -103,12 +104,7 @@ def screenshot(run_dir: Path, out: Path, at: float | None = None, timeout: float
             png = _settled(client, viewer, log, time.monotonic() + timeout, world)
             out.write_bytes(client.take_screenshot() if live else png)
         finally:
-            viewer.terminate()
-            try:
-                viewer.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                viewer.kill()
-                viewer.wait()
+            stop_processes([viewer], 10.0)
             log.close()
     return out
 
