@@ -66,11 +66,12 @@ def kill_run(run_dir: Path) -> None:
 
 
 class Launcher:
-    """`python -m launcher ARGS` as a child of the test, stopped by pid at the end."""
+    """`python -m launcher ARGS` as a child of the test (through `prefix`, e.g. `ip netns
+    exec NS`), stopped by pid at the end with the run in `run_dir`."""
 
-    def __init__(self, args: list[str], run_dir: Path):
+    def __init__(self, args: list[str], run_dir: Path, prefix: list[str] = ()):
         self.run_dir = run_dir
-        self.proc = subprocess.Popen([sys.executable, "-m", "launcher", *args], cwd=ROOT,
+        self.proc = subprocess.Popen([*prefix, sys.executable, "-m", "launcher", *args], cwd=ROOT,
                                      stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
     def wait(self, timeout: float) -> subprocess.CompletedProcess:

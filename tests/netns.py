@@ -18,7 +18,7 @@ import sys
 import time
 from pathlib import Path
 
-from tests.conftest import ROOT, pid_alive
+from tests.conftest import ROOT, Launcher, pid_alive
 
 PORT = 7447  # every router's port; each namespace has its own ports
 
@@ -142,25 +142,11 @@ class HostDaemon:
         return self.proc.returncode
 
 
-class NsLauncher:
+class NsLauncher(Launcher):
     """`formation run …` in the launcher's namespace, a child of the test."""
 
     def __init__(self, net: Net, args: list[str], run_dir: Path):
-        self.run_dir = run_dir
-        self.proc = subprocess.Popen([*net.exec_prefix(net.launcher_ns), sys.executable, "-m", "launcher", *args],
-                                     cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-
-    def wait(self, timeout: float) -> subprocess.CompletedProcess:
-        out, err = self.proc.communicate(timeout=timeout)
-        return subprocess.CompletedProcess(self.proc.args, self.proc.returncode, out, err)
-
-    def cleanup(self) -> None:
-        if self.proc.poll() is None:
-            self.proc.kill()
-            self.proc.wait()
-        for stream in (self.proc.stdout, self.proc.stderr):
-            if stream:
-                stream.close()
+        super().__init__(args, run_dir, prefix=net.exec_prefix(net.launcher_ns))
 
 
 def wait_until(predicate, timeout: float, what: str) -> None:

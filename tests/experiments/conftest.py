@@ -3,17 +3,17 @@ of d, two repeats, jittered starts, two swarms at once."""
 
 from __future__ import annotations
 
+import json
 import os
 import signal
 import subprocess
-import sys
 from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
 
 from experiments.results import read_csv
-from tests.conftest import ROOT, SCENARIOS, kill_run, variant
+from tests.conftest import SCENARIOS, Launcher, kill_run, variant
 
 SPEC = """[sweep]
 scenario = "fig4.toml"
@@ -28,28 +28,23 @@ start = 0.02
 """
 
 
-class SweepProc:
+class SweepProc(Launcher):
     """`formation sweep ARGS` as a child of the test (through `prefix`, e.g. a namespace),
     stopped by pid at the end with every run it started."""
 
     def __init__(self, args: list[str], out: Path, prefix: list[str] = ()):
+        super().__init__(["sweep", *map(str, args), "--out", str(out)], out, prefix)
         self.out = out
-        self.proc = subprocess.Popen([*prefix, sys.executable, "-m", "launcher", "sweep", *map(str, args),
-                                      "--out", str(out)], cwd=ROOT, stdout=subprocess.PIPE,
-                                     stderr=subprocess.PIPE, text=True)
 
     def wait(self, timeout: float = 300) -> subprocess.CompletedProcess:
-        out, err = self.proc.communicate(timeout=timeout)
-        return subprocess.CompletedProcess(self.proc.args, self.proc.returncode, out, err)
+        return super().wait(timeout)
 
     def cleanup(self) -> None:
-        if self.proc.poll() is None:
-            self.proc.kill()
-            self.proc.wait()
+        super().cleanup()
         for run_dir in (self.out / "runs").glob("*"):
             kill_run(run_dir)
-            try:
-                pid = int(__import__("json").loads((run_dir / "run.json").read_text())["launcher_pid"])
+            try:  # the runs' launchers are the sweep's children, not the test's
+                pid = int(json.loads((run_dir / "run.json").read_text())["launcher_pid"])
                 if b"launcher" in Path(f"/proc/{pid}/cmdline").read_bytes():
                     os.kill(pid, signal.SIGKILL)
             except (OSError, ValueError, KeyError):
