@@ -2,66 +2,14 @@
 joins an older instance late and starts its own in the same step, a delayed round value in
 lockstep, and the announcements that let an agent left behind catch up."""
 
-import dataclasses
 import time
 
 import numpy as np
-import pytest
 
-from agents.node import Agent
-from agents.record import AgentRecorder
 from bus import keys, wire
-from bus.faults import DelayLine
-from core import step as agent_step
-from scenario import Fault, load
-from tests.conftest import SCENARIOS
-
-SC = load(SCENARIOS / "algorithm1-path6.toml")  # communication graph: the path 1-2-...-6
-ME, LEFT, RIGHT = 3, 2, 4
-
-
-class _Sample:
-    def __init__(self, key: str, payload: bytes):
-        self.key_expr, self.payload, self.kind = key, self, None
-        self._bytes = payload
-
-    def to_bytes(self):
-        return self._bytes
-
-
-class _Pub:
-    def __init__(self, cls):
-        self.cls, self.sent = cls, []
-
-    def put(self, payload):
-        self.sent.append(wire.decode(payload, self.cls, SC.run.dim, keys.sender_name(ME)))
-
-
-def _agent(tmp_path, mode="lockstep", faults=()):
-    sc = dataclasses.replace(SC, faults=tuple(faults))
-    a = Agent(sc, ME, "r", tmp_path, 5.0, mode=mode)
-    a.rec = AgentRecorder(tmp_path / "a.rrd", "r", ME, SC.run.dim, a.params.neighbours, SC.run.dt)
-    a.state = agent_step.initial_state(a.params, {j: SC.agent(j).offset for j in a.params.neighbours})
-    a.commands = []
-    a.cmd_line = DelayLine(a.commands.append)
-    a.round_pub = _Pub(wire.Round)
-    if hasattr(wire, "Agreed"):
-        a.agreed_pub = _Pub(wire.Agreed)
-    return a
-
-
-def _sensing(step: int, passage: bool = False) -> bytes:
-    none = np.zeros((0, SC.run.dim))
-    nb = SC.agent_params(ME).neighbours
-    passages = np.array([[0, 1.0, 0.0, 1.0, 0.0, 1.0, SC.passages[0].width, 0.0]]) if passage else np.zeros((0, 8))
-    return wire.encode(wire.Sensing("world", step + 1, step * SC.run.dt, step, nb, np.ones((len(nb), SC.run.dim)),
-                                    (), none, none, none, np.zeros(0), none, passages))
-
-
-def _round(sender: int, instance: int, round_: int, value=(2.4, 0.0)) -> _Sample:
-    """A round value the scenario's passage implies: any other is refused (issue 29)."""
-    msg = wire.Round(keys.sender_name(sender), 1, instance * SC.run.dt, instance, round_, *value)
-    return _Sample(keys.round_("r", sender), wire.encode(msg))
+from scenario import Fault
+from tests.agents.one_agent import LEFT, ME, RIGHT, SC, Sample, make_agent as _agent, round_value as _round, \
+    sensing as _sensing
 
 
 def test_an_agent_that_joins_an_older_instance_late_and_starts_its_own_in_that_step_goes_on(tmp_path):
@@ -95,9 +43,9 @@ def test_an_agent_that_joins_an_older_instance_late_and_starts_its_own_in_that_s
         agent.rec.close()
 
 
-def _agreed_msg(sender: int, step: int, instance: int, value) -> _Sample:
+def _agreed_msg(sender: int, step: int, instance: int, value) -> Sample:
     msg = wire.Agreed(keys.sender_name(sender), 1, step * SC.run.dt, step, instance, *value)
-    return _Sample(keys.agreed("r", sender), wire.encode(msg))
+    return Sample(keys.agreed("r", sender), wire.encode(msg))
 
 
 def test_an_agent_that_missed_an_instance_adopts_a_neighbours_result_from_its_next_step(tmp_path):

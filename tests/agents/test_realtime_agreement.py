@@ -5,66 +5,18 @@ never answers ends after ROUND_TIMEOUT even while sensing comes every step. (In 
 neighbour already past the instance's step never joined, and the round's timeout was
 only looked at when no sensing was waiting.)"""
 
-import numpy as np
 import pytest
 
 from agents import protocol
-from agents.node import Agent
-from agents.record import AgentRecorder
-from bus import keys, wire
-from bus.faults import DelayLine
-from core import step as agent_step
-from scenario import load
-from tests.conftest import SCENARIOS
-
-SC = load(SCENARIOS / "algorithm1-path6.toml")  # communication graph: the path 1-2-...-6
-ME, LEFT, RIGHT = 3, 2, 4
-
-
-class _Sample:
-    def __init__(self, key: str, payload: bytes):
-        self.key_expr, self.payload, self.kind = key, self, None
-        self._bytes = payload
-
-    def to_bytes(self):
-        return self._bytes
-
-
-class _Pub:
-    def __init__(self):
-        self.sent = []
-
-    def put(self, payload):
-        self.sent.append(wire.decode(payload, wire.Round, SC.run.dim, keys.sender_name(ME)))
+from bus import wire
+from tests.agents.one_agent import LEFT, RIGHT, SC, make_agent, round_value as _round, sensing as _sensing
 
 
 @pytest.fixture
 def agent(request, tmp_path):
-    a = Agent(SC, ME, "r", tmp_path, 5.0, mode=request.param)
-    a.rec = AgentRecorder(tmp_path / "a.rrd", "r", ME, SC.run.dim, a.params.neighbours, SC.run.dt)
-    a.state = agent_step.initial_state(a.params, {j: SC.agent(j).offset for j in a.params.neighbours})
-    a.commands = []
-    a.cmd_line = DelayLine(a.commands.append)
-    a.round_pub = _Pub()
+    a = make_agent(tmp_path, request.param)
     yield a
     a.rec.close()
-
-
-def _sensing(step: int, passage: bool = False) -> bytes:
-    """Sensing of `step`; with `passage`, a narrow passage 1 m ahead (the agent would
-    start an agreement of its own)."""
-    none = np.zeros((0, SC.run.dim))
-    nb = SC.agent_params(ME).neighbours
-    passages = np.array([[0, 1.0, 0.0, 1.0, 0.0, 1.0, SC.passages[0].width, 0.0]]) if passage else np.zeros((0, 8))
-    return wire.encode(wire.Sensing("world", step + 1, step * SC.run.dt, step, nb, np.ones((len(nb), SC.run.dim)),
-                                    (), none, none, none, np.zeros(0), none, passages))
-
-
-def _round(sender: int, instance: int, round_: int, value=(2.4, 0.0)) -> _Sample:
-    """A neighbour's round value: one the scenario's passage implies (σ = 2 ||δ_j|| / (2.9 - 2d)),
-    as any other is refused (`Scenario.agreement_pairs`)."""
-    msg = wire.Round(keys.sender_name(sender), 1, instance * SC.run.dt, instance, round_, *value)
-    return _Sample(keys.round_("r", sender), wire.encode(msg))
 
 
 def _step_commands(agent) -> list[int]:
