@@ -112,28 +112,31 @@ class SessionGuard:
         open_inodes = {inode for _, inode, _ in held}
         self.known = {pid: inode for pid, inode in self.known.items() if inode in open_inodes}
         for pid, inode, s in held:
-            try:
+            with s:
                 if not (_parent(pid) == self.fork_server and self.known.setdefault(pid, inode) == inode):
-                    s.shutdown(socket.SHUT_RDWR)
-                    self.closed["unix"] += 1
-            except OSError:
-                pass
-            finally:
-                s.close()
+                    self._end(s, "unix")
 
     def _close_inet(self, local: tuple[str, int] | None, peer: tuple[str, int] | None) -> None:
         if local is None or peer is None:
             return
         for _fd, s in _sockets():
-            try:
-                if s.family in (socket.AF_INET, socket.AF_INET6) and s.getsockname()[:2] == local \
-                        and s.getpeername()[:2] == peer:
-                    s.shutdown(socket.SHUT_RDWR)
-                    self.closed["zid"] += 1
-            except OSError:
-                pass
-            finally:
-                s.close()
+            with s:
+                try:
+                    ours = s.family in (socket.AF_INET, socket.AF_INET6) and s.getsockname()[:2] == local \
+                        and s.getpeername()[:2] == peer
+                except OSError:  # not connected (a listener), or gone
+                    ours = False
+                if ours:
+                    self._end(s, "zid")
+
+    def _end(self, s: socket.socket, why: str) -> None:
+        """End the session on the router's socket that `s` duplicates (shutting it down
+        reaches the router's descriptor too; closing `s` alone would not), counted by `why`."""
+        try:
+            s.shutdown(socket.SHUT_RDWR)
+            self.closed[why] += 1
+        except OSError:  # it closed meanwhile
+            pass
 
     def close(self) -> None:
         self.listener.undeclare()
