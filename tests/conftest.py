@@ -119,6 +119,16 @@ def run_scenario(scenario: Path, run_dir: Path, *extra: str, timeout: float = 24
         lz.cleanup()
 
 
+@pytest.fixture(scope="session")
+def readme_run(tmp_path_factory) -> tuple[Path, subprocess.CompletedProcess]:
+    """The README's first command, `formation run scenarios/paper-fig4.toml`, run once for
+    every test that only reads its finished folder (none may write into it)."""
+    run_dir = tmp_path_factory.mktemp("paper-fig4")
+    out = run_scenario(SCENARIOS / "paper-fig4.toml", run_dir)
+    assert out.returncode == 0, out.stderr
+    return run_dir, out
+
+
 def variant(src: Path, dst: Path, **replace: str) -> Path:
     """A copy of a scenario file with `key = value` lines replaced (first match each)."""
     lines = src.read_text().splitlines()

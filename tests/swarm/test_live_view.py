@@ -194,17 +194,16 @@ def test_a_viewer_that_cannot_open_changes_nothing_for_the_run(tmp_path):
 
 
 @needs_vulkan
-def test_a_finished_runs_screenshot_is_made_once_its_recording_has_loaded(tmp_path):
+def test_a_finished_runs_screenshot_is_made_once_its_recording_has_loaded(tmp_path, readme_run):
     """`formation view DIR --screenshot FILE --time T` as it made docs/img/viewer-fig4.png,
     on the README's run: 10 MB, whose views draw "Loading…" for a while after the cursor
     moves; on a 2 s run's recording a picture taken too early showed the agents all the same."""
-    run = run_scenario(SCENARIOS / "paper-fig4.toml", tmp_path / "run", "--listen", free_tcp_endpoint())
-    assert run.returncode == 0, run.stderr
+    run_dir, _ = readme_run
     shot = tmp_path / "shot.png"
     xdg = tmp_path / "xdg"
     xdg.mkdir(mode=0o700)
     env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY", "WAYLAND_SOCKET")}
-    view = subprocess.run([sys.executable, "-m", "launcher", "view", str(tmp_path / "run"), "--screenshot", str(shot),
+    view = subprocess.run([sys.executable, "-m", "launcher", "view", str(run_dir), "--screenshot", str(shot),
                            "--time", "10"], cwd=ROOT, env={**env, "XDG_RUNTIME_DIR": str(xdg)},
                           capture_output=True, text=True, timeout=240)
     assert view.returncode == 0, view.stderr[-2000:]

@@ -30,8 +30,8 @@ def fig3(tmp_path_factory):
 
 
 @pytest.fixture(scope="module")
-def fig4(tmp_path_factory):
-    return _run(tmp_path_factory, "paper-fig4")
+def fig4(readme_run):
+    return readme_run
 
 
 def _min_distance_series(tr):
