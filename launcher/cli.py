@@ -41,6 +41,18 @@ def _warn(sc) -> None:
 
 
 def _cmd_run(a: argparse.Namespace) -> int:
+    from launcher.spawn import ForkServer
+
+    # First: the children's imports (numpy, zenoh, rerun: about a second) run beside this
+    # process's own and its checks. `launch` closes it; so does a mistake found before.
+    spawner = ForkServer()
+    try:
+        return _run(a, spawner)
+    finally:
+        spawner.close()
+
+
+def _run(a: argparse.Namespace, spawner) -> int:
     from bus.session import check_endpoint
     from launcher.live import LiveView
     from launcher.placement import parse_places
@@ -79,7 +91,7 @@ def _cmd_run(a: argparse.Namespace) -> int:
         _need_rclpy(f"{a.scenario}: [world] kind = \"ros2\"")
     live = LiveView(view=a.view, serve=a.serve) if a.view or a.serve is not None else None
     return launch(sc, out, opts, listen=a.listen, connect=a.connect or [], live=live, tls_keys=a.keys,
-                  places=places, ros2=a.ros2)
+                  places=places, ros2=a.ros2, spawner=spawner)
 
 
 def _need_rclpy(what: str) -> None:

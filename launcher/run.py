@@ -117,24 +117,30 @@ class Progress:
 
 def launch(scenario, run_dir: Path, opts: RunOptions = RunOptions(), listen: list[str] | None = None,
            connect: list[str] = (), stream: TextIO = sys.stderr, live: LiveView | None = None,
-           tls_keys: Path | None = None, places: dict[str, tuple[int, ...]] | None = None, ros2: bool = False) -> int:
+           tls_keys: Path | None = None, places: dict[str, tuple[int, ...]] | None = None, ros2: bool = False,
+           spawner: ForkServer | None = None) -> int:
     """Run the scenario (already at `opts.rate`) as a distributed swarm; returns the exit
     code for the CLI. With `live`, every process also streams to a live view. `places`
     ({host: agent ids}, launcher/placement.py) puts agents on `formation host` daemons. With
     `ros2`, a ROS 2 bridge (`formation bridge ros2`) joins the run too, forked as a child of its
-    own that no step waits for (DIR/bridge.log)."""
+    own that no step waits for (DIR/bridge.log). `spawner`: a fork server started already
+    (`formation run` starts it first, so that the children's imports run beside its own);
+    it is closed here either way."""
     # Every file of the run (the children's and rerun's too) is 0640 at most, whatever
     # the user's umask; the folder itself is 0700 (prepare_out).
     umask = os.umask(RUN_UMASK)
+    spawner = spawner or ForkServer()  # it imports while the run folder is set up and the router opens
     try:
-        return _launch(scenario, Path(run_dir), opts, listen, connect, stream, live, tls_keys, places, ros2)
+        return _launch(scenario, Path(run_dir), opts, listen, connect, stream, live, tls_keys, places, ros2,
+                       spawner)
     finally:
+        spawner.close()
         os.umask(umask)
 
 
 def _launch(sc, run_dir: Path, opts: RunOptions, listen: list[str] | None, connect, stream: TextIO,
             live: LiveView | None, tls_keys: Path | None, places: dict[str, tuple[int, ...]] | None,
-            ros2: bool) -> int:
+            ros2: bool, spawner: ForkServer) -> int:
     prepare_out(run_dir)  # UserError (exit 2) for a folder that is not the user's own, or not an earlier run's
     scenario_path = run_dir / SCENARIO_FILE
     text = dumps(sc)
@@ -181,7 +187,6 @@ def _launch(sc, run_dir: Path, opts: RunOptions, listen: list[str] | None, conne
         socket_dir = Path(tempfile.mkdtemp(prefix="formation-"))
         local = unix_endpoint(socket_dir)
     endpoint = local or listen[0]
-    spawner = ForkServer()  # it imports while the router opens and the hosts answer
     sessions_closed: dict[str, int] = {}
     live_info["fork_server"] = spawner.pid  # the children's parent
     try:

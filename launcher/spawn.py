@@ -42,6 +42,7 @@ import setproctitle
 
 from bus.access import open_file
 from bus.lifecycle import die_with_launcher
+from launcher.rundir import RUN_UMASK
 from scenario import laws
 
 # What the children import (not their __main__ modules: runpy runs those afresh, and warns
@@ -108,14 +109,15 @@ class ForkServer:
         self.proc = subprocess.Popen(
             [sys.executable, "-P", "-m", "launcher.spawn", str(theirs.fileno()), str(os.getpid()), *preload],
             pass_fds=[theirs.fileno()], stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
-            start_new_session=True, env={**os.environ, **SERVER_ENV})  # a Ctrl-C reaches the launcher only
+            start_new_session=True, env={**os.environ, **SERVER_ENV},  # a Ctrl-C reaches the launcher only
+            umask=RUN_UMASK)  # its children's files: a run's, whenever the server was started
         theirs.close()
         self.pid = self.proc.pid  # the children's parent: their --launcher-pid
         self.children: dict[int, ForkedProc] = {}
         self.pending: list[str] = []  # the command of the start request waiting for its answer
         self.replies: queue.Queue[ForkedProc | str | None] = queue.Queue()
         self.ready = threading.Event()
-        self.gone = False
+        self.gone = self.closed = False
         self.send_lock, self.start_lock = threading.Lock(), threading.Lock()
         self.reader = threading.Thread(target=self._read, name="fork-server", daemon=True)
         self.reader.start()
@@ -148,7 +150,11 @@ class ForkServer:
 
     def close(self) -> None:
         """Let the server exit (a child still running then gets SIGTERM, bus.lifecycle);
-        one still importing has no child and is killed (a run that failed early)."""
+        one still importing has no child and is killed (a run that failed early). Once is
+        enough; a second call does nothing."""
+        if self.closed:
+            return
+        self.closed = True
         if not self.ready.is_set():
             self.proc.kill()
         try:
