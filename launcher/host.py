@@ -29,6 +29,7 @@ router. It links to the daemon's router through a unix socket in the daemon's 07
 from __future__ import annotations
 
 import argparse
+import contextlib
 import hashlib
 import json
 import os
@@ -48,10 +49,11 @@ from pathlib import Path
 import zenoh
 
 from bus import access, keys, wire
-from bus.session import UNIX_PATH_MAX, check_endpoint, free_tcp_endpoint, publisher, router_config, unix_endpoint
+from bus.session import UNIX_PATH_MAX, check_endpoint, publisher, router_config, unix_endpoint
 from bus.access import Credential, authenticate, host_user, private_dir, write_private
 from bus.tls import link_keys, use_tls
 from launcher.rundir import RUN_UMASK
+from launcher.sessions import SessionGuard
 from launcher.spawn import ForkedProc, ForkServer
 from scenario import ScenarioError, laws, loads
 from scenario.modes import AGENT_OPTIONS, RunOptions, option_flags
@@ -72,12 +74,24 @@ LINK_WAIT = 5.0  # s for a run's router to link to the daemon's
 
 def relay_endpoint(work: Path) -> str:
     """Where the daemon's router listens for its runs' routers: a unix socket in its 0700
-    secrets folder (ValueError if `work` makes the path too long for one)."""
+    secrets folder (ValueError if `work` makes the path too long for one, or for a run's)."""
     endpoint = unix_endpoint(Path(work) / SECRETS, RELAY_SOCKET)
-    if endpoint is None:
-        raise ValueError(f"--work {work}: too long for the unix socket {Path(work).resolve() / SECRETS / RELAY_SOCKET} "
+    longest = max(RELAY_SOCKET, _run_socket("x"), key=len)
+    if endpoint is None or unix_endpoint(Path(work) / SECRETS, longest) is None:
+        raise ValueError(f"--work {work}: too long for the unix socket {Path(work).resolve() / SECRETS / longest} "
                          f"(at most {UNIX_PATH_MAX} bytes)")
     return endpoint
+
+
+def _run_socket(run: str) -> str:
+    return f"run-{hashlib.sha256(run.encode()).hexdigest()[:12]}.sock"  # one length for every run id
+
+
+def run_endpoint(work: Path, run: str) -> str:
+    """Where a run's own router listens for the run's agents on this host: a unix socket in
+    the daemon's 0700 secrets folder, so that only this user reaches it, and the session
+    guard can tell the daemon's children from anyone else by pid (launcher/sessions.py)."""
+    return unix_endpoint(Path(work) / SECRETS, _run_socket(run))
 
 
 def relay_credential(work: Path) -> Credential:
@@ -108,6 +122,7 @@ class HostedRun:
     launcher_gone: bool = False
     router: zenoh.Session | None = None  # the run's own router, its agents' only endpoint
     endpoint: str = ""
+    guard: SessionGuard | None = None  # of that router's sessions
 
     def running(self) -> list[Proc]:
         return [p for p in self.procs.values() if p.popen.poll() is None]
@@ -234,10 +249,13 @@ class Host:
         """The run's own router: fresh credentials for each of its agents, the run's rules
         (`bus.access`, as on the launcher's router), a link to this daemon's router, which
         it lets carry the run. OSError if it does not open or link."""
+        endpoint = run_endpoint(self.work, hosted.run)
+        if endpoint is None:  # `formation host` checked the length (relay_endpoint)
+            raise OSError(f"run {hosted.run}: --work {self.work}: too long for a unix socket")
+        private_dir(self.work / SECRETS)
         dictionary = access.write_credentials(hosted.folder, {
             u: access.new_credential(u) for u in map(access.agent_user, sc.ids)})
         relay = str(session.info.zid())
-        endpoint = free_tcp_endpoint()
         conf = router_config([endpoint], [self.endpoint])
         conf.insert_json5("scouting/gossip/enabled", "false")  # it links to the relay and to nothing else
         conf.insert_json5("scouting/delay", "0")  # zenoh.open waits 0.5 s for scouting: that link is waited for below
@@ -257,12 +275,23 @@ class Host:
                 raise OSError(f"run {hosted.run}: its router did not link to the host's within {LINK_WAIT:g} s")
             time.sleep(0.01)
         hosted.router, hosted.endpoint = router, endpoint
+        # One session per process this daemon's fork server forked, as on the launcher's router;
+        # it listens on nothing else (its link to the daemon's router is its own, outgoing).
+        if self.spawner is not None:
+            hosted.guard = SessionGuard(router, endpoint.split("/", 1)[1], self.spawner.pid, {})
 
     def _close_router(self, hosted: HostedRun) -> None:
+        if hosted.guard is not None:
+            hosted.guard.close()
+            if any(hosted.guard.closed.values()):
+                log.warning("%s: run %s: sessions closed on its router: %s", self.name, hosted.run, hosted.guard.closed)
+            hosted.guard = None
         if hosted.router is not None:
             hosted.router.close()
             hosted.router = None
         access.remove_credentials(hosted.folder)
+        with contextlib.suppress(OSError):
+            os.unlink(hosted.endpoint.split("/", 1)[1])
 
     def send_signal(self, msg: wire.HostSignal) -> list[bytes]:
         hosted = self.runs.get(msg.run)

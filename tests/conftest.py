@@ -12,6 +12,7 @@ import os
 import signal
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -127,6 +128,26 @@ def readme_run(tmp_path_factory) -> tuple[Path, subprocess.CompletedProcess]:
     out = run_scenario(SCENARIOS / "paper-fig4.toml", run_dir)
     assert out.returncode == 0, out.stderr
     return run_dir, out
+
+
+def grab_session(endpoint: list[str], cred) -> tuple[object, threading.Event, object]:
+    """A zenoh session with credential `cred` under a zid of nobody's (an insider's), an
+    event set when the router closes it, and the listener that sets it (keep it
+    referenced). Closed before it opened: None for the session, the event set."""
+    import zenoh
+
+    from bus import access
+    from bus.session import client_config
+
+    closed = threading.Event()
+    try:
+        session = zenoh.open(access.authenticate(client_config(endpoint), cred))
+    except zenoh.ZError:
+        closed.set()
+        return None, closed, None
+    listener = session.info.declare_transport_events_listener(
+        lambda e: closed.set() if e.kind == zenoh.SampleKind.DELETE else None)
+    return session, closed, listener
 
 
 def variant(src: Path, dst: Path, **replace: str) -> Path:

@@ -30,7 +30,7 @@ import zenoh
 from bus import access, keys
 from bus.session import client_config
 from launcher.verdict import DEGRADED_EXIT
-from tests.conftest import ROOT, SCENARIOS, variant
+from tests.conftest import ROOT, SCENARIOS, grab_session, variant
 
 NOBODY = 65534
 KILL_3 = '\n[[fault]]\nat = {at}\nduration = 0.2\nkind = "kill"\nagent = 3\nrestart = true\n'
@@ -125,20 +125,6 @@ def test_at_umask_000_the_run_is_the_users_alone_and_a_swapped_scenario_is_refus
     assert not (run_dir / access.SECRETS_DIR).exists()
 
 
-def _grab(endpoint, cred) -> tuple[zenoh.Session | None, threading.Event, object]:
-    """A session with `cred` under a zid of nobody's, an event set when the router closes
-    it, and the listener that sets it (keep it referenced). Closed before it opened: None."""
-    closed = threading.Event()
-    try:
-        session = zenoh.open(access.authenticate(client_config(endpoint), cred))
-    except zenoh.ZError:
-        closed.set()
-        return None, closed, None
-    listener = session.info.declare_transport_events_listener(
-        lambda e: closed.set() if e.kind == zenoh.SampleKind.DELETE else None)
-    return session, closed, listener
-
-
 def test_an_insider_neither_starves_the_router_nor_hides_a_death(tmp_path, launcher):
     path = variant(SCENARIOS / "paper-fig4.toml", tmp_path / "insider.toml", duration="60.0")
     run_dir = tmp_path / "run"
@@ -155,7 +141,7 @@ def test_an_insider_neither_starves_the_router_nor_hides_a_death(tmp_path, launc
         # over the run's unix socket, each taken again as soon as it is closed (a zenoh
         # client would reconnect by itself, as fast as it can: here at most every 50 ms).
         while not stop.is_set():
-            held = [_grab(e, cred) for e in [router] * 17 + [unix] * 3]
+            held = [grab_session(e, cred) for e in [router] * 17 + [unix] * 3]
             for session, closed, listener in held:
                 assert closed.wait(10), "a session beyond agent 3's quota stayed open"
                 if session is not None:

@@ -16,11 +16,12 @@ import numpy as np
 import pytest
 
 import recording
+from bus import access
 from core.reference import run_reference
 from launcher.verdict import DEGRADED_EXIT
 from recording.read import read_text_log, read_trajectories
 from scenario import load
-from tests.conftest import ROOT, SCENARIOS, pid_alive, run_pids, variant
+from tests.conftest import ROOT, SCENARIOS, grab_session, pid_alive, run_pids, variant
 from tests.netns import PORT, HostDaemon, Net, NsLauncher, can_make_namespaces, wait_until
 
 pytestmark = pytest.mark.skipif(can_make_namespaces() is not None, reason=str(can_make_namespaces()))
@@ -153,6 +154,34 @@ def test_three_namespaces_give_the_single_host_trajectories(tmp_path, hosts, sta
     assert not _only_daemons_left(hosts)
     assert "released" in hosts.daemons["a"].log()  # the host keeps nothing of a finished run
     assert [p.name for p in (hosts.work / "work-a").iterdir()] == ["secrets"]  # the relay socket and its dictionary only
+    assert not list((hosts.work / "work-a" / "secrets").glob("run-*.sock"))  # the run's router's socket is gone
+
+
+def test_a_hosts_run_router_holds_its_agents_and_closes_anyone_else_with_their_credentials(tmp_path, hosts, started):
+    """The run's router on host a is a unix socket in the daemon's 0700 secrets folder, and
+    its session guard keeps one session per process the daemon's fork server forked: a
+    session opened with agent 2's own credential from elsewhere is closed, agent 2 is not."""
+    lz, run_dir = _stepping(tmp_path, hosts, started, "60.0", "--place", "a=2")
+    run = json.loads((run_dir / "run.json").read_text())["run_id"]
+    secrets = hosts.work / "work-a" / "secrets"
+    (sock,) = secrets.glob("run-*.sock")
+    assert secrets.stat().st_mode & 0o777 == 0o700
+    cred = access.read_credential(access.credential_path(hosts.work / "work-a" / run, "agent-2"))
+    grabbed = [grab_session([f"unixsock-stream/{sock}"], cred) for _ in range(3)]
+    try:
+        for _session, closed, _listener in grabbed:
+            assert closed.wait(10), "a session beyond agent 2's own process stayed open"
+    finally:  # an open session would hold the test process at its exit
+        for session, _closed, _listener in grabbed:
+            if session is not None:
+                session.close()
+    time.sleep(0.5)
+    lz.proc.send_signal(signal.SIGINT)
+    out = lz.wait(60)
+    assert out.returncode == 130, out.stderr[-3000:]
+    summary = json.loads((run_dir / "summary.json").read_text())
+    assert summary["faults"]["deaths"] == 0 and summary["status"] == "interrupted", summary["faults"]
+    assert "sessions closed on its router" in hosts.daemons["a"].log()
 
 
 def test_a_link_cut_and_a_kill_fault_on_other_hosts_are_survived(tmp_path, hosts, started):

@@ -13,8 +13,10 @@ import stat
 import subprocess
 import sys
 import threading
+import time
 from pathlib import Path
 
+import msgpack
 import numpy as np
 import zenoh
 
@@ -133,13 +135,54 @@ def _every_key(rid, sc) -> list[str]:
             + [keys.progress(rid), keys.faults(rid), keys.control_fault(rid), keys.control_stop(rid)])
 
 
+def _leaks(samples, sc, tr, me: int = 3) -> list[tuple[str, str, str]]:
+    """The samples agent `me`'s share does not explain, judged by what each message is, not
+    by the key it came under (zenoh can deliver under a wrong key when sessions churn:
+    docs/security.md): the world's sensing of `me` (its relative positions are `me`'s at
+    that step of the recorded trajectories), the world's fault notices and stops, and what
+    the neighbours `me` senses or talks to send it."""
+    name = keys.sender_name
+    others = ({("status", name(j)) for j in sc.out_neighbours(me)} | {("evasion", name(j)) for j in sc.out_neighbours(me)}
+              | {(t, name(j)) for j in sc.comm_neighbours(me) for t in ("round", "agreed")}
+              | {("ack", name(j)) for j in sc.in_neighbours(me)} | {("fault", "world"), ("stop", "world")})
+    out = []
+    for key, payload in samples:
+        body = msgpack.unpackb(payload)
+        kind = (str(body.get("type")), str(body.get("sender")))
+        if kind == ("sensing", "world"):
+            m = wire.decode(payload, wire.Sensing, sc.run.dim, "world")
+            s = tr.s[m.step]
+            rel = s[[sc.index(j) for j in m.neighbours]] - s[sc.index(me)]
+            if m.neighbours == tuple(sc.out_neighbours(me)) and np.allclose(m.rel_neighbours, rel, rtol=0, atol=1e-9):
+                continue
+        elif kind in others:
+            continue
+        out.append((key, *kind))
+    return out
+
+
+def _insider(endpoint: str, cred, timeout: float = 10.0) -> zenoh.Session:
+    """A session on a guarded router: the guard may close it while it opens (zenoh.open
+    then fails); once open, zenoh reopens it by itself each time it is closed."""
+    deadline = time.monotonic() + timeout
+    while True:
+        try:
+            return zenoh.open(access.authenticate(client_config([endpoint]), cred))
+        except zenoh.ZError:
+            if time.monotonic() > deadline:
+                raise
+            time.sleep(0.01)
+
+
 def test_inside_a_host_an_agents_credentials_act_and_hear_only_as_that_agent(tmp_path, launcher):
     """A `formation host` daemon (on loopback here: the same code as on another machine)
     runs agents 2 and 3 of paper-fig4. A process holding agent 3's credentials, the file the
     host wrote for it, on the router the host opened for the run, forges agent 2's command
     (an agent of the same host), the other agents' commands, agent 1's offset, kill requests
-    and fault notices at every step, and subscribes to every key of the run: the run equals
-    the in-process reference, and it hears only what agent 3 needs, nothing of agent 2's."""
+    and fault notices at every step it hears, and subscribes to every key of the run. The
+    session guard closes its sessions (it is no child of the daemon's fork server); zenoh
+    reopens them at once, and in those moments the run's rules hold: the run equals the
+    in-process reference, and it hears only what agent 3 needs, nothing of agent 2's."""
     authority = tmp_path / "keys"
     swarm_keys.init(authority, "launcher")
     swarm_keys.issue("h1", authority / "h1.json", authority)
@@ -165,15 +208,15 @@ def test_inside_a_host_an_agents_credentials_act_and_hear_only_as_that_agent(tmp
         assert stat.S_IMODE(cred_file.parent.stat().st_mode) == 0o700
         cred = access.read_credential(cred_file)
         assert cred.password not in " ".join(argv)  # a path on its command line, never the secret
-        heard: set[str] = set()
+        samples: list[tuple[str, bytes]] = []  # (key, payload) of all it heard
         forged: list[int] = []
         stop = threading.Event()
         try:
             # Two sessions: one's own puts would reach its own subscribers locally.
-            with zenoh.open(access.authenticate(client_config([endpoint]), cred)) as session, \
-                    zenoh.open(access.authenticate(client_config([endpoint]), cred)) as listener:
+            with _insider(endpoint, cred) as session, _insider(endpoint, cred) as listener:
                 declared = _forger(session, rid, sc, forged, stop, me=3)
-                declared += [listener.declare_subscriber(k, lambda s: heard.add(str(s.key_expr)))
+                declared += [listener.declare_subscriber(k, lambda s: samples.append((str(s.key_expr),
+                                                                                       s.payload.to_bytes())))
                              for k in _every_key(rid, sc)]
                 out = lz.wait(180)
                 stop.set()
@@ -182,16 +225,17 @@ def test_inside_a_host_an_agents_credentials_act_and_hear_only_as_that_agent(tmp
             stop.set()
         assert out.returncode == 0, out.stderr[-2000:]
         assert "enforces no credentials" not in out.stderr
-        assert len(forged) > 100, "the insider heard too few steps to attack them"
+        assert forged, "the insider never heard a step to attack"
+        assert "sessions closed on its router" in (tmp_path / "host.log").read_text()
         np.testing.assert_allclose(read_trajectories(run_dir).s, run_reference(sc).s, rtol=0, atol=1e-9)
         s = json.loads((run_dir / "summary.json").read_text())
         assert s["faults"]["live"] == 0 and s["faults"]["restarted"] == [] and s["faults"]["killed_by_fault"] == []
         assert {r: p["host"] for r, p in s["processes"].items() if r in ("agent-2", "agent-3")} == {
             "agent-2": "h1", "agent-3": "h1"}
-        # Agent 3 senses 1, talks to 2 and 4, and agent 2 senses it.
-        share = {keys.sensing(rid, 3), keys.faults(rid), keys.status(rid, 1), keys.evasion(rid, 1),
-                 keys.round_(rid, 2), keys.round_(rid, 4), keys.ack(rid, 2)}
-        assert keys.sensing(rid, 3) in heard and heard <= share, sorted(heard - share)
+        # Agent 3 senses 1, talks to 2 and 4, and agent 2 senses it: nothing else, by content.
+        assert keys.sensing(rid, 3) in {k for k, _ in samples}
+        leaks = _leaks(samples, sc, read_trajectories(run_dir))
+        assert leaks == [], leaks[:5]
         assert not (work / rid).exists(), "the host kept the run's folder (and its secrets)"
     finally:
         if daemon.poll() is None:
