@@ -1,4 +1,4 @@
-"""`python -m agents --scenario FILE --id I --run-id R --run-dir DIR --connect ENDPOINT
+"""`python -m formation_swarm.agents --scenario FILE --id I --run-id R --run-dir DIR --connect ENDPOINT
 --credentials FILE --scenario-sha256 HEX`
 
 The scenario is the resolved one the launcher wrote into the run folder (`--rate` already
@@ -11,15 +11,15 @@ import logging
 import sys
 from pathlib import Path
 
-from agents.node import run
-from bus.lifecycle import add_launcher_arg, die_with_launcher
-from bus.session import add_connect_arg, client_config_from_args
-from scenario import ScenarioError, load
-from scenario.modes import AGENT_OPTIONS, add_option_args, options_from_args
+from formation_swarm.agents.node import run
+from formation_swarm.bus.lifecycle import add_launcher_arg, die_with_launcher
+from formation_swarm.bus.session import add_connect_arg, client_config_from_args
+from formation_swarm.scenario import ScenarioError, load
+from formation_swarm.scenario.modes import AGENT_OPTIONS, add_option_args, options_from_args
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(prog="python -m agents", description="Run one agent of a formation.")
+    p = argparse.ArgumentParser(prog="python -m formation_swarm.agents", description="Run one agent of a formation.")
     p.add_argument("--scenario", required=True, type=Path)
     p.add_argument("--scenario-sha256", metavar="HEX",
                    help="the SHA-256 of the scenario file its launcher wrote: any other file is refused")

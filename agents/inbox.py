@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import logging
 
-from bus import wire
+from formation_swarm.bus import wire
 
 log = logging.getLogger("agent")
 

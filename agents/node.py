@@ -19,20 +19,20 @@ from pathlib import Path
 
 import zenoh
 
-from agents.inbox import BadMessages
-from bus.latest import LatestSample
-from agents.offsets import fetch_offsets
-from agents.protocol import Protocol, window
-from agents.record import AgentRecorder
-from bus import keys, wire
-from bus.access import write_file
-from bus.faults import DelayLine, LinkFilter
-from bus.lifecycle import watch_launcher
-from bus.session import publisher
-from core import step as agent_step
-from core.consensus import MaxConsensus
-from core.inbox import NoticeBox
-from scenario.modes import RunOptions
+from formation_swarm.agents.inbox import BadMessages
+from formation_swarm.bus.latest import LatestSample
+from formation_swarm.agents.offsets import fetch_offsets
+from formation_swarm.agents.protocol import Protocol, window
+from formation_swarm.agents.record import AgentRecorder
+from formation_swarm.bus import keys, wire
+from formation_swarm.bus.access import write_file
+from formation_swarm.bus.faults import DelayLine, LinkFilter
+from formation_swarm.bus.lifecycle import watch_launcher
+from formation_swarm.bus.session import publisher
+from formation_swarm.core import step as agent_step
+from formation_swarm.core.consensus import MaxConsensus
+from formation_swarm.core.inbox import NoticeBox
+from formation_swarm.scenario.modes import RunOptions
 
 log = logging.getLogger("agent")
 

@@ -9,7 +9,7 @@ import time
 import numpy as np
 import zenoh
 
-from bus import keys, wire
+from formation_swarm.bus import keys, wire
 
 log = logging.getLogger("agent")
 

@@ -15,9 +15,9 @@ import time
 import numpy as np
 import zenoh
 
-from bus import keys, wire
-from core import step as agent_step
-from core.inbox import FULL, PER_SENDER, WINDOW, Window
+from formation_swarm.bus import keys, wire
+from formation_swarm.core import step as agent_step
+from formation_swarm.core.inbox import FULL, PER_SENDER, WINDOW, Window
 
 log = logging.getLogger("agent")
 

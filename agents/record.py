@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import rerun as rr
 
-import recording
+from formation_swarm import recording
 
 
 class AgentRecorder:

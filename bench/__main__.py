@@ -31,8 +31,8 @@ import numpy as np
 from bench import rtt
 from bench import sweep as sweep_bench
 from bench.scenarios import write_circle, write_column
-from core.reference import run_reference
-from scenario import load
+from formation_swarm.core.reference import run_reference
+from formation_swarm.scenario import load
 
 ROOT = Path(__file__).resolve().parents[1]
 SIZES = (5, 10, 20, 50, 100)
@@ -176,7 +176,7 @@ def swarm(path: Path, run_dir: Path, n: int, *extra: str, memory: bool = True) -
     err: list[str] = []
     t0 = time.time()
     mem = Memory(run_dir, stepping, t0)
-    proc = subprocess.Popen([sys.executable, "-m", "launcher", "run", str(path), "--out", str(run_dir),
+    proc = subprocess.Popen([sys.executable, "-m", "formation_swarm", "run", str(path), "--out", str(run_dir),
                              "--startup-timeout", repr(startup_timeout), *extra],
                             cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:

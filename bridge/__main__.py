@@ -1,4 +1,4 @@
-"""`python -m bridge ros2 --scenario FILE --run-id R --connect ENDPOINT --credentials FILE`
+"""`python -m formation_swarm.bridge ros2 --scenario FILE --run-id R --connect ENDPOINT --credentials FILE`
 
 Started by `formation bridge ros2 DIR` (launcher/cli.py), which reads the run folder. The
 credentials file (0600) is the run's `bridge` credential (docs/security.md)."""
@@ -8,14 +8,14 @@ import logging
 import sys
 from pathlib import Path
 
-from bus.access import authenticate, read_credential
-from bus.lifecycle import add_launcher_arg, die_with_launcher
-from bus.session import add_connect_arg, client_config_from_args
-from scenario import ScenarioError, load
+from formation_swarm.bus.access import authenticate, read_credential
+from formation_swarm.bus.lifecycle import add_launcher_arg, die_with_launcher
+from formation_swarm.bus.session import add_connect_arg, client_config_from_args
+from formation_swarm.scenario import ScenarioError, load
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(prog="python -m bridge", description="Republish a running swarm over ROS 2.")
+    p = argparse.ArgumentParser(prog="python -m formation_swarm.bridge", description="Republish a running swarm over ROS 2.")
     p.add_argument("kind", choices=["ros2"])
     p.add_argument("--scenario", required=True, type=Path)
     p.add_argument("--run-id", required=True)
@@ -36,7 +36,7 @@ def main(argv=None) -> int:
     except (ScenarioError, ValueError, OSError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    from bridge.ros2 import run  # rclpy: imported here only
+    from formation_swarm.bridge.ros2 import run  # rclpy: imported here only
 
     return run(conf, sc, a.run_id)
 

@@ -26,13 +26,13 @@ from rosgraph_msgs.msg import Clock
 from std_msgs.msg import ColorRGBA, Float64, Header
 from visualization_msgs.msg import Marker, MarkerArray
 
-from bus import keys, wire
-from bus.latest import LatestSample
-from bus.lifecycle import watch_launcher
-from core import metrics
-from core.agreement import rotate
-from recording import dt_nanoseconds
-from recording import rosview as rv
+from formation_swarm.bus import keys, wire
+from formation_swarm.bus.latest import LatestSample
+from formation_swarm.bus.lifecycle import watch_launcher
+from formation_swarm.core import metrics
+from formation_swarm.core.agreement import rotate
+from formation_swarm.recording import dt_nanoseconds
+from formation_swarm.recording import rosview as rv
 
 try:  # no wheel provides tf2_msgs; a sourced ROS 2 install does
     from tf2_msgs.msg import TFMessage

@@ -41,7 +41,7 @@ from pathlib import Path
 
 import zenoh
 
-from bus import keys
+from formation_swarm.bus import keys
 
 WORLD = "world"
 CONTROL = "control"  # the launcher's control client: `formation fault`, `formation stop`

@@ -22,7 +22,7 @@ from typing import Callable, Sequence
 
 import zenoh
 
-from bus import keys
+from formation_swarm.bus import keys
 
 PR_SET_PDEATHSIG = 1  # <linux/prctl.h>
 
@@ -90,7 +90,7 @@ def add_launcher_arg(parser) -> None:
 
 
 def main(argv: list[str]) -> None:
-    """`python -m bus.lifecycle PID PROGRAM ARGS...`: run PROGRAM (not ours, e.g. the rerun
+    """`python -m formation_swarm.bus.lifecycle PID PROGRAM ARGS...`: run PROGRAM (not ours, e.g. the rerun
     binary) so that it gets SIGTERM when the launcher PID dies; the signal survives exec."""
     die_with_launcher(int(argv[0]))
     os.execv(argv[1], argv[1:])

@@ -21,9 +21,9 @@ from pathlib import Path
 
 import zenoh
 
-from bus.access import UNIX_LINK, authenticate, read_credential
-from bus.limits import MAX_MESSAGE
-from bus.tls import read_bundle, use_tls
+from formation_swarm.bus.access import UNIX_LINK, authenticate, read_credential
+from formation_swarm.bus.limits import MAX_MESSAGE
+from formation_swarm.bus.tls import read_bundle, use_tls
 
 
 # The link protocols of zenoh 1.10 (`zenoh-link`); those with a host:port address first.

@@ -20,7 +20,7 @@ from pathlib import Path
 
 import zenoh
 
-from bus.access import read_private
+from formation_swarm.bus.access import read_private
 
 LOOPBACK_NAMES = ("localhost",)
 

@@ -17,9 +17,9 @@ from typing import ClassVar
 import msgpack
 import numpy as np
 
-from bus.limits import MAX_PAYLOAD
-from scenario.faults import Fault, parse_fault
-from scenario.fields import ScenarioError
+from formation_swarm.bus.limits import MAX_PAYLOAD
+from formation_swarm.scenario.faults import Fault, parse_fault
+from formation_swarm.scenario.fields import ScenarioError
 
 SCHEMA_VERSION = 2  # 2: Command carries Ω_i (`evading`)
 

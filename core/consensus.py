@@ -17,8 +17,8 @@ from __future__ import annotations
 
 from collections.abc import Callable
 
-from core.agreement import max_round, rank
-from core.inbox import FULL, WINDOW, RoundInbox, Window
+from formation_swarm.core.agreement import max_round, rank
+from formation_swarm.core.inbox import FULL, WINDOW, RoundInbox, Window
 
 Value = tuple[float, float]  # (σ, θ)
 Result = tuple[int, Value]  # (instance, its (σ, θ))

@@ -9,9 +9,9 @@ from typing import NamedTuple
 
 import numpy as np
 
-from core import laws, trajectory
-from core.agreement import enclosing_diameter, rotate
-from core.laws import Terms
+from formation_swarm.core import laws, trajectory
+from formation_swarm.core.agreement import enclosing_diameter, rotate
+from formation_swarm.core.laws import Terms
 
 
 @dataclass(frozen=True)

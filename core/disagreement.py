@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from core.agreement import rank
+from formation_swarm.core.agreement import rank
 
 
 def agreement_bound(retry_steps: int, rounds: int) -> int:

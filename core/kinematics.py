@@ -8,7 +8,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from core import geometry
+from formation_swarm.core import geometry
 
 
 def euler_step(s: np.ndarray, v: np.ndarray, dt: float) -> np.ndarray:

@@ -18,7 +18,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from core import avoidance
+from formation_swarm.core import avoidance
 
 
 def u(A_i: np.ndarray, delta_i: np.ndarray, delta_N: np.ndarray, sigma: float = 1.0) -> np.ndarray:

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from core.geometry import coordinate_norms
+from formation_swarm.core.geometry import coordinate_norms
 
 
 def pairwise_distances(s: np.ndarray) -> np.ndarray:

@@ -18,10 +18,10 @@ from typing import NamedTuple
 
 import numpy as np
 
-from core import step as agent_step
-from core.agreement import algorithm1
-from core.faults import FaultSchedule, sensed
-from core.kinematics import clip_speed, euler_step, obstacles_at, passage_rows, sense, sense_around
+from formation_swarm.core import step as agent_step
+from formation_swarm.core.agreement import algorithm1
+from formation_swarm.core.faults import FaultSchedule, sensed
+from formation_swarm.core.kinematics import clip_speed, euler_step, obstacles_at, passage_rows, sense, sense_around
 
 
 class Trajectories(NamedTuple):

@@ -1,7 +1,7 @@
 """Experiments above a run: sweeps and Monte Carlo over any scenario field (`formation
 sweep`, docs/experiments.md), and a Python API for notebooks.
 
-    import experiments
+    from formation_swarm import experiments
     r = experiments.run("scenarios/paper-fig4.toml")      # or a Scenario object
     r.summary["min_distance"], r.t.shape, r.s.shape        # (steps,), (steps, n, dim)
     sw = experiments.sweep("loss.toml", out="runs/loss")   # runs what is missing
@@ -23,10 +23,10 @@ from pathlib import Path
 
 import numpy as np
 
-from bus.lifecycle import stop_processes
-from scenario import Scenario, ScenarioError, dumps
+from formation_swarm.bus.lifecycle import stop_processes
+from formation_swarm.scenario import Scenario, ScenarioError, dumps
 
-__all__ = ["RunResult", "SweepResult", "read_sweep", "run", "sweep"]
+__all__ = ["RunResult", "SweepResult", "open_run", "read_sweep", "run", "sweep"]
 
 
 @dataclass(frozen=True)
@@ -47,8 +47,7 @@ def run(scenario: str | Path | Scenario, out: str | Path | None = None, flags: S
     ScenarioError for a scenario it refuses; RuntimeError if the run left no summary.
     On an interrupt (a notebook's too) or after `timeout` s the swarm is stopped as Ctrl-C
     stops it, and the exception raised."""
-    from experiments.sweeping import STOP_GRACE, formation_run
-    from recording.read import read_trajectories
+    from formation_swarm.experiments.sweeping import STOP_GRACE, formation_run
 
     out = Path(out) if out is not None else Path(tempfile.mkdtemp(prefix="formation-run-"))
     with tempfile.TemporaryDirectory(prefix="formation-scenario-") as tmp:
@@ -70,11 +69,22 @@ def run(scenario: str | Path | Scenario, out: str | Path | None = None, flags: S
     if proc.returncode == 2:
         lines = err.strip().splitlines()
         raise ScenarioError(lines[-1].removeprefix("error: ") if lines else f"{path}: refused by formation run")
+    if not (out / "summary.json").exists():
+        raise RuntimeError(f"formation run exited with code {proc.returncode} and left no summary in {out}:\n"
+                           f"{err[-2000:]}")
+    return open_run(out)
+
+
+def open_run(run_dir: str | Path) -> RunResult:
+    """A finished run folder read back: its summary and its trajectories as numpy arrays
+    (RuntimeError if the folder holds no summary or no recording)."""
+    from formation_swarm.recording.read import read_trajectories
+
+    out = Path(run_dir)
     try:
         summary = json.loads((out / "summary.json").read_text())
-    except (OSError, ValueError):
-        raise RuntimeError(f"formation run exited with code {proc.returncode} and left no summary in {out}:\n"
-                           f"{err[-2000:]}") from None
+    except (OSError, ValueError) as exc:
+        raise RuntimeError(f"{out}: not a finished run folder ({exc})") from None
     tr = read_trajectories(out)
     return RunResult(run_dir=out, status=summary["status"], summary=summary, t=np.asarray(tr.t),
                      s=np.asarray(tr.s), ids=tuple(tr.ids))
@@ -103,7 +113,7 @@ def sweep(spec: str | Path, out: str | Path, jobs: int | None = None, cluster: s
           fresh: bool = False, progress=sys.stderr) -> SweepResult:
     """`formation sweep SPEC --out OUT` in this process (the runs are processes, as there):
     SpecError for a bad spec, KeyboardInterrupt stops the runs in flight."""
-    from experiments.sweeping import execute, open_sweep
+    from formation_swarm.experiments.sweeping import execute, open_sweep
 
     sw = open_sweep(Path(spec), Path(out), fresh=fresh)
     execute(sw, jobs=jobs, cluster=cluster, stream=progress)
@@ -112,7 +122,7 @@ def sweep(spec: str | Path, out: str | Path, jobs: int | None = None, cluster: s
 
 def read_sweep(out: str | Path) -> SweepResult:
     """A sweep's tables as written in OUT (values typed back: numbers, lists, None)."""
-    from experiments.results import read_csv
+    from formation_swarm.experiments.results import read_csv
 
     out = Path(out)
     return SweepResult(out, read_csv(out / "results.csv"), read_csv(out / "points.csv"))

@@ -16,9 +16,9 @@ import signal
 import sys
 from pathlib import Path
 
-from experiments.spec import SpecError
-from experiments.sweeping import DEFAULT_JOBS, execute, open_sweep
-from scenario import ScenarioError
+from formation_swarm.experiments.spec import SpecError
+from formation_swarm.experiments.sweeping import DEFAULT_JOBS, execute, open_sweep
+from formation_swarm.scenario import ScenarioError
 
 
 def parser() -> argparse.ArgumentParser:

@@ -21,9 +21,9 @@ import uuid
 from pathlib import Path
 from typing import Callable
 
-from bus.lifecycle import stop_processes
-from experiments.spec import PlannedRun
-from experiments.sweeping import STOP_GRACE
+from formation_swarm.bus.lifecycle import stop_processes
+from formation_swarm.experiments.spec import PlannedRun
+from formation_swarm.experiments.sweeping import STOP_GRACE
 
 POLL = 0.5  # s between a task's looks at the stop event
 
@@ -42,7 +42,7 @@ def run_task(name: str, text: str, stop_event: str) -> dict:
         stop = Event(stop_event)
         started = time.time()
         with open(log_path, "wb") as log:
-            proc = subprocess.Popen([sys.executable, "-P", "-m", "launcher", "run", str(scenario), "--out",
+            proc = subprocess.Popen([sys.executable, "-P", "-m", "formation_swarm", "run", str(scenario), "--out",
                                      str(run_dir)], stdout=log, stderr=subprocess.STDOUT,
                                     stdin=subprocess.DEVNULL, start_new_session=True)
             try:

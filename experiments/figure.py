@@ -13,7 +13,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from experiments.spec import Spec  # noqa: E402
+from formation_swarm.experiments.spec import Spec  # noqa: E402
 
 
 def _numeric(values: list) -> bool:

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
-from experiments.spec import PlannedRun, Spec
+from formation_swarm.experiments.spec import PlannedRun, Spec
 
 SAFE = ("completed", "degraded")  # ran to the end, no collision, no obstacle entered, no divergence
 RUN_COLUMNS = ("run", "point", "repeat", "seed")

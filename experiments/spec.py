@@ -34,8 +34,8 @@ from typing import Any
 
 import numpy as np
 
-from scenario import ScenarioError, loads
-from scenario.files import tables_to_toml, to_tables
+from formation_swarm.scenario import ScenarioError, loads
+from formation_swarm.scenario.files import tables_to_toml, to_tables
 
 _STEP = re.compile(r"([A-Za-z_][A-Za-z0-9_]*)((?:\[\d+\])*)")
 SAMPLE_KEY = 0x5A  # spawn key of the generator that draws the `uniform` axes' samples

@@ -26,10 +26,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
 
-from bus.lifecycle import stop_processes
-from experiments import results
-from experiments.spec import PlannedRun, Spec, SpecError, expand, load_spec
-from scenario import loads
+from formation_swarm.bus.lifecycle import stop_processes
+from formation_swarm.experiments import results
+from formation_swarm.experiments.spec import PlannedRun, Spec, SpecError, expand, load_spec
+from formation_swarm.scenario import loads
 
 SWEEP_FILE = "sweep.json"
 OUR_NAMES = (SWEEP_FILE, "scenarios", "runs", "logs", "results.csv", "points.csv", "report.png")
@@ -130,7 +130,7 @@ class Sweep:
         results.write_csv(self.out / "results.csv", rows, results.run_columns(self.spec))
         results.write_csv(self.out / "points.csv", pts, results.point_columns(self.spec))
         if figure and rows:
-            from experiments import figure as fig
+            from formation_swarm.experiments import figure as fig
 
             fig.draw(self.out / "report.png", self.spec, rows, pts,
                      loads(self.runs[0].text, self.runs[0].name).control.collision_distance)
@@ -182,7 +182,7 @@ def open_sweep(spec_path: Path, out: Path, fresh: bool = False) -> Sweep:
 def formation_run(scenario_file: Path, run_dir: Path, *flags: str) -> list[str]:
     """`formation run FILE --out DIR FLAGS`, through bus.lifecycle so that it gets SIGTERM
     if this process dies (and stops its swarm as on Ctrl-C)."""
-    return [sys.executable, "-P", "-m", "bus.lifecycle", str(os.getpid()), sys.executable, "-P", "-m", "launcher",
+    return [sys.executable, "-P", "-m", "formation_swarm.bus.lifecycle", str(os.getpid()), sys.executable, "-P", "-m", "formation_swarm",
             "run", str(scenario_file), "--out", str(run_dir), *flags]
 
 
@@ -246,7 +246,7 @@ def execute(sw: Sweep, jobs: int | None = None, cluster: str | None = None, stre
 
     try:
         if cluster:
-            from experiments.cluster import run_cluster
+            from formation_swarm.experiments.cluster import run_cluster
 
             run_cluster(sw, todo, cluster, on_end)
         else:

@@ -1,6 +1,6 @@
 """`formation`: run a scenario as a distributed swarm, watch, stop and inspect a run,
 check scenario files, export a run; `formation sweep` runs many (the experiments package,
-`python -m experiments`, started in this process's place).
+`python -m formation_swarm.experiments`, started in this process's place).
 
 Exit codes: 0 done; 1 the run failed (the world failed, an agent did not exit) or a
 command could not finish (`stop`: the launcher did not stop in time); 2 a mistake of the
@@ -17,9 +17,9 @@ import os
 import sys
 from pathlib import Path
 
-from launcher.rundir import UserError, read_run
-from scenario.fields import ScenarioError
-from scenario.modes import LOG_LEVELS, RunOptions, add_option_args, at_rate, options_from_args
+from formation_swarm.launcher.rundir import UserError, read_run
+from formation_swarm.scenario.fields import ScenarioError
+from formation_swarm.scenario.modes import LOG_LEVELS, RunOptions, add_option_args, at_rate, options_from_args
 
 
 def log_level(verbose: int, quiet: int) -> str:
@@ -30,7 +30,7 @@ def log_level(verbose: int, quiet: int) -> str:
 
 def warnings(sc) -> list[str]:
     """What a user should know about a scenario that is valid but may not run as meant."""
-    from launcher.verdict import stiffness_warning
+    from formation_swarm.launcher.verdict import stiffness_warning
 
     return [w for w in (stiffness_warning(sc),) if w]
 
@@ -41,7 +41,7 @@ def _warn(sc) -> None:
 
 
 def _cmd_run(a: argparse.Namespace) -> int:
-    from launcher.spawn import ForkServer
+    from formation_swarm.launcher.spawn import ForkServer
 
     # First: the children's imports (numpy, zenoh, rerun: about a second) run beside this
     # process's own and its checks. `launch` closes it; so does a mistake found before.
@@ -53,11 +53,11 @@ def _cmd_run(a: argparse.Namespace) -> int:
 
 
 def _run(a: argparse.Namespace, spawner) -> int:
-    from bus.session import check_endpoint
-    from launcher.live import LiveView
-    from launcher.placement import parse_places
-    from launcher.run import launch
-    from scenario import load
+    from formation_swarm.bus.session import check_endpoint
+    from formation_swarm.launcher.live import LiveView
+    from formation_swarm.launcher.placement import parse_places
+    from formation_swarm.launcher.run import launch
+    from formation_swarm.scenario import load
 
     try:
         opts = dataclasses.replace(options_from_args(a), log_level=log_level(a.verbose, a.quiet))
@@ -67,7 +67,7 @@ def _run(a: argparse.Namespace, spawner) -> int:
             check_endpoint(e, "--connect")
     except ValueError as exc:  # a bad flag: the user's mistake
         raise UserError(str(exc)) from None
-    from bus.tls import link_keys
+    from formation_swarm.bus.tls import link_keys
 
     try:
         _, warning = link_keys([*(a.listen or []), *(a.connect or [])], a.keys, a.insecure)
@@ -102,25 +102,25 @@ def _need_rclpy(what: str) -> None:
 
 
 def _cmd_keys(a: argparse.Namespace) -> int:
-    from launcher.keys import main as keys_main
+    from formation_swarm.launcher.keys import main as keys_main
 
     return keys_main(a)
 
 
 def _cmd_fault(a: argparse.Namespace) -> int:
-    from launcher.fault import inject, table_from_args
+    from formation_swarm.launcher.fault import inject, table_from_args
 
     return inject(a.run_dir, table_from_args(a), a.timeout)
 
 
 def _cmd_stop(a: argparse.Namespace) -> int:
-    from launcher.control import stop
+    from formation_swarm.launcher.control import stop
 
     return stop(a.run_dir, a.timeout)
 
 
 def _cmd_view(a: argparse.Namespace) -> int:
-    from launcher.view import screenshot, view
+    from formation_swarm.launcher.view import screenshot, view
 
     if a.screenshot is not None:
         if a.viewer_args:
@@ -133,14 +133,14 @@ def _cmd_view(a: argparse.Namespace) -> int:
 
 
 def _cmd_status(a: argparse.Namespace) -> int:
-    from launcher.control import status
+    from formation_swarm.launcher.control import status
 
     return status(a.run_dir)
 
 
 def _cmd_check(a: argparse.Namespace) -> int:
     """Every file is checked and reported; exit 2 if any is bad."""
-    from scenario import load
+    from formation_swarm.scenario import load
 
     bad = 0
     for path in a.scenarios:
@@ -163,7 +163,7 @@ def _cmd_check(a: argparse.Namespace) -> int:
 
 
 def _cmd_laws(a: argparse.Namespace) -> int:
-    from launcher import laws
+    from formation_swarm.launcher import laws
 
     if a.laws_command == "check":
         return laws.run_check(a.name, a.scenario, sys.stdout)
@@ -171,7 +171,7 @@ def _cmd_laws(a: argparse.Namespace) -> int:
 
 
 def _cmd_export(a: argparse.Namespace) -> int:
-    from launcher.export import export_csv, export_mcap
+    from formation_swarm.launcher.export import export_csv, export_mcap
 
     read_run(a.run_dir)  # UserError: not a run folder
     if a.csv is not None:
@@ -188,13 +188,13 @@ def _cmd_bridge(a: argparse.Namespace) -> int:
     run's bridge credential, after checking the run is running and the extra is there."""
     import os
 
-    from launcher.rundir import SCENARIO_FILE, require_running
-    from launcher.secure import bridge_args
+    from formation_swarm.launcher.rundir import SCENARIO_FILE, require_running
+    from formation_swarm.launcher.secure import bridge_args
 
     info = read_run(a.run_dir)  # UserError: not a run folder
     require_running(info)
     _need_rclpy("the ROS 2 bridge")
-    args = [sys.executable, "-P", "-m", "bridge", a.kind, "--scenario", str(info.run_dir / SCENARIO_FILE),
+    args = [sys.executable, "-P", "-m", "formation_swarm.bridge", a.kind, "--scenario", str(info.run_dir / SCENARIO_FILE),
             "--run-id", info.run_id, "--log-level", log_level(a.verbose, a.quiet)]
     for endpoint in info.router:
         args += ["--connect", endpoint]
@@ -205,9 +205,9 @@ def _cmd_bridge(a: argparse.Namespace) -> int:
 
 
 def _cmd_report(a: argparse.Namespace) -> int:
-    from launcher.report import report
-    from launcher.rundir import SCENARIO_FILE
-    from scenario import load
+    from formation_swarm.launcher.report import report
+    from formation_swarm.launcher.rundir import SCENARIO_FILE
+    from formation_swarm.scenario import load
 
     read_run(a.run_dir)  # UserError: not a run folder
     for path in report(a.run_dir, load(a.scenario or a.run_dir / SCENARIO_FILE)):
@@ -217,8 +217,8 @@ def _cmd_report(a: argparse.Namespace) -> int:
 
 def _sweep(argv: list[str]) -> int:
     """`formation sweep` is the experiments package, one layer above the launcher, which
-    the launcher never imports: this process becomes `python -m experiments ARGV`."""
-    os.execv(sys.executable, [sys.executable, "-m", "experiments", *argv])
+    the launcher never imports: this process becomes `python -m formation_swarm.experiments ARGV`."""
+    os.execv(sys.executable, [sys.executable, "-m", "formation_swarm.experiments", *argv])
 
 
 class _Version(argparse.Action):
@@ -240,7 +240,7 @@ class _Version(argparse.Action):
 
 
 def _run_args(r: argparse.ArgumentParser) -> None:
-    from launcher.live import DEFAULT_PORT
+    from formation_swarm.launcher.live import DEFAULT_PORT
 
     r.add_argument("scenario", type=Path, help="scenario TOML file")
     r.add_argument("--out", type=Path, help="run folder (default: runs/<scenario name>)")
@@ -268,14 +268,14 @@ def _run_args(r: argparse.ArgumentParser) -> None:
 
 
 def _keys_args(k: argparse.ArgumentParser) -> None:
-    from launcher.keys import add_arguments
+    from formation_swarm.launcher.keys import add_arguments
 
     add_arguments(k)
     k.set_defaults(func=_cmd_keys)
 
 
 def _host_args(h: argparse.ArgumentParser) -> None:
-    from launcher import host
+    from formation_swarm.launcher import host
 
     host.add_arguments(h)
     h.set_defaults(func=host.main)
@@ -305,7 +305,7 @@ def _view_args(v: argparse.ArgumentParser) -> None:
 
 
 def _fault_args(f: argparse.ArgumentParser) -> None:
-    from launcher.fault import add_arguments
+    from formation_swarm.launcher.fault import add_arguments
 
     add_arguments(f)
     f.set_defaults(func=_cmd_fault)
@@ -364,7 +364,7 @@ COMMANDS = {
                "ros2 topic echo; the ros2 extra; docs/ros2.md)", _bridge_args),
     "report": ("figures and a metrics table from a run's recording", _report_args),
     "sweep": ("run a sweep spec: many runs of a scenario over a grid or random samples of its fields, here or on a "
-              "Dask cluster, into one table and figure (python -m experiments; `formation sweep --help`, "
+              "Dask cluster, into one table and figure (python -m formation_swarm.experiments; `formation sweep --help`, "
               "docs/experiments.md)", None),
 }
 

@@ -17,10 +17,10 @@ from typing import Iterator, TextIO
 
 import zenoh
 
-from bus import access, keys
-from launcher.secure import control_config
-from launcher.rundir import PROGRESS_FILE, STOP_SENDER, NotRunning, RunInfo, read_run, require_running
-from launcher.progress import kept, progress_line
+from formation_swarm.bus import access, keys
+from formation_swarm.launcher.secure import control_config
+from formation_swarm.launcher.rundir import PROGRESS_FILE, STOP_SENDER, NotRunning, RunInfo, read_run, require_running
+from formation_swarm.launcher.progress import kept, progress_line
 
 NOT_RUNNING = 3  # `formation status` of a run that is not running (as `systemctl status`)
 
@@ -80,7 +80,7 @@ def _role_order(role: str) -> tuple[int, int]:
 def stop(run_dir: Path, timeout: float = 60.0, stream: TextIO | None = None) -> int:
     """Ask the run's launcher to stop it; wait until it has (its token goes, then its pid
     when it runs on this host: the recordings are merged by then)."""
-    from bus import wire
+    from formation_swarm.bus import wire
 
     stream = stream or sys.stdout
     info = read_run(run_dir)
@@ -108,7 +108,7 @@ def stop(run_dir: Path, timeout: float = 60.0, stream: TextIO | None = None) -> 
 
 def _next_progress(session: zenoh.Session, info: RunInfo, wait: float):
     """The world's next Progress message, or None within `wait` s."""
-    from bus import wire
+    from formation_swarm.bus import wire
 
     latest: list[wire.Progress] = []
 

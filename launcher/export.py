@@ -8,8 +8,8 @@ from pathlib import Path
 
 import numpy as np
 
-from launcher.rundir import SCENARIO_FILE, UserError
-from recording.read import read_trajectories
+from formation_swarm.launcher.rundir import SCENARIO_FILE, UserError
+from formation_swarm.recording.read import read_trajectories
 
 
 def export_csv(run_dir: Path, out: Path) -> int:
@@ -38,10 +38,10 @@ def export_mcap(run_dir: Path, out: Path) -> dict[str, int]:
         from rosbags.typesys import Stores, get_typestore
     except ImportError as exc:
         raise UserError(f"--mcap needs the ros2 extra: pip install -e '.[ros2]' ({exc})") from None
-    from recording import dt_nanoseconds
-    from recording import rosview as rv
-    from recording.read import read_run_series
-    from scenario import load
+    from formation_swarm.recording import dt_nanoseconds
+    from formation_swarm.recording import rosview as rv
+    from formation_swarm.recording.read import read_run_series
+    from formation_swarm.scenario import load
 
     run_dir = Path(run_dir)
     sc = load(run_dir / SCENARIO_FILE)

@@ -15,10 +15,10 @@ from typing import Callable, TextIO
 
 import zenoh
 
-from bus import keys, wire
-from launcher.control import join
-from launcher.rundir import read_run
-from scenario import FAULT_KINDS, LAYERS, ScenarioError, check_fault, load, parse_fault
+from formation_swarm.bus import keys, wire
+from formation_swarm.launcher.control import join
+from formation_swarm.launcher.rundir import read_run
+from formation_swarm.scenario import FAULT_KINDS, LAYERS, ScenarioError, check_fault, load, parse_fault
 
 
 MAX_RESTARTS = 8  # fresh processes per agent and run, beyond its scheduled restarts

@@ -48,15 +48,15 @@ from pathlib import Path
 
 import zenoh
 
-from bus import access, keys, wire
-from bus.session import UNIX_PATH_MAX, check_endpoint, publisher, router_config, unix_endpoint
-from bus.access import Credential, authenticate, host_user, private_dir, write_private
-from bus.tls import link_keys, use_tls
-from launcher.rundir import RUN_UMASK
-from launcher.sessions import SessionGuard
-from launcher.spawn import ForkedProc, ForkServer
-from scenario import ScenarioError, laws, loads
-from scenario.modes import AGENT_OPTIONS, RunOptions, option_flags
+from formation_swarm.bus import access, keys, wire
+from formation_swarm.bus.session import UNIX_PATH_MAX, check_endpoint, publisher, router_config, unix_endpoint
+from formation_swarm.bus.access import Credential, authenticate, host_user, private_dir, write_private
+from formation_swarm.bus.tls import link_keys, use_tls
+from formation_swarm.launcher.rundir import RUN_UMASK
+from formation_swarm.launcher.sessions import SessionGuard
+from formation_swarm.launcher.spawn import ForkedProc, ForkServer
+from formation_swarm.scenario import ScenarioError, laws, loads
+from formation_swarm.scenario.modes import AGENT_OPTIONS, RunOptions, option_flags
 
 log = logging.getLogger("formation.host")
 
@@ -239,7 +239,7 @@ class Host:
         out = []
         for i, role in roles.items():
             args = agent_args(msg, i, hosted.folder, hosted.endpoint, self.spawner.pid, hosted.credential(i))
-            popen = self.spawner.start("agents", args, hosted.folder / f"{role}.log", cwd=hosted.folder)
+            popen = self.spawner.start("formation_swarm.agents", args, hosted.folder / f"{role}.log", cwd=hosted.folder)
             hosted.procs[role] = p = Proc(role, i, popen)
             log.info("%s: run %s: started %s (pid %d)", self.name, msg.run, role, popen.pid)
             out.append(self.state(msg.run, p))
@@ -488,7 +488,7 @@ def run_options(msg: wire.HostStart) -> RunOptions:
 
 def agent_args(msg: wire.HostStart, agent: int, folder: Path, endpoint: str, parent: int,
                credentials: Path | None = None) -> list[str]:
-    """`python -m agents` arguments of an agent this host starts: the run's options as the
+    """`python -m formation_swarm.agents` arguments of an agent this host starts: the run's options as the
     launcher's own agents get them, a client of this host's router, and SIGTERM when its
     `parent` (this daemon's fork server) dies, as a local agent when its launcher dies
     (bus.lifecycle)."""

@@ -27,8 +27,8 @@ import sys
 import tempfile
 from pathlib import Path
 
-from bus.access import private_dir, write_private
-from bus.tls import Bundle
+from formation_swarm.bus.access import private_dir, write_private
+from formation_swarm.bus.tls import Bundle
 
 CA_DAYS = 3650
 HOST_DAYS = 730

@@ -17,9 +17,9 @@ from typing import NamedTuple
 
 import numpy as np
 
-from core.controller import AgentParams, LawFailure, Percept, build_model, command
-from scenario import ScenarioError, laws, loads
-from scenario.files import tables_to_toml, to_tables
+from formation_swarm.core.controller import AgentParams, LawFailure, Percept, build_model, command
+from formation_swarm.scenario import ScenarioError, laws, loads
+from formation_swarm.scenario.files import tables_to_toml, to_tables
 
 TOLERANCE = 1e-9  # m: the distributed run against the reference, as the swarm tests allow
 CHECK_STEPS = 100  # steps of the distributed run at most
@@ -232,9 +232,9 @@ def check_scenario(name: str, scenario: Path | None):
 
 def distributed_check(sc) -> Result:
     """A lockstep swarm of `sc` (its processes, the bus) against the in-process reference."""
-    from core.reference import run_reference
-    from launcher.run import launch
-    from recording.read import read_trajectories
+    from formation_swarm.core.reference import run_reference
+    from formation_swarm.launcher.run import launch
+    from formation_swarm.recording.read import read_trajectories
 
     what = f"a distributed run of {sc.source} ({sc.run.steps} steps) equals the reference to {TOLERANCE:g}"
     with tempfile.TemporaryDirectory(prefix="formation-law-check-") as tmp:

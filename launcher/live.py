@@ -31,9 +31,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TextIO
 
-from bus.lifecycle import stop_processes
-from bus.session import free_port
-from launcher.rundir import UserError
+from formation_swarm.bus.lifecycle import stop_processes
+from formation_swarm.bus.session import free_port
+from formation_swarm.launcher.rundir import UserError
 
 DEFAULT_PORT = 9876  # Rerun's own default gRPC port
 READY_TIMEOUT = 30.0  # s for the proxy to listen
@@ -57,7 +57,7 @@ class LiveView:
 
     def start(self, run_dir: Path, stream: TextIO) -> str:
         """Start the proxy (and the viewer); returns the URL the processes stream to."""
-        import recording  # rerun-sdk: a second of imports that `formation status` (same CLI) need not pay
+        from formation_swarm import recording  # rerun-sdk: a second of imports that `formation status` (same CLI) need not pay
 
         rerun = recording.rerun_binary()
         port = self.serve or free_port()
@@ -72,7 +72,7 @@ class LiveView:
             args += ["--serve-grpc", "--bind", "127.0.0.1"]
         with open(run_dir / LOG_FILE, "ab") as log:
             # The parent-death signal, then the binary itself (the shim execs it).
-            self.proxy = subprocess.Popen([sys.executable, "-P", "-m", "bus.lifecycle", str(os.getpid()), *args],
+            self.proxy = subprocess.Popen([sys.executable, "-P", "-m", "formation_swarm.bus.lifecycle", str(os.getpid()), *args],
                                           stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
                                           start_new_session=True)
         deadline = time.monotonic() + READY_TIMEOUT

@@ -26,8 +26,8 @@ from typing import TextIO
 
 import zenoh
 
-from bus import keys, wire
-from bus.access import open_file
+from formation_swarm.bus import keys, wire
+from formation_swarm.bus.access import open_file
 
 REQUEST_TIMEOUT = 10.0  # s for a host to answer a start or a signal
 COLLECT_TIMEOUT = 120.0  # s for a host to send a run's files

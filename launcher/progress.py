@@ -9,7 +9,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, NamedTuple
 
 if TYPE_CHECKING:  # `formation status` prints the line without importing the codec (and numpy)
-    from bus import wire
+    from formation_swarm.bus import wire
 
 
 class Kept(NamedTuple):

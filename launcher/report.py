@@ -14,8 +14,8 @@ matplotlib.use("Agg")  # files only, no screen needed
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from recording.read import read_scalars, read_trajectories  # noqa: E402
-from core.kinematics import obstacle_distance_rows, obstacles_at  # noqa: E402
+from formation_swarm.recording.read import read_scalars, read_trajectories  # noqa: E402
+from formation_swarm.core.kinematics import obstacle_distance_rows, obstacles_at  # noqa: E402
 
 
 DPI = 110

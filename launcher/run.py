@@ -22,23 +22,23 @@ from typing import TextIO
 
 import zenoh
 
-import recording
-from bus import access, keys, wire
-from bus.lifecycle import stop_processes
-from bus.session import free_tcp_endpoint, router_config, unix_endpoint
-from core.disagreement import summarize as agreement_summary
-from launcher.fault import FaultActions
-from launcher.live import LiveView
-from launcher.progress import keep, progress_line
-from launcher.rundir import (PROGRESS_FILE, RUN_JSON_TMP, RUN_UMASK, SCENARIO_FILE, STOP_SENDER, UserError,
+from formation_swarm import recording
+from formation_swarm.bus import access, keys, wire
+from formation_swarm.bus.lifecycle import stop_processes
+from formation_swarm.bus.session import free_tcp_endpoint, router_config, unix_endpoint
+from formation_swarm.core.disagreement import summarize as agreement_summary
+from formation_swarm.launcher.fault import FaultActions
+from formation_swarm.launcher.live import LiveView
+from formation_swarm.launcher.progress import keep, progress_line
+from formation_swarm.launcher.rundir import (PROGRESS_FILE, RUN_JSON_TMP, RUN_UMASK, SCENARIO_FILE, STOP_SENDER, UserError,
                              launcher_identity, prepare_out, run_files)
-from launcher.secure import RunAccess
-from launcher.sessions import SessionGuard
-from launcher.verdict import DEGRADED_EXIT, entered_band, judge, stiffness_summary
-from launcher.spawn import ForkServer
-from launcher.placement import Hosts, PlacementError
-from scenario import dumps
-from scenario.modes import AGENT_OPTIONS, WORLD_OPTIONS, RunOptions, option_flags
+from formation_swarm.launcher.secure import RunAccess
+from formation_swarm.launcher.sessions import SessionGuard
+from formation_swarm.launcher.verdict import DEGRADED_EXIT, entered_band, judge, stiffness_summary
+from formation_swarm.launcher.spawn import ForkServer
+from formation_swarm.launcher.placement import Hosts, PlacementError
+from formation_swarm.scenario import dumps
+from formation_swarm.scenario.modes import AGENT_OPTIONS, WORLD_OPTIONS, RunOptions, option_flags
 
 GRACE = 10.0  # s a process gets to exit after SIGTERM before SIGKILL
 BRIDGE_LEAVE = 2.0  # s a bridge gets to see the launcher's token go (it looks every 0.2 s) before SIGTERM
@@ -231,10 +231,10 @@ def _launch(sc, run_dir: Path, opts: RunOptions, listen: list[str] | None, conne
                     child = Child(role, hosts.start(i, n), run_dir / f"{role}.log", host=hosts.placed(i))
                     children.append(child)
                     return child
-                return spawn(role, "agents", [*common, *option_flags(opts, AGENT_OPTIONS), "--id", str(i)]
+                return spawn(role, "formation_swarm.agents", [*common, *option_flags(opts, AGENT_OPTIONS), "--id", str(i)]
                              + (["--restart", str(n)] if n else []))
 
-            spawn("world", "world", [*common, *option_flags(opts, WORLD_OPTIONS)])
+            spawn("world", "formation_swarm.world", [*common, *option_flags(opts, WORLD_OPTIONS)])
             try:
                 for i in sc.ids:
                     spawn_agent(i)
@@ -243,7 +243,7 @@ def _launch(sc, run_dir: Path, opts: RunOptions, listen: list[str] | None, conne
             bridge = None
             if ros2 and not failure:
                 log_path = run_dir / "bridge.log"
-                bridge = Child("bridge", spawner.start("bridge", [
+                bridge = Child("bridge", spawner.start("formation_swarm.bridge", [
                     "ros2", "--scenario", str(scenario_path), "--run-id", run_id, "--connect", endpoint,
                     "--launcher-pid", str(spawner.pid), "--log-level", opts.log_level,
                     *run_access.child_args("bridge")], log_path), log_path)

@@ -15,7 +15,7 @@ import stat
 from dataclasses import dataclass
 from pathlib import Path
 
-from launcher.secure import ACCESS_FILE
+from formation_swarm.launcher.secure import ACCESS_FILE
 
 RUN_FILE = "run.json"
 RUN_JSON_TMP = ".run.json.tmp"  # run.json is written here first, then renamed

@@ -13,10 +13,10 @@ from typing import TextIO
 
 import zenoh
 
-from bus import access
-from bus.session import client_config
-from bus.tls import read_bundle, use_tls
-from launcher.keys import host_password
+from formation_swarm.bus import access
+from formation_swarm.bus.session import client_config
+from formation_swarm.bus.tls import read_bundle, use_tls
+from formation_swarm.launcher.keys import host_password
 
 ACCESS_FILE = "access.json"  # the run's access rules (no secret), for the curious and for tests
 TLS_FILE = "tls.json"  # in the secrets folder: this host's bundle, for the run's own clients

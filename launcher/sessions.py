@@ -31,7 +31,7 @@ import threading
 
 import zenoh
 
-from bus.access import UNIX_LINK
+from formation_swarm.bus.access import UNIX_LINK
 
 _PEERCRED = struct.Struct("3i")  # struct ucred: pid, uid, gid
 

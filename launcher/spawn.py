@@ -18,7 +18,7 @@ is held to one thread; rerun's allocator and runtime threads stay behind in the 
 a forked child starts its own). Its children are not the parent's: they get
 `--launcher-pid` of the server (`ForkServer.pid`), which gets SIGTERM when its own parent
 dies (bus.lifecycle), exits, and so passes a SIGTERM on to each child. Starting a process
-by hand (`python -m agents …`) does not involve the server at all.
+by hand (`python -m formation_swarm.agents …`) does not involve the server at all.
 """
 
 from __future__ import annotations
@@ -40,15 +40,15 @@ from pathlib import Path
 
 import setproctitle
 
-from bus.access import open_file
-from bus.lifecycle import die_with_launcher
-from launcher.rundir import RUN_UMASK
-from scenario import laws
+from formation_swarm.bus.access import open_file
+from formation_swarm.bus.lifecycle import die_with_launcher
+from formation_swarm.launcher.rundir import RUN_UMASK
+from formation_swarm.scenario import laws
 
 # What the children import (not their __main__ modules: runpy runs those afresh, and warns
 # about one already imported).
-PRELOAD = ("numpy", "zenoh", "rerun", "msgpack", "argparse", "logging", "bus.lifecycle", "bus.session",
-           "scenario.modes", "agents.node", "world.node")
+PRELOAD = ("numpy", "zenoh", "rerun", "msgpack", "argparse", "logging", "formation_swarm.bus.lifecycle", "formation_swarm.bus.session",
+           "formation_swarm.scenario.modes", "formation_swarm.agents.node", "formation_swarm.world.node")
 READY_TIMEOUT = 120.0  # s for the server to import PRELOAD (seconds on a loaded machine)
 REPLY_TIMEOUT = 30.0  # s for it to answer one start request
 CLOSE_TIMEOUT = 5.0  # s for it to exit once its socket is closed
@@ -107,7 +107,7 @@ class ForkServer:
         ours, theirs = socket.socketpair()
         self.sock = ours
         self.proc = subprocess.Popen(
-            [sys.executable, "-P", "-m", "launcher.spawn", str(theirs.fileno()), str(os.getpid()), *preload],
+            [sys.executable, "-P", "-m", "formation_swarm.launcher.spawn", str(theirs.fileno()), str(os.getpid()), *preload],
             pass_fds=[theirs.fileno()], stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
             start_new_session=True, env={**os.environ, **SERVER_ENV},  # a Ctrl-C reaches the launcher only
             umask=RUN_UMASK)  # its children's files: a run's, whenever the server was started
@@ -218,7 +218,7 @@ def serve(fd: int, preload: list[str]) -> Job | None:
     """The server's loop; returns None in the server when its parent closes the socket,
     and the child's Job in a forked child (which then runs it at the top of the stack,
     with no frame of the server's beneath it but `main`)."""
-    import recording  # here, in the server: not in every CLI command that imports this module (`status`)
+    from formation_swarm import recording  # here, in the server: not in every CLI command that imports this module (`status`)
 
     for name in preload:
         importlib.import_module(name)

@@ -14,7 +14,7 @@ import pyarrow as pa
 import pyarrow.compute as pc
 import rerun as rr
 
-from core.reference import Trajectories
+from formation_swarm.core.reference import Trajectories
 
 
 def read_scalars(rrd: Path, entity_prefix: str | tuple[str, ...], index: str = "step") -> dict[str, tuple[np.ndarray, np.ndarray]]:

@@ -11,7 +11,7 @@ import math
 from dataclasses import dataclass
 from typing import Any
 
-from scenario.fields import as_bool, check_keys, as_edges, fail, as_integer, as_number, as_positive, as_choice
+from formation_swarm.scenario.fields import as_bool, check_keys, as_edges, fail, as_integer, as_number, as_positive, as_choice
 
 
 FAULT_KINDS = ("drop-link", "loss", "delay", "kill", "partition")

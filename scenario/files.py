@@ -10,11 +10,11 @@ from typing import Any
 
 import numpy as np
 
-from core import geometry
-from scenario.faults import parse_faults
-from scenario.fields import (ScenarioError, check_keys, fail, as_integer, as_number, as_positive, as_choice,
+from formation_swarm.core import geometry
+from formation_swarm.scenario.faults import parse_faults
+from formation_swarm.scenario.fields import (ScenarioError, check_keys, fail, as_integer, as_number, as_positive, as_choice,
                              as_vector, as_edges)
-from scenario.model import AgentSpec, Control, Graph, Leader, Obstacle, Passage, RunSettings, Scenario, WorldSettings
+from formation_swarm.scenario.model import AgentSpec, Control, Graph, Leader, Obstacle, Passage, RunSettings, Scenario, WorldSettings
 
 
 

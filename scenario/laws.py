@@ -16,7 +16,7 @@ from types import MappingProxyType
 
 import numpy as np
 
-from scenario.fields import ScenarioError, fail
+from formation_swarm.scenario.fields import ScenarioError, fail
 
 GROUP = "formation_swarm.laws"
 OWN_DISTRIBUTION = "formation-swarm"  # the built-ins' distribution
@@ -34,7 +34,7 @@ class Law:
 
     @property
     def builtin(self) -> bool:
-        return self.dist == OWN_DISTRIBUTION and self.fn.__module__ == "core.laws"
+        return self.dist == OWN_DISTRIBUTION and self.fn.__module__ == "formation_swarm.core.laws"
 
 
 def _dist(ep: importlib.metadata.EntryPoint) -> tuple[str, str]:

@@ -67,12 +67,12 @@ def kill_run(run_dir: Path) -> None:
 
 
 class Launcher:
-    """`python -m launcher ARGS` as a child of the test (through `prefix`, e.g. `ip netns
+    """`python -m formation_swarm ARGS` as a child of the test (through `prefix`, e.g. `ip netns
     exec NS`), stopped by pid at the end with the run in `run_dir`."""
 
     def __init__(self, args: list[str], run_dir: Path, prefix: list[str] = ()):
         self.run_dir = run_dir
-        self.proc = subprocess.Popen([*prefix, sys.executable, "-m", "launcher", *args], cwd=ROOT,
+        self.proc = subprocess.Popen([*prefix, sys.executable, "-m", "formation_swarm", *args], cwd=ROOT,
                                      stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
     def wait(self, timeout: float) -> subprocess.CompletedProcess:
@@ -136,8 +136,8 @@ def grab_session(endpoint: list[str], cred) -> tuple[object, threading.Event, ob
     referenced). Closed before it opened: None for the session, the event set."""
     import zenoh
 
-    from bus import access
-    from bus.session import client_config
+    from formation_swarm.bus import access
+    from formation_swarm.bus.session import client_config
 
     closed = threading.Event()
     try:
@@ -179,7 +179,7 @@ def law_plugins(tmp_path, monkeypatch):
     starts): entry points `broken` and `wrong_shape` of group formation_swarm.laws."""
     import shutil
 
-    from scenario import laws
+    from formation_swarm.scenario import laws
 
     site = tmp_path / "site"
     site.mkdir()

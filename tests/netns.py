@@ -123,7 +123,7 @@ class HostDaemon:
         link = ["--keys", str(self.keys)] if self.keys else ["--insecure"]
         with open(self.log_path, "ab") as log:
             self.proc = subprocess.Popen(
-                [*self.net.exec_prefix(self.net.ns[self.where]), sys.executable, "-m", "launcher", "host",
+                [*self.net.exec_prefix(self.net.ns[self.where]), sys.executable, "-m", "formation_swarm", "host",
                  "--name", self.name, "--connect", self.net.launcher_endpoint(self.where, scheme, self.port), *link,
                  "--listen", f"tcp/127.0.0.1:{self.port}", "--work", str(work / f"work-{self.name}")],
                 cwd=ROOT, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)

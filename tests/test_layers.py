@@ -23,25 +23,38 @@ LAYER = {"core": 0, "scenario": 1, "recording": 1, "bus": 2, "agents": 3, "world
          "experiments": 5}
 SIBLINGS_APART = {("agents", "world"), ("world", "agents"), ("scenario", "recording"),
                   ("bridge", "agents"), ("bridge", "world"), ("agents", "bridge"), ("world", "bridge")}
+PACKAGE = "formation_swarm"  # the one import package; its rooms are the top-level folders
 PURE_EXTRA_FORBIDDEN = {"time", "logging", "threading", "zenoh", "rerun", "msgpack"}
 
 
 def _packages() -> list[str]:
     """Every top-level folder of the tree that is a Python package (tests aside)."""
-    return sorted(p.parent.name for p in ROOT.glob("*/__init__.py") if p.parent.name != "tests")
+    return sorted(p.parent.name for p in ROOT.glob("*/__init__.py") if p.parent.name not in ("tests", PACKAGE))
+
+
+def _top(module: str, names: tuple[str, ...] = ()) -> set[str]:
+    """The room a module path names: `formation_swarm.bus.keys` -> bus (`from
+    formation_swarm import bus, world` -> both), any other -> its first part."""
+    parts = module.split(".")
+    if parts[0] != PACKAGE:
+        return {parts[0]}
+    if len(parts) > 1:
+        return {parts[1]}
+    return set(names) or {PACKAGE}
 
 
 def _imports(path: Path) -> set[str]:
-    """Top-level names imported by a file, relative imports resolved to its package."""
+    """Rooms and top-level names imported by a file, relative imports resolved to its room."""
     names = set()
     for node in ast.walk(ast.parse(path.read_text(), str(path))):
         if isinstance(node, ast.Import):
-            names |= {a.name.split(".")[0] for a in node.names}
+            for a in node.names:
+                names |= _top(a.name)
         elif isinstance(node, ast.ImportFrom):
             if node.level:
                 names.add(path.relative_to(ROOT).parts[0])
             elif node.module:
-                names.add(node.module.split(".")[0])
+                names |= _top(node.module, tuple(a.name for a in node.names))
     return names
 
 
@@ -100,8 +113,8 @@ def test_the_core_is_pure(path):
 
 def test_the_checker_sees_a_violation(tmp_path, monkeypatch):
     """The rules fail on a tree that breaks them (so this test can fail)."""
-    for pkg, body in {"core": "import rerun\nfrom world import node\n", "world": "from agents import node\n",
-                      "agents": "from launcher import cli\n", "launcher": "", "bus": "from world import x\n"}.items():
+    for pkg, body in {"core": "import rerun\nfrom formation_swarm.world import node\n", "world": "from formation_swarm import agents\n",
+                      "agents": "from formation_swarm.launcher import cli\n", "launcher": "", "bus": "from formation_swarm.world import x\n"}.items():
         (tmp_path / pkg).mkdir()
         (tmp_path / pkg / "__init__.py").write_text(body)
     monkeypatch.setattr(sys.modules[__name__], "ROOT", tmp_path)

@@ -1,4 +1,4 @@
-"""`python -m world --scenario FILE --run-id R --run-dir DIR --connect ENDPOINT
+"""`python -m formation_swarm.world --scenario FILE --run-id R --run-dir DIR --connect ENDPOINT
 --credentials FILE --scenario-sha256 HEX`
 
 The scenario is the resolved one the launcher wrote into the run folder (`--rate` already
@@ -11,15 +11,15 @@ import logging
 import sys
 from pathlib import Path
 
-from bus.lifecycle import add_launcher_arg, die_with_launcher
-from bus.session import add_connect_arg, client_config_from_args
-from scenario import ScenarioError, load
-from scenario.modes import WORLD_OPTIONS, add_option_args, options_from_args
-from world.node import run
+from formation_swarm.bus.lifecycle import add_launcher_arg, die_with_launcher
+from formation_swarm.bus.session import add_connect_arg, client_config_from_args
+from formation_swarm.scenario import ScenarioError, load
+from formation_swarm.scenario.modes import WORLD_OPTIONS, add_option_args, options_from_args
+from formation_swarm.world.node import run
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(prog="python -m world", description="Run the world of a formation.")
+    p = argparse.ArgumentParser(prog="python -m formation_swarm.world", description="Run the world of a formation.")
     p.add_argument("--scenario", required=True, type=Path)
     p.add_argument("--scenario-sha256", metavar="HEX",
                    help="the SHA-256 of the scenario file its launcher wrote: any other file is refused")
@@ -46,7 +46,7 @@ def main(argv=None) -> int:
 def _ros2_run():
     """The ROS 2 world's `run`: its module is the only one that imports rclpy."""
     try:
-        from world.ros2 import run as ros2_run
+        from formation_swarm.world.ros2 import run as ros2_run
     except ImportError as exc:
         raise ImportError(f"[world] kind = \"ros2\" needs the ros2 extra (pip install -e '.[ros2]'): {exc}") from None
     return ros2_run

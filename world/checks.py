@@ -12,7 +12,7 @@ import logging
 
 import numpy as np
 
-from core.assumptions import assumption3_broken, followed_edges, without_leader_path
+from formation_swarm.core.assumptions import assumption3_broken, followed_edges, without_leader_path
 
 log = logging.getLogger("world")
 

@@ -11,8 +11,8 @@ import json
 import logging
 from dataclasses import replace
 
-from bus import wire
-from scenario import ScenarioError, check_fault
+from formation_swarm.bus import wire
+from formation_swarm.scenario import ScenarioError, check_fault
 
 log = logging.getLogger("world")
 

@@ -8,7 +8,7 @@ import time
 
 import numpy as np
 
-from bus import wire
+from formation_swarm.bus import wire
 
 
 class Lockstep:

@@ -19,23 +19,23 @@ from pathlib import Path
 import numpy as np
 import zenoh
 
-import recording
-from bus import keys, wire
-from bus.access import write_file
-from bus.lifecycle import watch_launcher
-from bus.session import publisher
-from core.agreement import retry_steps
-from core.disagreement import Disagreement, agreement_bound
-from core.faults import FaultSchedule, sensed
-from core.kinematics import clip_speed, euler_step, gather, neighbour_index, obstacles_at, passage_rows, sense_around
-from scenario.modes import RunOptions
-from world.checks import Checks, unsafe_reasons
-from world.faultlog import FaultLog
-from world.health import AgentHealth, Presence
-from world.numbers import world_json
-from world.lockstep import RESEND_AFTER, Lockstep, lockstep_loop
-from world.realtime import realtime_loop
-from world.recorder import WorldRecorder
+from formation_swarm import recording
+from formation_swarm.bus import keys, wire
+from formation_swarm.bus.access import write_file
+from formation_swarm.bus.lifecycle import watch_launcher
+from formation_swarm.bus.session import publisher
+from formation_swarm.core.agreement import retry_steps
+from formation_swarm.core.disagreement import Disagreement, agreement_bound
+from formation_swarm.core.faults import FaultSchedule, sensed
+from formation_swarm.core.kinematics import clip_speed, euler_step, gather, neighbour_index, obstacles_at, passage_rows, sense_around
+from formation_swarm.scenario.modes import RunOptions
+from formation_swarm.world.checks import Checks, unsafe_reasons
+from formation_swarm.world.faultlog import FaultLog
+from formation_swarm.world.health import AgentHealth, Presence
+from formation_swarm.world.numbers import world_json
+from formation_swarm.world.lockstep import RESEND_AFTER, Lockstep, lockstep_loop
+from formation_swarm.world.realtime import realtime_loop
+from formation_swarm.world.recorder import WorldRecorder
 
 log = logging.getLogger("world")
 

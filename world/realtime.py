@@ -39,10 +39,10 @@ import time
 
 import numpy as np
 
-import recording
-from bus import wire
-from world.lockstep import RESEND_AFTER
-from world.overload import Overload
+from formation_swarm import recording
+from formation_swarm.bus import wire
+from formation_swarm.world.lockstep import RESEND_AFTER
+from formation_swarm.world.overload import Overload
 
 FRESH, LATE, MISSING = 0, 1, 2
 

@@ -36,11 +36,11 @@ from rclpy.duration import Duration
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
 
-from bus import wire
-from core.kinematics import clip_speed
-from scenario.modes import RunOptions
-from world.node import World
-from world.realtime import Latest
+from formation_swarm.bus import wire
+from formation_swarm.core.kinematics import clip_speed
+from formation_swarm.scenario.modes import RunOptions
+from formation_swarm.world.node import World
+from formation_swarm.world.realtime import Latest
 
 log = logging.getLogger("world")
 

@@ -8,12 +8,12 @@ import dataclasses
 
 import numpy as np
 
-from agents.node import Agent
-from agents.record import AgentRecorder
-from bus import keys, wire
-from bus.faults import DelayLine
-from core import step as agent_step
-from scenario import load
+from formation_swarm.agents.node import Agent
+from formation_swarm.agents.record import AgentRecorder
+from formation_swarm.bus import keys, wire
+from formation_swarm.bus.faults import DelayLine
+from formation_swarm.core import step as agent_step
+from formation_swarm.scenario import load
 from tests.conftest import SCENARIOS
 
 SC = load(SCENARIOS / "algorithm1-path6.toml")  # communication graph: the path 1-2-...-6

@@ -6,8 +6,8 @@ import time
 
 import numpy as np
 
-from bus import keys, wire
-from scenario import Fault
+from formation_swarm.bus import keys, wire
+from formation_swarm.scenario import Fault
 from tests.agents.one_agent import LEFT, ME, RIGHT, SC, Sample, make_agent as _agent, round_value as _round, \
     sensing as _sensing
 
@@ -87,7 +87,7 @@ def test_an_announcement_of_a_pair_no_passage_implies_is_refused_and_counted(tmp
 
 
 def test_in_lockstep_a_delayed_round_value_is_waited_for_not_lost(tmp_path, monkeypatch):
-    from agents import protocol
+    from formation_swarm.agents import protocol
     monkeypatch.setattr(protocol, "ROUND_TIMEOUT", 0.0)  # only the delay's own hold is waited for
     delay = Fault(kind="delay", at=0.0, duration=1.0, seconds=0.01, links=((ME, LEFT),))
     agent = _agent(tmp_path, faults=[delay])

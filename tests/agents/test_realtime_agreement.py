@@ -7,8 +7,8 @@ only looked at when no sensing was waiting.)"""
 
 import pytest
 
-from agents import protocol
-from bus import wire
+from formation_swarm.agents import protocol
+from formation_swarm.bus import wire
 from tests.agents.one_agent import LEFT, RIGHT, SC, make_agent, round_value as _round, sensing as _sensing
 
 

@@ -4,11 +4,11 @@ at the same phase for all in lockstep."""
 
 import numpy as np
 
-import recording
-from agents import record
-from agents.record import AgentRecorder
-from bus import wire
-from core.controller import Terms
+from formation_swarm import recording
+from formation_swarm.agents import record
+from formation_swarm.agents.record import AgentRecorder
+from formation_swarm.bus import wire
+from formation_swarm.core.controller import Terms
 
 
 def _flush_times(tmp_path, monkeypatch, agent_id: int, stagger: bool, start: float) -> list[float]:

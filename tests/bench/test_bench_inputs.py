@@ -6,9 +6,9 @@ from pathlib import Path
 
 from bench import rtt
 from bench.scenarios import column_toml, circle_toml, write_circle
-from bus import keys, wire
-from scenario import loads
-from core.reference import run_reference
+from formation_swarm.bus import keys, wire
+from formation_swarm.scenario import loads
+from formation_swarm.core.reference import run_reference
 
 
 def test_the_floor_sends_what_the_world_sends_each_agent_of_the_circle():
@@ -93,7 +93,7 @@ def test_pss_counts_the_polls_up_to_the_last_step_only(tmp_path):
 
 def test_the_shipped_scenarios_it_runs_exist_and_have_obstacles():
     from bench.__main__ import ROOT, SHIPPED
-    from scenario import load
+    from formation_swarm.scenario import load
 
     for name in SHIPPED:
         sc = load(ROOT / "scenarios" / f"{name}.toml")
@@ -102,8 +102,8 @@ def test_the_shipped_scenarios_it_runs_exist_and_have_obstacles():
 
 def test_the_sweep_benchmark_sweeps_eight_runs_of_paper_fig4(tmp_path):
     from bench import sweep as sweep_bench
-    from experiments.spec import expand, load_spec
-    from scenario import load
+    from formation_swarm.experiments.spec import expand, load_spec
+    from formation_swarm.scenario import load
 
     fig4 = load(Path(sweep_bench.ROOT) / "scenarios" / "paper-fig4.toml")
     for duration, want in ((None, fig4.run.duration), (0.5, 0.5)):

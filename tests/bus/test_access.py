@@ -16,9 +16,9 @@ import time
 import pytest
 import zenoh
 
-from bus import access, keys, wire
-from bus.session import MAX_MESSAGE, client_config, free_tcp_endpoint, router_config
-from scenario import load
+from formation_swarm.bus import access, keys, wire
+from formation_swarm.bus.session import MAX_MESSAGE, client_config, free_tcp_endpoint, router_config
+from formation_swarm.scenario import load
 from tests.conftest import SCENARIOS
 
 RUN = "acltest"

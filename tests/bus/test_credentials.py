@@ -5,8 +5,8 @@ import stat
 
 import pytest
 
-from bus import access
-from scenario import load
+from formation_swarm.bus import access
+from formation_swarm.scenario import load
 from tests.conftest import SCENARIOS
 
 

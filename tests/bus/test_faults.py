@@ -1,7 +1,7 @@
 """The receive-side link filter: lost, held and reproducible, for any kind of message."""
 
-from bus.faults import LinkFilter
-from scenario import Fault
+from formation_swarm.bus.faults import LinkFilter
+from formation_swarm.scenario import Fault
 
 
 def test_no_faults_delivers_everything():

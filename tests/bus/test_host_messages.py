@@ -2,7 +2,7 @@
 
 import pytest
 
-from bus import keys, wire
+from formation_swarm.bus import keys, wire
 
 
 def test_host_messages_roundtrip():

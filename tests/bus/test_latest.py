@@ -2,7 +2,7 @@
 
 import threading
 
-from bus.latest import LatestSample
+from formation_swarm.bus.latest import LatestSample
 
 
 def test_take_returns_the_newest_and_counts_the_overwritten():
@@ -20,7 +20,7 @@ def test_wake_ends_a_wait_without_an_item():
 
 
 def test_take_says_how_long_the_item_waited_in_the_slot(monkeypatch):
-    import bus.latest as latest
+    from formation_swarm.bus import latest
 
     clock = iter([10.0, 10.25])
     monkeypatch.setattr(latest.time, "monotonic", lambda: next(clock))

@@ -8,10 +8,10 @@ import time
 import pytest
 import zenoh
 
-from bus.session import client_config, free_tcp_endpoint, router_config
-from bus.tls import InsecureEndpoint, check_endpoints, read_bundle, use_tls
-from launcher import keys
-from launcher.cli import main
+from formation_swarm.bus.session import client_config, free_tcp_endpoint, router_config
+from formation_swarm.bus.tls import InsecureEndpoint, check_endpoints, read_bundle, use_tls
+from formation_swarm.launcher import keys
+from formation_swarm.launcher.cli import main
 
 
 @pytest.fixture(scope="module")

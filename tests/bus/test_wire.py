@@ -2,7 +2,7 @@ import msgpack
 import numpy as np
 import pytest
 
-from bus import keys, wire
+from formation_swarm.bus import keys, wire
 
 
 def sensing(**kw):
@@ -74,7 +74,7 @@ def test_keys_name_one_agent_each_and_parse_back():
 
 
 def test_a_fault_crosses_as_its_table_and_is_parsed_by_the_scenario_codec():
-    from scenario import Fault
+    from formation_swarm.scenario import Fault
 
     f = Fault("drop-link", at=1.5, duration=0.5, link=(2, 3), layer="comm", directed=True)
     payload = wire.encode(wire.FaultNotice("world", 4, 1.5, 0, "added", 1500, f))

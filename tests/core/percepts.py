@@ -2,7 +2,7 @@
 
 import numpy as np
 
-from core.controller import Percept, command
+from formation_swarm.core.controller import Percept, command
 
 
 def command_at(model, t, rel_neighbours, rel_proximity, rel_obstacles, rel_circles=None, circle_radii=None,

@@ -1,8 +1,8 @@
 import numpy as np
 import pytest
 
-from core import agreement
-from core.consensus import MaxConsensus
+from formation_swarm.core import agreement
+from formation_swarm.core.consensus import MaxConsensus
 
 
 def test_rotate_is_R_theta_delta_eq10_without_the_mirror():
@@ -125,9 +125,9 @@ def test_consensus_rejects_zero_rounds_and_ignores_strangers():
 
 @pytest.mark.parametrize("rotation", [0.5, -0.5])
 def test_agreed_rotation_turns_the_formation_about_the_leader_eq10(tmp_path, rotation):
-    from scenario import load
+    from formation_swarm.scenario import load
     from tests.conftest import SCENARIOS, variant
-    from core.reference import run_reference
+    from formation_swarm.core.reference import run_reference
 
     path = variant(SCENARIOS / "paper-fig6.toml", tmp_path / "rot.toml", duration="4.0", width="3.0")
     text = path.read_text().replace("width = 3.0", f"width = 3.0\nrotation = {rotation}")

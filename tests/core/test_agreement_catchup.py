@@ -4,10 +4,10 @@ adopted, and the run's disagreement is measured and summarised per instance."""
 
 import numpy as np
 
-from core.agreement import algorithm1
-from core.consensus import MaxConsensus, newer
-from core.disagreement import Disagreement, agreement_bound, summarize
-from launcher.verdict import degraded_reasons
+from formation_swarm.core.agreement import algorithm1
+from formation_swarm.core.consensus import MaxConsensus, newer
+from formation_swarm.core.disagreement import Disagreement, agreement_bound, summarize
+from formation_swarm.launcher.verdict import degraded_reasons
 
 PATH = {1: (2,), 2: (1, 3), 3: (2,)}
 

@@ -1,6 +1,6 @@
 """core.assumptions: Assumptions 1 and 3 on the graph that counts at a step."""
 
-from core.assumptions import assumption3_broken, followed_edges, without_leader_path
+from formation_swarm.core.assumptions import assumption3_broken, followed_edges, without_leader_path
 
 IDS = (1, 2, 3, 4, 5)
 FIG4 = [(2, 1), (3, 1), (4, 1), (5, 1), (2, 3), (4, 5)]  # i senses j

@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from core import avoidance as av
-from core import laws
+from formation_swarm.core import avoidance as av
+from formation_swarm.core import laws
 
 R, EPS, EPS1 = 0.25, 0.125, 0.02  # r_o, ε, ε_1 (m); 0.25 + 0.125 = 0.375 exactly in binary
 

@@ -6,9 +6,9 @@ and `velocity_estimate` as `core.step` runs them."""
 import numpy as np
 import pytest
 
-from core import avoidance
-from core import laws
-from core.controller import AgentParams, build_model, velocity_estimate
+from formation_swarm.core import avoidance
+from formation_swarm.core import laws
+from formation_swarm.core.controller import AgentParams, build_model, velocity_estimate
 from tests.core.percepts import command_at as command
 
 R, EPS, EPS1 = 0.25, 0.125, 0.02

@@ -2,11 +2,11 @@
 
 import numpy as np
 
-from core.controller import build_model
+from formation_swarm.core.controller import build_model
 from tests.core.percepts import command_at as command
-from scenario import Fault, load
+from formation_swarm.scenario import Fault, load
 from tests.conftest import SCENARIOS
-from core.faults import NEVER, FaultSchedule, sensed, window
+from formation_swarm.core.faults import NEVER, FaultSchedule, sensed, window
 
 IDS = (1, 2, 3, 4, 5)
 

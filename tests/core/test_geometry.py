@@ -1,9 +1,9 @@
 import numpy as np
 import pytest
 
-from core import geometry
-from core.kinematics import obstacle_distance_rows, obstacle_distances, obstacles_at, passage_rows, sense
-from scenario import Passage
+from formation_swarm.core import geometry
+from formation_swarm.core.kinematics import obstacle_distance_rows, obstacle_distances, obstacles_at, passage_rows, sense
+from formation_swarm.scenario import Passage
 
 SQUARE = np.array([[0.0, 0.0], [2.0, 0.0], [2.0, 2.0], [0.0, 2.0]])
 
@@ -60,7 +60,7 @@ def test_signed_distances_of_many_points_are_each_points_own():
 def test_obstacle_distance_rows_follow_a_moving_obstacle():
     """Many steps at once equal each step's own `obstacle_distances` at that step's time,
     for an obstacle that moves and one that does not."""
-    from scenario import Obstacle
+    from formation_swarm.scenario import Obstacle
     obstacles = [Obstacle(shape="polygon", convex=False, vertices=tuple(map(tuple, U_SHAPE)), velocity=(-0.5, 0.25)),
                  Obstacle(shape="circle", convex=True, velocity=(0.0, 0.0), center=(1.0, 1.0), radius=0.3)]
     rng = np.random.default_rng(4)
@@ -129,7 +129,7 @@ def test_segment_polygon_distance():
 
 
 def test_sense_gives_the_closest_point_of_a_sphere_in_3d():
-    from scenario import Obstacle
+    from formation_swarm.scenario import Obstacle
 
     obs = obstacles_at([Obstacle(shape="sphere", convex=True, velocity=(0.0, 0.0, 0.0), center=(0.0, 0.0, 2.0), radius=0.5)], 0.0)
     seen = sense(np.zeros((1, 3)), 0, np.array([], int), 0.5, obs, sensing_range=2.0)

@@ -5,12 +5,12 @@ implies; the rest is refused and reported by sender."""
 import numpy as np
 import pytest
 
-from core import agreement
-from core.consensus import MaxConsensus
-from core.inbox import FULL, PER_SENDER, WINDOW, NoticeBox, Window
-from core.kinematics import passage_rows
-from core.step import initial_state
-from scenario import load
+from formation_swarm.core import agreement
+from formation_swarm.core.consensus import MaxConsensus
+from formation_swarm.core.inbox import FULL, PER_SENDER, WINDOW, NoticeBox, Window
+from formation_swarm.core.kinematics import passage_rows
+from formation_swarm.core.step import initial_state
+from formation_swarm.scenario import load
 from tests.conftest import SCENARIOS
 
 

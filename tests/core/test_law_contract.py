@@ -4,8 +4,8 @@ hold, and a law that fails raises LawFailure with a one-line reason."""
 import numpy as np
 import pytest
 
-from core.agreement import rotate
-from core.controller import AgentParams, LawFailure, Percept, build_model, command
+from formation_swarm.core.agreement import rotate
+from formation_swarm.core.controller import AgentParams, LawFailure, Percept, build_model, command
 
 
 def _params(law, neighbours=(1, 3, 4)):

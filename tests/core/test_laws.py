@@ -1,14 +1,14 @@
 import numpy as np
 import pytest
 
-from core import laws, trajectory
+from formation_swarm.core import laws, trajectory
 from dataclasses import replace
 
-from core.controller import AgentParams, build_model
+from formation_swarm.core.controller import AgentParams, build_model
 from tests.core.percepts import command_at as command
-from scenario import load
+from formation_swarm.scenario import load
 from tests.conftest import SCENARIOS
-from core.reference import run_reference
+from formation_swarm.core.reference import run_reference
 
 
 def test_u_sign_takes_follower_to_leader_plus_offset_not_its_mirror():

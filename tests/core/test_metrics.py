@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from core import metrics
-from scenario import load
+from formation_swarm.core import metrics
+from formation_swarm.scenario import load
 from tests.conftest import SCENARIOS
 
 

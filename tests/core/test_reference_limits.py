@@ -5,8 +5,8 @@ from dataclasses import replace
 
 import numpy as np
 
-from core.reference import run_reference
-from scenario import load
+from formation_swarm.core.reference import run_reference
+from formation_swarm.scenario import load
 from tests.conftest import SCENARIOS
 
 FIG4 = load(SCENARIOS / "paper-fig4.toml")

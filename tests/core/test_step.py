@@ -3,8 +3,8 @@ only change an agent through it."""
 
 import numpy as np
 
-from core import step as agent_step
-from scenario import load
+from formation_swarm.core import step as agent_step
+from formation_swarm.scenario import load
 from tests.conftest import SCENARIOS
 
 

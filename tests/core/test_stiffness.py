@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from core import laws
-from core.stiffness import repulsion_magnitude, repulsion_slope, repulsion_stiffness
+from formation_swarm.core import laws
+from formation_swarm.core.stiffness import repulsion_magnitude, repulsion_slope, repulsion_stiffness
 
 
 def test_the_issue_numbers_by_hand():

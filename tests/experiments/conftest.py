@@ -12,7 +12,7 @@ from pathlib import Path
 
 import pytest
 
-from experiments.results import read_csv
+from formation_swarm.experiments.results import read_csv
 from tests.conftest import SCENARIOS, Launcher, kill_run, variant
 
 SPEC = """[sweep]

@@ -10,10 +10,10 @@ import sys
 import numpy as np
 import pytest
 
-import experiments
-import experiments.cli  # noqa: F401  every module a sweep loads: none may hide the API's names
-import experiments.cluster  # noqa: F401
-from scenario import ScenarioError, load
+from formation_swarm import experiments
+import formation_swarm.experiments.cli  # noqa: F401  every module a sweep loads: none may hide the API's names
+import formation_swarm.experiments.cluster  # noqa: F401
+from formation_swarm.scenario import ScenarioError, load
 from tests.conftest import SCENARIOS, kill_run, variant
 
 TIMING = {"wall_time", "steps_per_second"}

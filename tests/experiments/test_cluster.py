@@ -13,8 +13,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from experiments.results import TIMING_COLUMNS, read_csv
-from recording.read import read_trajectories
+from formation_swarm.experiments.results import TIMING_COLUMNS, read_csv
+from formation_swarm.recording.read import read_trajectories
 from tests.netns import Net, can_make_namespaces, wait_until
 
 pytestmark = pytest.mark.skipif(can_make_namespaces() is not None, reason=str(can_make_namespaces()))

@@ -6,8 +6,8 @@ import json
 
 import pytest
 
-from experiments.results import point_rows, row, wilson
-from experiments.spec import PlannedRun, load_spec
+from formation_swarm.experiments.results import point_rows, row, wilson
+from formation_swarm.experiments.spec import PlannedRun, load_spec
 from tests.conftest import SCENARIOS
 
 

@@ -11,9 +11,9 @@ import sys
 import numpy as np
 import pytest
 
-from experiments.cli import main
-from experiments.spec import expand, load_spec, parse_path
-from scenario import loads
+from formation_swarm.experiments.cli import main
+from formation_swarm.experiments.spec import expand, load_spec, parse_path
+from formation_swarm.scenario import loads
 from tests.conftest import ROOT, SCENARIOS
 
 
@@ -44,7 +44,7 @@ def test_a_bad_spec_is_refused_in_one_line_and_nothing_is_made(tmp_path, capsys,
 
 def test_formation_sweep_refuses_through_the_launcher_cli(tmp_path):
     spec = _spec(tmp_path, '[[axis]]\nfield = "fault[0].probability"\nvalues = [0.1]\n')
-    p = subprocess.run([sys.executable, "-m", "launcher", "sweep", str(spec), "--out", str(tmp_path / "out")],
+    p = subprocess.run([sys.executable, "-m", "formation_swarm", "sweep", str(spec), "--out", str(tmp_path / "out")],
                        cwd=ROOT, capture_output=True, text=True, timeout=60)
     assert p.returncode == 2 and p.stderr.strip().splitlines() == [
         f"error: {spec}: axis fault[0].probability: the scenario has no fault[0] (it has 0 [[fault]] tables)"]

@@ -9,9 +9,9 @@ import time
 
 import numpy as np
 
-from experiments.results import read_csv
-from recording.read import read_trajectories
-from scenario import load
+from formation_swarm.experiments.results import read_csv
+from formation_swarm.recording.read import read_trajectories
+from formation_swarm.scenario import load
 from tests.conftest import SCENARIOS, pid_alive, run_pids, run_scenario
 
 RUNS = ["p000-r00", "p000-r01", "p001-r00", "p001-r01"]

@@ -4,9 +4,9 @@ scenario does not have does nothing."""
 
 import io
 
-from bus import wire
-from launcher.fault import MAX_RESTARTS, FaultActions
-from scenario import load, parse_fault
+from formation_swarm.bus import wire
+from formation_swarm.launcher.fault import MAX_RESTARTS, FaultActions
+from formation_swarm.scenario import load, parse_fault
 from tests.conftest import SCENARIOS
 
 

@@ -5,9 +5,9 @@ import hashlib
 
 import pytest
 
-from bus import wire
-from launcher.host import UNIX_PATH_MAX, Host, agent_args, relay_endpoint
-from scenario import dumps, laws, load
+from formation_swarm.bus import wire
+from formation_swarm.launcher.host import UNIX_PATH_MAX, Host, agent_args, relay_endpoint
+from formation_swarm.scenario import dumps, laws, load
 from tests.conftest import SCENARIOS
 
 
@@ -66,9 +66,9 @@ def test_the_relay_is_a_unix_socket_in_the_work_folders_secrets_and_a_too_long_p
 def test_a_hosted_agent_gets_the_runs_options_as_a_local_one_does(tmp_path):
     import argparse
 
-    from bus.lifecycle import add_launcher_arg
-    from bus.session import add_connect_arg
-    from scenario.modes import AGENT_OPTIONS, add_option_args, options_from_args
+    from formation_swarm.bus.lifecycle import add_launcher_arg
+    from formation_swarm.bus.session import add_connect_arg
+    from formation_swarm.scenario.modes import AGENT_OPTIONS, add_option_args, options_from_args
 
     msg = dataclasses.replace(_start("x"), log_level="WARNING", command_max_age=0.2, stream="rerun+http://h:9876/proxy",
                               restart=2)

@@ -1,8 +1,8 @@
 """A host's key bundle holds its router's link password, which only the holder of the
 swarm's authority can derive (launcher.keys.host_password)."""
 
-from bus.tls import read_bundle
-from launcher import keys
+from formation_swarm.bus.tls import read_bundle
+from formation_swarm.launcher import keys
 
 
 def test_an_issued_bundle_holds_the_password_the_authority_derives_and_no_other(tmp_path):

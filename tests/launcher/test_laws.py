@@ -5,8 +5,8 @@ import sys
 
 import pytest
 
-from launcher.laws import pure_checks
-from scenario import laws
+from formation_swarm.launcher.laws import pure_checks
+from formation_swarm.scenario import laws
 from tests.conftest import ROOT
 
 needs_linear = pytest.mark.skipif("linear" not in laws.names(),
@@ -14,7 +14,7 @@ needs_linear = pytest.mark.skipif("linear" not in laws.names(),
 
 
 def _formation(*args, timeout=240.0):
-    return subprocess.run([sys.executable, "-m", "launcher", *args], cwd=ROOT, capture_output=True, text=True,
+    return subprocess.run([sys.executable, "-m", "formation_swarm", *args], cwd=ROOT, capture_output=True, text=True,
                           timeout=timeout)
 
 

@@ -12,10 +12,10 @@ import types
 
 import pytest
 
-from bus.session import free_tcp_endpoint
-from launcher.cli import main
-from launcher.placement import Hosts, PlacementError, parse_places
-from scenario.modes import RunOptions
+from formation_swarm.bus.session import free_tcp_endpoint
+from formation_swarm.launcher.cli import main
+from formation_swarm.launcher.placement import Hosts, PlacementError, parse_places
+from formation_swarm.scenario.modes import RunOptions
 from tests.conftest import not_warnings, ROOT, SCENARIOS, run_pids, variant
 
 IDS = (1, 2, 3, 4, 5)
@@ -75,7 +75,7 @@ def test_a_place_needs_an_endpoint_the_hosts_can_reach(tmp_path, capsys):
 def test_a_host_that_does_not_answer_fails_the_run_naming_it(tmp_path):
     scenario = variant(SCENARIOS / "paper-fig4.toml", tmp_path / "short.toml", duration="0.2")
     run_dir = tmp_path / "run"
-    proc = subprocess.run([sys.executable, "-m", "launcher", "run", str(scenario), "--out", str(run_dir),
+    proc = subprocess.run([sys.executable, "-m", "formation_swarm", "run", str(scenario), "--out", str(run_dir),
                            "--listen", free_tcp_endpoint(), "--place", "ghost=2,3", "--startup-timeout", "1"],
                           cwd=ROOT, capture_output=True, text=True, timeout=60)
     assert proc.returncode == 1, proc.stderr
@@ -123,7 +123,7 @@ def test_two_daemons_answering_to_one_name_are_refused():
 
 def test_ctrl_c_while_waiting_for_hosts_ends_the_wait(tmp_path):
     scenario = variant(SCENARIOS / "paper-fig4.toml", tmp_path / "short.toml", duration="0.2")
-    proc = subprocess.Popen([sys.executable, "-m", "launcher", "run", str(scenario), "--out", str(tmp_path / "run"),
+    proc = subprocess.Popen([sys.executable, "-m", "formation_swarm", "run", str(scenario), "--out", str(tmp_path / "run"),
                              "--listen", free_tcp_endpoint(), "--place", "ghost=2", "--startup-timeout", "120"],
                             cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
@@ -166,8 +166,8 @@ class _Bridge(_FakeSession):
 
 
 def test_a_host_without_the_runs_law_or_with_another_version_fails_the_run_naming_both(tmp_path):
-    from launcher.host import Host
-    from scenario import laws
+    from formation_swarm.launcher.host import Host
+    from formation_swarm.scenario import laws
 
     host = Host("b", tmp_path / "work", "tcp/127.0.0.1:7447")
     eq7 = laws.get("eq7")

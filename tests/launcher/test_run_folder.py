@@ -9,10 +9,10 @@ from pathlib import Path
 
 import numpy as np
 
-from core.reference import run_reference
-from recording.read import read_trajectories
-from scenario import load
-from scenario.modes import at_rate
+from formation_swarm.core.reference import run_reference
+from formation_swarm.recording.read import read_trajectories
+from formation_swarm.scenario import load
+from formation_swarm.scenario.modes import at_rate
 from tests.conftest import SCENARIOS, kill_run, variant
 
 HOSTILE = "import pathlib, sys\npathlib.Path({marker!r}).write_text(__name__)\nsys.exit(97)\n"

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from launcher.spawn import ForkServer
+from formation_swarm.launcher.spawn import ForkServer
 from tests.conftest import pid_alive
 
 
@@ -29,7 +29,7 @@ def _stat(pid: int, field: str) -> str:
 
 def test_a_child_is_the_servers_in_its_own_session_and_dies_by_the_signal_sent(server, tmp_path):
     # bus.lifecycle execs a program with the parent-death signal set: a child that waits.
-    proc = server.start("bus.lifecycle", [str(server.pid), shutil.which("sleep"), "60"], tmp_path / "sleep.log")
+    proc = server.start("formation_swarm.bus.lifecycle", [str(server.pid), shutil.which("sleep"), "60"], tmp_path / "sleep.log")
     try:
         assert int(_stat(proc.pid, "PPid:")) == server.pid != os.getpid()
         deadline = time.monotonic() + 10  # the server answers with the pid before the child's setsid
@@ -47,17 +47,17 @@ def test_a_child_is_the_servers_in_its_own_session_and_dies_by_the_signal_sent(s
 
 
 def test_a_child_writes_its_log_runs_in_its_folder_and_reports_its_exit_code(server, tmp_path):
-    bad = server.start("agents", ["--scenario", str(tmp_path / "missing.toml"), "--id", "1", "--run-id", "r",
+    bad = server.start("formation_swarm.agents", ["--scenario", str(tmp_path / "missing.toml"), "--id", "1", "--run-id", "r",
                                   "--run-dir", str(tmp_path), "--connect", "tcp/127.0.0.1:1"], tmp_path / "agent.log")
     assert bad.wait(timeout=30) == 2
     assert "error: " in (tmp_path / "agent.log").read_text() and "missing.toml" in (tmp_path / "agent.log").read_text()
     folder = tmp_path / "here"
     folder.mkdir()
-    pwd = server.start("bus.lifecycle", [str(server.pid), shutil.which("pwd")], tmp_path / "pwd.log", cwd=folder)
+    pwd = server.start("formation_swarm.bus.lifecycle", [str(server.pid), shutil.which("pwd")], tmp_path / "pwd.log", cwd=folder)
     assert pwd.wait(timeout=30) == 0
     assert (tmp_path / "pwd.log").read_text().splitlines()[-1] == str(folder)
 
 
 def test_a_log_that_cannot_be_opened_is_an_oserror_naming_it(server, tmp_path):
     with pytest.raises(OSError, match="cannot open .*nowhere"):
-        server.start("agents", [], tmp_path / "nowhere" / "agent.log")
+        server.start("formation_swarm.agents", [], tmp_path / "nowhere" / "agent.log")

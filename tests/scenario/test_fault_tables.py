@@ -4,7 +4,7 @@ import math
 
 import pytest
 
-from scenario import ScenarioError, loads
+from formation_swarm.scenario import ScenarioError, loads
 from tests.conftest import SCENARIOS
 
 GOOD = (SCENARIOS / "paper-fig4.toml").read_text()
@@ -34,7 +34,7 @@ def test_each_kind_parses_with_its_fields():
 
 
 def test_a_fault_round_trips_through_its_table():
-    from scenario import parse_fault
+    from formation_swarm.scenario import parse_fault
 
     sc = loads(with_faults('at = 2.0\nduration = 1.5\nkind = "drop-link"\nlink = [2, 3]\ndirected = true',
                            'at = 3.0\nkind = "kill"\nagent = 4'))

@@ -4,11 +4,11 @@ read, validated by the law and written back."""
 import numpy as np
 import pytest
 
-import core.laws
-from launcher import cli
-from launcher.laws import STANDARD
-from scenario import ScenarioError, dumps, laws, loads
-from scenario.files import tables_to_toml, to_tables
+from formation_swarm.core import laws as core_laws
+from formation_swarm.launcher import cli
+from formation_swarm.launcher.laws import STANDARD
+from formation_swarm.scenario import ScenarioError, dumps, laws, loads
+from formation_swarm.scenario.files import tables_to_toml, to_tables
 
 needs_linear = pytest.mark.skipif("linear" not in laws.names(),
                                   reason="examples/linear-law is not installed (pip install -e examples/linear-law)")
@@ -22,10 +22,10 @@ def _with(law: str, params: str = "", control: str = "") -> str:
 def test_the_builtins_are_this_distributions_entry_points_on_the_users_path():
     for name in ("eq6", "eq7"):
         law = laws.get(name)
-        assert law.fn is getattr(core.laws, name) and law.builtin
+        assert law.fn is getattr(core_laws, name) and law.builtin
         assert law.dist == "formation-swarm" and law.version
     sc = loads(STANDARD)
-    assert sc.agent_params(2).law is core.laws.eq7 and sc.agent_params(2).law_params["beta"] == 3.0
+    assert sc.agent_params(2).law is core_laws.eq7 and sc.agent_params(2).law_params["beta"] == 3.0
 
 
 def test_an_unknown_law_is_refused_in_one_line_naming_control_law(tmp_path, capsys):

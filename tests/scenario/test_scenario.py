@@ -3,7 +3,7 @@ import sys
 
 import pytest
 
-from scenario import ScenarioError, load, loads
+from formation_swarm.scenario import ScenarioError, load, loads
 from tests.conftest import ROOT, SCENARIOS
 
 GOOD = (SCENARIOS / "paper-fig4.toml").read_text()
@@ -89,7 +89,7 @@ def test_missing_key_is_named():
 def test_cli_refuses_a_bad_file_with_one_line_and_exit_2(tmp_path):
     bad = tmp_path / "bad.toml"
     bad.write_text(edited("dt = 0.001", "dt = 0"))
-    out = subprocess.run([sys.executable, "-m", "launcher", "run", str(bad), "--out", str(tmp_path / "run")],
+    out = subprocess.run([sys.executable, "-m", "formation_swarm", "run", str(bad), "--out", str(tmp_path / "run")],
                          cwd=ROOT, capture_output=True, text=True, timeout=60)
     assert out.returncode == 2
     assert out.stderr.strip().splitlines() == [f"error: {bad}: scenario.dt: must be positive, got 0"]
@@ -99,7 +99,7 @@ def test_cli_refuses_a_bad_file_with_one_line_and_exit_2(tmp_path):
 def test_cli_check_refuses_a_leader_offset_with_exit_2(tmp_path):
     bad = tmp_path / "bad.toml"
     bad.write_text(edited("start = [0.0, 0.0]\noffset = [0.0, 0.0]", "start = [0.0, 0.0]\noffset = [0.0, -1.0]"))
-    out = subprocess.run([sys.executable, "-m", "launcher", "check", str(bad)],
+    out = subprocess.run([sys.executable, "-m", "formation_swarm", "check", str(bad)],
                          cwd=ROOT, capture_output=True, text=True, timeout=60)
     assert out.returncode == 2
     assert "agent[id=1].offset: the leader's offset must be zero" in out.stderr
@@ -139,7 +139,7 @@ def test_passage_narrower_than_the_repulsion_band_is_refused():
 
 
 def test_max_speed_and_collision_distance_round_trip_and_default_unset():
-    from scenario import dumps
+    from formation_swarm.scenario import dumps
 
     assert loads(GOOD).control.max_speed is None and loads(GOOD).control.collision_distance == 0.03
     sc = loads(edited("\nd = 0.5\n", "\nd = 0.5\nmax_speed = 2.5\ncollision_distance = 0.05"))
@@ -149,7 +149,7 @@ def test_max_speed_and_collision_distance_round_trip_and_default_unset():
 
 def test_check_warns_of_stiff_repulsion_naming_the_distance():
     fig6 = SCENARIOS / "paper-fig6.toml"
-    out = subprocess.run([sys.executable, "-m", "launcher", "check", str(fig6), str(SCENARIOS / "paper-fig3.toml"),
+    out = subprocess.run([sys.executable, "-m", "formation_swarm", "check", str(fig6), str(SCENARIOS / "paper-fig3.toml"),
                           str(SCENARIOS / "paper-fig4.toml")], cwd=ROOT, capture_output=True, text=True, timeout=60)
     assert out.returncode == 0
     lines = out.stderr.splitlines()
@@ -160,7 +160,7 @@ def test_check_warns_of_stiff_repulsion_naming_the_distance():
 
 
 def test_algorithm1_runs_exactly_L_G_rounds_and_that_is_enough_proposition1():
-    from core import agreement
+    from formation_swarm.core import agreement
 
     sc = load(SCENARIOS / "algorithm1-path6.toml")
     assert sc.communication_diameter == 5
@@ -192,7 +192,7 @@ def test_assumption2_is_checked_against_passage_walls():
 
 
 def test_check_says_which_assumptions_it_does_not_cover():
-    out = subprocess.run([sys.executable, "-m", "launcher", "check", str(SCENARIOS / "paper-fig9.toml")],
+    out = subprocess.run([sys.executable, "-m", "formation_swarm", "check", str(SCENARIOS / "paper-fig9.toml")],
                          cwd=ROOT, capture_output=True, text=True, timeout=60)
     assert out.returncode == 0
     assert "not checked: Assumption 2 against moving obstacles" in out.stdout

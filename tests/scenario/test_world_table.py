@@ -4,9 +4,9 @@ into the run folder's scenario.toml, and refused in lockstep before any process 
 
 import pytest
 
-from launcher.cli import main
-from scenario import ScenarioError, dumps, loads
-from scenario.model import WorldSettings
+from formation_swarm.launcher.cli import main
+from formation_swarm.scenario import ScenarioError, dumps, loads
+from formation_swarm.scenario.model import WorldSettings
 from tests.conftest import SCENARIOS
 
 GOOD = (SCENARIOS / "paper-fig4.toml").read_text()

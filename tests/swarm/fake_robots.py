@@ -26,7 +26,7 @@ from geometry_msgs.msg import PoseStamped, Twist
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 
-from scenario import load
+from formation_swarm.scenario import load
 
 
 class FakeRobot:

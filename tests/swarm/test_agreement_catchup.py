@@ -8,10 +8,10 @@ import json
 import numpy as np
 import pytest
 
-from core import metrics
-from core.reference import run_reference
-from recording.read import read_scalars, read_trajectories
-from scenario import load
+from formation_swarm.core import metrics
+from formation_swarm.core.reference import run_reference
+from formation_swarm.recording.read import read_scalars, read_trajectories
+from formation_swarm.scenario import load
 from tests.conftest import SCENARIOS, run_scenario, variant
 
 AT, UNTIL = 1.0, 2.0  # the fault window (s): the 1.0-3.0 s, shortened for the test time

@@ -3,7 +3,7 @@ only path to the leader is a world warning naming it, counted in summary.json.""
 
 import json
 
-from recording.read import read_text_log
+from formation_swarm.recording.read import read_text_log
 from tests.conftest import SCENARIOS, run_scenario, variant
 
 
@@ -28,7 +28,7 @@ def test_unfollowing_an_evading_agent_that_carries_the_only_path_is_a_warning(tm
     # Fig. 8 with agent 2 sensing only agent 3: while 3 evades (Algorithm 2), 2 follows no one.
     import numpy as np
 
-    from recording.read import read_scalars
+    from formation_swarm.recording.read import read_scalars
 
     path = variant(SCENARIOS / "paper-fig8.toml", tmp_path / "a1-evade.toml", dt="0.002", duration="4.0",
                    name='"a1-evade"', sensing="[[2, 3], [3, 1], [4, 1], [5, 1], [4, 5]]")

@@ -10,10 +10,10 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from scenario import Fault, load, loads
+from formation_swarm.scenario import Fault, load, loads
 from tests.conftest import SCENARIOS
-from core import metrics
-from core.reference import run_reference
+from formation_swarm.core import metrics
+from formation_swarm.core.reference import run_reference
 
 COLLISION = 0.05  # m: closer than this is a collision
 
@@ -138,7 +138,7 @@ def test_random_swarms_under_random_faults_finish_and_equal_the_reference(text):
     import tempfile
     from pathlib import Path
 
-    from recording.read import read_trajectories
+    from formation_swarm.recording.read import read_trajectories
     from tests.conftest import pid_alive, run_pids, run_scenario
 
     tmp = Path(tempfile.mkdtemp(prefix="swarm-property-"))
@@ -166,7 +166,7 @@ FIG5_SHORT = replace(FIG5, run=replace(FIG5.run, duration=7.0, dt=0.002))
     Fault("partition", at=1.5, duration=1.5, agents=(2, 3), layer="sensing"),
 ], ids=["drop-3-1", "drop-4-1-directed", "partition-2-3"])
 def test_fig5_has_no_collision_with_agents_or_obstacles_under_a_sensing_fault(fault):
-    from core.kinematics import obstacle_distances, obstacles_at
+    from formation_swarm.core.kinematics import obstacle_distances, obstacles_at
 
     tr = run_reference(FIG5_SHORT, faults=[fault])
     assert _closest(tr) > 0.3

@@ -15,15 +15,15 @@ import numpy as np
 import pytest
 import zenoh
 
-from bus import access, keys, wire
-from bus.session import client_config
-import recording
-from recording.read import read_scalars, read_text_log, read_trajectories
-from scenario import Fault, load
+from formation_swarm.bus import access, keys, wire
+from formation_swarm.bus.session import client_config
+from formation_swarm import recording
+from formation_swarm.recording.read import read_scalars, read_text_log, read_trajectories
+from formation_swarm.scenario import Fault, load
 from tests.conftest import ROOT, SCENARIOS, pid_alive, run_pids, run_scenario, variant
-from core import metrics
-from core.reference import run_reference
-from launcher.verdict import DEGRADED_EXIT
+from formation_swarm.core import metrics
+from formation_swarm.core.reference import run_reference
+from formation_swarm.launcher.verdict import DEGRADED_EXIT
 
 FAULTS = """
 [[fault]]
@@ -207,7 +207,7 @@ def test_a_frozen_agent_is_caught_by_the_step_deadline_and_resumes(tmp_path, lau
 
 
 def _fault_cli(run_dir, *args):
-    return subprocess.run([sys.executable, "-m", "launcher", "fault", str(run_dir), *args],
+    return subprocess.run([sys.executable, "-m", "formation_swarm", "fault", str(run_dir), *args],
                           cwd=ROOT, capture_output=True, text=True, timeout=60)
 
 
@@ -337,7 +337,7 @@ def test_report_shades_each_fault_interval_the_world_recorded(scheduled):
     for iv in intervals:
         f = next(f for f in sc.faults if (f.kind, f.at) == (iv["kind"], iv["start"]))
         assert iv["end"] == (None if f.kind == "kill" and not f.restart else pytest.approx(f.at + f.duration))
-    from launcher.cli import main
+    from formation_swarm.launcher.cli import main
 
     assert main(["report", str(run_dir), "--scenario", str(path)]) == 0
     assert (run_dir / "report" / "overview.png").stat().st_size > 20_000

@@ -27,9 +27,9 @@ import time
 import pytest
 import zenoh
 
-from bus import access, keys
-from bus.session import client_config
-from launcher.verdict import DEGRADED_EXIT
+from formation_swarm.bus import access, keys
+from formation_swarm.bus.session import client_config
+from formation_swarm.launcher.verdict import DEGRADED_EXIT
 from tests.conftest import ROOT, SCENARIOS, grab_session, variant
 
 NOBODY = 65534
@@ -42,7 +42,7 @@ def _ready(run_dir):
 
 
 def _cli(*args) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "launcher", *map(str, args)], cwd=ROOT, capture_output=True,
+    return subprocess.run([sys.executable, "-m", "formation_swarm", *map(str, args)], cwd=ROOT, capture_output=True,
                           text=True, timeout=60)
 
 
@@ -76,7 +76,7 @@ def test_a_child_refuses_a_scenario_that_is_not_the_one_its_launcher_wrote(tmp_p
     path = tmp_path / "scenario.toml"
     path.write_text((SCENARIOS / "paper-fig4.toml").read_text())
     wrote = hashlib.sha256(path.read_bytes().replace(b"[1.0, 1.0]", b"[4.0, 4.0]")).hexdigest()
-    main = __import__(f"{module}.__main__", fromlist=["main"]).main
+    main = __import__(f"formation_swarm.{module}.__main__", fromlist=["main"]).main
     argv = ["--scenario", str(path), "--scenario-sha256", wrote, "--run-id", "r", "--run-dir", str(tmp_path),
             "--connect", "tcp/127.0.0.1:9"] + (["--id", "3"] if module == "agents" else [])
     assert main(argv) == 2

@@ -15,12 +15,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-import recording
-from bus import access
-from core.reference import run_reference
-from launcher.verdict import DEGRADED_EXIT
-from recording.read import read_text_log, read_trajectories
-from scenario import load
+from formation_swarm import recording
+from formation_swarm.bus import access
+from formation_swarm.core.reference import run_reference
+from formation_swarm.launcher.verdict import DEGRADED_EXIT
+from formation_swarm.recording.read import read_text_log, read_trajectories
+from formation_swarm.scenario import load
 from tests.conftest import ROOT, SCENARIOS, grab_session, pid_alive, run_pids, variant
 from tests.netns import PORT, HostDaemon, Net, NsLauncher, can_make_namespaces, wait_until
 
@@ -30,7 +30,7 @@ HOSTS = ["a", "b"]
 
 
 def _keys(*args) -> None:
-    out = subprocess.run([sys.executable, "-m", "launcher", "keys", *map(str, args)], cwd=ROOT,
+    out = subprocess.run([sys.executable, "-m", "formation_swarm", "keys", *map(str, args)], cwd=ROOT,
                          capture_output=True, text=True, timeout=60)
     assert out.returncode == 0, out.stderr
 
@@ -190,7 +190,7 @@ def test_a_link_cut_and_a_kill_fault_on_other_hosts_are_survived(tmp_path, hosts
     lz, run_dir = _stepping(tmp_path, hosts, started, "8.0", "--place", "a=3", "--place", "b=4,5",
                             "--step-deadline", "0.3")
     # `formation fault` on the launcher's machine kills agent 3 on host a.
-    fault = subprocess.run([*hosts.exec_prefix(hosts.launcher_ns), sys.executable, "-m", "launcher", "fault",
+    fault = subprocess.run([*hosts.exec_prefix(hosts.launcher_ns), sys.executable, "-m", "formation_swarm", "fault",
                             str(run_dir), "kill", "--agent", "3"],
                            cwd=ROOT, capture_output=True, text=True, timeout=60)
     assert fault.returncode == 0, fault.stderr

@@ -18,11 +18,11 @@ import threading
 import numpy as np
 import zenoh
 
-from bus import access, keys, wire
-from bus.session import client_config
-from core.reference import run_reference
-from recording.read import read_trajectories
-from scenario import load
+from formation_swarm.bus import access, keys, wire
+from formation_swarm.bus.session import client_config
+from formation_swarm.core.reference import run_reference
+from formation_swarm.recording.read import read_trajectories
+from formation_swarm.scenario import load
 from tests.conftest import SCENARIOS, run_pids, variant
 
 FLOOD = 30_000

@@ -12,13 +12,13 @@ import sys
 import time
 from pathlib import Path
 
-import recording
-from bus.session import free_tcp_endpoint
+from formation_swarm import recording
+from formation_swarm.bus.session import free_tcp_endpoint
 from tests.conftest import ROOT, SCENARIOS, pid_alive, run_pids, run_scenario, variant
 
 
 def _formation(*args: str, timeout: float = 90) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "launcher", *args], cwd=ROOT, capture_output=True, text=True,
+    return subprocess.run([sys.executable, "-m", "formation_swarm", *args], cwd=ROOT, capture_output=True, text=True,
                           timeout=timeout)
 
 
@@ -136,8 +136,8 @@ def test_a_child_on_another_host_stops_when_the_launchers_token_goes(tmp_path):
     close their recordings, when the launcher's liveliness token goes away."""
     import zenoh
 
-    from bus import keys
-    from bus.session import client_config, router_config
+    from formation_swarm.bus import keys
+    from formation_swarm.bus.session import client_config, router_config
 
     endpoint, run_id = free_tcp_endpoint(), "lifecycle0token"
     common = ["--scenario", str(SCENARIOS / "paper-fig4.toml"), "--run-id", run_id, "--run-dir", str(tmp_path),
@@ -146,7 +146,7 @@ def test_a_child_on_another_host_stops_when_the_launchers_token_goes(tmp_path):
     try:
         with zenoh.open(router_config([endpoint])) as router, zenoh.open(client_config([endpoint])) as probe:
             token = router.liveliness().declare_token(keys.alive_launcher(run_id))
-            for args in (["-m", "world", *common], ["-m", "agents", *common, "--id", "1"]):
+            for args in (["-m", "formation_swarm.world", *common], ["-m", "formation_swarm.agents", *common, "--id", "1"]):
                 with open(tmp_path / f"{args[1]}.log", "wb") as log:
                     procs.append(subprocess.Popen([sys.executable, "-P", *args], cwd=ROOT, stdout=log,
                                                   stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL))

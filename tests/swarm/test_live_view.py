@@ -25,9 +25,9 @@ import matplotlib.image
 import numpy as np
 import pytest
 
-import recording
-from bus.session import free_tcp_endpoint
-from recording.read import read_scalars, read_text_log
+from formation_swarm import recording
+from formation_swarm.bus.session import free_tcp_endpoint
+from formation_swarm.recording.read import read_scalars, read_text_log
 from tests import browser
 from tests.conftest import ROOT, SCENARIOS, kill_run, pid_alive, run_pids, run_scenario, variant
 from tests.netns import PORT, Net, NsLauncher, can_make_namespaces, wait_until
@@ -76,7 +76,7 @@ def test_a_headless_viewer_joins_mid_run_and_shows_the_agents(tmp_path, launcher
 
     # `formation view --screenshot` waits until the viewer has the stream up to --time.
     shot = tmp_path / "shot.png"
-    view = subprocess.run([sys.executable, "-m", "launcher", "view", str(run_dir), "--screenshot", str(shot),
+    view = subprocess.run([sys.executable, "-m", "formation_swarm", "view", str(run_dir), "--screenshot", str(shot),
                            "--time", "0.2"], cwd=ROOT, env=env, capture_output=True, text=True, timeout=240)
     assert view.returncode == 0, view.stderr[-2000:]
     blue, red = _agent_pixels(shot)
@@ -171,7 +171,7 @@ def test_a_viewer_that_cannot_open_changes_nothing_for_the_run(tmp_path):
     env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY", "WAYLAND_SOCKET")}
     scenario = variant(SCENARIOS / "paper-fig4.toml", tmp_path / "short.toml", duration="0.5")
     run_dir = tmp_path / "run"
-    proc = subprocess.Popen([sys.executable, "-m", "launcher", "run", str(scenario), "--out", str(run_dir),
+    proc = subprocess.Popen([sys.executable, "-m", "formation_swarm", "run", str(scenario), "--out", str(run_dir),
                              "--listen", free_tcp_endpoint(), "--view"], cwd=ROOT, env=env,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
@@ -182,7 +182,7 @@ def test_a_viewer_that_cannot_open_changes_nothing_for_the_run(tmp_path):
         assert _survivors(live, within=20) == []
         assert json.loads((run_dir / "summary.json").read_text())["status"] == "completed"
         assert recording.verify(run_dir / "recording.rrd").returncode == 0
-        view = subprocess.run([sys.executable, "-m", "launcher", "view", str(run_dir)], cwd=ROOT, env=env,
+        view = subprocess.run([sys.executable, "-m", "formation_swarm", "view", str(run_dir)], cwd=ROOT, env=env,
                               capture_output=True, text=True, timeout=60)
         assert view.returncode == 2 and len(view.stderr.strip().splitlines()) == 1, view.stderr
         assert "--serve" in view.stderr and "--screenshot" in view.stderr
@@ -203,7 +203,7 @@ def test_a_finished_runs_screenshot_is_made_once_its_recording_has_loaded(tmp_pa
     xdg = tmp_path / "xdg"
     xdg.mkdir(mode=0o700)
     env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY", "WAYLAND_SOCKET")}
-    view = subprocess.run([sys.executable, "-m", "launcher", "view", str(run_dir), "--screenshot", str(shot),
+    view = subprocess.run([sys.executable, "-m", "formation_swarm", "view", str(run_dir), "--screenshot", str(shot),
                            "--time", "10"], cwd=ROOT, env={**env, "XDG_RUNTIME_DIR": str(xdg)},
                           capture_output=True, text=True, timeout=240)
     assert view.returncode == 0, view.stderr[-2000:]

@@ -16,16 +16,16 @@ import json
 import numpy as np
 import pytest
 
-from core import metrics
-from core.kinematics import obstacle_distances, obstacles_at
-from core.reference import run_reference
-from launcher.run import UNSAFE_EXIT
-from launcher.verdict import DEGRADED_EXIT
-from recording.read import read_scalars, read_trajectories
-from scenario import load
+from formation_swarm.core import metrics
+from formation_swarm.core.kinematics import obstacle_distances, obstacles_at
+from formation_swarm.core.reference import run_reference
+from formation_swarm.launcher.run import UNSAFE_EXIT
+from formation_swarm.launcher.verdict import DEGRADED_EXIT
+from formation_swarm.recording.read import read_scalars, read_trajectories
+from formation_swarm.scenario import load
 from tests.conftest import SCENARIOS, run_scenario, variant
-from world.overload import OVERLOAD_MISS_RATE
-from world.realtime import FRESH
+from formation_swarm.world.overload import OVERLOAD_MISS_RATE
+from formation_swarm.world.realtime import FRESH
 
 RATE = 50.0
 DELAY = 0.1  # s of wall time each command is held: 5 steps

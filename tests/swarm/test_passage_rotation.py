@@ -5,10 +5,10 @@ always one passage's, never σ from one and θ from the other."""
 import numpy as np
 import pytest
 
-from core import agreement
-from core.reference import run_reference
-from recording.read import read_scalars, read_trajectories
-from scenario import load
+from formation_swarm.core import agreement
+from formation_swarm.core.reference import run_reference
+from formation_swarm.recording.read import read_scalars, read_trajectories
+from formation_swarm.scenario import load
 from tests.conftest import SCENARIOS, run_scenario, variant
 
 D = 2 * np.sqrt(2)  # the enclosing diameter of fig. 6's square

@@ -8,11 +8,11 @@ import sys
 import numpy as np
 import pytest
 
-from core.reference import run_reference
-from launcher.laws import check_scenario
-from recording.read import read_text_log, read_trajectories
-from scenario import laws, load
-from scenario.files import dumps
+from formation_swarm.core.reference import run_reference
+from formation_swarm.launcher.laws import check_scenario
+from formation_swarm.recording.read import read_text_log, read_trajectories
+from formation_swarm.scenario import laws, load
+from formation_swarm.scenario.files import dumps
 from tests.conftest import ROOT, run_scenario
 
 
@@ -34,7 +34,7 @@ def test_the_linear_law_runs_as_a_swarm_equal_to_the_reference(tmp_path):
     assert np.linalg.norm(tr.s[-1] - tr.s[0]) > 0.1  # the law moved them
     # report and export take the run as any other
     for args in (["report", str(tmp_path / "run")], ["export", str(tmp_path / "run"), "--csv", str(tmp_path / "t.csv")]):
-        done = subprocess.run([sys.executable, "-m", "launcher", *args], cwd=ROOT, capture_output=True, text=True,
+        done = subprocess.run([sys.executable, "-m", "formation_swarm", *args], cwd=ROOT, capture_output=True, text=True,
                               timeout=120)
         assert done.returncode == 0, done.stderr
     rows = np.loadtxt(tmp_path / "t.csv", delimiter=",", skiprows=1)

@@ -20,13 +20,13 @@ pytest.importorskip("mcap_ros2", reason="the ros2 extra is not installed (pip in
 pytest.importorskip("rosbags", reason="the ros2 extra is not installed (pip install -e '.[ros2]')")
 zenoh = pytest.importorskip("zenoh")
 
-from bus import access, keys, wire  # noqa: E402
-from bus.session import client_config  # noqa: E402
-from core.reference import run_reference  # noqa: E402
-from recording import dt_nanoseconds  # noqa: E402
-from recording import rosview as rv  # noqa: E402
-from recording.read import read_scalars, read_trajectories  # noqa: E402
-from scenario import load, parse_fault  # noqa: E402
+from formation_swarm.bus import access, keys, wire  # noqa: E402
+from formation_swarm.bus.session import client_config  # noqa: E402
+from formation_swarm.core.reference import run_reference  # noqa: E402
+from formation_swarm.recording import dt_nanoseconds  # noqa: E402
+from formation_swarm.recording import rosview as rv  # noqa: E402
+from formation_swarm.recording.read import read_scalars, read_trajectories  # noqa: E402
+from formation_swarm.scenario import load, parse_fault  # noqa: E402
 from tests.conftest import ROOT, SCENARIOS, Launcher, pid_alive, variant  # noqa: E402
 
 # Even domain ids for these tests, odd ones for the ROS 2 world's (tests of issue 27's part 3).
@@ -116,7 +116,7 @@ def bridged(tmp_path_factory, ros_env):
     has WANT poses of every agent, the bridge is closed (SIGTERM), the run goes on for 100
     steps more, and `formation stop` ends it (however loaded the machine, the bridge joins a
     run under way)."""
-    from launcher.control import stop as stop_run
+    from formation_swarm.launcher.control import stop as stop_run
 
     tmp = tmp_path_factory.mktemp("ros2")
     path = variant(SCENARIOS / "paper-fig5.toml", tmp / "fig5.toml", duration="30.0")
@@ -130,7 +130,7 @@ def bridged(tmp_path_factory, ros_env):
                     and "world" in json.loads((run_dir / "run.json").read_text()).get("processes", {}),
                     60, "the world to start")
         rid = json.loads((run_dir / "run.json").read_text())["run_id"]
-        bridge = subprocess.Popen([sys.executable, "-m", "launcher", "bridge", "ros2", str(run_dir)], cwd=ROOT,
+        bridge = subprocess.Popen([sys.executable, "-m", "formation_swarm", "bridge", "ros2", str(run_dir)], cwd=ROOT,
                                   stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         forger = _forge(run_dir, rid, sc, forged, stop)
         lz.wait_for(lambda: min(map(len, listener.got.values())) >= WANT and len(forged) >= WANT
@@ -204,7 +204,7 @@ def test_export_mcap_reads_back_as_the_recording(bridged, tmp_path):
     from mcap.reader import make_reader
     from mcap_ros2.decoder import DecoderFactory
 
-    from launcher.cli import main
+    from formation_swarm.launcher.cli import main
 
     sc, run_dir, *_, tr = bridged
     out = tmp_path / "run.mcap"

@@ -24,8 +24,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-import recording
-from recording.read import read_trajectories
+from formation_swarm import recording
+from formation_swarm.recording.read import read_trajectories
 from tests.conftest import ROOT, SCENARIOS, Launcher, pid_alive, run_pids, run_scenario, variant
 
 pytestmark = pytest.mark.skipif(
@@ -158,7 +158,7 @@ def test_a_run_on_robots_exports_as_a_bag(fig4_on_robots, tmp_path):
     pytest.importorskip("mcap", reason="the ros2 extra is not installed (pip install -e '.[ros2]')")
     from mcap.reader import make_reader
 
-    from launcher.cli import main
+    from formation_swarm.launcher.cli import main
 
     _, run_dir, _, _ = fig4_on_robots
     assert main(["export", str(run_dir), "--mcap", str(tmp_path / "robots.mcap")]) == 0
@@ -170,7 +170,7 @@ def test_a_run_on_robots_exports_as_a_bag(fig4_on_robots, tmp_path):
 
 
 def _start(path: Path, agent: int) -> tuple[float, ...]:
-    from scenario import load
+    from formation_swarm.scenario import load
     return load(path).agent(agent).start
 
 

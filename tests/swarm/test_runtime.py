@@ -5,7 +5,7 @@ runtimes."""
 import os
 from pathlib import Path
 
-from bus import session
+from formation_swarm.bus import session
 from tests.conftest import SCENARIOS, run_pids, variant
 
 

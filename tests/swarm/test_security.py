@@ -20,12 +20,12 @@ import msgpack
 import numpy as np
 import zenoh
 
-from bus import access, keys, wire
-from bus.session import client_config, free_tcp_endpoint
-from core.reference import run_reference
-from recording.read import read_trajectories
-from launcher import keys as swarm_keys
-from scenario import load, parse_fault
+from formation_swarm.bus import access, keys, wire
+from formation_swarm.bus.session import client_config, free_tcp_endpoint
+from formation_swarm.core.reference import run_reference
+from formation_swarm.recording.read import read_trajectories
+from formation_swarm.launcher import keys as swarm_keys
+from formation_swarm.scenario import load, parse_fault
 from tests.conftest import ROOT, SCENARIOS, run_pids, run_scenario, variant
 
 
@@ -83,7 +83,7 @@ def test_a_swarm_under_forged_commands_and_strangers_equals_the_reference(tmp_pa
     copy = tmp_path / "copy"
     copy.mkdir()
     shutil.copy(run_dir / "run.json", copy / "run.json")
-    denied = subprocess.run([sys.executable, "-m", "launcher", "fault", str(copy), "kill", "--agent", "1"],
+    denied = subprocess.run([sys.executable, "-m", "formation_swarm", "fault", str(copy), "kill", "--agent", "1"],
                             cwd=ROOT, capture_output=True, text=True, timeout=60)
     assert denied.returncode == 2 and "no control credentials" in denied.stderr, denied.stderr
     heard, forged = [], []
@@ -189,7 +189,7 @@ def test_inside_a_host_an_agents_credentials_act_and_hear_only_as_that_agent(tmp
     link = "tls/" + free_tcp_endpoint().split("/", 1)[1]
     work = tmp_path / "work"
     with open(tmp_path / "host.log", "wb") as log:
-        daemon = subprocess.Popen([sys.executable, "-m", "launcher", "host", "--name", "h1", "--connect", link,
+        daemon = subprocess.Popen([sys.executable, "-m", "formation_swarm", "host", "--name", "h1", "--connect", link,
                                    "--keys", str(authority / "h1.json"), "--work", str(work)],
                                   cwd=ROOT, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
     try:

@@ -8,9 +8,9 @@ import signal
 import numpy as np
 import pytest
 
-import recording
-from launcher.verdict import DEGRADED_EXIT
-from recording.read import read_text_log, read_trajectories
+from formation_swarm import recording
+from formation_swarm.launcher.verdict import DEGRADED_EXIT
+from formation_swarm.recording.read import read_text_log, read_trajectories
 from tests.conftest import SCENARIOS, pid_alive, run_pids, variant
 
 

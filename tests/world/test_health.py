@@ -2,9 +2,9 @@
 
 import numpy as np
 
-from bus import wire
-from world.health import AgentHealth
-from world.node import Lockstep
+from formation_swarm.bus import wire
+from formation_swarm.world.health import AgentHealth
+from formation_swarm.world.node import Lockstep
 
 
 def _cmd(agent, step, v):

@@ -2,7 +2,7 @@
 by anyone with that agent's credentials, neither hides the death of the agent's process
 nor blocks its restart."""
 
-from world.health import Presence
+from formation_swarm.world.health import Presence
 
 
 def test_a_second_token_neither_hides_a_death_nor_blocks_the_restart():

@@ -12,14 +12,14 @@ import json
 import numpy as np
 import pytest
 
-from recording.read import read_scalars, read_trajectories
-from scenario.modes import RunOptions, at_rate
-from scenario import load
+from formation_swarm.recording.read import read_scalars, read_trajectories
+from formation_swarm.scenario.modes import RunOptions, at_rate
+from formation_swarm.scenario import load
 from tests.conftest import SCENARIOS, run_scenario, variant
-from world.realtime import FRESH, LATE, MISSING, Latest
-from bus import wire
-from launcher.run import UNSAFE_EXIT
-from launcher.verdict import DEGRADED_EXIT
+from formation_swarm.world.realtime import FRESH, LATE, MISSING, Latest
+from formation_swarm.bus import wire
+from formation_swarm.launcher.run import UNSAFE_EXIT
+from formation_swarm.launcher.verdict import DEGRADED_EXIT
 
 
 def _load_only(run_dir) -> bool:
@@ -75,8 +75,8 @@ def test_realtime_records_each_commands_status_and_sensing_age(runs):
 def _lockstep_commands(sc, s_rt):
     """The lockstep law at every recorded state of the real-time run: what each agent
     computes from the sensing of s_rt(j), by the pure step the lockstep run uses."""
-    from core import step as agent_step
-    from core.kinematics import sense
+    from formation_swarm.core import step as agent_step
+    from formation_swarm.core.kinematics import sense
 
     out = {}
     for r, i in enumerate(sc.ids):
@@ -187,7 +187,7 @@ def test_watchdog_and_overload_options_are_checked_and_default_to_slow():
 
 
 def test_cli_refuses_a_rate_in_lockstep(capsys):
-    from launcher.cli import main
+    from formation_swarm.launcher.cli import main
 
     assert main(["run", str(SCENARIOS / "paper-fig4.toml"), "--rate", "100"]) == 2
     assert "rate: only the realtime mode has a rate" in capsys.readouterr().err
@@ -232,7 +232,7 @@ def test_a_killed_agent_stops_in_place_in_real_time_too(tmp_path):
 
 
 def test_overload_slows_down_each_full_window_until_deadlines_hold_then_reports_it():
-    from world.overload import OVERLOAD_MISS_RATE, SLOW_FACTOR, Overload
+    from formation_swarm.world.overload import OVERLOAD_MISS_RATE, SLOW_FACTOR, Overload
 
     ov = Overload(dt=0.01, action="slow", window=10)
     actions = [ov.step(k, 5, 5) for k in range(30)]  # every command misses
@@ -249,7 +249,7 @@ def test_overload_slows_down_each_full_window_until_deadlines_hold_then_reports_
 
 
 def test_overload_stop_asks_to_end_the_run_and_warn_only_logs():
-    from world.realtime import Overload
+    from formation_swarm.world.realtime import Overload
 
     stop, warn = Overload(0.01, "stop", window=10), Overload(0.01, "warn", window=10)
     assert [stop.step(k, 3, 10) for k in range(10)][-1] == "stop"

@@ -5,11 +5,11 @@ from pathlib import Path
 
 import numpy as np
 
-import recording
-from core import agreement, metrics
-from core.kinematics import obstacle_distances, obstacles_at
-from scenario import load
-from world.recorder import WorldRecorder
+from formation_swarm import recording
+from formation_swarm.core import agreement, metrics
+from formation_swarm.core.kinematics import obstacle_distances, obstacles_at
+from formation_swarm.scenario import load
+from formation_swarm.world.recorder import WorldRecorder
 
 SCENARIOS = Path(__file__).resolve().parents[2] / "scenarios"
 
@@ -44,15 +44,15 @@ def test_the_batch_distances_block_by_block_are_those_of_each_step(tmp_path, mon
     """A batch's pair distances are taken a block of rows at a time (`PAIR_BLOCK`: 1,000
     rows of 100 agents at once took 230 MB): the minimum distances, their pairs and the
     collisions are those of each step, whatever the block."""
-    import world.recorder
+    from formation_swarm.world import recorder as world_recorder
 
     sc = load(SCENARIOS / "paper-fig4.toml")
     rng = np.random.default_rng(3)
     steps = 250
     s = np.array(sc.start) + rng.normal(scale=0.6, size=(steps, sc.n, 2))  # some pairs collide
     seen = []
-    for block in (world.recorder.PAIR_BLOCK, 25, 1):  # one block; 2 rows of 10 pairs each; 1 row
-        monkeypatch.setattr(world.recorder, "PAIR_BLOCK", block)
+    for block in (world_recorder.PAIR_BLOCK, 25, 1):  # one block; 2 rows of 10 pairs each; 1 row
+        monkeypatch.setattr(world_recorder, "PAIR_BLOCK", block)
         rec = recording.open_stream(tmp_path / f"world-{block}.rrd", "test")
         try:
             recorder = WorldRecorder(rec, sc)
@@ -73,11 +73,11 @@ def test_the_batch_distances_block_by_block_are_those_of_each_step(tmp_path, mon
 def test_a_long_runs_drawn_path_is_thinned_not_grown_without_bound(tmp_path, monkeypatch):
     """Each flush logs the whole path again: past PATH_POINTS it keeps every other point at
     twice the stride, so the file grows with the run's length, not with its square."""
-    import world.recorder
-    from world.recorder import PATH_EVERY
+    from formation_swarm.world import recorder as world_recorder
+    from formation_swarm.world.recorder import PATH_EVERY
 
     points = 100  # PATH_POINTS for this run: a scenario of 10,000 steps thins it twice
-    monkeypatch.setattr(world.recorder, "PATH_POINTS", points)
+    monkeypatch.setattr(world_recorder, "PATH_POINTS", points)
     sc = load(SCENARIOS / "paper-fig4.toml")
     rec = recording.open_stream(tmp_path / "world.rrd", "test")
     try:

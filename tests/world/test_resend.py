@@ -11,16 +11,16 @@ from pathlib import Path
 import numpy as np
 import zenoh
 
-from agents.node import Agent
-from agents.record import AgentRecorder
-from bus import keys, wire
-from bus.faults import DelayLine
-from core import step as agent_step
-from scenario import load
-from scenario.modes import RunOptions
+from formation_swarm.agents.node import Agent
+from formation_swarm.agents.record import AgentRecorder
+from formation_swarm.bus import keys, wire
+from formation_swarm.bus.faults import DelayLine
+from formation_swarm.core import step as agent_step
+from formation_swarm.scenario import load
+from formation_swarm.scenario.modes import RunOptions
 from tests.conftest import SCENARIOS
-from world import lockstep, node
-from world.node import World
+from formation_swarm.world import lockstep, node
+from formation_swarm.world.node import World
 
 
 class Sample:
@@ -79,7 +79,7 @@ def test_a_lost_sensing_message_is_sent_again_and_the_step_completes(monkeypatch
 
 
 def test_real_time_sends_a_lost_step_0_again_before_the_clock_starts(monkeypatch):
-    from world import realtime
+    from formation_swarm.world import realtime
 
     monkeypatch.setattr(realtime, "RESEND_AFTER", 0.05)
     sc = load(SCENARIOS / "paper-fig4.toml")
@@ -96,7 +96,7 @@ def test_real_time_sends_a_lost_step_0_again_before_the_clock_starts(monkeypatch
 
 
 def test_real_time_does_not_wait_for_an_agent_that_dies_before_it_answers_step_0():
-    from world import realtime
+    from formation_swarm.world import realtime
 
     sc = load(SCENARIOS / "paper-fig4.toml")
     world = World(sc, "r", Path(tempfile.mkdtemp()), RunOptions(mode="realtime", step_deadline=600.0))

@@ -7,13 +7,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from bus import wire
-from core.faults import sensed
-from core.kinematics import obstacles_at, sense
-from scenario import load
-from scenario.modes import RunOptions
+from formation_swarm.bus import wire
+from formation_swarm.core.faults import sensed
+from formation_swarm.core.kinematics import obstacles_at, sense
+from formation_swarm.scenario import load
+from formation_swarm.scenario.modes import RunOptions
 from tests.conftest import SCENARIOS
-from world.node import World
+from formation_swarm.world.node import World
 
 
 @pytest.mark.parametrize("name, k", [

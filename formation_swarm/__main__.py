@@ -1,0 +1,8 @@
+"""`python -m formation_swarm`: the `formation` command."""
+
+import sys
+
+from formation_swarm.launcher.cli import main
+
+if __name__ == "__main__":
+    sys.exit(main())
