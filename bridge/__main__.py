@@ -1,6 +1,6 @@
 """`python -m formation_swarm.bridge ros2 --scenario FILE --run-id R --connect ENDPOINT --credentials FILE`
 
-Started by `formation bridge ros2 DIR` (launcher/cli.py), which reads the run folder. The
+Started by `formation bridge ros2 DIR` (cli/main.py), which reads the run folder. The
 credentials file (0600) is the run's `bridge` credential (docs/security.md)."""
 
 import argparse
@@ -31,7 +31,7 @@ def main(argv=None) -> int:
         conf = client_config_from_args(a)
         if a.credentials is not None:
             # slot 0's zid: over TCP or TLS the launcher's router admits a session by it
-            # (launcher/sessions.py), one bridge per run
+            # (security/guard.py), one bridge per run
             authenticate(conf, read_credential(a.credentials), slot=0)
     except (ScenarioError, ValueError, OSError) as exc:
         print(f"error: {exc}", file=sys.stderr)

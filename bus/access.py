@@ -21,7 +21,7 @@ strings of `bus.keys`:
 
 A denied message is dropped by the router without a word to the sender. The launcher's own
 session inside the router is no transport and is not filtered. A host daemon gives each run
-its own router with the same rules, for the agents placed on it (launcher/host.py).
+its own router with the same rules, for the agents placed on it (hosts/daemon.py).
 
 Secrets never go on a command line: each process gets a 0600 file in a 0700 folder of the
 run (`credentials_dir`), named by `--credentials FILE`.
@@ -49,11 +49,11 @@ BRIDGE = "bridge"  # `formation bridge ros2`: reads what it republishes, puts no
 SECRETS_DIR = "secrets"  # inside the run folder, 0700
 DICTIONARY = "router-users.txt"  # the router's user:password dictionary, 0600
 MAX_SESSIONS_SLACK = 64  # sessions beyond the quotas: ones the launcher's guard is about to close
-# Sessions each user may hold at once on the launcher's router (launcher/sessions.py), by
+# Sessions each user may hold at once on the launcher's router (security/guard.py), by
 # the kind of user (its name up to the first '-'): what its part needs. A restarted agent
 # needs one while its old session may still be open. Add a row for a new kind of user.
 SESSION_QUOTA = {"world": 1, "agent": 2, "control": 4, "host": 2, "bridge": 2}  # a bridge: one, and one closing
-RELAY = "relay"  # a host daemon's router, as its routers of each run see it (launcher/host.py)
+RELAY = "relay"  # a host daemon's router, as its routers of each run see it (hosts/daemon.py)
 UNIX_LINK = "unixsock-stream"  # zenoh's unix-socket protocol: the only link a relay comes over
 
 
@@ -203,7 +203,7 @@ def session_zids(creds: dict[str, Credential]) -> dict[str, str]:
 def authenticate(conf: zenoh.Config, cred: Credential, slot: int | None = None) -> zenoh.Config:
     """A client's (or a linking router's) user and password; with `slot`, the zid of that
     session slot of the user (`session_zid`), which a launcher's router over TCP or TLS
-    requires (launcher/sessions.py)."""
+    requires (security/guard.py)."""
     conf.insert_json5("transport/auth/usrpwd/user", json.dumps(cred.user))
     conf.insert_json5("transport/auth/usrpwd/password", json.dumps(cred.password))
     if slot is not None:
@@ -305,7 +305,7 @@ def access_rules(scenario, run: str, hosts: tuple[str, ...] = (), relay: str | N
     their own copy of these rules filters), so a host user may carry anything of the run.
 
     `relay`: the zid of the router this one links to through a unix socket, for a host
-    daemon's router of one run (launcher/host.py), which links to the daemon's own router:
+    daemon's router of one run (hosts/daemon.py), which links to the daemon's own router:
     that link may carry anything of the run. Its subject is that zid *and* that protocol,
     and the run's router listens on TCP only, so no session opened to it can match: an
     agent that claimed the zid would still come over TCP."""

@@ -6,7 +6,7 @@
 - `watch_launcher(session, run, on_gone)`: the launcher's liveliness token going away
   (for a process on another host, where there is no parent to watch).
 
-And how a parent stops its children: `stop_processes`, SIGTERM then SIGKILL, by pid.
+How a parent stops its children (SIGTERM then SIGKILL, by pid) is bus/processes.py.
 """
 
 from __future__ import annotations
@@ -15,10 +15,8 @@ import ctypes
 import ctypes.util
 import os
 import signal
-import subprocess
 import sys
-import time
-from typing import Callable, Sequence
+from typing import Callable
 
 import zenoh
 
@@ -56,31 +54,6 @@ def watch_launcher(session: zenoh.Session, run: str, on_gone: Callable[[], None]
             on_gone()
 
     return session.liveliness().declare_subscriber(keys.alive_launcher(run), on_token, history=True)
-
-
-def stop_processes(procs: Sequence, grace: float) -> list[str | None]:
-    """SIGTERM each process that still runs, wait up to `grace` s for them all, then SIGKILL
-    what is left. By pid, never by name. `procs` are Popen-like (poll, send_signal, wait,
-    kill); returns, for each, how it was stopped: "SIGTERM", "SIGKILL", or None if it had
-    exited already."""
-    how: list[str | None] = [None] * len(procs)
-    running = [k for k, p in enumerate(procs) if p.poll() is None]
-    for k in running:
-        try:
-            procs[k].send_signal(signal.SIGTERM)
-            how[k] = "SIGTERM"
-        except ProcessLookupError:  # it exited since; still reaped below
-            pass
-    deadline = time.monotonic() + grace
-    for k in running:
-        p = procs[k]
-        try:
-            p.wait(timeout=max(0.0, deadline - time.monotonic()))
-        except subprocess.TimeoutExpired:
-            p.kill()
-            how[k] = "SIGKILL"
-            p.wait()
-    return how
 
 
 def add_launcher_arg(parser) -> None:

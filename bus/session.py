@@ -23,6 +23,7 @@ import zenoh
 
 from formation_swarm.bus.access import UNIX_LINK, authenticate, read_credential
 from formation_swarm.bus.limits import MAX_MESSAGE
+from formation_swarm.bus.processes import free_port
 from formation_swarm.bus.tls import read_bundle, use_tls
 
 
@@ -113,13 +114,6 @@ def router_config(listen: list[str], connect: list[str] = ()) -> zenoh.Config:
     else:  # zenoh.open would wait 0.5 s for links that scouting might make: there are none
         conf.insert_json5("scouting/delay", "0")
     return conf
-
-
-def free_port(host: str = "127.0.0.1") -> int:
-    """A TCP port on `host` that is free now."""
-    with socket.socket() as sock:
-        sock.bind((host, 0))
-        return sock.getsockname()[1]
 
 
 def free_tcp_endpoint(host: str = "127.0.0.1") -> str:

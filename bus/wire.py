@@ -214,7 +214,7 @@ class FaultNotice(Message):
     fault: Fault
 
 
-# --- the launcher and `formation host` daemons (launcher/placement.py, launcher/host.py) ---
+# --- the launcher and `formation host` daemons (hosts/placement.py, hosts/daemon.py) ---
 
 
 @dataclass(frozen=True)

@@ -33,7 +33,7 @@ class AgentParams:
     offset δ_i, its neighbours in the three graphs, and (the leader only) its path."""
 
     id: int
-    law: Callable  # law(x, c) -> v (docs/laws.md), resolved by scenario/laws.py
+    law: Callable  # law(x, c) -> v (docs/laws.md), resolved by scenario/registry.py
     law_params: Mapping  # its c.params, read-only
     d: float  # the range of the proximity sensing, the repulsion distance of eq. (7)-(8), m
     dt: float  # s

@@ -84,7 +84,7 @@ class Terms(NamedTuple):
     hold: np.ndarray | None = None  # (2, m): u^o_i and the course at τ_i, while Ω_i = 1
 
 
-# The [control] fields a built-in's c.params holds (scenario/laws.py reads `control_fields`).
+# The [control] fields a built-in's c.params holds (scenario/registry.py reads `control_fields`).
 CONTROL_FIELDS = ("alpha", "beta", "eps", "eps1", "lookahead")
 
 

@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from formation_swarm.bus.lifecycle import stop_processes
+from formation_swarm.bus.processes import stop_processes
 from formation_swarm.scenario import Scenario, ScenarioError, dumps
 
 __all__ = ["RunResult", "SweepResult", "open_run", "read_sweep", "run", "sweep"]

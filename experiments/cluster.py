@@ -21,7 +21,7 @@ import uuid
 from pathlib import Path
 from typing import Callable
 
-from formation_swarm.bus.lifecycle import stop_processes
+from formation_swarm.bus.processes import stop_processes
 from formation_swarm.experiments.spec import PlannedRun
 from formation_swarm.experiments.sweeping import STOP_GRACE
 

@@ -26,7 +26,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
 
-from formation_swarm.bus.lifecycle import stop_processes
+from formation_swarm.bus.processes import stop_processes
 from formation_swarm.experiments import results
 from formation_swarm.experiments.spec import PlannedRun, Spec, SpecError, expand, load_spec
 from formation_swarm.scenario import loads

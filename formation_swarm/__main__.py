@@ -2,7 +2,7 @@
 
 import sys
 
-from formation_swarm.launcher.cli import main
+from formation_swarm.cli.main import main
 
 if __name__ == "__main__":
     sys.exit(main())

@@ -31,9 +31,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TextIO
 
-from formation_swarm.bus.lifecycle import stop_processes
-from formation_swarm.bus.session import free_port
-from formation_swarm.launcher.rundir import UserError
+from formation_swarm.bus.processes import stop_processes
+from formation_swarm.bus.processes import free_port
+from formation_swarm.rundir.folder import UserError
 
 DEFAULT_PORT = 9876  # Rerun's own default gRPC port
 READY_TIMEOUT = 30.0  # s for the proxy to listen

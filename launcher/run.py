@@ -24,19 +24,19 @@ import zenoh
 
 from formation_swarm import recording
 from formation_swarm.bus import access, keys, wire
-from formation_swarm.bus.lifecycle import stop_processes
+from formation_swarm.bus.processes import stop_processes
 from formation_swarm.bus.session import free_tcp_endpoint, router_config, unix_endpoint
 from formation_swarm.core.disagreement import summarize as agreement_summary
-from formation_swarm.launcher.fault import FaultActions
+from formation_swarm.launcher.actions import FaultActions
 from formation_swarm.launcher.live import LiveView
-from formation_swarm.launcher.progress import keep, progress_line
-from formation_swarm.launcher.rundir import (PROGRESS_FILE, RUN_JSON_TMP, RUN_UMASK, SCENARIO_FILE, STOP_SENDER, UserError,
+from formation_swarm.rundir.progress import keep, progress_line
+from formation_swarm.rundir.folder import (PROGRESS_FILE, RUN_JSON_TMP, RUN_UMASK, SCENARIO_FILE, STOP_SENDER, UserError,
                              launcher_identity, prepare_out, run_files)
-from formation_swarm.launcher.secure import RunAccess
-from formation_swarm.launcher.sessions import SessionGuard
-from formation_swarm.launcher.verdict import DEGRADED_EXIT, entered_band, judge, stiffness_summary
-from formation_swarm.launcher.spawn import ForkServer
-from formation_swarm.launcher.placement import Hosts, PlacementError
+from formation_swarm.security.runaccess import RunAccess
+from formation_swarm.security.guard import SessionGuard
+from formation_swarm.rundir.verdict import DEGRADED_EXIT, entered_band, judge, stiffness_summary
+from formation_swarm.hosts.forkserver import ForkServer
+from formation_swarm.hosts.placement import Hosts, PlacementError
 from formation_swarm.scenario import dumps
 from formation_swarm.scenario.modes import AGENT_OPTIONS, WORLD_OPTIONS, RunOptions, option_flags
 
@@ -121,7 +121,7 @@ def launch(scenario, run_dir: Path, opts: RunOptions = RunOptions(), listen: lis
            spawner: ForkServer | None = None) -> int:
     """Run the scenario (already at `opts.rate`) as a distributed swarm; returns the exit
     code for the CLI. With `live`, every process also streams to a live view. `places`
-    ({host: agent ids}, launcher/placement.py) puts agents on `formation host` daemons. With
+    ({host: agent ids}, hosts/placement.py) puts agents on `formation host` daemons. With
     `ros2`, a ROS 2 bridge (`formation bridge ros2`) joins the run too, forked as a child of its
     own that no step waits for (DIR/bridge.log). `spawner`: a fork server started already
     (`formation run` starts it first, so that the children's imports run beside its own);
@@ -196,7 +196,7 @@ def _launch(sc, run_dir: Path, opts: RunOptions, listen: list[str] | None, conne
         except zenoh.ZError as exc:  # e.g. the port is taken: zenoh's message ends in a source location
             raise UserError(f"cannot host the router on {', '.join(listen)}: {str(exc).split(' at /')[0]}") from None
         with router_session as router:
-            # Each user holds at most the sessions its part needs (launcher/sessions.py).
+            # Each user holds at most the sessions its part needs (security/guard.py).
             guard = SessionGuard(router, local.split("/", 1)[1] if local else None, spawner.pid,
                                  access.session_zids(run_access.creds)) if run_access.enforce else None
             # The launcher's token: `formation status`/`stop` look for it, and a child on
@@ -218,7 +218,7 @@ def _launch(sc, run_dir: Path, opts: RunOptions, listen: list[str] | None, conne
 
             def spawn(role: str, module: str, args: list[str]) -> Child:
                 # Forked, each in its own session: a Ctrl-C on the terminal reaches the
-                # launcher only, which then stops the children in order (launcher/spawn.py).
+                # launcher only, which then stops the children in order (hosts/forkserver.py).
                 # --credentials: a file only this user can read; never the secret itself.
                 log_path = run_dir / f"{role}.log"
                 child = Child(role, spawner.start(module, [*args, *run_access.child_args(role)], log_path), log_path)

@@ -153,7 +153,7 @@ def send_points(rec: rr.RecordingStream, entity: str, steps: np.ndarray, dt_ns: 
 def warm_up() -> None:
     """Build one of each kind of thing a process logs, with no stream: rerun imports some
     400 modules (pandas among them) on the first archetype built, 0.1-0.5 s of a process's
-    start-up; a fork server (launcher/spawn.py) does it once for all its children."""
+    start-up; a fork server (hosts/forkserver.py) does it once for all its children."""
     rr.TextLog("warm-up", level="INFO")
     rr.SeriesLines(names=["x"])
     rr.Scalars([0.0])

@@ -20,7 +20,7 @@ from formation_swarm.core.agreement import Pairs, enclosing_diameter, passage_pa
 from formation_swarm.core.controller import AgentParams, LeaderPath
 from formation_swarm.core.stiffness import Stiffness, repulsion_stiffness
 from formation_swarm.core.trajectory import leader_speed_bound, leader_speed_norm_bound
-from formation_swarm.scenario import laws
+from formation_swarm.scenario import registry as laws
 from formation_swarm.scenario.faults import Fault, check_fault
 from formation_swarm.scenario.fields import as_choice, fail
 
@@ -56,7 +56,7 @@ class RunSettings:
 
 @dataclass(frozen=True)
 class Control:
-    law: str  # an installed law's entry-point name (scenario/laws.py)
+    law: str  # an installed law's entry-point name (scenario/registry.py)
     alpha: float | None = None  # eq. (6)-(8)'s gains: the built-ins need them, a plugin law does not
     beta: float | None = None
     d: float = 0.5  # the range of the proximity sensing, the repulsion distance of eq. (7)-(8), m

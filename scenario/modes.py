@@ -121,3 +121,5 @@ def at_rate(scenario, rate: float | None):
         return scenario
     run = dataclasses.replace(scenario.run, dt=1.0 / rate)
     return dataclasses.replace(scenario, run=run)
+
+OVERLOAD_MISS_RATE = 0.2  # a window with more misses than this fraction of its commands is overloaded

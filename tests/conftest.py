@@ -179,7 +179,7 @@ def law_plugins(tmp_path, monkeypatch):
     starts): entry points `broken` and `wrong_shape` of group formation_swarm.laws."""
     import shutil
 
-    from formation_swarm.scenario import laws
+    from formation_swarm.scenario import registry as laws
 
     site = tmp_path / "site"
     site.mkdir()

@@ -1,17 +1,21 @@
 """The layers of the tree, read from the source itself (docs/architecture.md):
 
-    core  <  scenario, recording  <  bus  <  agents, world  <  launcher, bench  <  experiments
+    core  <  scenario, recording  <  bus  <  rundir  <  security, agents, world, bridge, tools
+          <  hosts  <  launcher  <  experiments, bench  <  cli
 
-Each package imports only from layers below it (and itself); `agents` and `world` never
-import each other; nothing imports `launcher`, `bench` or `experiments` (which starts the
-launcher as processes); the pure core imports nothing
-but numpy and the standard library, and no clock, logging or threads.
+Each room (a top-level folder, installed as `formation_swarm.<room>`) imports only from
+layers below it (and itself); `agents` and `world` never import each other; nothing imports
+`cli`, `bench` or `experiments` (which starts runs as processes), and only the CLI imports
+the launcher; the tools on finished runs load no zenoh; the pure core imports nothing but
+numpy and the standard library, and no clock, logging or threads.
 """
 
 from __future__ import annotations
 
 import ast
+import subprocess
 import sys
+import tomllib
 from collections import defaultdict
 from pathlib import Path
 
@@ -19,8 +23,9 @@ import pytest
 
 from tests.conftest import ROOT
 
-LAYER = {"core": 0, "scenario": 1, "recording": 1, "bus": 2, "agents": 3, "world": 3, "bridge": 3, "launcher": 4, "bench": 4,
-         "experiments": 5}
+LAYER = {"core": 0, "scenario": 1, "recording": 1, "bus": 2, "rundir": 3, "security": 4, "agents": 4, "world": 4,
+         "bridge": 4, "tools": 4, "hosts": 5, "launcher": 6, "experiments": 7, "bench": 7, "cli": 8}
+# Rooms of one layer import each other only where named here (none of these pairs may).
 SIBLINGS_APART = {("agents", "world"), ("world", "agents"), ("scenario", "recording"),
                   ("bridge", "agents"), ("bridge", "world"), ("agents", "bridge"), ("world", "bridge")}
 PACKAGE = "formation_swarm"  # the one import package; its rooms are the top-level folders
@@ -98,11 +103,30 @@ def test_imports_go_down_the_layers_only(pkg):
     assert not wrong, f"{pkg} (layer {LAYER[pkg]}) imports {wrong}"
 
 
-def test_nothing_imports_the_launcher_or_the_benchmark():
+def test_nothing_imports_the_cli_the_experiments_or_the_benchmark():
     graph = _graph()
-    for top in ("launcher", "bench", "experiments"):
-        users = {p: sorted(files) for p, deps in graph.items() for q, files in deps.items() if q == top}
+    for top, allowed in (("cli", set()), ("bench", set()), ("experiments", set()), ("launcher", {"cli"})):
+        users = {p: sorted(files) for p, deps in graph.items() for q, files in deps.items() if q == top
+                 and p not in allowed}
         assert not users, f"{top} is imported by {users}"
+
+
+def test_the_tools_on_finished_runs_load_no_zenoh():
+    """`formation report`, `export` and `view` may not open a zenoh session: importing them
+    (and all they import) loads no zenoh at all."""
+    modules = sorted(f"formation_swarm.tools.{p.stem}" for p in (ROOT / "tools").glob("*.py") if p.stem != "__init__")
+    code = ("import sys\n" + "".join(f"import {m}\n" for m in modules)
+            + "print(sorted(m for m in sys.modules if m == 'zenoh' or m.startswith('zenoh.')))")
+    out = subprocess.run([sys.executable, "-P", "-c", code], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == "[]", f"{modules} load {out.stdout.strip()}"
+
+
+def test_one_package_is_installed():
+    """pyproject installs every room as formation_swarm.<room>, and nothing else at the top."""
+    project = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]
+    assert set(project["packages"]) == {PACKAGE} | {f"{PACKAGE}.{r}" for r in _packages() if r != "bench"}
+    assert project["package-dir"] == {f"{PACKAGE}.{r}": r for r in _packages() if r != "bench"}
 
 
 @pytest.mark.parametrize("path", sorted(str(p.relative_to(ROOT)) for p in (ROOT / "core").rglob("*.py")))

@@ -5,8 +5,9 @@ from __future__ import annotations
 
 from collections import deque
 
+from formation_swarm.scenario.modes import OVERLOAD_MISS_RATE
+
 OVERLOAD_WINDOW = 0.5  # s of simulated steps (at least 10 steps) over which the miss rate is measured
-OVERLOAD_MISS_RATE = 0.2  # a window with more misses than this fraction of its commands is overloaded
 SLOW_FACTOR = 1.5  # `on_overload` slow: the wall-clock period grows by this factor at a time ...
 MAX_SLOWDOWN = 64.0  # ... up to this many times dt
 

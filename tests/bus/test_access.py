@@ -341,7 +341,7 @@ HOSTS_ONLY = {("ingress", m) for m in ("delete", "liveliness_query")} | {("egres
 
 
 def test_a_runs_router_on_a_host_lets_its_link_to_the_hosts_router_carry_the_run(sc, tmp_path):
-    """A host daemon's router of one run (launcher/host.py) links to the daemon's own
+    """A host daemon's router of one run (hosts/daemon.py) links to the daemon's own
     router through a unix socket; the relay rule lets that link carry the run both ways,
     while the agents on the run's router keep their own rules."""
     creds = {u: c for u, c in access.make_credentials(sc).items() if u.startswith("agent-")}

@@ -10,8 +10,8 @@ import zenoh
 
 from formation_swarm.bus.session import client_config, free_tcp_endpoint, router_config
 from formation_swarm.bus.tls import InsecureEndpoint, check_endpoints, read_bundle, use_tls
-from formation_swarm.launcher import keys
-from formation_swarm.launcher.cli import main
+from formation_swarm.security import authority as keys
+from formation_swarm.cli.main import main
 
 
 @pytest.fixture(scope="module")

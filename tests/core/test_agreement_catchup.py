@@ -7,7 +7,7 @@ import numpy as np
 from formation_swarm.core.agreement import algorithm1
 from formation_swarm.core.consensus import MaxConsensus, newer
 from formation_swarm.core.disagreement import Disagreement, agreement_bound, summarize
-from formation_swarm.launcher.verdict import degraded_reasons
+from formation_swarm.rundir.verdict import degraded_reasons
 
 PATH = {1: (2,), 2: (1, 3), 3: (2,)}
 

@@ -5,7 +5,7 @@ scenario does not have does nothing."""
 import io
 
 from formation_swarm.bus import wire
-from formation_swarm.launcher.fault import MAX_RESTARTS, FaultActions
+from formation_swarm.launcher.actions import MAX_RESTARTS, FaultActions
 from formation_swarm.scenario import load, parse_fault
 from tests.conftest import SCENARIOS
 

@@ -1,13 +1,14 @@
-"""scenario/laws.py: `[control] law` resolved through the entry points, `[control.params]`
+"""scenario/registry.py: `[control] law` resolved through the entry points, `[control.params]`
 read, validated by the law and written back."""
 
 import numpy as np
 import pytest
 
 from formation_swarm.core import laws as core_laws
-from formation_swarm.launcher import cli
-from formation_swarm.launcher.laws import STANDARD
-from formation_swarm.scenario import ScenarioError, dumps, laws, loads
+from formation_swarm.cli import main as cli
+from formation_swarm.cli.lawcheck import STANDARD
+from formation_swarm.scenario import ScenarioError, dumps, loads
+from formation_swarm.scenario import registry as laws
 from formation_swarm.scenario.files import tables_to_toml, to_tables
 
 needs_linear = pytest.mark.skipif("linear" not in laws.names(),

@@ -4,7 +4,7 @@ into the run folder's scenario.toml, and refused in lockstep before any process 
 
 import pytest
 
-from formation_swarm.launcher.cli import main
+from formation_swarm.cli.main import main
 from formation_swarm.scenario import ScenarioError, dumps, loads
 from formation_swarm.scenario.model import WorldSettings
 from tests.conftest import SCENARIOS

@@ -23,7 +23,7 @@ from formation_swarm.scenario import Fault, load
 from tests.conftest import ROOT, SCENARIOS, pid_alive, run_pids, run_scenario, variant
 from formation_swarm.core import metrics
 from formation_swarm.core.reference import run_reference
-from formation_swarm.launcher.verdict import DEGRADED_EXIT
+from formation_swarm.rundir.verdict import DEGRADED_EXIT
 
 FAULTS = """
 [[fault]]
@@ -337,7 +337,7 @@ def test_report_shades_each_fault_interval_the_world_recorded(scheduled):
     for iv in intervals:
         f = next(f for f in sc.faults if (f.kind, f.at) == (iv["kind"], iv["start"]))
         assert iv["end"] == (None if f.kind == "kill" and not f.restart else pytest.approx(f.at + f.duration))
-    from formation_swarm.launcher.cli import main
+    from formation_swarm.cli.main import main
 
     assert main(["report", str(run_dir), "--scenario", str(path)]) == 0
     assert (run_dir / "report" / "overview.png").stat().st_size > 20_000

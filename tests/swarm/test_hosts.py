@@ -18,7 +18,7 @@ import pytest
 from formation_swarm import recording
 from formation_swarm.bus import access
 from formation_swarm.core.reference import run_reference
-from formation_swarm.launcher.verdict import DEGRADED_EXIT
+from formation_swarm.rundir.verdict import DEGRADED_EXIT
 from formation_swarm.recording.read import read_text_log, read_trajectories
 from formation_swarm.scenario import load
 from tests.conftest import ROOT, SCENARIOS, grab_session, pid_alive, run_pids, variant
@@ -103,7 +103,7 @@ def _stepping(tmp_path, hosts, started, duration: str, *extra: str):
 
 def _only_daemons_left(net: Net) -> dict[str, list[int]]:
     """Processes in the namespaces other than the host daemons and their fork servers
-    (launcher/spawn.py), which live as long as their daemon."""
+    (hosts/forkserver.py), which live as long as their daemon."""
     daemons = {d.proc.pid for d in net.daemons.values()}
     daemons |= {pid for ns in net.ns.values() for pid in net.pids(ns) if _parent(pid) in daemons
                 and b"launcher.spawn" in _cmdline(pid)}

@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 
 from formation_swarm.core.reference import run_reference
-from formation_swarm.launcher.laws import check_scenario
+from formation_swarm.cli.lawcheck import check_scenario
 from formation_swarm.recording.read import read_text_log, read_trajectories
-from formation_swarm.scenario import laws, load
+from formation_swarm.scenario import registry as laws, load
 from formation_swarm.scenario.files import dumps
 from tests.conftest import ROOT, run_scenario
 

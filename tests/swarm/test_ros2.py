@@ -116,7 +116,7 @@ def bridged(tmp_path_factory, ros_env):
     has WANT poses of every agent, the bridge is closed (SIGTERM), the run goes on for 100
     steps more, and `formation stop` ends it (however loaded the machine, the bridge joins a
     run under way)."""
-    from formation_swarm.launcher.control import stop as stop_run
+    from formation_swarm.cli.running import stop as stop_run
 
     tmp = tmp_path_factory.mktemp("ros2")
     path = variant(SCENARIOS / "paper-fig5.toml", tmp / "fig5.toml", duration="30.0")
@@ -204,7 +204,7 @@ def test_export_mcap_reads_back_as_the_recording(bridged, tmp_path):
     from mcap.reader import make_reader
     from mcap_ros2.decoder import DecoderFactory
 
-    from formation_swarm.launcher.cli import main
+    from formation_swarm.cli.main import main
 
     sc, run_dir, *_, tr = bridged
     out = tmp_path / "run.mcap"

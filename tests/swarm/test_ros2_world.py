@@ -158,7 +158,7 @@ def test_a_run_on_robots_exports_as_a_bag(fig4_on_robots, tmp_path):
     pytest.importorskip("mcap", reason="the ros2 extra is not installed (pip install -e '.[ros2]')")
     from mcap.reader import make_reader
 
-    from formation_swarm.launcher.cli import main
+    from formation_swarm.cli.main import main
 
     _, run_dir, _, _ = fig4_on_robots
     assert main(["export", str(run_dir), "--mcap", str(tmp_path / "robots.mcap")]) == 0

@@ -24,7 +24,7 @@ from formation_swarm.bus import access, keys, wire
 from formation_swarm.bus.session import client_config, free_tcp_endpoint
 from formation_swarm.core.reference import run_reference
 from formation_swarm.recording.read import read_trajectories
-from formation_swarm.launcher import keys as swarm_keys
+from formation_swarm.security import authority as swarm_keys
 from formation_swarm.scenario import load, parse_fault
 from tests.conftest import ROOT, SCENARIOS, run_pids, run_scenario, variant
 
@@ -90,7 +90,7 @@ def test_a_swarm_under_forged_commands_and_strangers_equals_the_reference(tmp_pa
     cred = access.read_credential(access.credential_path(run_dir, "agent-2"))
     try:
         # Two sessions: one's own puts would reach its own wildcard subscriber locally.
-        # Agent 2's two session slots over TCP (launcher/sessions.py closes any other zid).
+        # Agent 2's two session slots over TCP (security/guard.py closes any other zid).
         with zenoh.open(access.authenticate(client_config(router), cred, slot=0)) as session, \
                 zenoh.open(access.authenticate(client_config(router), cred, slot=1)) as listener:
             declared = _forger(session, rid, sc, forged, stop)

@@ -14,7 +14,7 @@ from tests.conftest import SCENARIOS, pid_alive, run_scenario, variant
 from formation_swarm.core import metrics
 from formation_swarm.core.reference import run_reference
 from formation_swarm.launcher.run import UNSAFE_EXIT
-from formation_swarm.launcher.verdict import DEGRADED_EXIT
+from formation_swarm.rundir.verdict import DEGRADED_EXIT
 
 
 def _run(tmp_path_factory, name, code=0):
@@ -70,7 +70,7 @@ def test_fig3_agents_collide_near_0_1_s_yet_reach_the_shape(fig3):
 def _exported(run_dir, tmp_path):
     """(t (K+1,), s (K+1, n, m), ids) from `formation export`'s CSV: the test's own reading
     of the run, not the recording reader's nor the world's metrics."""
-    from formation_swarm.launcher.cli import main
+    from formation_swarm.cli.main import main
 
     csv_path = tmp_path / "run.csv"
     assert main(["export", str(run_dir), "--csv", str(csv_path)]) == 0
@@ -203,7 +203,7 @@ def test_recording_verifies_and_holds_each_agents_view(fig4):
 
 def test_export_csv_is_the_recording_at_full_precision(fig4, tmp_path):
     run_dir, _ = fig4
-    from formation_swarm.launcher.cli import main
+    from formation_swarm.cli.main import main
 
     assert main(["export", str(run_dir), "--csv", str(tmp_path / "t.csv")]) == 0
     with open(tmp_path / "t.csv") as f:
@@ -244,10 +244,10 @@ def test_report_draws_figures_and_metrics_from_the_recording(fig3):
     import matplotlib.colors as mcolors
     import matplotlib.pyplot as plt
 
-    from formation_swarm.launcher.report import overview
+    from formation_swarm.tools.report import overview
 
     run_dir, _ = fig3
-    from formation_swarm.launcher.cli import main
+    from formation_swarm.cli.main import main
 
     assert main(["report", str(run_dir)]) == 0
     png = run_dir / "report" / "overview.png"

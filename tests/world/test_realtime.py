@@ -19,7 +19,7 @@ from tests.conftest import SCENARIOS, run_scenario, variant
 from formation_swarm.world.realtime import FRESH, LATE, MISSING, Latest
 from formation_swarm.bus import wire
 from formation_swarm.launcher.run import UNSAFE_EXIT
-from formation_swarm.launcher.verdict import DEGRADED_EXIT
+from formation_swarm.rundir.verdict import DEGRADED_EXIT
 
 
 def _load_only(run_dir) -> bool:
@@ -187,7 +187,7 @@ def test_watchdog_and_overload_options_are_checked_and_default_to_slow():
 
 
 def test_cli_refuses_a_rate_in_lockstep(capsys):
-    from formation_swarm.launcher.cli import main
+    from formation_swarm.cli.main import main
 
     assert main(["run", str(SCENARIOS / "paper-fig4.toml"), "--rate", "100"]) == 2
     assert "rate: only the realtime mode has a rate" in capsys.readouterr().err

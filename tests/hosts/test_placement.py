@@ -13,8 +13,8 @@ import types
 import pytest
 
 from formation_swarm.bus.session import free_tcp_endpoint
-from formation_swarm.launcher.cli import main
-from formation_swarm.launcher.placement import Hosts, PlacementError, parse_places
+from formation_swarm.cli.main import main
+from formation_swarm.hosts.placement import Hosts, PlacementError, parse_places
 from formation_swarm.scenario.modes import RunOptions
 from tests.conftest import not_warnings, ROOT, SCENARIOS, run_pids, variant
 
@@ -166,8 +166,8 @@ class _Bridge(_FakeSession):
 
 
 def test_a_host_without_the_runs_law_or_with_another_version_fails_the_run_naming_both(tmp_path):
-    from formation_swarm.launcher.host import Host
-    from formation_swarm.scenario import laws
+    from formation_swarm.hosts.daemon import Host
+    from formation_swarm.scenario import registry as laws
 
     host = Host("b", tmp_path / "work", "tcp/127.0.0.1:7447")
     eq7 = laws.get("eq7")

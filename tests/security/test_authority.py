@@ -2,7 +2,7 @@
 swarm's authority can derive (launcher.keys.host_password)."""
 
 from formation_swarm.bus.tls import read_bundle
-from formation_swarm.launcher import keys
+from formation_swarm.security import authority as keys
 
 
 def test_an_issued_bundle_holds_the_password_the_authority_derives_and_no_other(tmp_path):

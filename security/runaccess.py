@@ -14,11 +14,11 @@ from typing import TextIO
 import zenoh
 
 from formation_swarm.bus import access
+from formation_swarm.rundir.folder import ACCESS_FILE
 from formation_swarm.bus.session import client_config
 from formation_swarm.bus.tls import read_bundle, use_tls
-from formation_swarm.launcher.keys import host_password
+from formation_swarm.security.authority import host_password
 
-ACCESS_FILE = "access.json"  # the run's access rules (no secret), for the curious and for tests
 TLS_FILE = "tls.json"  # in the secrets folder: this host's bundle, for the run's own clients
 OPEN_FILE = "open"  # in the secrets folder of a run whose router admits anyone (agents on host daemons)
 
@@ -100,7 +100,7 @@ def control_config(run_dir: Path, endpoints: list[str], slot: int = 0) -> zenoh.
     """A client session with the launcher's control credentials, read from the run folder
     (`formation fault`, `formation stop`), in session slot `slot` of the control user (below
     `access.session_quota(access.CONTROL)`: a launcher's router closes a session of any
-    other zid, launcher/sessions.py). FileNotFoundError if the run has none (ended)."""
+    other zid, security/guard.py). FileNotFoundError if the run has none (ended)."""
     path = access.credential_path(run_dir, access.CONTROL)
     if (access.credentials_dir(run_dir) / OPEN_FILE).exists():  # a run that enforces nothing
         conf = client_config(endpoints)

@@ -20,9 +20,9 @@ import time
 from pathlib import Path
 
 from formation_swarm import recording
-from formation_swarm.bus.lifecycle import stop_processes
-from formation_swarm.bus.session import free_port
-from formation_swarm.launcher.rundir import UserError, read_run
+from formation_swarm.bus.processes import stop_processes
+from formation_swarm.bus.processes import free_port
+from formation_swarm.rundir.folder import UserError, read_run
 
 WINDOW = "1600x900"  # Mesa's lavapipe failed at 1920x1080 with texture validation errors
 LOAD_TIMEOUT = 120.0  # s for the headless viewer to start and load the recording

@@ -42,8 +42,8 @@ import setproctitle
 
 from formation_swarm.bus.access import open_file
 from formation_swarm.bus.lifecycle import die_with_launcher
-from formation_swarm.launcher.rundir import RUN_UMASK
-from formation_swarm.scenario import laws
+from formation_swarm.rundir.folder import RUN_UMASK
+from formation_swarm.scenario import registry as laws
 
 # What the children import (not their __main__ modules: runpy runs those afresh, and warns
 # about one already imported).
@@ -107,7 +107,7 @@ class ForkServer:
         ours, theirs = socket.socketpair()
         self.sock = ours
         self.proc = subprocess.Popen(
-            [sys.executable, "-P", "-m", "formation_swarm.launcher.spawn", str(theirs.fileno()), str(os.getpid()), *preload],
+            [sys.executable, "-P", "-m", "formation_swarm.hosts.forkserver", str(theirs.fileno()), str(os.getpid()), *preload],
             pass_fds=[theirs.fileno()], stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
             start_new_session=True, env={**os.environ, **SERVER_ENV},  # a Ctrl-C reaches the launcher only
             umask=RUN_UMASK)  # its children's files: a run's, whenever the server was started

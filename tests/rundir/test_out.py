@@ -11,8 +11,8 @@ import subprocess
 
 import pytest
 
-from formation_swarm.launcher.cli import main
-from formation_swarm.launcher.rundir import UserError, prepare_out, process_start, run_files
+from formation_swarm.cli.main import main
+from formation_swarm.rundir.folder import UserError, prepare_out, process_start, run_files
 from tests.conftest import SCENARIOS
 
 USER_FILES = {"notes.txt": "mine", "my.rrd": "mine too", "agent_9.json": "{}", "old.log": "kept"}

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from formation_swarm.launcher.spawn import ForkServer
+from formation_swarm.hosts.forkserver import ForkServer
 from tests.conftest import pid_alive
 
 

@@ -18,7 +18,8 @@ from typing import NamedTuple
 import numpy as np
 
 from formation_swarm.core.controller import AgentParams, LawFailure, Percept, build_model, command
-from formation_swarm.scenario import ScenarioError, laws, loads
+from formation_swarm.scenario import ScenarioError, loads
+from formation_swarm.scenario import registry as laws
 from formation_swarm.scenario.files import tables_to_toml, to_tables
 
 TOLERANCE = 1e-9  # m: the distributed run against the reference, as the swarm tests allow

@@ -3,7 +3,7 @@ attack 4) is not a plain `completed`."""
 
 import numpy as np
 
-from formation_swarm.launcher.verdict import judge
+from formation_swarm.rundir.verdict import judge
 
 
 def test_a_run_whose_agents_held_a_pair_no_passage_implies_is_degraded():

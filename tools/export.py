@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-from formation_swarm.launcher.rundir import SCENARIO_FILE, UserError
+from formation_swarm.rundir.folder import SCENARIO_FILE, UserError
 from formation_swarm.recording.read import read_trajectories
 
 

@@ -1,5 +1,5 @@
 """`formation run … --place NAME=ID,ID,…`: agents started on other machines by their
-`formation host` daemons (launcher/host.py), through the routers' link.
+`formation host` daemons (hosts/daemon.py), through the routers' link.
 
 `parse_places` checks the flags before anything starts. `Hosts` is the launcher's side of
 the protocol (a host stops a run's agents when the launcher's token goes; `launch`

@@ -18,9 +18,9 @@ import pytest
 
 from formation_swarm.bus import access, wire
 from formation_swarm.bus.session import check_endpoint, free_tcp_endpoint
-from formation_swarm.launcher.cli import log_level, main
-from formation_swarm.launcher.progress import progress_line
-from formation_swarm.launcher.rundir import process_start
+from formation_swarm.cli.main import log_level, main
+from formation_swarm.rundir.progress import progress_line
+from formation_swarm.rundir.folder import process_start
 from formation_swarm.launcher.run import Progress
 from formation_swarm.scenario import load
 from tests.conftest import ROOT, SCENARIOS
@@ -153,8 +153,8 @@ def test_status_imports_neither_the_codec_numpy_nor_the_scenario_model(tmp_path)
     """What keeps `formation status` short (docs/benchmarks.md): its whole path, in a fresh
     interpreter as the command runs it, loads none of the heavy modules."""
     finished = _run_folder(tmp_path / "finished", alive=False, summary="completed")
-    heavy = ("numpy", "bus.wire", "scenario.model", "rerun", "importlib.metadata")
-    code = (f"import sys; from launcher.cli import main; code = main(['status', {str(finished)!r}]); "
+    heavy = ("numpy", "formation_swarm.bus.wire", "formation_swarm.scenario.model", "rerun", "importlib.metadata")
+    code = (f"import sys; from formation_swarm.cli.main import main; code = main(['status', {str(finished)!r}]); "
             f"print(code, [m for m in {heavy!r} if m in sys.modules])")
     out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=60)
     assert out.returncode == 0, out.stderr
@@ -162,7 +162,7 @@ def test_status_imports_neither_the_codec_numpy_nor_the_scenario_model(tmp_path)
 
 
 def test_status_shows_the_progress_the_launcher_kept_while_it_is_recent(tmp_path):
-    from formation_swarm.launcher.progress import Kept, keep, kept
+    from formation_swarm.rundir.progress import Kept, keep, kept
 
     path = tmp_path / ".progress"
     assert kept(path) is None  # none yet
@@ -180,7 +180,7 @@ def test_status_shows_the_progress_the_launcher_kept_while_it_is_recent(tmp_path
                                   ["fault", "d", "kill", "--agent", "2"], ["view", "d", "--screenshot", "p.png"],
                                   ["keys", "init"], ["export", "d", "--csv", "c.csv"]])
 def test_the_parser_of_one_subcommand_reads_its_arguments_as_the_whole_parser(argv):
-    from formation_swarm.launcher.cli import _command_of, parser
+    from formation_swarm.cli.main import _command_of, parser
 
     assert vars(parser(_command_of(argv)).parse_args(argv)) == vars(parser().parse_args(argv))
 
@@ -202,7 +202,7 @@ def test_log_level_from_v_and_q():
 
 
 def test_v_and_q_count_before_and_after_the_subcommand():
-    from formation_swarm.launcher.cli import parser
+    from formation_swarm.cli.main import parser
 
     a = parser().parse_args(["-v", "run", "x.toml", "-v"])
     assert (a.verbose + a.sub_verbose, a.quiet + a.sub_quiet) == (2, 0)
@@ -245,7 +245,7 @@ def test_progress_rewrites_one_line_on_a_terminal_and_prints_plain_lines_otherwi
 
 
 def test_the_readme_lists_every_subcommand_and_every_exit_code():
-    from formation_swarm.launcher.cli import parser
+    from formation_swarm.cli.main import parser
 
     readme = (ROOT / "README.md").read_text()
     table = readme[readme.index("## The `formation` command"):readme.index("## Stopping and faults")]
@@ -256,7 +256,7 @@ def test_the_readme_lists_every_subcommand_and_every_exit_code():
         assert flag in table, flag
     codes = {line.split("|")[1].strip() for line in table.splitlines() if line.startswith("| ") and
              line.split("|")[1].strip().isdigit()}
-    from formation_swarm.launcher.verdict import DEGRADED_EXIT
+    from formation_swarm.rundir.verdict import DEGRADED_EXIT
 
     assert codes == {"0", "1", "2", "3", str(DEGRADED_EXIT), "130"}
     row = next(line for line in table.splitlines() if line.startswith(f"| {DEGRADED_EXIT} |"))
@@ -264,7 +264,7 @@ def test_the_readme_lists_every_subcommand_and_every_exit_code():
 
 
 def test_view_opens_the_stream_of_a_running_run_and_the_files_of_a_finished_one(tmp_path, capsys):
-    from formation_swarm.launcher.view import viewer_targets
+    from formation_swarm.tools.view import viewer_targets
 
     running = _run_folder(tmp_path / "running", alive=True)
     assert main(["view", str(running)]) == 2

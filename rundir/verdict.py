@@ -10,7 +10,7 @@ summary.json holds it, and `formation run` prints it only when the run came into
 
 from __future__ import annotations
 
-from formation_swarm.world.overload import OVERLOAD_MISS_RATE
+from formation_swarm.scenario.modes import OVERLOAD_MISS_RATE
 
 DEGRADED_EXIT = 4  # exit code of a run that ended safely but degraded (README's table)
 

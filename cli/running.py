@@ -18,9 +18,9 @@ from typing import Iterator, TextIO
 import zenoh
 
 from formation_swarm.bus import access, keys
-from formation_swarm.launcher.secure import control_config
-from formation_swarm.launcher.rundir import PROGRESS_FILE, STOP_SENDER, NotRunning, RunInfo, read_run, require_running
-from formation_swarm.launcher.progress import kept, progress_line
+from formation_swarm.security.runaccess import control_config
+from formation_swarm.rundir.folder import PROGRESS_FILE, STOP_SENDER, NotRunning, RunInfo, read_run, require_running
+from formation_swarm.rundir.progress import kept, progress_line
 
 NOT_RUNNING = 3  # `formation status` of a run that is not running (as `systemctl status`)
 

@@ -17,7 +17,7 @@ import os
 import sys
 from pathlib import Path
 
-from formation_swarm.launcher.rundir import UserError, read_run
+from formation_swarm.rundir.folder import UserError, read_run
 from formation_swarm.scenario.fields import ScenarioError
 from formation_swarm.scenario.modes import LOG_LEVELS, RunOptions, add_option_args, at_rate, options_from_args
 
@@ -30,7 +30,7 @@ def log_level(verbose: int, quiet: int) -> str:
 
 def warnings(sc) -> list[str]:
     """What a user should know about a scenario that is valid but may not run as meant."""
-    from formation_swarm.launcher.verdict import stiffness_warning
+    from formation_swarm.rundir.verdict import stiffness_warning
 
     return [w for w in (stiffness_warning(sc),) if w]
 
@@ -41,7 +41,7 @@ def _warn(sc) -> None:
 
 
 def _cmd_run(a: argparse.Namespace) -> int:
-    from formation_swarm.launcher.spawn import ForkServer
+    from formation_swarm.hosts.forkserver import ForkServer
 
     # First: the children's imports (numpy, zenoh, rerun: about a second) run beside this
     # process's own and its checks. `launch` closes it; so does a mistake found before.
@@ -55,7 +55,7 @@ def _cmd_run(a: argparse.Namespace) -> int:
 def _run(a: argparse.Namespace, spawner) -> int:
     from formation_swarm.bus.session import check_endpoint
     from formation_swarm.launcher.live import LiveView
-    from formation_swarm.launcher.placement import parse_places
+    from formation_swarm.hosts.placement import parse_places
     from formation_swarm.launcher.run import launch
     from formation_swarm.scenario import load
 
@@ -102,25 +102,25 @@ def _need_rclpy(what: str) -> None:
 
 
 def _cmd_keys(a: argparse.Namespace) -> int:
-    from formation_swarm.launcher.keys import main as keys_main
+    from formation_swarm.security.authority import main as keys_main
 
     return keys_main(a)
 
 
 def _cmd_fault(a: argparse.Namespace) -> int:
-    from formation_swarm.launcher.fault import inject, table_from_args
+    from formation_swarm.cli.inject import inject, table_from_args
 
     return inject(a.run_dir, table_from_args(a), a.timeout)
 
 
 def _cmd_stop(a: argparse.Namespace) -> int:
-    from formation_swarm.launcher.control import stop
+    from formation_swarm.cli.running import stop
 
     return stop(a.run_dir, a.timeout)
 
 
 def _cmd_view(a: argparse.Namespace) -> int:
-    from formation_swarm.launcher.view import screenshot, view
+    from formation_swarm.tools.view import screenshot, view
 
     if a.screenshot is not None:
         if a.viewer_args:
@@ -133,7 +133,7 @@ def _cmd_view(a: argparse.Namespace) -> int:
 
 
 def _cmd_status(a: argparse.Namespace) -> int:
-    from formation_swarm.launcher.control import status
+    from formation_swarm.cli.running import status
 
     return status(a.run_dir)
 
@@ -163,7 +163,7 @@ def _cmd_check(a: argparse.Namespace) -> int:
 
 
 def _cmd_laws(a: argparse.Namespace) -> int:
-    from formation_swarm.launcher import laws
+    from formation_swarm.cli import lawcheck as laws
 
     if a.laws_command == "check":
         return laws.run_check(a.name, a.scenario, sys.stdout)
@@ -171,7 +171,7 @@ def _cmd_laws(a: argparse.Namespace) -> int:
 
 
 def _cmd_export(a: argparse.Namespace) -> int:
-    from formation_swarm.launcher.export import export_csv, export_mcap
+    from formation_swarm.tools.export import export_csv, export_mcap
 
     read_run(a.run_dir)  # UserError: not a run folder
     if a.csv is not None:
@@ -188,8 +188,8 @@ def _cmd_bridge(a: argparse.Namespace) -> int:
     run's bridge credential, after checking the run is running and the extra is there."""
     import os
 
-    from formation_swarm.launcher.rundir import SCENARIO_FILE, require_running
-    from formation_swarm.launcher.secure import bridge_args
+    from formation_swarm.rundir.folder import SCENARIO_FILE, require_running
+    from formation_swarm.security.runaccess import bridge_args
 
     info = read_run(a.run_dir)  # UserError: not a run folder
     require_running(info)
@@ -205,8 +205,8 @@ def _cmd_bridge(a: argparse.Namespace) -> int:
 
 
 def _cmd_report(a: argparse.Namespace) -> int:
-    from formation_swarm.launcher.report import report
-    from formation_swarm.launcher.rundir import SCENARIO_FILE
+    from formation_swarm.tools.report import report
+    from formation_swarm.rundir.folder import SCENARIO_FILE
     from formation_swarm.scenario import load
 
     read_run(a.run_dir)  # UserError: not a run folder
@@ -268,14 +268,14 @@ def _run_args(r: argparse.ArgumentParser) -> None:
 
 
 def _keys_args(k: argparse.ArgumentParser) -> None:
-    from formation_swarm.launcher.keys import add_arguments
+    from formation_swarm.security.authority import add_arguments
 
     add_arguments(k)
     k.set_defaults(func=_cmd_keys)
 
 
 def _host_args(h: argparse.ArgumentParser) -> None:
-    from formation_swarm.launcher import host
+    from formation_swarm.hosts import daemon as host
 
     host.add_arguments(h)
     h.set_defaults(func=host.main)
@@ -305,7 +305,7 @@ def _view_args(v: argparse.ArgumentParser) -> None:
 
 
 def _fault_args(f: argparse.ArgumentParser) -> None:
-    from formation_swarm.launcher.fault import add_arguments
+    from formation_swarm.cli.inject import add_arguments
 
     add_arguments(f)
     f.set_defaults(func=_cmd_fault)

@@ -5,8 +5,8 @@ import sys
 
 import pytest
 
-from formation_swarm.launcher.laws import pure_checks
-from formation_swarm.scenario import laws
+from formation_swarm.cli.lawcheck import pure_checks
+from formation_swarm.scenario import registry as laws
 from tests.conftest import ROOT
 
 needs_linear = pytest.mark.skipif("linear" not in laws.names(),

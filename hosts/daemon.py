@@ -2,7 +2,7 @@
 extra machine. It hosts that machine's zenoh router (linked to the launcher's router
 through `--connect`), announces itself with a liveliness token
 (`formation/host/<name>/alive`) and serves `formation run --place NAME=…`
-(launcher/placement.py) on its request key:
+(hosts/placement.py) on its request key:
 
 - `HostStart`: checks the scenario text against its hash, writes it into the run's folder
   under `--work`, opens the run's own router (below) and starts the agents as its
@@ -15,7 +15,7 @@ through `--connect`), announces itself with a liveliness token
 
 Each exit is put on `formation/host/<name>/exit`. When the launcher's liveliness token of a
 run goes (it stopped, died, or its link is gone for longer than zenoh's lease), the host
-stops that run's agents. They are forked from its fork server (launcher/spawn.py), as the
+stops that run's agents. They are forked from its fork server (hosts/forkserver.py), as the
 launcher's are, and get SIGTERM if the daemon itself dies (the server goes with it). It
 serves one run after another; Ctrl-C or SIGTERM stops it and its children.
 
@@ -52,10 +52,11 @@ from formation_swarm.bus import access, keys, wire
 from formation_swarm.bus.session import UNIX_PATH_MAX, check_endpoint, publisher, router_config, unix_endpoint
 from formation_swarm.bus.access import Credential, authenticate, host_user, private_dir, write_private
 from formation_swarm.bus.tls import link_keys, use_tls
-from formation_swarm.launcher.rundir import RUN_UMASK
-from formation_swarm.launcher.sessions import SessionGuard
-from formation_swarm.launcher.spawn import ForkedProc, ForkServer
-from formation_swarm.scenario import ScenarioError, laws, loads
+from formation_swarm.rundir.folder import RUN_UMASK
+from formation_swarm.security.guard import SessionGuard
+from formation_swarm.hosts.forkserver import ForkedProc, ForkServer
+from formation_swarm.scenario import ScenarioError, loads
+from formation_swarm.scenario import registry as laws
 from formation_swarm.scenario.modes import AGENT_OPTIONS, RunOptions, option_flags
 
 log = logging.getLogger("formation.host")
@@ -90,7 +91,7 @@ def _run_socket(run: str) -> str:
 def run_endpoint(work: Path, run: str) -> str:
     """Where a run's own router listens for the run's agents on this host: a unix socket in
     the daemon's 0700 secrets folder, so that only this user reaches it, and the session
-    guard can tell the daemon's children from anyone else by pid (launcher/sessions.py)."""
+    guard can tell the daemon's children from anyone else by pid (security/guard.py)."""
     return unix_endpoint(Path(work) / SECRETS, _run_socket(run))
 
 
@@ -467,7 +468,7 @@ def main(a: argparse.Namespace) -> int:
         if bundle is not None:
             use_tls(conf, bundle)
             if bundle.password:  # its link to each run's router (bus.access: the hosts' rule) ...
-                # slot 0's zid: the launcher's router admits a host's session by it (launcher/sessions.py)
+                # slot 0's zid: the launcher's router admits a host's session by it (security/guard.py)
                 authenticate(conf, Credential(host_user(name), bundle.password), slot=0)
                 # ... and then its own router asks for a credential too (zenoh's user/password
                 # handshake is all or nothing on a router): the relay's, of its runs' routers.

@@ -15,14 +15,14 @@ import stat
 from dataclasses import dataclass
 from pathlib import Path
 
-from formation_swarm.launcher.secure import ACCESS_FILE
 
 RUN_FILE = "run.json"
 RUN_JSON_TMP = ".run.json.tmp"  # run.json is written here first, then renamed
 STOP_SENDER = "formation-stop"  # the only sender of a StopRequest the launcher takes
-PROGRESS_FILE = ".progress"  # the world's latest progress as JSON (launcher/progress.py), for `formation status`
+PROGRESS_FILE = ".progress"  # the world's latest progress as JSON (rundir/progress.py), for `formation status`
 SCENARIO_FILE = "scenario.toml"  # the resolved scenario in the run folder, which every process loads
 PROGRAM = "formation-swarm"
+ACCESS_FILE = "access.json"  # the run's access rules (no secret), for the curious and for tests
 RUN_UMASK = 0o027  # a run's files (its children's and rerun's too): only the user writes, only its group reads
 
 

@@ -6,8 +6,9 @@ import hashlib
 import pytest
 
 from formation_swarm.bus import wire
-from formation_swarm.launcher.host import UNIX_PATH_MAX, Host, agent_args, relay_endpoint
-from formation_swarm.scenario import dumps, laws, load
+from formation_swarm.hosts.daemon import UNIX_PATH_MAX, Host, agent_args, relay_endpoint
+from formation_swarm.scenario import dumps, load
+from formation_swarm.scenario import registry as laws
 from tests.conftest import SCENARIOS
 
 

@@ -1,7 +1,7 @@
 """The checks that turn a safe run into `degraded` (issue 29): never converged, missed
 deadlines, an agent never readmitted; each on a summary as the launcher writes it."""
 
-from formation_swarm.launcher.verdict import degraded_reasons, judge
+from formation_swarm.rundir.verdict import degraded_reasons, judge
 
 
 def _summary(**kw) -> dict:
