@@ -32,6 +32,7 @@ from bench import rtt
 from bench import sweep as sweep_bench
 from bench.scenarios import write_circle, write_column
 from formation_swarm.core.reference import run_reference
+from formation_swarm.rundir.summary import Status, read_summary
 from formation_swarm.scenario import load
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -197,13 +198,13 @@ def swarm(path: Path, run_dir: Path, n: int, *extra: str, memory: bool = True) -
     tail = "".join(err)[-2000:]
     try:
         info = json.loads((run_dir / "run.json").read_text())
-        summary = json.loads((run_dir / "summary.json").read_text())
+        summary = read_summary(run_dir)
         world = json.loads((run_dir / "world.json").read_text())
         if info["launched"] < t0 or summary["run_id"] != info["run_id"]:
             raise ValueError("the folder holds a previous run's")
     except (OSError, ValueError, KeyError) as exc:
         raise RuntimeError(f"{path.name}: no summary of this run ({exc}); exit code {proc.returncode}\n{tail}") from None
-    if summary["status"] != "completed":
+    if summary["status"] != Status.COMPLETED:
         raise RuntimeError(f"{path.name}: {summary['status']}: {summary['failure']}\n{tail}")
     summary["startup_from_command"] = world["wall_first_step"] - t0
     summary["memory"] = mem.numbers(world["wall_last_step"]) if memory else None

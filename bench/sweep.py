@@ -13,6 +13,7 @@ import time
 from pathlib import Path
 
 from bench import rtt
+from formation_swarm.rundir.summary import Status, read_summary
 
 ROOT = Path(__file__).resolve().parents[1]
 RUNS = 8
@@ -64,8 +65,8 @@ def sweep(spec: Path, out: Path, jobs: int | None, timeout: float) -> dict:
         raise RuntimeError(f"formation sweep exited with {done.returncode}: {done.stderr[-1500:]}")
     record = json.loads((out / "sweep.json").read_text())
     runs = record["runs"].values()
-    statuses = [json.loads((out / "runs" / name / "summary.json").read_text())["status"] for name in record["runs"]]
-    if statuses != ["completed"] * len(statuses):
+    statuses = [read_summary(out / "runs" / name)["status"] for name in record["runs"]]
+    if statuses != [Status.COMPLETED] * len(statuses):
         raise RuntimeError(f"the sweep's runs ended {statuses}")
     busy = sum(r["ended"] - r["started"] for r in runs)
     return {"jobs": record["jobs"], "runs": len(statuses), "wall_s": wall, "runs_wall_sum_s": busy,

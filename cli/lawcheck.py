@@ -20,6 +20,7 @@ import numpy as np
 from formation_swarm.core.controller import AgentParams, LawFailure, Percept, build_model, command
 from formation_swarm.scenario import ScenarioError, loads
 from formation_swarm.scenario import registry as laws
+from formation_swarm.rundir.summary import SUMMARY_FILE, Status, read_summary
 from formation_swarm.scenario.files import tables_to_toml, to_tables
 
 TOLERANCE = 1e-9  # m: the distributed run against the reference, as the swarm tests allow
@@ -242,11 +243,11 @@ def distributed_check(sc) -> Result:
         run_dir = Path(tmp) / "run"
         log = io.StringIO()
         code = launch(sc, run_dir, stream=log)
-        summary = json.loads((run_dir / "summary.json").read_text()) if (run_dir / "summary.json").exists() else {}
+        summary = read_summary(run_dir) if (run_dir / SUMMARY_FILE).exists() else {}
         failures = (summary.get("faults") or {}).get("law_failures") or {}
         if failures:
             return Result(what, False, "; ".join(f"agent {i}: {r}" for i, r in failures.items()))
-        if summary.get("status") not in ("completed", "unsafe", "degraded"):
+        if summary.get("status") not in {s for s in Status if s.ran_to_the_end}:
             return Result(what, False, f"the run ended {summary.get('status', 'without a summary')} (exit {code}): "
                                        f"{summary.get('failure') or log.getvalue().strip().splitlines()[-1:]}")
         got = read_trajectories(run_dir)

@@ -24,6 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from formation_swarm.bus.processes import stop_processes
+from formation_swarm.rundir.summary import SUMMARY_FILE, SummaryError, read_summary
 from formation_swarm.scenario import Scenario, ScenarioError, dumps
 
 __all__ = ["RunResult", "SweepResult", "open_run", "read_sweep", "run", "sweep"]
@@ -69,7 +70,7 @@ def run(scenario: str | Path | Scenario, out: str | Path | None = None, flags: S
     if proc.returncode == 2:
         lines = err.strip().splitlines()
         raise ScenarioError(lines[-1].removeprefix("error: ") if lines else f"{path}: refused by formation run")
-    if not (out / "summary.json").exists():
+    if not (out / SUMMARY_FILE).exists():
         raise RuntimeError(f"formation run exited with code {proc.returncode} and left no summary in {out}:\n"
                            f"{err[-2000:]}")
     return open_run(out)
@@ -82,8 +83,8 @@ def open_run(run_dir: str | Path) -> RunResult:
 
     out = Path(run_dir)
     try:
-        summary = json.loads((out / "summary.json").read_text())
-    except (OSError, ValueError) as exc:
+        summary = read_summary(out)
+    except SummaryError as exc:
         raise RuntimeError(f"{out}: not a finished run folder ({exc})") from None
     tr = read_trajectories(out)
     return RunResult(run_dir=out, status=summary["status"], summary=summary, t=np.asarray(tr.t),

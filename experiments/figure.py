@@ -7,13 +7,11 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-import matplotlib
+from matplotlib.figure import Figure  # a figure of its own: the caller's backend (a notebook's) is left alone
+import numpy as np
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-
-from formation_swarm.experiments.spec import Spec  # noqa: E402
+from formation_swarm.experiments.results import SAFE
+from formation_swarm.experiments.spec import Spec
 
 
 def _numeric(values: list) -> bool:
@@ -34,11 +32,11 @@ def draw(path: Path, spec: Spec, rows: list[dict], points: list[dict], collision
     fig.suptitle(title)
     fig.tight_layout(rect=(0, 0, 1, 0.96))
     fig.savefig(path, dpi=110)
-    plt.close(fig)
 
 
 def _lines(spec: Spec, rows: list[dict], points: list[dict], collision_distance: float | None):
-    fig, (top, bottom) = plt.subplots(2, 1, figsize=(7, 7), sharex=True)
+    fig = Figure(figsize=(7, 7))
+    top, bottom = fig.subplots(2, 1, sharex=True)
     if len(spec.axes) == 1 and _numeric([p[spec.axes[0].field] for p in points]):
         field = spec.axes[0].field
         x_of = {p["point"]: float(p[field]) for p in points}
@@ -60,7 +58,7 @@ def _lines(spec: Spec, rows: list[dict], points: list[dict], collision_distance:
     for p in order:
         md = [r["min_distance"] for r in rows if r["point"] == p["point"] and r["min_distance"] is not None]
         bad = [r["min_distance"] for r in rows if r["point"] == p["point"] and r["min_distance"] is not None
-               and r["status"] not in ("completed", "degraded")]
+               and r["status"] not in SAFE]
         bottom.scatter([x_of[p["point"]]] * len(md), md, color="tab:blue", alpha=0.5, s=18)
         if bad:
             bottom.scatter([x_of[p["point"]]] * len(bad), bad, color="tab:red", marker="x", s=30)
@@ -83,7 +81,8 @@ def _lines(spec: Spec, rows: list[dict], points: list[dict], collision_distance:
 
 def _grid(spec: Spec, points: list[dict]):
     a, b = spec.axes
-    fig, panels = plt.subplots(1, 2, figsize=(11, 4.8))
+    fig = Figure(figsize=(11, 4.8))
+    panels = fig.subplots(1, 2)
     for panel, key, label, cmap in ((panels[0], "success_rate", "completed safely", "RdYlGn"),
                                     (panels[1], "min_distance_median", "median minimum distance (m)", "viridis")):
         z = np.full((len(b.values), len(a.values)), np.nan)

@@ -12,8 +12,10 @@ from pathlib import Path
 import numpy as np
 
 from formation_swarm.experiments.spec import PlannedRun, Spec
+from formation_swarm.rundir import summary as run_summary
+from formation_swarm.rundir.summary import Status
 
-SAFE = ("completed", "degraded")  # ran to the end, no collision, no obstacle entered, no divergence
+SAFE = tuple(s.value for s in Status if s.safe)  # ran to the end, no collision, no obstacle entered, no divergence
 RUN_COLUMNS = ("run", "point", "repeat", "seed")
 METRIC_COLUMNS = ("status", "min_distance", "collisions", "min_obstacle_distance", "final_formation_error",
                   "convergence_time", "agreements", "agreement_warnings", "wall_time", "steps_per_second", "failure")
@@ -51,16 +53,15 @@ def agreements(run_dir: Path, summary: dict) -> int:
 
 def read_summary(run_dir: Path) -> dict | None:
     try:
-        s = json.loads((run_dir / "summary.json").read_text())
-    except (OSError, ValueError):
+        return run_summary.read_summary(run_dir)
+    except run_summary.SummaryError:
         return None
-    return s if isinstance(s, dict) and "status" in s else None
 
 
 def finished(run_dir: Path) -> bool:
     """A run that need not run again: it has a summary, and was not interrupted."""
     s = read_summary(run_dir)
-    return s is not None and s["status"] != "interrupted"
+    return s is not None and s["status"] != Status.INTERRUPTED
 
 
 def _value(v):
@@ -76,7 +77,7 @@ def row(spec: Spec, run: PlannedRun, run_dir: Path, record: dict | None) -> dict
     s = read_summary(run_dir)
     if s is None:
         why = (record or {}).get("failure") or f"no summary.json (exit code {(record or {}).get('exit_code')})"
-        return out | dict.fromkeys(METRIC_COLUMNS) | {"status": "failed", "failure": why}
+        return out | dict.fromkeys(METRIC_COLUMNS) | {"status": Status.FAILED.value, "failure": why}
     warnings = ((s.get("faults") or {}).get("agreement_warnings") or {}).values()
     return out | {
         "status": s["status"],
@@ -106,9 +107,9 @@ def point_rows(spec: Spec, rows: list[dict]) -> list[dict]:
         low, high = wilson(safe, n)
         md = [r["min_distance"] for r in rs if r["min_distance"] is not None]
         out.append({"point": p} | {a.field: rs[0][a.field] for a in spec.axes} | {
-            "runs": n, "safe": safe, "degraded": sum(r["status"] == "degraded" for r in rs),
-            "unsafe": sum(r["status"] == "unsafe" for r in rs),
-            "failed": sum(r["status"] not in (*SAFE, "unsafe") for r in rs),
+            "runs": n, "safe": safe, "degraded": sum(r["status"] == Status.DEGRADED for r in rs),
+            "unsafe": sum(r["status"] == Status.UNSAFE for r in rs),
+            "failed": sum(r["status"] not in (*SAFE, Status.UNSAFE) for r in rs),
             "success_rate": safe / n, "success_rate_low": low, "success_rate_high": high,
             "min_distance_min": min(md) if md else None,
             "min_distance_median": float(np.median(md)) if md else None})

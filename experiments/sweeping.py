@@ -29,6 +29,7 @@ from typing import Callable
 from formation_swarm.bus.processes import stop_processes
 from formation_swarm.experiments import results
 from formation_swarm.experiments.spec import PlannedRun, Spec, SpecError, expand, load_spec
+from formation_swarm.rundir.summary import Status
 from formation_swarm.scenario import loads
 
 SWEEP_FILE = "sweep.json"
@@ -66,8 +67,8 @@ class Progress:
 
     def count(self, status: str) -> None:
         self.done += 1
-        self.failed += status not in (*results.SAFE, "unsafe")
-        self.unsafe += status == "unsafe"
+        self.failed += status not in (*results.SAFE, Status.UNSAFE)
+        self.unsafe += status == Status.UNSAFE
 
     def line(self) -> str:
         elapsed = time.monotonic() - self.t0

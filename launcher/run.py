@@ -34,7 +34,8 @@ from formation_swarm.rundir.folder import (PROGRESS_FILE, RUN_JSON_TMP, RUN_UMAS
                              launcher_identity, prepare_out, run_files)
 from formation_swarm.security.runaccess import RunAccess
 from formation_swarm.security.guard import SessionGuard
-from formation_swarm.rundir.verdict import DEGRADED_EXIT, entered_band, judge, stiffness_summary
+from formation_swarm.rundir.summary import EXIT_CODE, SUMMARY_FILE, Status
+from formation_swarm.rundir.verdict import entered_band, judge, stiffness_summary
 from formation_swarm.hosts.forkserver import ForkServer
 from formation_swarm.hosts.placement import Hosts, PlacementError
 from formation_swarm.scenario import dumps
@@ -43,7 +44,6 @@ from formation_swarm.scenario.modes import AGENT_OPTIONS, WORLD_OPTIONS, RunOpti
 GRACE = 10.0  # s a process gets to exit after SIGTERM before SIGKILL
 BRIDGE_LEAVE = 2.0  # s a bridge gets to see the launcher's token go (it looks every 0.2 s) before SIGTERM
 AGENT_EXIT = 15.0  # s the agents get to exit after the world is done
-UNSAFE_EXIT = 3  # exit code of a run that ran to its end but collided, entered an obstacle or diverged
 
 
 @dataclass
@@ -320,13 +320,13 @@ def _launch(sc, run_dir: Path, opts: RunOptions, listen: list[str] | None, conne
     if hosts is not None:
         hosts.annotate(summary)
     judge(summary)
-    access.write_file(run_dir / "summary.json", json.dumps(summary, indent=2))
+    access.write_file(run_dir / SUMMARY_FILE, json.dumps(summary, indent=2))
     _print_summary(summary, run_dir, stream)
     if interrupted:
-        return 130
-    if failure or summary["status"] not in ("completed", "unsafe", "degraded"):
-        return 1
-    return {"unsafe": UNSAFE_EXIT, "degraded": DEGRADED_EXIT}.get(summary["status"], 0)
+        return EXIT_CODE[Status.INTERRUPTED]
+    if failure or not Status(summary["status"]).ran_to_the_end:
+        return EXIT_CODE[Status.FAILED]
+    return EXIT_CODE[Status(summary["status"])]
 
 
 def _write_run_json(run_dir: Path, sc, run_id: str, listen: list[str], children: list[Child], t_launch: float,
@@ -389,11 +389,13 @@ def _summary(sc, run_dir: Path, run_id: str, children: list[Child], t_launch: fl
         world = json.loads((run_dir / "world.json").read_text())
     except (OSError, ValueError):
         world = {}
-    status = world.get("status", "failed")
+    status = world.get("status", Status.FAILED.value)
+    if status not in set(Status):
+        status = Status.FAILED.value
     if interrupted:
-        status = "interrupted"
+        status = Status.INTERRUPTED.value
     elif failure:
-        status = "failed"
+        status = Status.FAILED.value
     first = world.get("wall_first_step")
     summary = {
         "scenario": sc.run.name,

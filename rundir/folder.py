@@ -15,6 +15,8 @@ import stat
 from dataclasses import dataclass
 from pathlib import Path
 
+from formation_swarm.rundir.summary import SUMMARY_FILE, status_of
+
 
 RUN_FILE = "run.json"
 RUN_JSON_TMP = ".run.json.tmp"  # run.json is written here first, then renamed
@@ -61,7 +63,7 @@ def role_files(role: str) -> list[str]:
 def run_files(roles: list[str]) -> list[str]:
     """Every file a run with these processes writes into its folder."""
     names = {RUN_FILE, RUN_JSON_TMP, PROGRESS_FILE, f"{PROGRESS_FILE}.tmp", SCENARIO_FILE, ACCESS_FILE, "recording.rrd",
-             "summary.json", "live.log", "bridge.log"}
+             SUMMARY_FILE, "live.log", "bridge.log"}
     for role in roles:
         names.update(role_files(role))
     return sorted(names)
@@ -98,11 +100,8 @@ class RunInfo:
         return self.launcher_start is None or start == self.launcher_start
 
     def finished_status(self) -> str | None:
-        """The status in summary.json ("completed", "failed", "interrupted"), if written."""
-        try:
-            return str(json.loads((self.run_dir / "summary.json").read_text())["status"])
-        except (OSError, ValueError, KeyError, TypeError):
-            return None
+        """The status in summary.json (a `Status` word), if written."""
+        return status_of(self.run_dir)
 
 
 def read_run(run_dir: Path) -> RunInfo:

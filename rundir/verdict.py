@@ -10,9 +10,9 @@ summary.json holds it, and `formation run` prints it only when the run came into
 
 from __future__ import annotations
 
+from formation_swarm.rundir.summary import Status
 from formation_swarm.scenario.modes import OVERLOAD_MISS_RATE
 
-DEGRADED_EXIT = 4  # exit code of a run that ended safely but degraded (README's table)
 
 
 def _never_converged(s: dict) -> str | None:
@@ -99,11 +99,11 @@ def degraded_reasons(summary: dict) -> list[str]:
 
 def judge(summary: dict) -> None:
     """Turn a `completed` summary into `degraded` (with its reasons) where it was not clean."""
-    if summary.get("status") != "completed":
+    if summary.get("status") != Status.COMPLETED:
         return
     reasons = degraded_reasons(summary)
     if reasons:
-        summary["status"] = "degraded"
+        summary["status"] = Status.DEGRADED.value
         summary["degraded"] = reasons
 
 

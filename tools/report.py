@@ -8,14 +8,13 @@ import json
 from pathlib import Path
 from typing import NamedTuple
 
-import matplotlib
+from matplotlib.figure import Figure  # a figure of its own: the caller's backend (a notebook's) is left alone
+from matplotlib.patches import Circle
+import numpy as np
 
-matplotlib.use("Agg")  # files only, no screen needed
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-
-from formation_swarm.recording.read import read_scalars, read_trajectories  # noqa: E402
-from formation_swarm.core.kinematics import obstacle_distance_rows, obstacles_at  # noqa: E402
+from formation_swarm.recording.read import read_scalars, read_trajectories
+from formation_swarm.core.kinematics import obstacle_distance_rows, obstacles_at
+from formation_swarm.rundir.summary import read_summary
 
 
 DPI = 110
@@ -24,7 +23,7 @@ DPI = 110
 class Overview(NamedTuple):
     """The overview figure and what it was drawn from (the run's recording and summary)."""
 
-    fig: plt.Figure
+    fig: Figure
     tr: object  # recording.read.Trajectories
     dist: np.ndarray  # (K+1,) the world's minimum inter-agent distance per step
     err: np.ndarray  # (K+1,) its formation error per step
@@ -40,7 +39,6 @@ def report(run_dir: Path, scenario) -> list[Path]:
     fig, tr, dist, err, summary = overview(run_dir, sc)
     png = out / "overview.png"
     fig.savefig(png, dpi=DPI)
-    plt.close(fig)
     return [png, _metrics_table(out, sc, tr, dist, err, summary)]
 
 
@@ -55,7 +53,7 @@ def overview(run_dir: Path, scenario) -> Overview:
     series = read_scalars(run_dir / "recording.rrd", "metrics")
     dist = series["/metrics/min_distance"][1][:, 0]
     err = series["/metrics/formation_error"][1][:, 0]
-    summary = json.loads((run_dir / "summary.json").read_text())
+    summary = read_summary(run_dir)
 
     # The whole run, and its first moments where the shape forms (if they are short).
     conv = summary.get("convergence_time")
@@ -64,7 +62,7 @@ def overview(run_dir: Path, scenario) -> Overview:
     if t_zoom < 0.5 * tr.t[-1]:
         spans.append((t_zoom, f"first {t_zoom:.2g} s"))
     n_rows = -(-(1 + len(spans) + bool(sc.all_obstacles) + bool(sc.passages)) // 3)
-    fig = plt.figure(figsize=(14, 4.2 * n_rows), dpi=DPI)
+    fig = Figure(figsize=(14, 4.2 * n_rows), dpi=DPI)
     m = tr.s.shape[2]
     ax = fig.add_subplot(n_rows, 3, 1, projection="3d" if m == 3 else None)
     for r, i in enumerate(tr.ids):
@@ -81,9 +79,9 @@ def overview(run_dir: Path, scenario) -> Overview:
             if ob.shape == "polygon":
                 ax.fill(now.vertices[:, 0], now.vertices[:, 1], color=colour, alpha=0.6)
             else:
-                ax.add_patch(plt.Circle(now.center, ob.radius, color=colour, alpha=0.6))
+                ax.add_patch(Circle(now.center, ob.radius, color=colour, alpha=0.6))
             if not ob.convex:
-                ax.add_patch(plt.Circle(now.enclosing_center, now.enclosing_radius, fill=False, ls="--", color=colour))
+                ax.add_patch(Circle(now.enclosing_center, now.enclosing_radius, fill=False, ls="--", color=colour))
             if ob.moving:
                 end = obstacles_at([ob], tr.t[-1])[0].center
                 ax.annotate("", end, now.center, arrowprops=dict(arrowstyle="->", color=colour))

@@ -256,7 +256,7 @@ def test_the_readme_lists_every_subcommand_and_every_exit_code():
         assert flag in table, flag
     codes = {line.split("|")[1].strip() for line in table.splitlines() if line.startswith("| ") and
              line.split("|")[1].strip().isdigit()}
-    from formation_swarm.rundir.verdict import DEGRADED_EXIT
+    from formation_swarm.rundir.summary import DEGRADED_EXIT
 
     assert codes == {"0", "1", "2", "3", str(DEGRADED_EXIT), "130"}
     row = next(line for line in table.splitlines() if line.startswith(f"| {DEGRADED_EXIT} |"))

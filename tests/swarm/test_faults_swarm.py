@@ -23,7 +23,7 @@ from formation_swarm.scenario import Fault, load
 from tests.conftest import ROOT, SCENARIOS, pid_alive, run_pids, run_scenario, variant
 from formation_swarm.core import metrics
 from formation_swarm.core.reference import run_reference
-from formation_swarm.rundir.verdict import DEGRADED_EXIT
+from formation_swarm.rundir.summary import DEGRADED_EXIT
 
 FAULTS = """
 [[fault]]

@@ -29,7 +29,7 @@ import zenoh
 
 from formation_swarm.bus import access, keys
 from formation_swarm.bus.session import client_config
-from formation_swarm.rundir.verdict import DEGRADED_EXIT
+from formation_swarm.rundir.summary import DEGRADED_EXIT
 from tests.conftest import ROOT, SCENARIOS, grab_session, variant
 
 NOBODY = 65534

@@ -18,7 +18,7 @@ import pytest
 from formation_swarm import recording
 from formation_swarm.bus import access
 from formation_swarm.core.reference import run_reference
-from formation_swarm.rundir.verdict import DEGRADED_EXIT
+from formation_swarm.rundir.summary import DEGRADED_EXIT
 from formation_swarm.recording.read import read_text_log, read_trajectories
 from formation_swarm.scenario import load
 from tests.conftest import ROOT, SCENARIOS, grab_session, pid_alive, run_pids, variant

@@ -19,8 +19,8 @@ import pytest
 from formation_swarm.core import metrics
 from formation_swarm.core.kinematics import obstacle_distances, obstacles_at
 from formation_swarm.core.reference import run_reference
-from formation_swarm.launcher.run import UNSAFE_EXIT
-from formation_swarm.rundir.verdict import DEGRADED_EXIT
+from formation_swarm.rundir.summary import UNSAFE_EXIT
+from formation_swarm.rundir.summary import DEGRADED_EXIT
 from formation_swarm.recording.read import read_scalars, read_trajectories
 from formation_swarm.scenario import load
 from tests.conftest import SCENARIOS, run_scenario, variant

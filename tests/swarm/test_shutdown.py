@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from formation_swarm import recording
-from formation_swarm.rundir.verdict import DEGRADED_EXIT
+from formation_swarm.rundir.summary import DEGRADED_EXIT
 from formation_swarm.recording.read import read_text_log, read_trajectories
 from tests.conftest import SCENARIOS, pid_alive, run_pids, variant
 

@@ -13,8 +13,8 @@ from formation_swarm.scenario import load
 from tests.conftest import SCENARIOS, pid_alive, run_scenario, variant
 from formation_swarm.core import metrics
 from formation_swarm.core.reference import run_reference
-from formation_swarm.launcher.run import UNSAFE_EXIT
-from formation_swarm.rundir.verdict import DEGRADED_EXIT
+from formation_swarm.rundir.summary import UNSAFE_EXIT
+from formation_swarm.rundir.summary import DEGRADED_EXIT
 
 
 def _run(tmp_path_factory, name, code=0):

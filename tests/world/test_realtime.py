@@ -18,8 +18,8 @@ from formation_swarm.scenario import load
 from tests.conftest import SCENARIOS, run_scenario, variant
 from formation_swarm.world.realtime import FRESH, LATE, MISSING, Latest
 from formation_swarm.bus import wire
-from formation_swarm.launcher.run import UNSAFE_EXIT
-from formation_swarm.rundir.verdict import DEGRADED_EXIT
+from formation_swarm.rundir.summary import UNSAFE_EXIT
+from formation_swarm.rundir.summary import DEGRADED_EXIT
 
 
 def _load_only(run_dir) -> bool:
