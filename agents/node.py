@@ -22,7 +22,7 @@ import zenoh
 from formation_swarm.agents.inbox import BadMessages
 from formation_swarm.bus.latest import LatestSample
 from formation_swarm.agents.offsets import fetch_offsets
-from formation_swarm.agents.protocol import Protocol, window
+from formation_swarm.agents.protocol import AgreementRounds, window
 from formation_swarm.agents.record import AgentRecorder
 from formation_swarm.bus import keys, wire
 from formation_swarm.bus.access import write_file
@@ -40,7 +40,7 @@ RESTART_FETCH = 3.0  # s a restarted agent waits for its neighbours' offsets
 ASK_EVERY = 0.2  # s between asks for the offsets of neighbours it could not reach
 
 
-class Agent(Protocol):
+class Agent(AgreementRounds):
     def __init__(self, scenario, agent_id: int, run_id: str, run_dir: Path, startup_timeout: float,
                  restart: int = 0, mode: str = "lockstep", stream: str | None = None,
                  max_age: float = RunOptions.command_max_age):

@@ -2,7 +2,7 @@
 started: the message halves of Algorithm 1 (rounds between communication neighbours) and
 of Algorithm 2 (notices to the agents that sense it, and their acks).
 
-`Protocol` is mixed into `agents.node.Agent`; every state change still goes through
+`AgreementRounds` is mixed into `agents.node.Agent`; every state change still goes through
 `core.step` (`joined`, `agree`, `follow`).
 """
 
@@ -40,7 +40,7 @@ def window(mode: str, dt: float, rounds: int, max_age: float) -> Window:
     return Window(w, w)
 
 
-class Protocol:
+class AgreementRounds:
     """The holds: a command is withheld while `holds` is not empty ("agreement": an
     Algorithm 1 instance is running; "evasion": acks of an Algorithm 2 notice are due)."""
 

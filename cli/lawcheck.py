@@ -235,14 +235,14 @@ def check_scenario(name: str, scenario: Path | None):
 def distributed_check(sc) -> Result:
     """A lockstep swarm of `sc` (its processes, the bus) against the in-process reference."""
     from formation_swarm.core.reference import run_reference
-    from formation_swarm.launcher.run import launch
+    from formation_swarm.launcher.run import LaunchOptions, launch
     from formation_swarm.recording.read import read_trajectories
 
     what = f"a distributed run of {sc.source} ({sc.run.steps} steps) equals the reference to {TOLERANCE:g}"
     with tempfile.TemporaryDirectory(prefix="formation-law-check-") as tmp:
         run_dir = Path(tmp) / "run"
         log = io.StringIO()
-        code = launch(sc, run_dir, stream=log)
+        code = launch(sc, run_dir, LaunchOptions(stream=log))
         summary = read_summary(run_dir) if (run_dir / SUMMARY_FILE).exists() else {}
         failures = (summary.get("faults") or {}).get("law_failures") or {}
         if failures:

@@ -56,7 +56,7 @@ def _run(a: argparse.Namespace, spawner) -> int:
     from formation_swarm.bus.session import check_endpoint
     from formation_swarm.launcher.live import LiveView
     from formation_swarm.hosts.placement import parse_places
-    from formation_swarm.launcher.run import launch
+    from formation_swarm.launcher.run import LaunchOptions, launch
     from formation_swarm.scenario import load
 
     try:
@@ -90,8 +90,9 @@ def _run(a: argparse.Namespace, spawner) -> int:
     if sc.world.kind == "ros2":  # before any process starts, not as a world that exits 2
         _need_rclpy(f"{a.scenario}: [world] kind = \"ros2\"")
     live = LiveView(view=a.view, serve=a.serve) if a.view or a.serve is not None else None
-    return launch(sc, out, opts, listen=a.listen, connect=a.connect or [], live=live, tls_keys=a.keys,
-                  places=places, ros2=a.ros2, spawner=spawner)
+    options = LaunchOptions(run=opts, listen=tuple(a.listen or ()), connect=tuple(a.connect or ()), live=live,
+                            tls_keys=a.keys, places=places, ros2=a.ros2)
+    return launch(sc, out, options, spawner=spawner)
 
 
 def _need_rclpy(what: str) -> None:

@@ -48,7 +48,7 @@ def run(scenario: str | Path | Scenario, out: str | Path | None = None, flags: S
     ScenarioError for a scenario it refuses; RuntimeError if the run left no summary.
     On an interrupt (a notebook's too) or after `timeout` s the swarm is stopped as Ctrl-C
     stops it, and the exception raised."""
-    from formation_swarm.experiments.sweeping import STOP_GRACE, formation_run
+    from formation_swarm.experiments.backends import STOP_GRACE, formation_run
 
     out = Path(out) if out is not None else Path(tempfile.mkdtemp(prefix="formation-run-"))
     with tempfile.TemporaryDirectory(prefix="formation-scenario-") as tmp:

@@ -22,8 +22,8 @@ from pathlib import Path
 from typing import Callable
 
 from formation_swarm.bus.processes import stop_processes
+from formation_swarm.experiments.backends import STOP_GRACE, Sweep
 from formation_swarm.experiments.spec import PlannedRun
-from formation_swarm.experiments.sweeping import STOP_GRACE
 
 POLL = 0.5  # s between a task's looks at the stop event
 
@@ -81,7 +81,17 @@ def unpack(tar_bytes: bytes, name: str, runs: Path) -> None:
         tar.extractall(runs, members=members, filter="data")
 
 
-def run_cluster(sw, todo: list[PlannedRun], address: str, on_end: Callable[[PlannedRun], None]) -> None:
+class ClusterBackend:
+    """Each run a task on the Dask scheduler at `address`."""
+
+    def __init__(self, address: str):
+        self.address = address
+
+    def run(self, sw: Sweep, todo: list[PlannedRun], on_end: Callable[[PlannedRun], None]) -> None:
+        _run_cluster(sw, todo, self.address, on_end)
+
+
+def _run_cluster(sw: Sweep, todo: list[PlannedRun], address: str, on_end: Callable[[PlannedRun], None]) -> None:
     try:
         from distributed import Client, Event, as_completed, wait
     except ImportError:
@@ -92,26 +102,22 @@ def run_cluster(sw, todo: list[PlannedRun], address: str, on_end: Callable[[Plan
     futures = {}
     try:
         for r in todo:
-            if sw.run_dir(r).exists():
-                shutil.rmtree(sw.run_dir(r))
-            sw.record["runs"][r.name] = {"point": r.point, "repeat": r.repeat, "seed": r.seed,
-                                         "submitted": time.time(), "started": None, "ended": None}
+            sw.begin(r, submitted=time.time())
             fut = client.submit(run_task, r.name, r.text, stop_name, key=f"formation-run-{r.name}-{uuid.uuid4().hex}",
                                 pure=False, retries=0)
             futures[fut] = r
         sw.save()
         for fut in as_completed(futures):
             r = futures[fut]
-            rec = sw.record["runs"][r.name]
             try:
                 res = fut.result()
             except Exception as exc:  # the task failed on its worker: a failed row
-                rec |= {"ended": time.time(), "exit_code": None, "failure": f"task failed on the cluster: {exc!r}"}
+                sw.end(r, exit_code=None, failure=f"task failed on the cluster: {exc!r}")
             else:
                 unpack(res["tar"], r.name, sw.out / "runs")
                 sw.log_file(r).write_bytes(res["log"])
-                rec |= {"started": res["started"], "ended": res["ended"], "exit_code": res["exit_code"],
-                        "where": res["worker"], "host": res["host"]}
+                sw.end(r, started=res["started"], ended=res["ended"], exit_code=res["exit_code"],
+                       where=res["worker"], host=res["host"])
             on_end(r)
     except BaseException:
         stop.set()

@@ -16,19 +16,16 @@ from __future__ import annotations
 
 import importlib.metadata
 import json
-import os
 import shutil
-import subprocess
 import sys
 import time
-from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable
 
-from formation_swarm.bus.processes import stop_processes
 from formation_swarm.experiments import results
+from formation_swarm.experiments.backends import Backend, LocalBackend
 from formation_swarm.experiments.spec import PlannedRun, Spec, SpecError, expand, load_spec
+from formation_swarm.rundir.progress import clock
 from formation_swarm.rundir.summary import Status
 from formation_swarm.scenario import loads
 
@@ -38,7 +35,6 @@ OUR_NAMES = (SWEEP_FILE, "scenarios", "runs", "logs", "results.csv", "points.csv
 # machine with full-length runs one swarm at a time was the fastest (0.98 of the runs one
 # after another; two at once 1.06); two won only while other work loaded the machine.
 DEFAULT_JOBS = 1
-STOP_GRACE = 30.0  # s a `formation run` gets to stop its swarm after SIGTERM before SIGKILL
 
 
 def version() -> str:
@@ -48,13 +44,7 @@ def version() -> str:
         return "unknown (not installed)"
 
 
-def _clock(seconds: float) -> str:
-    seconds = int(round(seconds))
-    h, rest = divmod(seconds, 3600)
-    return f"{h}:{rest // 60:02d}:{rest % 60:02d}" if h else f"{rest // 60}:{rest % 60:02d}"
-
-
-class Progress:
+class SweepProgress:
     """One line: runs done / total, failed, unsafe, elapsed, ETA (from this invocation's pace)."""
 
     def __init__(self, total: int, done: int, stream=sys.stderr):
@@ -73,10 +63,10 @@ class Progress:
     def line(self) -> str:
         elapsed = time.monotonic() - self.t0
         s = (f"[sweep] {self.done}/{self.total} done, {self.failed} failed, {self.unsafe} unsafe, "
-             f"elapsed {_clock(elapsed)}")
+             f"elapsed {clock(elapsed)}")
         ran = self.done - self.kept
         if ran and self.done < self.total:
-            s += f", ETA {_clock(elapsed / ran * (self.total - self.done))}"
+            s += f", ETA {clock(elapsed / ran * (self.total - self.done))}"
         return s
 
     def show(self, final: bool = False) -> None:
@@ -106,6 +96,17 @@ class Sweep:
 
     def log_file(self, run: PlannedRun) -> Path:
         return self.out / "logs" / f"{run.name}.log"
+
+    def begin(self, run: PlannedRun, **fields) -> None:
+        """A run starts (or starts again from nothing: an unfinished one's folder goes)."""
+        if self.run_dir(run).exists():
+            shutil.rmtree(self.run_dir(run))
+        self.record["runs"][run.name] = {"point": run.point, "repeat": run.repeat, "seed": run.seed, "started": None,
+                                         "ended": None, **fields}
+
+    def end(self, run: PlannedRun, **fields) -> None:
+        """A run has ended (`fields`: its exit code, where it ran, or why it failed)."""
+        self.record["runs"][run.name] |= {"ended": time.time(), **fields}
 
     def save(self) -> None:
         tmp = self.out / f".{SWEEP_FILE}.tmp"
@@ -180,60 +181,12 @@ def open_sweep(spec_path: Path, out: Path, fresh: bool = False) -> Sweep:
     return sw
 
 
-def formation_run(scenario_file: Path, run_dir: Path, *flags: str) -> list[str]:
-    """`formation run FILE --out DIR FLAGS`, through bus.lifecycle so that it gets SIGTERM
-    if this process dies (and stops its swarm as on Ctrl-C)."""
-    return [sys.executable, "-P", "-m", "formation_swarm.bus.lifecycle", str(os.getpid()), sys.executable, "-P", "-m", "formation_swarm",
-            "run", str(scenario_file), "--out", str(run_dir), *flags]
-
-
-def _stop(procs: list[subprocess.Popen]) -> None:
-    """SIGTERM each `formation run` (it stops its swarm and writes an interrupted summary),
-    SIGKILL what is left after STOP_GRACE."""
-    stop_processes(procs, STOP_GRACE)
-
-
-def run_local(sw: Sweep, todo: list[PlannedRun], jobs: int, progress: Progress,
-              on_end: Callable[[PlannedRun], None]) -> None:
-    pending = deque(todo)
-    running: dict[str, tuple[PlannedRun, subprocess.Popen, object]] = {}
-    try:
-        while pending or running:
-            while pending and len(running) < jobs:
-                r = pending.popleft()
-                if sw.run_dir(r).exists():  # an unfinished run: it starts again from nothing
-                    shutil.rmtree(sw.run_dir(r))
-                log = open(sw.log_file(r), "wb")
-                sw.record["runs"][r.name] = {"point": r.point, "repeat": r.repeat, "seed": r.seed,
-                                             "started": time.time(), "ended": None, "where": "local"}
-                proc = subprocess.Popen(formation_run(sw.scenario_file(r), sw.run_dir(r)), stdout=log,
-                                        stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                                        start_new_session=True)
-                running[r.name] = (r, proc, log)
-            time.sleep(0.05)
-            for name, (r, proc, log) in list(running.items()):
-                if proc.poll() is None:
-                    continue
-                log.close()
-                del running[name]
-                rec = sw.record["runs"][name]
-                rec["ended"], rec["exit_code"] = time.time(), proc.returncode
-                on_end(r)
-    except BaseException:
-        _stop([p for _, p, _ in running.values()])
-        for r, proc, log in running.values():
-            log.close()
-            rec = sw.record["runs"][r.name]
-            rec["ended"], rec["exit_code"] = time.time(), proc.returncode
-        raise
-
-
 def execute(sw: Sweep, jobs: int | None = None, cluster: str | None = None, stream=sys.stderr) -> list[dict]:
     """Run what is missing or unfinished; write the tables and the figure; the rows."""
     todo = sw.todo()
     jobs = None if cluster else jobs or DEFAULT_JOBS
     sw.record |= {"jobs": jobs, "cluster": cluster}  # this invocation's
-    progress = Progress(len(sw.runs), len(sw.runs) - len(todo), stream)
+    progress = SweepProgress(len(sw.runs), len(sw.runs) - len(todo), stream)
     if stream is not None and len(todo) < len(sw.runs):
         stream.write(f"[sweep] {sw.out}: {len(sw.runs) - len(todo)} of {len(sw.runs)} runs already finished, "
                      f"running {len(todo)}\n")
@@ -245,13 +198,15 @@ def execute(sw: Sweep, jobs: int | None = None, cluster: str | None = None, stre
         sw.save()
         progress.show()
 
-    try:
-        if cluster:
-            from formation_swarm.experiments.cluster import run_cluster
+    backend: Backend
+    if cluster:
+        from formation_swarm.experiments.cluster import ClusterBackend
 
-            run_cluster(sw, todo, cluster, on_end)
-        else:
-            run_local(sw, todo, jobs, progress, on_end)
+        backend = ClusterBackend(cluster)
+    else:
+        backend = LocalBackend(jobs)
+    try:
+        backend.run(sw, todo, on_end)
     except BaseException:
         sw.save()
         sw.write_tables(figure=False)  # the finished runs' rows

@@ -39,7 +39,8 @@ def kept(path: Path, fresh: float = 2.0) -> Kept | None:
         return None
 
 
-def _clock(seconds: float) -> str:
+def clock(seconds: float) -> str:
+    """`m:ss`, or `h:mm:ss` from an hour on (an ETA, an elapsed time)."""
     seconds = int(round(seconds))
     h, rest = divmod(seconds, 3600)
     return f"{h}:{rest // 60:02d}:{rest % 60:02d}" if h else f"{rest // 60}:{rest % 60:02d}"
@@ -52,5 +53,5 @@ def progress_line(name: str, p: wire.Progress | Kept, final: bool = False) -> st
             + f"t = {p.t:.2f} s  step {p.step + 1}/{p.steps}  {p.steps_per_second:,.0f} steps/s")
     left = p.steps - (p.step + 1)
     if not final and left > 0 and p.steps_per_second > 0:
-        line += f"  ETA {_clock(left / p.steps_per_second)}"
+        line += f"  ETA {clock(left / p.steps_per_second)}"
     return line

@@ -96,6 +96,47 @@ def test_no_cycle_between_packages():
             visit(p, [p])
 
 
+def _module_name(path: Path) -> str:
+    rel = path.relative_to(ROOT).with_suffix("")
+    parts = rel.parts[:-1] if rel.name == "__init__" else rel.parts
+    return ".".join((PACKAGE, *parts))
+
+
+def test_no_import_circle_between_modules():
+    """Imports, those inside functions too (TYPE_CHECKING ones aside), form no circle between
+    modules: a lazy import hides a circle from Python, not from the reader."""
+    files = {_module_name(f): f for pkg in _packages() if pkg != "bench" for f in (ROOT / pkg).rglob("*.py")}
+    graph: dict[str, set[str]] = {}
+    for name, f in files.items():
+        deps = set()
+        tree = ast.parse(f.read_text(), str(f))
+        typing_only = {id(n) for block in ast.walk(tree) if isinstance(block, ast.If)
+                       and ast.unparse(block.test).endswith("TYPE_CHECKING") for n in ast.walk(block)}
+        for node in ast.walk(tree):
+            if id(node) in typing_only:
+                continue
+            found = [node.module] if isinstance(node, ast.ImportFrom) and node.module and not node.level else \
+                [a.name for a in node.names] if isinstance(node, ast.Import) else []
+            if isinstance(node, ast.ImportFrom) and node.module:
+                found += [f"{node.module}.{a.name}" for a in node.names]
+            deps |= {m for m in found if m in files and m != name and not name.startswith(m + ".")}  # its own package aside
+        graph[name] = deps
+    state: dict[str, int] = {}
+
+    def visit(m: str, path: list[str]) -> None:
+        state[m] = 1
+        for q in graph[m]:
+            if state.get(q) == 1:
+                pytest.fail(f"import circle: {' -> '.join(path[path.index(q):] + [q]) if q in path else q}")
+            if q not in state:
+                visit(q, path + [q])
+        state[m] = 2
+
+    for m in sorted(graph):
+        if m not in state:
+            visit(m, [m])
+
+
 @pytest.mark.parametrize("pkg", _packages())
 def test_imports_go_down_the_layers_only(pkg):
     wrong = {q: sorted(files) for q, files in _graph().get(pkg, {}).items()

@@ -21,7 +21,7 @@ from formation_swarm.bus.session import check_endpoint, free_tcp_endpoint
 from formation_swarm.cli.main import log_level, main
 from formation_swarm.rundir.progress import progress_line
 from formation_swarm.rundir.folder import process_start
-from formation_swarm.launcher.run import Progress
+from formation_swarm.launcher.run import ProgressDisplay
 from formation_swarm.scenario import load
 from tests.conftest import ROOT, SCENARIOS
 
@@ -229,7 +229,7 @@ class _Terminal(io.StringIO):
 
 
 def test_progress_rewrites_one_line_on_a_terminal_and_prints_plain_lines_otherwise():
-    tty, plain = Progress(_Terminal(), "fig4"), Progress(io.StringIO(), "fig4")
+    tty, plain = ProgressDisplay(_Terminal(), "fig4"), ProgressDisplay(io.StringIO(), "fig4")
     for p in (tty, plain):
         for step in (99, 199):
             p.latest = _progress(step, 10000, 500.0)
