@@ -7,6 +7,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure  # a figure of its own: the caller's backend (a notebook's) is left alone
 import numpy as np
 
@@ -36,6 +37,7 @@ def draw(path: Path, spec: Spec, rows: list[dict], points: list[dict], collision
 
 def _lines(spec: Spec, rows: list[dict], points: list[dict], collision_distance: float | None):
     fig = Figure(figsize=(7, 7))
+    FigureCanvasAgg(fig)  # files only: Agg draws this figure, whatever the process's backend
     top, bottom = fig.subplots(2, 1, sharex=True)
     if len(spec.axes) == 1 and _numeric([p[spec.axes[0].field] for p in points]):
         field = spec.axes[0].field
@@ -82,6 +84,7 @@ def _lines(spec: Spec, rows: list[dict], points: list[dict], collision_distance:
 def _grid(spec: Spec, points: list[dict]):
     a, b = spec.axes
     fig = Figure(figsize=(11, 4.8))
+    FigureCanvasAgg(fig)  # files only: Agg draws this figure, whatever the process's backend
     panels = fig.subplots(1, 2)
     for panel, key, label, cmap in ((panels[0], "success_rate", "completed safely", "RdYlGn"),
                                     (panels[1], "min_distance_median", "median minimum distance (m)", "viridis")):

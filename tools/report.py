@@ -8,6 +8,7 @@ import json
 from pathlib import Path
 from typing import NamedTuple
 
+from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure  # a figure of its own: the caller's backend (a notebook's) is left alone
 from matplotlib.patches import Circle
 import numpy as np
@@ -63,6 +64,7 @@ def overview(run_dir: Path, scenario) -> Overview:
         spans.append((t_zoom, f"first {t_zoom:.2g} s"))
     n_rows = -(-(1 + len(spans) + bool(sc.all_obstacles) + bool(sc.passages)) // 3)
     fig = Figure(figsize=(14, 4.2 * n_rows), dpi=DPI)
+    FigureCanvasAgg(fig)  # files only: Agg draws this figure, whatever the process's backend
     m = tr.s.shape[2]
     ax = fig.add_subplot(n_rows, 3, 1, projection="3d" if m == 3 else None)
     for r, i in enumerate(tr.ids):

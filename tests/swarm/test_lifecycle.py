@@ -66,7 +66,7 @@ def test_no_child_outlives_a_sigkilled_launcher_and_each_recording_is_complete(t
     assert _parent(server) == lz.proc.pid
     for role, pid in pids.items():
         assert _parent(pid) == server, role
-        assert b" -P -m " + (b"world" if role == "world" else b"agents") in Path(f"/proc/{pid}/cmdline").read_bytes()
+        assert b" -P -m formation_swarm." + (b"world" if role == "world" else b"agents") in Path(f"/proc/{pid}/cmdline").read_bytes()
     lz.proc.send_signal(signal.SIGKILL)
     lz.proc.wait(10)
     # A bounded wait, not a timing claim: the fork server gets SIGTERM from the kernel when
@@ -147,7 +147,7 @@ def test_a_child_on_another_host_stops_when_the_launchers_token_goes(tmp_path):
         with zenoh.open(router_config([endpoint])) as router, zenoh.open(client_config([endpoint])) as probe:
             token = router.liveliness().declare_token(keys.alive_launcher(run_id))
             for args in (["-m", "formation_swarm.world", *common], ["-m", "formation_swarm.agents", *common, "--id", "1"]):
-                with open(tmp_path / f"{args[1]}.log", "wb") as log:
+                with open(tmp_path / f"{args[1].rsplit('.', 1)[-1]}.log", "wb") as log:
                     procs.append(subprocess.Popen([sys.executable, "-P", *args], cwd=ROOT, stdout=log,
                                                   stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL))
 
