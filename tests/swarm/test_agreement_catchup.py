@@ -4,6 +4,7 @@ every agent holds the instance's (σ, θ) = (4, 0) within the bound, and summary
 `agreement` section says who took part in time, who caught up and when."""
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -27,7 +28,7 @@ ROWS = {
 DT = 0.005  # 200 Hz: the real-time rate, and lockstep at the same dt
 
 
-def _scenario(tmp, name: str) -> "Path":
+def _scenario(tmp: Path, name: str) -> Path:
     fault, seed = ROWS[name]
     path = variant(SCENARIOS / "paper-fig6.toml", tmp / f"{name}.toml", dt=str(DT), duration="2.6", seed=str(seed))
     if fault:
