@@ -343,7 +343,9 @@ class Agent(Protocol):
                 ask_at = time.monotonic() + ASK_EVERY
                 for j, offset in fetch_offsets(session, rid, tuple(sorted(self.state.unknown)), self.dim, 0.0,
                                                self.stop, partial=True).items():
-                    self._guarded(lambda: self.apply_status(j, wire.Status(keys.sender_name(j), 0, 0.0, offset)))
+                    # j and offset bound now: the lambda must not see a later neighbour's values
+                    self._guarded(lambda j=j, offset=offset:
+                                  self.apply_status(j, wire.Status(keys.sender_name(j), 0, 0.0, offset)))
         self.cmd_line.close()
         token.undeclare()
         del declared

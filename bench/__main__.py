@@ -296,28 +296,30 @@ def main(argv=None) -> int:
         lock_path = write_circle(scenarios, n, a.duration)
         if "fanout" not in a.skip:
             _measure(res, "fanout", n, f"fan-out floor n={n}",
-                     lambda: rtt.fanout(lock_path, out / f"fanout-{n}", None, a.floor_rounds, 200, a.floor_seconds),
+                     lambda lock_path=lock_path, n=n:
+                         rtt.fanout(lock_path, out / f"fanout-{n}", None, a.floor_rounds, 200, a.floor_seconds),
                      lambda r: f"{r['rate_hz']:,.0f} steps/s ({r['rounds']} rounds, median {r['median_us']:,.0f} µs)")
         if "lockstep" not in a.skip:
-            _measure(res, "lockstep", n, f"lockstep n={n}", lambda: lockstep_row(lock_path, out / f"lockstep-{n}", n),
+            _measure(res, "lockstep", n, f"lockstep n={n}",
+                     lambda lock_path=lock_path, n=n: lockstep_row(lock_path, out / f"lockstep-{n}", n),
                      lambda r: f"{r['steps_per_second']:,.0f} steps/s, {r['agent_steps_per_second']:,.0f} "
                                f"agent-steps/s, start-up {r['startup_seconds']:.1f} s, agent PSS max "
                                f"{_num(r['memory']['pss_mb']['agent_max'], '{:.0f}')} MB")
         if "realtime" not in a.skip:
             _measure(res, "realtime", n, f"real-time n={n} at 100 Hz",
-                     lambda: swarm(write_circle(scenarios, n, a.rt_duration, dt=0.01), out / f"realtime-{n}", n,
-                                   "--mode", "realtime", "--rate", "100", "--on-overload", "warn",
-                                   memory=False)["realtime"],
+                     lambda n=n: swarm(write_circle(scenarios, n, a.rt_duration, dt=0.01), out / f"realtime-{n}", n,
+                                       "--mode", "realtime", "--rate", "100", "--on-overload", "warn",
+                                       memory=False)["realtime"],
                      lambda r: f"deadline misses {100 * r['deadline_miss_rate']:.2f} %")
     if "algorithm1" not in a.skip:
         for comm in ("path", "ring"):
             _measure(res, "algorithm1", comm, f"Algorithm 1, {comm} of 10",
-                     lambda: algorithm1(write_column(scenarios, 10, comm), out / f"a1-{comm}-10"),
+                     lambda comm=comm: algorithm1(write_column(scenarios, 10, comm), out / f"a1-{comm}-10"),
                      lambda r: f"{1e3 * r['round_median_s']:.2f} ms per round, "
                                f"{1e3 * r['agreement_median_s']:.1f} ms per agreement")
     if "shipped" not in a.skip:
         for name in SHIPPED:
-            _measure(res, "shipped", name, f"{name} in lockstep", lambda: shipped(name, out / name),
+            _measure(res, "shipped", name, f"{name} in lockstep", lambda name=name: shipped(name, out / name),
                      lambda r: f"{r['steps_per_second']:,.0f} steps/s, sensing resent {r['sensing_resent']}")
     if "sweep" not in a.skip:
         _measure(res, "sweep", None, f"formation sweep of {sweep_bench.RUNS} paper-fig4 runs",
