@@ -28,8 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
-from bench import rtt
-from bench import sweep as sweep_bench
+from bench import rtt, sweep as sweep_bench
 from bench.scenarios import write_circle, write_column
 from formation_swarm.core.reference import run_reference
 from formation_swarm.scenario import load

@@ -34,7 +34,14 @@ import numpy as np
 import zenoh
 
 from formation_swarm.bus import access, keys, wire
-from formation_swarm.bus.session import add_connect_arg, client_config_from_args, free_tcp_endpoint, publisher, router_config, unix_endpoint
+from formation_swarm.bus.session import (
+    add_connect_arg,
+    client_config_from_args,
+    free_tcp_endpoint,
+    publisher,
+    router_config,
+    unix_endpoint,
+)
 from formation_swarm.scenario import load
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -51,8 +58,9 @@ class _Unsent:
 def sensing_payloads(sc, step: int = 0) -> dict[int, bytes]:
     """agent id -> the `Sensing` the world publishes to it at step `step` with every agent
     at its start: `World.publish_sensing` itself, on publishers that send nothing."""
+    # Imported here: the repliers, one process per agent, need neither rerun nor the world.
     from formation_swarm.scenario.modes import RunOptions
-    from formation_swarm.world.node import World  # here: the repliers, one process per agent, need neither rerun nor the world
+    from formation_swarm.world.node import World
 
     world = World(sc, "bench", Path("."), RunOptions())
     world.pubs = {i: _Unsent() for i in sc.ids}

@@ -20,7 +20,17 @@ import numpy as np
 import rclpy
 import zenoh
 from builtin_interfaces.msg import Duration, Time
-from geometry_msgs.msg import Point, Pose, PoseStamped, Quaternion, Transform, TransformStamped, Twist, TwistStamped, Vector3
+from geometry_msgs.msg import (
+    Point,
+    Pose,
+    PoseStamped,
+    Quaternion,
+    Transform,
+    TransformStamped,
+    Twist,
+    TwistStamped,
+    Vector3,
+)
 from rclpy.qos import DurabilityPolicy, QoSProfile
 from rosgraph_msgs.msg import Clock
 from std_msgs.msg import ColorRGBA, Float64, Header
@@ -31,8 +41,7 @@ from formation_swarm.bus.latest import LatestSample
 from formation_swarm.bus.lifecycle import watch_launcher
 from formation_swarm.core import metrics
 from formation_swarm.core.agreement import rotate
-from formation_swarm.recording import dt_nanoseconds
-from formation_swarm.recording import rosview as rv
+from formation_swarm.recording import dt_nanoseconds, rosview as rv
 
 try:  # no wheel provides tf2_msgs; a sourced ROS 2 install does
     from tf2_msgs.msg import TFMessage

@@ -25,7 +25,6 @@ from formation_swarm.bus.access import UNIX_LINK, authenticate, read_credential
 from formation_swarm.bus.limits import MAX_MESSAGE
 from formation_swarm.bus.tls import read_bundle, use_tls
 
-
 # The link protocols of zenoh 1.10 (`zenoh-link`); those with a host:port address first.
 _HOST_PORT = ("tcp", "udp", "tls", "quic", "ws")
 _OTHER = ("unixsock-stream", "unixpipe", "serial", "vsock")

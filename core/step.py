@@ -19,8 +19,16 @@ from typing import NamedTuple
 import numpy as np
 
 from formation_swarm.core.agreement import NO_PASSAGE, passage_proposal, passed_any, should_start
-from formation_swarm.core.controller import (AgentModel, AgentParams, LawFailure, Percept, Terms, build_model, command,  # noqa: F401
-                             velocity_estimate)
+from formation_swarm.core.controller import (  # noqa: F401
+    AgentModel,
+    AgentParams,
+    LawFailure,
+    Percept,
+    Terms,
+    build_model,
+    command,
+    velocity_estimate,
+)
 
 NEVER_AGREED = -(10**9)  # the step of the last Algorithm 1 instance before any
 

@@ -11,8 +11,16 @@ import math
 from dataclasses import dataclass
 from typing import Any
 
-from formation_swarm.scenario.fields import as_bool, check_keys, as_edges, fail, as_integer, as_number, as_positive, as_choice
-
+from formation_swarm.scenario.fields import (
+    as_bool,
+    as_choice,
+    as_edges,
+    as_integer,
+    as_number,
+    as_positive,
+    check_keys,
+    fail,
+)
 
 FAULT_KINDS = ("drop-link", "loss", "delay", "kill", "partition")
 LAYERS = ("comm", "sensing", "both")

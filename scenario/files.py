@@ -12,10 +12,28 @@ import numpy as np
 
 from formation_swarm.core import geometry
 from formation_swarm.scenario.faults import parse_faults
-from formation_swarm.scenario.fields import (ScenarioError, check_keys, fail, as_integer, as_number, as_positive, as_choice,
-                             as_vector, as_edges)
-from formation_swarm.scenario.model import AgentSpec, Control, Graph, Leader, Obstacle, Passage, RunSettings, Scenario, WorldSettings
-
+from formation_swarm.scenario.fields import (
+    ScenarioError,
+    as_choice,
+    as_edges,
+    as_integer,
+    as_number,
+    as_positive,
+    as_vector,
+    check_keys,
+    fail,
+)
+from formation_swarm.scenario.model import (
+    AgentSpec,
+    Control,
+    Graph,
+    Leader,
+    Obstacle,
+    Passage,
+    RunSettings,
+    Scenario,
+    WorldSettings,
+)
 
 
 def _given(table: dict, where: str, readers: dict) -> dict:

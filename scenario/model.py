@@ -15,15 +15,14 @@ from functools import cached_property
 import numpy as np
 
 from formation_swarm.core import geometry, trajectory
-from formation_swarm.core.assumptions import without_leader_path
 from formation_swarm.core.agreement import Pairs, enclosing_diameter, passage_pairs, retry_steps
+from formation_swarm.core.assumptions import without_leader_path
 from formation_swarm.core.controller import AgentParams, LeaderPath
 from formation_swarm.core.stiffness import Stiffness, repulsion_stiffness
 from formation_swarm.core.trajectory import leader_speed_bound, leader_speed_norm_bound
 from formation_swarm.scenario import laws
 from formation_swarm.scenario.faults import Fault, check_fault
 from formation_swarm.scenario.fields import as_choice, fail
-
 
 # --- the dataclasses -------------------------------------------------------------------
 

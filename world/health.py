@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import threading
 
-
 WATCHDOG_LOG = 50  # watchdog stops and resumes logged one by one; the rest only counted
 
 

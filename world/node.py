@@ -27,13 +27,21 @@ from formation_swarm.bus.session import publisher
 from formation_swarm.core.agreement import retry_steps
 from formation_swarm.core.disagreement import Disagreement, agreement_bound
 from formation_swarm.core.faults import FaultSchedule, sensed
-from formation_swarm.core.kinematics import clip_speed, euler_step, gather, neighbour_index, obstacles_at, passage_rows, sense_around
+from formation_swarm.core.kinematics import (
+    clip_speed,
+    euler_step,
+    gather,
+    neighbour_index,
+    obstacles_at,
+    passage_rows,
+    sense_around,
+)
 from formation_swarm.scenario.modes import RunOptions
 from formation_swarm.world.checks import Checks, unsafe_reasons
 from formation_swarm.world.faultlog import FaultLog
 from formation_swarm.world.health import AgentHealth, Presence
-from formation_swarm.world.numbers import world_json
 from formation_swarm.world.lockstep import RESEND_AFTER, Lockstep, lockstep_loop
+from formation_swarm.world.numbers import world_json
 from formation_swarm.world.realtime import realtime_loop
 from formation_swarm.world.recorder import WorldRecorder
 

@@ -9,12 +9,12 @@ import threading
 import numpy as np
 import rerun as rr
 
-from formation_swarm.core.agreement import rotate
-from formation_swarm.core.geometry import coordinate_norms
-from formation_swarm.core.trajectory import leader_speed_bound
 from formation_swarm import recording
 from formation_swarm.core import metrics
+from formation_swarm.core.agreement import rotate
+from formation_swarm.core.geometry import coordinate_norms
 from formation_swarm.core.kinematics import obstacle_distance_rows, obstacles_at
+from formation_swarm.core.trajectory import leader_speed_bound
 
 PAIR_BLOCK = 250_000  # pair distances per block of a batch's rows: 1,000 rows of 100 agents
 # at once took 230 MB for a moment and 200-330 ms, by blocks 14 MB and 100 ms

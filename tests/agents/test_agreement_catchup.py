@@ -8,8 +8,16 @@ import numpy as np
 
 from formation_swarm.bus import keys, wire
 from formation_swarm.scenario import Fault
-from tests.agents.one_agent import LEFT, ME, RIGHT, SC, Sample, make_agent as _agent, round_value as _round, \
-    sensing as _sensing
+from tests.agents.one_agent import (
+    LEFT,
+    ME,
+    RIGHT,
+    SC,
+    Sample,
+    make_agent as _agent,
+    round_value as _round,
+    sensing as _sensing,
+)
 
 
 def test_an_agent_that_joins_an_older_instance_late_and_starts_its_own_in_that_step_goes_on(tmp_path):

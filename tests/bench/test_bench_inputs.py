@@ -5,10 +5,10 @@ fan-out floor must run the message pattern it claims."""
 from pathlib import Path
 
 from bench import rtt
-from bench.scenarios import column_toml, circle_toml, write_circle
+from bench.scenarios import circle_toml, column_toml, write_circle
 from formation_swarm.bus import keys, wire
-from formation_swarm.scenario import loads
 from formation_swarm.core.reference import run_reference
+from formation_swarm.scenario import loads
 
 
 def test_the_floor_sends_what_the_world_sends_each_agent_of_the_circle():

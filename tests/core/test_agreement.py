@@ -125,9 +125,9 @@ def test_consensus_rejects_zero_rounds_and_ignores_strangers():
 
 @pytest.mark.parametrize("rotation", [0.5, -0.5])
 def test_agreed_rotation_turns_the_formation_about_the_leader_eq10(tmp_path, rotation):
+    from formation_swarm.core.reference import run_reference
     from formation_swarm.scenario import load
     from tests.conftest import SCENARIOS, variant
-    from formation_swarm.core.reference import run_reference
 
     path = variant(SCENARIOS / "paper-fig6.toml", tmp_path / "rot.toml", duration="4.0", width="3.0")
     text = path.read_text().replace("width = 3.0", f"width = 3.0\nrotation = {rotation}")

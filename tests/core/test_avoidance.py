@@ -3,8 +3,7 @@
 import numpy as np
 import pytest
 
-from formation_swarm.core import avoidance as av
-from formation_swarm.core import laws
+from formation_swarm.core import avoidance as av, laws
 
 R, EPS, EPS1 = 0.25, 0.125, 0.02  # r_o, ε, ε_1 (m); 0.25 + 0.125 = 0.375 exactly in binary
 

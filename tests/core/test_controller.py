@@ -6,8 +6,7 @@ and `velocity_estimate` as `core.step` runs them."""
 import numpy as np
 import pytest
 
-from formation_swarm.core import avoidance
-from formation_swarm.core import laws
+from formation_swarm.core import avoidance, laws
 from formation_swarm.core.controller import AgentParams, build_model, velocity_estimate
 from tests.core.percepts import command_at as command
 

@@ -3,10 +3,10 @@
 import numpy as np
 
 from formation_swarm.core.controller import build_model
-from tests.core.percepts import command_at as command
+from formation_swarm.core.faults import NEVER, FaultSchedule, sensed, window
 from formation_swarm.scenario import Fault, load
 from tests.conftest import SCENARIOS
-from formation_swarm.core.faults import NEVER, FaultSchedule, sensed, window
+from tests.core.percepts import command_at as command
 
 IDS = (1, 2, 3, 4, 5)
 

@@ -2,7 +2,13 @@ import numpy as np
 import pytest
 
 from formation_swarm.core import geometry
-from formation_swarm.core.kinematics import obstacle_distance_rows, obstacle_distances, obstacles_at, passage_rows, sense
+from formation_swarm.core.kinematics import (
+    obstacle_distance_rows,
+    obstacle_distances,
+    obstacles_at,
+    passage_rows,
+    sense,
+)
 from formation_swarm.scenario import Passage
 
 SQUARE = np.array([[0.0, 0.0], [2.0, 0.0], [2.0, 2.0], [0.0, 2.0]])

@@ -1,9 +1,18 @@
 import numpy as np
 
-from formation_swarm.core import geometry, metrics
+from formation_swarm.core import geometry, laws, metrics
+from formation_swarm.core.kinematics import (
+    NO_PASSAGES,
+    clip_speed,
+    euler_step,
+    gather,
+    neighbour_index,
+    obstacles_at,
+    passage_rows,
+    sense,
+    sense_around,
+)
 from formation_swarm.scenario.model import Obstacle, Passage
-from formation_swarm.core import laws
-from formation_swarm.core.kinematics import NO_PASSAGES, clip_speed, euler_step, gather, neighbour_index, obstacles_at, passage_rows, sense, sense_around
 
 
 def test_euler_step_is_s_plus_dt_v():

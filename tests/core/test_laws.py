@@ -1,14 +1,14 @@
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
 from formation_swarm.core import laws, trajectory
-from dataclasses import replace
-
 from formation_swarm.core.controller import AgentParams, build_model
-from tests.core.percepts import command_at as command
+from formation_swarm.core.reference import run_reference
 from formation_swarm.scenario import load
 from tests.conftest import SCENARIOS
-from formation_swarm.core.reference import run_reference
+from tests.core.percepts import command_at as command
 
 
 def test_u_sign_takes_follower_to_leader_plus_offset_not_its_mirror():

@@ -7,11 +7,11 @@ import json
 import numpy as np
 import pytest
 
+from formation_swarm.core import metrics
+from formation_swarm.core.reference import run_reference
 from formation_swarm.recording.read import read_scalars, read_trajectories
 from formation_swarm.scenario import load
 from tests.conftest import SCENARIOS, run_scenario
-from formation_swarm.core import metrics
-from formation_swarm.core.reference import run_reference
 
 RING = "communication = [[1, 2], [2, 3], [3, 4], [4, 5], [5, 6], [6, 1]]"
 

@@ -7,13 +7,12 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings
-from hypothesis import strategies as st
+from hypothesis import HealthCheck, given, settings, strategies as st
 
-from formation_swarm.scenario import Fault, load, loads
-from tests.conftest import SCENARIOS
 from formation_swarm.core import metrics
 from formation_swarm.core.reference import run_reference
+from formation_swarm.scenario import Fault, load, loads
+from tests.conftest import SCENARIOS
 
 COLLISION = 0.05  # m: closer than this is a collision
 

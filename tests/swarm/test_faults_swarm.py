@@ -15,15 +15,15 @@ import numpy as np
 import pytest
 import zenoh
 
+from formation_swarm import recording
 from formation_swarm.bus import access, keys, wire
 from formation_swarm.bus.session import client_config
-from formation_swarm import recording
-from formation_swarm.recording.read import read_scalars, read_text_log, read_trajectories
-from formation_swarm.scenario import Fault, load
-from tests.conftest import ROOT, SCENARIOS, pid_alive, run_pids, run_scenario, variant
 from formation_swarm.core import metrics
 from formation_swarm.core.reference import run_reference
 from formation_swarm.launcher.verdict import DEGRADED_EXIT
+from formation_swarm.recording.read import read_scalars, read_text_log, read_trajectories
+from formation_swarm.scenario import Fault, load
+from tests.conftest import ROOT, SCENARIOS, pid_alive, run_pids, run_scenario, variant
 
 FAULTS = """
 [[fault]]

@@ -6,13 +6,12 @@ import json
 import numpy as np
 import pytest
 
-from formation_swarm.recording.read import read_scalars, read_trajectories
-from formation_swarm.scenario import load
-from tests.conftest import SCENARIOS, run_scenario, variant
 from formation_swarm.core import metrics
 from formation_swarm.core.kinematics import obstacle_distances, obstacles_at
 from formation_swarm.core.reference import run_reference
-
+from formation_swarm.recording.read import read_scalars, read_trajectories
+from formation_swarm.scenario import load
+from tests.conftest import SCENARIOS, run_scenario, variant
 
 # The long scenarios run with twice the paper files' step here, to keep the suite short
 # (docs/scenarios.md); `test_coarse_steps_stay_far_below_d` asserts that the largest step

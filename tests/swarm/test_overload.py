@@ -23,9 +23,9 @@ from formation_swarm.launcher.run import UNSAFE_EXIT
 from formation_swarm.launcher.verdict import DEGRADED_EXIT
 from formation_swarm.recording.read import read_scalars, read_trajectories
 from formation_swarm.scenario import load
-from tests.conftest import SCENARIOS, run_scenario, variant
 from formation_swarm.world.overload import OVERLOAD_MISS_RATE
 from formation_swarm.world.realtime import FRESH
+from tests.conftest import SCENARIOS, run_scenario, variant
 
 RATE = 50.0
 DELAY = 0.1  # s of wall time each command is held: 5 steps

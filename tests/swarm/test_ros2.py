@@ -23,8 +23,7 @@ zenoh = pytest.importorskip("zenoh")
 from formation_swarm.bus import access, keys, wire  # noqa: E402
 from formation_swarm.bus.session import client_config  # noqa: E402
 from formation_swarm.core.reference import run_reference  # noqa: E402
-from formation_swarm.recording import dt_nanoseconds  # noqa: E402
-from formation_swarm.recording import rosview as rv  # noqa: E402
+from formation_swarm.recording import dt_nanoseconds, rosview as rv  # noqa: E402
 from formation_swarm.recording.read import read_scalars, read_trajectories  # noqa: E402
 from formation_swarm.scenario import load, parse_fault  # noqa: E402
 from tests.conftest import ROOT, SCENARIOS, Launcher, pid_alive, variant  # noqa: E402

@@ -23,8 +23,8 @@ import zenoh
 from formation_swarm.bus import access, keys, wire
 from formation_swarm.bus.session import client_config, free_tcp_endpoint
 from formation_swarm.core.reference import run_reference
-from formation_swarm.recording.read import read_trajectories
 from formation_swarm.launcher import keys as swarm_keys
+from formation_swarm.recording.read import read_trajectories
 from formation_swarm.scenario import load, parse_fault
 from tests.conftest import ROOT, SCENARIOS, run_pids, run_scenario, variant
 

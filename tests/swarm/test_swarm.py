@@ -8,13 +8,13 @@ import numpy as np
 import pytest
 
 from formation_swarm import recording
-from formation_swarm.recording.read import read_scalars, read_trajectories
-from formation_swarm.scenario import load
-from tests.conftest import SCENARIOS, pid_alive, run_scenario, variant
 from formation_swarm.core import metrics
 from formation_swarm.core.reference import run_reference
 from formation_swarm.launcher.run import UNSAFE_EXIT
 from formation_swarm.launcher.verdict import DEGRADED_EXIT
+from formation_swarm.recording.read import read_scalars, read_trajectories
+from formation_swarm.scenario import load
+from tests.conftest import SCENARIOS, pid_alive, run_scenario, variant
 
 
 def _run(tmp_path_factory, name, code=0):

@@ -12,14 +12,14 @@ import json
 import numpy as np
 import pytest
 
-from formation_swarm.recording.read import read_scalars, read_trajectories
-from formation_swarm.scenario.modes import RunOptions, at_rate
-from formation_swarm.scenario import load
-from tests.conftest import SCENARIOS, run_scenario, variant
-from formation_swarm.world.realtime import FRESH, LATE, MISSING, Latest
 from formation_swarm.bus import wire
 from formation_swarm.launcher.run import UNSAFE_EXIT
 from formation_swarm.launcher.verdict import DEGRADED_EXIT
+from formation_swarm.recording.read import read_scalars, read_trajectories
+from formation_swarm.scenario import load
+from formation_swarm.scenario.modes import RunOptions, at_rate
+from formation_swarm.world.realtime import FRESH, LATE, MISSING, Latest
+from tests.conftest import SCENARIOS, run_scenario, variant
 
 
 def _load_only(run_dir) -> bool:

@@ -18,9 +18,9 @@ from formation_swarm.bus.faults import DelayLine
 from formation_swarm.core import step as agent_step
 from formation_swarm.scenario import load
 from formation_swarm.scenario.modes import RunOptions
-from tests.conftest import SCENARIOS
 from formation_swarm.world import lockstep, node
 from formation_swarm.world.node import World
+from tests.conftest import SCENARIOS
 
 
 class Sample:

@@ -12,8 +12,8 @@ from formation_swarm.core.faults import sensed
 from formation_swarm.core.kinematics import obstacles_at, sense
 from formation_swarm.scenario import load
 from formation_swarm.scenario.modes import RunOptions
-from tests.conftest import SCENARIOS
 from formation_swarm.world.node import World
+from tests.conftest import SCENARIOS
 
 
 @pytest.mark.parametrize("name, k", [
