@@ -1,7 +1,6 @@
 from dataclasses import replace
 
 import numpy as np
-import pytest
 
 from formation_swarm.core import laws, trajectory
 from formation_swarm.core.controller import AgentParams, build_model

@@ -26,7 +26,7 @@ from formation_swarm.core.reference import run_reference  # noqa: E402
 from formation_swarm.recording import dt_nanoseconds, rosview as rv  # noqa: E402
 from formation_swarm.recording.read import read_scalars, read_trajectories  # noqa: E402
 from formation_swarm.scenario import load, parse_fault  # noqa: E402
-from tests.conftest import ROOT, SCENARIOS, Launcher, pid_alive, variant  # noqa: E402
+from tests.conftest import ROOT, SCENARIOS, Launcher, variant  # noqa: E402
 
 # Even domain ids for these tests, odd ones for the ROS 2 world's (tests of issue 27's part 3).
 DOMAIN = str(20 + 2 * (os.getpid() % 40))
