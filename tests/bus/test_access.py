@@ -119,7 +119,7 @@ def test_each_user_puts_only_on_its_own_keys(sc, bus, open_as):
     pubs = {(u, k): s.declare_publisher(k) for u, s in sessions.items() for k in owner}
 
     def send():
-        for (u, k), p in pubs.items():
+        for (u, _), p in pubs.items():
             p.put(u)
 
     expected = {(k, u) for k, u in owner.items()}

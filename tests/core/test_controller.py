@@ -120,10 +120,11 @@ def test_crossing_ahead_by_hand():
 # --------------------------------------------------------------------------- closed loops
 
 
-def _loop(circle, v_o, steps, leader_v=np.array([1.0, 0.0]), evade=True, beta=BETA):
+def _loop(circle, v_o, steps, leader_v=(1.0, 0.0), evade=True, beta=BETA):
     """A follower with offset (0, -1) below a leader moving at leader_v along y = 1; a
     circle starting at `circle` moving at v_o. Runs `command` and `velocity_estimate`
     as `core.step` does; returns the closest distance to the centre and whether it evaded."""
+    leader_v = np.array(leader_v, float)
     m = model(offsets={1: np.array([0.0, 1.0])}, offset=(0.0, 0.0), beta=beta)
     s, lead, c = np.zeros(2), np.array([0.0, 1.0]), np.array(circle, float)
     v_est, hold, evaded, dmin = leader_v.copy(), None, False, np.inf

@@ -13,8 +13,10 @@ from formation_swarm.core.step import initial_state
 from formation_swarm.scenario import load
 from tests.conftest import SCENARIOS
 
+SMALL = Window(2, 2)  # two steps behind and ahead
 
-def _node(window=Window(2, 2), allowed=None, neighbours=(1, 3), rounds=4):
+
+def _node(window=SMALL, allowed=None, neighbours=(1, 3), rounds=4):
     refused = []
     node = MaxConsensus(2, neighbours, rounds, lambda *a: None, window=window, allowed=allowed,
                         on_drop=lambda j, kind, why: refused.append((j, kind)))
