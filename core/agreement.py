@@ -44,7 +44,7 @@ def enclosing_diameter(offsets: np.ndarray) -> float:
 
 
 def passage_proposal(passages: np.ndarray, D: float, d: float,
-                     memory: dict[int, tuple[float, float, float]]) -> tuple[tuple[float, float], dict]:
+                     memory: dict[int, tuple[bool, float, float, float]]) -> tuple[tuple[float, float], dict]:
     """(σ_i, θ_i) agent i proposes, and its updated memory of the passages it has seen.
 
     passages: (p, 8) rows [id, centre - s_i (2), unit axis (2), length, width, rotation],
@@ -119,7 +119,8 @@ def passed_any(memory: dict) -> bool:
 def max_round(own: tuple[float, float], received: list[tuple[float, float]]) -> tuple[float, float]:
     """One round of Algorithm 1 at one agent: the max over itself and its neighbours, in the
     order of `rank` (the first of equal pairs)."""
-    return tuple(max([own, *received], key=rank))
+    sigma, theta = max([own, *received], key=rank)
+    return sigma, theta
 
 
 def algorithm1(values: dict[int, tuple[float, float]], neighbours: dict[int, tuple[int, ...]],

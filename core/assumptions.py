@@ -29,8 +29,8 @@ def followed_edges(edges: Iterable[tuple[int, int]], cut: Iterable[tuple[int, in
                    evading: Iterable[int] = ()) -> list[tuple[int, int]]:
     """The sensing edges (i, j) that count in eq. (4) now: not cut (a sensing fault: A_ij = 0)
     and j not evading (Algorithm 2: the agents that sense j set A_ij = 0 while it evades)."""
-    cut, evading = set(map(tuple, cut)), set(evading)
-    return [(i, j) for i, j in edges if (i, j) not in cut and j not in evading]
+    cut_pairs, evaded = set(map(tuple, cut)), set(evading)
+    return [(i, j) for i, j in edges if (i, j) not in cut_pairs and j not in evaded]
 
 
 def assumption3_broken(neighbours: dict[int, tuple[int, ...]], evading: Iterable[int]) -> tuple[int, ...]:

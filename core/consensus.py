@@ -65,7 +65,7 @@ class MaxConsensus:
         self.window, self.allowed, self.on_drop = window, allowed, on_drop
         self.step = self.newest = -1  # the last step this agent answered, the newest it heard of (`at_step`)
         self.current: Instance | None = None
-        self.inbox = RoundInbox()  # (instance, round) -> sender -> value
+        self.inbox: RoundInbox[Value] = RoundInbox()  # (instance, round) -> sender -> value
         self.finished: dict[int, Instance] = {}
         self.dropped: set[int] = set()  # instances left unfinished (`abandon`)
         self.latest: Result | None = None  # the newest result held: finished here or adopted (`learn`)

@@ -40,7 +40,7 @@ class Disagreement:
     def observe(self, step: int, agreed: np.ndarray, up: np.ndarray) -> None:
         """Step `step`: agreed (n, 2) the pair each agent applied, up (n,) bool who counts."""
         prev, prev_up = self._prev, self._prev_up
-        if (prev is not None and self._open is None and np.array_equal(prev, agreed)
+        if (prev is not None and prev_up is not None and self._open is None and np.array_equal(prev, agreed)
                 and np.array_equal(prev_up, up)):
             return  # nothing changed: the common case, every step
         changed = np.zeros(len(self.ids), dtype=bool) if prev is None else (prev != agreed).any(axis=1)
@@ -56,6 +56,7 @@ class Disagreement:
 
     def _close(self, step: int | None) -> None:
         iv, self._open = self._open, None
+        assert iv is not None  # called with an interval open
         self.intervals.append({"from": iv["from"], "to": step, "steps": None if step is None else step - iv["from"],
                                "behind": sorted(iv["behind"])})
 
@@ -81,7 +82,7 @@ def summarize(ids: tuple[int, ...], records: dict[int, list[dict]], intervals: l
         for r in recs:
             by_instance.setdefault(int(r["instance"]), {}).setdefault(i, []).append(r)
     starts = sorted(by_instance)
-    out = []
+    out: list[dict] = []
     for k in starts:
         per = by_instance[k]
         final = {}  # agent -> its last pair for this instance (adopted after ended)

@@ -16,7 +16,7 @@ NEVER = 1 << 62  # the end step of a fault that lasts to the end of the run
 
 
 class Transition(NamedTuple):
-    index: int  # the fault's position in the schedule
+    number: int  # the fault's position in the schedule (not `index`: that hides tuple.index)
     fault: object  # scenario.Fault
     phase: str  # "start" or "end"
 

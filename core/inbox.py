@@ -12,6 +12,7 @@ from __future__ import annotations
 import heapq
 from bisect import bisect_left, insort
 from dataclasses import dataclass
+from typing import Generic, TypeVar
 
 WINDOW = "window"  # the kinds under which a dropped message is counted (per sender)
 FULL = "full"
@@ -41,14 +42,17 @@ class Window:
         return answered < 0 or answered - self.behind <= step <= newest + self.ahead
 
 
-class RoundInbox:
+V = TypeVar("V")  # a round value, whatever the user keeps (MaxConsensus: a (σ, θ) pair)
+
+
+class RoundInbox(Generic[V]):
     """Round values not used yet: (instance, round) -> sender -> value, with the instances
     in order and each sender's instances in order, so that a lookup, an insertion, the
     oldest instance heard and the pruning of what falls behind cost O(log n) each."""
 
     def __init__(self, per_sender: int = PER_SENDER):
         self.per_sender = per_sender
-        self.values: dict[tuple[int, int], dict[int, object]] = {}
+        self.values: dict[tuple[int, int], dict[int, V]] = {}
         self.rounds: dict[int, set[int]] = {}  # instance -> rounds with values
         self.order: list[int] = []  # the instances held, sorted
         self.of: dict[int, list[int]] = {}  # sender -> the instances it has values in, sorted
@@ -65,7 +69,7 @@ class RoundInbox:
     def has(self, instance: int) -> bool:
         return instance in self.rounds
 
-    def get(self, key: tuple[int, int], default: dict | None = None) -> dict[int, object]:
+    def get(self, key: tuple[int, int], default: dict[int, V] | None = None) -> dict[int, V]:
         return self.values.get(key, {} if default is None else default)
 
     def oldest(self, after: int, up_to: int, skip: int | None = None) -> int | None:
@@ -85,7 +89,7 @@ class RoundInbox:
         at = bisect_left(mine, instance)
         return at == len(mine) or mine[at] != instance
 
-    def put(self, instance: int, round_: int, sender: int, value: object) -> None:
+    def put(self, instance: int, round_: int, sender: int, value: V) -> None:
         got = self.values.setdefault((instance, round_), {})
         got[sender] = value
         rounds = self.rounds.get(instance)
@@ -112,7 +116,7 @@ class RoundInbox:
                     self._drop_key(inst, r)
             mine.remove(inst)
 
-    def pop(self, key: tuple[int, int]) -> dict[int, object]:
+    def pop(self, key: tuple[int, int]) -> dict[int, V]:
         got = self.values.get(key)
         if got is None:
             return {}

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import functools
 import operator
+from collections.abc import Sequence
 from typing import NamedTuple
 
 import numpy as np
@@ -124,7 +125,7 @@ NO_PASSAGES = np.zeros((0, 8))
 
 
 def sense(s: np.ndarray, i: int, neighbours: np.ndarray, d: float,
-          obstacles: list[ObstacleNow] = (), sensing_range: float = np.inf,
+          obstacles: Sequence[ObstacleNow] = (), sensing_range: float = np.inf,
           passages: np.ndarray = NO_PASSAGES) -> Sensed:
     """Agent i's sensing: relative positions of its out-neighbours, of every other agent
     within distance d (the proximity sensor that eq. (7)-(8) needs), and of the obstacles
@@ -186,7 +187,7 @@ def gather(s: np.ndarray, index: NeighbourIndex, d: float) -> Gathered:
                     [0, *np.searchsorted(rows, np.arange(1, n + 1)).tolist()])
 
 
-def sense_around(s: np.ndarray, obstacles: list[ObstacleNow] = (), sensing_range: float = np.inf,
+def sense_around(s: np.ndarray, obstacles: Sequence[ObstacleNow] = (), sensing_range: float = np.inf,
                  passages: np.ndarray = NO_PASSAGES) -> list[tuple[np.ndarray, ...]]:
     """The obstacle and passage part of `sense` (the last five fields of `Sensed`) for
     every row of s, all rows at once: the repulsion point of each convex obstacle within
@@ -221,7 +222,8 @@ def sense_around(s: np.ndarray, obstacles: list[ObstacleNow] = (), sensing_range
         rows = _seen(out, np.hypot(gap_along, gap_across) <= sensing_range)
     # An agent whose five arrays are the one before's gets the same tuple: the world's
     # encoder packs it once (`bus.wire.encode_sensings`).
-    around, last = [], None
+    around: list[tuple[np.ndarray, ...]] = []
+    last: tuple[np.ndarray, ...] | None = None
     for agent in zip(points, circles, radii, velocities, rows):
         last = last if last is not None and all(map(operator.is_, agent, last)) else agent
         around.append(last)

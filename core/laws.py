@@ -116,9 +116,10 @@ def validate_builtin(params, dim: int) -> None:
                              f"[control] fields {', '.join(CONTROL_FIELDS)}")
 
 
+# A law is a function with optional attributes (docs/laws.md), which a function type cannot say.
 for _law in (eq6, eq7):
-    _law.validate = validate_builtin
-    _law.control_fields = CONTROL_FIELDS
+    _law.validate = validate_builtin  # type: ignore[attr-defined]
+    _law.control_fields = CONTROL_FIELDS  # type: ignore[attr-defined]
 
 
 def _avoiding(x, c, fs: np.ndarray, fa: np.ndarray, fo: np.ndarray, v_nominal: np.ndarray) -> Terms:
