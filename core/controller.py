@@ -4,7 +4,7 @@ and the in-process reference call, so that the two compute bit-identical command
 from __future__ import annotations
 
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import NamedTuple
 
 import numpy as np
@@ -20,11 +20,11 @@ class LeaderPath:
     legs (`leg_end`, `leg_velocity`, from `trajectory.waypoint_legs`)."""
 
     kind: str  # "sine" or "waypoints"
-    velocity: np.ndarray = None  # (m,)
-    amplitude: np.ndarray = None  # (m,)
+    velocity: np.ndarray | None = None  # (m,), a sine's
+    amplitude: np.ndarray | None = None  # (m,), a sine's
     omega: float = 0.0
-    leg_end: np.ndarray = None  # (legs,) s
-    leg_velocity: np.ndarray = None  # (legs, m)
+    leg_end: np.ndarray | None = None  # (legs,) s, the legs'
+    leg_velocity: np.ndarray | None = None  # (legs, m), the legs'
 
 
 @dataclass(frozen=True)
@@ -68,8 +68,9 @@ class AgentModel:
     theta: float = 0.0  # the agreed rotation (eq. 10)
     muted: frozenset = frozenset()  # neighbours j with A_ij = 0 while they evade (Algorithm 2)
     diameter: float = 0.0  # D of Sec. 3.2 from its own offset and its neighbours', unscaled (Algorithm 1's estimate)
-    offset_s: np.ndarray = None  # (m,) R(θ) δ_i / σ: the offset the law sees
-    delta_s: np.ndarray = None  # (k, m) R(θ) δ_j / σ, rows as `neighbours`
+    # Derived from the fields above by `build_model`, so given by name and never left out.
+    offset_s: np.ndarray = field(kw_only=True)  # (m,) R(θ) δ_i / σ: the offset the law sees
+    delta_s: np.ndarray = field(kw_only=True)  # (k, m) R(θ) δ_j / σ, rows as `neighbours`
 
     @property
     def neighbours(self) -> tuple[int, ...]:
@@ -149,7 +150,7 @@ def _one_line(exc: BaseException) -> str:
     return f"{type(exc).__name__}: {text[0]}" if text else type(exc).__name__
 
 
-def command(model: AgentModel, x: Percept, v_est: np.ndarray = None, hold: np.ndarray = None) -> Terms:
+def command(model: AgentModel, x: Percept, v_est: np.ndarray | None = None, hold: np.ndarray | None = None) -> Terms:
     """The velocity command for percept `x` and the terms that made it.
 
     The leader commands v_1 = f(t) (eq. 3) and applies no repulsion (Assumption 2). A
@@ -160,12 +161,14 @@ def command(model: AgentModel, x: Percept, v_est: np.ndarray = None, hold: np.nd
     LawFailure when the law raises or returns no finite (m,) velocity.
     """
     p = model.params
-    if p.is_leader:
+    path = p.path
+    if path is not None:  # the leader
         zero = np.zeros(model.dim)
-        path = p.path
         if path.kind == "sine":
+            assert path.velocity is not None and path.amplitude is not None
             v = trajectory.sine_velocity(x.t, path.velocity, path.amplitude, path.omega)
         else:
+            assert path.leg_end is not None and path.leg_velocity is not None
             v = trajectory.waypoint_velocity(x.t, path.leg_end, path.leg_velocity)
         return Terms(zero, zero, zero, zero, v, False)
     m, ids = model.dim, tuple(x.neighbours)

@@ -151,18 +151,22 @@ def enclosing_circle(vertices: np.ndarray) -> tuple[np.ndarray, float]:
     return center, float(np.sqrt(((vertices - center) ** 2).sum(axis=1)).max())
 
 
-def signed_distance(p: np.ndarray, shape: str, center: np.ndarray, radius: float, vertices: np.ndarray) -> float:
-    """Distance from p to an obstacle's boundary, negative inside."""
+def signed_distance(p: np.ndarray, shape: str, center: np.ndarray | None, radius: float,
+                    vertices: np.ndarray) -> float:
+    """Distance from p to an obstacle's boundary, negative inside (`center` is a circle's:
+    a polygon's may be None)."""
     if shape == "polygon":
         return float(signed_distances(p[None], shape, center, radius, vertices)[0])
+    assert center is not None
     diff = p - center  # a circle alone: a third of the cost of the batch of one
     return float(np.sqrt(diff @ diff)) - radius
 
 
-def signed_distances(points: np.ndarray, shape: str, center: np.ndarray, radius: float,
+def signed_distances(points: np.ndarray, shape: str, center: np.ndarray | None, radius: float,
                      vertices: np.ndarray) -> np.ndarray:
     """`signed_distance` of every row of points (N, m) at once, (N,)."""
     if shape != "polygon":
+        assert center is not None
         return coordinate_norms((points - center).T) - radius
     return polygon_closest_and_signed(points, vertices)[1]
 

@@ -42,7 +42,7 @@ class AgentState:
     unknown: frozenset = frozenset()  # neighbours whose offset it does not know: A_ij = 0
     agreed: tuple[float, float] = (1.0, 0.0)  # (σ, θ), Algorithm 1
     muted: frozenset = frozenset()  # neighbours it does not follow while they evade
-    v_est: np.ndarray = None  # (m,) its smoothed velocity, eq. (11)'s ray
+    v_est: np.ndarray = field(kw_only=True)  # (m,) its smoothed velocity, eq. (11)'s ray (zero at first)
     hold: np.ndarray | None = None  # u^o_i and the course held while Ω_i = 1
     evading: bool = False  # Ω_i
     memory: dict = field(default_factory=dict)  # the passages it has seen

@@ -296,12 +296,15 @@ class Scenario:
         laws.check_params(law, self.control.law_params, dim)
         self.world.check_agents(seen)
         bound = leader_speed_bound(self.leader, self.agent(self.leader.id).start)
-        if law.builtin and not bound < self.control.beta:
-            fail(
-                "control.beta",
-                f"Theorem 1 needs |f(t)| < beta in every coordinate: the leader's "
-                f"trajectory reaches {bound:.6g} >= beta = {self.control.beta:g}",
-            )
+        beta = self.control.beta
+        if law.builtin:
+            assert beta is not None  # a built-in's [control] field: Control checks it is given
+            if not bound < beta:
+                fail(
+                    "control.beta",
+                    f"Theorem 1 needs |f(t)| < beta in every coordinate: the leader's "
+                    f"trajectory reaches {bound:.6g} >= beta = {beta:g}",
+                )
         limit = self.control.max_speed
         if limit is not None:
             top = leader_speed_norm_bound(self.leader, self.agent(self.leader.id).start)
@@ -479,7 +482,7 @@ class Scenario:
 
     @cached_property
     def _graphs(self) -> dict[str, dict[int, tuple[int, ...]]]:
-        out = {name: {i: set() for i in self.ids} for name in ("out", "in", "comm")}
+        out: dict[str, dict[int, set[int]]] = {name: {i: set() for i in self.ids} for name in ("out", "in", "comm")}
         for i, j in self.graph.sensing:
             if i in out["out"] and j in out["in"]:
                 out["out"][i].add(j)
@@ -566,7 +569,10 @@ class Scenario:
         """How stiff eq. (7)-(8) is for Euler at this dt, α and d (`core.stiffness`); None
         but under the built-in eq7 (eq. 6 has no repulsion; a plugin law has its own)."""
         c, law = self.control, self.control.resolved
-        return repulsion_stiffness(c.alpha, c.d, self.run.dt) if law.builtin and law.name == "eq7" else None
+        if not (law.builtin and law.name == "eq7"):
+            return None
+        assert c.alpha is not None  # a built-in's [control] field: Control checks it is given
+        return repulsion_stiffness(c.alpha, c.d, self.run.dt)
 
     def agent_params(self, agent_id: int) -> AgentParams:
         """What agent `agent_id` is told before it starts (`core.step`)."""
