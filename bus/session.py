@@ -17,6 +17,7 @@ import argparse
 import json
 import os
 import socket
+from collections.abc import Sequence
 from pathlib import Path
 
 import zenoh
@@ -101,7 +102,7 @@ def client_config(connect: list[str]) -> zenoh.Config:
     return conf
 
 
-def router_config(listen: list[str], connect: list[str] = ()) -> zenoh.Config:
+def router_config(listen: Sequence[str], connect: Sequence[str] = ()) -> zenoh.Config:
     """A router on `listen`; `connect` links it to routers on other hosts."""
     if not listen:
         raise ValueError("listen: a router needs at least one endpoint")

@@ -590,7 +590,8 @@ def decode(payload: bytes, expect: type[Message] | tuple[type[Message], ...], di
         raise WireError("not-msgpack", "top level is not a map")
     if body.get("schema") != SCHEMA_VERSION:
         raise WireError("schema", f"version {body.get('schema')!r}, expected {SCHEMA_VERSION}")
-    cls = TYPES.get(body.get("type")) if isinstance(body.get("type"), str) else None
+    type_name = body.get("type")
+    cls = TYPES.get(type_name) if isinstance(type_name, str) else None
     if cls not in kinds:
         raise WireError("type", f"message type {body.get('type')!r}, expected {' or '.join(k.TYPE for k in kinds)}")
     if body.keys() != _FIELDS[cls]:

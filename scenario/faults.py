@@ -45,7 +45,7 @@ class Fault:
     kind: str
     at: float
     duration: float = math.inf
-    link: tuple[int, int] = ()
+    link: tuple[int, int] | tuple[()] = ()  # () for a kind that names no link
     layer: str = "both"
     directed: bool = False
     links: tuple[tuple[int, int], ...] = ()

@@ -6,14 +6,14 @@ Every reader names the field it reads (`where`), so a user reads `file: field: r
 from __future__ import annotations
 
 import math
-from typing import Any
+from typing import Any, NoReturn
 
 
 class ScenarioError(ValueError):
     """A scenario that cannot run; the message is `file: field: reason`."""
 
 
-def fail(where: str, reason: str) -> None:
+def fail(where: str, reason: str) -> NoReturn:
     raise ScenarioError(f"{where}: {reason}")
 
 
