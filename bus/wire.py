@@ -8,11 +8,12 @@ cross the bus bit-exact. `decode` validates everything and raises `WireError` wi
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import struct
 import sys
 from dataclasses import dataclass
-from typing import ClassVar
+from typing import Annotated, ClassVar, get_type_hints
 
 import msgpack
 import numpy as np
@@ -32,13 +33,34 @@ class WireError(ValueError):
         self.kind = kind
 
 
-# Field kinds: "int", "float", "str", "ids" (tuple of ints), "vec" (m,), "rows" (k, m),
-# "floats" (k,), "table" (k, any number of columns), "bytes" (file content), "fault" (a `scenario.Fault`, sent as
-# its table: a msgpack map, decoded by the scenario's own parser).
+@dataclass(frozen=True)
+class _Kind:
+    """How a message field crosses the wire: `name` picks its packer and its checker."""
+
+    name: str
+
+
+# A message field's type says its wire kind once: `step: Int`, `offset: Vec`. Arrays
+# travel as [rows, cols, bytes]; a fault as its table (a msgpack map), read back by the
+# scenario's own parser.
+Int = Annotated[int, _Kind("int")]
+Float = Annotated[float, _Kind("float")]
+Str = Annotated[str, _Kind("str")]
+Ids = Annotated[tuple[int, ...], _Kind("ids")]  # a tuple of ints
+Vec = Annotated[np.ndarray, _Kind("vec")]  # (m,)
+Rows = Annotated[np.ndarray, _Kind("rows")]  # (k, m)
+Floats = Annotated[np.ndarray, _Kind("floats")]  # (k,)
+Table = Annotated[np.ndarray, _Kind("table")]  # (k, any number of columns)
+Bytes = Annotated[bytes, _Kind("bytes")]  # file content
+FaultTable = Annotated[Fault, _Kind("fault")]  # a `scenario.Fault`
+
+
 @dataclass(frozen=True)
 class Message:
+    """What every message carries first; a subclass's own fields follow, each typed with
+    its wire kind, and the map on the wire has them in the order they are declared."""
+
     TYPE: ClassVar[str] = ""
-    SPEC: ClassVar[dict[str, str]] = {}
     sender: str
     seq: int
     t: float
@@ -49,21 +71,16 @@ class Sensing(Message):
     """World -> agent i, on agent i's own key: what it senses at step k (relative positions)."""
 
     TYPE: ClassVar[str] = "sensing"
-    SPEC: ClassVar[dict[str, str]] = {
-        "step": "int", "neighbours": "ids", "rel_neighbours": "rows",
-        "proximity": "ids", "rel_proximity": "rows", "rel_obstacles": "rows",
-        "rel_circles": "rows", "circle_radii": "floats", "circle_velocities": "rows", "passages": "table",
-    }
-    step: int
-    neighbours: tuple[int, ...]
-    rel_neighbours: np.ndarray
-    proximity: tuple[int, ...]
-    rel_proximity: np.ndarray
-    rel_obstacles: np.ndarray  # closest points of convex obstacles
-    rel_circles: np.ndarray  # enclosing circles of nonconvex obstacles: centres,
-    circle_radii: np.ndarray  # radii
-    circle_velocities: np.ndarray  # and velocities
-    passages: np.ndarray  # (p, 8): id, rel centre (2), axis (2), length, width, rotation
+    step: Int
+    neighbours: Ids
+    rel_neighbours: Rows
+    proximity: Ids
+    rel_proximity: Rows
+    rel_obstacles: Rows  # closest points of convex obstacles
+    rel_circles: Rows  # enclosing circles of nonconvex obstacles: centres,
+    circle_radii: Floats  # radii
+    circle_velocities: Rows  # and velocities
+    passages: Table  # (p, 8): id, rel centre (2), axis (2), length, width, rotation
 
 
 @dataclass(frozen=True)
@@ -71,13 +88,11 @@ class Command(Message):
     """Agent i -> world: the velocity command for step k."""
 
     TYPE: ClassVar[str] = "command"
-    SPEC: ClassVar[dict[str, str]] = {"step": "int", "v": "vec", "sigma": "float", "theta": "float",
-                                      "evading": "int"}
-    step: int
-    v: np.ndarray
-    sigma: float = 1.0  # the scaling (eq. 9) and rotation (eq. 10) the agent applied
-    theta: float = 0.0
-    evading: int = 0  # Ω_i at this step (the world checks Assumptions 1 and 3 with it)
+    step: Int
+    v: Vec
+    sigma: Float = 1.0  # the scaling (eq. 9) and rotation (eq. 10) the agent applied
+    theta: Float = 0.0
+    evading: Int = 0  # Ω_i at this step (the world checks Assumptions 1 and 3 with it)
 
 
 @dataclass(frozen=True)
@@ -87,9 +102,8 @@ class LawFailure(Message):
     rest of the run. `reason` is one line."""
 
     TYPE: ClassVar[str] = "law-failure"
-    SPEC: ClassVar[dict[str, str]] = {"step": "int", "reason": "str"}
-    step: int
-    reason: str
+    step: Int
+    reason: Str
 
 
 @dataclass(frozen=True)
@@ -98,11 +112,10 @@ class Round(Message):
     agreement instance (max-consensus on σ and θ)."""
 
     TYPE: ClassVar[str] = "round"
-    SPEC: ClassVar[dict[str, str]] = {"instance": "int", "round": "int", "sigma": "float", "theta": "float"}
-    instance: int
-    round: int
-    sigma: float
-    theta: float
+    instance: Int
+    round: Int
+    sigma: Float
+    theta: Float
 
 
 @dataclass(frozen=True)
@@ -112,11 +125,10 @@ class Agreed(Message):
     period and after an adoption, at its step `step` (docs/obstacles-and-agreement.md)."""
 
     TYPE: ClassVar[str] = "agreed"
-    SPEC: ClassVar[dict[str, str]] = {"step": "int", "instance": "int", "sigma": "float", "theta": "float"}
-    step: int
-    instance: int
-    sigma: float
-    theta: float
+    step: Int
+    instance: Int
+    sigma: Float
+    theta: Float
 
 
 @dataclass(frozen=True)
@@ -125,9 +137,8 @@ class Evasion(Message):
     (evading = 1) or follow me again (0)."""
 
     TYPE: ClassVar[str] = "evasion"
-    SPEC: ClassVar[dict[str, str]] = {"step": "int", "evading": "int"}
-    step: int
-    evading: int
+    step: Int
+    evading: Int
 
 
 @dataclass(frozen=True)
@@ -135,9 +146,8 @@ class Ack(Message):
     """Agent j -> agent `of`: it has applied `of`'s evasion notice of that step."""
 
     TYPE: ClassVar[str] = "ack"
-    SPEC: ClassVar[dict[str, str]] = {"step": "int", "of": "int"}
-    step: int
-    of: int
+    step: Int
+    of: Int
 
 
 @dataclass(frozen=True)
@@ -145,8 +155,7 @@ class Status(Message):
     """Agent i -> the agents that sense it: its offset δ_i (answered on query, and put on change)."""
 
     TYPE: ClassVar[str] = "status"
-    SPEC: ClassVar[dict[str, str]] = {"offset": "vec"}
-    offset: np.ndarray
+    offset: Vec
 
 
 @dataclass(frozen=True)
@@ -154,10 +163,9 @@ class Progress(Message):
     """World -> launcher, about twice a second."""
 
     TYPE: ClassVar[str] = "progress"
-    SPEC: ClassVar[dict[str, str]] = {"step": "int", "steps": "int", "steps_per_second": "float"}
-    step: int
-    steps: int
-    steps_per_second: float
+    step: Int
+    steps: Int
+    steps_per_second: Float
 
 
 @dataclass(frozen=True)
@@ -167,11 +175,10 @@ class State(Message):
     each agent's (σ, θ). Sent only while a bridge listens, at most every STATE_PERIOD."""
 
     TYPE: ClassVar[str] = "state"
-    SPEC: ClassVar[dict[str, str]] = {"step": "int", "s": "rows", "v": "rows", "agreed": "table"}
-    step: int
-    s: np.ndarray
-    v: np.ndarray
-    agreed: np.ndarray  # (n, 2): σ, θ
+    step: Int
+    s: Rows
+    v: Rows
+    agreed: Table  # (n, 2): σ, θ
 
 
 @dataclass(frozen=True)
@@ -179,8 +186,7 @@ class Stop(Message):
     """World -> agent: the run is over (or aborted, with the reason)."""
 
     TYPE: ClassVar[str] = "stop"
-    SPEC: ClassVar[dict[str, str]] = {"reason": "str"}
-    reason: str
+    reason: Str
 
 
 @dataclass(frozen=True)
@@ -188,8 +194,7 @@ class FaultRequest(Message):
     """`formation fault` -> world: inject a fault; its `at` counts from the world's next step."""
 
     TYPE: ClassVar[str] = "fault-request"
-    SPEC: ClassVar[dict[str, str]] = {"fault": "fault"}
-    fault: Fault
+    fault: FaultTable
 
 
 @dataclass(frozen=True)
@@ -197,8 +202,7 @@ class StopRequest(Message):
     """`formation stop` -> launcher: stop the run as Ctrl-C would (exit 130, `interrupted`)."""
 
     TYPE: ClassVar[str] = "stop-request"
-    SPEC: ClassVar[dict[str, str]] = {"reason": "str"}
-    reason: str
+    reason: Str
 
 
 @dataclass(frozen=True)
@@ -207,11 +211,10 @@ class FaultNotice(Message):
     `at`), or started, or ended, at `step`."""
 
     TYPE: ClassVar[str] = "fault"
-    SPEC: ClassVar[dict[str, str]] = {"index": "int", "phase": "str", "step": "int", "fault": "fault"}
-    index: int
-    phase: str  # "added", "start" or "end"
-    step: int
-    fault: Fault
+    index: Int
+    phase: Str  # "added", "start" or "end"
+    step: Int
+    fault: FaultTable
 
 
 # --- the launcher and `formation host` daemons (launcher/placement.py, launcher/host.py) ---
@@ -223,24 +226,20 @@ class HostStart(Message):
     from the resolved scenario's text, which must hash (SHA-256, hex) to `sha256`."""
 
     TYPE: ClassVar[str] = "host-start"
-    SPEC: ClassVar[dict[str, str]] = {"run": "str", "scenario": "str", "sha256": "str", "agents": "ids",
-                                      "restart": "int", "mode": "str", "startup_timeout": "float",
-                                      "log_level": "str", "command_max_age": "float", "stream": "str",
-                                      "law": "str", "law_dist": "str", "law_version": "str"}
     MAX_PAYLOAD: ClassVar[int] = 1 << 20
-    run: str
-    scenario: str
-    sha256: str
-    agents: tuple[int, ...]
-    restart: int
-    mode: str
-    startup_timeout: float
-    log_level: str  # the run's options, as the launcher's own agents get them (scenario.modes)
-    command_max_age: float
-    stream: str  # a live view's gRPC URL, "" for none
-    law: str = ""  # the scenario's control law, and the distribution and version that provide it
-    law_dist: str = ""
-    law_version: str = ""
+    run: Str
+    scenario: Str
+    sha256: Str
+    agents: Ids
+    restart: Int
+    mode: Str
+    startup_timeout: Float
+    log_level: Str  # the run's options, as the launcher's own agents get them (scenario.modes)
+    command_max_age: Float
+    stream: Str  # a live view's gRPC URL, "" for none
+    law: Str = ""  # the scenario's control law, and the distribution and version that provide it
+    law_dist: Str = ""
+    law_version: Str = ""
 
 
 @dataclass(frozen=True)
@@ -250,11 +249,10 @@ class HostCheck(Message):
     error that names the law."""
 
     TYPE: ClassVar[str] = "host-check"
-    SPEC: ClassVar[dict[str, str]] = {"run": "str", "law": "str", "law_dist": "str", "law_version": "str"}
-    run: str
-    law: str
-    law_dist: str
-    law_version: str
+    run: Str
+    law: Str
+    law_dist: Str
+    law_version: Str
 
 
 @dataclass(frozen=True)
@@ -262,10 +260,9 @@ class HostSignal(Message):
     """Launcher -> host: send signal `signal` (SIGTERM, SIGKILL) to process `role` of `run`."""
 
     TYPE: ClassVar[str] = "host-signal"
-    SPEC: ClassVar[dict[str, str]] = {"run": "str", "role": "str", "signal": "int"}
-    run: str
-    role: str
-    signal: int
+    run: Str
+    role: Str
+    signal: Int
 
 
 @dataclass(frozen=True)
@@ -274,9 +271,8 @@ class HostCollect(Message):
     `release` = 1, delete them from the host afterwards."""
 
     TYPE: ClassVar[str] = "host-collect"
-    SPEC: ClassVar[dict[str, str]] = {"run": "str", "release": "int"}
-    run: str
-    release: int
+    run: Str
+    release: Int
 
 
 @dataclass(frozen=True)
@@ -285,14 +281,12 @@ class ProcessState(Message):
     ends). `code` is its exit code (negative: killed by that signal) once `running` is 0."""
 
     TYPE: ClassVar[str] = "process-state"
-    SPEC: ClassVar[dict[str, str]] = {"run": "str", "role": "str", "pid": "int", "running": "int", "code": "int",
-                                      "stopped_by": "str"}
-    run: str
-    role: str
-    pid: int
-    running: int
-    code: int
-    stopped_by: str  # "" or the signal the launcher asked for
+    run: Str
+    role: Str
+    pid: Int
+    running: Int
+    code: Int
+    stopped_by: Str  # "" or the signal the launcher asked for
 
 
 FILE_CHUNK = 1 << 17  # bytes of file content per FileChunk: well within the links' bound (session.MAX_MESSAGE)
@@ -303,13 +297,12 @@ class FileChunk(Message):
     """Host -> launcher: bytes [offset, offset + len(data)) of file `name` (`size` bytes)."""
 
     TYPE: ClassVar[str] = "file-chunk"
-    SPEC: ClassVar[dict[str, str]] = {"run": "str", "name": "str", "offset": "int", "size": "int", "data": "bytes"}
     MAX_PAYLOAD: ClassVar[int] = FILE_CHUNK + 4096
-    run: str
-    name: str
-    offset: int
-    size: int
-    data: bytes
+    run: Str
+    name: Str
+    offset: Int
+    size: Int
+    data: Bytes
 
 
 TYPES: dict[str, type[Message]] = {
@@ -317,6 +310,26 @@ TYPES: dict[str, type[Message]] = {
                               StopRequest, FaultRequest, FaultNotice, HostStart, HostCheck, HostSignal, HostCollect,
                               ProcessState, FileChunk)
 }
+
+
+def _wire_fields(cls: type[Message]) -> tuple[tuple[str, str], ...]:
+    """(name, kind) of each field `cls` adds to `Message`'s, as declared: the order of the
+    map on the wire. TypeError for a field whose type names no wire kind."""
+    hints = get_type_hints(cls, include_extras=True)
+    header = {f.name for f in dataclasses.fields(Message)}
+    out = []
+    for f in dataclasses.fields(cls):
+        if f.name in header:
+            continue
+        kinds = [m.name for m in getattr(hints[f.name], "__metadata__", ()) if isinstance(m, _Kind)]
+        if len(kinds) != 1:
+            raise TypeError(f"{cls.__name__}.{f.name}: a message field's type is one wire kind (Int, Vec, ...)")
+        out.append((f.name, kinds[0]))
+    return tuple(out)
+
+
+_WIRE = {cls: _wire_fields(cls) for cls in TYPES.values()}  # class -> its fields' (name, kind), in wire order
+_NAMES = {cls: tuple(name for name, _ in spec) for cls, spec in _WIRE.items()}
 
 
 _LITTLE = sys.byteorder == "little"  # the wire's float64 are little-endian: a memoryview reads them as is
@@ -345,7 +358,7 @@ def _packer(kind: str):
     return {"ids": _pack_ids, "fault": _pack_fault}.get(kind)
 
 
-_PACKERS = {cls: tuple((name, _packer(kind)) for name, kind in cls.SPEC.items()) for cls in TYPES.values()}
+_PACKERS = {cls: tuple((name, _packer(kind)) for name, kind in _WIRE[cls]) for cls in TYPES.values()}
 
 
 def encode(msg: Message) -> bytes:
@@ -359,12 +372,14 @@ def encode(msg: Message) -> bytes:
 # The world's hot path: every agent's Sensing of a step at once (`encode_sensings`).
 
 _KEYS = {name: msgpack.packb(name)
-         for name in ("schema", "type", "sender", "seq", "t", *Sensing.SPEC, *Command.SPEC)}
+         for name in ("schema", "type", "sender", "seq", "t", *_NAMES[Sensing], *_NAMES[Command])}
 _HEADS: dict[tuple[int, int], bytes] = {}  # (rows, cols) -> what msgpack writes before the array's bytes
 _IDS: dict[tuple[int, ...], bytes] = {}  # an id tuple, packed
-_AROUND = tuple(Sensing.SPEC.items())[5:]  # rel_obstacles ... passages: what an agent senses of the world
+# rel_obstacles and the fields after it, a Sensing's last: what an agent senses of the world
+# (`kinematics.sense_around`), which `encode_sensings` writes last, as `encode` does.
+_AROUND = _WIRE[Sensing][_NAMES[Sensing].index("rel_obstacles"):]
 _STARTS: dict[type[Message], dict[str, bytes]] = {cls: {} for cls in (Sensing, Command)}  # class -> sender -> start
-assert all(5 + len(cls.SPEC) <= 15 for cls in (Sensing, Command))  # a msgpack fixmap each
+assert all(5 + len(_WIRE[cls]) <= 15 for cls in (Sensing, Command))  # a msgpack fixmap each
 
 
 def _start(cls: type[Message], sender: str) -> bytes:
@@ -373,7 +388,7 @@ def _start(cls: type[Message], sender: str) -> bytes:
     got = _STARTS[cls].get(sender)
     if got is None:
         got = _STARTS[cls][sender] = b"".join((
-            bytes((0x80 | (5 + len(cls.SPEC)),)), _KEYS["schema"], msgpack.packb(SCHEMA_VERSION),
+            bytes((0x80 | (5 + len(_WIRE[cls])),)), _KEYS["schema"], msgpack.packb(SCHEMA_VERSION),
             _KEYS["type"], msgpack.packb(cls.TYPE), _KEYS["sender"], msgpack.packb(sender), _KEYS["seq"]))
     return got
 
@@ -559,8 +574,8 @@ def _fault(raw, name: str, dim: int):
 _UNPACK = {"int": _int, "float": _float, "str": _str, "ids": _ids,
            "rows": _rows, "vec": _vec, "floats": _floats, "table": _table, "fault": _fault,
            "bytes": _bytes}
-_FIELDS = {cls: frozenset({"schema", "type", "sender", "seq", "t", *cls.SPEC}) for cls in TYPES.values()}
-_SPECS = {cls: tuple((name, _UNPACK[kind]) for name, kind in cls.SPEC.items()) for cls in TYPES.values()}
+_FIELDS = {cls: frozenset({"schema", "type", "sender", "seq", "t", *_NAMES[cls]}) for cls in TYPES.values()}
+_SPECS = {cls: tuple((name, _UNPACK[kind]) for name, kind in _WIRE[cls]) for cls in TYPES.values()}
 
 
 _LIMITS: dict = {}  # `expect` -> (the classes, the largest payload they allow)

@@ -1,3 +1,5 @@
+from dataclasses import dataclass
+
 import msgpack
 import numpy as np
 import pytest
@@ -128,3 +130,25 @@ def test_an_agents_command_is_byte_for_byte_its_encoded_message():
                  ("agent-17", 70_000, 1e-3 * 70_000, 2**32 + 1, np.array([0.25, -0.0, 5e-324]), 0.75, -1.5, 1),
                  ("agent-3", 5, 0.0, 0, [1, 2], 2, 0, 0)):  # a list and ints: packed as `encode` packs them
         assert wire.encode_command(*args) == wire.encode(wire.Command(*args))
+
+
+def test_a_commands_bytes_are_pinned():
+    """The map's keys in the order the fields are declared, a vec as [1, m, bytes]: the
+    schema's bytes, which a refactor of the wire code must not move."""
+    payload = wire.encode(wire.Command("agent-2", 1, 0.5, 3, np.array([1.0, -2.0]), 1.0, 0.0, 0))
+    assert payload.hex() == (
+        "8aa6736368656d6102a474797065a7636f6d6d616e64a673656e646572a76167656e742d32a373657101a174cb3fe00000"
+        "00000000a47374657003a176930102c410000000000000f03f00000000000000c0a57369676d61cb3ff0000000000000a5"
+        "7468657461cb0000000000000000a765766164696e6700")
+
+
+def test_a_fields_type_gives_its_wire_kind():
+    assert wire._WIRE[wire.Command] == (("step", "int"), ("v", "vec"), ("sigma", "float"), ("theta", "float"),
+                                        ("evading", "int"))
+
+    @dataclass(frozen=True)
+    class Untyped(wire.Message):
+        step: int  # no wire kind
+
+    with pytest.raises(TypeError, match="Untyped.step"):
+        wire._wire_fields(Untyped)
