@@ -88,8 +88,9 @@ def test_a_fault_crosses_as_its_table_and_is_parsed_by_the_scenario_codec():
 
 
 def test_a_fault_table_the_scenario_refuses_is_a_wire_error():
-    body = msgpack.unpackb(wire.encode(wire.FaultRequest("x", 1, 0.0, __import__("scenario").Fault("loss", 0.0, 1.0,
-                                                                                                      probability=0.5))))
+    from formation_swarm.scenario import Fault
+
+    body = msgpack.unpackb(wire.encode(wire.FaultRequest("x", 1, 0.0, Fault("loss", 0.0, 1.0, probability=0.5))))
     body["fault"]["probability"] = 2.0
     with pytest.raises(wire.WireError, match="probability"):
         wire.decode(msgpack.packb(body), wire.FaultRequest, 2)
