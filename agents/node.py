@@ -20,13 +20,13 @@ from pathlib import Path
 import zenoh
 
 from formation_swarm.agents.inbox import BadMessages
-from formation_swarm.bus.latest import LatestSample
 from formation_swarm.agents.offsets import fetch_offsets
 from formation_swarm.agents.protocol import AgreementRounds, window
 from formation_swarm.agents.record import AgentRecorder
 from formation_swarm.bus import keys, wire
 from formation_swarm.bus.access import write_file
 from formation_swarm.bus.faults import DelayLine, LinkFilter
+from formation_swarm.bus.latest import LatestSample
 from formation_swarm.bus.lifecycle import watch_launcher
 from formation_swarm.bus.session import publisher
 from formation_swarm.core import step as agent_step
@@ -343,7 +343,9 @@ class Agent(AgreementRounds):
                 ask_at = time.monotonic() + ASK_EVERY
                 for j, offset in fetch_offsets(session, rid, tuple(sorted(self.state.unknown)), self.dim, 0.0,
                                                self.stop, partial=True).items():
-                    self._guarded(lambda: self.apply_status(j, wire.Status(keys.sender_name(j), 0, 0.0, offset)))
+                    # j and offset bound now: the lambda must not see a later neighbour's values
+                    self._guarded(lambda j=j, offset=offset:
+                                  self.apply_status(j, wire.Status(keys.sender_name(j), 0, 0.0, offset)))
         self.cmd_line.close()
         token.undeclare()
         del declared

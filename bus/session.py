@@ -16,7 +16,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import socket
+from collections.abc import Sequence
 from pathlib import Path
 
 import zenoh
@@ -25,7 +25,6 @@ from formation_swarm.bus.access import UNIX_LINK, authenticate, read_credential
 from formation_swarm.bus.limits import MAX_MESSAGE
 from formation_swarm.bus.processes import free_port
 from formation_swarm.bus.tls import read_bundle, use_tls
-
 
 # The link protocols of zenoh 1.10 (`zenoh-link`); those with a host:port address first.
 _HOST_PORT = ("tcp", "udp", "tls", "quic", "ws")
@@ -103,7 +102,7 @@ def client_config(connect: list[str]) -> zenoh.Config:
     return conf
 
 
-def router_config(listen: list[str], connect: list[str] = ()) -> zenoh.Config:
+def router_config(listen: Sequence[str], connect: Sequence[str] = ()) -> zenoh.Config:
     """A router on `listen`; `connect` links it to routers on other hosts."""
     if not listen:
         raise ValueError("listen: a router needs at least one endpoint")

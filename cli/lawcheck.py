@@ -9,7 +9,6 @@ compares it with the in-process reference (`core.reference`), as tests/swarm doe
 from __future__ import annotations
 
 import io
-import json
 import tempfile
 from collections.abc import Mapping
 from pathlib import Path
@@ -18,9 +17,8 @@ from typing import NamedTuple
 import numpy as np
 
 from formation_swarm.core.controller import AgentParams, LawFailure, Percept, build_model, command
-from formation_swarm.scenario import ScenarioError, loads
-from formation_swarm.scenario import registry as laws
 from formation_swarm.rundir.summary import SUMMARY_FILE, Status, read_summary
+from formation_swarm.scenario import ScenarioError, loads, registry as laws
 from formation_swarm.scenario.files import tables_to_toml, to_tables
 
 TOLERANCE = 1e-9  # m: the distributed run against the reference, as the swarm tests allow

@@ -54,8 +54,8 @@ def _cmd_run(a: argparse.Namespace) -> int:
 
 def _run(a: argparse.Namespace, spawner) -> int:
     from formation_swarm.bus.session import check_endpoint
-    from formation_swarm.launcher.live import LiveView
     from formation_swarm.hosts.placement import parse_places
+    from formation_swarm.launcher.live import LiveView
     from formation_swarm.launcher.run import LaunchOptions, launch
     from formation_swarm.scenario import load
 
@@ -206,9 +206,9 @@ def _cmd_bridge(a: argparse.Namespace) -> int:
 
 
 def _cmd_report(a: argparse.Namespace) -> int:
-    from formation_swarm.tools.report import report
     from formation_swarm.rundir.folder import SCENARIO_FILE
     from formation_swarm.scenario import load
+    from formation_swarm.tools.report import report
 
     read_run(a.run_dir)  # UserError: not a run folder
     for path in report(a.run_dir, load(a.scenario or a.run_dir / SCENARIO_FILE)):

@@ -12,15 +12,16 @@ from __future__ import annotations
 import contextlib
 import sys
 import time
+from collections.abc import Iterator
 from pathlib import Path
-from typing import Iterator, TextIO
+from typing import TextIO
 
 import zenoh
 
 from formation_swarm.bus import access, keys
-from formation_swarm.security.runaccess import control_config
 from formation_swarm.rundir.folder import PROGRESS_FILE, STOP_SENDER, NotRunning, RunInfo, read_run, require_running
 from formation_swarm.rundir.progress import kept, progress_line
+from formation_swarm.security.runaccess import control_config
 
 NOT_RUNNING = 3  # `formation status` of a run that is not running (as `systemctl status`)
 

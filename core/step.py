@@ -19,8 +19,16 @@ from typing import NamedTuple
 import numpy as np
 
 from formation_swarm.core.agreement import NO_PASSAGE, passage_proposal, passed_any, should_start
-from formation_swarm.core.controller import (AgentModel, AgentParams, LawFailure, Percept, Terms, build_model, command,  # noqa: F401
-                             velocity_estimate)
+from formation_swarm.core.controller import (  # noqa: F401
+    AgentModel,
+    AgentParams,
+    LawFailure,
+    Percept,
+    Terms,
+    build_model,
+    command,
+    velocity_estimate,
+)
 
 NEVER_AGREED = -(10**9)  # the step of the last Algorithm 1 instance before any
 
@@ -34,7 +42,7 @@ class AgentState:
     unknown: frozenset = frozenset()  # neighbours whose offset it does not know: A_ij = 0
     agreed: tuple[float, float] = (1.0, 0.0)  # (σ, θ), Algorithm 1
     muted: frozenset = frozenset()  # neighbours it does not follow while they evade
-    v_est: np.ndarray = None  # (m,) its smoothed velocity, eq. (11)'s ray
+    v_est: np.ndarray = field(kw_only=True)  # (m,) its smoothed velocity, eq. (11)'s ray (zero at first)
     hold: np.ndarray | None = None  # u^o_i and the course held while Ω_i = 1
     evading: bool = False  # Ω_i
     memory: dict = field(default_factory=dict)  # the passages it has seen

@@ -13,7 +13,6 @@ package (tests/test_layers.py).
 
 from __future__ import annotations
 
-import json
 import subprocess
 import sys
 import tempfile

@@ -10,8 +10,9 @@ import subprocess
 import sys
 import time
 from collections import deque
+from collections.abc import Callable
 from pathlib import Path
-from typing import Callable, Protocol
+from typing import Protocol
 
 from formation_swarm.bus.processes import stop_processes
 from formation_swarm.experiments.spec import PlannedRun

@@ -18,8 +18,8 @@ import tarfile
 import tempfile
 import time
 import uuid
+from collections.abc import Callable
 from pathlib import Path
-from typing import Callable
 
 from formation_swarm.bus.processes import stop_processes
 from formation_swarm.experiments.backends import STOP_GRACE, Sweep

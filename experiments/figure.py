@@ -7,9 +7,9 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure  # a figure of its own: the caller's backend (a notebook's) is left alone
-import numpy as np
 
 from formation_swarm.experiments.results import SAFE
 from formation_swarm.experiments.spec import Spec

@@ -32,8 +32,8 @@ import argparse
 import contextlib
 import hashlib
 import json
-import os
 import logging
+import os
 import queue
 import re
 import shutil
@@ -49,15 +49,14 @@ from pathlib import Path
 import zenoh
 
 from formation_swarm.bus import access, keys, wire
-from formation_swarm.bus.session import UNIX_PATH_MAX, check_endpoint, publisher, router_config, unix_endpoint
 from formation_swarm.bus.access import Credential, authenticate, host_user, private_dir, write_private
+from formation_swarm.bus.session import UNIX_PATH_MAX, check_endpoint, publisher, router_config, unix_endpoint
 from formation_swarm.bus.tls import link_keys, use_tls
-from formation_swarm.rundir.folder import RUN_UMASK
-from formation_swarm.security.guard import SessionGuard
 from formation_swarm.hosts.forkserver import ForkedProc, ForkServer
-from formation_swarm.scenario import ScenarioError, loads
-from formation_swarm.scenario import registry as laws
+from formation_swarm.rundir.folder import RUN_UMASK
+from formation_swarm.scenario import ScenarioError, loads, registry as laws
 from formation_swarm.scenario.modes import AGENT_OPTIONS, RunOptions, option_flags
+from formation_swarm.security.guard import SessionGuard
 
 log = logging.getLogger("formation.host")
 

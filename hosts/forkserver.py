@@ -69,7 +69,7 @@ def _unframe(buf: bytes) -> tuple[list[dict], bytes]:
 class ForkedProc:
     """One child of the fork server, with the part of `subprocess.Popen` the launcher uses."""
 
-    def __init__(self, server: "ForkServer", pid: int, args: list[str]):
+    def __init__(self, server: ForkServer, pid: int, args: list[str]):
         self.server, self.pid, self.args = server, pid, args
         self.returncode: int | None = None
         self.lost = ""  # why its end is unknown (the fork server is gone)
@@ -218,7 +218,9 @@ def serve(fd: int, preload: list[str]) -> Job | None:
     """The server's loop; returns None in the server when its parent closes the socket,
     and the child's Job in a forked child (which then runs it at the top of the stack,
     with no frame of the server's beneath it but `main`)."""
-    from formation_swarm import recording  # here, in the server: not in every CLI command that imports this module (`status`)
+    from formation_swarm import (
+        recording,  # here, in the server: not in every CLI command that imports this module (`status`)
+    )
 
     for name in preload:
         importlib.import_module(name)

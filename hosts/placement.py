@@ -76,7 +76,7 @@ def _twins(host: str, n: int) -> str:
 class RemoteProc:
     """One agent process on a host, with the part of `subprocess.Popen` the launcher uses."""
 
-    def __init__(self, hosts: "Hosts", host: str, role: str, pid: int):
+    def __init__(self, hosts: Hosts, host: str, role: str, pid: int):
         self.hosts, self.host, self.role, self.pid = hosts, host, role, pid
         self.returncode: int | None = None
         self.lost = ""  # why its end is unknown (its host is gone)

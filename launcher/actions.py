@@ -5,10 +5,10 @@ publishes a fault into a running swarm; the world validates and announces it.
 
 from __future__ import annotations
 
-from typing import Callable, TextIO
+from collections.abc import Callable
+from typing import TextIO
 
 from formation_swarm.bus import keys, wire
-from formation_swarm.scenario import ScenarioError, parse_fault
 
 MAX_RESTARTS = 8  # fresh processes per agent and run, beyond its scheduled restarts
 

@@ -31,8 +31,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TextIO
 
-from formation_swarm.bus.processes import stop_processes
-from formation_swarm.bus.processes import free_port
+from formation_swarm.bus.processes import free_port, stop_processes
 from formation_swarm.rundir.folder import UserError
 
 DEFAULT_PORT = 9876  # Rerun's own default gRPC port
@@ -57,7 +56,9 @@ class LiveView:
 
     def start(self, run_dir: Path, stream: TextIO) -> str:
         """Start the proxy (and the viewer); returns the URL the processes stream to."""
-        from formation_swarm import recording  # rerun-sdk: a second of imports that `formation status` (same CLI) need not pay
+        from formation_swarm import (
+            recording,  # rerun-sdk: a second of imports that `formation status` (same CLI) need not pay
+        )
 
         rerun = recording.rerun_binary()
         port = self.serve or free_port()

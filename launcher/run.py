@@ -36,8 +36,17 @@ from formation_swarm.hosts.placement import Hosts, PlacementError
 from formation_swarm.launcher import summary as summaries
 from formation_swarm.launcher.actions import FaultActions
 from formation_swarm.launcher.live import LiveView
-from formation_swarm.rundir.folder import (PROGRESS_FILE, RUN_JSON_TMP, RUN_UMASK, SCENARIO_FILE, STOP_SENDER,
-                                           UserError, launcher_identity, prepare_out, run_files)
+from formation_swarm.rundir.folder import (
+    PROGRESS_FILE,
+    RUN_JSON_TMP,
+    RUN_UMASK,
+    SCENARIO_FILE,
+    STOP_SENDER,
+    UserError,
+    launcher_identity,
+    prepare_out,
+    run_files,
+)
 from formation_swarm.rundir.progress import keep, progress_line
 from formation_swarm.rundir.summary import EXIT_CODE, SUMMARY_FILE, Status
 from formation_swarm.rundir.verdict import judge

@@ -17,7 +17,6 @@ from pathlib import Path
 
 from formation_swarm.rundir.summary import SUMMARY_FILE, status_of
 
-
 RUN_FILE = "run.json"
 RUN_JSON_TMP = ".run.json.tmp"  # run.json is written here first, then renamed
 STOP_SENDER = "formation-stop"  # the only sender of a StopRequest the launcher takes

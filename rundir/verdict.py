@@ -14,7 +14,6 @@ from formation_swarm.rundir.summary import Status
 from formation_swarm.scenario.modes import OVERLOAD_MISS_RATE
 
 
-
 def _never_converged(s: dict) -> str | None:
     """The formation started out of its shape and its error was outside its band at the end,
     in a run at least as long as Remark 2's bound on the convergence time: a shorter run is

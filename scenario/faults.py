@@ -11,8 +11,16 @@ import math
 from dataclasses import dataclass
 from typing import Any
 
-from formation_swarm.scenario.fields import as_bool, check_keys, as_edges, fail, as_integer, as_number, as_positive, as_choice
-
+from formation_swarm.scenario.fields import (
+    as_bool,
+    as_choice,
+    as_edges,
+    as_integer,
+    as_number,
+    as_positive,
+    check_keys,
+    fail,
+)
 
 FAULT_KINDS = ("drop-link", "loss", "delay", "kill", "partition")
 LAYERS = ("comm", "sensing", "both")
@@ -37,7 +45,7 @@ class Fault:
     kind: str
     at: float
     duration: float = math.inf
-    link: tuple[int, int] = ()
+    link: tuple[int, int] | tuple[()] = ()  # () for a kind that names no link
     layer: str = "both"
     directed: bool = False
     links: tuple[tuple[int, int], ...] = ()

@@ -14,9 +14,9 @@ from typing import TextIO
 import zenoh
 
 from formation_swarm.bus import access
-from formation_swarm.rundir.folder import ACCESS_FILE
 from formation_swarm.bus.session import client_config
 from formation_swarm.bus.tls import read_bundle, use_tls
+from formation_swarm.rundir.folder import ACCESS_FILE
 from formation_swarm.security.authority import host_password
 
 TLS_FILE = "tls.json"  # in the secrets folder: this host's bundle, for the run's own clients

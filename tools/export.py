@@ -8,8 +8,8 @@ from pathlib import Path
 
 import numpy as np
 
-from formation_swarm.rundir.folder import SCENARIO_FILE, UserError
 from formation_swarm.recording.read import read_trajectories
+from formation_swarm.rundir.folder import SCENARIO_FILE, UserError
 
 
 def export_csv(run_dir: Path, out: Path) -> int:
@@ -38,8 +38,7 @@ def export_mcap(run_dir: Path, out: Path) -> dict[str, int]:
         from rosbags.typesys import Stores, get_typestore
     except ImportError as exc:
         raise UserError(f"--mcap needs the ros2 extra: pip install -e '.[ros2]' ({exc})") from None
-    from formation_swarm.recording import dt_nanoseconds
-    from formation_swarm.recording import rosview as rv
+    from formation_swarm.recording import dt_nanoseconds, rosview as rv
     from formation_swarm.recording.read import read_run_series
     from formation_swarm.scenario import load
 

@@ -8,15 +8,14 @@ import json
 from pathlib import Path
 from typing import NamedTuple
 
+import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure  # a figure of its own: the caller's backend (a notebook's) is left alone
 from matplotlib.patches import Circle
-import numpy as np
 
-from formation_swarm.recording.read import read_scalars, read_trajectories
 from formation_swarm.core.kinematics import obstacle_distance_rows, obstacles_at
+from formation_swarm.recording.read import read_scalars, read_trajectories
 from formation_swarm.rundir.summary import read_summary
-
 
 DPI = 110
 

@@ -19,9 +19,9 @@ import pytest
 from formation_swarm.bus import access, wire
 from formation_swarm.bus.session import check_endpoint, free_tcp_endpoint
 from formation_swarm.cli.main import log_level, main
-from formation_swarm.rundir.progress import progress_line
-from formation_swarm.rundir.folder import process_start
 from formation_swarm.launcher.run import ProgressDisplay
+from formation_swarm.rundir.folder import process_start
+from formation_swarm.rundir.progress import progress_line
 from formation_swarm.scenario import load
 from tests.conftest import ROOT, SCENARIOS
 

@@ -16,7 +16,7 @@ from formation_swarm.bus.session import free_tcp_endpoint
 from formation_swarm.cli.main import main
 from formation_swarm.hosts.placement import Hosts, PlacementError, parse_places
 from formation_swarm.scenario.modes import RunOptions
-from tests.conftest import not_warnings, ROOT, SCENARIOS, run_pids, variant
+from tests.conftest import ROOT, SCENARIOS, not_warnings, run_pids, variant
 
 IDS = (1, 2, 3, 4, 5)
 

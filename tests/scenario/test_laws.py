@@ -4,11 +4,10 @@ read, validated by the law and written back."""
 import numpy as np
 import pytest
 
-from formation_swarm.core import laws as core_laws
 from formation_swarm.cli import main as cli
 from formation_swarm.cli.lawcheck import STANDARD
-from formation_swarm.scenario import ScenarioError, dumps, loads
-from formation_swarm.scenario import registry as laws
+from formation_swarm.core import laws as core_laws
+from formation_swarm.scenario import ScenarioError, dumps, loads, registry as laws
 from formation_swarm.scenario.files import tables_to_toml, to_tables
 
 needs_linear = pytest.mark.skipif("linear" not in laws.names(),

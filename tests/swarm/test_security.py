@@ -24,8 +24,8 @@ from formation_swarm.bus import access, keys, wire
 from formation_swarm.bus.session import client_config, free_tcp_endpoint
 from formation_swarm.core.reference import run_reference
 from formation_swarm.recording.read import read_trajectories
-from formation_swarm.security import authority as swarm_keys
 from formation_swarm.scenario import load, parse_fault
+from formation_swarm.security import authority as swarm_keys
 from tests.conftest import ROOT, SCENARIOS, run_pids, run_scenario, variant
 
 
