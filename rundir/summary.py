@@ -18,6 +18,7 @@ class Status(enum.StrEnum):
     DEGRADED = "degraded"  # ran to its end, safe, not clean (`degraded` lists why: rundir/verdict.py)
     UNSAFE = "unsafe"  # ran to its end, but collided, entered an obstacle or diverged
     FAILED = "failed"  # a process failed, or the run could not start
+    OVERLOADED = "overloaded"  # real time, `--on-overload stop`: the world ended the run (world/realtime.py)
     INTERRUPTED = "interrupted"  # Ctrl-C, SIGTERM or `formation stop`
 
     @property
@@ -31,7 +32,8 @@ class Status(enum.StrEnum):
 
 
 # `formation run`'s exit code for each status (README's table; the CLI's help prints it).
-EXIT_CODE = {Status.COMPLETED: 0, Status.FAILED: 1, Status.INTERRUPTED: 130, Status.UNSAFE: 3, Status.DEGRADED: 4}
+EXIT_CODE = {Status.COMPLETED: 0, Status.FAILED: 1, Status.OVERLOADED: 1, Status.INTERRUPTED: 130, Status.UNSAFE: 3,
+             Status.DEGRADED: 4}
 UNSAFE_EXIT = EXIT_CODE[Status.UNSAFE]
 DEGRADED_EXIT = EXIT_CODE[Status.DEGRADED]
 

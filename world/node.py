@@ -36,6 +36,7 @@ from formation_swarm.core.kinematics import (
     passage_rows,
     sense_around,
 )
+from formation_swarm.rundir.summary import Status
 from formation_swarm.scenario.modes import RunOptions
 from formation_swarm.world.checks import Checks, unsafe_reasons
 from formation_swarm.world.faultlog import FaultLog
@@ -344,26 +345,26 @@ class World(FaultLog, Checks):
         sc, done = self.sc, self.steps_done
         self.stop.set()  # from here, a token that goes is an agent that was told to stop
         if self.abort:
-            status, reason = ("interrupted" if self.interrupted else "failed"), self.abort[0]
+            status, reason = (Status.INTERRUPTED if self.interrupted else Status.FAILED).value, self.abort[0]
         elif self.ended is not None:
             status, reason = self.ended
         else:
-            status, reason = "completed", None
-        stop = wire.encode(wire.Stop("world", 0, done * sc.run.dt, reason or "completed"))
+            status, reason = Status.COMPLETED.value, None
+        stop = wire.encode(wire.Stop("world", 0, done * sc.run.dt, reason or Status.COMPLETED.value))
         for i in sc.ids:
             self.pubs[i].put(stop)
         if self.started.is_set():
             self.recorder.flush()  # the metrics of the last batch are computed here
         numbers = self.recorder.numbers(done) if self.started.is_set() else {}
         unsafe = unsafe_reasons(numbers)
-        if unsafe and status == "completed":  # it ran to the end, but not safely
-            status, reason = "unsafe", "; ".join(unsafe)
+        if unsafe and status == Status.COMPLETED:  # it ran to the end, but not safely
+            status, reason = Status.UNSAFE.value, "; ".join(unsafe)
         if self.abort:
             log.error("%s", reason)
             self.recorder.event(done, reason, level="ERROR")
         elif self.started.is_set():
             self.recorder.event(done, f"{status}: {done} steps, t = {done * sc.run.dt:g} s" + (f"; {reason}" if reason else ""),
-                                level="INFO" if status == "completed" else "WARN")
+                                level="INFO" if status == Status.COMPLETED else "WARN")
             if unsafe:
                 log.warning("unsafe run: %s", "; ".join(unsafe))
         if self.started.is_set():

@@ -41,6 +41,7 @@ import numpy as np
 
 from formation_swarm import recording
 from formation_swarm.bus import wire
+from formation_swarm.rundir.summary import Status
 from formation_swarm.world.lockstep import RESEND_AFTER
 from formation_swarm.world.overload import Overload
 
@@ -208,7 +209,7 @@ def realtime_loop(world) -> dict:
             t_base, k_base = target, k
         elif action == "stop" and not world.stop.is_set():
             iv = overload.intervals[-1]
-            world.end_early("overloaded", f"overloaded: {100 * iv['peak_miss_rate']:.0f} % of the commands missed "
+            world.end_early(Status.OVERLOADED.value, f"overloaded: {100 * iv['peak_miss_rate']:.0f} % of the commands missed "
                                           f"their deadline over {overload.window} steps at t = {iv['start']:.3f} s; "
                                           f"--on-overload stop ended the run")
         row = cols.row(k - 1)  # agent by agent: status, sensing age
