@@ -19,15 +19,15 @@ from pathlib import Path
 
 import zenoh
 
-from formation_swarm.agents.inbox import BadMessages
+from formation_swarm.agents.dropped import BadMessages
 from formation_swarm.agents.offsets import fetch_offsets
 from formation_swarm.agents.protocol import AgreementRounds, window
 from formation_swarm.agents.record import AgentRecorder
 from formation_swarm.bus import keys, wire
 from formation_swarm.bus.access import write_file
-from formation_swarm.bus.faults import DelayLine, LinkFilter
 from formation_swarm.bus.latest import LatestSample
 from formation_swarm.bus.lifecycle import watch_launcher
+from formation_swarm.bus.linkfaults import DelayLine, LinkFilter
 from formation_swarm.bus.session import publisher
 from formation_swarm.core import step as agent_step
 from formation_swarm.core.consensus import MaxConsensus

@@ -20,7 +20,7 @@ import numpy as np
 
 from formation_swarm.core import step as agent_step
 from formation_swarm.core.agreement import algorithm1
-from formation_swarm.core.faults import FaultSchedule, sensed
+from formation_swarm.core.faultschedule import FaultSchedule, sensed
 from formation_swarm.core.kinematics import clip_speed, euler_step, obstacles_at, passage_rows, sense, sense_around
 
 

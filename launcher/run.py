@@ -5,7 +5,7 @@ A `Run` has the phases as methods: `start` (the folder, the router, the processe
 `watch` (until the world is done, a signal or a stop request), `stop` (every process, by
 pid), `close` (what start took, even after an error) and `summarise` (summary.json and the
 exit code). `launch` runs them in order; `LaunchOptions` holds every option in one place.
-The summary's builders are launcher/summary.py.
+The summary's builders are launcher/summarise.py.
 """
 
 from __future__ import annotations
@@ -33,7 +33,7 @@ from formation_swarm.bus.processes import stop_processes
 from formation_swarm.bus.session import free_tcp_endpoint, router_config, unix_endpoint
 from formation_swarm.hosts.forkserver import ForkServer
 from formation_swarm.hosts.placement import Hosts, PlacementError
-from formation_swarm.launcher import summary as summaries
+from formation_swarm.launcher import summarise as summaries
 from formation_swarm.launcher.actions import FaultActions
 from formation_swarm.launcher.live import LiveView
 from formation_swarm.rundir.folder import (

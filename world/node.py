@@ -26,7 +26,7 @@ from formation_swarm.bus.lifecycle import watch_launcher
 from formation_swarm.bus.session import publisher
 from formation_swarm.core.agreement import retry_steps
 from formation_swarm.core.disagreement import Disagreement, agreement_bound
-from formation_swarm.core.faults import FaultSchedule, sensed
+from formation_swarm.core.faultschedule import FaultSchedule, sensed
 from formation_swarm.core.kinematics import (
     clip_speed,
     euler_step,

@@ -11,7 +11,7 @@ import numpy as np
 from formation_swarm.agents.node import Agent
 from formation_swarm.agents.record import AgentRecorder
 from formation_swarm.bus import keys, wire
-from formation_swarm.bus.faults import DelayLine
+from formation_swarm.bus.linkfaults import DelayLine
 from formation_swarm.core import step as agent_step
 from formation_swarm.scenario import load
 from tests.conftest import SCENARIOS

@@ -3,7 +3,7 @@
 import numpy as np
 
 from formation_swarm.core.controller import build_model
-from formation_swarm.core.faults import NEVER, FaultSchedule, sensed, window
+from formation_swarm.core.faultschedule import NEVER, FaultSchedule, sensed, window
 from formation_swarm.scenario import Fault, load
 from tests.conftest import SCENARIOS
 from tests.core.percepts import command_at as command

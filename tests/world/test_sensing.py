@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from formation_swarm.bus import wire
-from formation_swarm.core.faults import sensed
+from formation_swarm.core.faultschedule import sensed
 from formation_swarm.core.kinematics import obstacles_at, sense
 from formation_swarm.scenario import load
 from formation_swarm.scenario.modes import RunOptions

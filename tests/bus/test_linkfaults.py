@@ -1,6 +1,6 @@
 """The receive-side link filter: lost, held and reproducible, for any kind of message."""
 
-from formation_swarm.bus.faults import LinkFilter
+from formation_swarm.bus.linkfaults import LinkFilter
 from formation_swarm.scenario import Fault
 
 

@@ -26,7 +26,7 @@ import time
 
 import numpy as np
 
-from formation_swarm.core.faults import window
+from formation_swarm.core.faultschedule import window
 
 
 def _on_links(links, a: int, b: int) -> bool:
