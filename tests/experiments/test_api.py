@@ -4,15 +4,18 @@ Scenario built in Python, as a summary and numpy arrays; a sweep as rows and a D
 from __future__ import annotations
 
 import dataclasses
+import importlib.metadata
 import json
+import subprocess
 import sys
 
 import numpy as np
 import pytest
 
 # Every module a sweep loads: none may hide the API's names.
+import formation_swarm
 import formation_swarm.experiments.cli
-import formation_swarm.experiments.cluster  # noqa: F401
+import formation_swarm.experiments.cluster
 from formation_swarm import experiments
 from formation_swarm.scenario import ScenarioError, load
 from tests.conftest import SCENARIOS, kill_run, variant
@@ -50,6 +53,24 @@ def test_a_run_from_a_file_and_from_a_scenario_object_gives_the_same_arrays(fig4
     assert np.array_equal(a.t, b.t) and np.array_equal(a.s, b.s)
     c = experiments.run(dataclasses.replace(sc, control=dataclasses.replace(sc.control, d=0.3)), run_dirs("d03"))
     assert c.s.shape == a.s.shape and not np.array_equal(c.s, a.s)  # the object's change did reach the run
+    again = formation_swarm.open_run(a.run_dir)  # a finished folder, read back through the package's API
+    assert again.summary == a.summary and again.ids == a.ids and np.array_equal(again.s, a.s)
+
+
+def test_the_package_is_the_api(tmp_path):
+    """`import formation_swarm as fs` gives the documented names, the same objects as their
+    rooms', and loads none of them until used; open_run refuses a folder with no summary."""
+    assert {"load", "loads", "Scenario", "ScenarioError", "run", "open_run", "sweep", "read_sweep"} <= set(
+        dir(formation_swarm))
+    assert formation_swarm.load is load and formation_swarm.run is experiments.run
+    assert formation_swarm.__version__ == importlib.metadata.version("formation-swarm")
+    code = "import sys, formation_swarm; print(sorted(m for m in ('numpy', 'zenoh', 'rerun') if m in sys.modules))"
+    out = subprocess.run([sys.executable, "-P", "-c", code], capture_output=True, text=True, timeout=60)
+    assert out.stdout.strip() == "[]", out.stderr
+    with pytest.raises(RuntimeError, match="not a finished run folder"):
+        formation_swarm.open_run(tmp_path)
+    with pytest.raises(AttributeError, match="no attribute 'nope'"):
+        formation_swarm.nope  # noqa: B018
 
 
 def test_a_refused_scenario_raises_the_message_formation_run_prints(fig4, tmp_path):
