@@ -6,9 +6,10 @@ Multicast scouting is always off: endpoints are explicit. The admin space is off
 would tell any client every key and session of the run). A message larger than
 `MAX_MESSAGE` is dropped by the receiving link instead of being reassembled (zenoh's
 default is 1 GiB), and shared memory is off so that no message goes around that bound;
-the access control of a run is added by `bus.access`. The clients (the world, the
-agents, the commands) run zenoh's receiving side on one thread (`RUNTIME`); routers keep
-zenoh's own runtimes.
+the access control of a run is added by `bus.access`. The world and the agents run
+zenoh's receiving side on one thread (`RUNTIME`, in the environment their fork server is
+started with: `client_env`); routers keep zenoh's own runtimes. Building a configuration
+changes nothing in the process (no environment variable).
 """
 
 from __future__ import annotations
@@ -17,6 +18,7 @@ import argparse
 import json
 import os
 import socket
+from collections.abc import Mapping
 from pathlib import Path
 
 import zenoh
@@ -60,20 +62,24 @@ def check_endpoint(endpoint: str, name: str = "endpoint") -> str:
 RUNTIME = "(rx: (handover: app), acc: (handover: app), net: (handover: app), app: (worker_threads: 1))"
 
 
-def _use_runtime() -> None:
-    """Zenoh reads ZENOH_RUNTIME when the process opens its first session; one the user set
-    is kept. For clients only (`RUNTIME`)."""
-    if not os.environ.get("ZENOH_RUNTIME"):
-        os.environ["ZENOH_RUNTIME"] = RUNTIME
+def client_env(env: Mapping[str, str] | None = None) -> dict[str, str]:
+    """The environment for a process that opens zenoh clients on `RUNTIME` (the fork server
+    of the world and the agents): `env` (default this process's) with ZENOH_RUNTIME set,
+    unless it sets one already (the user's is kept).
+
+    Zenoh reads ZENOH_RUNTIME once, when a process opens its first session, and has no
+    configuration key for it; so it is given to the process where that process is started,
+    never written into this one's environment: a router opened or a launcher started later
+    from this process (a test, a notebook running experiments.run) would run on it too, and
+    a router on one handover thread stalls on a flood of messages (item 25).
+    """
+    out = dict(os.environ if env is None else env)
+    if not out.get("ZENOH_RUNTIME"):
+        out["ZENOH_RUNTIME"] = RUNTIME
+    return out
 
 
 def _base(mode: str) -> zenoh.Config:
-    if mode == "client":
-        _use_runtime()
-    elif os.environ.get("ZENOH_RUNTIME") == RUNTIME:
-        # Our clients' runtime, inherited from a process that had opened a client (a test, a
-        # notebook running experiments.run): a router under it stalled on a flood of messages.
-        del os.environ["ZENOH_RUNTIME"]
     conf = zenoh.Config()
     conf.insert_json5("mode", json.dumps(mode))
     conf.insert_json5("scouting/multicast/enabled", "false")
@@ -165,4 +171,5 @@ def publisher(session: zenoh.Session, key: str, drop_when_congested: bool = Fals
         key, congestion_control=zenoh.CongestionControl.DROP if drop_when_congested else zenoh.CongestionControl.BLOCK,
         express=False,
     )
+
 

@@ -20,21 +20,16 @@ def _runtimes(pid: int) -> set[str]:
     return {n.rsplit("-", 1)[0] for n in names if n.rsplit("-", 1)[-1].isdigit()}
 
 
-def test_a_client_config_asks_for_the_runtime_unless_the_user_chose_one(monkeypatch):
-    monkeypatch.delenv("ZENOH_RUNTIME", raising=False)
-    session.router_config(["tcp/127.0.0.1:7447"])
-    assert "ZENOH_RUNTIME" not in os.environ  # a router keeps zenoh's runtimes
-    session.client_config(["tcp/127.0.0.1:7447"])
-    assert os.environ["ZENOH_RUNTIME"] == session.RUNTIME
+def test_a_clients_environment_asks_for_the_runtime_unless_the_user_chose_one():
+    assert session.client_env({"PATH": "/bin"}) == {"PATH": "/bin", "ZENOH_RUNTIME": session.RUNTIME}
+    assert session.client_env({"ZENOH_RUNTIME": ""})["ZENOH_RUNTIME"] == session.RUNTIME
     mine = "(app: (worker_threads: 2))"
-    monkeypatch.setenv("ZENOH_RUNTIME", mine)
-    session.client_config(["tcp/127.0.0.1:7447"])
-    assert os.environ["ZENOH_RUNTIME"] == mine
-    session.router_config(["tcp/127.0.0.1:7447"])
-    assert os.environ["ZENOH_RUNTIME"] == mine  # the user's, kept
-    monkeypatch.setenv("ZENOH_RUNTIME", session.RUNTIME)  # inherited from a process that opened a client
-    session.router_config(["tcp/127.0.0.1:7447"])
-    assert "ZENOH_RUNTIME" not in os.environ
+    given = {"ZENOH_RUNTIME": mine}
+    assert session.client_env(given) == {"ZENOH_RUNTIME": mine}  # the user's, kept
+    assert given == {"ZENOH_RUNTIME": mine}  # a copy: what it was given stays as it was
+    before = dict(os.environ)
+    assert session.client_env()["PATH"] == os.environ["PATH"]  # this process's, by default
+    assert dict(os.environ) == before
 
 
 def test_the_world_and_agents_receive_on_one_thread_and_the_router_on_zenohs(tmp_path, launcher, monkeypatch):
