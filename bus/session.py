@@ -18,6 +18,7 @@ import argparse
 import json
 import os
 import socket
+import threading
 from collections.abc import Mapping
 from pathlib import Path
 
@@ -173,3 +174,19 @@ def publisher(session: zenoh.Session, key: str, drop_when_congested: bool = Fals
     )
 
 
+def _matching(entity) -> bool:
+    status = entity.matching_status  # zenoh 1.10 gives a MatchingStatus (its stub says bool)
+    return bool(getattr(status, "matching", status))
+
+
+def wait_matched(entity, timeout: float) -> bool:
+    """Whether `entity`, a publisher or a querier, has a match on the bus within `timeout`
+    s: a subscriber of its key, a queryable. The answer is zenoh's (its matching listener,
+    which also reports a match that is there already), not a guess after a sleep: a put or
+    a query sent before it would find nobody, and be lost."""
+    matched = threading.Event()
+    listener = entity.declare_matching_listener(lambda status: matched.set() if status.matching else None)
+    try:
+        return matched.is_set() or _matching(entity) or matched.wait(max(0.0, timeout))
+    finally:
+        listener.undeclare()

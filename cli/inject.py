@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import sys
+import threading
 import time
 from pathlib import Path
 from typing import TextIO
@@ -15,6 +16,7 @@ from typing import TextIO
 import zenoh
 
 from formation_swarm.bus import keys, wire
+from formation_swarm.bus.session import wait_matched
 from formation_swarm.cli.running import join
 from formation_swarm.rundir.folder import read_run
 from formation_swarm.scenario import FAULT_KINDS, LAYERS, ScenarioError, check_fault, load, parse_fault
@@ -72,6 +74,7 @@ def inject(run_dir: Path, table: dict, timeout: float = 10.0, stream: TextIO = s
         raise ScenarioError(f"{run_dir}: {exc}") from None
     run_id = info.run_id
     got: list[wire.FaultNotice] = []
+    accepted = threading.Event()
 
     def on_notice(sample: zenoh.Sample) -> None:
         try:
@@ -80,15 +83,21 @@ def inject(run_dir: Path, table: dict, timeout: float = 10.0, stream: TextIO = s
             return
         if msg.phase == "added":
             got.append(msg)
+            accepted.set()
 
     with join(info) as session:  # NotRunning: a fault to a run that is not running
-        sub = session.declare_subscriber(keys.faults(run_id), on_notice)
-        time.sleep(0.2)  # let the subscription reach the router before the request
-        req = wire.FaultRequest("formation-fault", 1, 0.0, fault)
-        session.put(keys.control_fault(run_id), wire.encode(req))
         deadline = time.monotonic() + timeout
-        while not got and time.monotonic() < deadline:
-            time.sleep(0.05)
+        # Declared before the request leaves on the same link (zenoh sends a session's
+        # declarations no later than its data after them), so the router holds this
+        # subscription before it routes the request, and the world's answer to it.
+        sub = session.declare_subscriber(keys.faults(run_id), on_notice)
+        pub = session.declare_publisher(keys.control_fault(run_id))
+        # The world's subscriber to requests, as the bus reports it: a request put before
+        # the world subscribes (while it starts) would reach nobody.
+        if wait_matched(pub, timeout):
+            pub.put(wire.encode(wire.FaultRequest("formation-fault", 1, 0.0, fault)))
+            accepted.wait(max(0.0, deadline - time.monotonic()))
+        pub.undeclare()
         sub.undeclare()
     if not got:
         print(f"error: {run_dir}: the world did not accept the fault within {timeout:g} s "
