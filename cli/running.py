@@ -10,7 +10,10 @@ Ctrl-C (the children stop by pid, the recordings are merged, exit 130).
 from __future__ import annotations
 
 import contextlib
+import os
+import select
 import sys
+import threading
 import time
 from pathlib import Path
 from typing import Iterator, TextIO
@@ -18,6 +21,7 @@ from typing import Iterator, TextIO
 import zenoh
 
 from formation_swarm.bus import access, keys
+from formation_swarm.bus.session import wait_matched
 from formation_swarm.security.runaccess import control_config
 from formation_swarm.rundir.folder import PROGRESS_FILE, STOP_SENDER, NotRunning, RunInfo, read_run, require_running
 from formation_swarm.rundir.progress import kept, progress_line
@@ -84,20 +88,23 @@ def stop(run_dir: Path, timeout: float = 60.0, stream: TextIO | None = None) -> 
 
     stream = stream or sys.stdout
     info = read_run(run_dir)
-    gone: list[bool] = []
+    gone = threading.Event()
     with join(info) as session:
+        deadline = time.monotonic() + timeout
         watch = session.liveliness().declare_subscriber(
             keys.alive_launcher(info.run_id),
-            lambda s: gone.append(True) if s.kind == zenoh.SampleKind.DELETE else None)
-        request = wire.StopRequest(STOP_SENDER, 1, 0.0, "formation stop")
-        session.put(keys.control_stop(info.run_id), wire.encode(request))
-        deadline = time.monotonic() + timeout
-        while not gone and time.monotonic() < deadline:
-            time.sleep(0.05)
+            lambda s: gone.set() if s.kind == zenoh.SampleKind.DELETE else None)
+        pub = session.declare_publisher(keys.control_stop(info.run_id))
+        # The launcher's subscriber to stop requests, as the bus reports it: the launcher
+        # declares its token first, so a request put at once might find nobody.
+        if wait_matched(pub, timeout):
+            pub.put(wire.encode(wire.StopRequest(STOP_SENDER, 1, 0.0, "formation stop")))
+            gone.wait(max(0.0, deadline - time.monotonic()))
+        pub.undeclare()
         watch.undeclare()
-    while info.launcher_alive() and time.monotonic() < deadline:
-        time.sleep(0.1)
-    if not gone or info.launcher_alive():
+    if gone.is_set():
+        _wait_exit(info, deadline)
+    if not gone.is_set() or info.launcher_alive():
         print(f"error: {info.run_dir}: the launcher did not stop within {timeout:g} s", file=sys.stderr)
         return 1
     status = info.finished_status()
@@ -106,20 +113,41 @@ def stop(run_dir: Path, timeout: float = 60.0, stream: TextIO | None = None) -> 
     return 0
 
 
+def _wait_exit(info: RunInfo, deadline: float) -> None:
+    """Until the launcher's process has exited (it merges the recordings after its token
+    goes), or `deadline`. The kernel's answer: a pidfd turns readable when the process ends.
+    Nothing to wait for when it runs on another host."""
+    if not info.launcher_alive():
+        return
+    try:
+        fd = os.pidfd_open(info.launcher_pid)
+    except ProcessLookupError:
+        return
+    except OSError:  # no pidfd (a kernel before 5.3, a sandbox): look at its pid, no answer to wait on
+        while info.launcher_alive() and time.monotonic() < deadline:
+            time.sleep(0.1)
+        return
+    try:
+        if info.launcher_alive():  # still the run's launcher, not a reused pid
+            select.select([fd], [], [], max(0.0, deadline - time.monotonic()))
+    finally:
+        os.close(fd)
+
+
 def _next_progress(session: zenoh.Session, info: RunInfo, wait: float):
     """The world's next Progress message, or None within `wait` s."""
     from formation_swarm.bus import wire
 
     latest: list[wire.Progress] = []
+    came = threading.Event()
 
     def on_progress(sample: zenoh.Sample) -> None:
         with contextlib.suppress(wire.WireError):
             latest.append(wire.decode(sample.payload.to_bytes(), wire.Progress, 2, "world"))
+            came.set()
 
     sub = session.declare_subscriber(keys.progress(info.run_id), on_progress)
-    deadline = time.monotonic() + wait  # the world reports about twice a second
-    while not latest and time.monotonic() < deadline:
-        time.sleep(0.05)
+    came.wait(wait)  # the world reports about twice a second
     sub.undeclare()
     return latest[-1] if latest else None
 

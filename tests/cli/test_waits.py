@@ -1,8 +1,9 @@
-"""`formation fault` waits on the bus's answers, not on sleeps: the subscriber of its
-request (a publisher's matching status), then the world's notice.
+"""`formation fault`, `stop` and `status` wait on the bus's answers, not on sleeps: the
+subscriber of their request (a publisher's matching status), the world's notice, the
+launcher's token going and then its process (a pidfd), the world's next progress.
 
-A router, a launcher token and a stand-in for the world live in this test process;
-endpoints are explicit TCP ports, multicast off.
+A router, a launcher token and a stand-in for the world live in this test process (or in
+one child for `stop`, stopped by pid); endpoints are explicit TCP ports, multicast off.
 """
 
 from __future__ import annotations
@@ -10,7 +11,10 @@ from __future__ import annotations
 import io
 import json
 import os
+import select
 import socket
+import subprocess
+import sys
 import threading
 import time
 
@@ -19,11 +23,12 @@ import zenoh
 
 from formation_swarm.bus import access, keys, wire
 from formation_swarm.bus.session import client_config, free_tcp_endpoint, router_config
+from formation_swarm.cli import running
 from formation_swarm.cli.inject import inject
 from formation_swarm.rundir.folder import process_start
 from formation_swarm.scenario import parse_fault
 from formation_swarm.security.runaccess import OPEN_FILE
-from tests.conftest import SCENARIOS
+from tests.conftest import ROOT, SCENARIOS
 
 RUN_ID = "0123abcd"
 
@@ -108,3 +113,60 @@ def test_a_fault_nobody_takes_fails_in_one_line_within_its_timeout(tmp_path, rou
     assert time.monotonic() - t0 < 4.0
     assert capsys.readouterr().err == (f"error: {run_dir}: the world did not accept the fault within 1 s "
                                        f"(is the run still going?)\n")
+
+
+def test_status_waits_for_the_worlds_next_progress(tmp_path, router):
+    endpoint, session = router
+    run_dir = _run_folder(tmp_path / "run", endpoint)
+    info = running.read_run(run_dir)
+    with zenoh.open(client_config([endpoint])) as world:
+        pub = world.declare_publisher(keys.progress(RUN_ID))
+        timer = threading.Timer(0.3, lambda: pub.put(wire.encode(wire.Progress("world", 1, 0.5, 40, 400, 80.0))))
+        with running.join(info) as s:
+            timer.start()
+            t0 = time.monotonic()
+            got = running._next_progress(s, info, 5.0)
+            waited = time.monotonic() - t0
+            timer.join()
+            assert running._next_progress(s, info, 0.2) is None  # none comes: None after the wait
+    assert (got.step, got.steps) == (40, 400)
+    assert waited < 3.0  # woken by the message, not at the end of the wait
+
+
+# A launcher's part of `formation stop`: its router and token first, its subscriber to stop
+# requests LATE s later; on a request its token goes, and its process ends EXIT s later.
+_LAUNCHER = """
+import sys, threading, time, zenoh
+from formation_swarm.bus import keys
+from formation_swarm.bus.session import router_config
+endpoint, run, late, exit_after = sys.argv[1], sys.argv[2], float(sys.argv[3]), float(sys.argv[4])
+stopped = threading.Event()
+with zenoh.open(router_config([endpoint])) as s:
+    token = s.liveliness().declare_token(keys.alive_launcher(run))
+    print("ready", flush=True)
+    time.sleep(late)
+    sub = s.declare_subscriber(keys.control_stop(run), lambda sample: stopped.set())
+    if stopped.wait(30):
+        token.undeclare()
+        time.sleep(exit_after)
+"""
+
+
+def test_stop_waits_for_the_launchers_subscriber_its_token_and_its_exit(tmp_path):
+    endpoint = free_tcp_endpoint()
+    proc = subprocess.Popen([sys.executable, "-c", _LAUNCHER, endpoint, RUN_ID, "0.5", "0.5"], cwd=ROOT,
+                            stdout=subprocess.PIPE, text=True)
+    try:
+        ready, _, _ = select.select([proc.stdout], [], [], 60)
+        assert ready and proc.stdout.readline() == "ready\n"
+        run_dir = _run_folder(tmp_path / "run", endpoint, proc.pid)
+        out = io.StringIO()
+        assert running.stop(run_dir, timeout=20.0, stream=out) == 0
+        assert proc.poll() is not None  # it has exited when stop says so (a zombie until reaped here)
+        assert out.getvalue() == f"{run_dir}: stopped\n"
+        assert proc.wait(timeout=5) == 0
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        proc.wait(timeout=10)
+        proc.stdout.close()
