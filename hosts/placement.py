@@ -32,6 +32,7 @@ from formation_swarm.bus.access import open_file
 REQUEST_TIMEOUT = 10.0  # s for a host to answer a start or a signal
 COLLECT_TIMEOUT = 120.0  # s for a host to send a run's files
 EXIT_WAIT = 15.0  # s `wait()` without a timeout waits for a host's exit report
+STOP_LOOK = 0.05  # s between looks at the launcher's stop flag while it waits for hosts
 FILE_NAME = re.compile(r"agent[-_]\d+(\.r\d+)?\.(rrd|json|log)")  # what a host may write into the run folder
 
 
@@ -125,9 +126,19 @@ class Hosts:
         self.lost: dict[str, str] = {}  # host -> why
         self.files: dict[str, list[str]] = {name: [] for name in places}
         self.lock = threading.Lock()
+        # What the waits below wait on, under `lock`: a host's token comes or goes, the bus
+        # reports a host's queryable or its end (`matched`, and `matches` counts the reports).
+        self.changed = threading.Condition(self.lock)
+        self.matched: dict[str, bool] = {name: False for name in places}
+        self.matches: dict[str, int] = {name: 0 for name in places}
         self.seq = 0
         self.declared = [session.liveliness().declare_subscriber(keys.all_hosts_alive(), self._on_alive, history=True)]
         self.declared += [session.declare_subscriber(keys.host_exit(name), self._on_exit) for name in places]
+        for name in places:
+            # Only for its matching status: the requests go by `session.get`, each with its own timeout.
+            querier = session.declare_querier(keys.host_request(name))
+            listener = querier.declare_matching_listener(lambda status, name=name: self._on_match(name, status.matching))
+            self.declared += [listener, querier]
 
     def placed(self, agent: int) -> str | None:
         return self.where.get(agent)
@@ -142,6 +153,7 @@ class Hosts:
         except ValueError:
             return
         with self.lock:
+            self.changed.notify_all()
             if sample.kind == zenoh.SampleKind.PUT:
                 self.present.add(name)
                 return
@@ -153,6 +165,22 @@ class Hosts:
         for p in procs:
             p.ended(1, f"lost with host {name} (its daemon or its link is gone)")
         self.stream.write(f"warning: host {name} is gone; lost {', '.join(p.role for p in procs) or 'no process'}\n")
+
+    def _on_match(self, host: str, matching: bool) -> None:
+        with self.lock:
+            self.matched[host] = matching
+            self.matches[host] += 1
+            self.changed.notify_all()
+
+    def _reachable(self, host: str, deadline: float, seen: int = -1) -> int | None:
+        """Until the bus reports a queryable of `host` (after `seen`, the count of reports
+        when the last request found none), or the host is lost: the count of reports then,
+        None at `deadline` or when the host is lost."""
+        with self.lock:
+            ok = self.changed.wait_for(
+                lambda: host in self.lost or (self.matched[host] and self.matches[host] != seen),
+                timeout=max(0.0, deadline - time.monotonic()))
+            return self.matches[host] if ok and host not in self.lost else None
 
     def _on_exit(self, sample: zenoh.Sample) -> None:
         try:
@@ -177,11 +205,17 @@ class Hosts:
         """One request to a host: its decoded replies; PlacementError on an error or none.
 
         A request that finds no queryable returns at once with no reply: right after the
-        routers link up, a host's token can arrive before its queryable. So an empty
-        answer is asked again until `timeout`; every request is idempotent on the host.
+        routers link up, a host's token can arrive before its queryable. So a request waits
+        until the bus reports the host's queryable (its querier's matching status), and an
+        empty answer waits for the next report, until `timeout`; every request is
+        idempotent on the host.
         """
         deadline = time.monotonic() + timeout
+        seen = -1
         while True:
+            seen = self._reachable(host, deadline, seen)
+            if seen is None:
+                raise PlacementError(f"host {host} did not answer within {timeout:g} s")
             replies, errors, repliers = [], [], set()
             # No consolidation: every reply comes on the request key, and each one counts.
             for reply in self.session.get(keys.host_request(host), payload=payload,
@@ -203,24 +237,25 @@ class Hosts:
                 return replies
             if time.monotonic() > deadline or host in self.lost:
                 raise PlacementError(f"host {host} did not answer within {timeout:g} s")
-            time.sleep(0.1)
 
     def wait(self, timeout: float, stop=lambda: False) -> None:
         """Until every placed host's token is present and one daemon answers to each name;
         PlacementError naming the missing or doubled."""
         deadline = time.monotonic() + timeout
-        while True:
-            with self.lock:
+        with self.lock:
+            while True:
                 missing = sorted(set(self.places) - self.present)
-            if not missing:
-                break
-            if stop():
-                raise PlacementError(f"interrupted while waiting for host(s) {', '.join(missing)}")
-            if time.monotonic() > deadline:
-                raise PlacementError(
-                    f"host(s) {', '.join(missing)} did not answer within {timeout:g} s "
-                    f"(is `formation host --name {missing[0]}` running and linked to this router?)")
-            time.sleep(0.05)
+                if not missing:
+                    break
+                if stop():
+                    raise PlacementError(f"interrupted while waiting for host(s) {', '.join(missing)}")
+                if time.monotonic() > deadline:
+                    raise PlacementError(
+                        f"host(s) {', '.join(missing)} did not answer within {timeout:g} s "
+                        f"(is `formation host --name {missing[0]}` running and linked to this router?)")
+                # Woken by the hosts' tokens (`_on_alive`). `stop` is a flag the launcher's
+                # signal handler sets, with no event to wait on: looked at every STOP_LOOK s.
+                self.changed.wait(min(STOP_LOOK, max(0.0, deadline - time.monotonic())))
         for host in self.places:
             self._one_daemon(host, max(REQUEST_TIMEOUT, deadline - time.monotonic()))
         if self.law is not None:
@@ -238,7 +273,11 @@ class Hosts:
         agents placed there."""
         req = self._msg(wire.HostCollect, run=self.run_id, release=0)
         deadline = time.monotonic() + timeout
+        seen = -1
         while True:
+            seen = self._reachable(host, deadline, seen)
+            if seen is None:  # its token came, its queryable never did
+                raise PlacementError(f"host {host} did not answer within {timeout:g} s")
             repliers = {str(r.replier_id) for r in self.session.get(
                 keys.host_request(host), payload=req, timeout=max(0.1, min(2.0, deadline - time.monotonic())),
                 consolidation=zenoh.ConsolidationMode.NONE)}
@@ -246,9 +285,8 @@ class Hosts:
                 raise PlacementError(_twins(host, len(repliers)))
             if repliers:
                 return
-            if time.monotonic() > deadline:  # its token came, its queryable never did
+            if time.monotonic() > deadline:
                 raise PlacementError(f"host {host} did not answer within {timeout:g} s")
-            time.sleep(0.1)
 
     def start(self, agent: int, restart: int = 0) -> RemoteProc:
         host = self.where[agent]

@@ -89,6 +89,16 @@ class _Declared:
         pass
 
 
+class _Querier(_Declared):
+    """A querier whose key has a queryable: its matching listener says so when declared, as zenoh's does."""
+
+    matching_status = types.SimpleNamespace(matching=True)
+
+    def declare_matching_listener(self, callback):
+        callback(self.matching_status)
+        return _Declared()
+
+
 class _FakeSession:
     """Enough of a zenoh session for `Hosts`: every request is answered by `repliers`."""
 
@@ -103,6 +113,9 @@ class _FakeSession:
 
     def declare_subscriber(self, key, handler, history=False):
         return _Declared()
+
+    def declare_querier(self, key):
+        return _Querier()
 
     def get(self, key, payload, timeout, consolidation):
         return [types.SimpleNamespace(replier_id=r, ok=None, err=types.SimpleNamespace(
