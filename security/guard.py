@@ -19,10 +19,15 @@ stream and drops the session at once). What is allowed:
 
 A closed client reconnects at once (zenoh clients retry), and is closed again; the
 router's `max_sessions` holds the quotas and room for those (`bus.access.max_sessions`).
+
+A link the guard could not check (an error of its own) is logged with its traceback and
+counted: `closed["errors"]`, in summary.json's `sessions_closed` next to the sessions it
+closed; the guard goes on with the next link.
 """
 
 from __future__ import annotations
 
+import logging
 import os
 import queue
 import socket
@@ -34,6 +39,8 @@ import zenoh
 from formation_swarm.bus.access import UNIX_LINK
 
 _PEERCRED = struct.Struct("3i")  # struct ucred: pid, uid, gid
+
+log = logging.getLogger("formation.guard")
 
 
 def _address(locator: str) -> tuple[str, int] | None:
@@ -67,7 +74,8 @@ def _sockets():
 class SessionGuard:
     def __init__(self, router: zenoh.Session, unix_path: str | None, fork_server: int, zids: dict[str, str]):
         self.unix_path, self.fork_server, self.zids = unix_path, fork_server, zids
-        self.closed = {"unix": 0, "zid": 0}  # sessions closed, by rule (summary.json `sessions_closed`)
+        # Sessions closed, by rule, and links it could not check (summary.json `sessions_closed`).
+        self.closed = {"unix": 0, "zid": 0, "errors": 0}
         self.known: dict[int, int] = {}  # pid -> inode of the one unix socket it may hold
         self.events: queue.Queue = queue.Queue()
         self.thread = threading.Thread(target=self._run, name="session-guard", daemon=True)
@@ -86,8 +94,10 @@ class SessionGuard:
                 return
             try:
                 self.check(*item)
-            except Exception:  # never let the guard end the launcher
-                pass
+            except Exception:  # never let the guard end the launcher, nor fail without a word
+                self.closed["errors"] += 1
+                log.warning("session guard: could not check the link of zid %s (%s -> %s); "
+                            "its session stays open", *item, exc_info=True)
 
     def check(self, zid: str, src: str, dst: str) -> None:
         if src.startswith(UNIX_LINK + "/"):
