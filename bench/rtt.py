@@ -37,6 +37,7 @@ from formation_swarm.bus import access, keys, wire
 from formation_swarm.bus.session import (
     add_connect_arg,
     client_config_from_args,
+    client_env,
     free_tcp_endpoint,
     publisher,
     router_config,
@@ -215,12 +216,12 @@ def fanout(scenario_path: Path, folder: Path, agents: list[int] | None = None, r
                     [*cmd, "world", *common(access.WORLD), "--scenario", str(scenario_path),
                      "--agents", *map(str, agents), "--rounds", str(rounds), "--warmup", str(warmup),
                      "--max-seconds", str(max_seconds), "--startup-timeout", str(startup_timeout)],
-                    cwd=ROOT, stdout=subprocess.PIPE, text=True)
+                    cwd=ROOT, stdout=subprocess.PIPE, text=True, env=client_env())
                 procs.append(sender)
                 for i in agents:
                     procs.append(subprocess.Popen(
                         [*cmd, "agent", *common(access.agent_user(i)), "--agent", str(i), "--dim", str(sc.run.dim)],
-                        cwd=ROOT))
+                        cwd=ROOT, env=client_env()))
                 out, _ = sender.communicate(timeout=startup_timeout + max_seconds + (warmup + 10) * REPLY_TIMEOUT)
             finally:
                 for p in procs:

@@ -42,6 +42,7 @@ import setproctitle
 
 from formation_swarm.bus.access import open_file
 from formation_swarm.bus.lifecycle import die_with_launcher
+from formation_swarm.bus.session import client_env  # the children open zenoh clients
 from formation_swarm.rundir.folder import RUN_UMASK
 from formation_swarm.scenario import registry as laws
 
@@ -109,7 +110,7 @@ class ForkServer:
         self.proc = subprocess.Popen(
             [sys.executable, "-P", "-m", "formation_swarm.hosts.forkserver", str(theirs.fileno()), str(os.getpid()), *preload],
             pass_fds=[theirs.fileno()], stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
-            start_new_session=True, env={**os.environ, **SERVER_ENV},  # a Ctrl-C reaches the launcher only
+            start_new_session=True, env=client_env({**os.environ, **SERVER_ENV}),  # a Ctrl-C reaches the launcher only
             umask=RUN_UMASK)  # its children's files: a run's, whenever the server was started
         theirs.close()
         self.pid = self.proc.pid  # the children's parent: their --launcher-pid

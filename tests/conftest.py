@@ -53,7 +53,7 @@ def kill_run(run_dir: Path) -> None:
     marks = [(pid, run_id.encode()) for pid in run_pids(run_dir).values()]
     marks += [(pid, b"rerun") for pid in info.get("live_processes", {}).values()]
     if info.get("fork_server"):
-        marks.append((info["fork_server"], b"launcher.spawn"))
+        marks.append((info["fork_server"], b"hosts.forkserver"))
     for pid, mark in marks:
         try:
             cmdline = Path(f"/proc/{pid}/cmdline").read_bytes()

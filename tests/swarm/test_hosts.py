@@ -106,7 +106,7 @@ def _only_daemons_left(net: Net) -> dict[str, list[int]]:
     (hosts/forkserver.py), which live as long as their daemon."""
     daemons = {d.proc.pid for d in net.daemons.values()}
     daemons |= {pid for ns in net.ns.values() for pid in net.pids(ns) if _parent(pid) in daemons
-                and b"launcher.spawn" in _cmdline(pid)}
+                and b"hosts.forkserver" in _cmdline(pid)}
     spaces = {"L": net.launcher_ns, **net.ns}
     return {k: p for k, ns in spaces.items() if (p := [x for x in net.pids(ns) if x not in daemons])}
 
