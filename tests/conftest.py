@@ -7,6 +7,9 @@ against the run id so that a reused pid is never hit.
 
 from __future__ import annotations
 
+import ast
+import functools
+import inspect
 import json
 import os
 import signal
@@ -197,3 +200,118 @@ def law_plugins(tmp_path, monkeypatch):
     monkeypatch.undo()
     laws.installed.cache_clear()
     laws.get.cache_clear()
+
+
+
+# --- Lanes ----------------------------------------------------------------------------------
+# Each test gets the markers of its kind here, from where it is and what it uses, so that a
+# test that is moved or added is sorted without a marker of its own. pyproject.toml registers
+# the markers (--strict-markers refuses any other); `pytest -m "not slow"` is the fast lane.
+
+KINDS = {"swarm", "netns", "browser", "ros2"}  # a test of any of these kinds is also `slow`
+FOLDER_KIND = {"swarm": "swarm"}  # tests/<folder>/
+# Fixtures that start a swarm (a `formation run`, or a sweep of them), by name.
+FIXTURE_KIND = {"launcher": "swarm", "readme_run": "swarm", "sweeping": "swarm", "local_sweep": "swarm"}
+# The helper modules whose use (by the test, a fixture of its, or a helper function of the
+# tests that either calls) makes a test of their kind.
+HELPER_KIND = {"tests.netns": "netns", "tests.browser": "browser"}
+# A test in a file that imports one of these (at its top, in a function or by importorskip).
+ROS2_IMPORTS = {"rclpy", "rosbags", "mcap", "mcap_ros2"}
+# A test skipped when one of these is missing (named in its skipif's reason): the headless
+# rerun viewer renders on Mesa's Vulkan software renderer, and chromium is chromium.
+BROWSER_PACKAGES = ("mesa-vulkan-drivers", "chromium")
+# Tests over ~2 s on a 2-core machine that nothing above tells apart, by node id (a
+# parametrized test by its function's), each with its kind besides slow, if it has one.
+# Plain unit tests near 2 s (core's eq. 10 rotation, a sweep spec's expansion) stay fast.
+SLOW = {
+    # experiments.run, the notebook API, runs three swarms (~12 s).
+    "tests/experiments/test_api.py::test_a_run_from_a_file_and_from_a_scenario_object_gives_the_same_arrays": "swarm",
+    # The installed `formation` entry point runs a swarm (and `formation report`; 3-5 s).
+    "tests/launcher/test_run_folder.py::test_a_folder_of_look_alike_packages_cannot_shadow_the_project": "swarm",
+    "tests/launcher/test_run_folder.py::test_the_run_folder_holds_the_resolved_scenario_every_reader_uses": "swarm",
+    # `formation laws check linear` ends with a distributed run of the law (~4 s).
+    "tests/launcher/test_laws.py::test_laws_check_passes_for_the_example_law": "swarm",
+    # Waits out a 1 s --startup-timeout for a host that never answers (~2 s).
+    "tests/launcher/test_placement.py::test_a_host_that_does_not_answer_fails_the_run_naming_it": None,
+}
+
+
+def _helper_kind(obj) -> str | None:
+    """The kind of a helper: tests/netns.py's and tests/browser.py's (the module or a name
+    from it), or the launcher of a `formation run` (run_scenario, Launcher and subclasses)."""
+    if isinstance(obj, type(sys)):
+        return HELPER_KIND.get(obj.__name__)
+    if getattr(obj, "__module__", None) in HELPER_KIND:
+        return HELPER_KIND[obj.__module__]
+    if obj is run_scenario or (isinstance(obj, type) and issubclass(obj, Launcher)):
+        return "swarm"
+    return None
+
+
+def _code_kinds(func, seen: set) -> set[str]:
+    """The kinds of the helpers that `func` names (in its code or the code nested in it),
+    and of those named by the tests' own functions that it calls."""
+    func = getattr(func, "__wrapped__", func)
+    code = getattr(func, "__code__", None)
+    if code is None or code in seen:
+        return set()
+    seen.add(code)
+    names, stack = set(), [code]
+    while stack:
+        c = stack.pop()
+        names.update(c.co_names)
+        stack += [k for k in c.co_consts if hasattr(k, "co_names")]
+    kinds = set()
+    for obj in (func.__globals__[n] for n in names if n in func.__globals__):
+        if (kind := _helper_kind(obj)) is not None:
+            kinds.add(kind)
+        elif inspect.isfunction(obj) and obj.__module__.startswith("tests."):
+            kinds |= _code_kinds(obj, seen)
+    return kinds
+
+
+@functools.cache
+def _imports(path: Path) -> frozenset[str]:
+    """The top-level names of the modules a test file imports anywhere in it, also by
+    pytest.importorskip("NAME")."""
+    out = set()
+    for node in ast.walk(ast.parse(path.read_text(), str(path))):
+        if isinstance(node, ast.Import):
+            out.update(a.name.split(".")[0] for a in node.names)
+        elif isinstance(node, ast.ImportFrom) and node.module and not node.level:
+            out.add(node.module.split(".")[0])
+        elif (isinstance(node, ast.Call) and getattr(node.func, "attr", getattr(node.func, "id", None)) == "importorskip"
+              and node.args and isinstance(node.args[0], ast.Constant)):
+            out.add(str(node.args[0].value).split(".")[0])
+    return frozenset(out)
+
+
+def _kinds(item: pytest.Item) -> set[str]:
+    """The kinds of a collected test, and "slow" if it is slow."""
+    kinds = set()
+    if item.path.is_relative_to(ROOT / "tests") and len(parts := item.path.relative_to(ROOT / "tests").parts) > 1:
+        kinds.add(FOLDER_KIND.get(parts[0]))
+    if item.path.suffix == ".py" and _imports(item.path) & ROS2_IMPORTS:
+        kinds.add("ros2")
+    seen: set = set()
+    kinds |= _code_kinds(getattr(item, "function", None), seen)
+    fixtures = getattr(item, "_fixtureinfo", None)
+    for name, defs in (fixtures.name2fixturedefs.items() if fixtures else ()):
+        kinds.add(FIXTURE_KIND.get(name))
+        for d in defs:
+            kinds |= _code_kinds(d.func, seen)
+    if any(p in str(m.kwargs.get("reason", "")) for m in item.iter_markers("skipif") for p in BROWSER_PACKAGES):
+        kinds.add("browser")
+    name = item.nodeid.split("[")[0]
+    if item.nodeid in SLOW or name in SLOW:
+        kinds |= {"slow", SLOW.get(item.nodeid, SLOW.get(name))}
+    kinds.discard(None)
+    if kinds & KINDS:
+        kinds.add("slow")
+    return kinds
+
+
+def pytest_collection_modifyitems(config, items):
+    for item in items:
+        for kind in sorted(_kinds(item)):
+            item.add_marker(kind)
