@@ -17,6 +17,7 @@ import subprocess
 import sys
 import threading
 import time
+import warnings
 from pathlib import Path
 
 import pytest
@@ -315,3 +316,8 @@ def pytest_collection_modifyitems(config, items):
     for item in items:
         for kind in sorted(_kinds(item)):
             item.add_marker(kind)
+    # A test in SLOW that was moved or renamed would fall into the fast lane unseen.
+    if config.args_source is pytest.Config.ArgsSource.TESTPATHS:
+        stale = SLOW.keys() - {i.nodeid for i in items} - {i.nodeid.split("[")[0] for i in items}
+        if stale:
+            warnings.warn(pytest.PytestWarning(f"tests/conftest.py SLOW names no test: {', '.join(sorted(stale))}"))
