@@ -193,7 +193,10 @@ def test_inside_a_host_an_agents_credentials_act_and_hear_only_as_that_agent(tmp
                                    "--keys", str(authority / "h1.json"), "--work", str(work)],
                                   cwd=ROOT, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
     try:
-        path = variant(SCENARIOS / "paper-fig4.toml", tmp_path / "hosted.toml", duration="2.0")
+        # 3 s: the guard closes the insider's sessions again and again, and zenoh reopens
+        # them; a 2 s run once ended (1 in about 10 in the full suite) before the listener
+        # had heard a thing, which says nothing of what it may hear.
+        path = variant(SCENARIOS / "paper-fig4.toml", tmp_path / "hosted.toml", duration="3.0")
         sc = load(path)
         run_dir = tmp_path / "run"
         lz = launcher(["run", str(path), "--out", str(run_dir), "--listen", link, "--keys",
