@@ -36,15 +36,15 @@ def wilson(k: int, n: int, z: float = Z95) -> tuple[float, float]:
 
 
 def agreements(run_dir: Path, summary: dict) -> int:
-    """Algorithm 1 instances of a run: the summary's `agreement` section when it has one,
-    else the distinct instances the agents' files list."""
+    """Algorithm 1 instances of a run: those of the summary's `agreement` section when it has
+    one (launcher/summarise.py), else the distinct instances the agents' files list."""
     section = summary.get("agreement")
-    if isinstance(section, (list, dict)):
-        return len(section)
+    if isinstance(section, dict) and isinstance(section.get("instances"), list):
+        return len(section["instances"])
     seen = set()
     for f in run_dir.glob("agent_*.json"):
         try:
-            for inst in json.loads(f.read_text()).get("algorithm1", []):
+            for inst in json.loads(f.read_text()).get("algorithm1_instances", []):
                 seen.add(inst.get("instance"))
         except (OSError, ValueError, AttributeError):
             continue

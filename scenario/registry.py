@@ -16,6 +16,7 @@ from types import MappingProxyType
 
 import numpy as np
 
+from formation_swarm.core import laws as core_laws
 from formation_swarm.scenario.fields import ScenarioError, fail
 
 GROUP = "formation_swarm.laws"
@@ -34,7 +35,7 @@ class Law:
 
     @property
     def builtin(self) -> bool:
-        return self.dist == OWN_DISTRIBUTION and self.fn.__module__ == "formation_swarm.core.laws"
+        return self.dist == OWN_DISTRIBUTION and self.fn.__module__ == core_laws.__name__
 
 
 def _dist(ep: importlib.metadata.EntryPoint) -> tuple[str, str]:

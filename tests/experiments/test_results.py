@@ -29,12 +29,28 @@ def test_a_row_takes_the_numbers_out_of_the_summarys_extremes(spec, tmp_path):
         "final_formation_error": 5.3, "convergence_time": None, "wall_time": 12.5, "steps_per_second": 900.0,
         "faults": {"agreement_warnings": {"agent_2": 1, "agent_3": 2}}}))
     for i in (2, 3):
-        (run_dir / f"agent_{i}.json").write_text(json.dumps({"algorithm1": [{"instance": 0}, {"instance": 1}]}))
+        (run_dir / f"agent_{i}.json").write_text(json.dumps({"algorithm1_instances": [{"instance": 0},
+                                                                                      {"instance": 1}]}))
     r = row(spec, PlannedRun("p000-r00", 0, 0, 7, (0.2,), ""), run_dir, None)
     assert r == {"run": "p000-r00", "point": 0, "repeat": 0, "seed": 7, "control.d": 0.2, "status": "unsafe",
                  "min_distance": 0.29, "collisions": 0, "min_obstacle_distance": -0.01, "final_formation_error": 5.3,
                  "convergence_time": None, "agreements": 2, "agreement_warnings": 3, "wall_time": 12.5,
                  "steps_per_second": 900.0, "failure": "agent 3 was inside obstacle 0"}
+
+
+def test_agreements_counts_the_instances_of_the_summarys_agreement_section(spec, tmp_path):
+    """Not the section's keys (six, whatever the run did): its instances, as
+    core.disagreement.summarize writes them."""
+    from formation_swarm.core.disagreement import summarize
+
+    run_dir = tmp_path / "p000-r00"
+    run_dir.mkdir()
+    records = {i: [{"instance": k, "started": i == 1, "ended": k + 30, "value": [2.0, 0.0]} for k in (100, 900, 2000)]
+               for i in (1, 2)}
+    section = summarize((1, 2), records, [], 40, 0.001)
+    assert len(section["instances"]) == 3 and len(section) != 3
+    (run_dir / "summary.json").write_text(json.dumps({"status": "completed", "agreement": section}))
+    assert row(spec, PlannedRun("p000-r00", 0, 0, 7, (0.2,), ""), run_dir, None)["agreements"] == 3
 
 
 def test_a_run_without_a_summary_is_a_failed_row_with_its_reason(spec, tmp_path):
