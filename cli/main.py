@@ -1,12 +1,6 @@
 """`formation`: run a scenario as a distributed swarm, watch, stop and inspect a run,
 check scenario files, export a run; `formation sweep` runs many (the experiments package,
 `python -m formation_swarm.experiments`, started in this process's place).
-
-Exit codes: 0 done; 1 the run failed (the world failed, an agent did not exit) or a
-command could not finish (`stop`: the launcher did not stop in time); 2 a mistake of the
-user's (bad scenario, flag, endpoint or folder, a run that is not running), said in one
-line; 3 `status` of a run that is not running; 130 interrupted (Ctrl-C, SIGTERM,
-`formation stop`).
 """
 
 from __future__ import annotations
@@ -370,6 +364,25 @@ COMMANDS = {
 }
 
 
+# The exit codes, as the README's table has them (tests/cli/test_cli.py keeps the two equal);
+# `formation --help` prints them. summary.json's statuses map onto them (rundir.summary.EXIT_CODE).
+EXIT_CODES: tuple[tuple[int, str], ...] = (
+    (0, 'done: the run completed clean (the faults it survived are listed in the summary), the command did what it was asked; `status`: the run is running'),
+    (1, 'the run failed: the world failed, an agent did not exit, or `--on-overload stop` ended it (status `overloaded`); `fault`: the world did not accept the fault in time; `stop`: the launcher did not stop in time'),
+    (2, "a mistake of the user's, said in one line: a bad scenario, flag or endpoint, a folder that is not a run (no readable `run.json`) or that `--out` may not use (another user's, writable by others, or holding a symlink), a scenario path that no longer exists, a fault or stop sent to a run that is not running, a port that is taken"),
+    (3, '`run`: the run ended but was unsafe (status `unsafe`: a collision, an agent inside an obstacle or a diverged formation, see the summary); `status`: the run is not running (it has finished, or its launcher is gone)'),
+    (4, '`run`: the run ended safely but degraded (status `degraded`: the formation never converged, agents missed step deadlines, an agent died with no fault to kill it or a restarted one never rejoined, or agents held a (σ, θ) no passage implies; `summary.json: degraded` lists why)'),
+    (130, 'interrupted: Ctrl-C, SIGTERM or `formation stop`'),
+)
+
+
+def _exit_codes_help() -> str:
+    import textwrap
+
+    return "exit codes:\n" + "\n".join(textwrap.fill(m.replace("`", ""), 100, initial_indent=f"  {c:<4} ",
+                                                       subsequent_indent=" " * 7) for c, m in EXIT_CODES)
+
+
 def _command_of(argv: list[str]) -> str | None:
     """The subcommand argv names: its first word that is not a flag (the top level's flags
     take no value)."""
@@ -379,7 +392,7 @@ def _command_of(argv: list[str]) -> str | None:
 def parser(command: str | None = None) -> argparse.ArgumentParser:
     """The whole command line; with `command`, only that subcommand's arguments are added
     (each brings its module's imports, and a short command should not pay for all)."""
-    p = argparse.ArgumentParser(prog="formation", description=__doc__,
+    p = argparse.ArgumentParser(prog="formation", description=__doc__, epilog=_exit_codes_help(),
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--version", action=_Version, help="show the installed version and exit")
     # -v/-q before or after the subcommand (a subcommand's flags land in a namespace of their own).

@@ -254,13 +254,24 @@ def test_the_readme_lists_every_subcommand_and_every_exit_code():
         assert f"| `formation {name} " in table, name
     for flag in ("--version", "-v", "-q", "--view", "--serve"):
         assert flag in table, flag
-    codes = {line.split("|")[1].strip() for line in table.splitlines() if line.startswith("| ") and
-             line.split("|")[1].strip().isdigit()}
-    from formation_swarm.rundir.summary import DEGRADED_EXIT
+    rows = tuple((int(line.split("|")[1]), line.split("|", 2)[2].rstrip().removesuffix("|").strip())
+                 for line in table.splitlines() if line.startswith("| ") and line.split("|")[1].strip().isdigit())
+    from formation_swarm.cli.main import EXIT_CODES
+    from formation_swarm.rundir.summary import DEGRADED_EXIT, EXIT_CODE
 
-    assert codes == {"0", "1", "2", "3", str(DEGRADED_EXIT), "130"}
-    row = next(line for line in table.splitlines() if line.startswith(f"| {DEGRADED_EXIT} |"))
-    assert "`degraded`" in row, row
+    assert rows == EXIT_CODES  # the one table: `formation --help` prints the README's
+    assert set(EXIT_CODE.values()) <= {c for c, _ in rows}
+    assert "`degraded`" in dict(rows)[DEGRADED_EXIT] and "`unsafe`" in dict(rows)[3]
+
+
+def test_help_lists_every_exit_code_of_the_table(capsys):
+    from formation_swarm.cli.main import EXIT_CODES
+
+    with pytest.raises(SystemExit):
+        main(["--help"])
+    out = " ".join(capsys.readouterr().out.split())
+    for code, meaning in EXIT_CODES:
+        assert f"{code} {' '.join(meaning.replace('`', '').split())}" in out, code
 
 
 def test_view_opens_the_stream_of_a_running_run_and_the_files_of_a_finished_one(tmp_path, capsys):
