@@ -141,7 +141,7 @@ class LaunchOptions:
     tls_keys: Path | None = None  # this host's TLS bundle (`formation keys`)
     places: dict[str, tuple[int, ...]] | None = None  # {host: agent ids} on `formation host` daemons
     ros2: bool = False  # a ROS 2 bridge joins the run (`formation bridge ros2`), DIR/bridge.log
-    stream: TextIO = sys.stderr  # progress and the summary's lines
+    stream: TextIO | None = None  # progress and the summary's lines (default: sys.stderr when the run starts)
 
 
 def launch(scenario, run_dir: Path, options: LaunchOptions = LaunchOptions(), spawner: ForkServer | None = None) -> int:
@@ -174,7 +174,7 @@ class Run:
     def __init__(self, sc, run_dir: Path, options: LaunchOptions, spawner: ForkServer):
         self.sc, self.run_dir, self.options, self.spawner = sc, run_dir, options, spawner
         self.opts = options.run
-        self.stream = options.stream
+        self.stream = options.stream or sys.stderr
         self.listen = list(options.listen) or [free_tcp_endpoint()]
         self.run_id = uuid.uuid4().hex
         self.t_launch = time.time()

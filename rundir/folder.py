@@ -24,6 +24,8 @@ PROGRESS_FILE = ".progress"  # the world's latest progress as JSON (rundir/progr
 SCENARIO_FILE = "scenario.toml"  # the resolved scenario in the run folder, which every process loads
 PROGRAM = "formation-swarm"
 ACCESS_FILE = "access.json"  # the run's access rules (no secret), for the curious and for tests
+REPORT_DIR = "report"  # `formation report` writes its files here (tools/report.py)
+REPORT_FILES = ("overview.png", "metrics.txt")
 RUN_UMASK = 0o027  # a run's files (its children's and rerun's too): only the user writes, only its group reads
 
 
@@ -227,6 +229,16 @@ def prepare_out(run_dir: Path) -> None:
         f = run_dir / name
         if name == f.name and name not in (".", "..") and f.is_file():
             f.unlink()
+    # The earlier run's report is of the earlier run: its files go, and its folder if that
+    # leaves it empty (a file of the user's there is kept, as anywhere else).
+    report = run_dir / REPORT_DIR
+    if report.is_dir() and not report.is_symlink():
+        for name in REPORT_FILES:
+            f = report / name
+            if f.is_file() and not f.is_symlink():
+                f.unlink()
+        if not any(report.iterdir()):
+            report.rmdir()
 
 
 def launcher_identity() -> dict:

@@ -15,6 +15,7 @@ from matplotlib.patches import Circle
 
 from formation_swarm.core.kinematics import obstacle_distance_rows, obstacles_at
 from formation_swarm.recording.read import read_scalars, read_trajectories
+from formation_swarm.rundir.folder import REPORT_DIR, REPORT_FILES
 from formation_swarm.rundir.summary import read_summary
 
 DPI = 110
@@ -33,11 +34,11 @@ class Overview(NamedTuple):
 def report(run_dir: Path, scenario) -> list[Path]:
     """Write DIR/report/overview.png and DIR/report/metrics.txt; returns the paths."""
     run_dir = Path(run_dir)
-    out = run_dir / "report"
+    out = run_dir / REPORT_DIR
     out.mkdir(exist_ok=True)
     sc = scenario
     fig, tr, dist, err, summary = overview(run_dir, sc)
-    png = out / "overview.png"
+    png = out / REPORT_FILES[0]
     fig.savefig(png, dpi=DPI)
     return [png, _metrics_table(out, sc, tr, dist, err, summary)]
 
@@ -177,6 +178,6 @@ def _metrics_table(out: Path, sc, tr, dist: np.ndarray, err: np.ndarray, summary
     if summary.get("inside_obstacle"):
         rows.append(("steps with an agent inside an obstacle", f"{summary['inside_obstacle']['steps']}"))
     width = max(len(a) for a, _ in rows)
-    txt = out / "metrics.txt"
+    txt = out / REPORT_FILES[1]
     txt.write_text("".join(f"{a:<{width}}  {b}\n" for a, b in rows))
     return txt

@@ -62,6 +62,29 @@ def test_an_earlier_run_loses_only_the_files_its_run_json_lists(tmp_path):
     _assert_user_files_intact(out)
 
 
+def test_an_earlier_runs_report_goes_with_it_and_a_file_of_the_users_there_stays(tmp_path):
+    """A re-run into runs/<name> does not keep the old run's `formation report` beside the
+    new recording."""
+    for keep_mine in (False, True):
+        out = tmp_path / f"run-{keep_mine}"
+        _user_files(out)
+        (out / "recording.rrd").write_text("from the earlier run")
+        (out / "report").mkdir()
+        for name in ("overview.png", "metrics.txt"):
+            (out / "report" / name).write_text("of the earlier run")
+        if keep_mine:
+            (out / "report" / "my-notes.txt").write_text("mine")
+        (out / "run.json").write_text(json.dumps({"run_id": "r", "router": ["tcp/127.0.0.1:1"], "scenario_path": "x",
+                                                  "launcher_pid": _dead_pid(), "processes": {},
+                                                  "files": ["recording.rrd", "run.json"]}))
+        prepare_out(out)
+        _assert_user_files_intact(out)
+        if keep_mine:
+            assert sorted(p.name for p in (out / "report").iterdir()) == ["my-notes.txt"]
+        else:
+            assert sorted(p.name for p in out.iterdir()) == sorted(USER_FILES)
+
+
 def test_a_run_json_from_before_the_file_list_loses_its_processes_files_only(tmp_path):
     out = tmp_path / "run"
     _user_files(out)
