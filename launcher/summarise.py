@@ -16,6 +16,7 @@ from formation_swarm import recording
 from formation_swarm.core.disagreement import summarize as agreement_summary
 from formation_swarm.rundir.summary import SUMMARY_FILE, Status
 from formation_swarm.rundir.verdict import entered_band, stiffness_summary
+from formation_swarm.tools.view import view_hint
 
 
 def merge(run_dir: Path, stream: TextIO) -> dict:
@@ -245,7 +246,7 @@ def print_summary(s: dict, run_dir: Path, stream: TextIO) -> None:
              + (", to the end" if worst["to"] is None else "") + ")" if worst else "")
           + f"; bound {a['bound_steps']} steps\n")
     if s["recording"]:
-        w(f"  recording: {run_dir / s['recording']}   (view: rerun {run_dir / s['recording']})\n")
+        w(f"  recording: {run_dir / s['recording']}   (view: {view_hint(run_dir)})\n")
     else:
         w(f"  recording: merge failed, per-process files are in {run_dir}\n")
     w(f"  summary:   {run_dir / SUMMARY_FILE}\n")

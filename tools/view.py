@@ -54,6 +54,15 @@ def has_display(env=os.environ) -> bool:
     return sys.platform != "linux" or any(env.get(k) for k in ("DISPLAY", "WAYLAND_DISPLAY", "WAYLAND_SOCKET"))
 
 
+def view_hint(run_dir: Path, env=os.environ) -> str:
+    """How to look at a finished run from here: the viewer where there is a display, else
+    the commands that need none."""
+    if has_display(env):
+        return f"formation view {run_dir}"
+    return (f"no display here: formation view {run_dir} --screenshot {Path(run_dir) / 'view.png'}, "
+            f"or formation view {run_dir} on a machine with one")
+
+
 def view(run_dir: Path, viewer_args: list[str] = ()) -> int:
     """Become the viewer (exec): a signal to this process reaches the viewer itself, and no
     viewer is left behind when this process is stopped."""

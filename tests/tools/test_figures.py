@@ -12,3 +12,4 @@ def test_drawing_modules_leave_the_callers_matplotlib_backend_alone():
     out = subprocess.run([sys.executable, "-P", "-c", code], capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr
     assert out.stdout.split() == ["svg", "False"], out.stdout
+
