@@ -117,9 +117,16 @@ def screenshot(run_dir: Path, out: Path, at: float | None = None, timeout: float
     return out
 
 
+NO_ADAPTER = ("no graphics adapter for the headless viewer (it renders with Vulkan): install a Vulkan "
+              "driver, e.g. Debian's mesa-vulkan-drivers for a software one")
+
+
 def _viewer_failed(viewer: subprocess.Popen, log, what: str) -> UserError:
     log.seek(0)
-    tail = log.read().decode(errors="replace").strip().splitlines()[-1:] or ["no output"]
+    lines = log.read().decode(errors="replace").strip().splitlines()
+    if any("No graphics adapter" in line or "no suitable adapter" in line.lower() for line in lines):
+        return UserError(NO_ADAPTER)  # the viewer's last line is only where to report bugs
+    tail = lines[-1:] or ["no output"]
     return UserError(f"the headless viewer {what}: {tail[0][-300:]}")
 
 
