@@ -69,7 +69,16 @@ def _run(a: argparse.Namespace, spawner) -> int:
         raise UserError(str(exc)) from None
     if warning:
         sys.stderr.write(warning)
-    sc = at_rate(load(a.scenario), opts.rate)  # the stiffness check: in the summary, printed if the run met it
+    sc = load(a.scenario)
+    if a.sets:
+        from formation_swarm.scenario.paths import parse_assignment, with_fields
+
+        try:
+            assignments = [parse_assignment(x) for x in a.sets]
+        except ValueError as exc:
+            raise UserError(f"--set: {exc}") from None
+        sc = with_fields(sc, assignments)  # ScenarioError (exit 2) naming the field
+    sc = at_rate(sc, opts.rate)  # the stiffness check: in the summary, printed if the run met it
     if sc.world.kind == "ros2" and opts.mode != "realtime":  # robots cannot wait for a lockstep
         raise UserError(f"{a.scenario}: [world] kind = \"ros2\" runs in real time only: add --mode realtime")
     try:
@@ -239,6 +248,10 @@ def _run_args(r: argparse.ArgumentParser) -> None:
 
     r.add_argument("scenario", type=Path, help="scenario TOML file")
     r.add_argument("--out", type=Path, help="run folder (default: runs/<scenario name>)")
+    r.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE", dest="sets",
+                   help="change one field of the scenario for this run, by the sweep's dotted path (control.d=0.3, "
+                        "agent[2].start=[0.5, 1.0], control.law=eq6; VALUE as in TOML); repeatable; the run "
+                        "folder's scenario.toml holds the result")
     r.add_argument("--listen", action="append", metavar="ENDPOINT",
                    help="endpoint of the launcher's zenoh router (default: tcp/127.0.0.1:<free port>)")
     r.add_argument("--connect", action="append", metavar="ENDPOINT",

@@ -11,6 +11,9 @@ samples = 20             # only with `uniform` axes: points drawn at random
 field = "control.d"      # a dotted path into the scenario's tables
 values = [0.3, 0.45]     # a grid axis; or `uniform = [lo, hi]`, drawn `samples` times
 
+[set]
+"control.eps" = 0.05     # fields set alike in every run (dotted paths, as the axes')
+
 [jitter]
 start = 0.02             # every agent but the leader starts within ±0.02 m per coordinate
 ```
@@ -26,7 +29,6 @@ from __future__ import annotations
 import hashlib
 import itertools
 import json
-import re
 import tomllib
 from dataclasses import dataclass
 from pathlib import Path
@@ -34,10 +36,10 @@ from typing import Any
 
 import numpy as np
 
-from formation_swarm.scenario import ScenarioError, loads
+from formation_swarm.scenario import ScenarioError, loads, paths
 from formation_swarm.scenario.files import tables_to_toml, to_tables
+from formation_swarm.scenario.paths import plain as _plain, set_field
 
-_STEP = re.compile(r"([A-Za-z_][A-Za-z0-9_]*)((?:\[\d+\])*)")
 SAMPLE_KEY = 0x5A  # spawn key of the generator that draws the `uniform` axes' samples
 
 
@@ -73,6 +75,7 @@ class Spec:
     samples: int | None
     text: str
     scenario_text: str
+    sets: tuple[tuple[str, tuple[str | int, ...], Any], ...] = ()  # [set]: (field, path, value) for every run
 
     @property
     def sha256(self) -> str:
@@ -84,63 +87,11 @@ class Spec:
 
 
 def parse_path(field: Any, where: str) -> tuple[str | int, ...]:
-    """`fault[0].probability` -> ("fault", 0, "probability")."""
-    if not isinstance(field, str) or not field:
-        raise SpecError(f"{where}: field: expected a dotted path such as \"control.d\", got {field!r}")
-    out: list[str | int] = []
-    for part in field.split("."):
-        m = _STEP.fullmatch(part)
-        if not m:
-            raise SpecError(f"{where}: field {field!r}: {part!r} is not a name with optional [index]es")
-        out.append(m.group(1))
-        out += [int(k) for k in re.findall(r"\[(\d+)\]", m.group(2))]
-    return tuple(out)
-
-
-def _show(path: tuple[str | int, ...], upto: int) -> str:
-    s = ""
-    for step in path[:upto]:
-        s += f"[{step}]" if isinstance(step, int) else (f".{step}" if s else step)
-    return s
-
-
-def set_field(tables: dict, path: tuple[str | int, ...], value: Any) -> None:
-    """Set a field of the scenario's tables in place; ValueError naming what is missing.
-    A new key in an existing table is set: the scenario model then refuses it if unknown."""
-    cur: Any = tables
-    for k, step in enumerate(path[:-1]):
-        here = _show(path, k + 1)
-        if isinstance(step, int):
-            if not isinstance(cur, list):
-                raise ValueError(f"{_show(path, k)} is not an array of tables")
-            if step >= len(cur):
-                raise ValueError(f"the scenario has no {here} (it has {len(cur)} [[{_show(path, k)}]] tables)")
-        elif not isinstance(cur, dict) or step not in cur:
-            raise ValueError(f"the scenario has no table {here}")
-        cur = cur[step]
-    last = path[-1]
-    if isinstance(last, int):
-        if not isinstance(cur, list) or last >= len(cur):
-            raise ValueError(f"the scenario has no {_show(path, len(path))}")
-        if isinstance(cur[last], dict):
-            raise ValueError(f"{_show(path, len(path))} is a table, not a field")
-        cur[last] = value
-        return
-    if not isinstance(cur, dict):
-        raise ValueError(f"{_show(path, len(path) - 1)} is not a table")
-    if isinstance(cur.get(last), (dict, list)) and (isinstance(cur.get(last), dict) or
-                                                    (cur[last] and isinstance(cur[last][0], dict))):
-        raise ValueError(f"{_show(path, len(path))} is a table, not a field")
-    cur[last] = value
-
-
-def _plain(v: Any) -> Any:
-    """tuples as lists (what tomllib gives), so that tables round-trip through the model."""
-    if isinstance(v, dict):
-        return {k: _plain(x) for k, x in v.items()}
-    if isinstance(v, (list, tuple)):
-        return [_plain(x) for x in v]
-    return v
+    """`fault[0].probability` -> ("fault", 0, "probability"); SpecError naming `where`."""
+    try:
+        return paths.parse_path(field)
+    except ValueError as exc:
+        raise SpecError(f"{where}: {exc}") from None
 
 
 def _keys(t: Any, where: str, required: set[str], optional: set[str]) -> dict:
@@ -173,7 +124,7 @@ def _parse(path: Path, text: str) -> Spec:
         raw = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise SpecError(f"TOML syntax error: {exc}") from None
-    _keys(raw, "<top>", {"sweep"}, {"axis", "jitter"})
+    _keys(raw, "<top>", {"sweep"}, {"axis", "jitter", "set"})
     sw = _keys(raw["sweep"], "sweep", {"scenario"}, {"repeats", "samples"})
     if not isinstance(sw["scenario"], str):
         raise SpecError(f"sweep.scenario: expected a path, got {sw['scenario']!r}")
@@ -217,6 +168,13 @@ def _parse(path: Path, text: str) -> Spec:
         raise SpecError("sweep.samples: missing (an axis is uniform: how many points to draw)")
     if samples is not None and not sampled:
         raise SpecError("sweep.samples: no axis is uniform")
+    set_table = raw.get("set", {})
+    if not isinstance(set_table, dict):
+        raise SpecError("set: expected a table of field = value")
+    sets = tuple((f, parse_path(f, f"set {f}"), v) for f, v in paths.flatten(set_table))
+    for f, _, _ in sets:
+        if f in fields:
+            raise SpecError(f"set {f}: also an axis; give it in one place")
     jt = _keys(raw.get("jitter", {}), "jitter", set(), {"start"})
     jitter = jt.get("start", 0.0)
     if isinstance(jitter, bool) or not isinstance(jitter, (int, float)) or not jitter >= 0:
@@ -228,7 +186,7 @@ def _parse(path: Path, text: str) -> Spec:
     except OSError as exc:
         raise SpecError(f"sweep.scenario: {scenario_path}: cannot read: {exc.strerror}") from None
     return Spec(path=path, scenario_path=scenario_path, repeats=repeats, axes=tuple(axes),
-                jitter_start=float(jitter), samples=samples, text=text, scenario_text=scenario_text)
+                jitter_start=float(jitter), samples=samples, text=text, scenario_text=scenario_text, sets=sets)
 
 
 def _error(exc: ScenarioError, source: str) -> str:
@@ -241,7 +199,13 @@ def _base(spec: Spec) -> dict:
         sc = loads(spec.scenario_text, str(spec.scenario_path))
     except ScenarioError as exc:
         raise SpecError(f"{spec.path}: sweep.scenario: {exc}") from None
-    return _plain(to_tables(sc))
+    tables = _plain(to_tables(sc))
+    for field, path, value in spec.sets:  # the fixed overrides, under every run's axes
+        try:
+            set_field(tables, path, _plain(value))
+        except ValueError as exc:
+            raise SpecError(f"{spec.path}: set {field}: {exc}") from None
+    return tables
 
 
 def _with(base: dict, spec: Spec, axes: tuple[Axis, ...], values: tuple) -> dict:
@@ -303,6 +267,8 @@ def jitter_starts(tables: dict, seed: int, start: float) -> None:
 def expand(spec: Spec) -> list[PlannedRun]:
     """Every run of the spec, each scenario validated; SpecError at the first bad one."""
     base = _base(spec)
+    if spec.sets:  # refused here, naming them, rather than at the first point
+        _check(base, spec, "set " + ", ".join(f for f, _, _ in spec.sets))
     for ax in spec.axes:  # each value on its own first, so that the error names its axis
         for v in (ax.values if ax.uniform is None else ax.uniform):
             _check(_with(base, spec, (ax,), (v,)), spec, f"axis {ax.field} = {json.dumps(v)}")

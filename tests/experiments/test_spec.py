@@ -98,3 +98,22 @@ def test_the_shipped_sweep_specs_expand_into_valid_scenarios(path):
     for r in runs:
         sc = loads(r.text, r.name)
         assert sc.run.seed == r.seed
+
+
+def test_a_set_table_changes_every_run_and_is_refused_naming_its_field(tmp_path, capsys):
+    spec = load_spec(_spec(tmp_path, '[[axis]]\nfield = "control.d"\nvalues = [0.4, 0.5]\n\n'
+                                     '[set]\n"control.eps" = 0.07\nagent = {}\n[set.scenario]\nduration = 0.5\n'))
+    runs = expand(spec)
+    assert len(runs) == 2
+    for r in runs:
+        sc = loads(r.text, r.name)
+        assert sc.control.eps == 0.07 and sc.run.duration == 0.5
+    assert [loads(r.text, r.name).control.d for r in runs] == [0.4, 0.5]
+    for body, message in (('[set]\n"control.eps" = -1.0\n', r"set control\.eps: control\.eps: must be positive"),
+                          ('[set]\n"control.epz" = 1.0\n', r"set control\.epz: control\.epz: unknown key"),
+                          ('[[axis]]\nfield = "control.d"\nvalues = [0.4]\n[set]\n"control.d" = 0.3\n',
+                           r"set control\.d: also an axis")):
+        path = _spec(tmp_path, body)
+        assert main([str(path), "--out", str(tmp_path / "out")]) == 2
+        err = capsys.readouterr().err
+        assert len(err.strip().splitlines()) == 1 and re.search(message, err), err
