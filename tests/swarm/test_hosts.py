@@ -264,7 +264,8 @@ def test_sigterm_on_a_host_daemon_stops_its_agents_and_the_run_goes_on(tmp_path,
     assert not hosts.pids(hosts.ns["b"])
     wait_until(lambda: "agent 5 died" in _read(run_dir / "world.log") or lz.proc.poll() is not None, 30,
                "the world to see host b's agents go")
-    assert lz.proc.poll() is None  # the run goes on without them
+    if lz.proc.poll() is not None:  # the run goes on without them
+        pytest.fail(f"the launcher exited with {lz.proc.returncode}: {lz.wait(10).stderr[-3000:]}")
     lz.proc.send_signal(signal.SIGINT)
     out = lz.wait(120)
     assert out.returncode == 130, out.stderr[-3000:]
