@@ -198,3 +198,13 @@ def test_rclpy_is_imported_only_where_it_is_used():
     users = {str(f.relative_to(ROOT)) for pkg in _packages() if LAYER[pkg] < LAYER["launcher"]
              for f in (ROOT / pkg).rglob("*.py") if "rclpy" in _imports(f)}
     assert users <= ROS2_USERS_BELOW_THE_LAUNCHER, users
+
+
+def test_no_room_holds_more_than_a_fifth_of_the_code():
+    """A room that grows past a fifth of the package's lines holds more than one job (the
+    launcher held 26 % before it was cut along its seams)."""
+    lines = {pkg: sum(len(f.read_text().splitlines()) for f in (ROOT / pkg).rglob("*.py"))
+             for pkg in _packages() if pkg != "bench"}
+    total = sum(lines.values())
+    big = {pkg: f"{100 * n / total:.0f} %" for pkg, n in lines.items() if n > 0.2 * total}
+    assert not big, big
