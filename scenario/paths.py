@@ -109,7 +109,7 @@ def with_fields(sc, assignments: list[tuple[str, Any]], where: str = "--set"):
 def flatten(table: dict, prefix: str = "") -> list[tuple[str, Any]]:
     """A sweep spec's `[set]` table as (dotted path, value) pairs: `"control.d" = 0.3` and
     `[set.control] d = 0.3` say the same."""
-    out = []
+    out: list[tuple[str, Any]] = []
     for k, v in table.items():
         path = f"{prefix}.{k}" if prefix else k
         out += flatten(v, path) if isinstance(v, dict) else [(path, v)]
