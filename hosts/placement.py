@@ -33,6 +33,8 @@ REQUEST_TIMEOUT = 10.0  # s for a host to answer a start or a signal
 COLLECT_TIMEOUT = 120.0  # s for a host to send a run's files
 EXIT_WAIT = 15.0  # s `wait()` without a timeout waits for a host's exit report
 STOP_LOOK = 0.05  # s between looks at the launcher's stop flag while it waits for hosts
+RETRY = 0.1  # s before a request that found no queryable, though the bus reports one, is sent again
+ASK_ANYWAY = 1.0  # s between requests to a host whose queryable the bus has not reported
 FILE_NAME = re.compile(r"agent[-_]\d+(\.r\d+)?\.(rrd|json|log)")  # what a host may write into the run folder
 
 
@@ -173,14 +175,21 @@ class Hosts:
             self.changed.notify_all()
 
     def _reachable(self, host: str, deadline: float, seen: int = -1) -> int | None:
-        """Until the bus reports a queryable of `host` (after `seen`, the count of reports
-        when the last request found none), or the host is lost: the count of reports then,
-        None at `deadline` or when the host is lost."""
+        """Until the bus reports a queryable of `host`, or the host is lost: the count of
+        reports then, None at `deadline` or when the host is lost. After a request that
+        found none (`seen`, the count then) it waits for the next report, but at most
+        RETRY s while the bus still says matched: the match is this router's view, and a
+        query routed over a link that is still coming up can find nobody with no new report
+        to follow (seen in a loaded CI run: a TLS host's request waited out its 30 s)."""
         with self.lock:
-            ok = self.changed.wait_for(
-                lambda: host in self.lost or (self.matched[host] and self.matches[host] != seen),
-                timeout=max(0.0, deadline - time.monotonic()))
-            return self.matches[host] if ok and host not in self.lost else None
+            if self.matched[host] and self.matches[host] == seen:
+                self.changed.wait_for(lambda: host in self.lost or self.matches[host] != seen,
+                                      timeout=max(0.0, min(RETRY, deadline - time.monotonic())))
+            # And without a report, a request still goes every ASK_ANYWAY s: the report is
+            # a hint, the reply is the answer.
+            self.changed.wait_for(lambda: host in self.lost or self.matched[host],
+                                  timeout=max(0.0, min(ASK_ANYWAY, deadline - time.monotonic())))
+            return self.matches[host] if host not in self.lost and time.monotonic() < deadline else None
 
     def _on_exit(self, sample: zenoh.Sample) -> None:
         try:
@@ -206,9 +215,9 @@ class Hosts:
 
         A request that finds no queryable returns at once with no reply: right after the
         routers link up, a host's token can arrive before its queryable. So a request waits
-        until the bus reports the host's queryable (its querier's matching status), and an
-        empty answer waits for the next report, until `timeout`; every request is
-        idempotent on the host.
+        until the bus reports the host's queryable (its querier's matching status; or
+        ASK_ANYWAY s), and an empty answer waits for the next report (or RETRY s), until
+        `timeout`; every request is idempotent on the host.
         """
         deadline = time.monotonic() + timeout
         seen = -1
