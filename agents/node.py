@@ -62,13 +62,16 @@ class Agent(AgreementRounds):
         self.seq = 0
         self.lock = threading.RLock()  # guards everything below (zenoh callbacks run on their threads)
         # Algorithm 1 as message rounds; what neighbours send is kept within a window of
-        # this agent's step (`protocol.window`), and a pair no passage implies is refused.
+        # this agent's step (`protocol.window`) and within the bounds that need no map.
         self.window = window(mode, p.dt, p.rounds, max_age)
         self.horizon = -1  # the newest step of the world's sensing heard
         self.consensus = MaxConsensus(agent_id, p.comm, p.rounds, self._send_round, window=self.window,
-                                      allowed=scenario.agreement_pairs.allows, on_drop=self._refused)
+                                      sigma_max=p.rule.sigma_max, tolerate=p.rule.tolerate,
+                                      on_drop=self._refused, on_discard=self._discarded)
         self.round_began = 0.0  # wall time the current round started (for ROUND_TIMEOUT)
-        self.proposal: tuple[int, tuple[float, float]] = (-1, (1.0, 0.0))  # (step, (σ_i, θ_i))
+        # (step, (σ_i, θ_i), its noise margin): the proposal of the last step it answered
+        self.proposal: tuple[int, tuple[float, float], tuple[float, float]] = (-1, (1.0, 0.0), (0.0, 0.0))
+        self.discards: dict[int, int] = {}  # F >= 1: values of each neighbour the trimmed max discarded
         self.agreed_at = -1  # the step it had answered when its last instance ended
         self.deferred: list[wire.Sensing] = []  # sensing that waits for an agreement to end
         self.withheld: tuple[bytes, int] | None = None  # a command (and its step) held back so the world waits ...
@@ -152,6 +155,15 @@ class Agent(AgreementRounds):
     def _refused(self, j: int, kind: str, why: str) -> None:
         """A round value Algorithm 1 would not keep (`MaxConsensus.receive`): counted."""
         self.bad.drop(keys.round_(self.run_id, j), wire.WireError(kind, why), keys.sender_name(j))
+
+    def _discarded(self, j: int, why: str) -> None:
+        """F >= 1: a value of neighbour j that the trimmed max did not take (a liar's, or an
+        honest one too few others hold yet): counted, the first of each sender logged."""
+        self.discards[j] = self.discards.get(j, 0) + 1
+        if self.discards[j] == 1:
+            text = f"{self.name}: discarded a value of agent {j}: {why}; further ones are only counted"
+            log.warning("%s", text)
+            self.rec.text(max(self.last_step, 0), text, level="WARN")
 
     def _guarded(self, work, *args) -> None:
         with self.lock:
@@ -241,7 +253,7 @@ class Agent(AgreementRounds):
         self.seq += 1
         cmd = wire.encode_command(self.name, self.seq, msg.t, msg.step, out.terms.v, *self.state.agreed,
                                   int(out.terms.omega))
-        self.proposal = (msg.step, out.proposal)
+        self.proposal = (msg.step, out.proposal, out.margin)
         if out.start_agreement:
             self.holds.add("agreement")
             self.instances.setdefault(msg.step, {"instance": msg.step})["started"] = True
@@ -382,7 +394,8 @@ class Agent(AgreementRounds):
              "last_step": self.last_step,
              "agreement_warnings": self.disagreements, "algorithm1": self.a1_timing,
              "algorithm1_instances": [self.instances[k] for k in sorted(self.instances)],
-             "stale_sensing": self.stale_sensing, "law_failure": self.law_failure}))
+             "stale_sensing": self.stale_sensing, "law_failure": self.law_failure,
+             "discarded": {str(j): n for j, n in sorted(self.discards.items())}}))
 
 
 def run(conf: zenoh.Config, scenario, agent_id: int, run_id: str, run_dir: Path, startup_timeout: float,

@@ -17,6 +17,7 @@ import zenoh
 
 from formation_swarm.bus import keys, wire
 from formation_swarm.core import step as agent_step
+from formation_swarm.core.agreement import admissible
 from formation_swarm.core.inbox import FULL, PER_SENDER, WINDOW, Window
 
 log = logging.getLogger("agent")
@@ -38,6 +39,16 @@ def window(mode: str, dt: float, rounds: int, max_age: float) -> Window:
         return Window(LOCKSTEP_WINDOW, LOCKSTEP_WINDOW)
     w = math.ceil((max_age + rounds * ROUND_TIMEOUT) / dt) + LOCKSTEP_WINDOW
     return Window(w, w)
+
+
+def taken_from(log_: list) -> int | None:
+    """The neighbour whose round value the instance ended on (the first round it was kept
+    from a neighbour), or None when it is the agent's own: where a value came from, for the
+    summary's account of a pair no passage implies."""
+    for _round, sent, received, kept, _missing in log_:
+        if kept != sent:
+            return min(j for j, v in received.items() if v == kept)
+    return None
 
 
 class AgreementRounds:
@@ -117,18 +128,25 @@ class AgreementRounds:
 
     def _hold_announcement(self, j: int, msg: wire.Agreed) -> None:
         """Keep a neighbour's latest result until the step after it was sent: only within the
-        window, a few per sender, and only a pair the scenario's passages imply (as a round
-        value: an announcement must not be a way around that check)."""
+        window, a few per sender, a pair within the bounds that need no map (as a round
+        value: an announcement must not be a way around that check), and an instance no
+        later than the step it was sent at nor than the window ahead of this agent's newest
+        step (a result of a far-future instance would settle every instance before it)."""
         key = keys.agreed(self.run_id, j)
         if not self.window.holds(msg.step, self.last_step, self.horizon):
             why = (f"announcement of step {msg.step} at step {self.last_step}: outside the window "
                    f"-{self.window.behind}..+{self.window.ahead}")
             self.bad.drop(key, wire.WireError(WINDOW, why), keys.sender_name(j))
             return
-        allowed = self.consensus.allowed
-        if allowed is not None and not allowed((msg.sigma, msg.theta)):
-            why = f"(sigma, theta) = {(msg.sigma, msg.theta)} announced for instance {msg.instance}: no passage implies it"
-            self.bad.drop(key, wire.WireError("agreement", why), keys.sender_name(j))
+        why = admissible((msg.sigma, msg.theta), self.params.rule.sigma_max)
+        if why is not None:
+            self.bad.drop(key, wire.WireError("agreement", f"{why}, announced for instance {msg.instance}"),
+                          keys.sender_name(j))
+            return
+        if msg.instance > msg.step or msg.instance > max(self.last_step, self.horizon) + self.window.ahead:
+            why = (f"announced instance {msg.instance} at step {msg.step}: later than the step it was sent at "
+                   f"or than {self.window.ahead} steps past this agent's")
+            self.bad.drop(key, wire.WireError(WINDOW, why), keys.sender_name(j))
             return
         if sum(1 for i, _ in self.heard if i == j) >= PER_SENDER:  # at most PER_SENDER x neighbours held
             why = f"announcement of step {msg.step}: {PER_SENDER} of its announcements wait already"
@@ -178,15 +196,17 @@ class AgreementRounds:
         agent can be past that step when it hears of it) of the newest step it answered.
         While an older instance runs here, a newer one waits until that ends (`_agreed`)."""
         self.state = agent_step.joined(self.state, instance)
+        step, proposal, margin = self.proposal
         if value is None:
-            step, proposal = self.proposal
             value = proposal if step >= instance else self.state.agreed
         c = self.consensus
-        done = c.start(instance, value)
+        done = c.start(instance, value, margin if value == proposal else (0.0, 0.0))
         if (c.current is not None and c.current.id == instance) or done is not None:
             self.instances.setdefault(instance, {"instance": instance})["joined"] = self.last_step
         if done is not None:
             self._agreed(instance, done)
+        elif not c.busy:  # settled already (a newer result is held): nothing to wait for
+            self._release("agreement")
 
     # --- no agent left behind: announcing and adopting the latest result --------------
 
@@ -208,10 +228,11 @@ class AgreementRounds:
             return
         due = [(j, m) for j, m in self.heard if m.step < step]
         self.heard = [(j, m) for j, m in self.heard if m.step >= step]
+        _, own, margin = self.proposal
         for j, m in due:
-            value = self.consensus.learn(m.instance, (m.sigma, m.theta))
+            value = self.consensus.learn(m.instance, (m.sigma, m.theta), own, j, margin)
             if value is not None:
-                self._adopt(m.instance, value, step, j)
+                self._adopt(self.consensus.latest[0], value, step, j)
 
     def _adopt(self, instance: int, value: tuple[float, float], step: int, sender: int | None) -> None:
         """A neighbour holds a newer result (a later instance, or this one's larger max):
@@ -302,7 +323,7 @@ class AgreementRounds:
         self.state = agent_step.agree(self.params, self.state, value)
         self.agreed_at = self.last_step
         self.instances.setdefault(instance, {"instance": instance}).update(
-            ended=self.last_step, value=list(value), missing=bool(finished.missing))
+            ended=self.last_step, value=list(value), missing=bool(finished.missing), **{"from": taken_from(finished.log)})
         self.announce_now = True
         pending = self.consensus.take_pending()  # a newer result announced meanwhile
         if pending is not None:

@@ -17,7 +17,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 
-from formation_swarm.core.agreement import max_round, rank
+from formation_swarm.core.agreement import NO_PASSAGE, admissible, rank, trimmed_round, within
 from formation_swarm.core.inbox import FULL, WINDOW, RoundInbox, Window
 
 Value = tuple[float, float]  # (σ, θ)
@@ -32,9 +32,10 @@ def newer(a: Result | None, b: Result | None) -> bool:
 
 
 class Instance:
-    def __init__(self, instance: int, value: Value):
+    def __init__(self, instance: int, value: Value, margin: Value = (0.0, 0.0)):
         self.id = instance
         self.value = value
+        self.need, self.margin = value, margin  # its own proposal, and that proposal's noise margin
         self.round = 1  # the round whose neighbour values we wait for
         # (round, sent, received, kept, neighbours whose value never came)
         self.log: list[tuple[int, Value, dict[int, Value], Value, tuple[int, ...]]] = []
@@ -51,18 +52,23 @@ class MaxConsensus:
     `send(instance, round, value)` publishes this agent's round value to its neighbours.
     Values that arrive for rounds or instances not reached yet are kept until they are, in
     a bounded inbox (`core.inbox.RoundInbox`): only instances within `window` of this
-    agent's step (`at_step`), rounds 1 to `rounds`, values `allowed` accepts (the pairs a
-    passage of the scenario implies) and a few instances per sender. What is refused goes
-    to `on_drop(sender, kind, why)`.
+    agent's step (`at_step`), rounds 1 to `rounds`, values within the bounds that need no
+    map (`agreement.admissible`: 1 <= σ <= `sigma_max`, |θ| <= π) and a few instances per
+    sender. What is refused goes to `on_drop(sender, kind, why)`. With `tolerate` = F >= 1
+    each round is `agreement.trimmed_round`, and so is what announcements are taken
+    (`learn`); a neighbour whose value was discarded goes to `on_discard(sender, why)`.
     """
 
     def __init__(self, me: int, neighbours: tuple[int, ...], rounds: int, send: Callable[[int, int, Value], None], *,
-                 window: Window | None = None, allowed: Callable[[Value], bool] | None = None,
-                 on_drop: Callable[[int, str, str], None] | None = None):
+                 window: Window | None = None, sigma_max: float = float("inf"), tolerate: int = 0,
+                 on_drop: Callable[[int, str, str], None] | None = None,
+                 on_discard: Callable[[int, str], None] | None = None):
         if rounds < 1:
             raise ValueError(f"rounds: Algorithm 1 needs at least one round, got {rounds}")
         self.me, self.neighbours, self.rounds, self.send = me, tuple(neighbours), rounds, send
-        self.window, self.allowed, self.on_drop = window, allowed, on_drop
+        self.window, self.sigma_max, self.tolerate = window, sigma_max, tolerate
+        self.on_drop, self.on_discard = on_drop, on_discard
+        self.announced: dict[int, Result] = {}  # F >= 1: each neighbour's latest announcement
         self.step = self.newest = -1  # the last step this agent answered, the newest it heard of (`at_step`)
         self.current: Instance | None = None
         self.inbox: RoundInbox[Value] = RoundInbox()  # (instance, round) -> sender -> value
@@ -70,7 +76,8 @@ class MaxConsensus:
         self.dropped: set[int] = set()  # instances left unfinished (`abandon`)
         self.latest: Result | None = None  # the newest result held: finished here or adopted (`learn`)
         self.queued: Result | None = None  # an instance to start once the current one ends (`start`)
-        self.pending: Result | None = None  # the newest announcement heard while busy (`learn`)
+        self.pending: Result | None = None  # the newest announcement heard while busy (`learn`) ...
+        self.pending_own: Value | None = None  # ... and the agent's own proposal then
 
     @property
     def busy(self) -> bool:
@@ -107,7 +114,7 @@ class MaxConsensus:
         if self.on_drop is not None:
             self.on_drop(sender, kind, why)
 
-    def start(self, instance: int, value: Value) -> Value | None:
+    def start(self, instance: int, value: Value, margin: Value = (0.0, 0.0)) -> Value | None:
         """Join (or start) `instance` with this agent's own value; returns the agreed value
         if that already completes it (neighbours' values may have arrived first).
 
@@ -123,7 +130,7 @@ class MaxConsensus:
             return None
         if cur is not None:
             self.abandon()
-        self.current = Instance(instance, value)
+        self.current = Instance(instance, value, margin)
         self.send(instance, 1, value)
         return self._advance()
 
@@ -134,19 +141,50 @@ class MaxConsensus:
         queued, self.queued = self.queued, None
         return None if self._settled(queued[0]) else queued
 
-    def learn(self, instance: int, value: Value) -> Value | None:
+    def learn(self, instance: int, value: Value, own: Value | None = None, sender: int | None = None,
+              margin: Value = (0.0, 0.0)) -> Value | None:
         """A neighbour's latest result: returns the value to adopt when it supersedes this
         agent's own (`newer`), else None. While an instance runs it is kept in `pending`
-        and weighed when that ends (`take_pending`)."""
-        got = (int(instance), (float(value[0]), float(value[1])))
+        and weighed when that ends (`take_pending`).
+
+        Max semantics: a result that would lower the pair held is taken only as far as the
+        agent's own proposal `own` allows (max of the two): a newer but smaller result, or a
+        regrow agreed by one side of a partition, never undoes a contraction this agent
+        still senses it needs. With `tolerate` = F >= 1 a result counts only once F + 1
+        distinct neighbours announce that very pair (its instance the (F+1)-th newest of
+        theirs), or when it is within the noise `margin` of `own`."""
+        got: Result = (int(instance), (float(value[0]), float(value[1])))
+        if self.tolerate > 0 and sender is not None:
+            self.announced[sender] = got
+            vouched = self._vouched(got[1], own, margin, sender)
+            if vouched is None:
+                return None
+            got = vouched
         if self.current is not None:
             if newer(got, self.pending):
-                self.pending = got
+                self.pending, self.pending_own = got, own
             return None
         if not newer(got, self.latest):
             return None
+        if own is not None and self.latest is not None and rank(got[1]) < rank(self.latest[1]):
+            got = (got[0], max(got[1], (float(own[0]), float(own[1])), key=rank))
         self._hold(got)
         return got[1]
+
+    def _vouched(self, value: Value, own: Value | None, margin: Value, sender: int) -> Result | None:
+        """F >= 1: (instance, value) if F + 1 neighbours' latest announcements hold `value`,
+        or it is within `margin` of the agent's own need; else None (the sender's value
+        is discarded, and said)."""
+        insts = sorted((r[0] for r in self.announced.values() if r[1] == value), reverse=True)
+        if len(insts) >= self.tolerate + 1:
+            return (insts[self.tolerate], value)
+        if own is not None and own != NO_PASSAGE and within(value, own, margin):
+            return (insts[0], value)
+        held = self.latest[1] if self.latest is not None else NO_PASSAGE
+        if value != held and self.on_discard is not None:
+            self.on_discard(sender, f"announced (sigma, theta) = {value}: only {len(insts)} of the "
+                                    f"{self.tolerate + 1} neighbours needed hold it")
+        return None
 
     def _hold(self, result: Result) -> None:
         """`result` is the latest held: instances no newer are over here, their values void."""
@@ -159,7 +197,8 @@ class MaxConsensus:
         if self.current is not None or self.pending is None:
             return None
         pending, self.pending = self.pending, None
-        return pending if self.learn(*pending) is not None else None
+        value = self.learn(*pending, own=self.pending_own)
+        return None if value is None else (pending[0], value)
 
     def receive(self, instance: int, round_: int, sender: int, value: Value) -> Value | None:
         """A neighbour's round value; returns the agreed value when this completes the instance."""
@@ -170,8 +209,9 @@ class MaxConsensus:
         if not 1 <= round_ <= self.rounds:
             self._refuse(sender, WINDOW, f"round {round_} of instance {instance}: an instance has rounds 1 to {self.rounds}")
             return None
-        if self.allowed is not None and not self.allowed(value):
-            self._refuse(sender, "agreement", f"(sigma, theta) = {value} in instance {instance}: no passage implies it")
+        why = admissible(value, self.sigma_max)
+        if why is not None:
+            self._refuse(sender, "agreement", f"{why}, in instance {instance}")
             return None
         if instance != cur and self.window is not None and not self.window.holds(instance, self.step, self.newest):
             self._refuse(sender, WINDOW, f"instance {instance} at step {self.step}: outside the window "
@@ -208,7 +248,12 @@ class MaxConsensus:
                 return None
             force = False
             sent = cur.value
-            cur.value = max_round(cur.value, [got[j] for j in self.neighbours if j in got])
+            cur.value, discarded = trimmed_round(cur.value, {j: got[j] for j in self.neighbours if j in got},
+                                                 self.tolerate, cur.need, cur.margin)
+            for j in discarded:
+                if self.on_discard is not None:
+                    self.on_discard(j, f"round {cur.round} of instance {cur.id}: (sigma, theta) = {got[j]} "
+                                       f"above what {self.tolerate + 1} neighbours or its own sensing hold")
             cur.log.append((cur.round, sent, dict(got), cur.value, tuple(j for j in self.neighbours if j not in got)))
             self.inbox.pop((cur.id, cur.round))
             if cur.round == self.rounds:

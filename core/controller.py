@@ -10,7 +10,7 @@ from typing import NamedTuple
 import numpy as np
 
 from formation_swarm.core import laws, trajectory
-from formation_swarm.core.agreement import enclosing_diameter, rotate
+from formation_swarm.core.agreement import DEFAULT_RULE, Rule, enclosing_diameter, rotate
 from formation_swarm.core.laws import Terms
 
 
@@ -45,6 +45,7 @@ class AgentParams:
     retry_steps: int  # steps between attempts to regrow after a passage
     path: LeaderPath | None = None  # the leader's only
     law_name: str = "?"  # its entry-point name, for the failure's reason
+    rule: Rule = DEFAULT_RULE  # how it measures a passage and which values it takes (Algorithm 1)
 
     @property
     def is_leader(self) -> bool:

@@ -141,3 +141,21 @@ def agreed_at_end(interval: dict) -> tuple[float, float] | None:
     the announcements carry on), or None."""
     held = [tuple(p) for p in interval.get("held", {}).values()]
     return max(held, key=rank) if held else None
+
+
+def origins(pair: tuple[float, float], records: dict[int, list[dict]]) -> list[int]:
+    """The agents a pair came from, traced back through what each agent wrote of its
+    instances (`from`: the neighbour whose round value it ended on, or whose announcement
+    it adopted; None for its own): the agents named as a source that never got the pair
+    from another, and those whose own value it was. A pair that messages signed as agent j
+    brought in, while agent j's own process never held it, names j."""
+    got_from: dict[int, set[int | None]] = {}
+    for i, recs in records.items():
+        for r in recs:
+            if "ended" in r and tuple(r["value"]) == tuple(pair):
+                got_from.setdefault(i, set()).add(r.get("from"))
+            if "adopted" in r and tuple(r["adopted"]["value"]) == tuple(pair):
+                got_from.setdefault(i, set()).add(r["adopted"].get("from"))
+    named = {j for sources in got_from.values() for j in sources if j is not None}
+    own = {i for i, sources in got_from.items() if None in sources}
+    return sorted(own | {j for j in named if not (got_from.get(j, set()) - {None})})

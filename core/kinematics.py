@@ -85,11 +85,12 @@ class Sensed(NamedTuple):
 
 
 def passage_rows(passages) -> np.ndarray:
-    """`scenario.Passage`s as rows [id, centre (2), unit axis (2), length, width, rotation]."""
+    """`scenario.Passage`s as rows [id, centre (2), unit axis (2), length, width, rotation]
+    (`agreement.AUTO_ROTATION` for "auto")."""
     rows = []
     for k, ps in enumerate(passages):
         a = np.array(ps.axis, float)
-        rows.append([k, *ps.center, *(a / np.linalg.norm(a)), ps.length, ps.width, ps.rotation])
+        rows.append([k, *ps.center, *(a / np.linalg.norm(a)), ps.length, ps.width, ps.row_rotation])
     return np.array(rows, float).reshape(-1, 8)
 
 

@@ -61,7 +61,7 @@ def run_reference(scenario, steps: int | None = None, faults=None) -> Trajectori
         cut, killed = schedule.sensing_cut(k), schedule.killed(k)
         if failed:
             killed = killed | set(failed)
-        proposals, evasions, start = {}, [], False
+        proposals, margins, evasions, start = {}, {}, [], False
         around = sense_around(s, obstacles, sc.sensing_range, passages)  # all agents at once, as the world senses
         for r, p in enumerate(params):
             if p.id in killed:
@@ -81,7 +81,7 @@ def run_reference(scenario, steps: int | None = None, faults=None) -> Trajectori
                 proposals[p.id] = states[r].agreed
                 continue
             v[r] = o.terms.v
-            proposals[p.id] = o.proposal
+            proposals[p.id], margins[p.id] = o.proposal, o.margin
             start |= o.start_agreement
             if o.evasion is not None:
                 evasions.append((p.id, o.evasion))
@@ -93,7 +93,7 @@ def run_reference(scenario, steps: int | None = None, faults=None) -> Trajectori
             ccut = schedule.comm_cut(k)
             gone = killed | set(failed)
             heard = {p.id: tuple(j for j in p.comm if (p.id, j) not in ccut and j not in gone) for p in params}
-            result = algorithm1(proposals, heard, sc.agreement_rounds)[-1]
+            result = algorithm1(proposals, heard, sc.agreement_rounds, sc.agreement.tolerate, margins)[-1]
             for r, p in enumerate(params):
                 states[r] = agent_step.agree(p, agent_step.joined(states[r], k), result[p.id])
         s = euler_step(s, clip_speed(v, sc.control.max_speed)[0], sc.run.dt)  # the world's actuator limit

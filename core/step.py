@@ -18,7 +18,14 @@ from typing import NamedTuple
 
 import numpy as np
 
-from formation_swarm.core.agreement import NO_PASSAGE, passage_proposal, passed_any, should_start
+from formation_swarm.core.agreement import (
+    AUTO_ROTATION,
+    NO_PASSAGE,
+    margin_of,
+    passage_proposal,
+    passed_any,
+    should_start,
+)
 from formation_swarm.core.controller import (  # noqa: F401
     AgentModel,
     AgentParams,
@@ -30,7 +37,8 @@ from formation_swarm.core.controller import (  # noqa: F401
     velocity_estimate,
 )
 
-NEVER_AGREED = -(10**9)  # the step of the last Algorithm 1 instance before any
+NEVER_AGREED = -(10**9)
+NO_MARGIN = (0.0, 0.0)  # the step of the last Algorithm 1 instance before any
 
 
 @dataclass(frozen=True)
@@ -53,6 +61,7 @@ class AgentState:
 class StepOut(NamedTuple):
     terms: Terms  # the command `terms.v` and the terms of the law that made it
     proposal: tuple[float, float]  # (σ_i, θ_i) it would propose now
+    margin: tuple[float, float]  # how far another agent's proposal may differ by noise (`agreement.Rule.margin`)
     start_agreement: bool  # it needs another (σ, θ): start Algorithm 1
     evasion: bool | None  # Ω_i's new value when it changed this step, else None
 
@@ -80,17 +89,22 @@ def step(params: AgentParams, s: AgentState, x: Percept) -> tuple[AgentState, St
     x = Percept(x.step, x.t, ids, rel, x.rel_proximity, x.rel_obstacles, x.rel_circles, x.circle_radii,
                 x.circle_velocities, x.passages)
     terms = command(s.model, x, s.v_est, s.hold)
+    rule = params.rule
     if len(x.passages) or s.memory:
-        proposal, memory = passage_proposal(x.passages, s.model.diameter, params.d, s.memory)
+        offsets = None  # those it knows, for an extent across a passage's axis
+        if rule.extent != "circle" or (x.passages[:, 7] == AUTO_ROTATION).any():
+            offsets = np.vstack([params.offset[None, :], s.model.delta_N])
+        proposal, memory = passage_proposal(x.passages, s.model.diameter, params.d, s.memory, rule, offsets)
+        margin = margin_of(memory, proposal) if rule.noise else NO_MARGIN
     else:  # what passage_proposal gives for no passage, seen now or before
-        proposal, memory = NO_PASSAGE, s.memory
+        proposal, memory, margin = NO_PASSAGE, s.memory, NO_MARGIN
     # A proposal equal to the agreed pair ranks neither above nor below it: no agreement.
     start = proposal != s.agreed and should_start(proposal, s.agreed, x.step - s.last_instance, params.retry_steps,
-                                                  passed_any(memory))
+                                                  passed_any(memory), margin)
     evasion = terms.omega if terms.omega != s.evading else None
     new = _updated(s, v_est=velocity_estimate(s.v_est, terms.v, params.dt), hold=terms.hold, memory=memory,
                    evading=terms.omega, last_step=x.step)
-    return new, StepOut(terms, proposal, start, evasion)
+    return new, StepOut(terms, proposal, margin, start, evasion)
 
 
 def _updated(s: AgentState, **changes) -> AgentState:

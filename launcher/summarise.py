@@ -13,7 +13,7 @@ from pathlib import Path
 from typing import TextIO
 
 from formation_swarm import recording
-from formation_swarm.core.disagreement import summarize as agreement_summary
+from formation_swarm.core.disagreement import origins, summarize as agreement_summary
 from formation_swarm.rundir.summary import SUMMARY_FILE, Status
 from formation_swarm.rundir.verdict import entered_band, stiffness_summary
 from formation_swarm.tools.view import view_hint
@@ -87,7 +87,7 @@ def build(sc, run_dir: Path, run_id: str, children: list, t_launch: float,
         "divergence_limit": world.get("divergence_limit"),
         "bad_messages": world.get("bad_messages", {}),
         "assumptions": world.get("assumptions"),
-        "agreed_pairs": world.get("agreed_pairs"),
+        "agreed_pairs": pair_origins(world.get("agreed_pairs"), run_dir),
         "recording": "recording.rrd" if merged.get("ok") else None,
         "merge": merged,
         "processes": {
@@ -107,6 +107,29 @@ def build(sc, run_dir: Path, run_id: str, children: list, t_launch: float,
     return summary
 
 
+def _instance_records(run_dir: Path) -> dict[int, list[dict]]:
+    """What each agent process wrote of each Algorithm 1 instance, by agent:
+    agent_<i>.json, then its restarts' agent_<i>.r<n>.json in order."""
+    records: dict[int, list[dict]] = {}
+    files = sorted(run_dir.glob("agent_*.json"), key=lambda f: (f.stem.split(".")[0], len(f.stem), f.stem))
+    for f in files:
+        try:
+            i = int(f.stem.split(".")[0].split("_")[1])
+            records.setdefault(i, []).extend(json.loads(f.read_text()).get("algorithm1_instances", []))
+        except (OSError, ValueError, IndexError):
+            continue
+    return records
+
+
+def pair_origins(pairs: list[dict] | None, run_dir: Path) -> list[dict] | None:
+    """The world's `agreed_pairs`, each pair no passage implies with its `origin`: the
+    agents whose value it was (`core.disagreement.origins`)."""
+    if not pairs or all(p["legitimate"] for p in pairs):
+        return pairs
+    records = _instance_records(run_dir)
+    return [p if p["legitimate"] else p | {"origin": origins((p["sigma"], p["theta"]), records)} for p in pairs]
+
+
 def agreement(sc, run_dir: Path) -> dict | None:
     """Algorithm 1 in this run, one entry per instance (core.disagreement.summarize): from
     the world's intervals of disagreement and what each agent process wrote of each
@@ -117,15 +140,7 @@ def agreement(sc, run_dir: Path) -> dict | None:
         world = None
     if world is None:
         return None
-    records: dict[int, list[dict]] = {i: [] for i in sc.ids}
-    # agent_<i>.json, then its restarts' agent_<i>.r<n>.json in order
-    files = sorted(run_dir.glob("agent_*.json"), key=lambda f: (f.stem.split(".")[0], len(f.stem), f.stem))
-    for f in files:
-        try:
-            i = int(f.stem.split(".")[0].split("_")[1])
-            records.setdefault(i, []).extend(json.loads(f.read_text()).get("algorithm1_instances", []))
-        except (OSError, ValueError, IndexError):
-            continue
+    records: dict[int, list[dict]] = {i: [] for i in sc.ids} | _instance_records(run_dir)
     return agreement_summary(sc.ids, records, world["intervals"], world["bound_steps"], sc.run.dt)
 
 

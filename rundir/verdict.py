@@ -68,7 +68,8 @@ def _forged_pair(s: dict) -> str | None:
     if not forged:
         return None
     return "agents held a (sigma, theta) no passage implies: " + "; ".join(
-        f"({p['sigma']:g}, {p['theta']:g}) by agent(s) {p['agents']} from step {p['first_step']}" for p in forged)
+        f"({p['sigma']:g}, {p['theta']:g}) by agent(s) {p['agents']} from step {p['first_step']}"
+        + (f", the value of agent(s) {p['origin']}" if p.get("origin") else "") for p in forged)
 
 
 def _law_failed(s: dict) -> str | None:

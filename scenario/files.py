@@ -25,6 +25,7 @@ from formation_swarm.scenario.fields import (
 )
 from formation_swarm.scenario.model import (
     AgentSpec,
+    AgreementSettings,
     Control,
     Graph,
     Leader,
@@ -76,9 +77,10 @@ def _parse_passage(t: Any, where: str, dim: int) -> Passage:
     axis = as_vector(t["axis"], f"{where}.axis", dim)
     if not any(axis):
         fail(f"{where}.axis", "must not be zero")
+    rotation = {"rotation": "auto"} if t.get("rotation") == "auto" else _given(t, where, {"rotation": as_number})
     return Passage(center=as_vector(t["center"], f"{where}.center", dim), axis=axis,
                    length=as_positive(t["length"], f"{where}.length"), width=as_positive(t["width"], f"{where}.width"),
-                   **_given(t, where, {"thickness": as_positive, "rotation": as_number}))
+                   **_given(t, where, {"thickness": as_positive}), **rotation)
 
 
 def _parse_world(t: Any) -> WorldSettings:
@@ -108,7 +110,7 @@ def _world_table(w: WorldSettings) -> dict:
 
 def _parse(raw: dict) -> Scenario:
     check_keys(raw, "<top>", {"scenario", "control", "leader", "agent", "graph"},
-                {"obstacle", "passage", "sensing", "fault", "world"})
+                {"obstacle", "passage", "sensing", "fault", "world", "agreement"})
     s = check_keys(raw["scenario"], "scenario", {"name", "dim", "dt", "duration"}, {"seed"})
     if not isinstance(s["name"], str):
         fail("scenario.name", f"expected a string, got {s['name']!r}")
@@ -189,7 +191,17 @@ def _parse(raw: dict) -> Scenario:
     return Scenario(run=run, control=control, leader=leader, agents=tuple(agents), graph=graph,
                     obstacles=obstacles, passages=passages,
                     **{f"sensing_{k}": v for k, v in _given(sensing, "sensing", {"range": as_positive}).items()},
-                    faults=parse_faults(raw.get("fault", [])), world=_parse_world(raw.get("world", {})))
+                    faults=parse_faults(raw.get("fault", [])), world=_parse_world(raw.get("world", {})),
+                    agreement=_parse_agreement(raw.get("agreement", {})))
+
+
+def _parse_agreement(t: Any) -> AgreementSettings:
+    """`[agreement]`: the paper's Algorithm 1 when absent (docs/obstacles-and-agreement.md)."""
+    check_keys(t, "agreement", set(), {"extent", "tolerate"})
+    if "extent" in t and not isinstance(t["extent"], str):
+        fail("agreement.extent", f"expected a string, got {t['extent']!r}")
+    return AgreementSettings(**{k: t[k] for k in ("extent",) if k in t},
+                             **_given(t, "agreement", {"tolerate": as_integer}))
 
 
 def loads(text: str, source: str = "<string>") -> Scenario:
@@ -275,7 +287,8 @@ def to_tables(sc: Scenario) -> dict:
                      "thickness": p.thickness, "rotation": p.rotation} for p in sc.passages],
         "fault": [f.as_table() for f in sc.faults],
         "world": _world_table(sc.world),
-    }
+    } | ({"agreement": {"extent": sc.agreement.extent, "tolerate": sc.agreement.tolerate}}
+         if sc.agreement != AgreementSettings() else {})
 
 
 def dumps(sc: Scenario) -> str:

@@ -15,7 +15,15 @@ from functools import cached_property
 import numpy as np
 
 from formation_swarm.core import geometry, trajectory
-from formation_swarm.core.agreement import Pairs, enclosing_diameter, passage_pairs, retry_steps
+from formation_swarm.core.agreement import (
+    AUTO_ROTATION,
+    EXTENTS,
+    Pairs,
+    Rule,
+    passage_pairs,
+    retry_steps,
+    sigma_limit,
+)
 from formation_swarm.core.assumptions import without_leader_path
 from formation_swarm.core.controller import AgentParams, LeaderPath
 from formation_swarm.core.stiffness import Stiffness, repulsion_stiffness
@@ -157,19 +165,44 @@ class Obstacle:
 @dataclass(frozen=True)
 class Passage:
     """A straight corridor between two walls (Sec. 3.2): `center` on its axis, mid-way;
-    `axis` the direction of travel; `width` the free width; `rotation` the θ the formation
-    should take inside (radians, eq. 10)."""
+    `axis` the direction of travel; `width` the free width; `rotation` the θ the operator
+    prescribes inside (radians, eq. 10, |θ| <= π), or "auto": each agent chooses the θ that
+    needs the least contraction from the axis it senses (`core.agreement.auto_rotation`)."""
 
     center: tuple[float, ...]
     axis: tuple[float, ...]
     length: float
     width: float
     thickness: float = 0.2
-    rotation: float = 0.0
+    rotation: float | str = 0.0
+
+    @property
+    def row_rotation(self) -> float:
+        """The rotation as a sensed passage's row carries it (`AUTO_ROTATION` for "auto")."""
+        return AUTO_ROTATION if self.rotation == "auto" else float(self.rotation)
 
     @property
     def walls(self) -> list[np.ndarray]:
         return geometry.passage_walls(np.array(self.center), np.array(self.axis), self.length, self.width, self.thickness)
+
+
+@dataclass(frozen=True)
+class AgreementSettings:
+    """`[agreement]`: how Algorithm 1 measures a passage and whom it trusts.
+
+    extent: "circle" (the paper's: the circle about the leader through the offsets, Sec.
+    3.2) or "across" (the extent of the rotated offsets across the passage's axis, which a
+    rotation can make smaller; "auto" passages always use it). tolerate: F, the lying
+    communication neighbours each agent tolerates (a trimmed max, docs/obstacles-and-agreement.md);
+    0 is the paper's Algorithm 1."""
+
+    extent: str = "circle"
+    tolerate: int = 0
+
+    def __post_init__(self) -> None:
+        as_choice(self.extent, "agreement.extent", EXTENTS)
+        if isinstance(self.tolerate, bool) or not isinstance(self.tolerate, int) or self.tolerate < 0:
+            fail("agreement.tolerate", f"must be a whole number >= 0, got {self.tolerate!r}")
 
 
 WORLD_KINDS = ("sim", "ros2")  # the simulated world (default), or robots over ROS 2 (world/ros2.py)
@@ -246,6 +279,7 @@ class Scenario:
     sensing_range: float = 1.5
     faults: tuple[Fault, ...] = ()
     world: WorldSettings = WorldSettings()
+    agreement: AgreementSettings = AgreementSettings()
     source: str = field(default="<memory>", compare=False)
 
     def __post_init__(self) -> None:
@@ -330,6 +364,8 @@ class Scenario:
             if not ps.width > 2 * self.control.d:
                 fail(f"passage[{k}].width", f"must exceed 2 d = {2 * self.control.d:g}, or no scaling fits "
                                              f"the formation between the walls' repulsion (eq. 8), got {ps.width:g}")
+            if ps.rotation != "auto" and (isinstance(ps.rotation, str) or not abs(ps.rotation) <= np.pi):
+                fail(f"passage[{k}].rotation", f"a number of radians in -pi..pi, or \"auto\", got {ps.rotation!r}")
         for k, ob in enumerate(self.all_obstacles):
             where = f"obstacle[{k}]" if k < len(self.obstacles) else f"passage[{(k - len(self.obstacles)) // 2}]"
             center, vertices = ob.at(0.0)
@@ -535,13 +571,30 @@ class Scenario:
         return self.n - 1 if self.faults else self.communication_diameter
 
     @cached_property
+    def sigma_max(self) -> float:
+        """The largest σ Algorithm 1 may agree: beyond it two shrunk offsets would lie closer
+        than the collision distance (`core.agreement.sigma_limit`)."""
+        return sigma_limit(self.delta, self.control.collision_distance)
+
+    @cached_property
+    def agreement_rule(self) -> Rule:
+        """What each agent is told of Algorithm 1 (`core.agreement.Rule`): no passage."""
+        return Rule(extent=self.agreement.extent, noise=self.passage_noise, sigma_max=self.sigma_max,
+                    tolerate=self.agreement.tolerate)
+
+    @property
+    def passage_noise(self) -> float:
+        """The standard deviation of the agents' passage sensing (0: exact)."""
+        return 0.0
+
+    @cached_property
     def agreement_pairs(self) -> Pairs:
-        """Every (σ, θ) Algorithm 1 can agree on in this scenario, with the passage each
+        """Every (σ, θ) an honest agent can hold in this scenario, with the passage each
         comes from (`core.agreement.passage_pairs`): (1, 0), and for each passage what any
-        agent's D implies. Agents refuse a round value outside it; the world measures the
-        formation error against it (docs/security.md)."""
-        diameters = sorted({enclosing_diameter(np.array(a.offset, float).reshape(1, -1)) for a in self.agents})
-        return Pairs(passage_pairs([(p.width, p.rotation) for p in self.passages], diameters, self.control.d))
+        agent's extent implies, widened by the sensing noise. The world's map, the judge's:
+        no agent holds it. A pair outside it makes the run degraded (docs/security.md)."""
+        return Pairs(*passage_pairs([(p.width, p.row_rotation, p.axis) for p in self.passages], self.delta,
+                                    self.control.d, self.agreement_rule))
 
     @cached_property
     def _params(self) -> dict[int, AgentParams]:
@@ -561,7 +614,7 @@ class Scenario:
             out[i] = AgentParams(
                 id=i, law=law.fn, law_params=law_params, law_name=law.name, d=c.d, dt=self.run.dt, offset=np.array(me.offset, float).reshape(dim), neighbours=self.out_neighbours(i),
                 senses_me=self.in_neighbours(i), comm=self.comm_neighbours(i), rounds=self.agreement_rounds,
-                retry_steps=retry_steps(self.run.dt), path=path)
+                retry_steps=retry_steps(self.run.dt), path=path, rule=self.agreement_rule)
         return out
 
     @property

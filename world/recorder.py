@@ -36,7 +36,6 @@ class WorldRecorder:
         self.buf_agreed = np.tile([1.0, 0.0], (recording.FLUSH_EVERY, n, 1))  # (σ, θ) per agent, as measured against ...
         self.buf_reported = self.buf_agreed.copy()  # ... and as each reported it
         self.pairs = sc.agreement_pairs
-        self.held = np.tile([1.0, 0.0], (n, 1))  # each agent's last reported pair that a passage implies
         self._reported_key: bytes | None = None  # the agents' reported pairs of the last step, as bytes ...
         self.refused: list[int] = []  # ... the rows of those that reported a pair no passage implies
         self.agreed_pairs: dict[tuple[float, float], dict] = {}  # every pair reported: where it came from
@@ -85,10 +84,11 @@ class WorldRecorder:
 
     def reference(self, step: int, agreed: np.ndarray) -> np.ndarray:
         """The (σ, θ) each agent's offsets are measured against at `step`: the pair it
-        reports when a passage of the scenario implies it (`Scenario.agreement_pairs`), else
-        the last such pair it reported (a pair no passage implies was forged: the shape
-        must not follow it). Notes every pair reported, with its passage. Work only on a
-        change of the reported pairs."""
+        reports, the one it holds (issue 35: the agents hold no map, and what they agreed is
+        what the shape follows). The world is the judge and knows the map: each pair
+        reported is noted with the passage that implies it (`Scenario.agreement_pairs`,
+        widened by the noise), and one no passage implies (`legitimate` false) makes the run
+        degraded. Work only on a change of the reported pairs."""
         key = agreed.tobytes()
         if key != self._reported_key:
             self._reported_key, self.refused = key, []
@@ -96,7 +96,6 @@ class WorldRecorder:
                 pair = (float(sigma), float(theta))
                 try:
                     passage, legit = self.pairs.passage(pair), True
-                    self.held[r] = pair
                 except KeyError:
                     passage, legit = None, False
                     self.refused.append(r)
@@ -104,7 +103,7 @@ class WorldRecorder:
                     self._note_pair(r, step, pair, passage, legit)
         for r in self.refused:
             self.agreed_pairs[self.holding[r][0]]["refused_steps"] += 1
-        return self.held.copy() if self.refused else agreed
+        return agreed
 
     def _note_pair(self, r: int, step: int, pair: tuple[float, float], passage: int | None, legit: bool) -> None:
         old, since = self.holding[r]

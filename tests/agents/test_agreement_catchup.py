@@ -81,15 +81,71 @@ def test_an_agent_that_missed_an_instance_adopts_a_neighbours_result_from_its_ne
         agent.rec.close()
 
 
-def test_an_announcement_of_a_pair_no_passage_implies_is_refused_and_counted(tmp_path):
+def test_an_announcement_outside_the_bounds_is_refused_and_counted(tmp_path):
     agent = _agent(tmp_path)
     try:
         for k in range(4):
             agent.handle_sensing(_sensing(k))
-        agent.on_agreed(_agreed_msg(LEFT, 3, 2, (1.0, 1.5707963267948966)))  # a made-up rotation (attack 4)
+        sigma_max = agent.params.rule.sigma_max
+        agent.on_agreed(_agreed_msg(LEFT, 3, 2, (2.0 * sigma_max, 0.0)))  # shrunk offsets would collide
+        agent.on_agreed(_agreed_msg(RIGHT, 3, 2, (1.0, 4.0)))  # |θ| > π
         agent.handle_sensing(_sensing(4))
         assert agent.state.agreed == (1.0, 0.0) and 2 not in agent.instances
         assert agent.bad.senders[keys.sender_name(LEFT)]["agreement"] == 1
+        assert agent.bad.senders[keys.sender_name(RIGHT)]["agreement"] == 1
+    finally:
+        agent.rec.close()
+
+
+def test_a_forged_far_future_instance_does_not_freeze_later_agreements(tmp_path):
+    """Issue 35, item 2: an `Agreed` of instance 10**15 (with the always-allowed (1, 0))
+    used to be adopted, settle every later instance and leave the agent's command withheld
+    for good. It is refused; the next passage is agreed and every step is answered."""
+    agent = _agent(tmp_path)
+    try:
+        for k in range(4):
+            agent.handle_sensing(_sensing(k))
+        agent.on_agreed(_agreed_msg(LEFT, 3, 10**15, (1.0, 0.0)))
+        agent.on_agreed(_agreed_msg(RIGHT, 3, 4 + agent.window.ahead + 1, (1.0, 0.0)))  # later than its step
+        agent.handle_sensing(_sensing(4))
+        assert agent.consensus.latest is None
+        assert agent.bad.senders[keys.sender_name(LEFT)]["window"] == 1
+        assert agent.bad.senders[keys.sender_name(RIGHT)]["window"] == 1
+        agent.handle_sensing(_sensing(5, passage=True))  # it starts instance 5 itself
+        assert agent.consensus.busy and agent.withheld is not None
+        for r in range(1, SC.agreement_rounds + 1):
+            agent.on_round(_round(LEFT, 5, r, value=(4.0, 0.0)))
+            agent.on_round(_round(RIGHT, 5, r, value=(4.0, 0.0)))
+        assert not agent.consensus.busy and agent.withheld is None and agent.state.agreed == (4.0, 0.0)
+        agent.handle_sensing(_sensing(6, passage=True))
+        steps = [wire.decode(c, wire.Command, SC.run.dim, agent.name).step for c in agent.commands]
+        assert steps == [0, 1, 2, 3, 4, 5, 6]
+    finally:
+        agent.rec.close()
+
+
+def test_a_newer_smaller_result_does_not_undo_a_contraction_the_agent_still_needs(tmp_path):
+    """Issue 35, item 3: max semantics. Inside the passage (it senses it), an announced newer
+    instance's (1, 0), a regrow the other side of a partition agreed, used to replace the
+    larger σ. Now the agent keeps max(announced, its own proposal); once it no longer
+    needs the passage, a newer smaller result is taken."""
+    agent = _agent(tmp_path)
+    try:
+        for k in range(4):
+            agent.handle_sensing(_sensing(k))
+        agent.handle_sensing(_sensing(4, passage=True))  # starts instance 4 with its own need
+        need = agent.proposal[1]
+        assert need[0] > 1.0 and agent.consensus.busy
+        for r in range(1, SC.agreement_rounds + 1):
+            agent.on_round(_round(LEFT, 4, r, value=need))
+            agent.on_round(_round(RIGHT, 4, r, value=need))
+        assert agent.state.agreed == need
+        agent.handle_sensing(_sensing(5, passage=True))
+        agent.on_agreed(_agreed_msg(RIGHT, 5, 5, (1.0, 0.0)))  # newer, smaller
+        agent.handle_sensing(_sensing(6, passage=True))
+        assert agent.state.agreed == need
+        # Holding (5, need) it says so: the neighbour that regrew takes the larger value back.
+        assert (agent.agreed_pub.sent[-1].instance, agent.agreed_pub.sent[-1].sigma) == (5, need[0])
     finally:
         agent.rec.close()
 

@@ -1,6 +1,7 @@
 """What an agent keeps of its neighbours' rounds and notices (issue 29): only within a
-window of its own step, a few per sender, and only (σ, θ) pairs a passage of the scenario
-implies; the rest is refused and reported by sender."""
+window of its own step, a few per sender, and only (σ, θ) pairs within the bounds that
+need no map (issue 35); the rest is refused and reported by sender. The world's map of
+the pairs a passage implies is the judge's (`agreement.Pairs`)."""
 
 import numpy as np
 import pytest
@@ -16,9 +17,9 @@ from tests.conftest import SCENARIOS
 SMALL = Window(2, 2)  # two steps behind and ahead
 
 
-def _node(window=SMALL, allowed=None, neighbours=(1, 3), rounds=4):
+def _node(window=SMALL, sigma_max=float("inf"), neighbours=(1, 3), rounds=4):
     refused = []
-    node = MaxConsensus(2, neighbours, rounds, lambda *a: None, window=window, allowed=allowed,
+    node = MaxConsensus(2, neighbours, rounds, lambda *a: None, window=window, sigma_max=sigma_max,
                         on_drop=lambda j, kind, why: refused.append((j, kind)))
     return node, refused
 
@@ -57,13 +58,21 @@ def test_a_flood_inside_the_window_keeps_a_few_instances_per_sender():
     assert done == (1.0, 0.0) and 5000 not in node.heard_of()
 
 
-def test_a_value_no_passage_implies_is_refused_and_the_instance_goes_on_without_it():
-    pairs = agreement.Pairs({(1.0, 0.0): None, (4.0, 0.0): 0})
-    node, refused = _node(allowed=pairs.allows, rounds=1)
+@pytest.mark.parametrize("value", [(12.0, 0.0), (0.5, 0.0), (2.0, 4.0), (float("nan"), 0.0), (2.0, float("inf"))])
+def test_a_value_outside_the_bounds_is_refused_and_the_instance_goes_on_without_it(value):
+    node, refused = _node(sigma_max=10.0, rounds=1)
     node.start(10, (1.0, 0.0))
-    assert node.receive(10, 1, 3, (1.0, np.pi / 2)) is None  # a made-up turn
+    assert node.receive(10, 1, 3, value) is None
     assert refused == [(3, "agreement")]
     assert node.receive(10, 1, 1, (4.0, 0.0)) is None and node.expire() == (4.0, 0.0)
+
+
+def test_a_sensed_value_no_passage_of_the_file_implies_is_taken():
+    """No map in the agents: a σ 1 ppm off the file's (a noisy width) is max-consensus's."""
+    node, refused = _node(rounds=1)
+    node.start(10, (1.0, 0.0))
+    node.receive(10, 1, 3, (3.99998, 0.0))
+    assert node.receive(10, 1, 1, (4.0000001, 0.0)) == (4.0000001, 0.0) and refused == []
 
 
 def test_the_pairs_tolerate_the_last_bits_of_sigma_only():
@@ -90,7 +99,7 @@ def test_every_proposal_an_agent_can_make_is_one_of_the_scenarios_pairs(name):
             for row in rows:
                 rel = row.copy()
                 rel[1:3] = row[3:5]  # the passage's centre 1 m ahead
-                proposal, _ = agreement.passage_proposal(rel[None], D, p.d, {})
+                proposal, _ = agreement.passage_proposal(rel[None], D, p.d, {}, p.rule)
                 assert sc.agreement_pairs.passage(proposal) == (None if proposal == (1.0, 0.0) else int(row[0]))
                 seen.add(proposal)
     assert len(seen) > 1

@@ -95,11 +95,11 @@ def test_a_long_runs_drawn_path_is_thinned_not_grown_without_bound(tmp_path, mon
         recording.close_stream(rec)
 
 
-def test_the_formation_error_is_measured_against_a_pair_a_passage_implies_not_a_forged_one(tmp_path):
-    """Issue 29, attack 4: agents that agreed on (1, π/2) in a scenario with no passage and
-    turned the formation by 90° report that pair; the world measures them against (1, 0),
-    the only shape the scenario allows, so the turn shows, and the summary names the pair
-    as implied by no passage. A pair a passage implies is measured against as reported."""
+def test_the_formation_error_is_measured_against_the_pair_held_and_a_forged_one_is_named(tmp_path):
+    """Issue 29, attack 4, as issue 35 has it: agents that agreed on (1, π/2) in a scenario
+    with no passage and turned the formation by 90° report that pair; the world measures the
+    shape against the pair they hold (the agents hold no map: that is what they follow),
+    and the summary names the pair as implied by no passage, which makes the run degraded."""
     sc = load(SCENARIOS / "paper-fig4.toml")  # no passage: (1, 0) only
     leader = sc.index(sc.leader.id)
     turned = agreement.rotate(sc.delta, np.pi / 2)
@@ -112,8 +112,8 @@ def test_the_formation_error_is_measured_against_a_pair_a_passage_implies_not_a_
             recorder.record(k, s, np.zeros((sc.n, 2)), forged if k >= 4 else None)
         recorder.flush()
         plain = metrics.formation_error(s, recorder._edge_offsets(np.tile([1.0, 0.0], (sc.n, 1))), recorder.edges)
-        assert plain > 1.0 and recorder.errors[9] == plain  # the turn is not hidden
-        assert metrics.formation_error(s, recorder._edge_offsets(forged), recorder.edges) < 1e-9  # as reported: hidden
+        assert plain > 1.0 and recorder.errors[3] == plain  # before the turn was agreed
+        assert recorder.errors[9] < 1e-9  # as held
         pairs = recorder.numbers(9)["agreed_pairs"]
         assert [(p["sigma"], p["theta"], p["passage"], p["legitimate"]) for p in pairs] == [
             (1.0, 0.0, None, True), (1.0, np.pi / 2, None, False)]
