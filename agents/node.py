@@ -84,6 +84,7 @@ class Agent(AgreementRounds):
         # neighbours every retry period (and after it changed); theirs are adopted at the next step.
         self.heard: list[tuple[int, wire.Agreed]] = []
         self.announce_now = False
+        self.next_due = 0  # the step from which the next periodic announcement is due
         self.agreed_pub = None  # the publisher of the announcements, once the session is open
         self.instances: dict[int, dict] = {}  # what this agent did in each instance (agent_<i>.json)
         # Algorithm 2's notices: those of neighbours not yet due, and the acks this agent waits for.

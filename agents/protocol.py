@@ -18,11 +18,11 @@ import zenoh
 from formation_swarm.bus import keys, wire
 from formation_swarm.core import step as agent_step
 from formation_swarm.core.agreement import admissible
+from formation_swarm.core.consensus import ROUND_TIMEOUT
 from formation_swarm.core.inbox import FULL, PER_SENDER, WINDOW, Window
 
 log = logging.getLogger("agent")
 
-ROUND_TIMEOUT = 0.2  # s of wall time an Algorithm 1 round waits for a neighbour's value
 LOCKSTEP_WINDOW = 2  # steps: see `window`
 
 
@@ -213,11 +213,12 @@ class AgreementRounds:
     def _announce(self, msg) -> None:
         """Every retry period, and at the step after it changed, tell the communication
         neighbours the latest result held (a neighbour that missed it adopts it)."""
-        latest = self.consensus.latest
-        if latest is None or self.agreed_pub is None or not (
-                self.announce_now or msg.step % self.params.retry_steps == 0):
+        latest, period = self.consensus.latest, self.params.retry_steps
+        if latest is None or self.agreed_pub is None or not (self.announce_now or msg.step >= self.next_due):
             return
-        self.announce_now = False
+        # Due at every multiple of the period, or at the first step after it that this agent
+        # answers (in real time it can skip the very step; it must not skip the period).
+        self.announce_now, self.next_due = False, (msg.step // period + 1) * period
         self.seq += 1
         self.agreed_pub.put(wire.encode(wire.Agreed(self.name, self.seq, msg.t, msg.step, latest[0], *latest[1])))
 

@@ -26,7 +26,11 @@ def warnings(sc) -> list[str]:
     """What a user should know about a scenario that is valid but may not run as meant."""
     from formation_swarm.rundir.verdict import stiffness_warning
 
-    return [w for w in (stiffness_warning(sc),) if w]
+    thin = sc.thinly_connected
+    tolerance = (f"[agreement] tolerate = {sc.agreement.tolerate}: agent(s) {thin} have fewer than "
+                 f"{sc.agreement.tolerate + 1} communication neighbours; they take a passage's (sigma, theta) "
+                 "only once they sense the passage themselves") if thin else None
+    return [w for w in (stiffness_warning(sc), tolerance) if w]
 
 
 def _warn(sc) -> None:

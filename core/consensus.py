@@ -20,6 +20,7 @@ from collections.abc import Callable
 from formation_swarm.core.agreement import NO_PASSAGE, admissible, rank, trimmed_round, within
 from formation_swarm.core.inbox import FULL, WINDOW, RoundInbox, Window
 
+ROUND_TIMEOUT = 0.2  # s of wall time an Algorithm 1 round waits for a neighbour's value (agents/protocol.py)
 Value = tuple[float, float]  # (σ, θ)
 Result = tuple[int, Value]  # (instance, its (σ, θ))
 

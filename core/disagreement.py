@@ -17,6 +17,31 @@ import numpy as np
 from formation_swarm.core.agreement import rank
 
 
+def realtime_bound(retry_steps: int, dt: float, diameter: int, max_age: float, rounds: int,
+                   round_timeout: float) -> float:
+    """Real time: seconds within which, once the links heal, every agent holds the latest
+    instance's pair: the next announcement is due within a retry period (P dt: it is sent
+    at the first step at or after it is due), and each of the `diameter` hops of the
+    surviving graph takes at most the sensing age an agent acts on (`max_age`) plus an
+    instance it may be busy in, which holds announcements for up to `rounds` x
+    `round_timeout` (a neighbour dead)."""
+    return retry_steps * dt + diameter * (max_age + rounds * round_timeout)
+
+
+def after_faults(interval: dict, faults: list[dict], dt: float) -> int:
+    """The steps of a split interval after the end of the faults that overlap it: a split
+    the faults made is measured from when they ended (`faults`: world.json
+    `fault_intervals`, start and end in simulated seconds, end None while running)."""
+    start, end = interval["from"], interval["from"] + interval["steps"]
+    healed = start
+    for f in faults:
+        f_start = int(round(f["start"] / dt))
+        f_end = end if f.get("end") is None else int(round(f["end"] / dt))
+        if f_start < end and f_end > start:
+            healed = max(healed, f_end)
+    return max(0, end - healed)
+
+
 def agreement_bound(retry_steps: int, rounds: int) -> int:
     """Steps within which, once the links heal, every agent holds the latest instance's
     pair: the next announcement comes within one retry period, each hop takes a step (an
@@ -74,9 +99,11 @@ class Disagreement:
 
 
 def summarize(ids: tuple[int, ...], records: dict[int, list[dict]], intervals: list[dict], bound: int,
-              dt: float) -> dict:
+              dt: float, faults: list[dict] | tuple = (), bound_seconds: float | None = None) -> dict:
     """summary.json's `agreement`: `records` maps each agent to the instance records of its
-    processes (agent_<i>.json `algorithm1_instances`, a restart's after the first's)."""
+    processes (agent_<i>.json `algorithm1_instances`, a restart's after the first's).
+    `longest` is the split longest after the faults that overlap it ended (`after_faults`),
+    against `bound_seconds` (real time; default the lockstep bound of `bound` steps)."""
     by_instance: dict[int, dict[int, list[dict]]] = {}
     for i, recs in records.items():
         for r in recs:
@@ -122,14 +149,16 @@ def summarize(ids: tuple[int, ...], records: dict[int, list[dict]], intervals: l
         e["disagreement"] = [[iv["from"], iv["to"]] for iv in mine]
         e["disagreement_steps"] = sum(iv["steps"] for iv in mine)
     before = [iv for iv in intervals if not starts or iv["from"] < starts[0]]
-    longest = max(intervals, key=lambda iv: iv["steps"], default=None)
+    healed = {id(iv): after_faults(iv, list(faults), dt) for iv in intervals}
+    longest = max(intervals, key=lambda iv: healed[id(iv)], default=None)
     return {
-        "bound_steps": bound, "bound_seconds": bound * dt,
+        "bound_steps": bound, "bound_seconds": bound * dt if bound_seconds is None else bound_seconds,
         "instances": out,
         "disagreement_steps": sum(iv["steps"] for iv in intervals),
         "disagreement_before_any_instance": [[iv["from"], iv["to"]] for iv in before],
         "longest": None if longest is None else {
             "from": longest["from"], "to": longest["to"], "steps": longest["steps"], "t": longest["from"] * dt,
+            "after_faults_steps": healed[id(longest)], "after_faults_seconds": healed[id(longest)] * dt,
             "agents": longest["behind"] if longest["to"] is not None else sorted(
                 int(i) for i, pair in longest.get("held", {}).items()
                 if agreed_at_end(longest) is not None and tuple(pair) != agreed_at_end(longest))},

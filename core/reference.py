@@ -29,6 +29,7 @@ class Trajectories(NamedTuple):
     s: np.ndarray  # (K+1, n, m), rows by agent id
     ids: tuple[int, ...]
     law_failures: dict | None = None  # agent -> why its law failed (it stood still from then on)
+    agreed: np.ndarray | None = None  # (K+1, n, 2): the (σ, θ) each agent applied at each step
 
 
 def run_reference(scenario, steps: int | None = None, faults=None) -> Trajectories:
@@ -53,6 +54,8 @@ def run_reference(scenario, steps: int | None = None, faults=None) -> Trajectori
     s = sc.start
     out = np.empty((K + 1,) + s.shape)
     out[0] = s
+    agreed = np.empty((K + 1, len(states), 2))
+    agreed[0] = [st.agreed for st in states]
     v = np.empty_like(s)
     failed: dict[int, str] = {}
     for k in range(K):
@@ -96,6 +99,7 @@ def run_reference(scenario, steps: int | None = None, faults=None) -> Trajectori
             result = algorithm1(proposals, heard, sc.agreement_rounds, sc.agreement.tolerate, margins)[-1]
             for r, p in enumerate(params):
                 states[r] = agent_step.agree(p, agent_step.joined(states[r], k), result[p.id])
+        agreed[k + 1] = [st.agreed for st in states]
         s = euler_step(s, clip_speed(v, sc.control.max_speed)[0], sc.run.dt)  # the world's actuator limit
         out[k + 1] = s
-    return Trajectories(np.arange(K + 1) * sc.run.dt, out, sc.ids, failed)
+    return Trajectories(np.arange(K + 1) * sc.run.dt, out, sc.ids, failed, agreed)

@@ -135,13 +135,15 @@ def agreement(sc, run_dir: Path) -> dict | None:
     the world's intervals of disagreement and what each agent process wrote of each
     instance; None for a scenario without passages (nothing starts an instance)."""
     try:
-        world = json.loads((run_dir / "world.json").read_text()).get("agreement")
+        whole = json.loads((run_dir / "world.json").read_text())
     except (OSError, ValueError):
-        world = None
+        whole = {}
+    world = whole.get("agreement")
     if world is None:
         return None
     records: dict[int, list[dict]] = {i: [] for i in sc.ids} | _instance_records(run_dir)
-    return agreement_summary(sc.ids, records, world["intervals"], world["bound_steps"], sc.run.dt)
+    return agreement_summary(sc.ids, records, world["intervals"], world["bound_steps"], sc.run.dt,
+                             whole.get("fault_intervals") or [], world.get("bound_seconds"))
 
 
 def fault_summary(run_dir: Path, children: list, lost: set[str]) -> dict:
@@ -155,6 +157,7 @@ def fault_summary(run_dir: Path, children: list, lost: set[str]) -> dict:
     agent_bad: dict[str, int] = {}
     by_sender: dict[str, dict[str, int]] = {}  # whose messages the agents dropped, by kind
     unsure: dict[str, int] = {}
+    discarded: dict[str, int] = {}  # [agreement] tolerate >= 1: values the trimmed max discarded, by sender
     for f in sorted(run_dir.glob("agent_*.json")):
         try:
             data = json.loads(f.read_text())
@@ -170,8 +173,11 @@ def fault_summary(run_dir: Path, children: list, lost: set[str]) -> dict:
                 mine[k] = mine.get(k, 0) + v
         if data.get("agreement_warnings"):
             unsure[f.stem] = data["agreement_warnings"]
+        for j, n in data.get("discarded", {}).items():
+            discarded[f"agent-{j}"] = discarded.get(f"agent-{j}", 0) + n
     out["messages"] = links
     out["agreement_warnings"] = unsure  # agent -> Algorithm 1 instances it could not be sure of
+    out["agreement_discarded"] = dict(sorted(discarded.items()))
     out["agent_bad_messages"] = agent_bad | ({"by_sender": by_sender} if by_sender else {})
     out["killed_by_fault"] = sorted(c.role for c in children if c.killed_by_fault)
     out["restarted"] = sorted(c.role for c in children if ".r" in c.role)
@@ -186,6 +192,10 @@ def print_summary(s: dict, run_dir: Path, stream: TextIO) -> None:
         w(f"  DEGRADED: {reason}\n")
     for agent, reason in ((s.get("faults") or {}).get("law_failures") or {}).items():
         w(f"  law failure: agent {agent}: {reason}\n")
+    discarded = (s.get("faults") or {}).get("agreement_discarded")
+    if discarded:
+        w("  Algorithm 1 discarded values of " + ", ".join(f"{k} ({n})" for k, n in discarded.items())
+          + " (the trimmed max: too few others held them)\n")
     w(f"  steps {s['steps']}, simulated {s['sim_time']:.3f} s, wall {s['wall_time']:.1f} s")
     if s["steps_per_second"]:
         w(f", {s['steps_per_second']:,.0f} steps/s")
@@ -259,7 +269,8 @@ def print_summary(s: dict, run_dir: Path, stream: TextIO) -> None:
           f"{a['disagreement_steps']} step(s)"
           + (f", the longest {worst['steps']} from t = {worst['t']:.3f} s (agents {worst['agents']}"
              + (", to the end" if worst["to"] is None else "") + ")" if worst else "")
-          + f"; bound {a['bound_steps']} steps\n")
+          + (f", {worst.get('after_faults_seconds', 0.0):.3f} s of it after the faults ended" if worst else "")
+          + f"; bound {a['bound_seconds']:.3f} s\n")
     if s["recording"]:
         w(f"  recording: {run_dir / s['recording']}   (view: {view_hint(run_dir)})\n")
     else:

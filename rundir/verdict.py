@@ -85,10 +85,14 @@ def _left_behind(s: dict) -> str | None:
     """Algorithm 1 left agents on another (sigma, theta) for longer than its bound (issue 30)."""
     a = s.get("agreement") or {}
     worst = a.get("longest")
-    if not worst or worst["steps"] <= a["bound_steps"]:
+    if not worst:
+        return None
+    seconds = worst.get("after_faults_seconds", worst["steps"] * a["bound_seconds"] / max(a["bound_steps"], 1))
+    if seconds <= a["bound_seconds"] * (1 + 1e-9):
         return None
     return (f"agents held different (sigma, theta) for {worst['steps']} steps from t = {worst['t']:.3f} s "
-            f"(agents {worst['agents']} behind), longer than the bound of {a['bound_steps']} steps")
+            f"(agents {worst['agents']} behind; {seconds:.3f} s after the faults ended), longer than the bound "
+            f"of {a['bound_seconds']:.3f} s")
 
 
 def degraded_reasons(summary: dict) -> list[str]:

@@ -287,8 +287,8 @@ def to_tables(sc: Scenario) -> dict:
                      "thickness": p.thickness, "rotation": p.rotation} for p in sc.passages],
         "fault": [f.as_table() for f in sc.faults],
         "world": _world_table(sc.world),
-    } | ({"agreement": {"extent": sc.agreement.extent, "tolerate": sc.agreement.tolerate}}
-         if sc.agreement != AgreementSettings() else {})
+        "agreement": {"extent": sc.agreement.extent, "tolerate": sc.agreement.tolerate},
+    }
 
 
 def dumps(sc: Scenario) -> str:

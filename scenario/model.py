@@ -462,6 +462,14 @@ class Scenario:
         return out
 
     @property
+    def thinly_connected(self) -> list[int]:
+        """With `[agreement] tolerate` = F >= 1: the agents with fewer than F + 1
+        communication neighbours. The trimmed max never takes a value from their neighbours
+        alone, so they hold a passage's pair only once they sense it themselves."""
+        f = self.agreement.tolerate
+        return [i for i in self.ids if f and len(self.comm_neighbours(i)) < f + 1]
+
+    @property
     def checked_while_running(self) -> list[str]:
         """The assumptions the world checks while the run goes (a warning event, counted in
         summary.json), given what the scenario holds."""

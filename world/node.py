@@ -25,7 +25,8 @@ from formation_swarm.bus.access import write_file
 from formation_swarm.bus.lifecycle import watch_launcher
 from formation_swarm.bus.session import publisher
 from formation_swarm.core.agreement import retry_steps
-from formation_swarm.core.disagreement import Disagreement, agreement_bound
+from formation_swarm.core.consensus import ROUND_TIMEOUT
+from formation_swarm.core.disagreement import Disagreement, agreement_bound, realtime_bound
 from formation_swarm.core.faultschedule import FaultSchedule, sensed
 from formation_swarm.core.kinematics import (
     clip_speed,
@@ -291,8 +292,13 @@ class World(FaultLog, Checks):
         if self.split is None:
             return None
         sc = self.sc
-        return {"bound_steps": agreement_bound(retry_steps(sc.run.dt), sc.agreement_rounds),
-                "intervals": self.split.finish(max(self.steps_done - 1, 0), *(self.last_agreed or ()))}
+        out = {"bound_steps": agreement_bound(retry_steps(sc.run.dt), sc.agreement_rounds),
+               "intervals": self.split.finish(max(self.steps_done - 1, 0), *(self.last_agreed or ()))}
+        if self.mode == "realtime":
+            gone = set(sc.ids) - self.alive if self.alive else set()
+            out["bound_seconds"] = realtime_bound(retry_steps(sc.run.dt), sc.run.dt, sc.diameter_without(gone),
+                                                  self.command_max_age, sc.agreement_rounds, ROUND_TIMEOUT)
+        return out
 
     def actuate(self, k: int, s: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """s(k) from s(k-1) and the velocities v(k-1): eq. (1); and the velocities that led

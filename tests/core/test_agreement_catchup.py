@@ -1,12 +1,14 @@
+
 """Algorithm 1's instance lifecycle under faults, in the pure core (issue 30): a newer
 instance started while an older one runs waits for it, a neighbour's newer result is
 adopted, and the run's disagreement is measured and summarised per instance."""
 
 import numpy as np
+import pytest
 
 from formation_swarm.core.agreement import algorithm1
 from formation_swarm.core.consensus import MaxConsensus, newer
-from formation_swarm.core.disagreement import Disagreement, agreement_bound, summarize
+from formation_swarm.core.disagreement import Disagreement, agreement_bound, realtime_bound, summarize
 from formation_swarm.rundir.verdict import degraded_reasons
 
 PATH = {1: (2,), 2: (1, 3), 3: (2,)}
@@ -96,11 +98,21 @@ def test_the_summary_accounts_for_every_instance_and_a_long_disagreement_degrade
     assert inst["started_by"] == [1] and inst["agreed"] == [4.0, 0.0]
     assert inst["in_time"] == [1] and inst["caught_up"] == {"2": 40} and inst["never"] == [3]
     assert inst["disagreement"] == [[6, 40]] and inst["disagreement_steps"] == 34
-    assert a["longest"] == {"from": 6, "to": 40, "steps": 34, "t": 0.06, "agents": [2, 3]}
+    assert a["longest"] == {"from": 6, "to": 40, "steps": 34, "t": 0.06, "agents": [2, 3],
+                            "after_faults_steps": 34, "after_faults_seconds": 0.34}
     summary = {"status": "completed", "agreement": a}
     (reason,) = degraded_reasons(summary)
-    assert "34 steps" in reason and "bound of 20 steps" in reason
+    assert "34 steps" in reason and "bound of 0.200 s" in reason
     assert degraded_reasons({"agreement": summarize((1, 2, 3), records, intervals, 40, 0.01)}) == []
+    # A split the faults made is measured from when they ended (issue 35): a cut from step 0
+    # to 30 leaves 10 steps, within the bound.
+    cut = [{"fault": 0, "kind": "comm", "start": 0.0, "end": 0.30}]
+    a = summarize((1, 2, 3), records, intervals, 20, 0.01, cut)
+    assert a["longest"]["after_faults_steps"] == 10 and degraded_reasons({"agreement": a}) == []
+    # Real time: the bound in seconds, P dt + diam (max_age + R ROUND_TIMEOUT).
+    assert realtime_bound(250, 0.001, 4, 0.05, 4, 0.2) == pytest.approx(0.25 + 4 * (0.05 + 0.8))
+    a = summarize((1, 2, 3), records, intervals, 20, 0.01, (), 0.5)
+    assert a["bound_seconds"] == 0.5 and degraded_reasons({"agreement": a}) == []
 
 
 def test_an_agent_that_missed_an_instance_for_a_newer_one_is_accounted_for_by_the_newer():
