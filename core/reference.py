@@ -18,7 +18,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from formation_swarm.core import step as agent_step
+from formation_swarm.core import noise, step as agent_step
 from formation_swarm.core.agreement import algorithm1
 from formation_swarm.core.faultschedule import FaultSchedule, sensed
 from formation_swarm.core.kinematics import clip_speed, euler_step, obstacles_at, passage_rows, sense, sense_around
@@ -40,6 +40,8 @@ def run_reference(scenario, steps: int | None = None, faults=None) -> Trajectori
     change nothing here. A killed agent that restarts is taken to rejoin at once, with its
     old state, when its window ends; a real restart rejoins later, with a fresh one.
     `[control] max_speed` clips each agent's velocity as the world does (`clip_speed`).
+    `[sensing] noise` is added to each agent's percept as the world adds it
+    (`core.noise.perturb`, the generator of (seed, agent, step)).
     An agent whose law fails (`core.step.LawFailure`) stands still from that step on, as
     the world stops it, and takes part in no agreement; the reasons are in `law_failures`.
     """
@@ -50,6 +52,8 @@ def run_reference(scenario, steps: int | None = None, faults=None) -> Trajectori
     params = [sc.agent_params(i) for i in sc.ids]
     states = [agent_step.initial_state(p, offsets) for p in params]
     passages = passage_rows(sc.passages)
+    levels, seed = sc.sensing_noise, sc.run.seed
+    noisy = noise.is_on(levels)
     s = sc.start
     out = np.empty((K + 1,) + s.shape)
     out[0] = s
@@ -72,9 +76,13 @@ def run_reference(scenario, steps: int | None = None, faults=None) -> Trajectori
             rows = sc.neighbour_rows[r] if len(keep) == len(p.neighbours) else np.array(
                 [sc.index(j) for j in keep], dtype=int)
             seen = sense(s, r, rows, sc.control.d)  # its neighbours and the agents within d
+            rel_neighbours, rel_proximity, around_r = seen.rel_neighbours, seen.rel_proximity, around[r]
+            if noisy:
+                rel_neighbours, rel_proximity, around_r = noise.perturb(levels, seed, p.id, k, rel_neighbours,
+                                                                        rel_proximity, around_r)
             try:
                 states[r], o = agent_step.step(p, states[r], agent_step.Percept(
-                    k, t, keep, seen.rel_neighbours, seen.rel_proximity, *around[r]))
+                    k, t, keep, rel_neighbours, rel_proximity, *around_r))
             except agent_step.LawFailure as exc:
                 failed[p.id] = str(exc)
                 v[r] = 0.0

@@ -11,6 +11,7 @@ from typing import Any
 import numpy as np
 
 from formation_swarm.core import geometry
+from formation_swarm.core.noise import is_on
 from formation_swarm.scenario.faults import parse_faults
 from formation_swarm.scenario.fields import (
     ScenarioError,
@@ -32,6 +33,7 @@ from formation_swarm.scenario.model import (
     Passage,
     RunSettings,
     Scenario,
+    SensingNoise,
     WorldSettings,
 )
 
@@ -99,6 +101,16 @@ def _parse_world(t: Any) -> WorldSettings:
         pose_topics.append((int(key), topic))
     return WorldSettings(**{k: t[k] for k in ("kind", "pose_topic", "cmd_topic") if k in t},
                          **_given(t, "world", {"pose_timeout": as_positive}), pose_topics=tuple(sorted(pose_topics)))
+
+
+def _parse_noise(t: Any, where: str) -> SensingNoise:
+    """`[sensing.noise]` (or `noise = {position = ..., ...}`): the values are checked by
+    `SensingNoise` itself."""
+    return SensingNoise(**check_keys(t, where, set(), {"position", "obstacle", "passage"}))
+
+
+def _noise_table(noise: SensingNoise) -> dict:
+    return {"position": noise.position, "obstacle": noise.obstacle, "passage": noise.passage}
 
 
 def _world_table(w: WorldSettings) -> dict:
@@ -185,10 +197,11 @@ def _parse(raw: dict) -> Scenario:
             fail(name, f"write each {name} as an [[{name}]] table")
     obstacles = tuple(_parse_obstacle(t, f"obstacle[{k}]", dim) for k, t in enumerate(tables["obstacle"]))
     passages = tuple(_parse_passage(t, f"passage[{k}]", dim) for k, t in enumerate(tables["passage"]))
-    sensing = check_keys(raw.get("sensing", {}), "sensing", set(), {"range"})
+    sensing = check_keys(raw.get("sensing", {}), "sensing", set(), {"range", "noise"})
     return Scenario(run=run, control=control, leader=leader, agents=tuple(agents), graph=graph,
                     obstacles=obstacles, passages=passages,
-                    **{f"sensing_{k}": v for k, v in _given(sensing, "sensing", {"range": as_positive}).items()},
+                    **{f"sensing_{k}": v for k, v in _given(sensing, "sensing", {"range": as_positive,
+                                                                               "noise": _parse_noise}).items()},
                     faults=parse_faults(raw.get("fault", [])), world=_parse_world(raw.get("world", {})))
 
 
@@ -246,7 +259,8 @@ def _table_lines(header: str, table: dict) -> list[str]:
 
 
 def to_tables(sc: Scenario) -> dict:
-    """The scenario as the TOML tables it loads from (every field written, defaults too)."""
+    """The scenario as the TOML tables it loads from (every field written, defaults too:
+    a sweep axis or `--set` can then name any of them, `sensing.noise.position` included)."""
     r, c, lead = sc.run, sc.control, sc.leader
     leader = {"id": lead.id, "trajectory": lead.trajectory}
     if lead.trajectory == "sine":
@@ -267,7 +281,7 @@ def to_tables(sc: Scenario) -> dict:
                    | ({"max_speed": c.max_speed} if c.max_speed is not None else {})
                    | ({"params": dict(c.params)} if c.params else {}),  # written as [control.params]
         "leader": leader,
-        "sensing": {"range": sc.sensing_range},
+        "sensing": {"range": sc.sensing_range, "noise": _noise_table(sc.sensing_noise)},  # [sensing.noise]
         "graph": {"sensing": sc.graph.sensing, "communication": sc.graph.communication},
         "agent": [{"id": a.id, "start": a.start, "offset": a.offset} for a in sc.agents],
         "obstacle": obstacles,
@@ -279,8 +293,13 @@ def to_tables(sc: Scenario) -> dict:
 
 
 def dumps(sc: Scenario) -> str:
-    """TOML text that `loads` reads back into an equal scenario (floats bit for bit)."""
-    return tables_to_toml(to_tables(sc), f"# resolved from {sc.source}")
+    """TOML text that `loads` reads back into an equal scenario (floats bit for bit).
+    `[sensing.noise]` is written only when a level is set: a scenario without noise
+    writes back as it did before noise existed."""
+    tables = to_tables(sc)
+    if not is_on(sc.sensing_noise):
+        del tables["sensing"]["noise"]
+    return tables_to_toml(tables, f"# resolved from {sc.source}")
 
 
 def tables_to_toml(tables: dict, comment: str = "") -> str:

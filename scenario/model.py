@@ -6,6 +6,7 @@ process starts. Positions are rows of `(n, m)` arrays ordered by agent id (`Scen
 
 from __future__ import annotations
 
+import math
 import re
 from collections import deque
 from collections.abc import Mapping
@@ -172,6 +173,26 @@ class Passage:
         return geometry.passage_walls(np.array(self.center), np.array(self.axis), self.length, self.width, self.thickness)
 
 
+@dataclass(frozen=True)
+class SensingNoise:
+    """`[sensing] noise`: the standard deviation of a Gaussian error on each quantity an
+    agent senses, drawn by the world (and the reference) from a generator seeded by
+    (scenario seed, agent, step) (`core.noise`). All zero, the default: sensing is exact."""
+
+    position: float = 0.0  # m, relative positions of sensed neighbours and of agents in proximity
+    obstacle: float = 0.0  # m, closest points of convex obstacles, centres of nonconvex obstacles' circles
+    passage: float = 0.0  # m for a passage's centre and width; rad for its axis
+
+    def __post_init__(self) -> None:
+        for name in ("position", "obstacle", "passage"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, float)):
+                fail(f"sensing.noise.{name}", f"expected a standard deviation (a number), got {value!r}")
+            if not (math.isfinite(value) and value >= 0):
+                fail(f"sensing.noise.{name}", f"must be finite and >= 0, got {value!r}")
+            object.__setattr__(self, name, float(value))
+
+
 WORLD_KINDS = ("sim", "ros2")  # the simulated world (default), or robots over ROS 2 (world/ros2.py)
 _ROS_NAME = re.compile(r"/?[A-Za-z_][A-Za-z0-9_]*(/[A-Za-z_][A-Za-z0-9_]*)*")  # a ROS 2 topic name
 
@@ -244,6 +265,7 @@ class Scenario:
     obstacles: tuple[Obstacle, ...] = ()
     passages: tuple[Passage, ...] = ()
     sensing_range: float = 1.5
+    sensing_noise: SensingNoise = SensingNoise()
     faults: tuple[Fault, ...] = ()
     world: WorldSettings = WorldSettings()
     source: str = field(default="<memory>", compare=False)

@@ -24,6 +24,7 @@ from formation_swarm.bus import keys, wire
 from formation_swarm.bus.access import write_file
 from formation_swarm.bus.lifecycle import watch_launcher
 from formation_swarm.bus.session import publisher
+from formation_swarm.core import noise
 from formation_swarm.core.agreement import retry_steps
 from formation_swarm.core.disagreement import Disagreement, agreement_bound
 from formation_swarm.core.faultschedule import FaultSchedule, sensed
@@ -72,6 +73,7 @@ class World(FaultLog, Checks):
         self.neighbours = [scenario.out_neighbours(i) for i in scenario.ids]  # N_i, ids
         self.sensing_index = neighbour_index(scenario.neighbour_rows)  # ... as rows, for gather
         self.passages = passage_rows(scenario.passages)
+        self.noisy = noise.is_on(scenario.sensing_noise)  # [sensing] noise: added to what each agent senses
         self.lockstep = Lockstep(scenario.ids, scenario.run.dim)
         self.stop = threading.Event()
         self.abort: list[str] = []  # the first entry is why the run ended early
@@ -309,6 +311,8 @@ class World(FaultLog, Checks):
             index = neighbour_index([np.array([sc.index(j) for j in nb], dtype=int) for nb in ids])
         g = gather(s, index, sc.control.d)
         around = sense_around(s, obstacles_at(sc.all_obstacles, t), sc.sensing_range, self.passages)
+        if self.noisy:  # each agent's errors as the reference draws them (core/noise.py)
+            g, around = noise.perturb_gathered(sc.sensing_noise, sc.run.seed, sc.ids, k, g, around)
         payloads = wire.encode_sensings("world", self.seq + 1, t, k, ids, g.rel_neighbours, g.ends,
                                         [sc.ids[j] for j in g.near], g.rel_near, g.near_ends, around)
         self.seq += len(payloads)
