@@ -81,8 +81,11 @@ def perturb(levels: Levels, seed: int, agent: int, step: int, rel_neighbours: np
     if not total or not is_on(levels):
         return rel_neighbours, rel_proximity, around
     z = generator(seed, agent, step).standard_normal(total)
-    cuts = np.cumsum(sizes)[:-1]
-    z_nb, z_near, z_points, z_circles, z_rows = np.split(z, cuts)
+    a = sizes[0]
+    b = a + sizes[1]
+    c = b + sizes[2]
+    e = c + sizes[3]
+    z_nb, z_near, z_points, z_circles, z_rows = z[:a], z[a:b], z[b:c], z[c:e], z[e:]
     if levels.position > 0.0:
         rel_neighbours = rel_neighbours + levels.position * z_nb.reshape(-1, m)
         rel_proximity = rel_proximity + levels.position * z_near.reshape(-1, m)
