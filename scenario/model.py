@@ -6,6 +6,7 @@ process starts. Positions are rows of `(n, m)` arrays ordered by agent id (`Scen
 
 from __future__ import annotations
 
+import math
 import re
 from collections import deque
 from collections.abc import Mapping
@@ -205,6 +206,26 @@ class AgreementSettings:
             fail("agreement.tolerate", f"must be a whole number >= 0, got {self.tolerate!r}")
 
 
+@dataclass(frozen=True)
+class SensingNoise:
+    """`[sensing] noise`: the standard deviation of a Gaussian error on each quantity an
+    agent senses, drawn by the world (and the reference) from a generator seeded by
+    (scenario seed, agent, step) (`core.noise`). All zero, the default: sensing is exact."""
+
+    position: float = 0.0  # m, relative positions of sensed neighbours and of agents in proximity
+    obstacle: float = 0.0  # m, closest points of convex obstacles, centres of nonconvex obstacles' circles
+    passage: float = 0.0  # m for a passage's centre and width; rad for its axis
+
+    def __post_init__(self) -> None:
+        for name in ("position", "obstacle", "passage"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, float)):
+                fail(f"sensing.noise.{name}", f"expected a standard deviation (a number), got {value!r}")
+            if not (math.isfinite(value) and value >= 0):
+                fail(f"sensing.noise.{name}", f"must be finite and >= 0, got {value!r}")
+            object.__setattr__(self, name, float(value))
+
+
 WORLD_KINDS = ("sim", "ros2")  # the simulated world (default), or robots over ROS 2 (world/ros2.py)
 _ROS_NAME = re.compile(r"/?[A-Za-z_][A-Za-z0-9_]*(/[A-Za-z_][A-Za-z0-9_]*)*")  # a ROS 2 topic name
 
@@ -277,6 +298,7 @@ class Scenario:
     obstacles: tuple[Obstacle, ...] = ()
     passages: tuple[Passage, ...] = ()
     sensing_range: float = 1.5
+    sensing_noise: SensingNoise = SensingNoise()
     faults: tuple[Fault, ...] = ()
     world: WorldSettings = WorldSettings()
     agreement: AgreementSettings = AgreementSettings()
@@ -592,8 +614,9 @@ class Scenario:
 
     @property
     def passage_noise(self) -> float:
-        """The standard deviation of the agents' passage sensing (0: exact)."""
-        return 0.0
+        """The standard deviation of the agents' passage sensing (0: exact): each agent knows
+        its own sensor's, for the noise margins of Algorithm 1 (`core.agreement.Rule`)."""
+        return self.sensing_noise.passage
 
     @cached_property
     def agreement_pairs(self) -> Pairs:
