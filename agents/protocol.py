@@ -41,14 +41,14 @@ def window(mode: str, dt: float, rounds: int, max_age: float) -> Window:
     return Window(w, w)
 
 
-def taken_from(log_: list) -> int | None:
-    """The neighbour whose round value the instance ended on (the first round it was kept
-    from a neighbour), or None when it is the agent's own: where a value came from, for the
-    summary's account of a pair no passage implies."""
-    for _round, sent, received, kept, _missing in log_:
+def taken_from(log_: list) -> dict:
+    """Where the value an instance ended on came from: `from`, the neighbour whose round
+    value was kept, and `from_round`, the first round it was (None, 0 when it is the
+    agent's own), for the summary's account of a pair no passage implies."""
+    for round_, sent, received, kept, _missing in log_:
         if kept != sent:
-            return min(j for j, v in received.items() if v == kept)
-    return None
+            return {"from": min(j for j, v in received.items() if v == kept), "from_round": round_}
+    return {"from": None, "from_round": 0}
 
 
 class AgreementRounds:
@@ -324,7 +324,7 @@ class AgreementRounds:
         self.state = agent_step.agree(self.params, self.state, value)
         self.agreed_at = self.last_step
         self.instances.setdefault(instance, {"instance": instance}).update(
-            ended=self.last_step, value=list(value), missing=bool(finished.missing), **{"from": taken_from(finished.log)})
+            ended=self.last_step, value=list(value), missing=bool(finished.missing), **taken_from(finished.log))
         self.announce_now = True
         pending = self.consensus.take_pending()  # a newer result announced meanwhile
         if pending is not None:

@@ -99,11 +99,14 @@ class Disagreement:
 
 
 def summarize(ids: tuple[int, ...], records: dict[int, list[dict]], intervals: list[dict], bound: int,
-              dt: float, faults: list[dict] | tuple = (), bound_seconds: float | None = None) -> dict:
+              dt: float, faults: list[dict] | tuple = (), bound_seconds: float | None = None,
+              tolerate: int = 0) -> dict:
     """summary.json's `agreement`: `records` maps each agent to the instance records of its
     processes (agent_<i>.json `algorithm1_instances`, a restart's after the first's).
     `longest` is the split longest after the faults that overlap it ended (`after_faults`),
-    against `bound_seconds` (real time; default the lockstep bound of `bound` steps)."""
+    against `bound_seconds` (real time; default the lockstep bound of `bound` steps).
+    `tolerate`: the scenario's F; with F >= 1 a split is the trimmed max at work (a value
+    waits for F + 1 holders), not an agent left behind, and the bound does not judge it."""
     by_instance: dict[int, dict[int, list[dict]]] = {}
     for i, recs in records.items():
         for r in recs:
@@ -153,6 +156,7 @@ def summarize(ids: tuple[int, ...], records: dict[int, list[dict]], intervals: l
     longest = max(intervals, key=lambda iv: healed[id(iv)], default=None)
     return {
         "bound_steps": bound, "bound_seconds": bound * dt if bound_seconds is None else bound_seconds,
+        "tolerate": tolerate,
         "instances": out,
         "disagreement_steps": sum(iv["steps"] for iv in intervals),
         "disagreement_before_any_instance": [[iv["from"], iv["to"]] for iv in before],
@@ -174,17 +178,27 @@ def agreed_at_end(interval: dict) -> tuple[float, float] | None:
 
 def origins(pair: tuple[float, float], records: dict[int, list[dict]]) -> list[int]:
     """The agents a pair came from, traced back through what each agent wrote of its
-    instances (`from`: the neighbour whose round value it ended on, or whose announcement
-    it adopted; None for its own): the agents named as a source that never got the pair
-    from another, and those whose own value it was. A pair that messages signed as agent j
-    brought in, while agent j's own process never held it, names j."""
-    got_from: dict[int, set[int | None]] = {}
+    instances: an instance it ended on the pair records `from`, the neighbour whose round
+    value it kept, and `from_round`, the round it first did (None and 0: its own value); an
+    adoption records the neighbour that announced it. A source counts as an origin when it
+    had not got the pair itself by then (its own value, or taken earlier: an earlier
+    instance, or an earlier round of the same one). A pair that messages signed as agent j
+    brought in, while agent j's own process got it only later or never, names j."""
+    want = (float(pair[0]), float(pair[1]))
+    got: dict[int, list[tuple[tuple[int, int], int | None]]] = {}  # agent -> [(when, from)]
     for i, recs in records.items():
         for r in recs:
-            if "ended" in r and tuple(r["value"]) == tuple(pair):
-                got_from.setdefault(i, set()).add(r.get("from"))
-            if "adopted" in r and tuple(r["adopted"]["value"]) == tuple(pair):
-                got_from.setdefault(i, set()).add(r["adopted"].get("from"))
-    named = {j for sources in got_from.values() for j in sources if j is not None}
-    own = {i for i, sources in got_from.items() if None in sources}
-    return sorted(own | {j for j in named if not (got_from.get(j, set()) - {None})})
+            if "ended" in r and tuple(r["value"]) == want:
+                got.setdefault(i, []).append(((int(r["instance"]), int(r.get("from_round", 0))), r.get("from")))
+            if "adopted" in r and tuple(r["adopted"]["value"]) == want:
+                got.setdefault(i, []).append(((int(r["adopted"]["step"]), 0), r["adopted"].get("from")))
+
+    def had(j: int, when: tuple[int, int]) -> bool:
+        return any(w < when or (src is None and w[0] <= when[0]) for w, src in got.get(j, []))
+
+    def taken_before(j: int, when: tuple[int, int]) -> bool:
+        return any(w < when and src is not None for w, src in got.get(j, []))
+
+    out = {i for i, takes in got.items() for when, src in takes if src is None and not taken_before(i, when)}
+    out |= {src for takes in got.values() for when, src in takes if src is not None and not had(src, when)}
+    return sorted(out)

@@ -25,6 +25,7 @@ from formation_swarm.core.agreement import (
     passage_proposal,
     passed_any,
     should_start,
+    within,
 )
 from formation_swarm.core.controller import (  # noqa: F401
     AgentModel,
@@ -98,6 +99,8 @@ def step(params: AgentParams, s: AgentState, x: Percept) -> tuple[AgentState, St
         margin = margin_of(memory, proposal) if rule.noise else NO_MARGIN
     else:  # what passage_proposal gives for no passage, seen now or before
         proposal, memory, margin = NO_PASSAGE, s.memory, NO_MARGIN
+    if margin != NO_MARGIN and within(proposal, s.agreed, margin):
+        proposal = s.agreed  # the pair held still meets its need, by noise alone: it proposes that
     # A proposal equal to the agreed pair ranks neither above nor below it: no agreement.
     start = proposal != s.agreed and should_start(proposal, s.agreed, x.step - s.last_instance, params.retry_steps,
                                                   passed_any(memory), margin)

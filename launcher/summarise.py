@@ -143,7 +143,7 @@ def agreement(sc, run_dir: Path) -> dict | None:
         return None
     records: dict[int, list[dict]] = {i: [] for i in sc.ids} | _instance_records(run_dir)
     return agreement_summary(sc.ids, records, world["intervals"], world["bound_steps"], sc.run.dt,
-                             whole.get("fault_intervals") or [], world.get("bound_seconds"))
+                             whole.get("fault_intervals") or [], world.get("bound_seconds"), sc.agreement.tolerate)
 
 
 def fault_summary(run_dir: Path, children: list, lost: set[str]) -> dict:

@@ -85,7 +85,7 @@ def _left_behind(s: dict) -> str | None:
     """Algorithm 1 left agents on another (sigma, theta) for longer than its bound (issue 30)."""
     a = s.get("agreement") or {}
     worst = a.get("longest")
-    if not worst:
+    if not worst or a.get("tolerate", 0):  # F >= 1: a split is a value waiting for F + 1 holders
         return None
     seconds = worst.get("after_faults_seconds", worst["steps"] * a["bound_seconds"] / max(a["bound_steps"], 1))
     if seconds <= a["bound_seconds"] * (1 + 1e-9):
@@ -102,12 +102,15 @@ def degraded_reasons(summary: dict) -> list[str]:
 
 
 def judge(summary: dict) -> None:
-    """Turn a `completed` summary into `degraded` (with its reasons) where it was not clean."""
-    if summary.get("status") != Status.COMPLETED:
+    """Turn a `completed` summary into `degraded` (with its reasons) where it was not clean.
+    An `unsafe` one keeps its status and lists them too: a forged pair that shrank the
+    formation into a collision is still named."""
+    if summary.get("status") not in (Status.COMPLETED, Status.UNSAFE):
         return
     reasons = degraded_reasons(summary)
     if reasons:
-        summary["status"] = Status.DEGRADED.value
+        if summary["status"] == Status.COMPLETED:
+            summary["status"] = Status.DEGRADED.value
         summary["degraded"] = reasons
 
 

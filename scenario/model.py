@@ -597,8 +597,10 @@ class Scenario:
     def agreement_rounds(self) -> int:
         """Rounds per Algorithm 1 instance: L_G (Proposition 1); with faults in the scenario,
         n - 1, the diameter's upper bound, so that agreement holds whenever the graph that
-        survives the cut links is connected (docs/faults.md)."""
-        return self.n - 1 if self.faults else self.communication_diameter
+        survives the cut links is connected (docs/faults.md); with `[agreement] tolerate`
+        >= 1 n - 1 too: a value spreads only where F + 1 neighbours hold it, which can take
+        more than L_G rounds, and each round takes at least one more agent while any can."""
+        return self.n - 1 if self.faults or self.agreement.tolerate else self.communication_diameter
 
     @cached_property
     def sigma_max(self) -> float:

@@ -8,7 +8,7 @@ import pytest
 
 from formation_swarm.core.agreement import algorithm1
 from formation_swarm.core.consensus import MaxConsensus, newer
-from formation_swarm.core.disagreement import Disagreement, agreement_bound, realtime_bound, summarize
+from formation_swarm.core.disagreement import Disagreement, agreement_bound, origins, realtime_bound, summarize
 from formation_swarm.rundir.verdict import degraded_reasons
 
 PATH = {1: (2,), 2: (1, 3), 3: (2,)}
@@ -124,3 +124,22 @@ def test_an_agent_that_missed_an_instance_for_a_newer_one_is_accounted_for_by_th
     first, second = summarize((1, 2, 3), records, [], 20, 0.01)["instances"]
     assert first["in_time"] == [1] and first["superseded"] == {"2": 8, "3": 8} and first["never"] == []
     assert second["in_time"] == [2, 3] and second["superseded"] == {} and second["never"] == [1]
+
+
+def test_a_pair_is_traced_to_the_agent_whose_messages_brought_it():
+    """Rounds of a made-up instance 9 sent as agent 3 (its real process took the pair only in
+    round 2, back from agent 2): the origin is 3. An agent that later joins an instance
+    with the pair it adopted is no origin."""
+    lie = [1.0, 1.5707963267948966]
+    records = {
+        2: [{"instance": 9, "ended": 9, "value": lie, "from": 3, "from_round": 1}],
+        3: [{"instance": 9, "ended": 9, "value": lie, "from": 2, "from_round": 2}],
+        4: [{"instance": 9, "ended": 9, "value": lie, "from": 3, "from_round": 1}],
+        1: [{"instance": 9, "ended": 9, "value": lie, "from": 2, "from_round": 2},
+            {"instance": 40, "ended": 40, "value": lie, "from": None, "from_round": 0}],
+        5: [{"instance": 7, "adopted": {"step": 12, "value": lie, "from": 4}}],
+    }
+    assert origins(tuple(lie), records) == [3]
+    # An honest agent whose own proposal it was is its origin.
+    assert origins((4.0, 0.0), {1: [{"instance": 5, "ended": 5, "value": [4.0, 0.0], "from": None}],
+                                2: [{"instance": 5, "ended": 5, "value": [4.0, 0.0], "from": 1, "from_round": 1}]}) == [1]

@@ -53,7 +53,10 @@ def test_an_agent_lost_for_good_or_a_restart_that_never_rejoined_is_degraded():
     assert degraded_reasons(_summary(restarted=["agent-3.r1"], rejoins=1)) == []
 
 
-def test_only_a_completed_run_is_judged():
+def test_an_unsafe_run_stays_unsafe_and_lists_what_else_was_not_clean():
     s = _summary(status="unsafe", deadline_misses=5)
     judge(s)
-    assert s["status"] == "unsafe" and "degraded" not in s
+    assert s["status"] == "unsafe" and len(s["degraded"]) == 1 and "deadline" in s["degraded"][0]
+    s = _summary(status="failed", deadline_misses=5)
+    judge(s)
+    assert s["status"] == "failed" and "degraded" not in s

@@ -88,11 +88,17 @@ def test_after_a_comm_fault_every_agent_holds_the_agreed_pair_within_the_bound(r
     assert a["disagreement_steps"] == sum(iv["disagreement_steps"] for iv in a["instances"])
     # Longer than the bound (during the fault, in real time it can be) is a degraded reason;
     # a loaded machine's missed real-time deadlines are another (issue 29), not this test's.
-    left_behind = a["longest"] is not None and a["longest"]["steps"] > bound
+    # Measured from the end of the fault (issue 35), against the bound in seconds (real time:
+    # P dt + diam x (max_age + R x ROUND_TIMEOUT)).
+    if mode == "lockstep":
+        assert a["bound_seconds"] == pytest.approx(bound * DT)
+    else:
+        assert a["bound_seconds"] > bound * DT
+    left_behind = a["longest"] is not None and a["longest"]["after_faults_seconds"] > a["bound_seconds"] * (1 + 1e-9)
     said = [r for r in summary.get("degraded", []) if "held different (sigma, theta)" in r]
     assert bool(said) == left_behind, (summary.get("degraded"), a["longest"])
     assert summary["status"] == ("degraded" if left_behind else summary["status"])
-    assert ("agreement: " in out.stderr) and (f"bound {bound} steps" in out.stderr)
+    assert ("agreement: " in out.stderr) and (f"bound {a['bound_seconds']:.3f} s" in out.stderr)
     if name in ("none", "delay"):  # a delay is not a loss: the rounds wait, and all take part in time
         assert first["in_time"] == list(sc.ids) and first["caught_up"] == {}, first
     if name == "partition-5" or name.startswith("drop"):

@@ -6,11 +6,15 @@ agent's credentials while paper-fig4 runs in lockstep:
   the receivers kept every one and rescanned them per message and per step: every agent
   missed its deadlines and the formation never converged (final error 4.97 m, 5.76 m);
 - a made-up agreement: rounds 1 to L_G of an instance with (σ, θ) = (1, π/2), in a
-  scenario with no passage, on agent 3's round key. Before, all five agents turned the
-  formation by 90° and the world, measuring against what they reported, did not see it.
+  scenario with no passage, on agent 3's round key. Before issue 29, all five agents
+  turned the formation by 90° and the world did not see it.
 
-Now the run equals the in-process reference (nothing of either reached the algorithm),
-and the summary counts what each receiver dropped, by sender."""
+The flood changes nothing: the run equals the in-process reference, and the summary
+counts what each receiver dropped, by sender. The made-up agreement is, since issue 35,
+within the bounds that need no map (the agents hold no map of the passages): with the
+paper's Algorithm 1 (`[agreement] tolerate = 0`) the agents take it, and the world, the
+judge, ends the run `degraded`, naming agent 3 as whose value it was
+(tests/swarm/test_liar.py runs the lie that `tolerate = 1` outvotes)."""
 
 import json
 import threading
@@ -38,7 +42,7 @@ def _publisher(session, key):
     return session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK)
 
 
-def _run_attacked(tmp_path, launcher, liar: tuple[int, ...], attack, *extra: str):
+def _run_attacked(tmp_path, launcher, liar: tuple[int, ...], attack, *extra: str, clean: bool = True):
     """paper-fig4 for 2 s in lockstep; `attack(sessions, rid, sc, step)` is called with each
     step agent 1's sensing tells, `sessions` holding one session per agent of `liar`, each
     with that agent's credentials. Checks that the run equals the unattacked one."""
@@ -64,9 +68,11 @@ def _run_attacked(tmp_path, launcher, liar: tuple[int, ...], attack, *extra: str
     finally:
         for s in sessions.values():
             s.close()
-    assert out.returncode == 0, out.stderr[-2000:]
     assert len(steps) > 100, "the attacker heard too few steps to attack them"
     summary = json.loads((run_dir / "summary.json").read_text())
+    if not clean:
+        return sc, summary, out
+    assert out.returncode == 0, out.stderr[-2000:]
     assert summary["status"] == "completed", summary.get("degraded") or summary.get("failure")
     # Nothing reached the algorithm: the run is the unattacked one, to the bit (lockstep),
     # converged, and no agent missed a deadline.
@@ -120,7 +126,7 @@ def test_a_flood_of_well_formed_notices_and_rounds_is_dropped_and_counted_per_se
     assert [p["sigma"] for p in summary["agreed_pairs"]] == [1.0]
 
 
-def test_an_agreement_no_passage_implies_is_refused_and_counted(tmp_path, launcher):
+def test_an_agreement_no_passage_implies_ends_the_run_degraded_naming_its_sender(tmp_path, launcher):
     forged: list[int] = []
     pubs: dict = {}
 
@@ -133,12 +139,12 @@ def test_an_agreement_no_passage_implies_is_refused_and_counted(tmp_path, launch
                                                    step + 1, r, 1.0, np.pi / 2)))
             forged.append(step)
 
-    sc, summary = _run_attacked(tmp_path, launcher, (3,), attack)
+    sc, summary, out = _run_attacked(tmp_path, launcher, (3,), attack, clean=False)
     pubs.clear()
     assert len(forged) >= 10
-    # Each communication neighbour of 3 refused every forged round: a pair no passage implies.
-    by_sender = summary["faults"]["agent_bad_messages"]["by_sender"]
-    assert by_sender == {"agent-3": {"agreement": len(forged) * sc.agreement_rounds * len(sc.comm_neighbours(3))}}
-    # No agent ever held the turn: the only pair reported is (1, 0), of no passage.
-    assert [(p["sigma"], p["theta"], p["passage"], p["legitimate"]) for p in summary["agreed_pairs"]] == [
-        (1.0, 0.0, None, True)]
+    assert out.returncode == 4 and summary["status"] == "degraded", summary.get("failure")
+    (turn,) = [p for p in summary["agreed_pairs"] if not p["legitimate"]]
+    assert (turn["sigma"], turn["theta"], turn["passage"]) == (1.0, np.pi / 2, None)
+    assert turn["origin"] == [3]
+    (reason,) = [r for r in summary["degraded"] if "no passage implies" in r]
+    assert "the value of agent(s) [3]" in reason

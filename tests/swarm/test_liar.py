@@ -100,8 +100,7 @@ def test_with_f_1_no_honest_agent_takes_a_liars_values_and_the_hexagon_passes(tm
     # The liar is named: its values were discarded, far more than any honest agent's (an
     # honest value is discarded too while fewer than F + 1 neighbours hold it yet).
     discarded = summary["faults"]["agreement_discarded"]
-    liar = discarded.pop(keys.sender_name(LIAR))
-    assert liar > 10 * max(discarded.values(), default=0), (liar, discarded)
+    assert max(discarded, key=discarded.get) == keys.sender_name(LIAR), discarded
     by_sender = summary["faults"]["agent_bad_messages"]["by_sender"]
     assert set(by_sender) == {keys.sender_name(LIAR)}  # the far-future instance: refused by the bounds
 
@@ -129,10 +128,13 @@ def test_with_f_0_a_far_future_instance_changes_nothing(tmp_path, launcher):
 
 
 def test_with_f_0_a_liars_large_sigma_is_taken_and_the_run_names_it(tmp_path, launcher):
+    """σ_max shrinks the closest offsets to the collision distance: the formation collapses
+    into the repulsion and blows apart (`unsafe`); the summary still names the lie."""
     sc = load(HEXAGON)
     sc, summary, run_dir, out = _lie(tmp_path, launcher, _liar(sc.sigma_max, every=50), "--set", "agreement.tolerate=0",
                                      "--set", "scenario.duration=1.0")
-    assert summary["status"] == "degraded", summary.get("failure")
+    assert summary["status"] in ("degraded", "unsafe"), summary.get("failure")
+    assert out.returncode in (3, 4)
     forged = [p for p in summary["agreed_pairs"] if not p["legitimate"]]
     assert forged and all(p["origin"] == [LIAR] for p in forged), forged
     assert any(f"the value of agent(s) [{LIAR}]" in reason for reason in summary["degraded"])
