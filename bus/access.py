@@ -29,6 +29,7 @@ run (`credentials_dir`), named by `--credentials FILE`.
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import hmac
 import json
@@ -127,14 +128,29 @@ def open_file(path: Path, mode: int = FILE_MODE, flags: int = os.O_WRONLY | os.O
     return fd
 
 
-def write_file(path: Path, text: str, mode: int = FILE_MODE) -> None:
-    """Write `text` to `path` (see `open_file`)."""
-    with os.fdopen(open_file(path, mode), "w") as f:
-        f.write(text)
+def write_file(path: Path, data: str | bytes, mode: int = FILE_MODE) -> None:
+    """Write `data` (text as UTF-8) to `path` as a new file with `mode` whatever the umask:
+    created beside it under a fresh name (`O_EXCL | O_NOFOLLOW`), then renamed into place.
+    A file or a symlink planted at `path` beforehand is replaced, never written into (its
+    owner, mode and target stay as they were; rename does not follow a symlink), and a
+    reader sees the old file or the whole new one."""
+    path = Path(path)
+    raw = data.encode() if isinstance(data, str) else bytes(data)
+    tmp = path.with_name(f".{path.name}.{secrets.token_hex(6)}.new")
+    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL | os.O_NOFOLLOW | os.O_CLOEXEC, mode)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            os.fchmod(f.fileno(), mode)
+            f.write(raw)
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            os.unlink(tmp)
+        raise
 
 
 def write_private(path: Path, text: str) -> None:
-    """Write `text` to a new file only its owner can read."""
+    """Write `text` to a new file only its owner can read (see `write_file`)."""
     write_file(path, text, 0o600)
 
 

@@ -14,6 +14,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Protocol
 
+from formation_swarm.bus.access import open_file
 from formation_swarm.bus.processes import stop_processes
 from formation_swarm.experiments.spec import PlannedRun
 
@@ -71,7 +72,7 @@ def _run_local(sw: Sweep, todo: list[PlannedRun], jobs: int, on_end: Callable[[P
             while pending and len(running) < jobs:
                 r = pending.popleft()
                 sw.begin(r, started=time.time(), where="local")
-                log = open(sw.log_file(r), "wb")
+                log = os.fdopen(open_file(sw.log_file(r)), "wb")  # 0640, never through a symlink
                 proc = subprocess.Popen(formation_run(sw.scenario_file(r), sw.run_dir(r)), stdout=log,
                                         stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
                                         start_new_session=True)

@@ -4,6 +4,7 @@ maps over the grid; none or more: one position per point."""
 
 from __future__ import annotations
 
+import io
 import json
 from pathlib import Path
 
@@ -11,6 +12,7 @@ import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure  # a figure of its own: the caller's backend (a notebook's) is left alone
 
+from formation_swarm.bus.access import write_file
 from formation_swarm.experiments.results import SAFE
 from formation_swarm.experiments.spec import Spec
 
@@ -32,7 +34,9 @@ def draw(path: Path, spec: Spec, rows: list[dict], points: list[dict], collision
         fig = _lines(spec, rows, points, collision_distance)
     fig.suptitle(title)
     fig.tight_layout(rect=(0, 0, 1, 0.96))
-    fig.savefig(path, dpi=110)
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=110)
+    write_file(path, buf.getvalue())  # the run's writer, as every file of the sweep
 
 
 def _lines(spec: Spec, rows: list[dict], points: list[dict], collision_distance: float | None):

@@ -5,12 +5,14 @@ cluster sweep writes the same tables as one that ran at once on this machine."""
 from __future__ import annotations
 
 import csv
+import io
 import json
 import math
 from pathlib import Path
 
 import numpy as np
 
+from formation_swarm.bus.access import write_file
 from formation_swarm.experiments.spec import PlannedRun, Spec
 from formation_swarm.rundir import summary as run_summary
 from formation_swarm.rundir.summary import Status
@@ -125,13 +127,13 @@ def _cell(v) -> str:
 
 
 def write_csv(path: Path, rows: list[dict], columns: list[str]) -> None:
-    tmp = path.with_name(f".{path.name}.tmp")
-    with open(tmp, "w", newline="") as f:
-        w = csv.writer(f)
-        w.writerow(columns)
-        for r in rows:
-            w.writerow([_cell(r.get(c)) for c in columns])
-    tmp.replace(path)
+    """The table at `path`, through the run's writer (bus.access.write_file)."""
+    buf = io.StringIO(newline="")
+    w = csv.writer(buf)
+    w.writerow(columns)
+    for r in rows:
+        w.writerow([_cell(r.get(c)) for c in columns])
+    write_file(path, buf.getvalue())
 
 
 def run_columns(spec: Spec) -> list[str]:

@@ -22,15 +22,18 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from formation_swarm.bus.access import write_file
 from formation_swarm.experiments import results
 from formation_swarm.experiments.backends import Backend, LocalBackend
 from formation_swarm.experiments.spec import PlannedRun, Spec, SpecError, expand, load_spec
+from formation_swarm.rundir.folder import UserError, own_folder
 from formation_swarm.rundir.progress import clock
 from formation_swarm.rundir.summary import Status
 from formation_swarm.scenario import loads
 
 SWEEP_FILE = "sweep.json"
-OUR_NAMES = (SWEEP_FILE, "scenarios", "runs", "logs", "results.csv", "points.csv", "report.png")
+SUB_FOLDERS = ("scenarios", "runs", "logs")
+OUR_NAMES = (SWEEP_FILE, *SUB_FOLDERS, "results.csv", "points.csv", "report.png")
 # Measured (`python -m bench`, docs/experiments.md "How many at once"): on a quiet 2-core
 # machine with full-length runs one swarm at a time was the fastest (0.98 of the runs one
 # after another; two at once 1.06); two won only while other work loaded the machine.
@@ -109,9 +112,7 @@ class Sweep:
         self.record["runs"][run.name] |= {"ended": time.time(), **fields}
 
     def save(self) -> None:
-        tmp = self.out / f".{SWEEP_FILE}.tmp"
-        tmp.write_text(json.dumps(self.record, indent=2))
-        tmp.replace(self.out / SWEEP_FILE)
+        write_file(self.out / SWEEP_FILE, json.dumps(self.record, indent=2))
 
     def todo(self) -> list[PlannedRun]:
         return [r for r in self.runs if not results.finished(self.run_dir(r))]
@@ -141,14 +142,21 @@ class Sweep:
 
 def open_sweep(spec_path: Path, out: Path, fresh: bool = False) -> Sweep:
     """Expand and validate the whole spec, then make or reuse `out`. Refusals (SpecError)
-    come before any folder is made; a changed spec is refused unless `fresh`."""
+    come before any folder is made; a changed spec is refused unless `fresh`.
+
+    `out` and its scenarios/, runs/ and logs/ are checked as `formation run --out` checks
+    a run folder (rundir.folder.own_folder: this user's, no symlink, writable by nobody
+    else, 0700), before anything in them is read; every file goes through the run's writer
+    (bus.access.write_file: new, then renamed into place, 0640 whatever the umask)."""
     spec = load_spec(spec_path)
     runs = expand(spec)
     out = Path(out)
-    if out.exists() and not out.is_dir():
-        raise SpecError(f"--out {out}: exists and is not a folder")
+    try:
+        own_folder(out)
+    except UserError as exc:
+        raise SpecError(str(exc)) from None
     record = None
-    if out.is_dir() and any(out.iterdir()):
+    if any(out.iterdir()):
         try:
             record = json.loads((out / SWEEP_FILE).read_text())
         except (OSError, ValueError):
@@ -161,13 +169,16 @@ def open_sweep(spec_path: Path, out: Path, fresh: bool = False) -> Sweep:
         if fresh:
             for name in OUR_NAMES:  # only what a sweep writes there
                 p = out / name
-                if p.is_dir():
+                if p.is_dir() and not p.is_symlink():
                     shutil.rmtree(p)
                 elif p.exists():
                     p.unlink()
             record = None
-    for sub in ("scenarios", "runs", "logs"):
-        (out / sub).mkdir(parents=True, exist_ok=True)
+    try:
+        for sub in SUB_FOLDERS:
+            own_folder(out / sub, what=f"its {sub}/", top=out)
+    except UserError as exc:
+        raise SpecError(str(exc)) from None
     if record is None:
         record = {"spec": str(spec.path), "spec_sha256": spec.sha256, "scenario": str(spec.scenario_path),
                   "scenario_sha256": spec.scenario_sha256, "created": time.time(), "runs": {}}
@@ -176,7 +187,7 @@ def open_sweep(spec_path: Path, out: Path, fresh: bool = False) -> Sweep:
     record["total"] = len(runs)
     sw = Sweep(spec, out, runs, record)
     for r in runs:
-        sw.scenario_file(r).write_text(r.text)
+        write_file(sw.scenario_file(r), r.text)
     sw.save()
     return sw
 

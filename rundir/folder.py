@@ -151,31 +151,62 @@ def require_running(info: RunInfo) -> None:
         raise NotRunning(info.run_dir, f"it has finished ({status})" if status else "its launcher is gone")
 
 
-def _check_owned(path: Path, what: str, st: os.stat_result) -> None:
+def _check_owned(path: Path, what: str, st: os.stat_result, flag: str = "--out") -> None:
     """UserError unless `path` (lstat `st`) is a folder of this user that nobody else can write."""
     if stat.S_ISLNK(st.st_mode):
-        raise UserError(f"--out {path}: {what} is a symlink; choose a folder of your own")
+        raise UserError(f"{flag} {path}: {what} is a symlink; choose a folder of your own")
     if not stat.S_ISDIR(st.st_mode):
-        raise UserError(f"--out {path}: exists and is not a folder")
+        raise UserError(f"{flag} {path}: {'' if what == 'the folder' else what + ' '}exists and is not a folder")
     if st.st_uid != os.getuid():
-        raise UserError(f"--out {path}: {what} is owned by uid {st.st_uid}, not by you (uid {os.getuid()}); "
+        raise UserError(f"{flag} {path}: {what} is owned by uid {st.st_uid}, not by you (uid {os.getuid()}); "
                         f"choose a folder of your own")
     if st.st_mode & (stat.S_IWGRP | stat.S_IWOTH):
-        raise UserError(f"--out {path}: {what} is writable by others (mode {stat.filemode(st.st_mode)}); "
+        raise UserError(f"{flag} {path}: {what} is writable by others (mode {stat.filemode(st.st_mode)}); "
                         f"choose a folder only you can write")
 
 
-def _check_parent(run_dir: Path) -> None:
+def _check_parent(run_dir: Path, flag: str = "--out") -> None:
     """Whoever can write the folder above the run's can swap the run's folder: it must be
     this user's or root's, and if others may write it, sticky (as /tmp), so that they cannot
     rename what is not theirs."""
     parent = run_dir.absolute().parent
     st = os.stat(parent)
     if st.st_uid not in (os.getuid(), 0):
-        raise UserError(f"--out {run_dir}: its folder {parent} is owned by uid {st.st_uid}; choose one of your own")
+        raise UserError(f"{flag} {run_dir}: its folder {parent} is owned by uid {st.st_uid}; choose one of your own")
     if st.st_mode & (stat.S_IWGRP | stat.S_IWOTH) and not st.st_mode & stat.S_ISVTX:
-        raise UserError(f"--out {run_dir}: its folder {parent} is writable by others and not sticky "
+        raise UserError(f"{flag} {run_dir}: its folder {parent} is writable by others and not sticky "
                         f"(mode {stat.filemode(st.st_mode)}); choose one only you can write")
+
+
+def own_folder(path: Path, flag: str = "--out", what: str = "the folder", top: Path | None = None) -> bool:
+    """`path` as a folder of this user's alone, 0700 whatever the umask, checked as a run
+    folder is (`prepare_out`): a missing one is made (with the folders above it that are
+    missing, 0700 too); an existing one must be this user's, not a symlink and writable by
+    nobody else, else UserError naming `flag`. Its parent is checked as a run folder's,
+    unless it is `top` (a folder already checked: `path` is one of its own). Whether it was
+    made here."""
+    path = Path(path)
+    try:
+        st = os.lstat(path)
+    except FileNotFoundError:
+        st = None
+    made = False
+    if st is None:
+        for p in reversed([p for p in path.absolute().parents if not p.exists()]):
+            p.mkdir(mode=0o700, exist_ok=True)
+        if top is None:
+            _check_parent(path, flag)
+        try:
+            os.mkdir(path, 0o700)
+            made = True
+        except FileExistsError:  # made meanwhile, by someone: checked as any existing folder
+            pass
+        st = os.lstat(path)
+    _check_owned(path if top is None else top, what, st, flag)
+    if top is None and not made:
+        _check_parent(path, flag)
+    os.chmod(path, 0o700)
+    return made
 
 
 def prepare_out(run_dir: Path) -> None:
@@ -188,29 +219,13 @@ def prepare_out(run_dir: Path) -> None:
     folder is refused: --out never deletes the user's own files.
     """
     run_dir = Path(run_dir)
-    try:
-        st = os.lstat(run_dir)
-    except FileNotFoundError:
-        st = None
-    if st is None:
-        missing = [p for p in run_dir.absolute().parents if not p.exists()]
-        for p in reversed(missing):  # the folders above it that it makes: 0700 too, whatever the umask
-            p.mkdir(mode=0o700, exist_ok=True)
-        _check_parent(run_dir)
-        try:
-            os.mkdir(run_dir, 0o700)
-            os.chmod(run_dir, 0o700)
-            return
-        except FileExistsError:  # made meanwhile, by someone: checked as any existing folder
-            st = os.lstat(run_dir)
-    _check_owned(run_dir, "the folder", st)
-    _check_parent(run_dir)
+    if own_folder(run_dir):
+        return
     entries = list(run_dir.iterdir())
     links = [e.name for e in entries if e.is_symlink()]
     if links:
         raise UserError(f"--out {run_dir}: the folder holds symlinks ({', '.join(sorted(links)[:3])}); "
                         f"choose a new or empty folder")
-    os.chmod(run_dir, 0o700)
     if not entries:
         return
     if not (run_dir / RUN_FILE).exists():
