@@ -24,6 +24,11 @@ port, with fresh credentials for the run's agents (0600 files in the run's folde
 run's access rules, generated from the scenario by `bus.access` as for the launcher's
 router. It links to the daemon's router through a unix socket in the daemon's 0700
 `secrets` folder (the relay, which carries the run), and closes when the run ends.
+
+`--work` (default a folder of the user's own, `default_work`), its `secrets/` and each
+run's folder are checked as a launcher's run folder is (rundir.folder.own_folder: this
+user's, not a symlink, writable by nobody else, 0700) or refused in one line, and every
+private file in them is created new and renamed into place (bus.access.write_file).
 """
 
 from __future__ import annotations
@@ -40,7 +45,6 @@ import shutil
 import signal
 import subprocess
 import sys
-import tempfile
 import threading
 import time
 from dataclasses import dataclass, field
@@ -49,11 +53,11 @@ from pathlib import Path
 import zenoh
 
 from formation_swarm.bus import access, keys, wire
-from formation_swarm.bus.access import Credential, authenticate, host_user, private_dir, write_private
+from formation_swarm.bus.access import Credential, authenticate, host_user, write_private
 from formation_swarm.bus.session import UNIX_PATH_MAX, check_endpoint, publisher, router_config, unix_endpoint
 from formation_swarm.bus.tls import link_keys, use_tls
 from formation_swarm.hosts.forkserver import ForkedProc, ForkServer
-from formation_swarm.rundir.folder import RUN_UMASK
+from formation_swarm.rundir.folder import RUN_UMASK, UserError, own_folder
 from formation_swarm.scenario import ScenarioError, loads, registry as laws
 from formation_swarm.scenario.modes import AGENT_OPTIONS, RunOptions, option_flags
 from formation_swarm.security.guard import SessionGuard
@@ -94,11 +98,35 @@ def run_endpoint(work: Path, run: str) -> str:
     return unix_endpoint(Path(work) / SECRETS, _run_socket(run))
 
 
+def default_work(name: str) -> Path:
+    """`--work`'s default: a folder of this user's own, not a name anyone can make first in
+    a shared temp dir: `$XDG_RUNTIME_DIR/formation-swarm/host-NAME` (the user's 0700
+    runtime folder), else `~/.cache/formation-swarm/host-NAME`."""
+    runtime = os.environ.get("XDG_RUNTIME_DIR")
+    base = Path(runtime) if runtime else Path.home() / ".cache"
+    return base / "formation-swarm" / f"host-{name}"
+
+
+def own_work(work: Path, *subs: str) -> Path:
+    """`work` and its `subs` (e.g. `secrets`, a run's folder) as folders of this user's
+    alone, 0700, made if missing (rundir.folder.own_folder: not a symlink, this user's,
+    writable by nobody else); OSError naming --work if not. The last folder."""
+    work = Path(work)
+    try:
+        own_folder(work, "--work")
+        for sub in subs:
+            own_folder(work / sub, "--work", f"its {sub}/", top=work)
+    except UserError as exc:
+        raise OSError(str(exc)) from None
+    return work.joinpath(*subs)
+
+
 def relay_credential(work: Path) -> Credential:
     """A fresh credential for the runs' routers' links to the daemon's router, and that
-    router's dictionary of it (0600 in the 0700 secrets folder)."""
+    router's dictionary of it (0600 in the 0700 secrets folder, a new file renamed into
+    place: one planted there beforehand is replaced, never written into)."""
     cred = access.new_credential(access.RELAY)
-    write_private(private_dir(Path(work) / SECRETS) / RELAY_USERS, f"{cred.user}:{cred.password}\n")
+    write_private(own_work(work, SECRETS) / RELAY_USERS, f"{cred.user}:{cred.password}\n")
     return cred
 
 
@@ -211,8 +239,7 @@ class Host:
             raise ValueError(f"run {msg.run}: no agent(s) {unknown} in the scenario")
         hosted = self.runs.get(msg.run)
         if hosted is None:
-            folder = self.work / msg.run
-            access.private_dir(folder)  # the daemon's own: 0700, as a launcher's run folder
+            folder = own_work(self.work, msg.run)  # the daemon's own: 0700, checked as a launcher's run folder
             access.write_file(folder / SCENARIO_FILE, msg.scenario)
             hosted = HostedRun(msg.run, folder, msg.sha256)
             self._open_router(session, hosted, sc)
@@ -252,7 +279,7 @@ class Host:
         endpoint = run_endpoint(self.work, hosted.run)
         if endpoint is None:  # `formation host` checked the length (relay_endpoint)
             raise OSError(f"run {hosted.run}: --work {self.work}: too long for a unix socket")
-        private_dir(self.work / SECRETS)
+        own_work(self.work, SECRETS)
         dictionary = access.write_credentials(hosted.folder, {
             u: access.new_credential(u) for u in map(access.agent_user, sc.ids)})
         relay = str(session.info.zid())
@@ -427,8 +454,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--listen", action="append", metavar="ENDPOINT",
                    help="an endpoint of this host's router besides its unix socket in --work (default: none; "
                         "its agents connect to a router of their run)")
-    p.add_argument("--work", type=Path, help="folder for the runs' files until they are sent "
-                                             "(default: <temp dir>/formation-host-<name>)")
+    p.add_argument("--work", type=Path, help="folder for the runs' files until they are sent, this user's alone "
+                                             "(default: $XDG_RUNTIME_DIR/formation-swarm/host-<name>, else "
+                                             "~/.cache/formation-swarm/host-<name>)")
     p.add_argument("--keys", type=Path, metavar="FILE",
                    help="this host's key bundle (formation keys issue NAME): mutual TLS on tls/ links")
     p.add_argument("--insecure", action="store_true", help="allow tcp/ endpoints off loopback (unencrypted)")
@@ -444,9 +472,9 @@ def main(a: argparse.Namespace) -> int:
         bundle, warning = link_keys(endpoints, a.keys, a.insecure)
         if bundle is not None and bundle.name != name:
             raise ValueError(f"--keys {a.keys}: the bundle is host {bundle.name!r}'s, not {name!r}'s")
-        work = a.work if a.work is not None else Path(tempfile.gettempdir()) / f"formation-host-{name}"
+        work = a.work if a.work is not None else default_work(name)
         relay = relay_endpoint(work)
-        private_dir(work / SECRETS)
+        own_work(work, SECRETS)
     except (ValueError, OSError) as exc:  # InsecureEndpoint is a ValueError
         print(f"error: {exc}", file=sys.stderr)
         return 2
