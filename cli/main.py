@@ -49,7 +49,7 @@ def _cmd_run(a: argparse.Namespace) -> int:
 def _run(a: argparse.Namespace, spawner) -> int:
     from formation_swarm.bus.session import check_endpoint
     from formation_swarm.hosts.placement import parse_places
-    from formation_swarm.launcher.live import LiveView
+    from formation_swarm.launcher.live import DEFAULT_BIND, LiveView
     from formation_swarm.launcher.run import LaunchOptions, launch
     from formation_swarm.scenario import load
 
@@ -92,7 +92,12 @@ def _run(a: argparse.Namespace, spawner) -> int:
         _need_rclpy("the ROS 2 bridge")
     if sc.world.kind == "ros2":  # before any process starts, not as a world that exits 2
         _need_rclpy(f"{a.scenario}: [world] kind = \"ros2\"")
-    live = LiveView(view=a.view, serve=a.serve) if a.view or a.serve is not None else None
+    if a.serve_open and a.serve is None:
+        raise UserError("--serve-open: only with --serve ADDR:PORT")
+    live = None
+    if a.view or a.serve is not None:
+        bind, port = a.serve if a.serve is not None else (DEFAULT_BIND, None)
+        live = LiveView(view=a.view, serve=port, bind=bind, open=a.serve_open)
     options = LaunchOptions(run=opts, listen=tuple(a.listen or ()), connect=tuple(a.connect or ()), live=live,
                             tls_keys=a.keys, places=places, ros2=a.ros2)
     return launch(sc, out, options, spawner=spawner)
@@ -243,8 +248,17 @@ class _Version(argparse.Action):
         parser.exit()
 
 
+def _serve_arg(text: str) -> tuple[str, int]:
+    from formation_swarm.launcher.live import serve_address
+
+    try:
+        return serve_address(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc).split(": ", 1)[1]) from None
+
+
 def _run_args(r: argparse.ArgumentParser) -> None:
-    from formation_swarm.launcher.live import DEFAULT_PORT
+    from formation_swarm.launcher.live import DEFAULT_BIND, DEFAULT_PORT
 
     r.add_argument("scenario", type=Path, help="scenario TOML file")
     r.add_argument("--out", type=Path, help="run folder (default: runs/<scenario name>)")
@@ -259,9 +273,13 @@ def _run_args(r: argparse.ArgumentParser) -> None:
     r.add_argument("--view", action="store_true",
                    help="open the Rerun viewer and stream every process's recording to it live (the files are "
                         "written as well; closing the viewer does not stop the run)")
-    r.add_argument("--serve", type=int, nargs="?", const=DEFAULT_PORT, metavar="PORT",
-                   help=f"serve the live stream for a viewer on another machine or a browser, on PORT "
-                        f"(default {DEFAULT_PORT}); prints the URLs to open")
+    r.add_argument("--serve", type=_serve_arg, nargs="?", const=(DEFAULT_BIND, DEFAULT_PORT), metavar="[ADDR:]PORT",
+                   help=f"serve the live stream for a viewer or a browser on PORT (default {DEFAULT_PORT}) of "
+                        f"{DEFAULT_BIND}, or of ADDR (with --serve-open); prints the URLs to open. The stream has no "
+                        f"authentication: from another machine, an SSH tunnel (docs/security.md)")
+    r.add_argument("--serve-open", action="store_true",
+                   help="--serve ADDR:PORT off loopback: the stream is open to anyone who reaches the port (they "
+                        "read the whole run and can write into what viewers see)")
     # The log level comes from -v/-q, the stream from --view/--serve.
     add_option_args(r, tuple(f.name for f in dataclasses.fields(RunOptions) if f.name not in ("log_level", "stream")))
     r.add_argument("--ros2", action="store_true",

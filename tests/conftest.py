@@ -232,6 +232,9 @@ SLOW = {
     "tests/rundir/test_run_folder.py::test_the_run_folder_holds_the_resolved_scenario_every_reader_uses": "swarm",
     # `formation laws check linear` ends with a distributed run of the law (~4 s).
     "tests/cli/test_lawcheck.py::test_laws_check_passes_for_the_example_law": "swarm",
+    # `formation run --serve` refused on a port nobody holds: the CLI's and rerun's imports (~3 s).
+    "tests/launcher/test_live_doors.py::test_a_port_another_user_listens_on_is_refused_before_the_run_streams_to_it":
+        None,
     # Waits out a 1 s --startup-timeout for a host that never answers (~2 s).
     "tests/hosts/test_placement.py::test_a_host_that_does_not_answer_fails_the_run_naming_it": None,
 }

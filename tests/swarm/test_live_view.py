@@ -229,7 +229,7 @@ def test_the_printed_web_viewer_url_shows_the_live_run_in_a_browser_on_another_h
     run_dir = tmp_path / "run"
     scenario = variant(SCENARIOS / "paper-fig4.toml", tmp_path / "long.toml", duration="300.0")
     lz = NsLauncher(net, ["run", str(scenario), "--out", str(run_dir), "--listen", f"tcp/127.0.0.1:{PORT}",
-                          "--serve", "0"], run_dir)
+                          "--serve", "0.0.0.0:0", "--serve-open"], run_dir)
     page = None
     try:
         def serving() -> bool:
