@@ -110,13 +110,23 @@ class SweepResult:
 
 
 def sweep(spec: str | Path, out: str | Path, jobs: int | None = None, cluster: str | None = None,
-          fresh: bool = False, progress=sys.stderr) -> SweepResult:
+          fresh: bool = False, progress=sys.stderr, keys: str | Path | None = None,
+          insecure: bool = False) -> SweepResult:
     """`formation sweep SPEC --out OUT` in this process (the runs are processes, as there):
-    SpecError for a bad spec, KeyboardInterrupt stops the runs in flight."""
+    SpecError for a bad spec, KeyboardInterrupt stops the runs in flight. A `cluster` is
+    tls:// with this machine's bundle `keys`, or plain with `insecure`, as `--cluster`
+    (ValueError otherwise; experiments.cluster.ClusterError if it cannot run the sweep)."""
     from formation_swarm.experiments.sweeping import execute, open_sweep
 
+    security = None
+    if cluster:
+        from formation_swarm.experiments.cluster import check_address
+
+        security, warning = check_address(cluster, Path(keys) if keys is not None else None, insecure)
+        if warning and progress is not None:
+            progress.write(warning)
     sw = open_sweep(Path(spec), Path(out), fresh=fresh)
-    execute(sw, jobs=jobs, cluster=cluster, stream=progress)
+    execute(sw, jobs=jobs, cluster=cluster, stream=progress, security=security)
     return read_sweep(out)
 
 

@@ -5,8 +5,9 @@ DIR/sweep.json.
 
 Running it again with the same spec and --out keeps the finished runs and runs only the
 missing or unfinished ones. Exit codes: 0 every run ended (safe or not: see the tables);
-2 a bad spec or --out, said in one line, nothing run; 130 interrupted (Ctrl-C, SIGTERM:
-the runs in flight are stopped, the finished ones kept).
+1 the cluster cannot run it (no scheduler, or no worker within a minute); 2 a bad spec,
+--out or --cluster, said in one line, nothing run; 130 interrupted (Ctrl-C, SIGTERM: the
+runs in flight are stopped, the finished ones kept).
 """
 
 from __future__ import annotations
@@ -16,6 +17,7 @@ import signal
 import sys
 from pathlib import Path
 
+from formation_swarm.experiments.cluster import ClusterError, check_address
 from formation_swarm.experiments.spec import SpecError
 from formation_swarm.experiments.sweeping import DEFAULT_JOBS, execute, open_sweep
 from formation_swarm.scenario import ScenarioError
@@ -30,7 +32,12 @@ def parser() -> argparse.ArgumentParser:
                    help=f"swarms run at once on this machine (default {DEFAULT_JOBS}, measured on 2 cores: "
                         f"docs/experiments.md)")
     p.add_argument("--cluster", metavar="ADDRESS",
-                   help="run each run as a task on this Dask scheduler, e.g. tcp://sched:8786 (the dask extra)")
+                   help="run each run as a task on this Dask scheduler, tls://sched:8786 with --keys (the dask "
+                        "extra; docs/experiments.md)")
+    p.add_argument("--keys", type=Path, metavar="FILE",
+                   help="this machine's key bundle (formation keys) for a tls:// --cluster: mutual TLS")
+    p.add_argument("--insecure", action="store_true",
+                   help="allow a plain tcp:// --cluster (anyone who reaches the scheduler runs code on its workers)")
     p.add_argument("--fresh", action="store_true",
                    help="--out holds a sweep of another spec: delete its runs and tables and start again")
     return p
@@ -45,13 +52,25 @@ def main(argv: list[str] | None = None) -> int:
     if a.jobs is not None and a.jobs < 1:
         print("error: --jobs: expected at least 1", file=sys.stderr)
         return 2
+    security = None
+    if a.cluster:  # before anything is made or sent
+        try:
+            security, warning = check_address(a.cluster, a.keys, a.insecure)
+        except (ValueError, OSError) as exc:
+            print(f"error: {exc}", file=sys.stderr)
+            return 2
+        if warning:
+            sys.stderr.write(warning)
     signal.signal(signal.SIGTERM, _interrupted)
     try:
         sw = open_sweep(a.spec, a.out, fresh=a.fresh)
-        execute(sw, jobs=a.jobs, cluster=a.cluster)
+        execute(sw, jobs=a.jobs, cluster=a.cluster, security=security)
     except (SpecError, ScenarioError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
+    except ClusterError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 1
     except KeyboardInterrupt:
         print(f"\n[sweep] interrupted: the finished runs are kept in {a.out}; run the same command to go on",
               file=sys.stderr)

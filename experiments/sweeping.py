@@ -192,8 +192,10 @@ def open_sweep(spec_path: Path, out: Path, fresh: bool = False) -> Sweep:
     return sw
 
 
-def execute(sw: Sweep, jobs: int | None = None, cluster: str | None = None, stream=sys.stderr) -> list[dict]:
-    """Run what is missing or unfinished; write the tables and the figure; the rows."""
+def execute(sw: Sweep, jobs: int | None = None, cluster: str | None = None, stream=sys.stderr,
+            security=None) -> list[dict]:
+    """Run what is missing or unfinished; write the tables and the figure; the rows.
+    `security`: the cluster's (experiments.cluster.check_address)."""
     todo = sw.todo()
     jobs = None if cluster else jobs or DEFAULT_JOBS
     sw.record |= {"jobs": jobs, "cluster": cluster}  # this invocation's
@@ -213,7 +215,7 @@ def execute(sw: Sweep, jobs: int | None = None, cluster: str | None = None, stre
     if cluster:
         from formation_swarm.experiments.cluster import ClusterBackend
 
-        backend = ClusterBackend(cluster)
+        backend = ClusterBackend(cluster, security)
     else:
         backend = LocalBackend(jobs)
     try:

@@ -10,6 +10,10 @@ subject's common name and a DNS name are the host's name; `--address` adds IP ad
                                  make hosts of the swarm
     <keys folder>/<name>.json    this machine's bundle (0600), for `--keys`
 
+`formation keys pem BUNDLE --out DIR` writes a bundle as the PEM files that a program of
+its own wants (a Dask scheduler's and worker's `--tls-ca-file`, `--tls-cert`,
+`--tls-key`): DIR/ca.pem, DIR/cert.pem and DIR/key.pem (0600), in a 0700 DIR.
+
 The folder is `$XDG_CONFIG_HOME/formation-swarm/keys` (default `~/.config/...`), 0700.
 """
 
@@ -120,6 +124,25 @@ def issue(name: str, out: Path, folder: Path | None = None, addresses: tuple[str
     return out
 
 
+def pem(bundle_path: Path, out: Path) -> Path:
+    """The bundle at `bundle_path` as ca.pem, cert.pem and key.pem in `out` (each 0600, new
+    files renamed into place; `out` 0700 and this user's alone)."""
+    from formation_swarm.bus.tls import read_bundle
+    from formation_swarm.rundir.folder import UserError, own_folder
+
+    try:
+        bundle = read_bundle(bundle_path)
+    except (OSError, ValueError) as exc:
+        raise KeysError(str(exc)) from None
+    try:
+        own_folder(Path(out))
+    except UserError as exc:
+        raise KeysError(str(exc)) from None
+    for name, text in (("ca.pem", bundle.ca), ("cert.pem", bundle.cert), ("key.pem", bundle.key)):
+        write_private(Path(out) / name, text)
+    return Path(out)
+
+
 # --- formation keys ----------------------------------------------------------------------
 
 
@@ -134,6 +157,10 @@ def add_arguments(p) -> None:
     s.add_argument("--dir", type=Path, help=f"keys folder (default {default_dir()})")
     s.add_argument("--address", action="append", default=[], metavar="IP",
                    help="an IP address of the host, put in its certificate (repeatable)")
+    m = sub.add_parser("pem", help="write a bundle as ca.pem, cert.pem and key.pem (a Dask scheduler's or "
+                                   "worker's --tls-ca-file, --tls-cert, --tls-key)")
+    m.add_argument("bundle", type=Path, help="the bundle (formation keys issue)")
+    m.add_argument("--out", type=Path, required=True, help="the folder to write them to (0700)")
 
 
 def main(a) -> int:
@@ -141,6 +168,9 @@ def main(a) -> int:
         if a.keys_command == "init":
             path = init(a.dir, a.name)
             print(f"{path}: this machine's bundle; the authority is in {path.parent}")
+        elif a.keys_command == "pem":
+            path = pem(a.bundle, a.out)
+            print(f"{path}: ca.pem, cert.pem, key.pem (it holds the private key)")
         else:
             path = issue(a.name, a.out, a.dir, tuple(a.address))
             print(f"{path}: bundle for host {a.name}; copy it there (it holds a private key)")

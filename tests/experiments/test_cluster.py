@@ -1,6 +1,7 @@
 """`formation sweep --cluster`: a Dask scheduler and two workers, each in a network
-namespace the test makes (tests/netns.py), linked only by their veth pairs; the sweep in
-the scheduler's namespace. Its results equal the local sweep's (timing aside)."""
+namespace the test makes (tests/netns.py), linked only by their veth pairs, over mutual
+TLS with certificates of the swarm's own authority (formation keys); the sweep in the
+scheduler's namespace. Its results equal the local sweep's (timing aside)."""
 
 from __future__ import annotations
 
@@ -29,36 +30,60 @@ def _dask() -> str:
     return str(exe) if exe.exists() else shutil.which("dask")
 
 
+def make_keys(folder: Path, *names: str) -> dict[str, Path]:
+    """An authority in `folder` with the sweep's bundle (`sweep`, for --keys) and, for each
+    of `names`, a folder of PEM files (formation keys pem) for a scheduler or a worker."""
+    from formation_swarm.security import authority
+
+    out = {"sweep": authority.init(folder, "sweep")}
+    for n in names:
+        out[n] = authority.pem(authority.issue(n, folder / f"{n}.json", folder), folder / f"{n}-tls")
+    return out
+
+
+def tls_args(pems: Path) -> list[str]:
+    """A dask scheduler's or worker's flags for mutual TLS with the PEM files in `pems`."""
+    return ["--protocol", "tls", "--tls-ca-file", str(pems / "ca.pem"), "--tls-cert", str(pems / "cert.pem"),
+            "--tls-key", str(pems / "key.pem")]
+
+
+ENCRYPTED = {"DASK_DISTRIBUTED__COMM__REQUIRE_ENCRYPTION": "True"}
+
+
 @pytest.fixture
 def cluster(tmp_path):
     """A scheduler in the launcher's namespace, a worker (one thread) in each host's."""
     net = Net(HOSTS, tag="d")
     procs: list[subprocess.Popen] = []
     logs = []
+    keys = make_keys(tmp_path / "keys", "sched", *HOSTS)
     try:
         def start(ns: str, args: list[str], name: str) -> None:
             log = open(tmp_path / f"{name}.log", "wb")
             logs.append(log)
-            procs.append(subprocess.Popen([*net.exec_prefix(ns), _dask(), *args], stdout=log,
-                                          stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, cwd=tmp_path))
+            procs.append(subprocess.Popen([*net.exec_prefix(ns), "env", *(f"{k}={v}" for k, v in ENCRYPTED.items()),
+                                           _dask(), *args], stdout=log, stderr=subprocess.STDOUT,
+                                          stdin=subprocess.DEVNULL, cwd=tmp_path))
 
-        start(net.launcher_ns, ["scheduler", "--host", "0.0.0.0", "--port", str(PORT), "--no-dashboard"],
-              "scheduler")
+        start(net.launcher_ns, ["scheduler", "--host", "0.0.0.0", "--port", str(PORT), "--no-dashboard",
+                                *tls_args(keys["sched"])], "scheduler")
         for h in HOSTS:
-            start(net.ns[h], ["worker", f"tcp://10.77.{net.subnet[h]}.1:{PORT}", "--nthreads", "1", "--no-nanny",
-                              "--no-dashboard", "--host", f"10.77.{net.subnet[h]}.2",
+            start(net.ns[h], ["worker", f"tls://10.77.{net.subnet[h]}.1:{PORT}", "--nthreads", "1", "--no-nanny",
+                              "--no-dashboard", "--host", f"10.77.{net.subnet[h]}.2", *tls_args(keys[h]),
                               "--local-directory", str(tmp_path / f"worker-{h}")], f"worker-{h}")
-        address = f"tcp://10.77.1.1:{PORT}"
+        address = f"tls://10.77.1.1:{PORT}"
 
         def workers() -> int:
-            code = (f"from distributed import Client; c = Client({address!r}, timeout=5); "
-                    f"print(len(c.scheduler_info()['workers'])); c.close()")
+            code = (f"from distributed import Client; from formation_swarm.experiments.cluster import check_address; "
+                    f"c = Client({address!r}, timeout=5, "
+                    f"security=check_address({address!r}, __import__('pathlib').Path({str(keys['sweep'])!r}), "
+                    f"False)[0]); print(len(c.scheduler_info()['workers'])); c.close()")
             p = subprocess.run([*net.exec_prefix(net.launcher_ns), sys.executable, "-c", code],
                                capture_output=True, text=True, timeout=60)
             return int(p.stdout.strip() or 0) if p.returncode == 0 else 0
 
         wait_until(lambda: workers() == 2, 120, "two workers at the scheduler")
-        net.address = address
+        net.address, net.keys = address, keys["sweep"]
         yield net
     finally:
         for p in procs:
@@ -77,7 +102,7 @@ def cluster(tmp_path):
 
 def test_a_cluster_sweep_equals_the_local_one(local_sweep, cluster, sweeping, tmp_path):
     out = tmp_path / "cluster"
-    done = sweeping([local_sweep.spec, "--cluster", cluster.address], out,
+    done = sweeping([local_sweep.spec, "--cluster", cluster.address, "--keys", cluster.keys], out,
                     prefix=cluster.exec_prefix(cluster.launcher_ns)).wait(600)
     assert done.returncode == 0, done.stderr[-3000:]
     strip = lambda rows: [{k: v for k, v in r.items() if k not in TIMING_COLUMNS} for r in rows]  # noqa: E731
@@ -85,7 +110,7 @@ def test_a_cluster_sweep_equals_the_local_one(local_sweep, cluster, sweeping, tm
     assert strip(rows) == strip(local_sweep.rows)
     assert read_csv(out / "points.csv") == read_csv(local_sweep.out / "points.csv")
     where = {r["where"] for r in json.loads((out / "sweep.json").read_text())["runs"].values()}
-    assert {w.rsplit(":", 1)[0] for w in where} == {"tcp://10.77.1.2", "tcp://10.77.2.2"}, where  # both workers ran
+    assert {w.rsplit(":", 1)[0] for w in where} == {"tls://10.77.1.2", "tls://10.77.2.2"}, where  # both workers ran
     a = read_trajectories(out / "runs" / "p001-r01")
     b = read_trajectories(local_sweep.out / "runs" / "p001-r01")
     assert np.array_equal(a.s, b.s)
