@@ -185,7 +185,7 @@ class ClusterBackend:
         _run_cluster(sw, todo, self.address, self.security, on_end)
 
 
-def _connect(address: str, security, stream=sys.stderr):
+def _connect(address: str, security, stream=None):
     """A client of the scheduler at `address` that deserializes results with msgpack only,
     once a worker is there (ClusterError after WORKER_WAIT s, or if the scheduler does not
     answer or refuses this machine's certificate)."""
@@ -200,6 +200,7 @@ def _connect(address: str, security, stream=sys.stderr):
                            f"{str(exc).splitlines()[0][:300]}") from None
     try:
         if not client.scheduler_info().get("workers"):
+            stream = stream or sys.stderr
             stream.write(f"[sweep] waiting for workers at {address} (up to {WORKER_WAIT:g} s)\n")
             stream.flush()
             client.wait_for_workers(1, timeout=WORKER_WAIT)

@@ -235,6 +235,12 @@ SLOW = {
     # `formation run --serve` refused on a port nobody holds: the CLI's and rerun's imports (~3 s).
     "tests/launcher/test_live_doors.py::test_a_port_another_user_listens_on_is_refused_before_the_run_streams_to_it":
         None,
+    # A TLS Dask scheduler on loopback (and a lying worker, and a sweep; 3-12 s).
+    "tests/experiments/test_cluster_doors.py::test_a_plain_cluster_is_refused_before_anything_is_sent": None,
+    "tests/experiments/test_cluster_doors.py::"
+    "test_a_client_without_the_swarms_certificate_is_refused_and_a_sweep_without_workers_ends": None,
+    "tests/experiments/test_cluster_doors.py::test_a_worker_result_that_is_not_plain_data_is_refused_by_the_sweep":
+        None,
     # Waits out a 1 s --startup-timeout for a host that never answers (~2 s).
     "tests/hosts/test_placement.py::test_a_host_that_does_not_answer_fails_the_run_naming_it": None,
 }

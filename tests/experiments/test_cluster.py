@@ -6,16 +6,15 @@ scheduler's namespace. Its results equal the local sweep's (timing aside)."""
 from __future__ import annotations
 
 import json
-import shutil
 import subprocess
 import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
 
 from formation_swarm.experiments.results import TIMING_COLUMNS, read_csv
 from formation_swarm.recording.read import read_trajectories
+from tests.experiments.daskkeys import ENCRYPTED, dask_exe, make_keys, tls_args
 from tests.netns import Net, can_make_namespaces, wait_until
 
 pytestmark = pytest.mark.skipif(can_make_namespaces() is not None, reason=str(can_make_namespaces()))
@@ -25,29 +24,6 @@ PORT = 8786
 HOSTS = ["a", "b"]
 
 
-def _dask() -> str:
-    exe = Path(sys.executable).with_name("dask")
-    return str(exe) if exe.exists() else shutil.which("dask")
-
-
-def make_keys(folder: Path, *names: str) -> dict[str, Path]:
-    """An authority in `folder` with the sweep's bundle (`sweep`, for --keys) and, for each
-    of `names`, a folder of PEM files (formation keys pem) for a scheduler or a worker."""
-    from formation_swarm.security import authority
-
-    out = {"sweep": authority.init(folder, "sweep")}
-    for n in names:
-        out[n] = authority.pem(authority.issue(n, folder / f"{n}.json", folder), folder / f"{n}-tls")
-    return out
-
-
-def tls_args(pems: Path) -> list[str]:
-    """A dask scheduler's or worker's flags for mutual TLS with the PEM files in `pems`."""
-    return ["--protocol", "tls", "--tls-ca-file", str(pems / "ca.pem"), "--tls-cert", str(pems / "cert.pem"),
-            "--tls-key", str(pems / "key.pem")]
-
-
-ENCRYPTED = {"DASK_DISTRIBUTED__COMM__REQUIRE_ENCRYPTION": "True"}
 
 
 @pytest.fixture
@@ -62,7 +38,7 @@ def cluster(tmp_path):
             log = open(tmp_path / f"{name}.log", "wb")
             logs.append(log)
             procs.append(subprocess.Popen([*net.exec_prefix(ns), "env", *(f"{k}={v}" for k, v in ENCRYPTED.items()),
-                                           _dask(), *args], stdout=log, stderr=subprocess.STDOUT,
+                                           dask_exe(), *args], stdout=log, stderr=subprocess.STDOUT,
                                           stdin=subprocess.DEVNULL, cwd=tmp_path))
 
         start(net.launcher_ns, ["scheduler", "--host", "0.0.0.0", "--port", str(PORT), "--no-dashboard",
