@@ -399,8 +399,8 @@ COMMANDS = {
 # `formation --help` prints them. summary.json's statuses map onto them (rundir.summary.EXIT_CODE).
 EXIT_CODES: tuple[tuple[int, str], ...] = (
     (0, 'done: the run completed clean (the faults it survived are listed in the summary), the command did what it was asked; `status`: the run is running'),
-    (1, 'the run failed: the world failed, an agent did not exit, or `--on-overload stop` ended it (status `overloaded`); `fault`: the world did not accept the fault in time; `stop`: the launcher did not stop in time'),
-    (2, "a mistake of the user's, said in one line: a bad scenario, flag or endpoint, a folder that is not a run (no readable `run.json`) or that `--out` may not use (another user's, writable by others, or holding a symlink), a scenario path that no longer exists, a fault or stop sent to a run that is not running, a port that is taken"),
+    (1, 'the run failed: the world failed, an agent did not exit, or `--on-overload stop` ended it (status `overloaded`); `fault`: the world did not accept the fault in time; `stop`: the launcher did not stop in time; `sweep`: its Dask cluster cannot run it (no scheduler, or no worker within 60 s)'),
+    (2, "a mistake of the user's, said in one line: a bad scenario, flag or endpoint, a folder that is not a run (no readable `run.json`) or that `--out` may not use (another user's, writable by others, or holding a symlink), a scenario path that no longer exists, a fault or stop sent to a run that is not running, a port that is taken, a plain `--cluster` without `--insecure`"),
     (3, '`run`: the run ended but was unsafe (status `unsafe`: a collision, an agent inside an obstacle or a diverged formation, see the summary); `status`: the run is not running (it has finished, or its launcher is gone)'),
     (4, '`run`: the run ended safely but degraded (status `degraded`: the formation never converged, agents missed step deadlines, an agent died with no fault to kill it or a restarted one never rejoined, or agents held a (σ, θ) no passage implies; `summary.json: degraded` lists why)'),
     (130, 'interrupted: Ctrl-C, SIGTERM or `formation stop`'),
