@@ -98,6 +98,7 @@ def _run(a: argparse.Namespace, spawner) -> int:
     if a.view or a.serve is not None:
         bind, port = a.serve if a.serve is not None else (DEFAULT_BIND, None)
         live = LiveView(view=a.view, serve=port, bind=bind, open=a.serve_open)
+        live.check()  # an open stream nobody asked for: refused before the run folder is made
     options = LaunchOptions(run=opts, listen=tuple(a.listen or ()), connect=tuple(a.connect or ()), live=live,
                             tls_keys=a.keys, places=places, ros2=a.ros2)
     return launch(sc, out, options, spawner=spawner)

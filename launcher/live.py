@@ -128,6 +128,13 @@ class LiveView:
     url: str | None = field(default=None, init=False)  # what the run's processes stream to
     web: str | None = field(default=None, init=False)  # --serve: the web viewer's URL, as printed
 
+    def check(self) -> None:
+        """UserError unless the stream is served on loopback, or the user said it is open."""
+        if self.serve is not None and not is_loopback(self.bind) and not self.open:
+            raise UserError(f"--serve {self.bind}: off loopback the live stream is open to anyone who reaches the "
+                            f"port (no authentication; they can also write into it): add --serve-open, or serve on "
+                            f"127.0.0.1 and watch through an SSH tunnel (docs/security.md)")
+
     def start(self, run_dir: Path, stream: TextIO) -> str:
         """Start the proxy (and the viewer); returns the URL the processes stream to."""
         from formation_swarm import (
@@ -135,11 +142,8 @@ class LiveView:
         )
 
         rerun = recording.rerun_binary()
+        self.check()
         bind = self.bind if self.serve is not None else DEFAULT_BIND
-        if not is_loopback(bind) and not self.open:
-            raise UserError(f"--serve {bind}: off loopback the live stream is open to anyone who reaches the port "
-                            f"(no authentication; they can also write into it): add --serve-open, or serve on "
-                            f"127.0.0.1 and watch through an SSH tunnel (docs/security.md)")
         port = self.serve or free_port(bind)
         if listening_inodes(port):
             raise UserError(f"cannot serve the live view on port {port}: the port is taken (another process listens "
