@@ -238,6 +238,8 @@ def _run_cluster(sw: Sweep, todo: list[PlannedRun], address: str, security,
                 res = check_result(fut.result(), r)
             except (TypeError, ResultError) as exc:  # TypeError: not msgpack (an object, pickled)
                 sw.end(r, exit_code=None, failure=f"the worker's result was refused: {str(exc)[:300]}")
+            except Exception as exc:  # e.g. cancelled: its worker died
+                sw.end(r, exit_code=None, failure=f"task failed on the cluster: {exc!r}")
             else:
                 land(res, sw.run_dir(r))
                 write_file(sw.log_file(r), res["log"])
