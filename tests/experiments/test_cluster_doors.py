@@ -23,6 +23,7 @@ from formation_swarm.experiments.results import read_csv
 from tests.conftest import ROOT, SCENARIOS, variant
 from tests.experiments.daskkeys import ENCRYPTED, dask_exe, make_keys, tls_args
 
+NOBODY = 65534
 distributed = pytest.importorskip("distributed", reason="the dask extra (pip install -e '.[dask]') is not installed")
 SPEC = '[sweep]\nscenario = "fig4.toml"\nrepeats = 1\n\n[[axis]]\nfield = "control.d"\nvalues = [0.45, 0.5]\n'
 
@@ -91,6 +92,35 @@ def dask(tmp_path):
         d.close()
 
 
+def _as_nobody_without_a_certificate(port: int, ca: str) -> str:
+    """What a TLS client with the authority's certificate (public) but no certificate of
+    its own gets from the scheduler at `port`, tried as nobody in a forked child:
+    "refused" (TLS's "certificate required" alert) or "heard" (the link was up: whatever
+    the scheduler then made of the bytes)."""
+    pid = os.fork()
+    if pid == 0:
+        code = 2
+        try:
+            if os.getuid() == 0:
+                os.setgid(NOBODY)
+                os.setuid(NOBODY)
+            ctx = ssl.create_default_context(cadata=ca)
+            ctx.check_hostname = False
+            with socket.create_connection(("127.0.0.1", port), timeout=10) as raw, ctx.wrap_socket(raw) as tls:
+                tls.sendall(b"x" * 16)
+                tls.recv(1)  # TLS 1.3: the scheduler's refusal arrives at the first read
+                code = 0
+        except ssl.SSLError as exc:
+            code = 1 if "certificate required" in str(exc).lower().replace("_", " ") else 4
+        except BaseException:
+            code = 3
+        os._exit(code)
+    _, status = os.waitpid(pid, 0)
+    code = os.waitstatus_to_exitcode(status)
+    assert code in (0, 1), code
+    return "heard" if code == 0 else "refused"
+
+
 def test_a_plain_cluster_is_refused_before_anything_is_sent(spec, tmp_path):
     with socket.socket() as listener:  # what stands at the address: it must never be reached
         listener.bind(("127.0.0.1", 0))
@@ -114,16 +144,9 @@ def test_a_client_without_the_swarms_certificate_is_refused_and_a_sweep_without_
                                                                                           monkeypatch, capsys):
     from distributed import Client
 
-    ca = (dask.keys["sched"] / "ca.pem").read_text()
-    # No certificate: the scheduler ends the handshake (its context requires one).
-    ctx = ssl.create_default_context(cadata=ca)
-    ctx.check_hostname = False
-    with socket.create_connection(("127.0.0.1", dask.port), timeout=10) as raw:
-        with pytest.raises((ssl.SSLError, ConnectionError)):
-            with ctx.wrap_socket(raw) as tls:
-                tls.sendall(b"x" * 16)
-                assert tls.recv(1) == b""  # TLS 1.3: refused after the handshake, at the first read
-                raise ConnectionError("closed by the scheduler")
+    # Another user of the machine (nobody, in a forked child) with no certificate: the
+    # scheduler ends the handshake (its context requires one), so it never hears a message.
+    assert _as_nobody_without_a_certificate(dask.port, (dask.keys["sched"] / "ca.pem").read_text()) == "refused"
     # Plain TCP to the TLS scheduler, and a certificate of another authority: no client.
     other = make_keys(tmp_path / "other", "x")["sweep"]
     for address, security in ((f"tcp://127.0.0.1:{dask.port}", None),
