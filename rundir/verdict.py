@@ -87,6 +87,9 @@ def _left_behind(s: dict) -> str | None:
     worst = a.get("longest")
     if not worst or a.get("tolerate", 0):  # F >= 1: a split is a value waiting for F + 1 holders
         return None
+    if worst["to"] is None and worst.get("after_faults_seconds", 1.0) == 0.0:
+        return (f"the run ended with agents on different (sigma, theta): agents {worst['agents']} behind since "
+                f"t = {worst['t']:.3f} s, under a fault that lasted to the end")
     seconds = worst.get("after_faults_seconds", worst["steps"] * a["bound_seconds"] / max(a["bound_steps"], 1))
     if seconds <= a["bound_seconds"] * (1 + 1e-9):
         return None

@@ -578,17 +578,23 @@ class Scenario:
     @cached_property
     def communication_diameter(self) -> int:
         """L_G, the diameter of the undirected communication graph; -1 if disconnected."""
+        return self.diameter_without(set())
+
+    def diameter_without(self, gone: set[int]) -> int:
+        """The diameter of the communication graph without the agents in `gone` (the graph
+        that survives them); -1 if what is left is disconnected."""
+        ids = [i for i in self.ids if i not in gone]
         worst = 0
-        for src in self.ids:
+        for src in ids:
             dist = {src: 0}
             todo = deque([src])
             while todo:
                 a = todo.popleft()
                 for b in self.comm_neighbours(a):
-                    if b not in dist:
+                    if b not in dist and b not in gone:
                         dist[b] = dist[a] + 1
                         todo.append(b)
-            if len(dist) < self.n:
+            if len(dist) < len(ids):
                 return -1
             worst = max(worst, max(dist.values()))
         return worst
