@@ -45,3 +45,12 @@ def test_a_rotation_outside_minus_pi_pi_or_not_auto_is_refused(rotation):
 def test_set_reaches_the_agreement_table():
     sc = with_fields(loads(FIG6), [("agreement.tolerate", 1)])
     assert sc.agreement.tolerate == 1 and sc.agent_params(3).rule.tolerate == 1
+
+
+def test_check_names_the_agents_a_trimmed_max_cannot_reach():
+    from formation_swarm.cli.main import warnings
+
+    sc = with_fields(loads(FIG6, "fig6.toml"), [("agreement.tolerate", 1)])
+    (line,) = [w for w in warnings(sc) if "tolerate" in w]
+    assert "agent(s) [1, 5] have fewer than 2 communication neighbours" in line
+    assert not [w for w in warnings(loads(FIG6)) if "tolerate" in w]
