@@ -22,7 +22,7 @@ from formation_swarm.bus.session import client_config
 from formation_swarm.core.reference import run_reference
 from formation_swarm.recording.read import read_trajectories
 from formation_swarm.scenario import load
-from tests.conftest import SCENARIOS, run_pids
+from tests.conftest import SCENARIOS, run_pids, run_scenario
 
 LIAR = 4
 HEXAGON = SCENARIOS / "hexagon-passage.toml"
@@ -138,3 +138,34 @@ def test_with_f_0_a_liars_large_sigma_is_taken_and_the_run_names_it(tmp_path, la
     forged = [p for p in summary["agreed_pairs"] if not p["legitimate"]]
     assert forged and all(p["origin"] == [LIAR] for p in forged), forged
     assert any(f"the value of agent(s) [{LIAR}]" in reason for reason in summary["degraded"])
+
+
+@pytest.mark.parametrize("tolerate", [1, 0])
+def test_a_silent_neighbour_stalls_nobody(tmp_path, tolerate):
+    """With F = 1 and with the paper's F = 0, the liar goes silent (a partition of agent 4 on the communication layer, from the
+    start, before and during the passage): each round waits ROUND_TIMEOUT for it and goes
+    on; the other followers still have two or more neighbours that speak, so they agree on
+    the sensed σ = 2.5 and every step is answered. With F = 0 the run equals the in-process
+    reference, which models the cut links."""
+    text = HEXAGON.read_text().replace("duration = 7.0", "duration = 2.0").replace(
+        "tolerate = 1", f"tolerate = {tolerate}").replace(
+        "[graph]", '[[fault]]\nkind = "partition"\nagents = [4]\nlayer = "comm"\nat = 0.0\nduration = 2.0\n\n[graph]')
+    path = tmp_path / "silent.toml"
+    path.write_text(text)
+    run_dir = tmp_path / "run"
+    out = run_scenario(path, run_dir)
+    summary = json.loads((run_dir / "summary.json").read_text())
+    assert summary["status"] in ("completed", "degraded"), summary.get("failure")
+    assert summary["steps"] == load(path).run.steps
+    sigma = _sigma_at_end(run_dir)
+    assert all(sigma[i] == 2.5 for i in (1, 2, 3, 5, 6, 7)), sigma
+    if tolerate == 0:  # with F >= 1 the announcements, which the reference does not model, can spread a value too
+        np.testing.assert_allclose(read_trajectories(run_dir).s, run_reference(load(path)).s, rtol=0, atol=1e-9)
+    assert out.returncode in (0, 4)
+
+
+def _sigma_at_end(run_dir) -> dict[int, float]:
+    from formation_swarm.recording.read import read_scalars
+
+    series = read_scalars(run_dir / "recording.rrd", "metrics/sigma")
+    return {int(e.rsplit("_", 1)[1]): float(v[-1, 0]) for e, (_, v) in series.items()}
