@@ -31,7 +31,7 @@ class Trajectories(NamedTuple):
     law_failures: dict | None = None  # agent -> why its law failed (it stood still from then on)
 
 
-def run_reference(scenario, steps: int | None = None, faults=None) -> Trajectories:
+def run_reference(scenario, steps: int | None = None, faults=None, observe=None) -> Trajectories:
     """Run the scenario for `steps` steps (default: all) in this process.
 
     `faults` (default: the scenario's) apply as in the world: a sensing cut sets A_ij = 0,
@@ -42,6 +42,9 @@ def run_reference(scenario, steps: int | None = None, faults=None) -> Trajectori
     `[control] max_speed` clips each agent's velocity as the world does (`clip_speed`).
     An agent whose law fails (`core.step.LawFailure`) stands still from that step on, as
     the world stops it, and takes part in no agreement; the reasons are in `law_failures`.
+    `observe(k, v, states)`, if given, sees each step's commanded velocities (before the
+    speed limit) and the agents' states as their commands report them (before an agreement
+    of step k applies): what the world records (experiments/inprocess.py).
     """
     sc = scenario
     K = sc.run.steps if steps is None else steps
@@ -89,6 +92,8 @@ def run_reference(scenario, steps: int | None = None, faults=None) -> Trajectori
             for j in sc.in_neighbours(i):
                 r = sc.index(j)
                 states[r] = agent_step.follow(params[r], states[r], i, evading)
+        if observe is not None:
+            observe(k, v, states)
         if start:
             ccut = schedule.comm_cut(k)
             gone = killed | set(failed)

@@ -110,13 +110,14 @@ class SweepResult:
 
 
 def sweep(spec: str | Path, out: str | Path, jobs: int | None = None, cluster: str | None = None,
-          fresh: bool = False, progress=sys.stderr) -> SweepResult:
-    """`formation sweep SPEC --out OUT` in this process (the runs are processes, as there):
-    SpecError for a bad spec, KeyboardInterrupt stops the runs in flight."""
+          fresh: bool = False, progress=sys.stderr, engine: str = "swarm") -> SweepResult:
+    """`formation sweep SPEC --out OUT [--engine inprocess]` in this process (the runs are
+    processes, as there): SpecError for a bad spec or a scenario the in-process engine
+    cannot reproduce, KeyboardInterrupt stops the runs in flight."""
     from formation_swarm.experiments.sweeping import execute, open_sweep
 
     sw = open_sweep(Path(spec), Path(out), fresh=fresh)
-    execute(sw, jobs=jobs, cluster=cluster, stream=progress)
+    execute(sw, jobs=jobs, cluster=cluster, stream=progress, engine=engine)
     return read_sweep(out)
 
 

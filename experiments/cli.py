@@ -5,7 +5,7 @@ DIR/sweep.json.
 
 Running it again with the same spec and --out keeps the finished runs and runs only the
 missing or unfinished ones. Exit codes: 0 every run ended (safe or not: see the tables);
-2 a bad spec or --out, said in one line, nothing run; 130 interrupted (Ctrl-C, SIGTERM:
+1 `--verify` found a swarm whose trajectory differs; 2 a bad spec or --out, said in one line, nothing run; 130 interrupted (Ctrl-C, SIGTERM:
 the runs in flight are stopped, the finished ones kept).
 """
 
@@ -31,6 +31,12 @@ def parser() -> argparse.ArgumentParser:
                         f"docs/experiments.md)")
     p.add_argument("--cluster", metavar="ADDRESS",
                    help="run each run as a task on this Dask scheduler, e.g. tcp://sched:8786 (the dask extra)")
+    p.add_argument("--engine", choices=("swarm", "inprocess"), default="swarm",
+                   help="swarm (default): each run a `formation run`; inprocess: each run by the in-process "
+                        "reference, the same pure step, --jobs processes at once (default: one per core)")
+    p.add_argument("--verify", type=int, metavar="K", default=0,
+                   help="--engine inprocess: run K of the runs (by seed) also as swarms; exit 1 if a "
+                        "trajectory differs by more than 1e-9 m")
     p.add_argument("--fresh", action="store_true",
                    help="--out holds a sweep of another spec: delete its runs and tables and start again")
     return p
@@ -45,10 +51,20 @@ def main(argv: list[str] | None = None) -> int:
     if a.jobs is not None and a.jobs < 1:
         print("error: --jobs: expected at least 1", file=sys.stderr)
         return 2
+    if a.verify and (a.verify < 0 or a.engine != "inprocess"):
+        print("error: --verify: expected K >= 1 with --engine inprocess", file=sys.stderr)
+        return 2
     signal.signal(signal.SIGTERM, _interrupted)
     try:
         sw = open_sweep(a.spec, a.out, fresh=a.fresh)
-        execute(sw, jobs=a.jobs, cluster=a.cluster)
+        execute(sw, jobs=a.jobs, cluster=a.cluster, engine=a.engine)
+        if a.verify:
+            from formation_swarm.experiments.inprocess import verify
+
+            if not all(v["ok"] for v in verify(sw, a.verify, sys.stderr)):
+                print("error: --verify: a swarm's trajectory differs from the in-process one (above)",
+                      file=sys.stderr)
+                return 1
     except (SpecError, ScenarioError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import importlib.metadata
 import json
+import os
 import shutil
 import sys
 import time
@@ -181,11 +182,19 @@ def open_sweep(spec_path: Path, out: Path, fresh: bool = False) -> Sweep:
     return sw
 
 
-def execute(sw: Sweep, jobs: int | None = None, cluster: str | None = None, stream=sys.stderr) -> list[dict]:
-    """Run what is missing or unfinished; write the tables and the figure; the rows."""
+def execute(sw: Sweep, jobs: int | None = None, cluster: str | None = None, stream=sys.stderr,
+            engine: str = "swarm") -> list[dict]:
+    """Run what is missing or unfinished (as swarms, or `engine="inprocess"`: by the
+    in-process reference, experiments/inprocess.py); write the tables and the figure; the rows."""
+    if engine == "inprocess":
+        from formation_swarm.experiments import inprocess
+
+        inprocess.check_runs(sw.runs)  # before anything runs: a scenario it cannot reproduce, named
+        if cluster:
+            raise SpecError("--engine inprocess: runs on this machine (--jobs); --cluster runs swarms")
     todo = sw.todo()
-    jobs = None if cluster else jobs or DEFAULT_JOBS
-    sw.record |= {"jobs": jobs, "cluster": cluster}  # this invocation's
+    jobs = None if cluster else jobs or (os.cpu_count() or 1 if engine == "inprocess" else DEFAULT_JOBS)
+    sw.record |= {"jobs": jobs, "cluster": cluster, "engine": engine}  # this invocation's
     progress = SweepProgress(len(sw.runs), len(sw.runs) - len(todo), stream)
     if stream is not None and len(todo) < len(sw.runs):
         stream.write(f"[sweep] {sw.out}: {len(sw.runs) - len(todo)} of {len(sw.runs)} runs already finished, "
@@ -199,7 +208,9 @@ def execute(sw: Sweep, jobs: int | None = None, cluster: str | None = None, stre
         progress.show()
 
     backend: Backend
-    if cluster:
+    if engine == "inprocess":
+        backend = inprocess.InProcessBackend(jobs or 1)
+    elif cluster:
         from formation_swarm.experiments.cluster import ClusterBackend
 
         backend = ClusterBackend(cluster)

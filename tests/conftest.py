@@ -232,6 +232,8 @@ SLOW = {
     "tests/rundir/test_run_folder.py::test_the_run_folder_holds_the_resolved_scenario_every_reader_uses": "swarm",
     # `formation laws check linear` ends with a distributed run of the law (~4 s).
     "tests/cli/test_lawcheck.py::test_laws_check_passes_for_the_example_law": "swarm",
+    # An in-process run read back with rerun and drawn by `formation report` (~2.5 s).
+    "tests/experiments/test_inprocess.py::test_an_inprocess_run_folder_opens_as_a_swarms": None,
     # Waits out a 1 s --startup-timeout for a host that never answers (~2 s).
     "tests/hosts/test_placement.py::test_a_host_that_does_not_answer_fails_the_run_naming_it": None,
 }
