@@ -225,6 +225,11 @@ def _sweep(argv: list[str]) -> int:
     os.execv(sys.executable, [sys.executable, "-m", "formation_swarm.experiments", *argv])
 
 
+def _falsify(argv: list[str]) -> int:
+    """`formation falsify` is the experiments package too: `python -m formation_swarm.experiments falsify ARGV`."""
+    os.execv(sys.executable, [sys.executable, "-m", "formation_swarm.experiments", "falsify", *argv])
+
+
 class _Version(argparse.Action):
     """`--version`: asks the installed metadata only when given (importlib.metadata is a
     noticeable part of a short command's start-up)."""
@@ -374,6 +379,9 @@ COMMANDS = {
     "sweep": ("run a sweep spec: many runs of a scenario over a grid or random samples of its fields, here or on a "
               "Dask cluster, into one table and figure (python -m formation_swarm.experiments; `formation sweep --help`, "
               "docs/experiments.md)", None),
+    "falsify": ("search a scenario's fields for the run that breaks a requirement (STL, robustness; CMA-ES against "
+                "uniform sampling), each run in-process; the worst runs as runnable scenarios (the falsify extra; "
+                "`formation falsify --help`, docs/experiments.md)", None),
 }
 
 
@@ -430,6 +438,8 @@ def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     if argv[:1] == ["sweep"]:
         return _sweep(argv[1:])
+    if argv[:1] == ["falsify"]:
+        return _falsify(argv[1:])
     p = parser(_command_of(argv))
     a = p.parse_args(argv)
     if a.command == "export" and a.csv is None and a.mcap is None:

@@ -285,9 +285,16 @@ def _instances(sc, seen: _Observer, schedule, failed: dict[int, int]) -> tuple[d
     return records, warnings
 
 
-def run_folder(sc, run_dir: Path, stream=None) -> dict:
+def run_folder(sc, run_dir: Path) -> dict:
     """Run `sc` in this process into the run folder `run_dir` (made; files of an earlier
     run there are replaced) and return its summary (also in summary.json)."""
+    return run_with_signals(sc, run_dir)[0]
+
+
+def run_with_signals(sc, run_dir: Path) -> tuple[dict, dict | None]:
+    """`run_folder`, and the run's signals (experiments/requirement.py; None if it failed)."""
+    from formation_swarm.experiments.requirement import signals
+
     check(sc)
     t_launch = time.time()
     run_dir = Path(run_dir)
@@ -297,7 +304,7 @@ def run_folder(sc, run_dir: Path, stream=None) -> dict:
     (run_dir / SCENARIO_FILE).write_text(dumps(sc))
     run_id = uuid.uuid4().hex
     rec = recording.open_stream(run_dir / "recording.rrd", run_id, recording.blueprint(sc.run.dim))
-    records, warnings = None, {}
+    records, warnings, sig = None, {}, None
     try:
         world = ReplayWorld(sc, rec)
         seen = _Observer(sc)
@@ -312,6 +319,8 @@ def run_folder(sc, run_dir: Path, stream=None) -> dict:
         world.replay(tr.s, seen.v, seen.agreed, seen.evading, down)
         numbers = world.finish(dict(tr.law_failures or {}))
         records, warnings = _instances(sc, seen, world.schedule, failed_at)
+        sigma = np.concatenate([[1.0], seen.agreed[:, :, 0].min(axis=1)]) if sc.passages else None
+        sig = signals(sc, tr.s, world.recorder.errors[: len(tr.s)], sigma)
     except NotReproducible:
         recording.close_stream(rec)
         rec = None
@@ -332,7 +341,7 @@ def run_folder(sc, run_dir: Path, stream=None) -> dict:
     summary["sessions_closed"] = {}
     judge(summary)
     (run_dir / SUMMARY_FILE).write_text(json.dumps(summary, indent=2))
-    return summary
+    return summary, sig
 
 
 def _quiet_worker() -> None:

@@ -232,6 +232,8 @@ SLOW = {
     "tests/rundir/test_run_folder.py::test_the_run_folder_holds_the_resolved_scenario_every_reader_uses": "swarm",
     # `formation laws check linear` ends with a distributed run of the law (~4 s).
     "tests/cli/test_lawcheck.py::test_laws_check_passes_for_the_example_law": "swarm",
+    # The falsifier's search (20 in-process runs) and its --confirm swarm (~20 s).
+    "tests/experiments/test_falsify.py::test_the_falsifier_finds_law6s_collision_and_a_swarm_confirms_it": "swarm",
     # An in-process run read back with rerun and drawn by `formation report` (~2.5 s).
     "tests/experiments/test_inprocess.py::test_an_inprocess_run_folder_opens_as_a_swarms": None,
     # Waits out a 1 s --startup-timeout for a host that never answers (~2 s).
