@@ -28,7 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
-from bench import rtt, sweep as sweep_bench
+from bench import engines, rtt, sweep as sweep_bench
 from bench.scenarios import write_circle, write_column
 from formation_swarm.core.reference import run_reference
 from formation_swarm.rundir.summary import Status, read_summary
@@ -273,7 +273,8 @@ def main(argv=None) -> int:
     p.add_argument("--floor-rounds", type=int, default=3000, help="fan-out rounds per n after 200 of warm-up")
     p.add_argument("--floor-seconds", type=float, default=10.0, help="stop a fan-out floor after this long")
     p.add_argument("--skip", nargs="*", default=[],
-                   choices=["floor", "fanout", "inproc", "lockstep", "realtime", "algorithm1", "shipped", "sweep"])
+                   choices=["floor", "fanout", "inproc", "lockstep", "realtime", "algorithm1", "shipped", "sweep",
+                            "engines", "falsify"])
     p.add_argument("--sweep-jobs", type=int, nargs="*", default=list(sweep_bench.JOBS),
                    help="--jobs values the sweep is measured at, besides its default")
     p.add_argument("--sweep-duration", type=float, default=None,
@@ -326,6 +327,16 @@ def main(argv=None) -> int:
                  lambda: sweep_bench.measure(out / "sweep", a.sweep_duration, tuple(a.sweep_jobs)),
                  lambda r: ", ".join(f"--jobs {v['jobs']}: {v['vs_one_after_another']:.2f}" for v in
                                      r["sweeps"].values()) + " of one after another")
+    if "engines" not in a.skip:
+        for name in engines.SCENARIOS:
+            _measure(res, "engines", name, f"{name}: runs per hour, in-process against swarms",
+                     lambda name=name: engines.rate(out / "engines", name),
+                     lambda r: f"{r['inprocess']['runs_per_hour']:,.0f} against {r['swarm']['runs_per_hour']:,.0f} "
+                               f"runs/h = {r['ratio']:.1f} x")
+    if "falsify" not in a.skip:
+        _measure(res, "falsify", None, "falsifier: runs to the first violation",
+                 lambda: engines.falsifier(out / "falsify"),
+                 lambda r: f"median CMA-ES {r['median']['cma']:g}, uniform {r['median']['uniform']:g} runs")
     res["machine"]["load_average_1min_at_end"] = os.getloadavg()[0]
     derive(res)
     (out / "bench.json").write_text(json.dumps(res, indent=2))
@@ -412,6 +423,15 @@ def derive(res: dict) -> None:
         target(f"the sweep's own overhead per run under {sweep_bench.OVERHEAD_GOAL_S:g} s", v,
                None if v is None else v < sweep_bench.OVERHEAD_GOAL_S,
                "not measured" if v is None else f"{v:.2f} s")
+    for name, r in res.get("engines", {}).items():
+        v = r.get("ratio") if _ok(r) else None
+        target(f"{name}: in-process runs per hour at least {engines.RATE_GOAL:g} x the swarm's", v,
+               None if v is None else v >= engines.RATE_GOAL, "failed" if v is None else f"{v:.1f} x")
+    fz = res.get("falsify")
+    if fz is not None:
+        v = fz.get("uniform_over_cma") if _ok(fz) else None
+        target("falsifier: uniform sampling's median runs to the first violation over CMA-ES's (reported)", v, None,
+               "failed" if v is None else f"{v:.2f} (CMA-ES {fz['median']['cma']:g}, uniform {fz['median']['uniform']:g})")
     target("trajectories bit-identical to the in-process reference", None, None,
            "checked by the test suite, not here")
     res["targets"] = targets
@@ -474,6 +494,18 @@ def table(res: dict) -> str:
                       f"{sw['sweeps']['default']['cpu_per_run_s']:.2f} s per run)")
     elif sw:
         rows.append("formation sweep: failed")
+    for name, r in res.get("engines", {}).items():
+        if _ok(r):
+            rows.append(f"{name}, {r['runs']} runs: in-process (--jobs {r['inprocess']['jobs']}) "
+                        f"{r['inprocess']['wall_s']:.1f} s = {r['inprocess']['runs_per_hour']:,.0f} runs/h, swarms "
+                        f"(--jobs {r['swarm']['jobs']}) {r['swarm']['wall_s']:.1f} s = "
+                        f"{r['swarm']['runs_per_hour']:,.0f} runs/h: {r['ratio']:.1f} x")
+    fz = res.get("falsify")
+    if _ok(fz):
+        rows.append(f"falsifier, Fig. 3 law (6), agent 2's start within ±0.5 m, budget {fz['budget']} per method: runs "
+                    f"to the first violation CMA-ES {fz['first_violation']['cma']}, uniform "
+                    f"{fz['first_violation']['uniform']} (seeds {fz['seeds']}); medians {fz['median']['cma']:g} and "
+                    f"{fz['median']['uniform']:g}")
     rows += ["", "| target | this run | met |", "|---|---|---|"]
     for t in res.get("targets", []):
         rows.append(f"| {t['target']} | {t['shown']} | {'–' if t['met'] is None else ('yes' if t['met'] else 'no')} |")
