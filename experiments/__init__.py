@@ -6,9 +6,11 @@ sweep`, docs/experiments.md), and a Python API for notebooks.
     r.summary["min_distance"], r.t.shape, r.s.shape        # (steps,), (steps, n, dim)
     sw = experiments.sweep("loss.toml", out="runs/loss")   # runs what is missing
     sw.rows[0]["min_distance"]; sw.dataframe()             # pandas, if installed
+    fz = experiments.falsify("falsify.toml", out="runs/fz")   # the falsifier: falsify.json as a dict
 
-Every run is a `formation run` process, never the launcher imported; nothing imports this
-package (tests/test_layers.py).
+Every run is a `formation run` process (or, `--engine inprocess` and the falsifier, a run
+of the in-process reference in a worker process), never the launcher imported; nothing
+imports this package (tests/test_layers.py).
 """
 
 from __future__ import annotations
@@ -26,7 +28,7 @@ from formation_swarm.bus.processes import stop_processes
 from formation_swarm.rundir.summary import SUMMARY_FILE, SummaryError, read_summary
 from formation_swarm.scenario import Scenario, ScenarioError, dumps
 
-__all__ = ["RunResult", "SweepResult", "open_run", "read_sweep", "run", "sweep"]
+__all__ = ["RunResult", "SweepResult", "falsify", "open_run", "read_sweep", "run", "sweep"]
 
 
 @dataclass(frozen=True)
@@ -119,6 +121,17 @@ def sweep(spec: str | Path, out: str | Path, jobs: int | None = None, cluster: s
     sw = open_sweep(Path(spec), Path(out), fresh=fresh)
     execute(sw, jobs=jobs, cluster=cluster, stream=progress, engine=engine)
     return read_sweep(out)
+
+
+def falsify(spec: str | Path, out: str | Path, jobs: int | None = None, worst: int = 3, confirm: bool = False,
+            fresh: bool = False, progress=sys.stderr) -> dict:
+    """`formation falsify SPEC --out OUT` in this process (its runs in worker processes):
+    falsify.json's content as a dict (`methods`, `worst` with each run's `conditions`,
+    `confirm`); the evaluations are OUT/evaluations.csv (`read_csv`). SpecError for a bad
+    spec or a missing falsify extra."""
+    from formation_swarm.experiments.falsify import falsify as run_falsify
+
+    return run_falsify(Path(spec), Path(out), jobs=jobs, worst=worst, confirm=confirm, fresh=fresh, stream=progress)
 
 
 def read_sweep(out: str | Path) -> SweepResult:

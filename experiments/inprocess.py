@@ -180,7 +180,7 @@ class ReplayWorld(FaultLog, Checks):
         event = f"all {sc.n} agents ready; {sc.run.steps} steps of {sc.run.dt:g} s (in-process)"
         self.recorder.event(0, event)
         self.recorder.record(0, s[0])
-        self.t_first = time.time()
+        self.t_first = self.t_first or time.time()
         for k in range(len(v)):
             self.apply_faults(k)
             self.check_assumptions(k, evading[k])
@@ -308,6 +308,7 @@ def run_with_signals(sc, run_dir: Path) -> tuple[dict, dict | None]:
     try:
         world = ReplayWorld(sc, rec)
         seen = _Observer(sc)
+        world.t_first = time.time()  # the steps' pace: the reference's and the books' together
         tr = run_reference(sc, observe=seen)
         _no_catch_up(sc, seen, world.schedule)
         failed_at = {}  # the step each law failure began (its velocity zero from then on)

@@ -129,3 +129,12 @@ def test_a_comm_cut_that_ends_after_an_instance_began_is_refused(tmp_path):
     with pytest.raises(NotReproducible, match=r"fault\[1\] \(drop-link, layer comm\).*catch up"):
         run_folder(sc, tmp_path / "run")
     assert not (tmp_path / "run" / "summary.json").exists()
+
+
+def test_a_sweep_axis_may_name_one_coordinate_of_a_vector(tmp_path):
+    (tmp_path / "base.toml").write_text((SCENARIOS / "paper-fig4.toml").read_text())
+    (tmp_path / "spec.toml").write_text('[sweep]\nscenario = "base.toml"\n\n[[axis]]\nfield = "agent[2].start[0]"\n'
+                                        'values = [1.0, 1.5]\n')
+    runs = expand(load_spec(tmp_path / "spec.toml"))
+    base = load(tmp_path / "base.toml").agent(3).start
+    assert [loads(r.text, r.name).agent(3).start for r in runs] == [(1.0, base[1]), (1.5, base[1])]
