@@ -9,7 +9,7 @@ The Python API for notebooks and scripts (docs/experiments.md):
     r.summary["status"], r.t.shape, r.s.shape            # (steps,), (steps, n, dim)
     again = fs.open_run(r.run_dir)                       # a finished run folder, read back
     sw = fs.sweep("sweeps/fig6-loss.toml", out="runs/loss")
-    fz = fs.falsify("sweeps/falsify-fig3.toml", out="runs/falsify")   # falsify.json as a dict
+    fz = fs.falsify("sweeps/falsify/fig3.toml", out="runs/falsify")   # falsify.json as a dict
 
 The rooms below are installed as `formation_swarm.<folder>` from the tree's top-level
 folders (docs/architecture.md); names are loaded on first use, so `import formation_swarm`

@@ -86,3 +86,10 @@ def test_an_axis_outside_the_scenario_and_a_budget_of_zero_are_refused(tmp_path)
     spec.write_text(SPEC.format(budget=4, extra="").replace("agent[1].start[1]", "agent[9].start[1]"))
     with pytest.raises(SpecError, match=r"axis agent\[9\]\.start\[1\]"):
         load_falsify(spec)
+
+
+@pytest.mark.parametrize("path", sorted((Path(__file__).resolve().parents[2] / "sweeps" / "falsify").glob("*.toml")),
+                         ids=lambda p: p.name)
+def test_the_shipped_falsifier_specs_load(path):
+    spec = load_falsify(path)
+    assert spec.budget > 1 and spec.axes
