@@ -32,7 +32,7 @@ class Trajectories(NamedTuple):
     agreed: np.ndarray | None = None  # (K+1, n, 2): the (σ, θ) each agent applied at each step
 
 
-def run_reference(scenario, steps: int | None = None, faults=None) -> Trajectories:
+def run_reference(scenario, steps: int | None = None, faults=None, observe=None) -> Trajectories:
     """Run the scenario for `steps` steps (default: all) in this process.
 
     `faults` (default: the scenario's) apply as in the world: a sensing cut sets A_ij = 0,
@@ -45,6 +45,9 @@ def run_reference(scenario, steps: int | None = None, faults=None) -> Trajectori
     (`core.noise.perturb`, the generator of (seed, agent, step)).
     An agent whose law fails (`core.step.LawFailure`) stands still from that step on, as
     the world stops it, and takes part in no agreement; the reasons are in `law_failures`.
+    `observe(k, v, states)`, if given, sees each step's commanded velocities (before the
+    speed limit) and the agents' states as their commands report them (before an agreement
+    of step k applies): what the world records (experiments/inprocess.py).
     """
     sc = scenario
     K = sc.run.steps if steps is None else steps
@@ -100,6 +103,8 @@ def run_reference(scenario, steps: int | None = None, faults=None) -> Trajectori
             for j in sc.in_neighbours(i):
                 r = sc.index(j)
                 states[r] = agent_step.follow(params[r], states[r], i, evading)
+        if observe is not None:
+            observe(k, v, states)
         if start:
             ccut = schedule.comm_cut(k)
             gone = killed | set(failed)

@@ -241,6 +241,10 @@ SLOW = {
     "test_a_client_without_the_swarms_certificate_is_refused_and_a_sweep_without_workers_ends": None,
     "tests/experiments/test_cluster_doors.py::test_a_worker_result_that_is_not_plain_data_is_refused_by_the_sweep":
         None,
+    # The falsifier's search (20 in-process runs) and its --confirm swarm (~20 s).
+    "tests/experiments/test_falsify.py::test_the_falsifier_finds_law6s_collision_and_a_swarm_confirms_it": "swarm",
+    # An in-process run read back with rerun and drawn by `formation report` (~2.5 s).
+    "tests/experiments/test_inprocess.py::test_an_inprocess_run_folder_opens_as_a_swarms": None,
     # Waits out a 1 s --startup-timeout for a host that never answers (~2 s).
     "tests/hosts/test_placement.py::test_a_host_that_does_not_answer_fails_the_run_naming_it": None,
 }
