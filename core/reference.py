@@ -21,7 +21,16 @@ import numpy as np
 from formation_swarm.core import noise, step as agent_step
 from formation_swarm.core.agreement import algorithm1
 from formation_swarm.core.faultschedule import FaultSchedule, sensed
-from formation_swarm.core.kinematics import clip_speed, euler_step, obstacles_at, passage_rows, sense, sense_around
+from formation_swarm.core.kinematics import (
+    NeighbourIndex,
+    clip_speed,
+    euler_step,
+    gather,
+    neighbour_index,
+    obstacles_at,
+    passage_rows,
+    sense_around,
+)
 
 
 class Trajectories(NamedTuple):
@@ -65,6 +74,19 @@ def run_reference(scenario, steps: int | None = None, faults=None, observe=None)
     agreed[0] = [st.agreed for st in states]
     v = np.empty_like(s)
     failed: dict[int, str] = {}
+    indexes: dict[frozenset, tuple[list[tuple[int, ...]], NeighbourIndex]] = {}
+
+    def sensed_index(cut) -> tuple[list[tuple[int, ...]], NeighbourIndex]:
+        """Each agent's sensed neighbours under the sensing cut `cut`, and their rows as the
+        world gathers them (`kinematics.gather`: bit-identical to one `sense` per agent)."""
+        key = frozenset(cut)
+        if key not in indexes:
+            keeps = [sensed(p.id, p.neighbours, cut) for p in params]
+            rows = [sc.neighbour_rows[r] if len(keeps[r]) == len(p.neighbours) else np.array(
+                [sc.index(j) for j in keeps[r]], dtype=int) for r, p in enumerate(params)]
+            indexes[key] = (keeps, neighbour_index(rows))
+        return indexes[key]
+
     for k in range(K):
         t = k * sc.run.dt
         obstacles = obstacles_at(sc.all_obstacles, t)
@@ -73,16 +95,17 @@ def run_reference(scenario, steps: int | None = None, faults=None, observe=None)
             killed = killed | set(failed)
         proposals, margins, evasions, start = {}, {}, [], False
         around = sense_around(s, obstacles, sc.sensing_range, passages)  # all agents at once, as the world senses
+        keeps, index = sensed_index(cut)
+        g = gather(s, index, sc.control.d)  # its neighbours and the agents within d, every agent at once
         for r, p in enumerate(params):
             if p.id in killed:
                 v[r] = 0.0
                 proposals[p.id] = states[r].agreed  # a dead agent asks for nothing new
                 continue
-            keep = sensed(p.id, p.neighbours, cut)
-            rows = sc.neighbour_rows[r] if len(keep) == len(p.neighbours) else np.array(
-                [sc.index(j) for j in keep], dtype=int)
-            seen = sense(s, r, rows, sc.control.d)  # its neighbours and the agents within d
-            rel_neighbours, rel_proximity, around_r = seen.rel_neighbours, seen.rel_proximity, around[r]
+            keep = keeps[r]
+            rel_neighbours = g.rel_neighbours[g.ends[r]:g.ends[r + 1]]
+            rel_proximity = g.rel_near[g.near_ends[r]:g.near_ends[r + 1]]
+            around_r = around[r]
             if noisy:
                 rel_neighbours, rel_proximity, around_r = noise.perturb(levels, seed, p.id, k, rel_neighbours,
                                                                         rel_proximity, around_r)
