@@ -47,7 +47,8 @@ def enclosing_diameter(offsets: np.ndarray) -> float:
 
 AUTO_ROTATION = 10.0  # a passage row's rotation when the operator left θ to the agents (|θ| <= π otherwise)
 EXTENTS = ("circle", "across")  # how an agent measures the formation against a passage's width
-NOISE_SIGMAS = 4.0  # a noisy sensed width or axis is within this many standard deviations of the truth
+NOISE_SIGMAS = 4.0  # an agent's margin: a sensed width or axis this many standard deviations off is noise
+JUDGE_SIGMAS = 6.0  # the world's: a draw beyond the agents' margin (rare, but many are drawn) is still honest
 
 
 @dataclass(frozen=True)
@@ -67,14 +68,14 @@ class Rule:
     sigma_max: float = float("inf")
     tolerate: int = 0
 
-    def margin(self, sigma: float, D: float, clearance: float) -> tuple[float, float]:
+    def margin(self, sigma: float, D: float, clearance: float, sigmas: float = NOISE_SIGMAS) -> tuple[float, float]:
         """(Δσ, Δθ): how far a proposal of σ for a passage of free width `clearance` (w - 2d)
         may lie from another agent's proposal for the same passage, by noise alone. The
         width is off by at most `NOISE_SIGMAS` ε: dσ = σ · 4ε / (w - 2d); across the axis,
         an axis off by 4ε rad moves the extent by up to 4ε D more. Zero without noise."""
         if self.noise == 0.0:
             return (0.0, 0.0)
-        e = NOISE_SIGMAS * self.noise
+        e = sigmas * self.noise
         room = max(clearance - e, 1e-9)
         extra = e * D / room if self.extent == "across" else 0.0
         return (sigma * e / room + extra, e)
@@ -316,7 +317,7 @@ def passage_pairs(passages: list[tuple[float, float, tuple[float, ...]]], offset
         unit = np.asarray(axis, float) / np.linalg.norm(axis)
         if rotation == AUTO_ROTATION:  # θ depends on which offsets an agent knows: any |θ| <= π/2
             top = max(1.0, min(rule.sigma_max, max(extent_across(offsets, unit, th) for th in AUTO_GRID) / clearance))
-            dsigma, dtheta = rule.margin(top, max(circle), clearance)
+            dsigma, dtheta = rule.margin(top, max(circle), clearance, JUDGE_SIGMAS)
             bands.append((p, None, 1.0, top + dsigma, math.pi / 2 + dtheta))
             continue
         for j, o in enumerate(offsets):
@@ -328,7 +329,7 @@ def passage_pairs(passages: list[tuple[float, float, tuple[float, ...]]], offset
             sigma = max(1.0, min(rule.sigma_max, need))
             out.setdefault((sigma, float(rotation)), p)
             if rule.noise:
-                dsigma, dtheta = rule.margin(sigma, D, clearance)
+                dsigma, dtheta = rule.margin(sigma, D, clearance, JUDGE_SIGMAS)
                 bands.append((p, float(rotation), sigma - dsigma, sigma + dsigma, 0.0))
     return out, bands
 
