@@ -14,6 +14,7 @@ only on σ and says θ is agreed "the same way"; this is our reading.
 
 from __future__ import annotations
 
+import functools
 import math
 from bisect import bisect_left
 from dataclasses import dataclass
@@ -121,15 +122,28 @@ AUTO_GRID = np.linspace(-np.pi / 2, np.pi / 2, 361)  # every 0.5°, ends include
 
 def auto_rotation(offsets: np.ndarray, axis: np.ndarray) -> float:
     """θ in [-π/2, π/2] that minimises `extent_across` (rotation = "auto"): over a 0.5° grid
-    and the angles that line each offset up with the axis; of equal extents, the smallest
-    |θ|, then the smallest θ. Deterministic: agents that sense the same axis and know the
-    same offsets choose the same θ."""
-    offsets = np.asarray(offsets, float)
-    along = math.atan2(axis[1], axis[0])
+    and the angles that line each offset up with the axis; of equal extents (to 1e-12 m),
+    the smallest |θ|, then the smallest θ. Deterministic: agents that sense the same axis
+    and know the same offsets choose the same θ. Cached: without noise an agent asks the
+    same every step."""
+    offsets = np.ascontiguousarray(offsets, float)
+    return _auto_rotation(offsets.tobytes(), offsets.shape, float(axis[0]), float(axis[1]))
+
+
+@functools.lru_cache(maxsize=4096)
+def _auto_rotation(raw: bytes, shape: tuple[int, ...], ax: float, ay: float) -> float:
+    offsets = np.frombuffer(raw).reshape(shape)[:, :2]
+    along = math.atan2(ay, ax)
     lined = [(along - math.atan2(o[1], o[0]) + math.pi / 2) % math.pi - math.pi / 2
              for o in offsets if o[0] or o[1]]
-    candidates = sorted({*AUTO_GRID.tolist(), *lined, 0.0})
-    return min(candidates, key=lambda th: (round(extent_across(offsets, axis, th), 12), abs(th), th))
+    th = np.array(sorted({*AUTO_GRID.tolist(), *lined, 0.0}))
+    c, s = np.cos(th)[:, None], np.sin(th)[:, None]
+    x, y = offsets[:, 0][None, :], offsets[:, 1][None, :]
+    # n · R(θ)δ for every candidate θ (rows) and offset (columns), n = (-a_y, a_x)
+    across = -ay * (c * x - s * y) + ax * (s * x + c * y)
+    extent = np.round(2.0 * np.abs(across).max(axis=1), 12) if len(offsets) else np.zeros(len(th))
+    best = np.lexsort((th, np.abs(th), extent))[0]
+    return float(th[best])
 
 
 def passage_proposal(passages: np.ndarray, D: float, d: float,
