@@ -280,8 +280,7 @@ def trimmed_round(own: tuple[float, float], received: dict[int, tuple[float, flo
         count[v] = count.get(v, 0) + 1
     kept = own
     for v, c in count.items():
-        if rank(v) > rank(kept) and (c >= tolerate + 1 or (need != NO_PASSAGE and within(v, need, margin)
-                                                           and v[0] <= need[0] + margin[0])):
+        if rank(v) > rank(kept) and (c >= tolerate + 1 or (need != NO_PASSAGE and within(v, need, margin))):
             kept = v
     discarded = tuple(sorted(j for j, v in received.items() if rank(v) > rank(kept)))
     return kept, discarded
